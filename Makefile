@@ -1,0 +1,98 @@
+# ibm - build, test and check. `make help` lists the targets.
+CC      ?= cc
+CXX     ?= c++
+CFLAGS  ?= -O2 -g
+BUILD   ?= build
+PREFIX  ?= /usr/local
+WARN     = -std=c99 -Wall -Wextra -pedantic -Wshadow -Wstrict-prototypes -Wmissing-prototypes
+# -ffp-contract=off: no fused multiply-add, so results are the same bits on every compiler
+BASE     = $(WARN) -ffp-contract=off -I.
+LDLIBS   = -lm
+HEADERS  = ibm.h ibm_grid.h ibm_dem.h
+SANFLAGS = -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
+
+# cmocka: asked of pkg-config when a test is built (after `cmocka-present` ran)
+CMOCKA_CFLAGS = $(shell pkg-config --cflags cmocka 2>/dev/null)
+CMOCKA_LIBS   = $(or $(shell pkg-config --libs cmocka 2>/dev/null),-lcmocka)
+
+TESTS    = $(patsubst tests/%.c,$(BUILD)/%,$(wildcard tests/test_*.c))
+BENCHES  = $(patsubst bench/%.c,$(BUILD)/%,$(wildcard bench/bench_*.c))
+EXAMPLES = $(patsubst examples/%.c,$(BUILD)/%,$(wildcard examples/*.c))
+
+.PHONY: all run test check sanitize valgrind bench install clean help cmocka-present readme-example
+
+all: $(EXAMPLES) $(BENCHES)
+
+help:
+	@echo "make run       build and run the main job"
+	@echo "make test      build and run every cmocka test (installs libcmocka-dev when root)"
+	@echo "make check     compile matrix: gcc, clang, split units, IBM_STATIC, C++"
+	@echo "make sanitize  the test suite under ASan + UBSan"
+	@echo "make valgrind  the test suite under valgrind memcheck"
+	@echo "make bench     build and run the benchmarks (print tables)"
+	@echo "make install   headers and ibm.pc into PREFIX ($(PREFIX))"
+	@echo "make clean     remove $(BUILD)/"
+
+$(BUILD):
+	@mkdir -p $(BUILD)
+
+$(BUILD)/%: examples/%.c $(HEADERS) | $(BUILD)
+	$(CC) $(BASE) $(CFLAGS) $< -o $@ $(LDFLAGS) $(LDLIBS)
+
+$(BUILD)/bench_%: bench/bench_%.c $(HEADERS) | $(BUILD)
+	$(CC) $(BASE) $(CFLAGS) $< -o $@ $(LDFLAGS) $(LDLIBS)
+
+$(BUILD)/test_%: tests/test_%.c $(HEADERS) $(wildcard tests/*.h) | $(BUILD) cmocka-present
+	$(CC) $(BASE) $(CFLAGS) $(CMOCKA_CFLAGS) $< -o $@ $(LDFLAGS) $(CMOCKA_LIBS) $(LDLIBS)
+
+run: $(BUILD)/colony
+	./$(BUILD)/colony
+
+cmocka-present:
+	@sh tests/need_cmocka.sh
+
+# The README's embedding example, compiled and run exactly as printed.
+$(BUILD)/readme_example: README.md $(HEADERS) | $(BUILD)
+	@awk '/^```c$$/{on=1;next} /^```$$/{if(on){exit}} on' README.md > $(BUILD)/readme_example.c
+	$(CC) $(BASE) $(CFLAGS) $(BUILD)/readme_example.c -o $@ $(LDFLAGS) $(LDLIBS)
+
+readme-example: $(BUILD)/readme_example
+	@./$(BUILD)/readme_example > $(BUILD)/readme_example.out && echo "README example: ran"
+
+test: $(TESTS) readme-example
+	@fail=0; for t in $(TESTS); do ./$$t || fail=1; done; \
+	if [ $$fail -ne 0 ]; then echo "SOME TESTS FAILED"; exit 1; fi; echo "all test programs passed"
+
+sanitize:
+	$(MAKE) --no-print-directory test BUILD=build/sanitize CFLAGS="$(SANFLAGS)" LDFLAGS="$(SANFLAGS)"
+
+valgrind: $(TESTS)
+	@fail=0; for t in $(TESTS); do \
+	  valgrind -q --error-exitcode=99 --leak-check=full ./$$t >/dev/null 2>$(BUILD)/vg.log || { cat $(BUILD)/vg.log; echo "valgrind: $$t failed"; fail=1; }; \
+	done; [ $$fail -eq 0 ] && echo "valgrind: all clean"
+
+bench: $(BENCHES)
+	@for b in $(BENCHES); do echo "== $$b"; ./$$b || exit 1; done
+
+# ---- compile matrix ---------------------------------------------------------
+CHECK_CCS ?= gcc clang
+check:
+	@set -e; mkdir -p $(BUILD)/check; for cc in $(CHECK_CCS); do \
+	  echo "check: $$cc all headers in one unit"; \
+	  $$cc $(BASE) -Werror -O1 tests/check/all.c -o $(BUILD)/check/all_$$cc $(LDLIBS); ./$(BUILD)/check/all_$$cc; \
+	  echo "check: $$cc declarations and implementation in two units"; \
+	  $$cc $(BASE) -Werror -O1 tests/check/decl.c tests/check/impl.c -o $(BUILD)/check/split_$$cc $(LDLIBS); ./$(BUILD)/check/split_$$cc; \
+	  echo "check: $$cc IBM_STATIC in two units of one program"; \
+	  $$cc $(BASE) -Werror -O1 tests/check/static_a.c tests/check/static_b.c -o $(BUILD)/check/static_$$cc $(LDLIBS); ./$(BUILD)/check/static_$$cc; \
+	done; \
+	for h in $(HEADERS); do echo "check: g++ -std=c++11 $$h"; \
+	  g++ -std=c++11 -Wall -Wextra -Werror -I. -DHEADER="\"$$h\"" -x c++ tests/check/cpp.cc -o $(BUILD)/check/cpp $(LDLIBS); ./$(BUILD)/check/cpp; \
+	done; echo "check: all passed"
+
+install:
+	install -d $(DESTDIR)$(PREFIX)/include $(DESTDIR)$(PREFIX)/lib/pkgconfig
+	install -m 644 $(HEADERS) $(DESTDIR)$(PREFIX)/include/
+	sed -e 's|@PREFIX@|$(PREFIX)|' -e "s|@VERSION@|$$(sed -n 's/^#define IBM_VERSION_STRING "\(.*\)"/\1/p' ibm.h)|" ibm.pc.in > $(DESTDIR)$(PREFIX)/lib/pkgconfig/ibm.pc
+
+clean:
+	rm -rf $(BUILD) build
