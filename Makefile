@@ -84,6 +84,8 @@ check:
 	  $$cc $(BASE) -Werror -O1 tests/check/decl.c tests/check/impl.c -o $(BUILD)/check/split_$$cc $(LDLIBS); ./$(BUILD)/check/split_$$cc; \
 	  echo "check: $$cc IBM_STATIC in two units of one program"; \
 	  $$cc $(BASE) -Werror -O1 tests/check/static_a.c tests/check/static_b.c -o $(BUILD)/check/static_$$cc $(LDLIBS); ./$(BUILD)/check/static_$$cc; \
+	  echo "check: $$cc refuses IBM_MALLOC without IBM_FREE"; \
+	  if $$cc $(BASE) -DIBM_MALLOC=malloc -c tests/check/impl.c -o $(BUILD)/check/bad.o 2>/dev/null; then echo "IBM_MALLOC alone compiled"; exit 1; fi; \
 	done; \
 	for h in $(HEADERS); do echo "check: g++ -std=c++11 $$h"; \
 	  g++ -std=c++11 -Wall -Wextra -Werror -I. -DHEADER="\"$$h\"" -x c++ tests/check/cpp.cc -o $(BUILD)/check/cpp $(LDLIBS); ./$(BUILD)/check/cpp; \

@@ -193,9 +193,10 @@ IBM_API size_t ibm_format(char *buf, size_t size, const char *fmt, ...);
 
 /* ---- 3. Random numbers -------------------------------------------------- */
 
-/* Philox4x32-10 (Salmon et al., SC'11) used as a keyed hash: key = seed,
-   counter = (agent id, step mod 2^32, purpose, draw block). A stream made for
-   one (seed, id, step, purpose) gives the same numbers whenever it is made. */
+/* Philox4x32-10 (Salmon et al., SC'11) used as a keyed hash: the key is
+   derived from (seed, purpose, step), the counter is (agent id, step, draw
+   block). A stream made for one (seed, id, step, purpose) gives the same
+   numbers whenever it is made, and holds 2^34 words. */
 typedef struct ibm_rng {
     uint32_t key[2];
     uint32_t ctr[4];
@@ -753,14 +754,23 @@ IBM_API void ibm_philox4x32(const uint32_t ctr[4], const uint32_t key[2], uint32
 
 IBM_API ibm_rng ibm_rng_make(uint64_t seed, uint64_t id, uint64_t step, uint32_t purpose)
 {
+    /* The stream's key is a Philox hash of (seed, purpose, high half of the
+       step) under a fixed key; the counter is (id, low half of the step,
+       block). So every (seed, id, step, purpose) has its own stream of 2^34
+       words, and no stream overlaps another (keys collide with probability
+       2^-64). */
+    static const uint32_t fixed[2] = { 0x5bd1e995u, 0x68e31da4u };
+    uint32_t in[4], k[4];
     ibm_rng r;
-    IBM_ASSERT(purpose < 65536u);
-    r.key[0] = (uint32_t)seed;
-    r.key[1] = (uint32_t)(seed >> 32);
+    in[0] = (uint32_t)seed; in[1] = (uint32_t)(seed >> 32);
+    in[2] = purpose;        in[3] = (uint32_t)(step >> 32);
+    ibm_philox4x32(in, fixed, k);
+    r.key[0] = k[0];
+    r.key[1] = k[1];
     r.ctr[0] = (uint32_t)id;
     r.ctr[1] = (uint32_t)(id >> 32);
     r.ctr[2] = (uint32_t)step;
-    r.ctr[3] = purpose << 16;       /* low 16 bits: the block of 4 words */
+    r.ctr[3] = 0;           /* the block of 4 words */
     r.out[0] = r.out[1] = r.out[2] = r.out[3] = 0;
     r.used = 4;
     return r;
@@ -770,7 +780,7 @@ IBM_API uint32_t ibm_rng_u32(ibm_rng *r)
 {
     if (r->used == 4) {
         ibm_philox4x32(r->ctr, r->key, r->out);
-        r->ctr[3] = (r->ctr[3] & 0xFFFF0000u) | ((r->ctr[3] + 1u) & 0xFFFFu);
+        r->ctr[3]++;
         r->used = 0;
     }
     return r->out[r->used++];

@@ -1,0 +1,904 @@
+/* Tests of ibm.h, the core. Each test compares against an independent
+   expectation: a closed form, a hand computation, a conservation law, or a
+   published known-answer vector. */
+#define IBM_IMPLEMENTATION
+#include "ibm.h"
+
+#include <stdarg.h>
+#include <stddef.h>
+#include <setjmp.h>
+#include <stdint.h>
+#include <cmocka.h>
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <stdio.h>
+
+#define PI 3.14159265358979323846
+
+static double rel(double a, double b) { return fabs(a - b) / fmax(fabs(b), 1e-300); }
+
+static ibm_world *make_world(const ibm_kinetics *k, size_t capacity, uint64_t seed)
+{
+    ibm_world_desc d = ibm_world_default_desc();
+    ibm_world *w = NULL;
+    if (k) d.kinetics = *k;
+    d.capacity = capacity;
+    d.seed = seed;
+    assert_int_equal(ibm_world_create(&d, &w), IBM_OK);
+    return w;
+}
+
+/* ---- results, formatting, logging ---------------------------------------- */
+
+static void test_result_strings(void **state)
+{
+    int r;
+    (void)state;
+    for (r = IBM_ERR_CAPACITY; r <= IBM_STOP; r++)
+        assert_string_not_equal(ibm_result_string((ibm_result)r), "unknown result");
+    assert_string_equal(ibm_result_string((ibm_result)-100), "unknown result");
+}
+
+static void test_format_matches_printf(void **state)
+{
+    /* The stdio-free formatter against the C library's printf. */
+    const double vals[] = { 0.0, 1.0, -2.5, 1e-4, 3.5e-5, 123456.0, 1234567.0, 0.1, 2.7777777777e-4,
+                            6.3120604, 1e300, -7.25e-12, 99999.0 };
+    char mine[64], ref[64];
+    size_t i;
+    (void)state;
+    for (i = 0; i < sizeof vals / sizeof vals[0]; i++) {
+        ibm_format(mine, sizeof mine, "%g", vals[i]);
+        snprintf(ref, sizeof ref, "%g", vals[i]);
+        assert_string_equal(mine, ref);
+        ibm_format(mine, sizeof mine, "%.3e", vals[i]);
+        snprintf(ref, sizeof ref, "%.3e", vals[i]);
+        assert_string_equal(mine, ref);
+    }
+    /* Away from exact decimal ties the two agree to the letter; at ties
+       (99999.95 is 99999.9499999...) the stdio-free formatter may round the
+       other way, so over random values require only that the text reads
+       back within half a unit of the 6th digit (5e-6 relative, plus the
+       1e-16 of the scaling). */
+    {
+        ibm_rng r = ibm_rng_make(1, 1, 1, IBM_RNG_USER);
+        for (i = 0; i < 20000; i++) {
+            double v = (ibm_rng_uniform(&r) - 0.5) * pow(10.0, 40 * ibm_rng_uniform(&r) - 20);
+            ibm_format(mine, sizeof mine, "%g", v);
+            assert_true(fabs(strtod(mine, NULL) - v) <= 5.0000001e-6 * fabs(v));
+        }
+    }
+    ibm_format(mine, sizeof mine, "%d|%u|%zu|%lld|%s|%c|%%|%x", -42, 7u, (size_t)99, -1234567890123LL, "ok", 'z', 255u);
+    assert_string_equal(mine, "-42|7|99|-1234567890123|ok|z|%|ff");
+    /* truncation: returns the full length, writes a terminated prefix */
+    assert_int_equal(ibm_format(mine, 4, "%s", "abcdef"), 6);
+    assert_string_equal(mine, "abc");
+}
+
+/* Keeps every message, newline-separated, in last[]. */
+typedef struct { int n; char last[4096]; } log_box;
+static void capture(void *user, ibm_log_level level, const char *msg)
+{
+    log_box *b = (log_box *)user;
+    size_t len = strlen(b->last);
+    (void)level;
+    b->n++;
+    if (len + strlen(msg) + 2 < sizeof b->last) { strcat(b->last, msg); strcat(b->last, "\n"); }
+}
+
+static void test_bad_desc_is_named(void **state)
+{
+    ibm_world_desc d = ibm_world_default_desc();
+    ibm_world *w = NULL;
+    log_box box;
+    (void)state;
+    memset(&box, 0, sizeof box);
+    d.logger.fn = capture;
+    d.logger.user = &box;
+    d.capacity = 10;
+    d.bio.dt = -5;
+    assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+    assert_null(w);
+    assert_non_null(strstr(box.last, "dt = -5"));
+    d.bio.dt = 1000;
+    d.bio.split_min = 0.7;          /* above split_max */
+    assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "[0.7, 0.6]"));
+    d.bio.split_min = 0.4;
+    d.kinetics.group[IBM_HET].death_diameter = 2e-6; /* above the division diameter */
+    assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "HET"));
+    d = ibm_world_default_desc();
+    d.logger.fn = capture; d.logger.user = &box;
+    d.capacity = 10;
+    d.bio.dt = 1e6;                 /* b dt = 3.7 > 1: Euler would go negative */
+    assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_UNSTABLE);
+    assert_non_null(strstr(box.last, "dt = 1e+06"));
+    d.bio.integrator = IBM_EXACT;   /* the exact integrator has no such limit */
+    assert_int_equal(ibm_world_create(&d, &w), IBM_OK);
+    ibm_world_destroy(w);
+}
+
+/* ---- random numbers ------------------------------------------------------ */
+
+static void test_philox_known_answers(void **state)
+{
+    /* Known-answer vectors of Random123's kat_vectors for philox4x32_10. */
+    const uint32_t c0[4] = { 0, 0, 0, 0 }, k0[2] = { 0, 0 };
+    const uint32_t e0[4] = { 0x6627e8d5u, 0xe169c58du, 0xbc57ac4cu, 0x9b00dbd8u };
+    const uint32_t c1[4] = { 0xffffffffu, 0xffffffffu, 0xffffffffu, 0xffffffffu }, k1[2] = { 0xffffffffu, 0xffffffffu };
+    const uint32_t e1[4] = { 0x408f276du, 0x41c83b0eu, 0xa20bc7c6u, 0x6d5451fdu };
+    const uint32_t c2[4] = { 0x243f6a88u, 0x85a308d3u, 0x13198a2eu, 0x03707344u }, k2[2] = { 0xa4093822u, 0x299f31d0u };
+    const uint32_t e2[4] = { 0xd16cfe09u, 0x94fdccebu, 0x5001e420u, 0x24126ea1u };
+    uint32_t out[4];
+    int i;
+    (void)state;
+    ibm_philox4x32(c0, k0, out);
+    for (i = 0; i < 4; i++) assert_int_equal(out[i], e0[i]);
+    ibm_philox4x32(c1, k1, out);
+    for (i = 0; i < 4; i++) assert_int_equal(out[i], e1[i]);
+    ibm_philox4x32(c2, k2, out);
+    for (i = 0; i < 4; i++) assert_int_equal(out[i], e2[i]);
+}
+
+static void test_rng_streams(void **state)
+{
+    ibm_rng a = ibm_rng_make(7, 42, 3, IBM_RNG_DIVIDE), b = ibm_rng_make(7, 42, 3, IBM_RNG_DIVIDE);
+    ibm_rng c = ibm_rng_make(7, 42, 3, IBM_RNG_EXCRETE), e = ibm_rng_make(7, 42, 4, IBM_RNG_DIVIDE);
+    double sum = 0, sum2 = 0, nsum = 0, nsum2 = 0, x;
+    int i, n = 200000, same_c = 0, same_e = 0;
+    (void)state;
+    for (i = 0; i < 100; i++) {
+        uint32_t va = ibm_rng_u32(&a);
+        assert_int_equal(va, ibm_rng_u32(&b));      /* same key: same stream */
+        same_c += va == ibm_rng_u32(&c);
+        same_e += va == ibm_rng_u32(&e);
+    }
+    assert_true(same_c < 3 && same_e < 3);           /* other purpose or step: other stream */
+    a = ibm_rng_make(1, 2, 3, IBM_RNG_USER);
+    for (i = 0; i < n; i++) {
+        x = ibm_rng_uniform(&a);
+        assert_true(x >= 0 && x < 1);
+        sum += x; sum2 += x * x;
+        x = ibm_rng_normal(&a);
+        nsum += x; nsum2 += x * x;
+    }
+    /* Moments: uniform mean 1/2 (sd of the mean 0.29/sqrt(n) = 6.5e-4),
+       variance 1/12; normal mean 0 (sd 2.2e-3), variance 1 (sd 3.2e-3).
+       Bounds at about 5 standard deviations. */
+    assert_true(fabs(sum / n - 0.5) < 3.5e-3);
+    assert_true(fabs(sum2 / n - sum * sum / ((double)n * n) - 1.0 / 12) < 1.5e-3);
+    assert_true(fabs(nsum / n) < 1.2e-2);
+    assert_true(fabs(nsum2 / n - 1) < 1.6e-2);
+}
+
+/* Chi-square of n points on the sphere in 200 equal-area bins (10 bands of z,
+   each of equal area by Archimedes, times 20 sectors of azimuth). */
+static double sphere_chi2(const double *dirs, int n)
+{
+    int counts[200] = { 0 }, i;
+    double chi2 = 0, expect = n / 200.0;
+    for (i = 0; i < n; i++) {
+        const double *d = dirs + 3 * i;
+        int band = (int)floor((d[2] + 1) / 2 * 10), sector;
+        double phi = atan2(d[1], d[0]) + PI;
+        if (band > 9) band = 9;
+        if (band < 0) band = 0;
+        sector = (int)floor(phi / (2 * PI) * 20);
+        if (sector > 19) sector = 19;
+        counts[band * 20 + sector]++;
+    }
+    for (i = 0; i < 200; i++) chi2 += (counts[i] - expect) * (counts[i] - expect) / expect;
+    return chi2;
+}
+
+/* chi^2 quantile of 199 degrees of freedom at p = 0.999 by Wilson-Hilferty:
+   199 (1 - 2/(9*199) + 3.090 sqrt(2/(9*199)))^3 = 266.4. A uniform generator
+   exceeds it with probability 0.001 (the seed is fixed, so the outcome is
+   reproducible). */
+#define CHI2_199_P999 266.4
+
+static void test_rng_direction_uniform(void **state)
+{
+    int n = 200000, i;
+    double *d = (double *)malloc(sizeof(double) * 3 * (size_t)n);
+    ibm_rng r = ibm_rng_make(11, 0, 0, IBM_RNG_USER);
+    (void)state;
+    for (i = 0; i < n; i++) {
+        ibm_rng_direction(&r, d + 3 * i);
+        assert_true(fabs(d[3 * i] * d[3 * i] + d[3 * i + 1] * d[3 * i + 1] + d[3 * i + 2] * d[3 * i + 2] - 1) < 1e-12);
+    }
+    assert_true(sphere_chi2(d, n) < CHI2_199_P999);
+    /* The test has power: NUFEB's draw (polar angle uniform in [0, pi))
+       crowds the poles and fails it by far. */
+    for (i = 0; i < n; i++) {
+        double th = PI * ibm_rng_uniform(&r), ph = 2 * PI * ibm_rng_uniform(&r);
+        d[3 * i] = sin(th) * cos(ph); d[3 * i + 1] = sin(th) * sin(ph); d[3 * i + 2] = cos(th);
+    }
+    assert_true(sphere_chi2(d, n) > 10 * CHI2_199_P999);
+    free(d);
+}
+
+/* ---- pool ------------------------------------------------------------------ */
+
+static void test_pool_add_remove_permute(void **state)
+{
+    ibm_pool p;
+    size_t bytes = ibm_pool_mem_size(8, 2), i, idx;
+    void *mem = malloc(bytes);
+    ibm_agent a;
+    size_t order[5] = { 4, 2, 0, 3, 1 }, bad[5] = { 0, 1, 1, 2, 3 };
+    (void)state;
+    assert_int_equal(ibm_pool_init(&p, 8, 2, mem, bytes), IBM_OK);
+    memset(&a, 0, sizeof a);
+    for (i = 0; i < 5; i++) {
+        a.x = (double)i; a.mass = 10.0 + (double)i; a.group = (int32_t)i;
+        assert_int_equal(ibm_pool_add(&p, &a, &idx), IBM_OK);
+        assert_int_equal(idx, i);
+        p.conc[2 * i] = 100.0 + (double)i; p.conc[2 * i + 1] = 200.0 + (double)i;
+    }
+    assert_int_equal(p.id[0], 1);
+    assert_int_equal(ibm_pool_permute(&p, bad), IBM_ERR_INVALID);   /* not a permutation */
+    for (i = 0; i < 5; i++) assert_int_equal(p.id[i], i + 1);        /* ... and nothing moved */
+    assert_int_equal(ibm_pool_permute(&p, order), IBM_OK);
+    for (i = 0; i < 5; i++) {
+        assert_int_equal(p.id[i], order[i] + 1);
+        assert_true(p.x[i] == (double)order[i] && p.mass[i] == 10.0 + (double)order[i]);
+        assert_int_equal(p.group[i], (int32_t)order[i]);
+        assert_true(p.conc[2 * i + 1] == 200.0 + (double)order[i]);
+    }
+    ibm_pool_remove(&p, 1);                     /* id 3: the last (id 2) moves in */
+    assert_int_equal(p.count, 4);
+    assert_int_equal(p.id[1], 2);
+    assert_true(p.conc[2 * 1] == 101.0);
+    assert_int_equal(ibm_pool_find(&p, 3), (size_t)-1);
+    assert_int_equal(ibm_pool_find(&p, 4), 3);
+    assert_int_equal(ibm_pool_add(&p, &a, &idx), IBM_OK);
+    assert_int_equal(p.id[idx], 6);             /* ids are never reused */
+    while (p.count < 8) ibm_pool_add(&p, &a, NULL);
+    assert_int_equal(ibm_pool_add(&p, &a, NULL), IBM_ERR_POOL_FULL);
+    free(mem);
+}
+
+/* ---- kinetics -------------------------------------------------------------- */
+
+static void test_monod_forms(void **state)
+{
+    (void)state;
+    assert_true(ibm_monod(1.0, 3.0) == 0.25);
+    assert_true(ibm_inhibition(1.0, 3.0) == 0.75);
+    assert_true(ibm_monod(0.0, 0.0) == 1.0);       /* K = 0: no limitation, even at S = 0 */
+    assert_true(ibm_inhibition(5.0, 0.0) == 1.0);
+    assert_true(ibm_monod(-1.0, 1.0) == 0.0);      /* negative read as zero */
+}
+
+static void test_table1_rates_by_hand(void **state)
+{
+    ibm_kinetics k;
+    ibm_rates r;
+    double S = 1e-4, mu = (1.0 / 3600) * S / (3.5e-5 + S), b = 1.33e-2 / 3600;
+    (void)state;
+    ibm_kinetics_preset_table1(&k);
+    ibm_kinetics_eval(&k, &S, -1, &r);
+    assert_true(rel(r.growth[IBM_HET], mu) < 1e-15);
+    assert_true(rel(r.loss[IBM_HET], b) < 1e-15);
+    assert_true(rel(r.eps[IBM_HET], 0.18 / 0.61 * mu) < 1e-15);
+    assert_true(rel(r.q[IBM_HET][IBM_SUB], -mu / 0.61) < 1e-15);
+    /* d/dS of -mu_m S/(K+S)/Y = -mu_m K/(K+S)^2/Y */
+    assert_true(rel(r.dq[IBM_HET][IBM_SUB], -(1.0 / 3600) * 3.5e-5 / ((3.5e-5 + S) * (3.5e-5 + S)) / 0.61) < 1e-14);
+    assert_true(rel(r.q[IBM_EPS][IBM_SUB], b) < 1e-15);      /* EPS decays to substrate */
+    assert_true(rel(r.q[IBM_INERT][IBM_SUB], b) < 1e-15);
+    assert_true(r.growth[IBM_AOB] == 0 && r.growth[IBM_NOB] == 0);
+}
+
+static void test_nitrifier_rates_by_hand(void **state)
+{
+    ibm_kinetics k;
+    ibm_rates r;
+    /* S, O2, NH4, NO2, NO3 */
+    double c[5] = { 2e-3, 3e-4, 5e-4, 1e-4, 2e-4 };
+    double YH = 0.61, YA = 0.15, YN = 0.041, ox = 1 - 0.61 - 0.18;
+    double MS = 2e-3 / (4e-3 + 2e-3), MO = 3e-4 / (2e-4 + 3e-4), IO = 2e-4 / (2e-4 + 3e-4);
+    double aer = 6.9e-5 * MS * MO;
+    double no3 = 0.6 * 6.9e-5 * MS * (2e-4 / (3e-4 + 2e-4)) * IO;
+    double no2 = 0.6 * 6.9e-5 * MS * (1e-4 / (3e-4 + 1e-4)) * IO;
+    double aob = 2.3727e-5 * (5e-4 / (1e-3 + 5e-4)) * (3e-4 / (5e-4 + 3e-4));
+    double nob = 1.6782e-5 * (1e-4 / (1.3e-3 + 1e-4)) * (3e-4 / (6.8e-4 + 3e-4));
+    double mH = 3.694e-6 * MO, mA = 1.505e-6 * (3e-4 / (5e-4 + 3e-4)), mN = 6.94e-7 * (3e-4 / (6.8e-4 + 3e-4));
+    (void)state;
+    ibm_kinetics_preset_nitrifier(&k);
+    assert_int_equal(ibm_kinetics_validate(&k, NULL), IBM_OK);
+    ibm_kinetics_eval(&k, c, -1, &r);
+    assert_true(rel(r.growth[IBM_HET], aer + no3 + no2) < 1e-14);
+    assert_true(rel(r.loss[IBM_HET], 9.17e-7 + mH) < 1e-14);
+    assert_true(rel(r.q[IBM_HET][IBM_SUB], -(aer + no3 + no2) / YH) < 1e-14);
+    assert_true(rel(r.q[IBM_HET][IBM_O2], -ox / YH * aer - mH) < 1e-14);
+    assert_true(rel(r.q[IBM_HET][IBM_NO3], -ox / (2.86 * YH) * no3) < 1e-14);
+    assert_true(rel(r.q[IBM_HET][IBM_NO2], -ox / (1.17 * YH) * no2) < 1e-14);
+    assert_true(rel(r.growth[IBM_AOB], aob) < 1e-14);
+    assert_true(rel(r.q[IBM_AOB][IBM_NH4], -aob / YA) < 1e-14);
+    assert_true(rel(r.q[IBM_AOB][IBM_NO2], aob / YA) < 1e-14);
+    assert_true(rel(r.q[IBM_AOB][IBM_O2], -(3.42 - YA) / YA * aob - mA) < 1e-14);
+    assert_true(rel(r.growth[IBM_NOB], nob) < 1e-14);
+    assert_true(rel(r.q[IBM_NOB][IBM_NO2], -nob / YN) < 1e-14);
+    assert_true(rel(r.q[IBM_NOB][IBM_NO3], nob / YN) < 1e-14);
+    assert_true(rel(r.q[IBM_NOB][IBM_O2], -(1.15 - YN) / YN * nob - mN) < 1e-14);
+    assert_true(rel(r.q[IBM_EPS][IBM_SUB], 1.96759e-6) < 1e-15);
+}
+
+static void test_derivatives_match_differences(void **state)
+{
+    /* dq/dS against a central difference for every group and solute:
+       h = 1e-6 S gives truncation ~ h^2 q''' ~ 1e-12 relative and rounding
+       ~ 1e-16 / 1e-6 = 1e-10 relative, so 1e-7 is a safe bound. */
+    ibm_kinetics k;
+    ibm_rates r, rp, rm;
+    double c[5] = { 2e-3, 3e-4, 5e-4, 1e-4, 2e-4 }, cp[5], cm[5];
+    int g, s;
+    (void)state;
+    ibm_kinetics_preset_nitrifier(&k);
+    ibm_kinetics_eval(&k, c, -1, &r);
+    for (s = 0; s < 5; s++) {
+        double h = 1e-6 * c[s];
+        memcpy(cp, c, sizeof c); memcpy(cm, c, sizeof c);
+        cp[s] += h; cm[s] -= h;
+        ibm_kinetics_eval(&k, cp, -1, &rp);
+        ibm_kinetics_eval(&k, cm, -1, &rm);
+        for (g = 0; g < k.n_groups; g++) {
+            double fd = (rp.q[g][s] - rm.q[g][s]) / (2 * h);
+            if (fd == 0 && r.dq[g][s] == 0) continue;
+            assert_true(fabs(fd - r.dq[g][s]) <= 1e-7 * fabs(fd) + 1e-20);
+        }
+    }
+}
+
+static void test_reaction_is_density_weighted_eval(void **state)
+{
+    ibm_kinetics k;
+    ibm_rates r;
+    double c[5] = { 2e-3, 3e-4, 5e-4, 1e-4, 2e-4 }, rho[5] = { 10, 20, 30, 40, 50 }, R[5], dR[5];
+    int g, s;
+    (void)state;
+    ibm_kinetics_preset_nitrifier(&k);
+    ibm_kinetics_eval(&k, c, -1, &r);
+    ibm_kinetics_reaction(&k, c, rho, R, dR);
+    for (s = 0; s < 5; s++) {
+        double sum = 0, dsum = 0;
+        for (g = 0; g < 5; g++) { sum += rho[g] * r.q[g][s]; dsum += rho[g] * r.dq[g][s]; }
+        assert_true(rel(R[s], sum) < 1e-14);
+        assert_true(dsum == 0 ? dR[s] == 0 : rel(dR[s], dsum) < 1e-14);
+    }
+}
+
+/* ---- growth (Eq. 1) -------------------------------------------------------- */
+
+/* Table 1 kinetics without division, death or EPS, so that one agent grows. */
+static ibm_kinetics growth_only(void)
+{
+    ibm_kinetics k;
+    ibm_kinetics_preset_table1(&k);
+    k.group[IBM_HET].div_diameter = 0;
+    k.group[IBM_HET].death_diameter = 0;
+    k.group[IBM_HET].eps_ratio = 0;
+    return k;
+}
+
+static void test_growth_exact_and_euler(void **state)
+{
+    ibm_kinetics k = growth_only();
+    double S = 1e-4, mu = (1.0 / 3600) * S / (3.5e-5 + S) - 1.33e-2 / 3600;
+    int integ, n;
+    (void)state;
+    for (integ = 0; integ < 2; integ++) {
+        ibm_world_desc d = ibm_world_default_desc();
+        ibm_world *w = NULL;
+        double m0, expect;
+        d.kinetics = k;
+        d.capacity = 4;
+        d.bio.integrator = integ ? IBM_EXACT : IBM_EULER;
+        d.bio.dt = 600;
+        assert_int_equal(ibm_world_create(&d, &w), IBM_OK);
+        ibm_world_add_agent(w, IBM_HET, 1e-6, 1e-6, 1e-6, 0, NULL);
+        m0 = w->pool.mass[0];
+        ibm_pool_fill_conc(&w->pool, &S);
+        ibm_world_add_phase(w, "bio", ibm_bio_phase, NULL, 1, 0);
+        for (n = 0; n < 50; n++) assert_int_equal(ibm_world_step(w), IBM_OK);
+        /* 50 steps of relative rounding 1e-16 each stay well below 1e-12 */
+        expect = integ ? m0 * exp(mu * 600 * 50) : m0 * pow(1 + mu * 600, 50);
+        assert_true(rel(w->pool.mass[0], expect) < 1e-12);
+        assert_true(rel(w->time, 50 * 600.0) < 1e-15);
+        ibm_world_destroy(w);
+    }
+}
+
+/* ---- division ----------------------------------------------------------------- */
+
+static void test_division_conserves_and_is_isotropic(void **state)
+{
+    /* 1e5 cells just at the division diameter divide in one step. */
+    ibm_kinetics k;
+    ibm_world *w;
+    const int n = 100000;
+    double S = 1e-4, *dirs, eps0 = 1e-17;
+    double mu, b = 1.33e-2 / 3600, dt = 1000;
+    int i, pairs = 0;
+    (void)state;
+    ibm_kinetics_preset_table1(&k);
+    k.group[IBM_HET].eps_ratio = 0;            /* shells stay on: EPS must split too */
+    w = make_world(&k, 2 * (size_t)n, 5);
+    for (i = 0; i < n; i++) {
+        size_t j;
+        ibm_world_add_agent(w, IBM_HET, 50e-6, 20e-6, 50e-6, ibm_world_mass_of_diameter(w, IBM_HET, 1.36e-6), &j);
+        w->pool.eps_mass[j] = eps0;
+    }
+    ibm_pool_fill_conc(&w->pool, &S);
+    assert_int_equal(ibm_bio_step(w), IBM_OK);
+    assert_int_equal(w->pool.count, 2 * (size_t)n);
+    assert_int_equal(w->ledger.divisions, (uint64_t)n);
+    mu = (1.0 / 3600) * S / (3.5e-5 + S);
+    dirs = (double *)malloc(sizeof(double) * 3 * (size_t)n);
+    for (i = 0; i < n; i++) {
+        /* the mother (id i+1) keeps slot i; its daughter has parent i+1 */
+        size_t j = (size_t)n + (size_t)i;
+        double m0 = ibm_world_mass_of_diameter(w, IBM_HET, 1.36e-6);
+        double m1 = m0 + (mu - b) * m0 * dt, e1 = eps0 + 0.18 / 0.61 * mu * m0 * dt;
+        double tot = w->pool.mass[i] + w->pool.mass[j], f = w->pool.mass[i] / tot;
+        double dx = w->pool.x[i] - w->pool.x[j], dy = w->pool.y[i] - w->pool.y[j], dz = w->pool.z[i] - w->pool.z[j];
+        double dist = sqrt(dx * dx + dy * dy + dz * dz);
+        assert_int_equal(w->pool.parent[j], w->pool.id[i]);
+        assert_true(rel(tot, m1) < 1e-14);                   /* biomass conserved */
+        assert_true(rel(w->pool.eps_mass[i] + w->pool.eps_mass[j], e1) < 1e-14);
+        assert_true(f >= 0.4 - 1e-15 && f <= 0.6 + 1e-15);
+        assert_true(rel(w->pool.eps_mass[i] / (w->pool.eps_mass[i] + w->pool.eps_mass[j]), f) < 1e-12);
+        /* daughters touch (outer radii) and never coincide */
+        assert_true(rel(dist, w->pool.outer_radius[i] + w->pool.outer_radius[j]) < 1e-12);
+        /* centre of mass kept */
+        assert_true(fabs((w->pool.mass[i] * w->pool.x[i] + w->pool.mass[j] * w->pool.x[j]) / tot - 50e-6) < 1e-18);
+        dirs[3 * pairs] = dx / dist; dirs[3 * pairs + 1] = dy / dist; dirs[3 * pairs + 2] = dz / dist;
+        pairs++;
+    }
+    assert_true(sphere_chi2(dirs, pairs) < CHI2_199_P999);
+    free(dirs);
+    ibm_world_destroy(w);
+}
+
+/* ---- death, removal, decay --------------------------------------------------- */
+
+static void test_death_and_removal_thresholds(void **state)
+{
+    ibm_kinetics k;
+    ibm_world *w;
+    double S = 0, b = 1.33e-2 / 3600, dt = 1000, shrink = 1 - b * dt;
+    double m_just_above, m_just_below, m_rm_above, m_rm_below;
+    size_t i;
+    (void)state;
+    ibm_kinetics_preset_table1(&k);
+    w = make_world(&k, 16, 3);
+    /* masses that land just above / just below 0.8 um (death) and 0.1 um
+       (removal) after one step of pure decay, m1 = m0 (1 - b dt) */
+    m_just_above = ibm_world_mass_of_diameter(w, IBM_HET, 0.8e-6) * (1 + 1e-9) / shrink;
+    m_just_below = ibm_world_mass_of_diameter(w, IBM_HET, 0.8e-6) * (1 - 1e-9) / shrink;
+    m_rm_above = ibm_world_mass_of_diameter(w, IBM_INERT, 0.1e-6) * (1 + 1e-9) / shrink;
+    m_rm_below = ibm_world_mass_of_diameter(w, IBM_INERT, 0.1e-6) * (1 - 1e-9) / shrink;
+    ibm_world_add_agent(w, IBM_HET, 10e-6, 1e-6, 1e-6, m_just_above, NULL);
+    ibm_world_add_agent(w, IBM_HET, 20e-6, 1e-6, 1e-6, m_just_below, NULL);
+    ibm_world_add_agent(w, IBM_INERT, 30e-6, 1e-6, 1e-6, m_rm_above, NULL);
+    ibm_world_add_agent(w, IBM_INERT, 40e-6, 1e-6, 1e-6, m_rm_below, NULL);
+    ibm_pool_fill_conc(&w->pool, &S);
+    assert_int_equal(ibm_bio_step(w), IBM_OK);
+    assert_int_equal(w->pool.count, 3);
+    i = ibm_pool_find(&w->pool, 1); assert_int_equal(w->pool.group[i], IBM_HET);
+    i = ibm_pool_find(&w->pool, 2); assert_int_equal(w->pool.group[i], IBM_INERT);
+    assert_true(ibm_pool_find(&w->pool, 3) != (size_t)-1);
+    assert_int_equal(ibm_pool_find(&w->pool, 4), (size_t)-1);
+    assert_int_equal(w->ledger.deaths, 1);
+    assert_int_equal(w->ledger.removals, 1);
+    assert_true(rel(w->ledger.removed, m_rm_below * shrink) < 1e-15);
+    ibm_world_destroy(w);
+}
+
+static void test_decay_returns_what_it_removes(void **state)
+{
+    ibm_kinetics k;
+    ibm_world *w;
+    double S = 0, m0, lostsum = 0;
+    int step;
+    (void)state;
+    ibm_kinetics_preset_table1(&k);
+    w = make_world(&k, 4, 3);
+    ibm_world_add_agent(w, IBM_EPS, 10e-6, 1e-6, 1e-6, 0, NULL);
+    ibm_world_add_agent(w, IBM_INERT, 20e-6, 1e-6, 1e-6, 0, NULL);
+    m0 = w->pool.mass[0] + w->pool.mass[1];
+    ibm_pool_fill_conc(&w->pool, &S);
+    for (step = 0; step < 20; step++) {
+        double before = w->pool.mass[0] + w->pool.mass[1], after;
+        assert_int_equal(ibm_bio_step(w), IBM_OK);
+        after = w->pool.mass[0] + w->pool.mass[1];
+        /* the substrate gained equals the mass the agents lost, exactly but for
+           the rounding of two subtractions (1e-15 relative) */
+        assert_true(rel(w->ledger.solute[IBM_SUB], before - after) < 1e-12);
+        assert_true(w->ledger.solute[IBM_SUB] == w->ledger.lost[IBM_EPS] + w->ledger.lost[IBM_INERT]);
+        lostsum += before - after;
+    }
+    assert_true(rel(w->total.solute[IBM_SUB], m0 - (w->pool.mass[0] + w->pool.mass[1])) < 1e-12);
+    assert_true(rel(w->total.solute[IBM_SUB], lostsum) < 1e-12);
+    ibm_world_destroy(w);
+}
+
+/* ---- the ledger in a closed system ------------------------------------------------ */
+
+static double agent_mass(const ibm_world *w)
+{
+    double m = 0;
+    size_t i;
+    for (i = 0; i < w->pool.count; i++) m += w->pool.mass[i] + w->pool.eps_mass[i];
+    return m;
+}
+
+static void test_ledger_closes(void **state)
+{
+    /* A closed system: all substrate taken up becomes biomass or EPS and all
+       decay returns to the substrate (stoichiometry -(1 + Y_EPS/Y) and +1), so
+       agents + substrate + removed mass is a conserved total. */
+    ibm_kinetics k;
+    ibm_world *w;
+    double S = 5e-5, M0, S_total, removed = 0, m_before;
+    int step, i;
+    (void)state;
+    ibm_kinetics_preset_table1(&k);
+    k.process[0].stoich[IBM_SUB] = -(1 + k.process[0].eps_yield);   /* HET growth */
+    k.process[1].stoich[IBM_SUB] = 1;                               /* HET decay returns too */
+    /* fast decay, so that within 100 steps cells die and particles are removed */
+    k.process[1].rate_max = 2e-5;                                   /* HET */
+    k.process[2].rate_max = 2e-4;                                   /* EPS */
+    k.process[3].rate_max = 2e-4;                                   /* inert */
+    w = make_world(&k, 100000, 9);
+    for (i = 0; i < 10; i++) ibm_world_add_agent(w, IBM_HET, (5 + 10 * i) * 1e-6, 20e-6, 0.5e-6, 0, NULL);
+    ibm_pool_fill_conc(&w->pool, &S);
+    M0 = agent_mass(w);
+    S_total = 1e-12;        /* substrate mass in an imagined reactor (kg) */
+    for (step = 0; step < 100; step++) {
+        /* half the steps starve the agents so that some die, decay and are removed */
+        double c = step < 35 ? S : 0;
+        ibm_pool_fill_conc(&w->pool, &c);
+        m_before = agent_mass(w);
+        assert_int_equal(ibm_bio_step(w), IBM_OK);
+        {
+            double dm = agent_mass(w) - m_before, grown = 0, lost = 0;
+            int g;
+            for (g = 0; g < k.n_groups; g++) { grown += w->ledger.grown[g]; lost += w->ledger.lost[g]; }
+            /* the step's own balance: rounding of sums over 1e4 agents ~ 1e-12 relative */
+            assert_true(fabs(dm - (grown - lost + w->ledger.eps_produced - w->ledger.removed)) <= 1e-12 * m_before);
+        }
+        removed += w->ledger.removed;
+    }
+    assert_true(w->total.divisions > 0 && w->total.excretions > 0 && w->total.deaths > 0);
+    /* agents + substrate + removed = initial, to 1e-12 of the total */
+    assert_true(fabs(agent_mass(w) + (S_total + w->total.solute[IBM_SUB]) + removed - (M0 + S_total))
+                <= 1e-12 * (M0 + S_total + fabs(w->total.solute[IBM_SUB])));
+    ibm_world_destroy(w);
+}
+
+/* ---- determinism ------------------------------------------------------------------- */
+
+static ibm_world *grown_colony(uint64_t seed, int steps_before, int permute, int steps_after)
+{
+    ibm_world *w = make_world(NULL, 50000, seed);
+    double S = 1e-4;
+    int i;
+    for (i = 0; i < 8; i++) ibm_world_add_agent(w, IBM_HET, (5 + 12 * i) * 1e-6, 20e-6, 0.5e-6, 0, NULL);
+    ibm_world_add_phase(w, "bio", ibm_bio_phase, NULL, 1, 0);
+    for (i = 0; i < steps_before; i++) { ibm_pool_fill_conc(&w->pool, &S); assert_int_equal(ibm_world_step(w), IBM_OK); }
+    if (permute) {
+        /* a reversal and a rotation: every agent changes index */
+        size_t n = w->pool.count, *order = (size_t *)malloc(n * sizeof(size_t)), j;
+        for (j = 0; j < n; j++) order[j] = (n - 1 - j + n / 3) % n;
+        assert_int_equal(ibm_pool_permute(&w->pool, order), IBM_OK);
+        free(order);
+    }
+    for (i = 0; i < steps_after; i++) { ibm_pool_fill_conc(&w->pool, &S); assert_int_equal(ibm_world_step(w), IBM_OK); }
+    return w;
+}
+
+static void test_same_seed_same_bytes(void **state)
+{
+    ibm_world *a = grown_colony(77, 30, 0, 0), *b = grown_colony(77, 30, 0, 0), *c = grown_colony(78, 30, 0, 0);
+    size_t n = a->pool.count;
+    (void)state;
+    assert_true(n > 100);
+    assert_int_equal(n, b->pool.count);
+    assert_memory_equal(a->pool.x, b->pool.x, n * sizeof(double));
+    assert_memory_equal(a->pool.y, b->pool.y, n * sizeof(double));
+    assert_memory_equal(a->pool.z, b->pool.z, n * sizeof(double));
+    assert_memory_equal(a->pool.mass, b->pool.mass, n * sizeof(double));
+    assert_memory_equal(a->pool.eps_mass, b->pool.eps_mass, n * sizeof(double));
+    assert_memory_equal(a->pool.id, b->pool.id, n * sizeof(uint64_t));
+    assert_memory_equal(a->pool.group, b->pool.group, n * sizeof(int32_t));
+    assert_memory_equal(&a->total, &b->total, sizeof a->total);
+    /* another seed gives another colony */
+    assert_true(c->pool.count != n || memcmp(a->pool.x, c->pool.x, n * sizeof(double)) != 0);
+    ibm_world_destroy(a); ibm_world_destroy(b); ibm_world_destroy(c);
+}
+
+static void test_permuted_pool_same_state_per_id(void **state)
+{
+    ibm_world *a = grown_colony(5, 30, 0, 0), *b = grown_colony(5, 15, 1, 15);
+    size_t i;
+    (void)state;
+    assert_int_equal(a->pool.count, b->pool.count);
+    for (i = 0; i < a->pool.count; i++) {
+        size_t j = ibm_pool_find(&b->pool, a->pool.id[i]);
+        assert_true(j != (size_t)-1);
+        assert_memory_equal(&a->pool.x[i], &b->pool.x[j], sizeof(double));
+        assert_memory_equal(&a->pool.y[i], &b->pool.y[j], sizeof(double));
+        assert_memory_equal(&a->pool.z[i], &b->pool.z[j], sizeof(double));
+        assert_memory_equal(&a->pool.mass[i], &b->pool.mass[j], sizeof(double));
+        assert_memory_equal(&a->pool.eps_mass[i], &b->pool.eps_mass[j], sizeof(double));
+        assert_int_equal(a->pool.parent[i], b->pool.parent[j]);
+        assert_int_equal(a->pool.group[i], b->pool.group[j]);
+    }
+    ibm_world_destroy(a); ibm_world_destroy(b);
+}
+
+/* ---- pool full ------------------------------------------------------------------------ */
+
+static void test_pool_full_changes_nothing(void **state)
+{
+    ibm_world_desc d = ibm_world_default_desc();
+    ibm_world w, before;
+    size_t bytes;
+    char *mem, *copy;
+    double S = 1e-4;
+    int i;
+    ibm_result r = IBM_OK;
+    log_box box;
+    (void)state;
+    memset(&box, 0, sizeof box);
+    d.capacity = 40;
+    d.logger.fn = capture; d.logger.user = &box;
+    bytes = ibm_world_mem_size(&d);
+    mem = (char *)calloc(1, bytes);
+    copy = (char *)malloc(bytes);
+    assert_int_equal(ibm_world_init(&d, mem, bytes, &w), IBM_OK);
+    for (i = 0; i < 4; i++) ibm_world_add_agent(&w, IBM_HET, (10 + 20 * i) * 1e-6, 20e-6, 0.5e-6, 0, NULL);
+    ibm_world_add_phase(&w, "bio", ibm_bio_phase, NULL, 1, 0);
+    for (i = 0; i < 100 && r == IBM_OK; i++) {
+        ibm_pool_fill_conc(&w.pool, &S);
+        memcpy(copy, mem, bytes);
+        before = w;
+        r = ibm_world_step(&w);
+    }
+    assert_int_equal(r, IBM_ERR_POOL_FULL);
+    assert_non_null(strstr(box.last, "capacity of 40"));
+    /* every byte of the pool's arrays (x .. conc are laid out in one run,
+       up to the pool's own scratch), over the whole capacity, and of the world
+       struct as before the step; the step's scratch (next masses) may differ */
+    {
+        size_t off = (size_t)((char *)w.pool.x - mem), len = (size_t)((char *)w.pool.scratch - (char *)w.pool.x);
+        assert_true(len >= (16 * 8 + 4) * d.capacity);  /* 13 reals, id, parent, conc; group */
+        assert_memory_equal(copy + off, mem + off, len);
+    }
+    assert_memory_equal(&before.pool, &w.pool, sizeof w.pool);
+    assert_memory_equal(&before.total, &w.total, sizeof w.total);
+    assert_true(before.step == w.step && before.time == w.time);
+    free(mem); free(copy);
+}
+
+/* ---- diagnostics (Eq. 8) ---------------------------------------------------------------- */
+
+static void put(ibm_pool *p, double x, double y, double z)
+{
+    ibm_agent a;
+    memset(&a, 0, sizeof a);
+    a.x = x; a.y = y; a.z = z; a.mass = 1; a.radius = a.outer_radius = 0.1;
+    ibm_pool_add(p, &a, NULL);
+}
+
+static void test_diagnostics_constructed(void **state)
+{
+    /* 4 x 2 columns of unit voxels, 5 high. Columns (i, j) get agents so that
+       their heights are: (0,0) 3 (voxels 0 and 2 filled: a hole at 1),
+       (1,0) 1, (2,0) 0, (3,0) 2 (two agents in voxel 1), (0,1) 5 (one agent
+       above the top is ignored), (1,1) 1, (2,1) 0, (3,1) 4 (voxel 3 only).
+       Heights sum 16: mean 2; squared deviations 1+1+4+0+9+1+4+4 = 24, so
+       sigma = sqrt(24/8) = sqrt(3). Filled voxels: 2+1+1+5+1+1 = 11 and k_max = 5,
+       so porosity = 1 - 11/(8*5) = 29/40. */
+    ibm_pool p;
+    size_t bytes = ibm_pool_mem_size(64, 0);
+    void *mem = malloc(bytes);
+    unsigned char filled[40];
+    int column[8], k;
+    ibm_voxels vx;
+    ibm_stats s;
+    (void)state;
+    ibm_pool_init(&p, 64, 0, mem, bytes);
+    vx.nx = 4; vx.ny = 2; vx.nz = 5; vx.h = 1.0;
+    put(&p, 0.5, 0.5, 0.5); put(&p, 0.2, 0.7, 2.9);
+    put(&p, 1.5, 0.5, 0.1);
+    put(&p, 3.5, 0.5, 1.2); put(&p, 3.6, 0.4, 1.8);
+    for (k = 0; k < 5; k++) put(&p, 0.5, 1.5, k + 0.5);
+    put(&p, 0.5, 1.5, 7.0);                   /* above the voxels */
+    put(&p, 1.5, 1.5, 0.5);
+    put(&p, 3.5, 1.5, 3.5);
+    put(&p, -0.2, 1.5, 0.5);                  /* outside in x: clamped into column (0,1) */
+    memset(&s, 0, sizeof s);
+    ibm_diag_structure(&p, vx, filled, column, &s);
+    assert_true(fabs(s.mean_height - 2.0) < 1e-15);
+    assert_true(fabs(s.max_height - 5.0) < 1e-15);
+    assert_true(fabs(s.roughness - sqrt(3.0)) < 1e-15);
+    assert_true(fabs(s.roughness_rel - sqrt(3.0) / 2) < 1e-15);
+    assert_true(fabs(s.porosity - 29.0 / 40.0) < 1e-15);
+    assert_int_equal(s.filled_voxels, 11);
+    free(mem);
+}
+
+static void test_world_stats_volumes(void **state)
+{
+    ibm_world *w = make_world(NULL, 16, 1);
+    ibm_stats s;
+    double mH, vH, vshell, vE, vol;
+    (void)state;
+    ibm_world_add_agent(w, IBM_HET, 10e-6, 10e-6, 1e-6, 0, NULL);
+    ibm_world_add_agent(w, IBM_EPS, 20e-6, 10e-6, 1e-6, 0, NULL);
+    ibm_world_add_agent(w, IBM_INERT, 30e-6, 10e-6, 1e-6, 0, NULL);
+    w->pool.eps_mass[0] = 1e-17;
+    mH = w->pool.mass[0];
+    vH = PI / 6 * 1e-18;               /* cells of 1 um diameter */
+    vshell = 1e-17 / 30.0;
+    vE = vH;
+    vol = 2 * vH + vE + vshell;
+    ibm_world_stats(w, &s);
+    assert_int_equal(s.agents, 3);
+    assert_true(rel(s.biomass_group[IBM_HET], mH) < 1e-15);
+    assert_true(rel(s.volume_group[IBM_EPS], vE + vshell) < 1e-14);
+    assert_true(rel(s.biofilm_volume, vol) < 1e-14);
+    assert_true(rel(s.volume_fraction[IBM_HET], vH / vol) < 1e-14);
+    assert_true(rel(s.biofilm_volume_fraction, vol / (100e-6 * 40e-6 * 100e-6)) < 1e-14);
+    assert_true(rel(ibm_world_volume_fraction(w), s.biofilm_volume_fraction) < 1e-14);
+    ibm_world_destroy(w);
+}
+
+/* ---- scheduler -------------------------------------------------------------------------- */
+
+typedef struct { char trace[64]; int n; int stop_at; } trace_box;
+
+static ibm_result ph_a(ibm_world *w, void *u) { trace_box *t = (trace_box *)u; (void)w; t->trace[t->n++] = 'a'; return IBM_OK; }
+static ibm_result ph_b(ibm_world *w, void *u) { trace_box *t = (trace_box *)u; (void)w; t->trace[t->n++] = 'b'; return IBM_OK; }
+static ibm_result ph_c(ibm_world *w, void *u)
+{
+    trace_box *t = (trace_box *)u;
+    t->trace[t->n++] = 'c';
+    return t->stop_at && (int)w->step + 1 >= t->stop_at ? IBM_STOP : IBM_OK;
+}
+static ibm_result ph_fail(ibm_world *w, void *u) { (void)w; (void)u; return IBM_ERR_DIVERGED; }
+
+static void test_scheduler_order_period_stop(void **state)
+{
+    ibm_world *w = make_world(NULL, 16, 1);
+    trace_box t;
+    ibm_stop stop;
+    ibm_stop_reason why;
+    (void)state;
+    memset(&t, 0, sizeof t);
+    ibm_world_add_phase(w, "c", ph_c, &t, 2, 30);
+    ibm_world_add_phase(w, "a", ph_a, &t, 1, 0);
+    ibm_world_add_phase(w, "b", ph_b, &t, 1, 10);
+    memset(&stop, 0, sizeof stop);
+    stop.steps = 3;
+    assert_int_equal(ibm_run(w, &stop, &why), IBM_OK);
+    assert_int_equal(why, IBM_STOPPED_STEPS);
+    assert_string_equal(t.trace, "abcababc");        /* c every 2nd step, after a and b */
+    assert_true(rel(w->time, 3000.0) < 1e-15);
+    /* a time limit */
+    memset(&stop, 0, sizeof stop);
+    stop.time = 7000;
+    assert_int_equal(ibm_run(w, &stop, &why), IBM_OK);
+    assert_int_equal(why, IBM_STOPPED_TIME);
+    assert_int_equal(w->step, 7);
+    /* a phase's verdict */
+    t.stop_at = 10;
+    memset(&stop, 0, sizeof stop);
+    stop.steps = 100;
+    assert_int_equal(ibm_run(w, &stop, &why), IBM_OK);
+    assert_int_equal(why, IBM_STOPPED_PHASE);
+    assert_int_equal(w->step, 11);               /* c runs at even steps: at step 10 */
+    /* an error stops the step before time advances */
+    ibm_world_add_phase(w, "fail", ph_fail, NULL, 1, 5);
+    assert_int_equal(ibm_run(w, &stop, &why), IBM_ERR_DIVERGED);
+    assert_int_equal(why, IBM_STOPPED_ERROR);
+    assert_int_equal(w->step, 11);
+    ibm_world_destroy(w);
+}
+
+static void test_stop_on_volume_fraction(void **state)
+{
+    ibm_world *w = make_world(NULL, 200000, 2);
+    ibm_stop stop;
+    ibm_stop_reason why;
+    double S = 1e-4;
+    (void)state;
+    ibm_world_add_agent(w, IBM_HET, 50e-6, 20e-6, 0.5e-6, 0, NULL);
+    ibm_pool_fill_conc(&w->pool, &S);
+    ibm_world_add_phase(w, "bio", ibm_bio_phase, NULL, 1, 0);
+    memset(&stop, 0, sizeof stop);
+    stop.volume_fraction = 1e-3;
+    assert_int_equal(ibm_run(w, &stop, &why), IBM_OK);
+    assert_int_equal(why, IBM_STOPPED_VOLUME);
+    assert_true(ibm_world_volume_fraction(w) >= 1e-3);
+    ibm_world_destroy(w);
+}
+
+#ifndef IBM_NO_STDIO
+static void test_csv_writers(void **state)
+{
+    ibm_world *w = grown_colony(3, 10, 0, 0);
+    ibm_stats s;
+    const char *path = "build/test_ibm_agents.csv", *spath = "build/test_ibm_stats.csv";
+    FILE *f;
+    char line[1024];
+    size_t rows = 0;
+    unsigned long long id;
+    (void)state;
+    assert_int_equal(ibm_write_agents_csv(&w->pool, path), IBM_OK);
+    f = fopen(path, "r");
+    assert_non_null(f);
+    assert_non_null(fgets(line, sizeof line, f));
+    assert_int_equal(strncmp(line, "id,parent,group,x,y,z,mass", 26), 0);
+    while (fgets(line, sizeof line, f)) {
+        double x, y, z, m;
+        unsigned long long par;
+        int g;
+        assert_int_equal(sscanf(line, "%llu,%llu,%d,%lf,%lf,%lf,%lf", &id, &par, &g, &x, &y, &z, &m), 7);
+        /* %.17g round-trips doubles exactly */
+        assert_true(x == w->pool.x[rows] && m == w->pool.mass[rows]);
+        rows++;
+    }
+    fclose(f);
+    assert_int_equal(rows, w->pool.count);
+    remove(spath);
+    ibm_world_stats(w, &s);
+    assert_int_equal(ibm_write_stats_csv(w, &s, spath), IBM_OK);
+    assert_int_equal(ibm_write_stats_csv(w, &s, spath), IBM_OK);
+    f = fopen(spath, "r");
+    rows = 0;
+    while (fgets(line, sizeof line, f)) rows++;
+    fclose(f);
+    assert_int_equal(rows, 3);               /* one header, two rows */
+    assert_int_equal(ibm_write_agents_csv(&w->pool, "/nonexistent-dir/x.csv"), IBM_ERR_IO);
+    ibm_world_destroy(w);
+}
+#endif
+
+int main(void)
+{
+    const struct CMUnitTest tests[] = {
+        cmocka_unit_test(test_result_strings),
+        cmocka_unit_test(test_format_matches_printf),
+        cmocka_unit_test(test_bad_desc_is_named),
+        cmocka_unit_test(test_philox_known_answers),
+        cmocka_unit_test(test_rng_streams),
+        cmocka_unit_test(test_rng_direction_uniform),
+        cmocka_unit_test(test_pool_add_remove_permute),
+        cmocka_unit_test(test_monod_forms),
+        cmocka_unit_test(test_table1_rates_by_hand),
+        cmocka_unit_test(test_nitrifier_rates_by_hand),
+        cmocka_unit_test(test_derivatives_match_differences),
+        cmocka_unit_test(test_reaction_is_density_weighted_eval),
+        cmocka_unit_test(test_growth_exact_and_euler),
+        cmocka_unit_test(test_division_conserves_and_is_isotropic),
+        cmocka_unit_test(test_death_and_removal_thresholds),
+        cmocka_unit_test(test_decay_returns_what_it_removes),
+        cmocka_unit_test(test_ledger_closes),
+        cmocka_unit_test(test_same_seed_same_bytes),
+        cmocka_unit_test(test_permuted_pool_same_state_per_id),
+        cmocka_unit_test(test_pool_full_changes_nothing),
+        cmocka_unit_test(test_diagnostics_constructed),
+        cmocka_unit_test(test_world_stats_volumes),
+        cmocka_unit_test(test_scheduler_order_period_stop),
+        cmocka_unit_test(test_stop_on_volume_fraction),
+        cmocka_unit_test(test_csv_writers),
+    };
+    return cmocka_run_group_tests_name("ibm.h", tests, NULL, NULL);
+}
