@@ -40,7 +40,7 @@
        1. Config macros          5. Kinetics (Monod, inhibition, presets)
        2. Results and logging    6. The world and the biological step (Eq. 1)
        3. Random numbers         7. Diagnostics (Eq. 8)
-       4. The agent pool         8. Scheduler    9. Writers (CSV)
+       4. The agent pool         8. Scheduler    9. Snapshots   10. Writers (CSV)
 
    CONFIG MACROS (define before including the implementation)
        IBM_IMPLEMENTATION   compile the implementation into this unit.
@@ -421,6 +421,7 @@ typedef struct ibm_world_desc {
     double (*clock)(void *user);   /* optional wall clock (s) for phase timings */
     void *clock_user;
     void *alloc_ctx;               /* passed to IBM_MALLOC / IBM_FREE */
+    bool skip_finite_check;        /* true: no NaN/Inf scan after each phase */
 } ibm_world_desc;
 
 struct ibm_world {
@@ -446,6 +447,7 @@ struct ibm_world {
     int *column;                   /* nx*ny column heights (voxels) */
     void *owned;                   /* memory to free in ibm_world_destroy */
     void *alloc_ctx;
+    bool check_finite;
 };
 
 /* Table 1 kinetics and parameters, the paper's box, capacity 0 (set it). */
@@ -544,7 +546,73 @@ IBM_API ibm_result ibm_world_step(ibm_world *w);
 /* Steps until a stop condition holds. Returns IBM_OK or the error. */
 IBM_API ibm_result ibm_run(ibm_world *w, const ibm_stop *stop, ibm_stop_reason *why);
 
-/* ---- 9. Writers --------------------------------------------------------- */
+/* ---- 9. Snapshots ------------------------------------------------------ */
+
+/* The state of a run into a caller's buffer and back, for checkpoints and
+   restarts. A snapshot is a header (magic "IBMSNAP", format version,
+   endianness, sizes of ibm_real and of ids, total length), sections written
+   by each module (tag, section version, length, payload) and a CRC-32 of all
+   of it. It holds the state (agents, clocks, ledgers, and the modules'
+   fields); the configuration (kinetics, parameters, phases) is made again
+   from the same scene before loading, and the counts that must agree are
+   checked. Loading another version, a truncated buffer or one with a bad
+   checksum is an error with a message and changes nothing: every section is
+   checked before any is applied.
+
+   A module provides one function of type ibm_snap_fn that writes, checks or
+   loads its sections according to s->mode; ibm_world_snapshot is the core's.
+   To save a world with a grid:
+       ibm_snap_fn fns[2] = { ibm_world_snapshot, ibm_grid_snapshot };
+       void *objs[2] = { w, grid };
+       size_t n = ibm_snapshot_size(fns, objs, 2);
+       ibm_snapshot_save(fns, objs, 2, buf, n, &n, &log);
+       ...
+       ibm_snapshot_load(fns, objs, 2, buf, n, &log);                        */
+typedef enum ibm_snap_mode {
+    IBM_SNAP_SIZE = 0,   /* count the bytes only */
+    IBM_SNAP_WRITE = 1,
+    IBM_SNAP_CHECK = 2,  /* read and validate, change nothing */
+    IBM_SNAP_LOAD = 3
+} ibm_snap_mode;
+
+typedef struct ibm_snapshot {
+    ibm_snap_mode mode;
+    unsigned char *buf;
+    size_t cap, pos;
+    size_t section_at;        /* offset of the open section's header */
+    uint32_t section_version; /* of the section being read */
+    ibm_result err;           /* first error; later operations do nothing */
+    const ibm_logger *log;
+} ibm_snapshot;
+
+typedef ibm_result (*ibm_snap_fn)(void *object, ibm_snapshot *s);
+
+#define IBM_SNAPSHOT_FORMAT 1
+
+IBM_API uint32_t ibm_crc32(uint32_t crc, const void *data, size_t n);   /* crc 0 to start */
+IBM_API size_t ibm_snapshot_size(ibm_snap_fn const *fns, void *const *objs, int n);
+IBM_API ibm_result ibm_snapshot_save(ibm_snap_fn const *fns, void *const *objs, int n,
+                                     void *buf, size_t cap, size_t *written, const ibm_logger *log);
+IBM_API ibm_result ibm_snapshot_load(ibm_snap_fn const *fns, void *const *objs, int n,
+                                     const void *buf, size_t size, const ibm_logger *log);
+/* For modules writing their own sections: */
+IBM_API void ibm_snap_begin_section(ibm_snapshot *s, const char tag[4], uint32_t version);
+IBM_API void ibm_snap_end_section(ibm_snapshot *s);
+IBM_API void ibm_snap_put(ibm_snapshot *s, const void *p, size_t n);     /* SIZE, WRITE */
+IBM_API void ibm_snap_get(ibm_snapshot *s, void *p, size_t n);           /* CHECK, LOAD */
+/* Bulk data: written from live (WRITE), read into live (LOAD), skipped (CHECK). */
+IBM_API void ibm_snap_array(ibm_snapshot *s, void *live, size_t n);
+IBM_API void ibm_snap_error(ibm_snapshot *s, ibm_result r, const char *what);
+IBM_API bool ibm_snap_writing(const ibm_snapshot *s);
+/* The core's state: clocks, ledgers, the pool. */
+IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s);
+
+/* NaN or Inf in any agent's position, velocity, force, masses or radii:
+   IBM_ERR_NOT_FINITE, with a message naming the agent id and the quantity.
+   The scheduler runs it after every phase unless desc.skip_finite_check. */
+IBM_API ibm_result ibm_world_check_finite(const ibm_world *w);
+
+/* ---- 10. Writers -------------------------------------------------------- */
 #ifndef IBM_NO_STDIO
 /* id,parent,group,x,y,z,mass,radius,outer_radius,eps_mass,vx,vy,vz */
 IBM_API ibm_result ibm_write_agents_csv(const ibm_pool *p, const char *path);
@@ -1426,6 +1494,7 @@ IBM_API ibm_result ibm_world_init(const ibm_world_desc *d, void *mem, size_t byt
     w->clock = d->clock;
     w->clock_user = d->clock_user;
     w->alloc_ctx = d->alloc_ctx;
+    w->check_finite = !d->skip_finite_check;
     /* the next masses of a step, kept apart so that a failing step changes nothing */
     w->next_mass = (ibm_real *)(void *)(base + m.mass_off);
     w->next_eps = (ibm_real *)(void *)(base + m.eps_off);
@@ -1844,6 +1913,7 @@ IBM_API ibm_result ibm_world_step(ibm_world *w)
         r = ph->fn(w, ph->user);
         if (w->clock) ph->seconds += w->clock(w->clock_user) - t0;
         ph->calls++;
+        if (r >= 0 && w->check_finite && ibm_world_check_finite(w) != IBM_OK) r = IBM_ERR_NOT_FINITE;
         if (r < 0) {
             ibm_log(&w->log, IBM_LOG_ERROR, "step %llu: phase %s failed: %s", (unsigned long long)w->step, ph->name, ibm_result_string(r));
             return r;
@@ -1881,7 +1951,308 @@ IBM_API ibm_result ibm_run(ibm_world *w, const ibm_stop *stop, ibm_stop_reason *
     return IBM_OK;
 }
 
-/* ---- 9. Writers --------------------------------------------------------- */
+/* ---- 9. Snapshots ------------------------------------------------------ */
+
+IBM_API uint32_t ibm_crc32(uint32_t crc, const void *data, size_t n)
+{
+    /* CRC-32 (IEEE 802.3, reflected 0xEDB88320), a nibble at a time */
+    static const uint32_t t[16] = {
+        0x00000000u, 0x1DB71064u, 0x3B6E20C8u, 0x26D930ACu, 0x76DC4190u, 0x6B6B51F4u, 0x4DB26158u, 0x5005713Cu,
+        0xEDB88320u, 0xF00F9344u, 0xD6D6A3E8u, 0xCB61B38Cu, 0x9B64C2B0u, 0x86D3D2D4u, 0xA00AE278u, 0xBDBDF21Cu };
+    const unsigned char *p = (const unsigned char *)data;
+    crc = ~crc;
+    while (n--) {
+        crc ^= *p++;
+        crc = (crc >> 4) ^ t[crc & 15u];
+        crc = (crc >> 4) ^ t[crc & 15u];
+    }
+    return ~crc;
+}
+
+IBM_API bool ibm_snap_writing(const ibm_snapshot *s)
+{
+    return s->mode == IBM_SNAP_SIZE || s->mode == IBM_SNAP_WRITE;
+}
+
+IBM_API void ibm_snap_error(ibm_snapshot *s, ibm_result r, const char *what)
+{
+    if (s->err != IBM_OK) return;
+    s->err = r;
+    ibm_log(s->log, IBM_LOG_ERROR, "snapshot: %s (at byte %zu)", what, s->pos);
+}
+
+IBM_API void ibm_snap_put(ibm_snapshot *s, const void *p, size_t n)
+{
+    if (s->err != IBM_OK) return;
+    IBM_ASSERT(ibm_snap_writing(s));
+    if (s->mode == IBM_SNAP_WRITE) {
+        if (n > s->cap - s->pos) { ibm_snap_error(s, IBM_ERR_NO_MEMORY, "buffer too small"); return; }
+        memcpy(s->buf + s->pos, p, n);
+    }
+    s->pos += n;
+}
+
+IBM_API void ibm_snap_get(ibm_snapshot *s, void *p, size_t n)
+{
+    if (s->err != IBM_OK) return;
+    IBM_ASSERT(!ibm_snap_writing(s));
+    if (n > s->cap - s->pos) { ibm_snap_error(s, IBM_ERR_FORMAT, "truncated"); memset(p, 0, n); return; }
+    memcpy(p, s->buf + s->pos, n);
+    s->pos += n;
+}
+
+IBM_API void ibm_snap_array(ibm_snapshot *s, void *live, size_t n)
+{
+    if (s->err != IBM_OK || n == 0) return;
+    if (ibm_snap_writing(s)) { ibm_snap_put(s, live, n); return; }
+    if (n > s->cap - s->pos) { ibm_snap_error(s, IBM_ERR_FORMAT, "truncated"); return; }
+    if (s->mode == IBM_SNAP_LOAD) memcpy(live, s->buf + s->pos, n);
+    s->pos += n;
+}
+
+IBM_API void ibm_snap_begin_section(ibm_snapshot *s, const char tag[4], uint32_t version)
+{
+    uint64_t len = 0;
+    char got[5];
+    if (s->err != IBM_OK) return;
+    s->section_at = s->pos;
+    if (ibm_snap_writing(s)) {
+        ibm_snap_put(s, tag, 4);
+        ibm_snap_put(s, &version, 4);
+        ibm_snap_put(s, &len, 8);          /* patched by ibm_snap_end_section */
+        s->section_version = version;
+        return;
+    }
+    ibm_snap_get(s, got, 4);
+    ibm_snap_get(s, &s->section_version, 4);
+    ibm_snap_get(s, &len, 8);
+    if (s->err != IBM_OK) return;
+    got[4] = '\0';
+    if (memcmp(got, tag, 4) != 0) {
+        char msg[64];
+        ibm_format(msg, sizeof msg, "expected section %c%c%c%c, found %s", tag[0], tag[1], tag[2], tag[3], got);
+        ibm_snap_error(s, IBM_ERR_FORMAT, msg);
+        return;
+    }
+    if (len > s->cap - s->pos) ibm_snap_error(s, IBM_ERR_FORMAT, "section longer than the snapshot");
+    else if (s->section_version != version) {
+        char msg[96];
+        ibm_format(msg, sizeof msg, "section %s has version %u, this build reads version %u", got,
+                   (unsigned)s->section_version, (unsigned)version);
+        ibm_snap_error(s, IBM_ERR_FORMAT, msg);
+    }
+}
+
+IBM_API void ibm_snap_end_section(ibm_snapshot *s)
+{
+    uint64_t len;
+    if (s->err != IBM_OK) return;
+    if (s->mode == IBM_SNAP_WRITE) {
+        len = (uint64_t)(s->pos - s->section_at - 16);
+        memcpy(s->buf + s->section_at + 8, &len, 8);
+    } else if (!ibm_snap_writing(s)) {
+        memcpy(&len, s->buf + s->section_at + 8, 8);
+        if (len != (uint64_t)(s->pos - s->section_at - 16))
+            ibm_snap_error(s, IBM_ERR_FORMAT, "section length does not match its contents");
+    }
+}
+
+typedef struct ibm__snap_header {
+    char magic[8];
+    uint32_t format, endian, real_size, id_size;
+    uint64_t total;
+} ibm__snap_header;
+
+static void ibm__snap_header_make(ibm__snap_header *h, uint64_t total)
+{
+    memset(h, 0, sizeof *h);
+    memcpy(h->magic, "IBMSNAP", 8);
+    h->format = IBM_SNAPSHOT_FORMAT;
+    h->endian = 0x01020304u;
+    h->real_size = (uint32_t)sizeof(ibm_real);
+    h->id_size = (uint32_t)sizeof(uint64_t);
+    h->total = total;
+}
+
+static ibm_result ibm__snap_run(ibm_snap_fn const *fns, void *const *objs, int n, ibm_snapshot *s)
+{
+    int k;
+    for (k = 0; k < n && s->err == IBM_OK; k++) {
+        ibm_result r = fns[k](objs[k], s);
+        if (r != IBM_OK && s->err == IBM_OK) s->err = r;
+    }
+    return s->err;
+}
+
+IBM_API size_t ibm_snapshot_size(ibm_snap_fn const *fns, void *const *objs, int n)
+{
+    ibm_snapshot s;
+    memset(&s, 0, sizeof s);
+    s.mode = IBM_SNAP_SIZE;
+    s.pos = sizeof(ibm__snap_header);
+    ibm__snap_run(fns, objs, n, &s);
+    return s.pos + 4;
+}
+
+IBM_API ibm_result ibm_snapshot_save(ibm_snap_fn const *fns, void *const *objs, int n,
+                                     void *buf, size_t cap, size_t *written, const ibm_logger *log)
+{
+    ibm_snapshot s;
+    ibm__snap_header h;
+    uint32_t crc;
+    memset(&s, 0, sizeof s);
+    s.mode = IBM_SNAP_WRITE;
+    s.buf = (unsigned char *)buf;
+    s.cap = cap;
+    s.log = log;
+    if (cap < sizeof h + 4) { ibm_snap_error(&s, IBM_ERR_NO_MEMORY, "buffer too small"); return s.err; }
+    s.pos = sizeof h;
+    if (ibm__snap_run(fns, objs, n, &s) != IBM_OK) return s.err;
+    if (cap - s.pos < 4) { ibm_snap_error(&s, IBM_ERR_NO_MEMORY, "buffer too small"); return s.err; }
+    ibm__snap_header_make(&h, (uint64_t)(s.pos + 4));
+    memcpy(s.buf, &h, sizeof h);
+    crc = ibm_crc32(0, s.buf, s.pos);
+    memcpy(s.buf + s.pos, &crc, 4);
+    if (written) *written = s.pos + 4;
+    return IBM_OK;
+}
+
+IBM_API ibm_result ibm_snapshot_load(ibm_snap_fn const *fns, void *const *objs, int n,
+                                     const void *buf, size_t size, const ibm_logger *log)
+{
+    ibm_snapshot s;
+    ibm__snap_header h, want;
+    uint32_t crc;
+    memset(&s, 0, sizeof s);
+    s.buf = (unsigned char *)(uintptr_t)buf;   /* only read in CHECK and LOAD */
+    s.log = log;
+    if (!buf || size < sizeof h + 4) {
+        ibm_log(log, IBM_LOG_ERROR, "snapshot: %zu bytes is shorter than the smallest snapshot (%zu bytes)", size, sizeof h + 4);
+        return IBM_ERR_FORMAT;
+    }
+    memcpy(&h, buf, sizeof h);
+    ibm__snap_header_make(&want, h.total);
+    if (memcmp(h.magic, want.magic, 8) != 0) { ibm_log(log, IBM_LOG_ERROR, "snapshot: not an ibm snapshot (bad magic)"); return IBM_ERR_FORMAT; }
+    if (h.endian != want.endian) { ibm_log(log, IBM_LOG_ERROR, "snapshot: written on a machine of other endianness"); return IBM_ERR_FORMAT; }
+    if (h.format != want.format) {
+        ibm_log(log, IBM_LOG_ERROR, "snapshot: format version %u, this build reads version %u", (unsigned)h.format, (unsigned)want.format);
+        return IBM_ERR_FORMAT;
+    }
+    if (h.real_size != want.real_size || h.id_size != want.id_size) {
+        ibm_log(log, IBM_LOG_ERROR, "snapshot: real and id sizes %u and %u bytes, this build uses %u and %u",
+                (unsigned)h.real_size, (unsigned)h.id_size, (unsigned)want.real_size, (unsigned)want.id_size);
+        return IBM_ERR_FORMAT;
+    }
+    if (h.total != (uint64_t)size) {
+        ibm_log(log, IBM_LOG_ERROR, "snapshot: %zu bytes, but its header says %llu (truncated or padded)", size, (unsigned long long)h.total);
+        return IBM_ERR_FORMAT;
+    }
+    memcpy(&crc, (const unsigned char *)buf + size - 4, 4);
+    if (crc != ibm_crc32(0, buf, size - 4)) { ibm_log(log, IBM_LOG_ERROR, "snapshot: bad checksum (the data are corrupt)"); return IBM_ERR_FORMAT; }
+    s.cap = size - 4;
+    /* every section is checked before any is applied */
+    s.mode = IBM_SNAP_CHECK;
+    s.pos = sizeof h;
+    if (ibm__snap_run(fns, objs, n, &s) != IBM_OK) return s.err;
+    if (s.pos != s.cap) { ibm_snap_error(&s, IBM_ERR_FORMAT, "bytes left over after the last section"); return s.err; }
+    s.mode = IBM_SNAP_LOAD;
+    s.pos = sizeof h;
+    return ibm__snap_run(fns, objs, n, &s);
+}
+
+IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s)
+{
+    ibm_world *w = (ibm_world *)world;
+    ibm_pool *p = &w->pool;
+    uint64_t seed = w->seed, step = w->step, count = p->count, next_id = p->next_id;
+    double time = w->time;
+    uint32_t ns = (uint32_t)p->n_solutes, ng = (uint32_t)w->kin.n_groups, nph = (uint32_t)w->n_phases, k;
+    ibm_ledger last = w->ledger, total = w->total;
+    size_t R;
+    ibm_snap_begin_section(s, "WRLD", 1);
+    if (ibm_snap_writing(s)) {
+        ibm_snap_put(s, &seed, 8); ibm_snap_put(s, &step, 8); ibm_snap_put(s, &time, 8);
+        ibm_snap_put(s, &ns, 4); ibm_snap_put(s, &ng, 4);
+        ibm_snap_put(s, &count, 8); ibm_snap_put(s, &next_id, 8);
+        ibm_snap_put(s, &last, sizeof last); ibm_snap_put(s, &total, sizeof total);
+        ibm_snap_put(s, &nph, 4);
+        for (k = 0; k < nph; k++) {
+            ibm_snap_put(s, w->phase[k].name, sizeof w->phase[k].name);
+            ibm_snap_put(s, &w->phase[k].calls, 8);
+            ibm_snap_put(s, &w->phase[k].seconds, 8);
+        }
+    } else {
+        ibm_snap_get(s, &seed, 8); ibm_snap_get(s, &step, 8); ibm_snap_get(s, &time, 8);
+        ibm_snap_get(s, &ns, 4); ibm_snap_get(s, &ng, 4);
+        ibm_snap_get(s, &count, 8); ibm_snap_get(s, &next_id, 8);
+        ibm_snap_get(s, &last, sizeof last); ibm_snap_get(s, &total, sizeof total);
+        ibm_snap_get(s, &nph, 4);
+        if (s->err != IBM_OK) return s->err;
+        if (count > p->capacity || ns != (uint32_t)p->n_solutes || ng != (uint32_t)w->kin.n_groups) {
+            char msg[160];
+            ibm_format(msg, sizeof msg, "the snapshot has %llu agents, %u solutes, %u groups; this world holds %zu agents, %d solutes, %d groups",
+                       (unsigned long long)count, (unsigned)ns, (unsigned)ng, p->capacity, p->n_solutes, w->kin.n_groups);
+            ibm_snap_error(s, IBM_ERR_INVALID, msg);
+            return s->err;
+        }
+        if (nph > 1000) { ibm_snap_error(s, IBM_ERR_FORMAT, "implausible phase count"); return s->err; }
+        for (k = 0; k < nph; k++) {
+            char name[16];
+            uint64_t calls;
+            double secs;
+            int j;
+            ibm_snap_get(s, name, sizeof name); ibm_snap_get(s, &calls, 8); ibm_snap_get(s, &secs, 8);
+            if (s->mode != IBM_SNAP_LOAD) continue;
+            for (j = 0; j < w->n_phases; j++)
+                if (memcmp(w->phase[j].name, name, sizeof name) == 0) { w->phase[j].calls = calls; w->phase[j].seconds = secs; }
+        }
+        if (s->mode == IBM_SNAP_LOAD && s->err == IBM_OK) {
+            w->seed = seed; w->step = step; w->time = time;
+            w->ledger = last; w->total = total;
+            p->count = (size_t)count; p->next_id = next_id;
+        }
+    }
+    R = (size_t)count * sizeof(ibm_real);
+    ibm_snap_array(s, p->x, R); ibm_snap_array(s, p->y, R); ibm_snap_array(s, p->z, R);
+    ibm_snap_array(s, p->vx, R); ibm_snap_array(s, p->vy, R); ibm_snap_array(s, p->vz, R);
+    ibm_snap_array(s, p->fx, R); ibm_snap_array(s, p->fy, R); ibm_snap_array(s, p->fz, R);
+    ibm_snap_array(s, p->mass, R); ibm_snap_array(s, p->radius, R);
+    ibm_snap_array(s, p->outer_radius, R); ibm_snap_array(s, p->eps_mass, R);
+    ibm_snap_array(s, p->group, (size_t)count * sizeof(int32_t));
+    ibm_snap_array(s, p->id, (size_t)count * sizeof(uint64_t));
+    ibm_snap_array(s, p->parent, (size_t)count * sizeof(uint64_t));
+    ibm_snap_array(s, p->conc, R * ns);
+    ibm_snap_end_section(s);
+    return s->err;
+}
+
+IBM_API ibm_result ibm_world_check_finite(const ibm_world *w)
+{
+    const ibm_pool *p = &w->pool;
+    const ibm_real *arr[13];
+    static const char *names[13] = { "x", "y", "z", "vx", "vy", "vz", "fx", "fy", "fz",
+                                     "mass", "radius", "outer_radius", "eps_mass" };
+    size_t i;
+    int k;
+    arr[0] = p->x; arr[1] = p->y; arr[2] = p->z; arr[3] = p->vx; arr[4] = p->vy; arr[5] = p->vz;
+    arr[6] = p->fx; arr[7] = p->fy; arr[8] = p->fz; arr[9] = p->mass; arr[10] = p->radius;
+    arr[11] = p->outer_radius; arr[12] = p->eps_mass;
+    for (k = 0; k < 13; k++) {
+        const ibm_real *a = arr[k];
+        ibm_real sum = 0;
+        for (i = 0; i < p->count; i++) sum += a[i] * 0;   /* NaN or Inf anywhere makes it NaN */
+        if (sum == 0) continue;
+        for (i = 0; i < p->count; i++)
+            if (!isfinite(a[i])) {
+                ibm_log(&w->log, IBM_LOG_ERROR, "agent id %llu (index %zu): %s = %g is not finite",
+                        (unsigned long long)p->id[i], i, names[k], a[i]);
+                return IBM_ERR_NOT_FINITE;
+            }
+    }
+    return IBM_OK;
+}
+
+/* ---- 10. Writers -------------------------------------------------------- */
 #ifndef IBM_NO_STDIO
 
 IBM_API ibm_result ibm_write_agents_csv(const ibm_pool *p, const char *path)

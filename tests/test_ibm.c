@@ -762,14 +762,14 @@ static void test_world_stats_volumes(void **state)
 
 /* ---- scheduler -------------------------------------------------------------------------- */
 
-typedef struct { char trace[64]; int n; int stop_at; } trace_box;
+typedef struct { char trace[256]; int n; int stop_at; } trace_box;
 
-static ibm_result ph_a(ibm_world *w, void *u) { trace_box *t = (trace_box *)u; (void)w; t->trace[t->n++] = 'a'; return IBM_OK; }
-static ibm_result ph_b(ibm_world *w, void *u) { trace_box *t = (trace_box *)u; (void)w; t->trace[t->n++] = 'b'; return IBM_OK; }
+static ibm_result ph_a(ibm_world *w, void *u) { trace_box *t = (trace_box *)u; (void)w; if (t->n < 255) t->trace[t->n++] = 'a'; return IBM_OK; }
+static ibm_result ph_b(ibm_world *w, void *u) { trace_box *t = (trace_box *)u; (void)w; if (t->n < 255) t->trace[t->n++] = 'b'; return IBM_OK; }
 static ibm_result ph_c(ibm_world *w, void *u)
 {
     trace_box *t = (trace_box *)u;
-    t->trace[t->n++] = 'c';
+    if (t->n < 255) t->trace[t->n++] = 'c';
     return t->stop_at && (int)w->step + 1 >= t->stop_at ? IBM_STOP : IBM_OK;
 }
 static ibm_result ph_fail(ibm_world *w, void *u) { (void)w; (void)u; return IBM_ERR_DIVERGED; }
@@ -871,6 +871,145 @@ static void test_csv_writers(void **state)
 }
 #endif
 
+/* ---- snapshots and guards ------------------------------------------------------------ */
+
+static void assert_same_world(const ibm_world *a, const ibm_world *b)
+{
+    size_t n = a->pool.count;
+    assert_int_equal(n, b->pool.count);
+    assert_int_equal(a->step, b->step);
+    assert_memory_equal(&a->time, &b->time, sizeof a->time);
+    assert_int_equal(a->pool.next_id, b->pool.next_id);
+    assert_memory_equal(a->pool.x, b->pool.x, n * sizeof(double));
+    assert_memory_equal(a->pool.z, b->pool.z, n * sizeof(double));
+    assert_memory_equal(a->pool.mass, b->pool.mass, n * sizeof(double));
+    assert_memory_equal(a->pool.eps_mass, b->pool.eps_mass, n * sizeof(double));
+    assert_memory_equal(a->pool.radius, b->pool.radius, n * sizeof(double));
+    assert_memory_equal(a->pool.outer_radius, b->pool.outer_radius, n * sizeof(double));
+    assert_memory_equal(a->pool.id, b->pool.id, n * sizeof(uint64_t));
+    assert_memory_equal(a->pool.parent, b->pool.parent, n * sizeof(uint64_t));
+    assert_memory_equal(a->pool.group, b->pool.group, n * sizeof(int32_t));
+    assert_memory_equal(a->pool.conc, b->pool.conc, n * sizeof(double));
+    assert_memory_equal(&a->total, &b->total, sizeof a->total);
+}
+
+static void test_snapshot_round_trip(void **state)
+{
+    /* 2N steps in one go against N steps, save, load into a fresh world, N steps */
+    ibm_world *a = grown_colony(21, 24, 0, 0), *half = grown_colony(21, 12, 0, 0), *fresh;
+    ibm_snap_fn fns[1] = { ibm_world_snapshot };
+    void *objs[1];
+    size_t n, written = 0;
+    unsigned char *buf;
+    double S = 1e-4;
+    int i;
+    (void)state;
+    objs[0] = half;
+    n = ibm_snapshot_size(fns, objs, 1);
+    buf = (unsigned char *)malloc(n);
+    assert_int_equal(ibm_snapshot_save(fns, objs, 1, buf, n, &written, NULL), IBM_OK);
+    assert_int_equal(written, n);
+    fresh = make_world(NULL, 50000, 21);
+    ibm_world_add_phase(fresh, "bio", ibm_bio_phase, NULL, 1, 0);
+    objs[0] = fresh;
+    assert_int_equal(ibm_snapshot_load(fns, objs, 1, buf, n, NULL), IBM_OK);
+    for (i = 0; i < 12; i++) { ibm_pool_fill_conc(&fresh->pool, &S); assert_int_equal(ibm_world_step(fresh), IBM_OK); }
+    assert_same_world(a, fresh);
+    assert_int_equal(a->phase[0].calls, fresh->phase[0].calls);
+    free(buf);
+    ibm_world_destroy(a); ibm_world_destroy(half); ibm_world_destroy(fresh);
+}
+
+static void test_snapshot_bad_input_changes_nothing(void **state)
+{
+    ibm_world *src = grown_colony(4, 10, 0, 0), *dst = grown_colony(5, 3, 0, 0), *ref = grown_colony(5, 3, 0, 0);
+    ibm_world *small;
+    ibm_snap_fn fns[1] = { ibm_world_snapshot };
+    void *objs[1];
+    size_t n;
+    unsigned char *buf, *bad;
+    uint32_t v;
+    log_box box;
+    ibm_logger log;
+    (void)state;
+    memset(&box, 0, sizeof box);
+    log.fn = capture; log.user = &box;
+    objs[0] = src;
+    n = ibm_snapshot_size(fns, objs, 1);
+    buf = (unsigned char *)malloc(n);
+    bad = (unsigned char *)malloc(n);
+    assert_int_equal(ibm_snapshot_save(fns, objs, 1, buf, n, NULL, NULL), IBM_OK);
+    assert_int_equal(ibm_snapshot_save(fns, objs, 1, buf, n - 1, NULL, &log), IBM_ERR_NO_MEMORY);
+    objs[0] = dst;
+    /* truncated */
+    assert_int_equal(ibm_snapshot_load(fns, objs, 1, buf, n - 10, &log), IBM_ERR_FORMAT);
+    assert_non_null(strstr(box.last, "truncated"));
+    /* one flipped bit in the payload */
+    memcpy(bad, buf, n); bad[n / 2] ^= 0x10;
+    assert_int_equal(ibm_snapshot_load(fns, objs, 1, bad, n, &log), IBM_ERR_FORMAT);
+    assert_non_null(strstr(box.last, "checksum"));
+    /* another format version (with a correct checksum, so that the version is what fails) */
+    memcpy(bad, buf, n); v = 99; memcpy(bad + 8, &v, 4);
+    v = ibm_crc32(0, bad, n - 4); memcpy(bad + n - 4, &v, 4);
+    assert_int_equal(ibm_snapshot_load(fns, objs, 1, bad, n, &log), IBM_ERR_FORMAT);
+    assert_non_null(strstr(box.last, "format version 99"));
+    /* not a snapshot */
+    memset(bad, 'x', n);
+    assert_int_equal(ibm_snapshot_load(fns, objs, 1, bad, n, &log), IBM_ERR_FORMAT);
+    assert_int_equal(ibm_snapshot_load(fns, objs, 1, NULL, 0, &log), IBM_ERR_FORMAT);
+    assert_same_world(dst, ref);
+    /* a world too small for the snapshot's agents */
+    small = make_world(NULL, 10, 4);
+    objs[0] = small;
+    assert_int_equal(ibm_snapshot_load(fns, objs, 1, buf, n, &log), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "this world holds 10 agents"));
+    assert_int_equal(small->pool.count, 0);
+    assert_int_equal(small->step, 0);
+    free(buf); free(bad);
+    ibm_world_destroy(src); ibm_world_destroy(dst); ibm_world_destroy(ref); ibm_world_destroy(small);
+}
+
+static void test_crc32_check_value(void **state)
+{
+    (void)state;
+    /* the standard check value of CRC-32/ISO-HDLC */
+    assert_int_equal(ibm_crc32(0, "123456789", 9), 0xCBF43926u);
+    /* incremental equals one pass */
+    assert_int_equal(ibm_crc32(ibm_crc32(0, "1234", 4), "56789", 5), 0xCBF43926u);
+}
+
+static ibm_result poison(ibm_world *w, void *u)
+{
+    (void)u;
+    if (w->step == 2) w->pool.vz[w->pool.count - 1] = 0.0 / (w->time * 0);   /* 0/0: NaN */
+    return IBM_OK;
+}
+
+static void test_nan_stops_the_step_and_names_the_agent(void **state)
+{
+    ibm_world_desc d = ibm_world_default_desc();
+    ibm_world *w = NULL;
+    log_box box;
+    ibm_stop stop;
+    char want[64];
+    (void)state;
+    memset(&box, 0, sizeof box);
+    d.capacity = 10;
+    d.logger.fn = capture; d.logger.user = &box;
+    assert_int_equal(ibm_world_create(&d, &w), IBM_OK);
+    ibm_world_add_agent(w, IBM_HET, 1e-6, 1e-6, 1e-6, 0, NULL);
+    ibm_world_add_agent(w, IBM_HET, 3e-6, 1e-6, 1e-6, 0, NULL);
+    ibm_world_add_phase(w, "poison", poison, NULL, 1, 20);
+    memset(&stop, 0, sizeof stop);
+    stop.steps = 10;
+    assert_int_equal(ibm_run(w, &stop, NULL), IBM_ERR_NOT_FINITE);
+    assert_int_equal(w->step, 2);
+    ibm_format(want, sizeof want, "agent id %llu (index 1): vz = nan", (unsigned long long)w->pool.id[1]);
+    assert_non_null(strstr(box.last, want));
+    assert_non_null(strstr(box.last, "phase poison failed"));
+    ibm_world_destroy(w);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -899,6 +1038,10 @@ int main(void)
         cmocka_unit_test(test_scheduler_order_period_stop),
         cmocka_unit_test(test_stop_on_volume_fraction),
         cmocka_unit_test(test_csv_writers),
+        cmocka_unit_test(test_snapshot_round_trip),
+        cmocka_unit_test(test_snapshot_bad_input_changes_nothing),
+        cmocka_unit_test(test_crc32_check_value),
+        cmocka_unit_test(test_nan_stops_the_step_and_names_the_agent),
     };
     return cmocka_run_group_tests_name("ibm.h", tests, NULL, NULL);
 }
