@@ -19,7 +19,7 @@ TESTS    = $(patsubst tests/%.c,$(BUILD)/%,$(wildcard tests/test_*.c))
 BENCHES  = $(patsubst bench/%.c,$(BUILD)/%,$(wildcard bench/bench_*.c))
 EXAMPLES = $(patsubst examples/%.c,$(BUILD)/%,$(wildcard examples/*.c))
 
-.PHONY: all run test check sanitize valgrind bench install clean help cmocka-present readme-example
+.PHONY: all run test check sanitize valgrind bench fuzz install clean help cmocka-present readme-example
 
 all: $(EXAMPLES) $(BENCHES)
 
@@ -30,6 +30,7 @@ help:
 	@echo "make sanitize  the test suite under ASan + UBSan"
 	@echo "make valgrind  the test suite under valgrind memcheck"
 	@echo "make bench     build and run the benchmarks (print tables)"
+	@echo "make fuzz      each libFuzzer target for FUZZ_SECONDS (default $(FUZZ_SECONDS)) seconds"
 	@echo "make install   headers and ibm.pc into PREFIX ($(PREFIX))"
 	@echo "make clean     remove $(BUILD)/"
 
@@ -73,6 +74,25 @@ valgrind: $(TESTS)
 
 bench: $(BENCHES)
 	@for b in $(BENCHES); do echo "== $$b"; ./$$b || exit 1; done
+
+# ---- fuzzing (clang's libFuzzer; Debian: clang and libclang-rt-14-dev) ------
+FUZZ_SECONDS ?= 10
+FUZZ_CC ?= clang
+FUZZERS = $(patsubst tests/fuzz/fuzz_%.c,$(BUILD)/fuzz_%,$(wildcard tests/fuzz/fuzz_*.c))
+FUZZFLAGS = -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
+
+$(BUILD)/fuzz_%: tests/fuzz/fuzz_%.c $(HEADERS) $(wildcard examples/runner/*.h) | $(BUILD)
+	$(FUZZ_CC) $(BASE) $(FUZZFLAGS) $< -o $@ $(LDLIBS)
+
+# Runs each target on a copy of its seed corpus (the repository's stays as it is).
+fuzz: $(FUZZERS)
+	@set -e; for f in $(FUZZERS); do name=$${f##*/fuzz_}; dir=$(BUILD)/corpus_$$name; \
+	  mkdir -p $$dir; cp tests/fuzz/corpus_$$name/* $$dir/ 2>/dev/null || true; \
+	  echo "== fuzz $$name for $(FUZZ_SECONDS) s"; \
+	  ./$$f -max_total_time=$(FUZZ_SECONDS) -print_final_stats=1 -artifact_prefix=$(BUILD)/crash_$$name- $$dir 2>$(BUILD)/fuzz_$$name.log \
+	    || { tail -40 $(BUILD)/fuzz_$$name.log; echo "fuzz $$name: FAILED (artifact in $(BUILD)/)"; exit 1; }; \
+	  grep -E "stat::number_of_executed_units|stat::peak_rss_mb" $(BUILD)/fuzz_$$name.log; \
+	done
 
 # ---- compile matrix ---------------------------------------------------------
 CHECK_CCS ?= gcc clang
