@@ -515,6 +515,33 @@ IBM_API void ibm_world_stats(ibm_world *w, ibm_stats *out);
 /* Total agent volume (cells and shells) over the box volume. */
 IBM_API double ibm_world_volume_fraction(const ibm_world *w);
 
+/* Aggregates (flocs, clusters): measures of a set of agents, members[0..n),
+   as a floc is measured. period[a] > 0 makes axis a periodic with that
+   length (the centre is the circular mean there, distances are minimum
+   images); NULL or 0: not periodic. scratch holds 2 n reals.
+       eq_diameter        (6 V / pi)^(1/3), V the cells' and shells' volume;
+       radius_gyration    sqrt(sum m_i (|r_i - c|^2 + 3/5 a_i^2) / sum m_i), each
+                          agent a solid sphere of its outer radius a_i;
+       fractal_dimension  slope of the least-squares line of log M(r) against
+                          log r at 12 radii evenly spaced in log r over
+                          [fit_rmin, fit_rmax] = [3 mean outer radius,
+                          0.8 max |r_i - c|], M(r) the mass within r of c;
+                          0 (and the range 0) when that range is shorter than
+                          a factor 2 or there are fewer than 10 agents. */
+typedef struct ibm_aggregate {
+    size_t agents;
+    double mass;                   /* kg, cells and shells */
+    double volume;                 /* m^3 */
+    double eq_diameter;            /* m */
+    double centre[3];              /* centre of mass (m) */
+    double radius_gyration;        /* m */
+    double fractal_dimension;
+    double fit_rmin, fit_rmax;     /* m */
+} ibm_aggregate;
+
+IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, const size_t *members, size_t n,
+                                   const ibm_real period[3], ibm_real *scratch, ibm_aggregate *out);
+
 /* ---- 8. Scheduler ------------------------------------------------------- */
 
 typedef ibm_result (*ibm_phase_fn)(ibm_world *w, void *user);
@@ -1876,6 +1903,104 @@ IBM_API void ibm_world_stats(ibm_world *w, ibm_stats *out)
         out->volume_fraction[g] = out->biofilm_volume > 0 ? out->volume_group[g] / out->biofilm_volume : 0;
     out->biofilm_volume_fraction = out->biofilm_volume / (w->box.lx * w->box.ly * w->box.lz);
     ibm_diag_structure(p, w->voxels, w->filled, w->column, out);
+}
+
+/* Heap sort of (key, value) pairs by key, ascending. */
+static void ibm__sift_pairs(ibm_real *kv, size_t root, size_t n)
+{
+    for (;;) {
+        size_t c = 2 * root + 1;
+        ibm_real t0, t1;
+        if (c >= n) return;
+        if (c + 1 < n && kv[2 * (c + 1)] > kv[2 * c]) c++;
+        if (kv[2 * root] >= kv[2 * c]) return;
+        t0 = kv[2 * root]; t1 = kv[2 * root + 1];
+        kv[2 * root] = kv[2 * c]; kv[2 * root + 1] = kv[2 * c + 1];
+        kv[2 * c] = t0; kv[2 * c + 1] = t1;
+        root = c;
+    }
+}
+
+static void ibm__sort_pairs(ibm_real *kv, size_t n)
+{
+    size_t k;
+    ibm_real t0, t1;
+    if (n < 2) return;
+    for (k = n / 2; k-- > 0;) ibm__sift_pairs(kv, k, n);
+    for (k = n - 1; k > 0; k--) {
+        t0 = kv[0]; t1 = kv[1];
+        kv[0] = kv[2 * k]; kv[1] = kv[2 * k + 1];
+        kv[2 * k] = t0; kv[2 * k + 1] = t1;
+        ibm__sift_pairs(kv, 0, k);
+    }
+}
+
+IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, const size_t *members, size_t n,
+                                   const ibm_real period[3], ibm_real *scratch, ibm_aggregate *out)
+{
+    const ibm_real *pos[3];
+    double msum = 0, c[3] = { 0, 0, 0 }, sn[3] = { 0, 0, 0 }, cs[3] = { 0, 0, 0 }, rg2 = 0, asum = 0, dmax = 0;
+    size_t i;
+    int a;
+    memset(out, 0, sizeof *out);
+    out->agents = n;
+    if (n == 0) return;
+    pos[0] = p->x; pos[1] = p->y; pos[2] = p->z;
+    for (i = 0; i < n; i++) {
+        size_t j = members[i];
+        double m = p->mass[j] + p->eps_mass[j];
+        msum += m;
+        out->volume += p->mass[j] / k->group[p->group[j]].density + p->eps_mass[j] / k->eps_density;
+        asum += p->outer_radius[j];
+        for (a = 0; a < 3; a++) {
+            if (period && period[a] > 0) {
+                double th = 2 * IBM__PI * pos[a][j] / period[a];
+                sn[a] += m * sin(th); cs[a] += m * cos(th);
+            } else c[a] += m * pos[a][j];
+        }
+    }
+    out->mass = msum;
+    out->eq_diameter = cbrt(6 * out->volume / IBM__PI);
+    for (a = 0; a < 3; a++) {
+        if (period && period[a] > 0) {
+            double th = atan2(sn[a], cs[a]);
+            if (th < 0) th += 2 * IBM__PI;
+            c[a] = th / (2 * IBM__PI) * period[a];
+        } else c[a] /= msum;
+        out->centre[a] = c[a];
+    }
+    for (i = 0; i < n; i++) {
+        size_t j = members[i];
+        double m = p->mass[j] + p->eps_mass[j], r2 = 0, ra = p->outer_radius[j];
+        for (a = 0; a < 3; a++) {
+            double d = pos[a][j] - c[a];
+            if (period && period[a] > 0) d -= period[a] * floor(d / period[a] + 0.5);
+            r2 += d * d;
+        }
+        rg2 += m * (r2 + 0.6 * ra * ra);
+        scratch[2 * i] = sqrt(r2);
+        scratch[2 * i + 1] = m;
+        if (scratch[2 * i] > dmax) dmax = scratch[2 * i];
+    }
+    out->radius_gyration = sqrt(rg2 / msum);
+    {
+        const int K = 12;
+        double rlo = 3 * asum / (double)n, rhi = 0.8 * dmax, sx = 0, sy = 0, sxx = 0, sxy = 0, cum = 0;
+        size_t next = 0;
+        int q;
+        if (n < 10 || rhi < 2 * rlo) return;
+        ibm__sort_pairs(scratch, n);
+        for (q = 0; q < K; q++) {
+            double r = rlo * pow(rhi / rlo, (double)q / (K - 1)), x, y;
+            while (next < n && scratch[2 * next] <= r) cum += scratch[2 * next++ + 1];
+            if (cum <= 0) return;
+            x = log(r); y = log(cum);
+            sx += x; sy += y; sxx += x * x; sxy += x * y;
+        }
+        out->fractal_dimension = (K * sxy - sx * sy) / (K * sxx - sx * sx);
+        out->fit_rmin = rlo;
+        out->fit_rmax = rhi;
+    }
 }
 
 /* ---- 8. Scheduler ------------------------------------------------------- */

@@ -1010,6 +1010,71 @@ static void test_nan_stops_the_step_and_names_the_agent(void **state)
     ibm_world_destroy(w);
 }
 
+/* ---- aggregates (flocs) ------------------------------------------------------------- */
+
+static void test_aggregate_sphere_and_chain(void **state)
+{
+    /* A dense sphere: agents of radius 0.5 on a unit cubic lattice inside
+       radius R = 12 (7,000 agents). Its mass-radius dimension is 3; R_g of a
+       solid sphere is sqrt(3/5) R. The lattice makes the sphere's surface
+       ragged by about one spacing and M(r) steps at shells, so allow 0.15 on
+       the dimension and 2 % on R_g (a surface error of half a spacing in 12
+       moves R_g by about 4 % x 1/2). A straight chain of 400 agents has
+       dimension 1 (M(r) = 2 r / spacing exactly but for the ends), within 0.02. */
+    ibm_kinetics k;
+    ibm_pool p;
+    size_t cap = 9000, bytes = ibm_pool_mem_size(cap, 0), *members, n = 0, i;
+    void *mem = malloc(bytes);
+    ibm_real *scratch = (ibm_real *)malloc(2 * cap * sizeof(ibm_real));
+    ibm_aggregate ag;
+    double R = 12;
+    int a, b, c;
+    (void)state;
+    ibm_kinetics_preset_table1(&k);
+    k.group[0].density = 1;
+    ibm_pool_init(&p, cap, 0, mem, bytes);
+    members = (size_t *)malloc(cap * sizeof(size_t));
+    for (a = -12; a <= 12; a++) for (b = -12; b <= 12; b++) for (c = -12; c <= 12; c++) {
+        ibm_agent ag0;
+        if (a * a + b * b + c * c > R * R) continue;
+        memset(&ag0, 0, sizeof ag0);
+        ag0.x = 50 + a; ag0.y = 50 + b; ag0.z = 50 + c;
+        ag0.mass = 1; ag0.radius = ag0.outer_radius = 0.5;
+        ibm_pool_add(&p, &ag0, NULL);
+        members[n] = n; n++;
+    }
+    ibm_aggregate_measure(&p, &k, members, n, NULL, scratch, &ag);
+    assert_int_equal(ag.agents, n);
+    assert_true(fabs(ag.centre[0] - 50) < 1e-9);
+    assert_true(fabs(ag.fractal_dimension - 3) < 0.15);
+    assert_true(fabs(ag.radius_gyration / (sqrt(0.6) * R) - 1) < 0.02);
+    assert_true(rel(ag.volume, (double)n) < 1e-12);               /* mass 1 at density 1 */
+    assert_true(rel(ag.eq_diameter, cbrt(6 * (double)n / PI)) < 1e-12);
+    assert_true(ag.fit_rmin > 0 && ag.fit_rmax > ag.fit_rmin);
+
+    /* the chain, laid across a periodic boundary in x (period 1000): the
+       circular mean must find its middle and minimum images its extent */
+    p.count = 0; n = 0;
+    for (i = 0; i < 400; i++) {
+        ibm_agent ag0;
+        ibm_real period[3] = { 1000, 0, 0 };
+        memset(&ag0, 0, sizeof ag0);
+        ag0.x = fmod(700.0 + (double)i, 1000.0); ag0.y = 5; ag0.z = 5;
+        ag0.mass = 1; ag0.radius = ag0.outer_radius = 0.5;
+        ibm_pool_add(&p, &ag0, NULL);
+        members[n] = n; n++;
+        if (i == 399) {
+            ibm_aggregate_measure(&p, &k, members, n, period, scratch, &ag);
+            /* the middle of 700 .. 1099 is 899.5 (the ends wrap to 0 .. 99) */
+            assert_true(fabs(ag.centre[0] - 899.5) < 1e-6);
+            assert_true(fabs(ag.fractal_dimension - 1) < 0.02);
+            /* R_g^2 of a uniform rod of N unit spacings: (N^2 - 1)/12 + 3/5 a^2 */
+            assert_true(rel(ag.radius_gyration, sqrt((400.0 * 400 - 1) / 12 + 0.6 * 0.25)) < 1e-9);
+        }
+    }
+    free(mem); free(scratch); free(members);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -1042,6 +1107,7 @@ int main(void)
         cmocka_unit_test(test_snapshot_bad_input_changes_nothing),
         cmocka_unit_test(test_crc32_check_value),
         cmocka_unit_test(test_nan_stops_the_step_and_names_the_agent),
+        cmocka_unit_test(test_aggregate_sphere_and_chain),
     };
     return cmocka_run_group_tests_name("ibm.h", tests, NULL, NULL);
 }
