@@ -87,6 +87,35 @@
        the other daughter gets a new id whose parent is that id; an excreted
        EPS particle gets a new id whose parent is the excreting cell.
 
+   KINETICS
+       A table of solutes, groups and processes (ibm_kinetics). Each process
+       belongs to one group and has a rate rate_max * prod(factors), the
+       factors Monod S/(K+S) or inhibition K/(K+S) on one solute each (K = 0:
+       no limitation), a stoichiometry (kg of each solute per kg of biomass
+       gained or lost) and, for growth, an EPS yield. Presets:
+       ibm_kinetics_preset_table1() (the paper's single-species Table 1) and
+       ibm_kinetics_preset_nitrifier() (HET, AOB, NOB on five solutes).
+       ibm_kinetics_eval() is the only place where rates are computed: the
+       biology calls it per agent, the grid's reaction term per voxel (through
+       ibm_kinetics_reaction), so chemistry and biology cannot disagree.
+
+   THE BIOLOGICAL STEP (ibm_bio_step, Eq. 1), in this order:
+       1. growth: each agent's biomass follows dm/dt = (growth - loss) m at
+          the rates of its sensed concentrations (pool.conc), by forward Euler
+          (the paper) or exactly (m e^{r dt}); its EPS shell gains
+          eps_yield x growth; if the new agents would not fit, IBM_ERR_POOL_FULL
+          and nothing has changed;
+       2. death: an agent of a group with a death diameter that falls below it
+          becomes its dead_group (inert);
+       3. in the order of the agents' ids: EPS excretion when the outer
+          (shell) diameter reaches eps_ratio (1.25) times the cell's, then
+          division at the division diameter (see ibm__excrete, ibm__divide);
+       4. removal of agents whose cell diameter is below removal_diameter.
+       The ledger (w->ledger for the step, w->total since init) records the
+       biomass grown and lost per group, EPS produced, solutes produced or
+       consumed as the stoichiometry implies, and mass removed, so that a
+       caller can close the mass balance.
+
    DETERMINISM
        The same seed and inputs give the same bits. Random numbers come from a
        counter-based generator (Philox4x32-10) keyed by (seed, agent id,
@@ -94,6 +123,12 @@
        are created in the order of their parents' ids, so the state per id does
        not depend on the order of the pool either. Build with
        -ffp-contract=off so that compilers do not fuse a*b+c differently.
+
+   CHECKPOINTS
+       ibm_snapshot_save()/ibm_snapshot_load() write the state of the world
+       (and of any module with an ibm_snap_fn) to a caller's buffer and back;
+       a run continued from a snapshot gives the same bits as one that never
+       stopped. See section 9.
 
    THREADS
        Serial. Nothing is global: separate worlds may be used from separate
