@@ -1,8 +1,166 @@
-/* ibm_dem.h - mechanics: DEM relaxation, adhesion, shear, detachment for ibm.h.   v0.1.0
+/* ibm_dem.h - mechanics: DEM relaxation, adhesion, shear, detachment for ibm.h.   v0.2.0
 
-   Include ibm.h first. Define IBM_IMPLEMENTATION (or IBM_DEM_IMPL) in one
-   file before including it to compile the implementation.
-   (This module is being filled in; see the issue tracker.)
+   The mechanical part of the model of Jayathilake et al. (PLOS ONE 2017),
+   Eqs. 3-6: the agents of an ibm_pool are soft spheres that push on each
+   other (Hookean or Hertzian spring-dashpot contacts, walls as spheres of
+   infinite radius), stick through their EPS (Eq. 5), and are dragged by a
+   linear shear flow (Eq. 6). After each biological step the pool is relaxed
+   to force equilibrium (until the growth-induced pressure is below a
+   tolerance); under shear, clusters that lose their last link to the
+   substratum are reported as detachment events and leave through an open
+   boundary.
+
+   USING IT
+       Include ibm.h first. In *one* C or C++ file:
+           #define IBM_IMPLEMENTATION        (or IBM_DEM_IMPL for this header only)
+           #include "ibm.h"
+           #include "ibm_dem.h"
+       Everywhere else include both without the define. Link with -lm.
+
+   A COMPLETE EXAMPLE (mechanics after every biological step)
+
+       #define IBM_IMPLEMENTATION
+       #include "ibm.h"
+       #include "ibm_dem.h"
+       int main(void) {
+           ibm_world_desc wd = ibm_world_default_desc();
+           ibm_world *w = NULL;
+           ibm_dem *dem = NULL;
+           ibm_real s[1] = { 1e-4 };
+           ibm_stop stop = { 0 };
+           wd.capacity = 10000;
+           if (ibm_world_create(&wd, &w) != IBM_OK) return 1;
+           ibm_world_add_agent(w, IBM_HET, 50e-6, 20e-6, 0.5e-6, 0, NULL);
+           ibm_pool_fill_conc(&w->pool, s);
+           ibm_dem_desc dd = ibm_dem_desc_for_world(w);  // box, capacity, logger
+           if (ibm_dem_create(&dd, &dem) != IBM_OK) return 1;
+           ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0);
+           ibm_world_add_phase(w, "mechanics", ibm_dem_phase, dem, 1, 20);
+           stop.time = 86400.0;
+           ibm_run(w, &stop, NULL);
+           ibm_dem_destroy(dem);
+           ibm_world_destroy(w);
+           return 0;
+       }
+
+   CONTENTS (the file follows this order)
+       1. Parameters and the desc      5. Neighbour search (cells, Verlet lists)
+       2. The dem object, reports      6. Forces (the specialised kernels)
+       3. Lifetime (mem_size, init,    7. Integration, relaxation, the phase
+          create, destroy)             8. Clusters and detachment
+       4. Checks (parameters, dt guard)
+
+   CONFIG MACROS
+       The ones of ibm.h (IBM_API, IBM_STATIC, IBM_ASSERT, IBM_MALLOC/IBM_FREE,
+       IBM_NO_STDIO). This header adds:
+       IBM_DEM_IMPL         compile this header's implementation (implied by
+                            IBM_IMPLEMENTATION).
+
+   THE BOX
+       x and y are each IBM_DEM_PERIODIC (default, lengths lx, ly),
+       IBM_DEM_OPEN (an agent whose centre leaves [0, L) is reported to
+       on_leave and removed from the pool) or IBM_DEM_UNBOUNDED (no boundary).
+       z: the substratum is a wall at z = 0 (no_substratum switches it off);
+       top_wall > 0 puts a second wall at z = top_wall. z is never periodic.
+       Periodic directions must be at least 3 cell widths long (a cell is the
+       largest interaction range plus the skin); a shorter box is refused.
+
+   FORCES (on agent i from j; n = (x_i - x_j) / d, delta = R - d, R = r_i + r_j
+   with r the OUTER radius (cell plus EPS shell), v_n = (v_i - v_j) . n,
+   m = mass + eps_mass, m_eff = m_i m_j / (m_i + m_j))
+       contact (Eq. 4, LAMMPS gran/hooke):  F = (kn delta - m_eff gamma_n v_n) n
+           limit_damping: max(0, .) as LAMMPS's option of that name;
+           tangential damping: - m_eff gamma_t v_t (v_t = relative translational
+           velocity minus its normal part; agents carry no spin, so there is
+           no rotation and no torque);
+           hertz: both terms times sqrt(delta R_eff), R_eff = r_i r_j / R
+           (the LAMMPS gran/hertz convention; kn is then in N/m^2).
+       walls: a sphere of infinite radius and mass, so m_eff = m_i and
+           delta = r_i - h (h the distance to the plane), same kn, gamma_n,
+           gamma_t; NOT clamped unless wall_limit_damping (LAMMPS's
+           wall/gran has no limit_damping).
+       EPS adhesion (Eq. 5): for R < d < 2 R,
+           F = - k_eps (m_eps_i + m_eps_j) (d - R) n, zero beyond 2 R (the bond
+           has broken) and inside contact. m_eps is the shell mass eps_mass,
+           plus the whole mass for agents of the EPS group (eps_group).
+       wall adhesion (wall_adhesion): the wall has no EPS, so
+           F = - k_eps m_eps_i (h - r_i) towards the wall for r_i < h < 2 r_i.
+       Stokes drag (Eq. 6): 6 pi mu r (u(z) - v), u = (shear_rate z, 0, 0).
+       viscous damping: - viscous v (kg/s), as LAMMPS's fix viscous.
+       Drag and viscous damping are linear in v and are integrated exactly
+       (v relaxes exponentially to 6 pi mu r u / (6 pi mu r + viscous) over
+       each half step), so they are stable at any dt.
+       max_disp > 0 caps |v| dt after each half kick (LAMMPS's nve/limit).
+
+   INTEGRATION
+       Velocity Verlet (LAMMPS's nve order): drag half step, v += dt/2 f/m,
+       x += dt v, [leavers, list check], forces, v += dt/2 f/m, drag half
+       step. Each call of ibm_dem_steps/_relax first evaluates the forces of
+       the current state (the pool may have changed since the last call).
+       Time-step guard: with neither drag, viscous damping nor a displacement
+       cap, dt > tc / 10 with tc = pi / sqrt(kn / m_eff - gamma_n^2 / 4) for
+       the lightest pair is refused (IBM_ERR_UNSTABLE, both numbers logged).
+
+   RELAXATION
+       ibm_dem_relax steps until the growth-induced pressure
+           P = sum over contacts, bonds and wall contacts of (r_ij . F_ij)
+               / (3 V),   V = sum 4/3 pi r_outer^3 (the biomass volume),
+       checked every check_every steps, satisfies |P| < pressure_tol (Pa), or
+       max_steps steps are done; the report says which and how many steps.
+
+   NEIGHBOURS
+       A cell list (cells at least the largest interaction range plus the
+       skin: contacts reach R (1 + link_slack), EPS bonds 2 R), a half stencil
+       (13 neighbour cells plus the own cell) with Newton's third law, and a
+       Verlet list rebuilt only when some agent has moved more than skin / 2
+       since the last build. Every sort_every builds (and at the first build
+       of each call) the pool is re-ordered by cell with ibm_pool_permute, so
+       INDICES CHANGE inside every call; ids do not.
+
+   CLUSTERS AND DETACHMENT
+       Agents are linked by contacts (d < R (1 + link_slack)), EPS bonds
+       (d < 2 R, at least one EPS carrier, k_eps > 0) and, to the substratum,
+       by wall contacts (z < r (1 + link_slack)) or wall adhesion (z < 2 r).
+       Connected components come from a union-find over these links. A
+       component that was attached at the previous check and is not attached
+       now is a detachment event: time, agents, volume, biomass and the link
+       that broke last (the broken link closest to its range: with
+       cluster_every = 1 it is the link broken in the last step). Detached
+       agents stay in the flow and in the pool (they may break up or
+       re-attach, which makes them attached again) until they leave through an
+       open boundary; remove_detached removes them at once. Checks run every
+       cluster_every steps and at the end of each call when on_detach is set
+       or remove_detached is on. The detached ids are remembered between calls
+       (an agent whose parent was detached counts as detached too).
+
+   MEMORY
+       All capacities are fixed at init: agents (capacity, at most 2^28),
+       neighbour-list entries (max_neighbors, default 16 per agent), cells
+       (max_cells, default 2 per agent + 4096; cells grow beyond the range
+       when the box would need more). ibm_dem_mem_size() then ibm_dem_init()
+       on one block, or ibm_dem_create()/ibm_dem_destroy() with IBM_MALLOC.
+       No function allocates in a step. ibm_dem_bytes_per_agent() tells the
+       cost.
+
+   ERRORS
+       IBM_ERR_INVALID for a bad parameter (the message names the value and
+       the limit; nothing changes), IBM_ERR_UNSTABLE for a dt above the guard,
+       IBM_ERR_CAPACITY when the pool holds more agents than capacity or the
+       neighbour list needs more than max_neighbors entries (the step stops
+       after its drift, which is undone to round-off), IBM_ERR_NOT_FINITE
+       when a position becomes NaN/Inf.
+
+   THREADS AND DETERMINISM
+       Serial. A dem object must not be used by two threads at once; separate
+       dem objects on separate pools may run in parallel. Forces are summed
+       in a fixed order that depends only on the pool order, so the same
+       inputs give the same bits.
+
+   UNITS
+       SI (m, kg, s, N, Pa). Nothing depends on the units except the
+       defaults, so the LAMMPS benchmark scene in reduced units runs as is.
+
+   LICENSE: MIT (see ibm.h).
 */
 #ifndef IBM_DEM_INCLUDED
 #define IBM_DEM_INCLUDED
@@ -11,7 +169,7 @@
 #endif
 
 #define IBM_DEM_VERSION_MAJOR 0
-#define IBM_DEM_VERSION_MINOR 1
+#define IBM_DEM_VERSION_MINOR 2
 #define IBM_DEM_VERSION_PATCH 0
 
 #ifdef __cplusplus
@@ -20,12 +178,1435 @@ extern "C" {
 
 IBM_API const char *ibm_dem_version(void);
 
+/* ---- 1. Parameters and the desc ------------------------------------------ */
+
+typedef struct ibm_dem_params {
+    ibm_real dt;              /* s; 1e-7 */
+    ibm_real kn;              /* normal stiffness, N/m (Hertz: N/m^2); 1e-4 (Table 1) */
+    ibm_real gamma_n;         /* normal damping, 1/s; 1e-5 (Table 1) */
+    ibm_real gamma_t;         /* tangential damping, 1/s; 0 */
+    bool hertz;               /* Hertzian factor sqrt(delta R_eff); false */
+    bool limit_damping;       /* pair normal force >= 0; false */
+    bool wall_limit_damping;  /* the same for walls; false (as LAMMPS) */
+    ibm_real k_eps;           /* EPS stiffness per EPS mass, 1/s^2; 5e9 (Table 1); 0 off */
+    bool wall_adhesion;       /* EPS carriers stick to the substratum; true */
+    ibm_real mu;              /* fluid viscosity, Pa s; 1e-3 (Table 1); 0: no drag */
+    ibm_real shear_rate;      /* 1/s, u_x = shear_rate z; 0 */
+    ibm_real viscous;         /* extra damping -viscous v, kg/s; 0 */
+    ibm_real max_disp;        /* displacement cap per step, m; 0 off */
+    ibm_real skin;            /* Verlet skin, m; 2e-7 */
+    ibm_real link_slack;      /* contacts up to R (1 + slack) count as links; 0.01 */
+    ibm_real pressure_tol;    /* relaxation target |P|, Pa; 1 */
+    uint64_t max_steps;       /* relaxation step cap; 100000 */
+    uint32_t check_every;     /* pressure check period, steps; 10 */
+    uint32_t cluster_every;   /* detachment check period, steps; 0: end of call only */
+    uint32_t sort_every;      /* re-sort the pool every this many list builds; 20; 0 never */
+    bool remove_detached;     /* remove detached clusters at once; false */
+} ibm_dem_params;
+
+typedef enum ibm_dem_boundary {
+    IBM_DEM_PERIODIC = 0, IBM_DEM_OPEN = 1, IBM_DEM_UNBOUNDED = 2
+} ibm_dem_boundary;
+
+typedef enum ibm_dem_link {
+    IBM_DEM_LINK_NONE = 0, IBM_DEM_LINK_CONTACT = 1, IBM_DEM_LINK_EPS = 2,
+    IBM_DEM_LINK_WALL = 3, IBM_DEM_LINK_WALL_EPS = 4
+} ibm_dem_link;
+
+/* A detachment event (passed to on_detach; valid during the call only). */
+typedef struct ibm_dem_detachment {
+    double time;              /* s, the dem clock */
+    size_t agents;
+    double volume;            /* m^3, outer volumes */
+    double biomass;           /* kg, mass + eps_mass */
+    uint64_t id;              /* the smallest id in the cluster */
+    ibm_dem_link last_link;   /* the link that broke last */
+    uint64_t link_a, link_b;  /* ids: a in the cluster, b outside (0: the wall) */
+    double link_ratio;        /* distance / range of that link now (> 1) */
+    bool removed;             /* removed at once (remove_detached) */
+} ibm_dem_detachment;
+
+typedef void (*ibm_dem_detach_fn)(void *user, const ibm_dem_detachment *e);
+/* An agent that leaves through an open boundary, just before its removal. */
+typedef void (*ibm_dem_leave_fn)(void *user, const ibm_agent *a);
+
+typedef struct ibm_dem_desc {
+    size_t capacity;          /* maximum agents (required) */
+    size_t max_neighbors;     /* list entries; 0: 16 per agent */
+    size_t max_cells;         /* 0: 2 per agent + 4096 */
+    ibm_dem_boundary bx, by;  /* default periodic */
+    ibm_real lx, ly;          /* box lengths (periodic or open), m */
+    ibm_real top_wall;        /* z of the top wall; 0: none */
+    bool no_substratum;       /* no wall at z = 0 */
+    int eps_group;            /* group whose whole mass is EPS; IBM_EPS */
+    ibm_dem_params params;
+    ibm_logger logger;
+    ibm_dem_detach_fn on_detach;
+    ibm_dem_leave_fn on_leave;
+    void *user;               /* for on_detach and on_leave */
+    void *alloc_ctx;          /* for IBM_MALLOC/IBM_FREE */
+} ibm_dem_desc;
+
+/* The paper's values (Table 1) and the numerical defaults listed above. */
+IBM_API ibm_dem_params ibm_dem_default_params(void);
+/* Default params, periodic x and y, substratum, no top wall, capacity 0. */
+IBM_API ibm_dem_desc ibm_dem_default_desc(void);
+/* The default desc with the world's capacity, box (lx, ly), logger and EPS group. */
+IBM_API ibm_dem_desc ibm_dem_desc_for_world(const ibm_world *w);
+
+/* ---- 2. The dem object, reports ------------------------------------------- */
+
+typedef enum ibm_dem_stop {
+    IBM_DEM_DONE = 0,         /* ibm_dem_steps: the steps asked for */
+    IBM_DEM_CONVERGED = 1,    /* |P| < pressure_tol */
+    IBM_DEM_STEP_CAP = 2      /* max_steps reached first */
+} ibm_dem_stop;
+
+typedef struct ibm_dem_report {
+    ibm_dem_stop stop;
+    uint64_t steps;           /* steps done by this call */
+    double pressure;          /* Pa, at the last check (relax) or the last step */
+    uint64_t list_builds;     /* during this call */
+    size_t detachments;       /* events during this call */
+    size_t left;              /* agents removed through open boundaries */
+    size_t removed_detached;  /* agents removed with their detached cluster */
+} ibm_dem_report;
+
+/* Opaque in spirit: read the counters, change params only with ibm_dem_set_params. */
+typedef struct ibm_dem {
+    ibm_dem_params p;
+    ibm_dem_boundary bx, by;
+    ibm_real lx, ly, top_wall;
+    bool substratum;
+    int eps_group;
+    size_t capacity, max_neighbors, max_cells;
+    ibm_logger log;
+    ibm_dem_detach_fn on_detach;
+    ibm_dem_leave_fn on_leave;
+    void *user;
+    double time;              /* s of mechanics simulated (the phase moves it to the world's time) */
+    uint64_t steps_total, list_builds_total;
+    size_t detachments_total;
+    /* state of the current list */
+    size_t n;                 /* agents the list was built for */
+    size_t n_pairs;           /* entries in the list */
+    ibm_real cell_size;
+    int ncx, ncy, ncz;
+    ibm_real ox, oy, oz;      /* origin of the cell grid */
+    bool list_valid;
+    uint32_t builds_since_sort;
+    double virial;            /* sum r_ij . F_ij of the last force evaluation with virial */
+    double bio_volume;        /* sum 4/3 pi r^3 (m^3) */
+    size_t contacts;          /* particle-particle contacts of the last evaluation */
+    size_t n_detached_ids;
+    /* per agent (capacity) */
+    ibm_real *x0, *y0, *z0;   /* positions at the last build */
+    ibm_real *mt, *meps;      /* dynamic mass, adhesive EPS mass */
+    ibm_real *dfac, *ufac;    /* drag: half-step decay factor, u weight */
+    unsigned char *attached, *mark;
+    uint32_t *cell, *ord, *nb_start, *uf;
+    uint32_t *nb;             /* max_neighbors: j | image code << 28 */
+    uint32_t *cell_start;     /* max_cells + 1 */
+    size_t *order;            /* for ibm_pool_permute */
+    uint64_t *detached_ids;   /* sorted */
+    ibm_real *agg_vol, *agg_bio, *agg_ratio; /* cluster sums per root */
+    uint32_t *agg_count;
+    uint64_t *agg_a, *agg_b, *agg_min;
+    unsigned char *agg_kind;
+    void *owned;
+    void *alloc_ctx;
+} ibm_dem;
+
+/* ---- 3. Lifetime ------------------------------------------------------------ */
+
+IBM_API size_t ibm_dem_mem_size(const ibm_dem_desc *d);
+IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, ibm_dem *out);
+IBM_API ibm_result ibm_dem_create(const ibm_dem_desc *d, ibm_dem **out);
+IBM_API void ibm_dem_destroy(ibm_dem *dem);
+/* Bytes of dem state per agent of capacity (lists included), without the pool. */
+IBM_API double ibm_dem_bytes_per_agent(const ibm_dem_desc *d);
+
+/* ---- 4. Checks ---------------------------------------------------------------- */
+
+/* Validates and sets new parameters; on error nothing changes. */
+IBM_API ibm_result ibm_dem_set_params(ibm_dem *dem, const ibm_dem_params *p);
+IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logger *log);
+/* Damped contact time pi / sqrt(kn / m_eff - gamma_n^2 / 4) (s); the
+   undamped one when the contact is overdamped. */
+IBM_API double ibm_dem_contact_time(double kn, double gamma_n, double m_eff);
+/* The time-step guard for this pool: IBM_ERR_UNSTABLE (logged) or IBM_OK. */
+IBM_API ibm_result ibm_dem_check_dt(const ibm_dem *dem, const ibm_pool *pool);
+
+/* ---- 5-7. Stepping ------------------------------------------------------------ */
+
+/* Forces of the current state into pool->fx.. (builds the list; may re-sort
+   the pool). Sets dem->virial and dem->contacts. */
+IBM_API ibm_result ibm_dem_forces(ibm_dem *dem, ibm_pool *pool);
+/* n velocity-Verlet steps. report may be NULL. */
+IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report);
+/* Steps until |P| < pressure_tol or max_steps. */
+IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *report);
+/* Scheduler phase (user = the ibm_dem): sets the dem clock to the world's
+   time if it is behind, then ibm_dem_relax on w->pool. */
+IBM_API ibm_result ibm_dem_phase(ibm_world *w, void *user);
+/* Growth-induced pressure of the last force evaluation (Pa). */
+IBM_API double ibm_dem_pressure(const ibm_dem *dem);
+/* sum 1/2 (mass + eps_mass) v^2 (J). */
+IBM_API double ibm_dem_kinetic_energy(const ibm_pool *pool);
+/* Contacts (d < R) per agent counted for both partners, as LAMMPS's contact/atom. */
+IBM_API double ibm_dem_contacts_per_agent(const ibm_dem *dem);
+
+/* ---- 8. Clusters ------------------------------------------------------------ */
+
+/* Connected components of the current state (builds the list if needed).
+   component (may be NULL, pool->count entries) gets a label per agent
+   (labels are 0..n_components-1 in order of first appearance), attached
+   (may be NULL) 1 when linked to the substratum. */
+IBM_API ibm_result ibm_dem_clusters(ibm_dem *dem, ibm_pool *pool, uint32_t *component,
+                                    unsigned char *attached, size_t *n_components);
+
 #ifdef __cplusplus
 }
 #endif
 #endif /* IBM_DEM_INCLUDED */
 
+/* ======================================================================== */
+/*                              IMPLEMENTATION                              */
+/* ======================================================================== */
 #if (defined(IBM_IMPLEMENTATION) || defined(IBM_DEM_IMPL)) && !defined(IBM__DEM_IMPL_DONE)
 #define IBM__DEM_IMPL_DONE
-IBM_API const char *ibm_dem_version(void) { return "0.1.0"; }
+
+#include <math.h>
+#include <string.h>
+#ifndef IBM_ASSERT
+#include <assert.h>
+#define IBM_ASSERT(c) assert(c)
 #endif
+#ifndef IBM_MALLOC
+#include <stdlib.h>
+#define IBM_MALLOC(sz, ctx) ((void)(ctx), malloc(sz))
+#define IBM_FREE(p, ctx) ((void)(ctx), free(p))
+#endif
+
+#if defined(__GNUC__) || defined(__clang__)
+#define IBM__DEM_INLINE static inline __attribute__((always_inline))
+#else
+#define IBM__DEM_INLINE static inline
+#endif
+
+#define IBM__DEM_PI 3.14159265358979323846
+#define IBM__DEM_JMASK 0x0FFFFFFFu       /* j in the low 28 bits of a list entry */
+#define IBM__DEM_NOSHIFT 4u              /* image code (sx+1) + 3 (sy+1) with no shift */
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+IBM_API const char *ibm_dem_version(void) { return "0.2.0"; }
+
+/* ---- 1. Parameters and the desc ------------------------------------------ */
+
+IBM_API ibm_dem_params ibm_dem_default_params(void)
+{
+    ibm_dem_params p;
+    memset(&p, 0, sizeof p);
+    p.dt = 1e-7;
+    p.kn = 1e-4;
+    p.gamma_n = 1e-5;
+    p.gamma_t = 0;
+    p.k_eps = 5e9;
+    p.wall_adhesion = true;
+    p.mu = 1e-3;
+    p.skin = 2e-7;
+    p.link_slack = 0.01;
+    p.pressure_tol = 1.0;
+    p.max_steps = 100000;
+    p.check_every = 10;
+    p.cluster_every = 0;
+    p.sort_every = 20;
+    return p;
+}
+
+IBM_API ibm_dem_desc ibm_dem_default_desc(void)
+{
+    ibm_dem_desc d;
+    memset(&d, 0, sizeof d);
+    d.params = ibm_dem_default_params();
+    d.eps_group = IBM_EPS;
+    return d;
+}
+
+IBM_API ibm_dem_desc ibm_dem_desc_for_world(const ibm_world *w)
+{
+    ibm_dem_desc d = ibm_dem_default_desc();
+    d.capacity = w->pool.capacity;
+    d.lx = w->box.lx;
+    d.ly = w->box.ly;
+    d.logger = w->log;
+    d.eps_group = w->kin.eps_group;
+    d.alloc_ctx = NULL;
+    return d;
+}
+
+/* ---- 3. Lifetime ------------------------------------------------------------ */
+
+typedef struct ibm__dem_arena { char *base; size_t off; } ibm__dem_arena;
+
+static void *ibm__dem_take(ibm__dem_arena *a, size_t bytes)
+{
+    size_t o = (a->off + 63u) & ~(size_t)63u;
+    a->off = o + bytes;
+    return a->base ? (void *)(a->base + o) : NULL;
+}
+
+static size_t ibm__dem_neighbors_of(const ibm_dem_desc *d)
+{
+    return d->max_neighbors ? d->max_neighbors : 16u * d->capacity;
+}
+
+static size_t ibm__dem_cells_of(const ibm_dem_desc *d)
+{
+    return d->max_cells ? d->max_cells : 2u * d->capacity + 4096u;
+}
+
+static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nbmax, size_t cells)
+{
+    size_t R = cap * sizeof(ibm_real), U = cap * sizeof(uint32_t), Q = cap * sizeof(uint64_t);
+    m->x0 = (ibm_real *)ibm__dem_take(a, R);
+    m->y0 = (ibm_real *)ibm__dem_take(a, R);
+    m->z0 = (ibm_real *)ibm__dem_take(a, R);
+    m->mt = (ibm_real *)ibm__dem_take(a, R);
+    m->meps = (ibm_real *)ibm__dem_take(a, R);
+    m->dfac = (ibm_real *)ibm__dem_take(a, R);
+    m->ufac = (ibm_real *)ibm__dem_take(a, R);
+    m->attached = (unsigned char *)ibm__dem_take(a, cap);
+    m->mark = (unsigned char *)ibm__dem_take(a, cap);
+    m->cell = (uint32_t *)ibm__dem_take(a, U);
+    m->ord = (uint32_t *)ibm__dem_take(a, U);
+    m->nb_start = (uint32_t *)ibm__dem_take(a, U + sizeof(uint32_t));
+    m->uf = (uint32_t *)ibm__dem_take(a, U + sizeof(uint32_t));
+    m->nb = (uint32_t *)ibm__dem_take(a, nbmax * sizeof(uint32_t));
+    m->cell_start = (uint32_t *)ibm__dem_take(a, (cells + 1) * sizeof(uint32_t));
+    m->order = (size_t *)ibm__dem_take(a, cap * sizeof(size_t));
+    m->detached_ids = (uint64_t *)ibm__dem_take(a, Q);
+    m->agg_vol = (ibm_real *)ibm__dem_take(a, R + sizeof(ibm_real));
+    m->agg_bio = (ibm_real *)ibm__dem_take(a, R + sizeof(ibm_real));
+    m->agg_ratio = (ibm_real *)ibm__dem_take(a, R + sizeof(ibm_real));
+    m->agg_count = (uint32_t *)ibm__dem_take(a, U + sizeof(uint32_t));
+    m->agg_a = (uint64_t *)ibm__dem_take(a, Q + sizeof(uint64_t));
+    m->agg_b = (uint64_t *)ibm__dem_take(a, Q + sizeof(uint64_t));
+    m->agg_min = (uint64_t *)ibm__dem_take(a, Q + sizeof(uint64_t));
+    m->agg_kind = (unsigned char *)ibm__dem_take(a, cap + 1);
+}
+
+IBM_API size_t ibm_dem_mem_size(const ibm_dem_desc *d)
+{
+    ibm_dem m;
+    ibm__dem_arena a;
+    IBM_ASSERT(d);
+    a.base = NULL; a.off = 0;
+    ibm__dem_layout(&m, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d));
+    return a.off + 64u;
+}
+
+IBM_API double ibm_dem_bytes_per_agent(const ibm_dem_desc *d)
+{
+    return d->capacity ? (double)ibm_dem_mem_size(d) / (double)d->capacity : 0.0;
+}
+
+static bool ibm__dem_finite_pos(double v) { return v == v && v - v == 0; }
+
+static ibm_result ibm__dem_check_desc(const ibm_dem_desc *d, const ibm_logger *log)
+{
+    if (d->capacity == 0 || d->capacity > (size_t)IBM__DEM_JMASK) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: capacity %zu must be in 1..%zu", d->capacity, (size_t)IBM__DEM_JMASK);
+        return IBM_ERR_INVALID;
+    }
+    if (ibm__dem_neighbors_of(d) > (size_t)0xFFFFFFF0u) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: max_neighbors %zu is above the limit %zu", ibm__dem_neighbors_of(d), (size_t)0xFFFFFFF0u);
+        return IBM_ERR_INVALID;
+    }
+    if (ibm__dem_cells_of(d) > (size_t)0x7FFFFFFFu) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: max_cells %zu is above the limit %zu", ibm__dem_cells_of(d), (size_t)0x7FFFFFFFu);
+        return IBM_ERR_INVALID;
+    }
+    if ((int)d->bx < 0 || (int)d->bx > 2 || (int)d->by < 0 || (int)d->by > 2) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: boundary kinds %d, %d must be 0 (periodic), 1 (open) or 2 (unbounded)", (int)d->bx, (int)d->by);
+        return IBM_ERR_INVALID;
+    }
+    if ((d->bx != IBM_DEM_UNBOUNDED && !(d->lx > 0 && ibm__dem_finite_pos(d->lx))) ||
+        (d->by != IBM_DEM_UNBOUNDED && !(d->ly > 0 && ibm__dem_finite_pos(d->ly)))) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: box lengths lx %g m, ly %g m must be > 0 for periodic or open boundaries", d->lx, d->ly);
+        return IBM_ERR_INVALID;
+    }
+    if (!(d->top_wall >= 0) || !ibm__dem_finite_pos(d->top_wall)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: top_wall %g m must be >= 0 (0: none)", d->top_wall);
+        return IBM_ERR_INVALID;
+    }
+    if (d->eps_group < -1 || d->eps_group >= IBM_MAX_GROUPS) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: eps_group %d must be in -1..%d", d->eps_group, IBM_MAX_GROUPS - 1);
+        return IBM_ERR_INVALID;
+    }
+    return ibm_dem_check_params(&d->params, log);
+}
+
+IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, ibm_dem *out)
+{
+    ibm__dem_arena a;
+    size_t pad;
+    ibm_result r;
+    IBM_ASSERT(d && out);
+    r = ibm__dem_check_desc(d, &d->logger);
+    if (r != IBM_OK) return r;
+    if (!mem || bytes < ibm_dem_mem_size(d)) {
+        ibm_log(&d->logger, IBM_LOG_ERROR, "dem: the block of %zu bytes is smaller than ibm_dem_mem_size() = %zu", bytes, ibm_dem_mem_size(d));
+        return IBM_ERR_NO_MEMORY;
+    }
+    memset(out, 0, sizeof *out);
+    pad = (64u - (size_t)((uintptr_t)mem & 63u)) & 63u;
+    a.base = (char *)mem + pad;
+    a.off = 0;
+    ibm__dem_layout(out, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d));
+    out->p = d->params;
+    out->bx = d->bx; out->by = d->by;
+    out->lx = d->lx; out->ly = d->ly;
+    out->top_wall = d->top_wall;
+    out->substratum = !d->no_substratum;
+    out->eps_group = d->eps_group;
+    out->capacity = d->capacity;
+    out->max_neighbors = ibm__dem_neighbors_of(d);
+    out->max_cells = ibm__dem_cells_of(d);
+    out->log = d->logger;
+    out->on_detach = d->on_detach;
+    out->on_leave = d->on_leave;
+    out->user = d->user;
+    out->alloc_ctx = d->alloc_ctx;
+    return IBM_OK;
+}
+
+IBM_API ibm_result ibm_dem_create(const ibm_dem_desc *d, ibm_dem **out)
+{
+    size_t head = (sizeof(ibm_dem) + 63u) & ~(size_t)63u, bytes;
+    char *mem;
+    ibm_result r;
+    IBM_ASSERT(d && out);
+    *out = NULL;
+    r = ibm__dem_check_desc(d, &d->logger);
+    if (r != IBM_OK) return r;
+    bytes = head + ibm_dem_mem_size(d);
+    mem = (char *)IBM_MALLOC(bytes, d->alloc_ctx);
+    if (!mem) {
+        ibm_log(&d->logger, IBM_LOG_ERROR, "dem: could not allocate %zu bytes", bytes);
+        return IBM_ERR_NO_MEMORY;
+    }
+    r = ibm_dem_init(d, mem + head, bytes - head, (ibm_dem *)(void *)mem);
+    if (r != IBM_OK) { IBM_FREE(mem, d->alloc_ctx); return r; }
+    ((ibm_dem *)(void *)mem)->owned = mem;
+    *out = (ibm_dem *)(void *)mem;
+    return IBM_OK;
+}
+
+IBM_API void ibm_dem_destroy(ibm_dem *dem)
+{
+    if (dem && dem->owned) {
+        void *ctx = dem->alloc_ctx;
+        IBM_FREE(dem->owned, ctx);
+        (void)ctx;
+    }
+}
+
+/* ---- 4. Checks ---------------------------------------------------------------- */
+
+#define IBM__DEM_NONNEG(field, name) \
+    if (!(p->field >= 0) || !ibm__dem_finite_pos((double)p->field)) { \
+        ibm_log(log, IBM_LOG_ERROR, "dem: " name " %g must be finite and >= 0", (double)p->field); \
+        return IBM_ERR_INVALID; }
+#define IBM__DEM_POS(field, name) \
+    if (!(p->field > 0) || !ibm__dem_finite_pos((double)p->field)) { \
+        ibm_log(log, IBM_LOG_ERROR, "dem: " name " %g must be finite and > 0", (double)p->field); \
+        return IBM_ERR_INVALID; }
+
+IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logger *log)
+{
+    IBM_ASSERT(p);
+    IBM__DEM_POS(dt, "dt (s)")
+    IBM__DEM_NONNEG(kn, "kn (N/m)")
+    IBM__DEM_NONNEG(gamma_n, "gamma_n (1/s)")
+    IBM__DEM_NONNEG(gamma_t, "gamma_t (1/s)")
+    IBM__DEM_NONNEG(k_eps, "k_eps (1/s^2)")
+    IBM__DEM_NONNEG(mu, "mu (Pa s)")
+    IBM__DEM_NONNEG(viscous, "viscous (kg/s)")
+    IBM__DEM_NONNEG(max_disp, "max_disp (m)")
+    IBM__DEM_POS(skin, "skin (m)")
+    IBM__DEM_POS(pressure_tol, "pressure_tol (Pa)")
+    if (!ibm__dem_finite_pos(p->shear_rate)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: shear_rate %g 1/s must be finite", p->shear_rate);
+        return IBM_ERR_INVALID;
+    }
+    if (!(p->link_slack >= 0 && p->link_slack < 1)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: link_slack %g must be in [0, 1)", p->link_slack);
+        return IBM_ERR_INVALID;
+    }
+    if (p->max_steps == 0) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: max_steps 0 must be >= 1");
+        return IBM_ERR_INVALID;
+    }
+    if (p->check_every == 0) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: check_every 0 must be >= 1");
+        return IBM_ERR_INVALID;
+    }
+    return IBM_OK;
+}
+#undef IBM__DEM_NONNEG
+#undef IBM__DEM_POS
+
+IBM_API ibm_result ibm_dem_set_params(ibm_dem *dem, const ibm_dem_params *p)
+{
+    ibm_result r = ibm_dem_check_params(p, &dem->log);
+    if (r != IBM_OK) return r;
+    dem->p = *p;
+    dem->list_valid = false;
+    return IBM_OK;
+}
+
+IBM_API double ibm_dem_contact_time(double kn, double gamma_n, double m_eff)
+{
+    double w2 = kn / m_eff - 0.25 * gamma_n * gamma_n;
+    if (!(w2 > 0)) w2 = kn / m_eff;
+    return IBM__DEM_PI / sqrt(w2);
+}
+
+static bool ibm__dem_damped(const ibm_dem *dem)
+{
+    return dem->p.mu > 0 || dem->p.viscous > 0 || dem->p.max_disp > 0;
+}
+
+IBM_API ibm_result ibm_dem_check_dt(const ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t i;
+    double mmin = 0, tc;
+    if (ibm__dem_damped(dem) || dem->p.kn <= 0 || pool->count == 0) return IBM_OK;
+    for (i = 0; i < pool->count; i++) {
+        double m = pool->mass[i] + pool->eps_mass[i];
+        if (i == 0 || m < mmin) mmin = m;
+    }
+    if (!(mmin > 0)) {
+        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: an agent has mass %g kg; masses must be > 0", mmin);
+        return IBM_ERR_INVALID;
+    }
+    /* the lightest pair, two agents of the smallest mass: m_eff = m / 2 */
+    tc = ibm_dem_contact_time(dem->p.kn, dem->p.gamma_n, 0.5 * mmin);
+    if (dem->p.dt > tc / 10) {
+        ibm_log(&dem->log, IBM_LOG_ERROR,
+                "dem: dt %g s is above tc/10 = %g s (tc = pi/sqrt(kn/m_eff - gamma_n^2/4), m_eff %g kg); "
+                "lower dt or add drag, viscous damping or a displacement cap", dem->p.dt, tc / 10, 0.5 * mmin);
+        return IBM_ERR_UNSTABLE;
+    }
+    return IBM_OK;
+}
+
+/* ---- 5. Neighbour search --------------------------------------------------- */
+
+/* Per-agent data the kernels need, from the pool's masses and radii. */
+static void ibm__dem_agent_data(ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t i, n = pool->count;
+    double vol = 0;
+    const double half = 0.5 * dem->p.dt;
+    for (i = 0; i < n; i++) {
+        ibm_real m = pool->mass[i] + pool->eps_mass[i], r = pool->outer_radius[i];
+        ibm_real me = pool->eps_mass[i] + (pool->group[i] == dem->eps_group ? pool->mass[i] : 0);
+        double c = 6.0 * IBM__DEM_PI * dem->p.mu * r, ctot = c + dem->p.viscous;
+        dem->mt[i] = m;
+        dem->meps[i] = dem->p.k_eps > 0 ? me : 0;
+        dem->dfac[i] = ctot > 0 ? exp(-half * ctot / m) : 1.0;
+        dem->ufac[i] = ctot > 0 ? c / ctot : 0.0;
+        vol += 4.0 / 3.0 * IBM__DEM_PI * r * r * r;
+    }
+    dem->bio_volume = vol;
+}
+
+static ibm_result ibm__dem_validate_pool(const ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t i;
+    if (pool->count > dem->capacity) {
+        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the pool holds %zu agents, more than the dem capacity %zu", pool->count, dem->capacity);
+        return IBM_ERR_CAPACITY;
+    }
+    for (i = 0; i < pool->count; i++) {
+        if (!(pool->outer_radius[i] > 0) || !(pool->mass[i] + pool->eps_mass[i] > 0)) {
+            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: agent %llu has outer radius %g m and mass %g kg; both must be > 0",
+                    (unsigned long long)pool->id[i], pool->outer_radius[i], pool->mass[i] + pool->eps_mass[i]);
+            return IBM_ERR_INVALID;
+        }
+        if (!ibm__dem_finite_pos(pool->x[i]) || !ibm__dem_finite_pos(pool->y[i]) || !ibm__dem_finite_pos(pool->z[i]) ||
+            !ibm__dem_finite_pos(pool->vx[i]) || !ibm__dem_finite_pos(pool->vy[i]) || !ibm__dem_finite_pos(pool->vz[i])) {
+            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: agent %llu has a position or velocity that is not finite", (unsigned long long)pool->id[i]);
+            return IBM_ERR_NOT_FINITE;
+        }
+    }
+    return IBM_OK;
+}
+
+static ibm_real ibm__dem_wrap(ibm_real x, ibm_real L)
+{
+    if (x < 0 || x >= L) {
+        x -= L * floor(x / L);
+        if (x >= L || x < 0) x = 0;
+    }
+    return x;
+}
+
+static int ibm__dem_ci(ibm_real x, ibm_real o, ibm_real inv, int n)
+{
+    double c = floor((x - o) * inv);
+    if (!(c >= 0)) return 0;
+    if (c >= n) return n - 1;
+    return (int)c;
+}
+
+/* Largest pair range: contacts R (1 + slack), EPS bonds 2 R. */
+static ibm_real ibm__dem_range(const ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t i;
+    ibm_real rmax = 0;
+    bool eps = false;
+    for (i = 0; i < pool->count; i++) {
+        if (pool->outer_radius[i] > rmax) rmax = pool->outer_radius[i];
+        if (dem->meps[i] > 0) eps = true;
+    }
+    return 2 * rmax * (eps ? 2.0 : 1.0 + dem->p.link_slack);
+}
+
+/* Chooses the cell grid; false if a periodic length is too short. */
+static bool ibm__dem_grid(ibm_dem *dem, const ibm_pool *pool, ibm_real cut)
+{
+    size_t i, n = pool->count;
+    ibm_real lo[3], hi[3], cs = cut;
+    double total;
+    int k;
+    lo[0] = lo[1] = lo[2] = 0; hi[0] = hi[1] = hi[2] = 0;
+    for (i = 0; i < n; i++) {
+        ibm_real c[3];
+        c[0] = pool->x[i]; c[1] = pool->y[i]; c[2] = pool->z[i];
+        for (k = 0; k < 3; k++) {
+            if (i == 0 || c[k] < lo[k]) lo[k] = c[k];
+            if (i == 0 || c[k] > hi[k]) hi[k] = c[k];
+        }
+    }
+    for (;;) {
+        double nx, ny, nz;
+        if (dem->bx == IBM_DEM_PERIODIC) { nx = floor(dem->lx / cs); dem->ox = 0; }
+        else { nx = floor((hi[0] - lo[0]) / cs) + 1; dem->ox = lo[0]; }
+        if (dem->by == IBM_DEM_PERIODIC) { ny = floor(dem->ly / cs); dem->oy = 0; }
+        else { ny = floor((hi[1] - lo[1]) / cs) + 1; dem->oy = lo[1]; }
+        nz = floor((hi[2] - lo[2]) / cs) + 1; dem->oz = lo[2];
+        if ((dem->bx == IBM_DEM_PERIODIC && nx < 3) || (dem->by == IBM_DEM_PERIODIC && ny < 3)) {
+            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: periodic box %g x %g m is shorter than 3 cells of %g m (the interaction range plus skin)",
+                    dem->lx, dem->ly, cs);
+            return false;
+        }
+        total = nx * ny * nz;
+        if (total <= (double)dem->max_cells) {
+            dem->ncx = (int)nx; dem->ncy = (int)ny; dem->ncz = (int)nz;
+            dem->cell_size = cs;
+            return true;
+        }
+        cs *= 1.01 * cbrt(total / (double)dem->max_cells);
+    }
+}
+
+/* Cell of every agent and the counting sort: ord[] lists agents by cell,
+   cell_start[c] .. cell_start[c+1] the agents of cell c. */
+static void ibm__dem_bin(ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t i, n = pool->count, nc = (size_t)dem->ncx * (size_t)dem->ncy * (size_t)dem->ncz, c;
+    ibm_real wx = dem->bx == IBM_DEM_PERIODIC ? dem->lx / dem->ncx : dem->cell_size;
+    ibm_real wy = dem->by == IBM_DEM_PERIODIC ? dem->ly / dem->ncy : dem->cell_size;
+    ibm_real ix = 1 / wx, iy = 1 / wy, iz = 1 / dem->cell_size;
+    uint32_t *start = dem->cell_start, sum = 0;
+    for (c = 0; c <= nc; c++) start[c] = 0;
+    for (i = 0; i < n; i++) {
+        /* z fastest: the film is thin in z, so x neighbours stay close in memory */
+        int cx = ibm__dem_ci(pool->x[i], dem->ox, ix, dem->ncx);
+        int cy = ibm__dem_ci(pool->y[i], dem->oy, iy, dem->ncy);
+        int cz = ibm__dem_ci(pool->z[i], dem->oz, iz, dem->ncz);
+        uint32_t cc = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy));
+        dem->cell[i] = cc;
+        start[cc]++;
+    }
+    for (c = 0; c < nc; c++) { uint32_t k = start[c]; start[c] = sum; sum += k; }
+    start[nc] = sum;
+    for (i = 0; i < n; i++) dem->ord[start[dem->cell[i]]++] = (uint32_t)i;
+    for (c = nc; c > 0; c--) start[c] = start[c - 1];
+    start[0] = 0;
+}
+
+static void ibm__dem_permute_real(ibm_real *a, const size_t *order, size_t n, ibm_real *tmp)
+{
+    size_t i;
+    for (i = 0; i < n; i++) tmp[i] = a[order[i]];
+    memcpy(a, tmp, n * sizeof(ibm_real));
+}
+
+/* Re-orders the pool (and the dem's per-agent data) by cell. */
+static ibm_result ibm__dem_sort(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t i, n = pool->count;
+    ibm_result r;
+    unsigned char *ta = dem->mark;
+    for (i = 0; i < n; i++) dem->order[i] = dem->ord[i];
+    r = ibm_pool_permute(pool, dem->order);
+    if (r != IBM_OK) return r;
+    ibm__dem_permute_real(dem->mt, dem->order, n, dem->x0);
+    ibm__dem_permute_real(dem->meps, dem->order, n, dem->x0);
+    ibm__dem_permute_real(dem->dfac, dem->order, n, dem->x0);
+    ibm__dem_permute_real(dem->ufac, dem->order, n, dem->x0);
+    for (i = 0; i < n; i++) ta[i] = dem->attached[dem->order[i]];
+    memcpy(dem->attached, ta, n);
+    return IBM_OK;
+}
+
+/* Builds the half Verlet list: pairs closer than range + skin, where range is
+   R (1 + slack), or 2 R when one of the two carries EPS. */
+static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
+{
+    size_t n = pool->count, k, e = 0;
+    const ibm_real *x = pool->x, *y = pool->y, *z = pool->z, *r = pool->outer_radius;
+    const ibm_real skin = dem->p.skin, cslack = 1 + dem->p.link_slack;
+    int cx, cy, cz;
+    ibm_real cut;
+    if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) pool->x[k] = ibm__dem_wrap(pool->x[k], dem->lx);
+    if (dem->by == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) pool->y[k] = ibm__dem_wrap(pool->y[k], dem->ly);
+    cut = ibm__dem_range(dem, pool) + skin;
+    if (!ibm__dem_grid(dem, pool, cut)) return IBM_ERR_INVALID;
+    ibm__dem_bin(dem, pool);
+    if (sort) {
+        ibm_result rs = ibm__dem_sort(dem, pool);
+        if (rs != IBM_OK) return rs;
+        ibm__dem_bin(dem, pool);
+        dem->builds_since_sort = 0;
+    }
+    for (cy = 0; cy < dem->ncy; cy++)
+    for (cx = 0; cx < dem->ncx; cx++)
+    for (cz = 0; cz < dem->ncz; cz++) {
+        uint32_t sc[14], code[14];
+        int ns = 0, dx, dy, dz, a;
+        uint32_t c0 = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy)), p;
+        /* half stencil: the own cell, then the 13 "forward" neighbours */
+        for (dy = -1; dy <= 1; dy++) for (dx = -1; dx <= 1; dx++) for (dz = -1; dz <= 1; dz++) {
+            int nx = cx + dx, ny = cy + dy, nz = cz + dz, sx = 0, sy = 0;
+            int fwd = dy > 0 || (dy == 0 && (dx > 0 || (dx == 0 && dz >= 0)));
+            if (!fwd) continue;
+            if (nz < 0 || nz >= dem->ncz) continue;
+            if (nx < 0 || nx >= dem->ncx) {
+                if (dem->bx != IBM_DEM_PERIODIC) continue;
+                if (nx < 0) { nx += dem->ncx; sx = 1; } else { nx -= dem->ncx; sx = -1; }
+            }
+            if (ny < 0 || ny >= dem->ncy) {
+                if (dem->by != IBM_DEM_PERIODIC) continue;
+                if (ny < 0) { ny += dem->ncy; sy = 1; } else { ny -= dem->ncy; sy = -1; }
+            }
+            sc[ns] = (uint32_t)(nz + dem->ncz * (nx + dem->ncx * ny));
+            code[ns] = (uint32_t)((sx + 1) + 3 * (sy + 1));
+            ns++;
+        }
+        for (p = dem->cell_start[c0]; p < dem->cell_start[c0 + 1]; p++) {
+            uint32_t i = dem->ord[p];
+            ibm_real xi = x[i], yi = y[i], zi = z[i], ri = r[i];
+            bool ei = dem->meps[i] > 0;
+            dem->nb_start[p] = (uint32_t)e;
+            for (a = 0; a < ns; a++) {
+                uint32_t q = a == 0 ? p + 1 : dem->cell_start[sc[a]], qe = dem->cell_start[sc[a] + 1];
+                ibm_real shx = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
+                ibm_real shy = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
+                for (; q < qe; q++) {
+                    uint32_t j = dem->ord[q];
+                    ibm_real ddx = xi - x[j] + shx, ddy = yi - y[j] + shy, ddz = zi - z[j];
+                    ibm_real R = ri + r[j];
+                    ibm_real rng = (ei || dem->meps[j] > 0 ? 2 * R : cslack * R) + skin;
+                    if (ddx * ddx + ddy * ddy + ddz * ddz < rng * rng) {
+                        if (e >= dem->max_neighbors) {
+                            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list needs more than max_neighbors = %zu entries (%zu agents); raise max_neighbors",
+                                    dem->max_neighbors, n);
+                            dem->list_valid = false;
+                            return IBM_ERR_CAPACITY;
+                        }
+                        dem->nb[e++] = j | (code[a] << 28);
+                    }
+                }
+            }
+        }
+    }
+    dem->nb_start[n] = (uint32_t)e;
+    dem->n_pairs = e;
+    dem->n = n;
+    memcpy(dem->x0, x, n * sizeof(ibm_real));
+    memcpy(dem->y0, y, n * sizeof(ibm_real));
+    memcpy(dem->z0, z, n * sizeof(ibm_real));
+    dem->list_valid = true;
+    dem->list_builds_total++;
+    dem->builds_since_sort++;
+    return IBM_OK;
+}
+
+/* ---- 6. Forces ------------------------------------------------------------- */
+
+enum { IBM__DEM_F_HERTZ = 1, IBM__DEM_F_CLAMP = 2, IBM__DEM_F_TANG = 4, IBM__DEM_F_EPS = 8, IBM__DEM_F_VIR = 16 };
+
+typedef struct ibm__dem_sums { double virial; size_t contacts; } ibm__dem_sums;
+
+/* The pair loop, specialised at compile time on the switched-on terms
+   (called with constant flags from the dispatcher below, so each variant is
+   a loop without the terms it does not need). */
+IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums *s,
+                                    const int HERTZ, const int CLAMP, const int TANG, const int EPS, const int VIR)
+{
+    const ibm_real *x = pool->x, *y = pool->y, *z = pool->z;
+    const ibm_real *vx = pool->vx, *vy = pool->vy, *vz = pool->vz;
+    const ibm_real *r = pool->outer_radius, *mt = dem->mt, *me = dem->meps;
+    ibm_real *fx = pool->fx, *fy = pool->fy, *fz = pool->fz;
+    const uint32_t *nb = dem->nb, *st = dem->nb_start, *ord = dem->ord;
+    const ibm_real kn = dem->p.kn, gn = dem->p.gamma_n, gt = dem->p.gamma_t, ke = dem->p.k_eps;
+    ibm_real shx[9], shy[9];
+    size_t k, n = dem->n, contacts = 0;
+    double vir = 0;
+    int c;
+    for (c = 0; c < 9; c++) {
+        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
+        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
+    }
+    for (k = 0; k < n; k++) {
+        const uint32_t i = ord[k];
+        const ibm_real xi = x[i], yi = y[i], zi = z[i], vxi = vx[i], vyi = vy[i], vzi = vz[i];
+        const ibm_real ri = r[i], mi = mt[i];
+        const ibm_real mei = EPS ? me[i] : 0;
+        ibm_real fxi = 0, fyi = 0, fzi = 0;
+        uint32_t e, ee = st[k + 1];
+        for (e = st[k]; e < ee; e++) {
+            const uint32_t w = nb[e], j = w & IBM__DEM_JMASK, code = w >> 28;
+            ibm_real delx = xi - x[j], dely = yi - y[j], delz = zi - z[j], rsq, R, ccel, fxx, fyy, fzz;
+            if (code != IBM__DEM_NOSHIFT) { delx += shx[code]; dely += shy[code]; }
+            rsq = delx * delx + dely * dely + delz * delz;
+            R = ri + r[j];
+            if (rsq < R * R) {
+                /* Eq. 4: F = (kn delta - m_eff gamma_n v_n) n with n = del / d, so
+                   ccel = F / d = (kn delta d (m_i + m_j) - m_i m_j gamma_n (v_r . del))
+                          / (d^2 (m_i + m_j)): one sqrt and one division per contact */
+                const ibm_real rr = sqrt(rsq), mj = mt[j], msum = mi + mj;
+                const ibm_real vr1 = vxi - vx[j], vr2 = vyi - vy[j], vr3 = vzi - vz[j];
+                const ibm_real vnnr = vr1 * delx + vr2 * dely + vr3 * delz;
+                const ibm_real inv = 1 / (rsq * msum);
+                ibm_real poly = 1;
+                ccel = (kn * (R - rr) * rr * msum - mi * mj * gn * vnnr) * inv;
+                if (HERTZ) { poly = sqrt((R - rr) * ri * r[j] / R); ccel *= poly; }
+                if (CLAMP && ccel < 0) ccel = 0;
+                fxx = delx * ccel; fyy = dely * ccel; fzz = delz * ccel;
+                if (TANG) {
+                    const ibm_real vn = vnnr * msum * inv;   /* (v_r . del) / d^2 */
+                    const ibm_real vt1 = vr1 - delx * vn, vt2 = vr2 - dely * vn, vt3 = vr3 - delz * vn;
+                    const ibm_real g = mi * mj / msum * gt * poly;
+                    fxx -= g * vt1; fyy -= g * vt2; fzz -= g * vt3;
+                }
+                contacts++;
+                if (VIR) vir += ccel * rsq;
+            } else if (EPS && rsq < 4 * R * R && mei + me[j] > 0) {
+                /* Eq. 5: k_eps (m_eps_i + m_eps_j) (d - d0), attractive, d0 = R */
+                const ibm_real rr = sqrt(rsq);
+                ccel = -ke * (mei + me[j]) * (rr - R) / rr;
+                fxx = delx * ccel; fyy = dely * ccel; fzz = delz * ccel;
+                if (VIR) vir += ccel * rsq;
+            } else continue;
+            fxi += fxx; fyi += fyy; fzi += fzz;
+            fx[j] -= fxx; fy[j] -= fyy; fz[j] -= fzz;
+        }
+        fx[i] += fxi; fy[i] += fyi; fz[i] += fzi;
+    }
+    s->contacts = contacts;
+    s->virial += vir;
+}
+
+#define IBM__DEM_CASE(m) case m: ibm__dem_pairs(dem, pool, s, (m) & 1, ((m) >> 1) & 1, ((m) >> 2) & 1, ((m) >> 3) & 1, ((m) >> 4) & 1); break;
+static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums *s, int flags)
+{
+    switch (flags) {
+    IBM__DEM_CASE(0) IBM__DEM_CASE(1) IBM__DEM_CASE(2) IBM__DEM_CASE(3) IBM__DEM_CASE(4) IBM__DEM_CASE(5)
+    IBM__DEM_CASE(6) IBM__DEM_CASE(7) IBM__DEM_CASE(8) IBM__DEM_CASE(9) IBM__DEM_CASE(10) IBM__DEM_CASE(11)
+    IBM__DEM_CASE(12) IBM__DEM_CASE(13) IBM__DEM_CASE(14) IBM__DEM_CASE(15) IBM__DEM_CASE(16) IBM__DEM_CASE(17)
+    IBM__DEM_CASE(18) IBM__DEM_CASE(19) IBM__DEM_CASE(20) IBM__DEM_CASE(21) IBM__DEM_CASE(22) IBM__DEM_CASE(23)
+    IBM__DEM_CASE(24) IBM__DEM_CASE(25) IBM__DEM_CASE(26) IBM__DEM_CASE(27) IBM__DEM_CASE(28) IBM__DEM_CASE(29)
+    IBM__DEM_CASE(30) IBM__DEM_CASE(31)
+    default: IBM_ASSERT(0); break;
+    }
+}
+#undef IBM__DEM_CASE
+
+/* One plane wall: h is the distance of the centre from the plane, sgn the
+   direction of the plane's normal (+1 for the substratum, -1 for the top). */
+IBM__DEM_INLINE void ibm__dem_walls(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums *s, ibm_real zw, ibm_real sgn, const int ADH)
+{
+    const ibm_real kn = dem->p.kn, gn = dem->p.gamma_n, gt = dem->p.gamma_t, ke = dem->p.k_eps;
+    const bool hertz = dem->p.hertz, clamp = dem->p.wall_limit_damping;
+    size_t i, n = pool->count;
+    double vir = 0;
+    for (i = 0; i < n; i++) {
+        const ibm_real h = sgn * (pool->z[i] - zw), ri = pool->outer_radius[i];
+        if (h < ri) {
+            const ibm_real m = dem->mt[i], vn = sgn * pool->vz[i], delta = ri - h;
+            const ibm_real poly = hertz ? sqrt(delta * ri) : 1;
+            ibm_real F = (kn * delta - m * gn * vn) * poly;
+            if (clamp && F < 0) F = 0;
+            pool->fz[i] += sgn * F;
+            if (gt > 0) { pool->fx[i] -= m * gt * poly * pool->vx[i]; pool->fy[i] -= m * gt * poly * pool->vy[i]; }
+            vir += h * F;
+        } else if (ADH && h < 2 * ri && dem->meps[i] > 0) {
+            const ibm_real F = -ke * dem->meps[i] * (h - ri);
+            pool->fz[i] += sgn * F;
+            vir += h * F;
+        }
+    }
+    s->virial += vir;
+}
+
+/* All forces of the current positions and velocities. */
+static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
+{
+    ibm__dem_sums s;
+    int flags = 0;
+    size_t n = pool->count;
+    memset(pool->fx, 0, n * sizeof(ibm_real));
+    memset(pool->fy, 0, n * sizeof(ibm_real));
+    memset(pool->fz, 0, n * sizeof(ibm_real));
+    s.virial = 0; s.contacts = 0;
+    if (dem->p.hertz) flags |= IBM__DEM_F_HERTZ;
+    if (dem->p.limit_damping) flags |= IBM__DEM_F_CLAMP;
+    if (dem->p.gamma_t > 0) flags |= IBM__DEM_F_TANG;
+    if (dem->p.k_eps > 0) flags |= IBM__DEM_F_EPS;
+    if (virial) flags |= IBM__DEM_F_VIR;
+    ibm__dem_pairs_dispatch(dem, pool, &s, flags);
+    if (dem->substratum) {
+        if (dem->p.wall_adhesion && dem->p.k_eps > 0) ibm__dem_walls(dem, pool, &s, 0, 1, 1);
+        else ibm__dem_walls(dem, pool, &s, 0, 1, 0);
+    }
+    if (dem->top_wall > 0) ibm__dem_walls(dem, pool, &s, dem->top_wall, -1, 0);
+    dem->contacts = s.contacts;
+    if (virial) dem->virial = s.virial;
+}
+
+/* ---- 7. Integration, relaxation, the phase ----------------------------------- */
+
+static void ibm__dem_remove(ibm_dem *dem, ibm_pool *pool, size_t i)
+{
+    size_t last = pool->count - 1;
+    if (i != last) {
+        dem->mt[i] = dem->mt[last]; dem->meps[i] = dem->meps[last];
+        dem->dfac[i] = dem->dfac[last]; dem->ufac[i] = dem->ufac[last];
+        dem->attached[i] = dem->attached[last]; dem->mark[i] = dem->mark[last];
+    }
+    ibm_pool_remove(pool, i);
+    dem->list_valid = false;
+}
+
+/* Agents whose centre is outside an open boundary: reported and removed. */
+static size_t ibm__dem_leavers(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t i, left = 0;
+    bool ox = dem->bx == IBM_DEM_OPEN, oy = dem->by == IBM_DEM_OPEN;
+    if (!ox && !oy) return 0;
+    for (i = pool->count; i-- > 0;) {
+        if ((ox && (pool->x[i] < 0 || pool->x[i] >= dem->lx)) || (oy && (pool->y[i] < 0 || pool->y[i] >= dem->ly))) {
+            if (dem->on_leave) { ibm_agent a = ibm_pool_get(pool, i); dem->on_leave(dem->user, &a); }
+            ibm__dem_remove(dem, pool, i);
+            left++;
+        }
+    }
+    return left;
+}
+
+static bool ibm__dem_moved(const ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t i, n = pool->count;
+    const ibm_real lim = 0.25 * dem->p.skin * dem->p.skin;
+    if (!dem->list_valid || dem->n != n) return true;
+    for (i = 0; i < n; i++) {
+        ibm_real dx = pool->x[i] - dem->x0[i], dy = pool->y[i] - dem->y0[i], dz = pool->z[i] - dem->z0[i];
+        if (dx * dx + dy * dy + dz * dz > lim) return true;
+    }
+    return false;
+}
+
+static ibm_result ibm__dem_ensure_list(ibm_dem *dem, ibm_pool *pool, bool force_sort)
+{
+    if (!ibm__dem_moved(dem, pool) && !force_sort) return IBM_OK;
+    return ibm__dem_build(dem, pool, force_sort || (dem->p.sort_every > 0 && dem->builds_since_sort >= dem->p.sort_every));
+}
+
+/* Drag and viscous damping over half a step, exactly: v -> v_inf + (v - v_inf) e^(-c dt / 2m). */
+static void ibm__dem_drag_half(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t i, n = pool->count;
+    const ibm_real g = dem->p.shear_rate;
+    for (i = 0; i < n; i++) {
+        const ibm_real d = dem->dfac[i], ux = dem->ufac[i] * g * pool->z[i];
+        pool->vx[i] = ux + (pool->vx[i] - ux) * d;
+        pool->vy[i] *= d;
+        pool->vz[i] *= d;
+    }
+}
+
+static void ibm__dem_kick(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t i, n = pool->count;
+    const ibm_real dtf = 0.5 * dem->p.dt;
+    for (i = 0; i < n; i++) {
+        const ibm_real dtfm = dtf / dem->mt[i];
+        pool->vx[i] += dtfm * pool->fx[i];
+        pool->vy[i] += dtfm * pool->fy[i];
+        pool->vz[i] += dtfm * pool->fz[i];
+    }
+    if (dem->p.max_disp > 0) {
+        /* nve/limit: |v| dt <= max_disp */
+        const ibm_real vmax = dem->p.max_disp / dem->p.dt, vmax2 = vmax * vmax;
+        for (i = 0; i < n; i++) {
+            ibm_real v2 = pool->vx[i] * pool->vx[i] + pool->vy[i] * pool->vy[i] + pool->vz[i] * pool->vz[i];
+            if (v2 > vmax2) {
+                ibm_real s = vmax / sqrt(v2);
+                pool->vx[i] *= s; pool->vy[i] *= s; pool->vz[i] *= s;
+            }
+        }
+    }
+}
+
+static void ibm__dem_drift(ibm_pool *pool, ibm_real dt)
+{
+    size_t i, n = pool->count;
+    for (i = 0; i < n; i++) {
+        pool->x[i] += dt * pool->vx[i];
+        pool->y[i] += dt * pool->vy[i];
+        pool->z[i] += dt * pool->vz[i];
+    }
+}
+
+typedef struct ibm__dem_call {
+    ibm_dem_report rep;
+    uint64_t builds0;
+    size_t det0;
+} ibm__dem_call;
+
+static ibm_result ibm__dem_detect(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call);
+static ibm_result ibm__dem_restore_detached(ibm_dem *dem, ibm_pool *pool);
+static void ibm__dem_save_detached(ibm_dem *dem, const ibm_pool *pool);
+
+static bool ibm__dem_detecting(const ibm_dem *dem)
+{
+    return dem->on_detach != NULL || dem->p.remove_detached;
+}
+
+/* The start of every call: checks, per-agent data, a sorted list and the
+   forces of the current state. */
+static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call)
+{
+    ibm_result r;
+    memset(call, 0, sizeof *call);
+    call->builds0 = dem->list_builds_total;
+    call->det0 = dem->detachments_total;
+    r = ibm__dem_validate_pool(dem, pool);
+    if (r != IBM_OK) return r;
+    r = ibm_dem_check_dt(dem, pool);
+    if (r != IBM_OK) return r;
+    ibm__dem_agent_data(dem, pool);
+    dem->list_valid = false;
+    r = ibm__dem_build(dem, pool, dem->p.sort_every > 0);
+    if (r != IBM_OK) return r;
+    ibm__dem_eval(dem, pool, true);
+    if (ibm__dem_detecting(dem)) {
+        r = ibm__dem_restore_detached(dem, pool);
+        if (r != IBM_OK) return r;
+    }
+    return IBM_OK;
+}
+
+static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_dem_report *report)
+{
+    if (ibm__dem_detecting(dem)) {
+        ibm__dem_detect(dem, pool, call);
+        ibm__dem_save_detached(dem, pool);
+    }
+    call->rep.list_builds = dem->list_builds_total - call->builds0;
+    call->rep.detachments = dem->detachments_total - call->det0;
+    if (report) *report = call->rep;
+}
+
+/* One velocity-Verlet step. */
+static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, bool virial)
+{
+    const bool drag = dem->p.mu > 0 || dem->p.viscous > 0;
+    ibm_result r;
+    size_t left;
+    if (drag) ibm__dem_drag_half(dem, pool);
+    ibm__dem_kick(dem, pool);
+    ibm__dem_drift(pool, dem->p.dt);
+    left = ibm__dem_leavers(dem, pool);
+    call->rep.left += left;
+    r = ibm__dem_ensure_list(dem, pool, false);
+    if (r != IBM_OK) {
+        /* undo the drift (to round-off) so the state is the last whole step */
+        ibm__dem_drift(pool, -dem->p.dt);
+        return r;
+    }
+    ibm__dem_eval(dem, pool, virial);
+    ibm__dem_kick(dem, pool);
+    if (drag) ibm__dem_drag_half(dem, pool);
+    if (pool->count && !ibm__dem_finite_pos(pool->x[0] + pool->y[pool->count - 1] + pool->z[pool->count / 2])) {
+        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: positions became NaN/Inf at step %llu (dt %g s too large?)",
+                (unsigned long long)dem->steps_total, dem->p.dt);
+        return IBM_ERR_NOT_FINITE;
+    }
+    dem->time += dem->p.dt;
+    dem->steps_total++;
+    call->rep.steps++;
+    if (dem->p.cluster_every > 0 && ibm__dem_detecting(dem) && call->rep.steps % dem->p.cluster_every == 0)
+        return ibm__dem_detect(dem, pool, call);
+    return IBM_OK;
+}
+
+IBM_API ibm_result ibm_dem_forces(ibm_dem *dem, ibm_pool *pool)
+{
+    ibm_result r;
+    IBM_ASSERT(dem && pool);
+    r = ibm__dem_validate_pool(dem, pool);
+    if (r != IBM_OK) return r;
+    ibm__dem_agent_data(dem, pool);
+    dem->list_valid = false;
+    r = ibm__dem_build(dem, pool, false);
+    if (r != IBM_OK) return r;
+    ibm__dem_eval(dem, pool, true);
+    return IBM_OK;
+}
+
+IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report)
+{
+    ibm__dem_call call;
+    ibm_result r;
+    uint64_t s;
+    IBM_ASSERT(dem && pool);
+    r = ibm__dem_begin(dem, pool, &call);
+    if (r != IBM_OK) return r;
+    for (s = 0; s < n; s++) {
+        r = ibm__dem_step(dem, pool, &call, s + 1 == n);
+        if (r != IBM_OK) break;
+    }
+    call.rep.stop = IBM_DEM_DONE;
+    call.rep.pressure = ibm_dem_pressure(dem);
+    ibm__dem_end(dem, pool, &call, report);
+    return r;
+}
+
+IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *report)
+{
+    ibm__dem_call call;
+    ibm_result r;
+    double P;
+    IBM_ASSERT(dem && pool);
+    r = ibm__dem_begin(dem, pool, &call);
+    if (r != IBM_OK) return r;
+    P = ibm_dem_pressure(dem);
+    call.rep.stop = IBM_DEM_STEP_CAP;
+    if (fabs(P) < dem->p.pressure_tol) call.rep.stop = IBM_DEM_CONVERGED;
+    while (call.rep.stop != IBM_DEM_CONVERGED && call.rep.steps < dem->p.max_steps) {
+        bool check = (call.rep.steps + 1) % dem->p.check_every == 0 || call.rep.steps + 1 == dem->p.max_steps;
+        r = ibm__dem_step(dem, pool, &call, check);
+        if (r != IBM_OK) break;
+        if (check) {
+            P = ibm_dem_pressure(dem);
+            if (fabs(P) < dem->p.pressure_tol) call.rep.stop = IBM_DEM_CONVERGED;
+        }
+    }
+    call.rep.pressure = P;
+    ibm__dem_end(dem, pool, &call, report);
+    return r;
+}
+
+IBM_API ibm_result ibm_dem_phase(ibm_world *w, void *user)
+{
+    ibm_dem *dem = (ibm_dem *)user;
+    ibm_dem_report rep;
+    ibm_result r;
+    IBM_ASSERT(w && dem);
+    if (dem->time < w->time) dem->time = w->time;
+    r = ibm_dem_relax(dem, &w->pool, &rep);
+    if (r == IBM_OK && rep.stop == IBM_DEM_STEP_CAP)
+        ibm_log(&w->log, IBM_LOG_WARN, "mechanics: step cap %llu reached at pressure %g Pa (tolerance %g Pa)",
+                (unsigned long long)dem->p.max_steps, rep.pressure, dem->p.pressure_tol);
+    return r;
+}
+
+IBM_API double ibm_dem_pressure(const ibm_dem *dem)
+{
+    return dem->bio_volume > 0 ? dem->virial / (3.0 * dem->bio_volume) : 0.0;
+}
+
+IBM_API double ibm_dem_kinetic_energy(const ibm_pool *pool)
+{
+    size_t i;
+    double ke = 0;
+    for (i = 0; i < pool->count; i++)
+        ke += 0.5 * (pool->mass[i] + pool->eps_mass[i]) *
+              (pool->vx[i] * pool->vx[i] + pool->vy[i] * pool->vy[i] + pool->vz[i] * pool->vz[i]);
+    return ke;
+}
+
+IBM_API double ibm_dem_contacts_per_agent(const ibm_dem *dem)
+{
+    return dem->n ? 2.0 * (double)dem->contacts / (double)dem->n : 0.0;
+}
+
+/* ---- 8. Clusters and detachment ---------------------------------------------- */
+
+static uint32_t ibm__dem_find(uint32_t *uf, uint32_t a)
+{
+    while (uf[a] != a) { uf[a] = uf[uf[a]]; a = uf[a]; }
+    return a;
+}
+
+static void ibm__dem_union(uint32_t *uf, uint32_t a, uint32_t b)
+{
+    a = ibm__dem_find(uf, a);
+    b = ibm__dem_find(uf, b);
+    if (a == b) return;
+    /* the smaller index becomes the root: the result does not depend on the order of unions */
+    if (a < b) uf[b] = a; else uf[a] = b;
+}
+
+/* Range of the link between i and j (0: no link possible) and its kind. */
+IBM__DEM_INLINE ibm_real ibm__dem_link_range(const ibm_dem *dem, const ibm_pool *pool, uint32_t i, uint32_t j, ibm_dem_link *kind)
+{
+    ibm_real R = pool->outer_radius[i] + pool->outer_radius[j];
+    if (dem->meps[i] + dem->meps[j] > 0) { *kind = IBM_DEM_LINK_EPS; return 2 * R; }
+    *kind = IBM_DEM_LINK_CONTACT;
+    return R * (1 + dem->p.link_slack);
+}
+
+IBM__DEM_INLINE ibm_real ibm__dem_wall_range(const ibm_dem *dem, const ibm_pool *pool, size_t i, ibm_dem_link *kind)
+{
+    ibm_real r = pool->outer_radius[i];
+    if (dem->p.wall_adhesion && dem->meps[i] > 0) { *kind = IBM_DEM_LINK_WALL_EPS; return 2 * r; }
+    *kind = IBM_DEM_LINK_WALL;
+    return r * (1 + dem->p.link_slack);
+}
+
+/* Union-find over the current links (the list must be valid). The wall is
+   node n. */
+static void ibm__dem_components(ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t k, n = pool->count;
+    uint32_t *uf = dem->uf;
+    for (k = 0; k <= n; k++) uf[k] = (uint32_t)k;
+    for (k = 0; k < n; k++) {
+        uint32_t i = dem->ord[k], e;
+        for (e = dem->nb_start[k]; e < dem->nb_start[k + 1]; e++) {
+            uint32_t w = dem->nb[e], j = w & IBM__DEM_JMASK, code = w >> 28;
+            ibm_real dx = pool->x[i] - pool->x[j], dy = pool->y[i] - pool->y[j], dz = pool->z[i] - pool->z[j], rng;
+            ibm_dem_link kind;
+            if (code % 3 == 0) dx -= dem->lx; else if (code % 3 == 2) dx += dem->lx;
+            if (code / 3 == 0) dy -= dem->ly; else if (code / 3 == 2) dy += dem->ly;
+            rng = ibm__dem_link_range(dem, pool, i, j, &kind);
+            if (dx * dx + dy * dy + dz * dz < rng * rng) ibm__dem_union(uf, i, j);
+        }
+    }
+    if (dem->substratum) {
+        for (k = 0; k < n; k++) {
+            ibm_dem_link kind;
+            if (pool->z[k] < ibm__dem_wall_range(dem, pool, k, &kind)) ibm__dem_union(uf, (uint32_t)k, (uint32_t)n);
+        }
+    }
+}
+
+static ibm_result ibm__dem_fresh_list(ibm_dem *dem, ibm_pool *pool)
+{
+    if (dem->list_valid && dem->n == pool->count && !ibm__dem_moved(dem, pool)) return IBM_OK;
+    ibm__dem_agent_data(dem, pool);
+    return ibm__dem_build(dem, pool, false);
+}
+
+IBM_API ibm_result ibm_dem_clusters(ibm_dem *dem, ibm_pool *pool, uint32_t *component,
+                                    unsigned char *attached, size_t *n_components)
+{
+    size_t i, n = pool->count, nc = 0;
+    uint32_t wall;
+    ibm_result r;
+    IBM_ASSERT(dem && pool);
+    r = ibm__dem_validate_pool(dem, pool);
+    if (r != IBM_OK) return r;
+    ibm__dem_agent_data(dem, pool);
+    r = ibm__dem_build(dem, pool, false);
+    if (r != IBM_OK) return r;
+    ibm__dem_components(dem, pool);
+    wall = ibm__dem_find(dem->uf, (uint32_t)n);
+    for (i = 0; i <= n; i++) dem->agg_count[i] = 0xFFFFFFFFu;
+    for (i = 0; i < n; i++) {
+        uint32_t root = ibm__dem_find(dem->uf, (uint32_t)i);
+        if (dem->agg_count[root] == 0xFFFFFFFFu) dem->agg_count[root] = (uint32_t)nc++;
+        if (component) component[i] = dem->agg_count[root];
+        if (attached) attached[i] = (unsigned char)(dem->substratum && root == wall);
+    }
+    if (n_components) *n_components = nc;
+    return IBM_OK;
+}
+
+static int ibm__dem_cmp_u64(uint64_t a, uint64_t b) { return a < b ? -1 : a > b ? 1 : 0; }
+
+static bool ibm__dem_has_id(const ibm_dem *dem, uint64_t id)
+{
+    size_t lo = 0, hi = dem->n_detached_ids;
+    while (lo < hi) {
+        size_t mid = lo + (hi - lo) / 2;
+        int c = ibm__dem_cmp_u64(dem->detached_ids[mid], id);
+        if (c == 0) return true;
+        if (c < 0) lo = mid + 1; else hi = mid;
+    }
+    return false;
+}
+
+/* The attachment baseline of a call: as now, except agents remembered as
+   detached (or whose parent was). */
+static ibm_result ibm__dem_restore_detached(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t i, n = pool->count;
+    uint32_t wall;
+    ibm__dem_components(dem, pool);
+    wall = ibm__dem_find(dem->uf, (uint32_t)n);
+    for (i = 0; i < n; i++) {
+        bool att = dem->substratum && ibm__dem_find(dem->uf, (uint32_t)i) == wall;
+        if (att && dem->n_detached_ids && (ibm__dem_has_id(dem, pool->id[i]) || ibm__dem_has_id(dem, pool->parent[i]))) att = false;
+        dem->attached[i] = (unsigned char)att;
+    }
+    return IBM_OK;
+}
+
+static void ibm__dem_sift(uint64_t *a, size_t root, size_t n)
+{
+    for (;;) {
+        size_t c = 2 * root + 1;
+        uint64_t t;
+        if (c >= n) return;
+        if (c + 1 < n && a[c + 1] > a[c]) c++;
+        if (a[root] >= a[c]) return;
+        t = a[root]; a[root] = a[c]; a[c] = t;
+        root = c;
+    }
+}
+
+static void ibm__dem_save_detached(ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t i, n = 0, k;
+    uint64_t *a = dem->detached_ids;
+    for (i = 0; i < pool->count; i++) if (!dem->attached[i]) a[n++] = pool->id[i];
+    for (k = n / 2; k-- > 0;) ibm__dem_sift(a, k, n);
+    for (k = n; k-- > 1;) { uint64_t t = a[0]; a[0] = a[k]; a[k] = t; ibm__dem_sift(a, 0, k); }
+    dem->n_detached_ids = n;
+}
+
+/* Finds components that lost their link to the substratum since the last
+   check, reports them (and removes them if asked). */
+static ibm_result ibm__dem_detect(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call)
+{
+    size_t i, k, n = pool->count, events = 0;
+    uint32_t wall;
+    ibm_result r = ibm__dem_fresh_list(dem, pool);
+    if (r != IBM_OK) return r;
+    ibm__dem_components(dem, pool);
+    wall = ibm__dem_find(dem->uf, (uint32_t)n);
+    /* a root is "new" when its component is unattached and held an attached agent */
+    for (i = 0; i <= n; i++) { dem->agg_count[i] = 0; dem->agg_kind[i] = 0; }
+    for (i = 0; i < n; i++) {
+        uint32_t root = ibm__dem_find(dem->uf, (uint32_t)i);
+        bool att = dem->substratum && root == wall;
+        if (!att && dem->attached[i]) dem->agg_kind[root] = 1;
+        dem->attached[i] = (unsigned char)att;
+        dem->uf[i] = root;   /* flatten: uf[i] is the root from here on */
+    }
+    for (i = 0; i < n; i++) {
+        uint32_t root = dem->uf[i];
+        dem->mark[i] = dem->agg_kind[root];
+        if (!dem->mark[i]) continue;
+        if (dem->agg_count[root] == 0) {
+            dem->agg_vol[root] = 0; dem->agg_bio[root] = 0; dem->agg_ratio[root] = HUGE_VAL;
+            dem->agg_a[root] = 0; dem->agg_b[root] = 0; dem->agg_min[root] = pool->id[i];
+            events++;
+        }
+        dem->agg_count[root]++;
+        dem->agg_vol[root] += 4.0 / 3.0 * IBM__DEM_PI * pool->outer_radius[i] * pool->outer_radius[i] * pool->outer_radius[i];
+        dem->agg_bio[root] += dem->mt[i];
+        if (pool->id[i] < dem->agg_min[root]) dem->agg_min[root] = pool->id[i];
+        if (dem->substratum) {
+            ibm_dem_link kind;
+            ibm_real ratio = pool->z[i] / ibm__dem_wall_range(dem, pool, i, &kind);
+            if (ratio < dem->agg_ratio[root]) {
+                dem->agg_ratio[root] = ratio; dem->agg_a[root] = pool->id[i]; dem->agg_b[root] = 0;
+                dem->agg_kind[root] = (unsigned char)(16 + kind);
+            }
+        }
+    }
+    if (events == 0) return IBM_OK;
+    /* the broken link closest to its range, over list pairs that leave a new cluster */
+    for (k = 0; k < n; k++) {
+        uint32_t ii = dem->ord[k], e;
+        for (e = dem->nb_start[k]; e < dem->nb_start[k + 1]; e++) {
+            uint32_t w = dem->nb[e], j = w & IBM__DEM_JMASK, code = w >> 28, a, b, root;
+            ibm_real dx, dy, dz, ratio;
+            ibm_dem_link kind;
+            if (dem->uf[ii] == dem->uf[j] || (!dem->mark[ii] && !dem->mark[j])) continue;
+            dx = pool->x[ii] - pool->x[j]; dy = pool->y[ii] - pool->y[j]; dz = pool->z[ii] - pool->z[j];
+            if (code % 3 == 0) dx -= dem->lx; else if (code % 3 == 2) dx += dem->lx;
+            if (code / 3 == 0) dy -= dem->ly; else if (code / 3 == 2) dy += dem->ly;
+            ratio = sqrt(dx * dx + dy * dy + dz * dz) / ibm__dem_link_range(dem, pool, ii, j, &kind);
+            /* a link between two new clusters counts for both */
+            for (a = 0; a < 2; a++) {
+                uint32_t in = a ? j : ii, out = a ? ii : j;
+                if (!dem->mark[in]) continue;
+                root = dem->uf[in];
+                b = (uint32_t)kind;
+                if (ratio < dem->agg_ratio[root]) {
+                    dem->agg_ratio[root] = ratio; dem->agg_a[root] = pool->id[in]; dem->agg_b[root] = pool->id[out];
+                    dem->agg_kind[root] = (unsigned char)(16 + b);
+                }
+            }
+        }
+    }
+    for (i = 0; i < n; i++) {
+        uint32_t root = dem->uf[i];
+        ibm_dem_detachment ev;
+        if (!dem->mark[i] || root != (uint32_t)i) continue;   /* once per cluster, at its root */
+        memset(&ev, 0, sizeof ev);
+        ev.time = dem->time;
+        ev.agents = dem->agg_count[root];
+        ev.volume = dem->agg_vol[root];
+        ev.biomass = dem->agg_bio[root];
+        ev.id = dem->agg_min[root];
+        ev.last_link = dem->agg_kind[root] >= 16 ? (ibm_dem_link)(dem->agg_kind[root] - 16) : IBM_DEM_LINK_NONE;
+        ev.link_a = dem->agg_a[root];
+        ev.link_b = dem->agg_b[root];
+        ev.link_ratio = dem->agg_ratio[root];
+        ev.removed = dem->p.remove_detached;
+        dem->detachments_total++;
+        if (dem->on_detach) dem->on_detach(dem->user, &ev);
+    }
+    if (dem->p.remove_detached) {
+        for (i = n; i-- > 0;) {
+            if (dem->mark[i]) {
+                ibm__dem_remove(dem, pool, i);
+                call->rep.removed_detached++;
+            }
+        }
+        r = ibm__dem_build(dem, pool, false);
+        if (r != IBM_OK) return r;
+        ibm__dem_eval(dem, pool, false);
+    }
+    return IBM_OK;
+}
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* IBM_DEM_IMPL */

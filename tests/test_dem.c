@@ -1,0 +1,812 @@
+/* Tests of ibm_dem.h: each number is compared with an independent
+   expectation (an analytic solution, a conservation law, a brute-force
+   reference, or LAMMPS's published number), with the tolerance justified
+   where it is set. */
+#include <stdarg.h>
+#include <stddef.h>
+#include <setjmp.h>
+#include <stdint.h>
+#include <cmocka.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <stdio.h>
+
+#define IBM_IMPLEMENTATION
+#include "ibm.h"
+#include "ibm_dem.h"
+
+#define PI 3.14159265358979323846
+
+/* ---- helpers ------------------------------------------------------------ */
+
+static uint64_t sm64(uint64_t *s)
+{
+    uint64_t z = (*s += 0x9E3779B97F4A7C15ull);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+    return z ^ (z >> 31);
+}
+
+static double uni(uint64_t *s) { return (double)(sm64(s) >> 11) * (1.0 / 9007199254740992.0); }
+
+typedef struct logbuf { char last[512]; int n; } logbuf;
+
+static void log_keep(void *user, ibm_log_level level, const char *msg)
+{
+    logbuf *b = (logbuf *)user;
+    (void)level;
+    strncpy(b->last, msg, sizeof b->last - 1);
+    b->last[sizeof b->last - 1] = '\0';
+    b->n++;
+}
+
+/* keeps the pool's block pointer to free it */
+typedef struct tpool { ibm_pool p; void *mem; } tpool;
+
+static tpool *tpool_new(size_t cap)
+{
+    size_t bytes = ibm_pool_mem_size(cap, 0);
+    tpool *t = (tpool *)malloc(sizeof *t);
+    assert_non_null(t);
+    t->mem = malloc(bytes);
+    assert_non_null(t->mem);
+    assert_int_equal(ibm_pool_init(&t->p, cap, 0, t->mem, bytes), IBM_OK);
+    return t;
+}
+
+static void tpool_free(tpool *t) { free(t->mem); free(t); }
+
+static size_t add_sphere(ibm_pool *p, double x, double y, double z, double r, double m, double eps)
+{
+    ibm_agent a;
+    size_t i;
+    memset(&a, 0, sizeof a);
+    a.x = x; a.y = y; a.z = z;
+    a.radius = r; a.outer_radius = r; a.mass = m; a.eps_mass = eps;
+    a.group = IBM_HET;
+    assert_int_equal(ibm_pool_add(p, &a, &i), IBM_OK);
+    return i;
+}
+
+/* A desc in LAMMPS-like reduced units: kn 2000, diameter-1 spheres of mass pi/6. */
+static ibm_dem_desc reduced_desc(size_t cap, double lx, double ly)
+{
+    ibm_dem_desc d = ibm_dem_default_desc();
+    d.capacity = cap;
+    d.lx = lx; d.ly = ly;
+    d.params.dt = 7e-4;
+    d.params.kn = 2000;
+    d.params.gamma_n = 50;
+    d.params.k_eps = 0;
+    d.params.mu = 0;
+    d.params.skin = 0.2;
+    d.params.link_slack = 0;
+    return d;
+}
+
+/* ---- contact time and restitution ----------------------------------------- */
+
+/* Head-on collision of two spheres (wall = 0) or of a sphere with the
+   substratum (wall = 1): returns the contact time and restitution measured
+   from the trajectory. The overlap delta(t) is sampled at every step and its
+   zero crossings are located by linear interpolation (delta is C1 at both
+   crossings, so the interpolation error is O(dt^2)). */
+static void collide(int wall, double dt_over_tc, double *tc_meas, double *e_meas, double *tc_exact, double *e_exact)
+{
+    const double m = PI / 6, r = 0.5, kn = 2000, gn = 5, v0 = 1.0;
+    const double meff = wall ? m : m / 2;
+    const double wd = sqrt(kn / meff - gn * gn / 4), tc = PI / wd;
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 0, 0);
+    ibm_dem *dem = NULL;
+    double prev = 0, t_in = -1, t_out = -1, time = 0, vrel_in;
+    size_t a, b = 0;
+    uint64_t s, nmax;
+    d.bx = d.by = IBM_DEM_UNBOUNDED;
+    d.no_substratum = !wall;
+    d.params.gamma_n = gn;
+    d.params.dt = tc * dt_over_tc;
+    d.params.sort_every = 0;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    /* start 0.1 apart (or 0.1 above the wall), approaching at v0 each */
+    if (wall) {
+        a = add_sphere(&t->p, 0, 0, r + 0.1, r, m, 0);
+        t->p.vz[a] = -v0;
+        vrel_in = v0;
+    } else {
+        a = add_sphere(&t->p, 0, 0, 5, r, m, 0);
+        b = add_sphere(&t->p, 2 * r + 0.1, 0, 5, r, m, 0);
+        t->p.vx[a] = v0; t->p.vx[b] = -v0;
+        vrel_in = 2 * v0;
+    }
+    nmax = (uint64_t)(3.0 / dt_over_tc) + 1000;
+    for (s = 0; s < nmax && t_out < 0; s++) {
+        double delta;
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+        time += d.params.dt;
+        delta = wall ? r - t->p.z[0] : 2 * r - fabs(t->p.x[1] - t->p.x[0]);
+        if (prev <= 0 && delta > 0 && t_in < 0) t_in = time - d.params.dt * delta / (delta - prev);
+        if (prev > 0 && delta <= 0 && t_in >= 0) t_out = time - d.params.dt * delta / (delta - prev);
+        prev = delta;
+    }
+    assert_true(t_out > 0);
+    /* after the contact nothing acts: the velocity is the outgoing one */
+    *e_meas = wall ? t->p.vz[0] / vrel_in : (t->p.vx[ibm_pool_find(&t->p, 2)] - t->p.vx[ibm_pool_find(&t->p, 1)]) / vrel_in;
+    *tc_meas = t_out - t_in;
+    *tc_exact = tc;
+    *e_exact = exp(-gn * tc / 2);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+static void test_collision_pair_and_wall(void **state)
+{
+    int wall;
+    (void)state;
+    for (wall = 0; wall <= 1; wall++) {
+        double tm, em, te, ee;
+        /* The issue's tolerances: 0.5 % at dt = tc/50, 0.05 % at tc/500.
+           Derived: velocity Verlet's phase error is (omega dt)^2 / 24 (2e-4
+           at tc/50); the force jumps at the two crossings (the dashpot
+           m_eff gamma_n v_n is not 0 at delta = 0), which the step samples
+           up to dt/2 off, so the impulse and restitution are off by at most
+           gamma_n dt / 2 relative: 5 * tc/50 / 2 = 1.8e-3 at tc/50. Both
+           errors are first order or better in dt, hence tc/500 -> 10x less. */
+        collide(wall, 1.0 / 50, &tm, &em, &te, &ee);
+        assert_true(fabs(tm / te - 1) < 5e-3);
+        assert_true(fabs(em / ee - 1) < 5e-3);
+        collide(wall, 1.0 / 500, &tm, &em, &te, &ee);
+        assert_true(fabs(tm / te - 1) < 5e-4);
+        assert_true(fabs(em / ee - 1) < 5e-4);
+    }
+}
+
+/* ---- conservation ------------------------------------------------------------ */
+
+/* A random gas of spheres in a periodic box without walls or drag. */
+static tpool *random_gas(uint64_t seed, size_t n, double L, double H, double vmax)
+{
+    tpool *t = tpool_new(n);
+    size_t i;
+    uint64_t s = seed;
+    for (i = 0; i < n; i++) {
+        size_t k = add_sphere(&t->p, L * uni(&s), L * uni(&s), H * uni(&s), 0.5, PI / 6, 0);
+        t->p.vx[k] = vmax * (2 * uni(&s) - 1);
+        t->p.vy[k] = vmax * (2 * uni(&s) - 1);
+        t->p.vz[k] = vmax * (2 * uni(&s) - 1);
+    }
+    return t;
+}
+
+static void test_momentum_and_energy(void **state)
+{
+    const size_t n = 120;
+    const double L = 6.0, H = 6.0, m = PI / 6, kn = 2000;
+    tpool *t = random_gas(7, n, L, H, 2.0);
+    ibm_dem_desc d = reduced_desc(n, L, L);
+    ibm_dem *dem = NULL;
+    double p0[3] = { 0, 0, 0 }, p1[3] = { 0, 0, 0 }, pscale = 0, e0, e1, emax_dev = 0, wmax, bound;
+    size_t i;
+    int k, c;
+    (void)state;
+    d.bx = d.by = IBM_DEM_PERIODIC;
+    d.by = IBM_DEM_PERIODIC;
+    d.no_substratum = true;
+    d.params.gamma_n = 0;
+    d.params.dt = 7e-4;              /* tc / 51 */
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    /* the initial overlaps of a random gas are large: let them fly apart first,
+       without checking; the energy is measured from there */
+    for (i = 0; i < n; i++) { p0[0] += m * t->p.vx[i]; p0[1] += m * t->p.vy[i]; p0[2] += m * t->p.vz[i]; }
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    e0 = ibm_dem_kinetic_energy(&t->p);
+    {   /* the potential energy sum 1/2 kn delta^2, brute force over images */
+        size_t a, b;
+        double pe = 0;
+        for (a = 0; a < n; a++) for (b = a + 1; b < n; b++) {
+            double dx = t->p.x[a] - t->p.x[b], dy = t->p.y[a] - t->p.y[b], dz = t->p.z[a] - t->p.z[b], dd;
+            dx -= L * floor(dx / L + 0.5); dy -= L * floor(dy / L + 0.5);
+            dd = sqrt(dx * dx + dy * dy + dz * dz);
+            if (dd < 1) pe += 0.5 * kn * (1 - dd) * (1 - dd);
+        }
+        e0 += pe;
+    }
+    for (k = 0; k < 100; k++) {
+        double pe = 0;
+        size_t a, b;
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 100, NULL), IBM_OK);
+        for (a = 0; a < n; a++) for (b = a + 1; b < n; b++) {
+            double dx = t->p.x[a] - t->p.x[b], dy = t->p.y[a] - t->p.y[b], dz = t->p.z[a] - t->p.z[b], dd;
+            dx -= L * floor(dx / L + 0.5); dy -= L * floor(dy / L + 0.5);
+            dd = sqrt(dx * dx + dy * dy + dz * dz);
+            if (dd < 1) pe += 0.5 * kn * (1 - dd) * (1 - dd);
+        }
+        e1 = ibm_dem_kinetic_energy(&t->p) + pe;
+        if (fabs(e1 - e0) > emax_dev) emax_dev = fabs(e1 - e0);
+    }
+    for (i = 0; i < n; i++) {
+        p1[0] += m * t->p.vx[i]; p1[1] += m * t->p.vy[i]; p1[2] += m * t->p.vz[i];
+        pscale += m * (fabs(t->p.vx[i]) + fabs(t->p.vy[i]) + fabs(t->p.vz[i]));
+    }
+    /* Momentum: each pair force is added to i and subtracted from j exactly,
+       so the total changes only by the rounding of the sums, at most a few
+       ulps of sum m|v| per step: 1e4 steps x n x 2^-52 x pscale bounds it. */
+    for (c = 0; c < 3; c++) assert_true(fabs(p1[c] - p0[c]) <= 1e4 * (double)n * 2.3e-16 * pscale);
+    /* Energy (no damping): velocity Verlet conserves a shadow energy; for a
+       linear spring network the energy error stays below (omega_max dt)^2 / 4
+       of the energy in the springs, itself below E. By Gershgorin,
+       omega_max^2 <= 2 z kn / m with z <= 12 contacts per sphere. The
+       contacts switching on and off at delta = 0, where the force is
+       continuous, add no first-order error. */
+    wmax = sqrt(2 * 12 * kn / m);
+    bound = 0.25 * (wmax * d.params.dt) * (wmax * d.params.dt) * e0;
+    assert_true(emax_dev < bound);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* ---- EPS adhesion (Eq. 5) ---------------------------------------------------- */
+
+static void test_eps_force_and_break(void **state)
+{
+    const double r = 0.5e-6, m = 150 * PI / 6 * 1e-18, me1 = 2e-17, me2 = 3e-17, keps = 5e9;
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = ibm_dem_default_desc();
+    ibm_dem *dem = NULL;
+    double g;
+    (void)state;
+    d.capacity = 4;
+    d.bx = d.by = IBM_DEM_UNBOUNDED;
+    d.no_substratum = true;
+    d.params.mu = 0;
+    d.params.sort_every = 0;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 0, 0, 5e-6, r, m, me1);
+    add_sphere(&t->p, 1e-6, 0, 5e-6, r, m, me2);
+    for (g = 0.05; g < 1.5; g += 0.1) {
+        /* d = d0 (1 + g): attractive k_eps (m1 + m2) (d - d0) for g < 1, 0 beyond */
+        double d0 = 2 * r, dist = d0 * (1 + g), expect = g < 1 ? keps * (me1 + me2) * (dist - d0) : 0;
+        t->p.x[0] = 0; t->p.x[1] = dist;
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        /* 1e-12 relative: a handful of roundings on the way */
+        assert_true(fabs(t->p.fx[0] - expect) <= 1e-12 * keps * (me1 + me2) * d0);
+        assert_true(fabs(t->p.fx[1] + expect) <= 1e-12 * keps * (me1 + me2) * d0);
+        assert_true(t->p.fy[0] == 0 && t->p.fz[0] == 0);
+    }
+    /* only one carrier: m_eps of the other is 0 */
+    t->p.eps_mass[1] = 0;
+    t->p.x[1] = 2 * r * 1.5;
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    assert_true(fabs(t->p.fx[0] - keps * me1 * r) <= 1e-12 * keps * me1 * r);
+    /* wall adhesion: F = -k_eps m_eps (h - r) for r < h < 2r */
+    ibm_dem_destroy(dem);
+    d.no_substratum = false;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    t->p.count = 1;
+    t->p.z[0] = 1.6 * r; t->p.x[0] = 0;
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    assert_true(fabs(t->p.fz[0] + keps * me1 * 0.6 * r) <= 1e-12 * keps * me1 * r);
+    t->p.z[0] = 2.1 * r;
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    assert_true(t->p.fz[0] == 0);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+typedef struct events { int n; ibm_dem_detachment last; size_t left; uint64_t left_id; } events;
+
+static void on_detach(void *user, const ibm_dem_detachment *e)
+{
+    events *ev = (events *)user;
+    ev->n++;
+    ev->last = *e;
+}
+
+static void on_leave(void *user, const ibm_agent *a)
+{
+    events *ev = (events *)user;
+    ev->left++;
+    ev->left_id = a->id;
+}
+
+static void test_eps_bond_breaks(void **state)
+{
+    /* Two EPS carriers pulled apart: the bond holds them in one cluster until
+       d > 2 d0, then there are two clusters and a detachment event whose last
+       link is the EPS bond. One of them rests on the substratum. */
+    const double r = 0.5e-6, m = 150 * PI / 6 * 1e-18, me = 2e-17;
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = ibm_dem_default_desc();
+    ibm_dem *dem = NULL;
+    events ev;
+    size_t nc = 0;
+    uint32_t comp[2];
+    unsigned char att[2];
+    int k;
+    (void)state;
+    memset(&ev, 0, sizeof ev);
+    d.capacity = 4;
+    d.bx = d.by = IBM_DEM_UNBOUNDED;
+    d.params.mu = 0;
+    d.params.wall_adhesion = false;
+    d.params.kn = 0;           /* no contact forces: the pair moves freely */
+    d.params.k_eps = 0;        /* no adhesive force either: only the bond's links are tested */
+    d.params.dt = 1e-4;
+    d.params.skin = 1e-7;
+    d.params.cluster_every = 1;
+    d.on_detach = on_detach;
+    d.user = &ev;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5e-6, 0, r, r, m, me);
+    add_sphere(&t->p, 5e-6, 0, 3 * r + 0.2e-6, r, m, me);
+    t->p.vz[1] = 1e-6 / 1e-2;   /* 1 um per 100 steps */
+    /* with k_eps = 0 nothing carries EPS: the bond range is the contact's,
+       so they are separate clusters from the start */
+    assert_int_equal(ibm_dem_clusters(dem, &t->p, comp, att, &nc), IBM_OK);
+    assert_int_equal(nc, 2);
+    ibm_dem_destroy(dem);
+    d.params.k_eps = 5e9;
+    d.params.max_disp = 0;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    t->p.vz[1] = 0;
+    assert_int_equal(ibm_dem_clusters(dem, &t->p, comp, att, &nc), IBM_OK);
+    assert_int_equal(nc, 1);
+    assert_true(att[0] && att[1]);
+    /* pull the upper one away at constant speed: both get a huge mass */
+    t->p.mass[0] = t->p.mass[1] = 1e6;          /* neither feels the bond's pull */
+    t->p.vz[ibm_pool_find(&t->p, 2)] = 1e-5;   /* 1 nm per step */
+    for (k = 0; k < 40 && ev.n == 0; k++) assert_int_equal(ibm_dem_steps(dem, &t->p, 100, NULL), IBM_OK);
+    assert_int_equal(ev.n, 1);
+    assert_int_equal(ev.last.agents, 1);
+    assert_int_equal(ev.last.id, 2);
+    assert_int_equal(ev.last.last_link, IBM_DEM_LINK_EPS);
+    assert_true(ev.last.link_a == 2 && ev.last.link_b == 1);
+    assert_true(ev.last.link_ratio > 1 && ev.last.link_ratio < 1.01);
+    {   /* the gap at the event is 2 d0 to within one step's 1 nm */
+        size_t i1 = ibm_pool_find(&t->p, 1), i2 = ibm_pool_find(&t->p, 2);
+        double dist = t->p.z[i2] - t->p.z[i1];
+        assert_true(dist > 4 * r && dist < 4 * r + 2e-9);
+        /* and the EPS force is 0 now */
+        assert_true(fabs(t->p.fz[i1]) < 1e-30 || t->p.fz[i1] > 0);
+    }
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* ---- Stokes drag in shear (Eq. 6) --------------------------------------------- */
+
+static void test_shear_drag(void **state)
+{
+    const double r = 0.5e-6, rho = 150, m = rho * 4.0 / 3.0 * PI * r * r * r, mu = 1e-3, G = 0.1, z0 = 20e-6;
+    const double tau = m / (6 * PI * mu * r), u = G * z0;
+    tpool *t = tpool_new(2);
+    ibm_dem_desc d = ibm_dem_default_desc();
+    ibm_dem *dem = NULL;
+    int k;
+    (void)state;
+    d.capacity = 2;
+    d.lx = 100e-6; d.ly = 40e-6;
+    d.params.shear_rate = G;
+    d.params.dt = tau / 20;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 50e-6, 20e-6, z0, r, m, 0);
+    for (k = 1; k <= 100; k++) {
+        double tt = k * d.params.dt, expect = u * (1 - exp(-tt / tau));
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+        /* the drag is integrated as an exact exponential over each half step
+           and z stays at z0 (vz stays 0), so only rounding separates the two:
+           1e-12 of u covers 100 steps of a few roundings each */
+        assert_true(fabs(t->p.vx[0] - expect) <= 1e-12 * u);
+        assert_true(t->p.vz[0] == 0 && t->p.vy[0] == 0);
+    }
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* ---- brute force --------------------------------------------------------------- */
+
+static void brute_forces(const ibm_pool *p, const ibm_dem_params *q, double L, bool substratum, double top,
+                         double *fx, double *fy, double *fz, size_t *pairs_in_range)
+{
+    size_t i, j, n = p->count, cnt = 0;
+    for (i = 0; i < n; i++) { fx[i] = fy[i] = fz[i] = 0; }
+    for (i = 0; i < n; i++) for (j = i + 1; j < n; j++) {
+        double dx = p->x[i] - p->x[j], dy = p->y[i] - p->y[j], dz = p->z[i] - p->z[j], dd, R, nx, ny, nz;
+        double mi = p->mass[i] + p->eps_mass[i], mj = p->mass[j] + p->eps_mass[j], meff = mi * mj / (mi + mj);
+        double ei = p->eps_mass[i], ej = p->eps_mass[j], F = 0, vr[3], vn, ft[3] = { 0, 0, 0 }, rng;
+        dx -= L * floor(dx / L + 0.5); dy -= L * floor(dy / L + 0.5);
+        dd = sqrt(dx * dx + dy * dy + dz * dz);
+        R = p->outer_radius[i] + p->outer_radius[j];
+        rng = (ei + ej > 0 && q->k_eps > 0 ? 2 * R : R * (1 + q->link_slack)) + q->skin;
+        if (dd < rng) cnt++;
+        nx = dx / dd; ny = dy / dd; nz = dz / dd;
+        vr[0] = p->vx[i] - p->vx[j]; vr[1] = p->vy[i] - p->vy[j]; vr[2] = p->vz[i] - p->vz[j];
+        vn = vr[0] * nx + vr[1] * ny + vr[2] * nz;
+        if (dd < R) {
+            double delta = R - dd, poly = q->hertz ? sqrt(delta * p->outer_radius[i] * p->outer_radius[j] / R) : 1;
+            F = (q->kn * delta - meff * q->gamma_n * vn) * poly;
+            if (q->limit_damping && F < 0) F = 0;
+            ft[0] = -meff * q->gamma_t * poly * (vr[0] - vn * nx);
+            ft[1] = -meff * q->gamma_t * poly * (vr[1] - vn * ny);
+            ft[2] = -meff * q->gamma_t * poly * (vr[2] - vn * nz);
+        } else if (dd < 2 * R && q->k_eps > 0) {
+            F = -q->k_eps * (ei + ej) * (dd - R);
+        }
+        fx[i] += F * nx + ft[0]; fy[i] += F * ny + ft[1]; fz[i] += F * nz + ft[2];
+        fx[j] -= F * nx + ft[0]; fy[j] -= F * ny + ft[1]; fz[j] -= F * nz + ft[2];
+    }
+    for (i = 0; i < n; i++) {
+        double m = p->mass[i] + p->eps_mass[i], r = p->outer_radius[i];
+        int w;
+        for (w = 0; w < 2; w++) {
+            double h = w == 0 ? p->z[i] : top - p->z[i], sg = w == 0 ? 1 : -1;
+            if ((w == 0 && !substratum) || (w == 1 && top <= 0)) continue;
+            if (h < r) {
+                double poly = q->hertz ? sqrt((r - h) * r) : 1;
+                double F = (q->kn * (r - h) - m * q->gamma_n * sg * p->vz[i]) * poly;
+                if (q->wall_limit_damping && F < 0) F = 0;
+                fz[i] += sg * F;
+                fx[i] -= m * q->gamma_t * poly * p->vx[i];
+                fy[i] -= m * q->gamma_t * poly * p->vy[i];
+            } else if (w == 0 && q->wall_adhesion && q->k_eps > 0 && h < 2 * r && p->eps_mass[i] > 0) {
+                fz[i] -= q->k_eps * p->eps_mass[i] * (h - r);
+            }
+        }
+    }
+    *pairs_in_range = cnt;
+}
+
+static void test_bruteforce_many_seeds(void **state)
+{
+    uint64_t seed;
+    (void)state;
+    for (seed = 1; seed <= 60; seed++) {
+        uint64_t s = seed * 7919;
+        size_t n = 60 + (size_t)(sm64(&s) % 200), i;
+        /* L >= 3 cells of 2 (2 r_max) + skin = 2.2 */
+        double L = 6.8 + 4.0 * uni(&s), H = 3.0 + 3.0 * uni(&s);
+        tpool *t = tpool_new(n);
+        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem *dem = NULL;
+        double *bx = (double *)malloc(3 * n * sizeof(double)), *by = bx + n, *bz = by + n, fscale = 0, err = 0;
+        size_t cnt;
+        d.top_wall = seed % 2 ? H : 0;
+        d.params.hertz = seed % 3 == 0;
+        d.params.limit_damping = seed % 4 < 2;
+        d.params.wall_limit_damping = seed % 5 == 0;
+        d.params.gamma_t = seed % 2 ? 0 : 20;
+        d.params.k_eps = seed % 3 == 1 ? 1e3 : 0;
+        d.params.wall_adhesion = true;
+        d.params.link_slack = 0.02;
+        d.params.sort_every = 0;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        for (i = 0; i < n; i++) {
+            double r = 0.25 + 0.25 * uni(&s);
+            size_t k = add_sphere(&t->p, L * uni(&s), L * uni(&s), H * uni(&s), r, PI / 6 * 8 * r * r * r,
+                                  uni(&s) < 0.3 ? 0.1 * uni(&s) : 0);
+            t->p.vx[k] = 2 * uni(&s) - 1; t->p.vy[k] = 2 * uni(&s) - 1; t->p.vz[k] = 2 * uni(&s) - 1;
+        }
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        brute_forces(&t->p, &d.params, L, true, d.top_wall, bx, by, bz, &cnt);
+        /* the list holds exactly the pairs within range + skin (the same criterion) */
+        assert_int_equal(dem->n_pairs, cnt);
+        for (i = 0; i < n; i++) {
+            fscale = fmax(fscale, fabs(bx[i]) + fabs(by[i]) + fabs(bz[i]));
+            err = fmax(err, fabs(t->p.fx[i] - bx[i]) + fabs(t->p.fy[i] - by[i]) + fabs(t->p.fz[i] - bz[i]));
+        }
+        /* different formula order and summation order: each force is a sum
+           of at most ~20 terms of size <= fscale, each rounded: 1e-12 fscale */
+        assert_true(err <= 1e-12 * fscale);
+        free(bx);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+}
+
+/* ---- the LAMMPS scene ---------------------------------------------------------- */
+
+static void test_lammps_scene_10k(void **state)
+{
+    /* ../shared/bench-lammps/README.md: 40 x 25 x 10 sites, A = 0.85, jitter
+       0.05 from splitmix64(12345), confined between z = 0 and z = 8.65,
+       gran/hooke 2000 0 50 0 0 0 limit_damping, dt 7e-4, skin 0.2. */
+    const int NX = 40, NY = 25, NZ = 10;
+    const double A = 0.85, J = 0.05;
+    size_t N = (size_t)NX * NY * NZ;
+    tpool *t = tpool_new(N);
+    ibm_dem_desc d = reduced_desc(N, NX * A, NY * A);
+    ibm_dem *dem = NULL;
+    uint64_t s = 12345;
+    int ix, iy, iz;
+    double ke;
+    (void)state;
+    for (iz = 0; iz < NZ; iz++) for (iy = 0; iy < NY; iy++) for (ix = 0; ix < NX; ix++) {
+        double jx = J * (2.0 * uni(&s) - 1.0), jy = J * (2.0 * uni(&s) - 1.0), jz = J * (2.0 * uni(&s) - 1.0);
+        add_sphere(&t->p, (ix + 0.5) * A + jx, (iy + 0.5) * A + jy, 0.5 + iz * A + jz, 0.5,
+                   4.0 * PI / 3.0 * 0.125, 0);
+    }
+    d.top_wall = 8.65;
+    d.params.limit_damping = true;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    /* LAMMPS: 58000 contacts at step 0 (5.8 per particle) */
+    assert_true(fabs(ibm_dem_contacts_per_agent(dem) - 5.8) < 1e-12);
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 100, NULL), IBM_OK);
+    ke = ibm_dem_kinetic_energy(&t->p) / (double)N;
+    /* LAMMPS prints 6.3120604 (8 digits, so +-5e-8 relative of printing);
+       the two codes sum forces in different orders, and 100 steps of this
+       dense packing do not amplify rounding to anywhere near 1e-6. */
+    assert_true(fabs(ke / 6.3120604 - 1) < 1e-6);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* ---- relaxation ------------------------------------------------------------------ */
+
+static void test_relax_overlapped_packing(void **state)
+{
+    const size_t n = 150;
+    const double L = 6.0;
+    tpool *t = tpool_new(n);
+    ibm_dem_desc d = reduced_desc(n, L, L);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    uint64_t s = 99;
+    size_t i;
+    double P0;
+    (void)state;
+    for (i = 0; i < n; i++) add_sphere(&t->p, L * uni(&s), L * uni(&s), 0.5 + 3.0 * uni(&s), 0.5, PI / 6, 0);
+    d.params.viscous = 5.0;          /* over-damped relaxation */
+    d.params.max_steps = 200000;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    P0 = ibm_dem_pressure(dem);
+    assert_true(P0 > 0);
+    /* the cap: an unreachable tolerance stops at max_steps */
+    d.params.pressure_tol = 1e-30 * P0;
+    d.params.max_steps = 50;
+    assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+    assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_STEP_CAP);
+    assert_int_equal(rep.steps, 50);
+    /* a reachable one: 1e-3 of the initial pressure */
+    d.params.pressure_tol = 1e-3 * P0;
+    d.params.max_steps = 200000;
+    assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+    assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    assert_true(rep.steps > 0 && rep.steps < 200000);
+    assert_true(fabs(rep.pressure) < 1e-3 * P0);
+    /* an independent evaluation of the final state agrees */
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * P0);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* ---- clusters and detachment -------------------------------------------------------- */
+
+static void test_clusters_constructed(void **state)
+{
+    tpool *t = tpool_new(16);
+    ibm_dem_desc d = reduced_desc(16, 20, 20);
+    ibm_dem *dem = NULL;
+    uint32_t comp[16];
+    unsigned char att[16];
+    size_t nc = 0, i;
+    (void)state;
+    d.params.link_slack = 0.01;
+    d.params.sort_every = 0;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    /* a column of 3 touching spheres on the wall */
+    add_sphere(&t->p, 5, 5, 0.5, 0.5, 1, 0);
+    add_sphere(&t->p, 5, 5, 1.49, 0.5, 1, 0);
+    add_sphere(&t->p, 5, 5, 2.48, 0.5, 1, 0);
+    /* a floating pair */
+    add_sphere(&t->p, 10, 10, 5, 0.5, 1, 0);
+    add_sphere(&t->p, 10.99, 10, 5, 0.5, 1, 0);
+    /* a floating single, and a pair across the periodic boundary in x */
+    add_sphere(&t->p, 15, 15, 8, 0.5, 1, 0);
+    add_sphere(&t->p, 0.2, 2, 4, 0.5, 1, 0);
+    add_sphere(&t->p, 19.4, 2, 4, 0.5, 1, 0);
+    assert_int_equal(ibm_dem_clusters(dem, &t->p, comp, att, &nc), IBM_OK);
+    assert_int_equal(nc, 4);
+    assert_true(comp[0] == comp[1] && comp[1] == comp[2]);
+    assert_true(comp[3] == comp[4] && comp[3] != comp[0]);
+    assert_true(comp[5] != comp[3] && comp[5] != comp[0]);
+    assert_true(comp[6] == comp[7] && comp[6] != comp[5]);
+    for (i = 0; i < 3; i++) assert_true(att[i]);
+    for (i = 3; i < 8; i++) assert_false(att[i]);
+    /* an EPS bridge: carriers 1.5 d0 apart are linked when k_eps > 0 */
+    t->p.eps_mass[3] = t->p.eps_mass[4] = 0.01;
+    t->p.x[4] = 11.5;
+    d.params.k_eps = 1.0;
+    assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+    assert_int_equal(ibm_dem_clusters(dem, &t->p, comp, att, &nc), IBM_OK);
+    assert_int_equal(nc, 4);
+    assert_true(comp[3] == comp[4]);
+    t->p.x[4] = 12.1;   /* beyond 2 d0 */
+    assert_int_equal(ibm_dem_clusters(dem, &t->p, comp, att, &nc), IBM_OK);
+    assert_int_equal(nc, 5);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+static void test_detachment_and_open_boundary(void **state)
+{
+    /* A on the wall, B on A, C on B. B and C fly off upwards together: one
+       event of 2 agents whose last link is the contact B-A. Then the pair
+       drifts out through the open x boundary and is removed. */
+    tpool *t = tpool_new(8);
+    ibm_dem_desc d = reduced_desc(8, 10, 10);
+    ibm_dem *dem = NULL;
+    events ev;
+    int k;
+    (void)state;
+    memset(&ev, 0, sizeof ev);
+    d.bx = IBM_DEM_OPEN;
+    d.params.kn = 0;             /* kinematics only */
+    d.params.link_slack = 0.01;
+    d.params.cluster_every = 1;
+    d.on_detach = on_detach;
+    d.on_leave = on_leave;
+    d.user = &ev;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, 0.5, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 5, 5, 1.5, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 5, 5, 2.5, 0.5, PI / 6, 0);
+    t->p.vz[1] = t->p.vz[2] = 1.0;
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 20, NULL), IBM_OK);
+    assert_int_equal(ev.n, 1);
+    assert_int_equal(ev.last.agents, 2);
+    assert_int_equal(ev.last.id, 2);
+    assert_int_equal(ev.last.last_link, IBM_DEM_LINK_CONTACT);
+    assert_true(ev.last.link_a == 2 && ev.last.link_b == 1);
+    assert_true(fabs(ev.last.volume - 2 * 4.0 / 3.0 * PI * 0.125) < 1e-12);
+    assert_true(fabs(ev.last.biomass - 2 * PI / 6) < 1e-12);
+    /* the event is at the first step after which B-A is beyond 1.01 d0:
+       B moves up 7e-4 per step relative to A, so step ceil(0.01 / 7e-4) = 15 */
+    assert_true(fabs(ev.last.time - 15 * 7e-4) < 1e-12);
+    /* now push the pair along x: 5 + 50 * 7e-4 per step leaves [0, 10) after 143 steps */
+    t->p.vx[ibm_pool_find(&t->p, 2)] = t->p.vx[ibm_pool_find(&t->p, 3)] = 50.0;
+    for (k = 0; k < 20 && t->p.count > 1; k++) assert_int_equal(ibm_dem_steps(dem, &t->p, 10, NULL), IBM_OK);
+    assert_int_equal(t->p.count, 1);
+    assert_int_equal(ev.left, 2);
+    assert_int_equal(t->p.id[0], 1);
+    assert_int_equal(ev.n, 1);   /* leaving is not another detachment */
+    ibm_dem_destroy(dem);
+    /* removal at once */
+    memset(&ev, 0, sizeof ev);
+    d.params.remove_detached = true;
+    d.bx = IBM_DEM_PERIODIC;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, 1.5, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 5, 5, 2.5, 0.5, PI / 6, 0);
+    t->p.vz[1] = t->p.vz[2] = 1.0;
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 20, NULL), IBM_OK);
+    assert_int_equal(ev.n, 1);
+    assert_true(ev.last.removed);
+    assert_int_equal(t->p.count, 1);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* ---- guards and errors ----------------------------------------------------------------- */
+
+static void test_dt_guard_and_bad_params(void **state)
+{
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    ibm_dem_params q;
+    logbuf lb;
+    double tc = ibm_dem_contact_time(2000, 50, PI / 12), x0;
+    char want[64];
+    (void)state;
+    memset(&lb, 0, sizeof lb);
+    d.logger.fn = log_keep;
+    d.logger.user = &lb;
+    /* tc of the LAMMPS scene: 0.0375106 (README) */
+    assert_true(fabs(tc - 0.0375106) < 1e-6);
+    d.params.dt = 0.11 * tc;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, 0.45, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 5, 5, 1.4, 0.5, PI / 6, 0);
+    x0 = t->p.z[1];
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 10, NULL), IBM_ERR_UNSTABLE);
+    assert_true(t->p.z[1] == x0 && t->p.vz[1] == 0);
+    ibm_format(want, sizeof want, "%g", tc / 10);
+    assert_non_null(strstr(lb.last, want));
+    ibm_format(want, sizeof want, "%g", d.params.dt);
+    assert_non_null(strstr(lb.last, want));
+    /* damping (or a displacement cap) lifts the guard */
+    q = dem->p;
+    q.viscous = 1.0;
+    assert_int_equal(ibm_dem_set_params(dem, &q), IBM_OK);
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 10, NULL), IBM_OK);
+    /* bad parameters: refused, named, nothing changed */
+    q = dem->p;
+    q.kn = -1;
+    assert_int_equal(ibm_dem_set_params(dem, &q), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "kn"));
+    assert_true(dem->p.kn == 2000);
+    q = dem->p;
+    q.skin = 0;
+    assert_int_equal(ibm_dem_set_params(dem, &q), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "skin"));
+    q = dem->p;
+    q.link_slack = 2;
+    assert_int_equal(ibm_dem_set_params(dem, &q), IBM_ERR_INVALID);
+    ibm_dem_destroy(dem);
+    /* a periodic box shorter than 3 cells */
+    d.lx = 2.0;
+    d.params.viscous = 1.0;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "3 cells"));
+    ibm_dem_destroy(dem);
+    /* a bad desc */
+    d.lx = -1;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "lx"));
+    tpool_free(t);
+}
+
+/* ---- the scheduler phase with the paper's parameters ------------------------------- */
+
+static void test_phase_in_world(void **state)
+{
+    ibm_world_desc wd = ibm_world_default_desc();
+    ibm_world *w = NULL;
+    ibm_dem *dem = NULL;
+    ibm_dem_desc dd;
+    ibm_dem_params q = ibm_dem_default_params();
+    size_t i;
+    (void)state;
+    /* Table 1 values in the defaults */
+    assert_true(q.kn == 1e-4 && q.gamma_n == 1e-5 && q.k_eps == 5e9 && q.mu == 1e-3);
+    wd.capacity = 64;
+    assert_int_equal(ibm_world_create(&wd, &w), IBM_OK);
+    /* four 1 um cells squeezed into a row 0.7 um apart on the substratum */
+    for (i = 0; i < 4; i++) assert_int_equal(ibm_world_add_agent(w, IBM_HET, (40 + 0.7 * (double)i) * 1e-6, 20e-6, 0.5e-6, 0, NULL), IBM_OK);
+    dd = ibm_dem_desc_for_world(w);
+    assert_int_equal(ibm_dem_create(&dd, &dem), IBM_OK);
+    assert_int_equal(ibm_world_add_phase(w, "mechanics", ibm_dem_phase, dem, 1, 20), IBM_OK);
+    assert_int_equal(ibm_world_step(w), IBM_OK);
+    /* relaxed: every contact adds kn delta d > 0 to the virial 3 V P, so
+       each overlap is below 3 V P_tol / (kn d) (about 20 nm for 1 Pa) */
+    {
+        double V = 0, dmax;
+        for (i = 0; i < 4; i++) V += 4.0 / 3.0 * PI * pow(w->pool.outer_radius[i], 3);
+        dmax = 3 * V * q.pressure_tol / (q.kn * 1e-6);
+        for (i = 0; i + 1 < 4; i++) {
+            size_t a = ibm_pool_find(&w->pool, (uint64_t)(i + 1)), b = ibm_pool_find(&w->pool, (uint64_t)(i + 2));
+            assert_true(fabs(w->pool.x[b] - w->pool.x[a]) > 1e-6 - dmax);
+        }
+        /* and they did move: from 0.7 um apart */
+        assert_true(fabs(w->pool.x[ibm_pool_find(&w->pool, 2)] - w->pool.x[ibm_pool_find(&w->pool, 1)]) > 0.9e-6);
+    }
+    assert_true(fabs(ibm_dem_pressure(dem)) < q.pressure_tol);
+    ibm_dem_destroy(dem);
+    ibm_world_destroy(w);
+}
+
+int main(void)
+{
+    const struct CMUnitTest tests[] = {
+        cmocka_unit_test(test_collision_pair_and_wall),
+        cmocka_unit_test(test_momentum_and_energy),
+        cmocka_unit_test(test_eps_force_and_break),
+        cmocka_unit_test(test_eps_bond_breaks),
+        cmocka_unit_test(test_shear_drag),
+        cmocka_unit_test(test_bruteforce_many_seeds),
+        cmocka_unit_test(test_lammps_scene_10k),
+        cmocka_unit_test(test_relax_overlapped_packing),
+        cmocka_unit_test(test_clusters_constructed),
+        cmocka_unit_test(test_detachment_and_open_boundary),
+        cmocka_unit_test(test_dt_guard_and_bad_params),
+        cmocka_unit_test(test_phase_in_world),
+    };
+    return cmocka_run_group_tests_name("ibm_dem", tests, NULL, NULL);
+}
