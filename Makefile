@@ -46,8 +46,11 @@ $(BUILD)/bench_%: bench/bench_%.c $(HEADERS) | $(BUILD)
 $(BUILD)/test_%: tests/test_%.c $(HEADERS) $(wildcard tests/*.h) | $(BUILD) cmocka-present
 	$(CC) $(BASE) $(CFLAGS) $(CMOCKA_CFLAGS) $< -o $@ $(LDFLAGS) $(CMOCKA_LIBS) $(LDLIBS)
 
-run: $(BUILD)/colony
-	./$(BUILD)/colony
+# the scene runner is examples/ibm.c plus its parts in examples/runner/
+$(BUILD)/ibm: $(wildcard examples/runner/*.h)
+
+run: $(BUILD)/ibm
+	./$(BUILD)/ibm run scenes/default.ini --out out/default
 
 cmocka-present:
 	@sh tests/need_cmocka.sh
@@ -60,7 +63,7 @@ $(BUILD)/readme_example: README.md $(HEADERS) | $(BUILD)
 readme-example: $(BUILD)/readme_example
 	@./$(BUILD)/readme_example > $(BUILD)/readme_example.out && echo "README example: ran"
 
-test: $(TESTS) readme-example
+test: $(BUILD)/ibm $(TESTS) readme-example
 	@fail=0; for t in $(TESTS); do ./$$t || fail=1; done; \
 	if [ $$fail -ne 0 ]; then echo "SOME TESTS FAILED"; exit 1; fi; echo "all test programs passed"
 

@@ -1,0 +1,582 @@
+/* runner/scene.h - a scene made into a world and run: kinetics and inoculum
+   from the scene, the phases (biology, chemistry, mechanics, output) on the
+   scheduler, stats.csv, snapshots, detachment.csv and progress.
+
+   Uses only the public API of ibm.h, ibm_grid.h and ibm_dem.h. Part of
+   examples/ibm.c (one translation unit). */
+#ifndef RN_SCENE_H
+#define RN_SCENE_H
+
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <errno.h>
+#include <time.h>
+#include <sys/stat.h>
+#include <sys/types.h>
+#include <unistd.h>
+#include "ini.h"
+#include "vtk.h"
+#include "render.h"
+
+static double rn_now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static double rn_clock(void *user) { (void)user; return rn_now(); }
+
+/* mkdir -p */
+static int rn_mkdirs(const char *path)
+{
+    char buf[1024];
+    size_t i, n = strlen(path);
+    if (n == 0 || n >= sizeof buf) return -1;
+    memcpy(buf, path, n + 1);
+    for (i = 1; i <= n; i++) {
+        if (buf[i] == '/' || buf[i] == '\0') {
+            char c = buf[i];
+            buf[i] = '\0';
+            if (mkdir(buf, 0777) != 0 && errno != EEXIST) return -1;
+            buf[i] = c;
+        }
+    }
+    return 0;
+}
+
+typedef struct rn_run {
+    const rn_scene *sc;
+    const rn_origin *org;
+    ibm_world *w;
+    ibm_dem *dem;
+    char dir[512];
+    int quiet, tty;
+    const char *tag;              /* "rep-3: " in replicate runs, else "" */
+    FILE *stats, *detach;
+    rn_pvd_entry *pvd;
+    size_t npvd, cappvd;
+    ibm_real bulk[IBM_MAX_SOLUTES];
+    int n_solutes;
+    int ph_bio, ph_chem, ph_mech, ph_out;
+    double wall0;
+    uint64_t last_snapshot;
+    int flow_on;
+    double flow_t0;
+    double *field_buf;            /* voxels x groups, for the .vti */
+    /* filled by the chemistry and mechanics phases, for stats.csv */
+    int sweeps[IBM_MAX_SOLUTES];
+    double residual[IBM_MAX_SOLUTES];
+    long relax_steps;
+    double pressure;
+    uint64_t detach_events, detached_agents;
+    double detached_volume, left_mass;
+    int failed;
+} rn_run;
+
+static void rn_logger(void *user, ibm_log_level level, const char *msg)
+{
+    rn_run *r = (rn_run *)user;
+    if (level > IBM_LOG_WARN && r->quiet) return;
+    if (level == IBM_LOG_DEBUG) return;
+    fprintf(stderr, "%s%s: %s\n", r->tag, level == IBM_LOG_ERROR ? "error" : level == IBM_LOG_WARN ? "warning" : "note", msg);
+}
+
+/* ---- the world from the scene ------------------------------------------ */
+
+static void rn_kinetics(const rn_scene *s, ibm_kinetics *k)
+{
+    int g, p;
+    if (s->kinetics == RN_KIN_NITRIFIER) ibm_kinetics_preset_nitrifier(k);
+    else {
+        ibm_kinetics_preset_table1(k);
+        for (p = 0; p < k->n_processes; p++) {
+            ibm_process *pr = &k->process[p];
+            if (pr->group == IBM_HET && pr->kind == IBM_GROWTH) {
+                pr->rate_max = s->mu_max;
+                pr->factor[0].K = s->ks;
+                pr->stoich[IBM_SUB] = -1.0 / s->yield;
+                pr->eps_yield = s->eps_yield / s->yield;
+            } else if (pr->kind == IBM_LOSS) {
+                pr->rate_max = s->decay;
+            }
+        }
+    }
+    for (g = 0; g < k->n_groups; g++) {
+        ibm_group *gr = &k->group[g];
+        gr->density = g == k->eps_group ? s->eps_density : s->density;
+        if (gr->div_diameter > 0) gr->div_diameter = s->div_d;
+        if (gr->death_diameter > 0) gr->death_diameter = s->death_d;
+        if (gr->eps_ratio > 0) gr->eps_ratio = s->eps_ratio;
+    }
+    k->eps_density = s->eps_density;
+    if (s->eps_ratio == 0) k->group[IBM_HET].eps_ratio = 0;
+}
+
+static ibm_world_desc rn_world_desc(const rn_scene *s)
+{
+    ibm_world_desc d = ibm_world_default_desc();
+    rn_kinetics(s, &d.kinetics);
+    d.capacity = (size_t)s->capacity;
+    d.seed = (uint64_t)s->seed;
+    d.bio.dt = s->dt;
+    d.bio.integrator = s->integrator ? IBM_EXACT : IBM_EULER;
+    d.bio.removal_diameter = s->removal_d;
+    d.box.lx = s->lx; d.box.ly = s->ly; d.box.lz = s->lz;
+    d.voxels.nx = (int)s->nx; d.voxels.ny = (int)s->ny; d.voxels.nz = (int)s->nz;
+    d.voxels.h = s->lx / (double)s->nx;
+    return d;
+}
+
+/* The inoculum: cells of 1 um (the diameter key) resting on z = 0. */
+static ibm_result rn_inoculate(const rn_scene *s, ibm_world *w)
+{
+    long long n = s->n_het + s->n_aob + s->n_nob, k;
+    double r = 0.5 * s->inoc_d;
+    long long cols = 1, rows;
+    ibm_result res;
+    if (s->layout == RN_LAYOUT_EVEN) {
+        cols = (long long)floor(sqrt((double)n * s->lx / s->ly) + 0.5);
+        if (cols < 1) cols = 1;
+        if (cols > n) cols = n;
+    }
+    rows = (n + cols - 1) / cols;
+    for (k = 0; k < n; k++) {
+        int g = k < s->n_het ? IBM_HET : k < s->n_het + s->n_aob ? IBM_AOB : IBM_NOB;
+        double x, y;
+        if (s->layout == RN_LAYOUT_EVEN) {
+            x = ((double)(k % cols) + 0.5) * s->lx / (double)cols;
+            y = ((double)(k / cols) + 0.5) * s->ly / (double)rows;
+        } else if (s->layout == RN_LAYOUT_RANDOM) {
+            ibm_rng rng = ibm_rng_make(w->seed, (uint64_t)k, 0, IBM_RNG_USER + 1);
+            x = r + (s->lx - 2 * r) * ibm_rng_uniform(&rng);
+            y = r + (s->ly - 2 * r) * ibm_rng_uniform(&rng);
+        } else {
+            x = 0.5 * s->lx + ((double)k - 0.5 * (double)(n - 1)) * s->inoc_d;
+            y = 0.5 * s->ly;
+        }
+        res = ibm_world_add_agent(w, g, x, y, r, ibm_world_mass_of_diameter(w, g, s->inoc_d), NULL);
+        if (res != IBM_OK) return res;
+    }
+    return IBM_OK;
+}
+
+/* ---- chemistry and mechanics ------------------------------------------- */
+
+/* Agents sense the bulk values: no diffusion limitation. */
+static ibm_result rn_bulk_phase(ibm_world *w, void *user)
+{
+    rn_run *r = (rn_run *)user;
+    ibm_pool_fill_conc(&w->pool, r->bulk);
+    return IBM_OK;
+}
+
+static int rn_setup_chemistry(rn_run *r)
+{
+    if (r->sc->grid_mode == RN_GRID_BULK) {
+        ibm_world_add_phase(r->w, "chemistry", rn_bulk_phase, r, 1, 10);
+        ibm_pool_fill_conc(&r->w->pool, r->bulk);
+        return 0;
+    }
+    fprintf(stderr, "%serror: [grid] mode = solve needs the solvers of ibm_grid.h, which this build does not have yet; "
+                    "use --set grid.mode=bulk\n", r->tag);
+    return -1;
+}
+
+/* Mechanics: ibm_dem_phase, then its counters into the stats of the step. */
+static ibm_result rn_mech_phase(ibm_world *w, void *user)
+{
+    rn_run *r = (rn_run *)user;
+    uint64_t before = r->dem->steps_total;
+    ibm_result res = ibm_dem_phase(w, r->dem);
+    r->relax_steps = (long)(r->dem->steps_total - before);
+    r->pressure = ibm_dem_pressure(r->dem);
+    return res;
+}
+
+static void rn_on_detach(void *user, const ibm_dem_detachment *e)
+{
+    rn_run *r = (rn_run *)user;
+    r->detach_events++;
+    r->detached_agents += e->agents;
+    r->detached_volume += e->volume;
+    if (r->detach)
+        fprintf(r->detach, "%.17g,%llu,%zu,%.9g,%.9g,%llu,%d\n", e->time, (unsigned long long)r->w->step + 1, e->agents,
+                e->volume, e->biomass, (unsigned long long)e->id, (int)e->last_link);
+}
+
+static void rn_on_leave(void *user, const ibm_agent *a)
+{
+    rn_run *r = (rn_run *)user;
+    r->left_mass += a->mass + a->eps_mass;
+}
+
+static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
+{
+    ibm_dem_params p = ibm_dem_default_params();
+    p.kn = s->kn;
+    p.gamma_n = s->gamma_n;
+    p.k_eps = s->k_eps;
+    p.hertz = s->contact == RN_CONTACT_HERTZ;
+    if (s->mech_dt > 0) p.dt = s->mech_dt;
+    if (s->pressure_tol > 0) p.pressure_tol = s->pressure_tol;
+    if (s->mech_max_steps > 0) p.max_steps = (uint64_t)s->mech_max_steps;
+    p.mu = s->viscosity;
+    p.shear_rate = shear;
+    return p;
+}
+
+static int rn_setup_mechanics(rn_run *r)
+{
+    const rn_scene *s = r->sc;
+    ibm_dem_desc d;
+    if (!s->mech_on) return 0;
+    d = ibm_dem_desc_for_world(r->w);
+    d.bx = s->boundary_x == RN_OPEN ? IBM_DEM_OPEN : IBM_DEM_PERIODIC;
+    d.by = IBM_DEM_PERIODIC;
+    d.params = rn_dem_params(s, 0);
+    d.on_detach = rn_on_detach;
+    d.on_leave = rn_on_leave;
+    d.user = r;
+    if (ibm_dem_create(&d, &r->dem) != IBM_OK) return -1;
+    ibm_world_add_phase(r->w, "mechanics", rn_mech_phase, r, 1, 20);
+    return 0;
+}
+
+/* The flow starts once its time and height conditions hold (checked after each step). */
+static int rn_flow_check(rn_run *r, double time)
+{
+    const rn_scene *s = r->sc;
+    ibm_stats st;
+    ibm_dem_params p;
+    if (r->flow_on || !(s->shear > 0) || !r->dem || time < s->flow_start - 1e-6 * s->dt) return 0;
+    if (s->flow_start_height > 0) {
+        ibm_world_stats(r->w, &st);
+        if (st.max_height < s->flow_start_height) return 0;
+    }
+    p = rn_dem_params(s, s->shear);
+    if (ibm_dem_set_params(r->dem, &p) != IBM_OK) return -1;
+    r->flow_on = 1;
+    r->flow_t0 = time;
+    if (!r->quiet) fprintf(stderr, "%s%sshear flow %g 1/s from t = %.2f d\n", r->tty ? "\n" : "", r->tag, s->shear, time / 86400.0);
+    return 0;
+}
+
+/* ---- outputs ----------------------------------------------------------- */
+
+static void rn_stats_header(rn_run *r)
+{
+    const ibm_kinetics *k = &r->w->kin;
+    FILE *f = r->stats;
+    int g, s;
+    fprintf(f, "step,time,days,agents");
+    for (g = 0; g < k->n_groups; g++) fprintf(f, ",agents_%s", k->group[g].name);
+    for (g = 0; g < k->n_groups; g++) fprintf(f, ",biomass_%s", k->group[g].name);
+    fprintf(f, ",eps_shell_mass");
+    for (g = 0; g < k->n_groups; g++) fprintf(f, ",vf_%s", k->group[g].name);
+    fprintf(f, ",vf_bacteria,biofilm_volume,biofilm_volume_fraction,mean_height,max_height,roughness,roughness_rel,porosity");
+    fprintf(f, ",total_mass,grown,lost,eps_produced,removed,left,divisions,excretions,deaths,removals");
+    for (s = 0; s < r->n_solutes; s++) fprintf(f, ",sweeps_%s,residual_%s", k->solute[s].name, k->solute[s].name);
+    fprintf(f, ",relax_steps,pressure,shear_rate,detach_events,detached_agents,detached_volume");
+    fprintf(f, ",wall_biology,wall_chemistry,wall_mechanics,wall_output\n");
+}
+
+static double rn_phase_seconds(const rn_run *r, const char *name)
+{
+    int k;
+    for (k = 0; k < r->w->n_phases; k++) if (!strcmp(r->w->phase[k].name, name)) return r->w->phase[k].seconds;
+    return 0;
+}
+
+/* One row: the state after `step` steps at `time`. */
+static void rn_stats_row(rn_run *r, uint64_t step, double time)
+{
+    ibm_world *w = r->w;
+    const ibm_kinetics *k = &w->kin;
+    FILE *f = r->stats;
+    ibm_stats st;
+    double total = 0, grown = 0, lost = 0, vfb = 0;
+    size_t i;
+    int g, s;
+    ibm_world_stats(w, &st);
+    for (i = 0; i < w->pool.count; i++) total += w->pool.mass[i] + w->pool.eps_mass[i];
+    for (g = 0; g < k->n_groups; g++) {
+        grown += w->total.grown[g];
+        lost += w->total.lost[g];
+        if (k->group[g].active) vfb += st.volume_fraction[g];
+    }
+    fprintf(f, "%llu,%.17g,%.9g,%zu", (unsigned long long)step, time, time / 86400.0, st.agents);
+    for (g = 0; g < k->n_groups; g++) fprintf(f, ",%zu", st.agents_group[g]);
+    for (g = 0; g < k->n_groups; g++) fprintf(f, ",%.17g", st.biomass_group[g]);
+    fprintf(f, ",%.17g", st.eps_shell_mass);
+    for (g = 0; g < k->n_groups; g++) fprintf(f, ",%.9g", st.volume_fraction[g]);
+    fprintf(f, ",%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g", vfb, st.biofilm_volume, st.biofilm_volume_fraction,
+            st.mean_height, st.max_height, st.roughness, st.roughness_rel, st.porosity);
+    fprintf(f, ",%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%llu,%llu,%llu,%llu", total, grown, lost, w->total.eps_produced,
+            w->total.removed, r->left_mass, (unsigned long long)w->total.divisions, (unsigned long long)w->total.excretions,
+            (unsigned long long)w->total.deaths, (unsigned long long)w->total.removals);
+    for (s = 0; s < r->n_solutes; s++) fprintf(f, ",%d,%.3g", r->sweeps[s], r->residual[s]);
+    fprintf(f, ",%ld,%.6g,%.9g,%llu,%llu,%.9g", r->relax_steps, r->pressure, r->flow_on ? r->sc->shear : 0.0,
+            (unsigned long long)r->detach_events, (unsigned long long)r->detached_agents, r->detached_volume);
+    fprintf(f, ",%.4f,%.4f,%.4f,%.4f\n", rn_phase_seconds(r, "biology"), rn_phase_seconds(r, "chemistry"),
+            rn_phase_seconds(r, "mechanics"), rn_phase_seconds(r, "output"));
+    fflush(f);
+}
+
+/* Biomass density of each group per voxel (kg/m^3), by the voxel of the centre. */
+static void rn_density_fields(rn_run *r)
+{
+    const ibm_world *w = r->w;
+    const ibm_voxels v = w->voxels;
+    size_t nv = (size_t)v.nx * (size_t)v.ny * (size_t)v.nz, i;
+    double vol = v.h * v.h * v.h;
+    memset(r->field_buf, 0, sizeof(double) * nv * (size_t)w->kin.n_groups);
+    for (i = 0; i < w->pool.count; i++) {
+        int a = (int)floor(w->pool.x[i] / v.h), b = (int)floor(w->pool.y[i] / v.h), c = (int)floor(w->pool.z[i] / v.h);
+        size_t idx;
+        if (a < 0) a = 0;
+        if (a >= v.nx) a = v.nx - 1;
+        if (b < 0) b = 0;
+        if (b >= v.ny) b = v.ny - 1;
+        if (c < 0 || c >= v.nz) continue;
+        idx = ((size_t)c * (size_t)v.ny + (size_t)b) * (size_t)v.nx + (size_t)a;
+        r->field_buf[(size_t)w->pool.group[i] * nv + idx] += w->pool.mass[i] / vol;
+        if (w->pool.eps_mass[i] > 0 && w->kin.eps_group >= 0)
+            r->field_buf[(size_t)w->kin.eps_group * nv + idx] += w->pool.eps_mass[i] / vol;
+    }
+}
+
+/* The same label as `ibm render` draws from the files, so both give one picture. */
+static void rn_render_label(char *buf, size_t n, double time, size_t agents)
+{
+    snprintf(buf, n, "t = %.2f d   N = %zu", time / 86400.0, agents);
+}
+
+static int rn_snapshot(rn_run *r, uint64_t step, double time)
+{
+    const rn_scene *s = r->sc;
+    ibm_world *w = r->w;
+    char path[768], vtp[64] = "", vti[64] = "";
+    if (s->vtk) {
+        const char *names[IBM_MAX_GROUPS + IBM_MAX_SOLUTES];
+        const double *fields[IBM_MAX_GROUPS + IBM_MAX_SOLUTES];
+        char nbuf[IBM_MAX_GROUPS][32];
+        size_t nv = (size_t)w->voxels.nx * (size_t)w->voxels.ny * (size_t)w->voxels.nz;
+        int g, nf = 0;
+        snprintf(vtp, sizeof vtp, "agents_%06llu.vtp", (unsigned long long)step);
+        snprintf(vti, sizeof vti, "fields_%06llu.vti", (unsigned long long)step);
+        snprintf(path, sizeof path, "%s/%s", r->dir, vtp);
+        if (rn_write_vtp(path, &w->pool) < 0) goto fail;
+        rn_density_fields(r);
+        for (g = 0; g < w->kin.n_groups; g++) {
+            snprintf(nbuf[g], sizeof nbuf[g], "density_%s", w->kin.group[g].name);
+            names[nf] = nbuf[g];
+            fields[nf++] = r->field_buf + (size_t)g * nv;
+        }
+        snprintf(path, sizeof path, "%s/%s", r->dir, vti);
+        if (rn_write_vti(path, w->voxels.nx, w->voxels.ny, w->voxels.nz, w->voxels.h, nf, names, fields) < 0) goto fail;
+        if (r->npvd == r->cappvd) {
+            size_t cap = r->cappvd ? 2 * r->cappvd : 64;
+            rn_pvd_entry *e = (rn_pvd_entry *)realloc(r->pvd, cap * sizeof *e);
+            if (!e) goto fail;
+            r->pvd = e;
+            r->cappvd = cap;
+        }
+        r->pvd[r->npvd].time = time;
+        memcpy(r->pvd[r->npvd].vtp, vtp, sizeof vtp);
+        memcpy(r->pvd[r->npvd].vti, vti, sizeof vti);
+        r->npvd++;
+        snprintf(path, sizeof path, "%s/run.pvd", r->dir);
+        if (rn_write_pvd(path, r->pvd, r->npvd) < 0) goto fail;   /* rewritten: a stopped run still has one */
+    }
+    if (s->dump) {
+        snprintf(path, sizeof path, "%s/agents.lammpstrj", r->dir);
+        if (rn_write_dump(path, &w->pool, step, s->lx, s->ly, s->lz, s->boundary_x == RN_OPEN) < 0) goto fail;
+    }
+    if (s->png) {
+        rn_agents a;
+        char label[96];
+        a.n = w->pool.count; a.x = w->pool.x; a.y = w->pool.y; a.z = w->pool.z; a.r = w->pool.radius; a.g = w->pool.group;
+        rn_render_label(label, sizeof label, time, w->pool.count);
+        snprintf(path, sizeof path, "%s/png/side_%06llu.png", r->dir, (unsigned long long)step);
+        if (rn_render(&a, RN_VIEW_SIDE, s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
+        snprintf(path, sizeof path, "%s/png/top_%06llu.png", r->dir, (unsigned long long)step);
+        if (rn_render(&a, RN_VIEW_TOP, s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
+    }
+    r->last_snapshot = step;
+    return 0;
+fail:
+    fprintf(stderr, "%serror: cannot write %s: %s\n", r->tag, path, strerror(errno));
+    return -1;
+}
+
+/* ---- progress ---------------------------------------------------------- */
+
+static void rn_fmt_secs(char *buf, size_t n, double s)
+{
+    if (!(s >= 0) || s > 1e7) { snprintf(buf, n, "--:--"); return; }
+    if (s >= 3600) snprintf(buf, n, "%d:%02d:%02d", (int)(s / 3600), (int)(s / 60) % 60, (int)s % 60);
+    else snprintf(buf, n, "%d:%02d", (int)(s / 60), (int)s % 60);
+}
+
+static void rn_progress(rn_run *r, uint64_t step, double time, int last)
+{
+    const rn_scene *s = r->sc;
+    double vf = ibm_world_volume_fraction(r->w), f = 0, el = rn_now() - r->wall0;
+    char eta[32], ela[32];
+    if (r->quiet) return;
+    if (s->stop_time > 0 && time / s->stop_time > f) f = time / s->stop_time;
+    if (s->stop_vf > 0 && vf / s->stop_vf > f) f = vf / s->stop_vf;
+    if (s->max_steps > 0 && (double)step / (double)s->max_steps > f) f = (double)step / (double)s->max_steps;
+    if (s->flow_duration > 0 && r->flow_on && (time - r->flow_t0) / s->flow_duration > f) f = (time - r->flow_t0) / s->flow_duration;
+    if (f > 1) f = 1;
+    rn_fmt_secs(eta, sizeof eta, f > 0 ? el * (1 - f) / f : -1);
+    rn_fmt_secs(ela, sizeof ela, el);
+    if (r->tty) {
+        char bar[31];
+        int k, full = (int)(f * 30);
+        for (k = 0; k < 30; k++) bar[k] = k < full ? '#' : '.';
+        bar[30] = '\0';
+        fprintf(stderr, "\r%s[%s] %5.1f%%  t %6.2f d  %8zu agents  volume %5.2f%%  ETA %s ", r->tag, bar, 100 * f,
+                time / 86400.0, r->w->pool.count, 100 * vf, last ? ela : eta);
+        if (last) fputc('\n', stderr);
+    } else if (last || step % (uint64_t)s->progress_every == 0) {
+        fprintf(stderr, "%sstep %llu  t %.2f d  %zu agents  volume %.2f%%  wall %s  ETA %s\n", r->tag,
+                (unsigned long long)step, time / 86400.0, r->w->pool.count, 100 * vf, ela, last ? "0:00" : eta);
+    }
+}
+
+/* ---- the output phase -------------------------------------------------- */
+
+static ibm_result rn_output_phase(ibm_world *w, void *user)
+{
+    rn_run *r = (rn_run *)user;
+    uint64_t step = w->step + 1;              /* the scheduler advances after the phases */
+    double time = w->time + w->bio.dt;
+    ibm_result verdict = IBM_OK;
+    if (rn_flow_check(r, time) < 0) return IBM_ERR_INVALID;
+    rn_stats_row(r, step, time);
+    if (step % (uint64_t)r->sc->every == 0 && rn_snapshot(r, step, time) < 0) { r->failed = 1; return IBM_ERR_IO; }
+    rn_progress(r, step, time, 0);
+    if (r->sc->flow_duration > 0 && r->flow_on && time - r->flow_t0 >= r->sc->flow_duration - 1e-6 * w->bio.dt)
+        verdict = IBM_STOP;
+    return verdict;
+}
+
+/* ---- a whole run --------------------------------------------------------- */
+
+static const char *rn_stop_name(ibm_stop_reason why)
+{
+    switch (why) {
+    case IBM_STOPPED_TIME: return "stop_time reached";
+    case IBM_STOPPED_VOLUME: return "stop_volume_fraction reached";
+    case IBM_STOPPED_AGENTS: return "agent limit reached";
+    case IBM_STOPPED_STEPS: return "max_steps reached";
+    case IBM_STOPPED_PHASE: return "flow duration reached";
+    case IBM_STOPPED_ERROR: return "error";
+    }
+    return "?";
+}
+
+static int rn_write_resolved(const char *dir, const rn_scene *s, const rn_origin *o)
+{
+    char path[768];
+    FILE *f;
+    int ok;
+    snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
+    f = fopen(path, "w");
+    if (!f) return -1;
+    fprintf(f, "# every key of the scene with the value used; `ibm run` on this file repeats the run\n");
+    rn_scene_write(f, s, o);
+    ok = !ferror(f);
+    if (fclose(f) != 0) ok = 0;
+    return ok ? 0 : -1;
+}
+
+/* Runs the scene into dir. Returns the exit code: 0 done, 1 failed. */
+static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, int quiet, const char *tag)
+{
+    rn_run R;
+    ibm_world_desc d;
+    ibm_stop stop;
+    ibm_stop_reason why = IBM_STOPPED_ERROR;
+    ibm_result res;
+    char path[768];
+    int rc = 1, k;
+    memset(&R, 0, sizeof R);
+    R.sc = s; R.org = o; R.quiet = quiet; R.tag = tag ? tag : "";
+    R.tty = isatty(2);
+    snprintf(R.dir, sizeof R.dir, "%s", dir);
+    if (rn_mkdirs(dir) < 0 || (s->png && (snprintf(path, sizeof path, "%s/png", dir), rn_mkdirs(path) < 0))) {
+        fprintf(stderr, "%serror: cannot create the output directory %s: %s\n", R.tag, dir, strerror(errno));
+        return 1;
+    }
+    if (rn_write_resolved(dir, s, o) < 0) {
+        fprintf(stderr, "%serror: cannot write %s/scene.resolved.ini\n", R.tag, dir);
+        return 1;
+    }
+    d = rn_world_desc(s);
+    d.logger.fn = rn_logger;
+    d.logger.user = &R;
+    d.clock = rn_clock;
+    if (ibm_world_create(&d, &R.w) != IBM_OK) return 1;
+    R.n_solutes = R.w->kin.n_solutes;
+    for (k = 0; k < R.n_solutes && k < RN_NSOL; k++) R.bulk[k] = s->bulk[k];
+    R.field_buf = (double *)malloc(sizeof(double) * (size_t)(s->nx * s->ny * s->nz) * (size_t)R.w->kin.n_groups);
+    if (!R.field_buf) goto done;
+    if (rn_inoculate(s, R.w) != IBM_OK) goto done;
+    ibm_world_add_phase(R.w, "biology", ibm_bio_phase, NULL, 1, 0);
+    if (rn_setup_chemistry(&R) < 0 || rn_setup_mechanics(&R) < 0) goto done;
+    ibm_world_add_phase(R.w, "output", rn_output_phase, &R, 1, 30);
+
+    snprintf(path, sizeof path, "%s/stats.csv", dir);
+    R.stats = fopen(path, "w");
+    snprintf(path, sizeof path, "%s/detachment.csv", dir);
+    R.detach = fopen(path, "w");
+    if (!R.stats || !R.detach) { fprintf(stderr, "%serror: cannot write in %s\n", R.tag, dir); goto done; }
+    fprintf(R.detach, "time,step,agents,volume,biomass,id,last_link\n");
+    fflush(R.detach);
+    if (s->dump) {   /* the dump is appended per frame: start it empty */
+        FILE *f;
+        snprintf(path, sizeof path, "%s/agents.lammpstrj", dir);
+        f = fopen(path, "w");
+        if (!f) goto done;
+        fclose(f);
+    }
+    rn_stats_header(&R);
+    rn_stats_row(&R, 0, 0);
+    if (rn_snapshot(&R, 0, 0) < 0) goto done;
+
+    memset(&stop, 0, sizeof stop);
+    stop.time = s->stop_time;
+    stop.volume_fraction = s->stop_vf;
+    stop.steps = (uint64_t)s->max_steps;
+    R.wall0 = rn_now();
+    res = ibm_run(R.w, &stop, &why);
+    if (R.w->step != R.last_snapshot && !R.failed && rn_snapshot(&R, R.w->step, R.w->time) < 0) goto done;
+    rn_progress(&R, R.w->step, R.w->time, 1);
+    if (res != IBM_OK || R.failed) {
+        fprintf(stderr, "%serror: the run failed at step %llu (t = %g s): %s\n", R.tag, (unsigned long long)R.w->step,
+                R.w->time, ibm_result_string(res));
+        goto done;
+    }
+    if (!quiet) {
+        double wall = rn_now() - R.wall0;
+        fprintf(stderr, "%sstopped after %llu steps (%.2f d): %s; wall %.2f s (biology %.2f, chemistry %.2f, mechanics %.2f, output %.2f)\n",
+                R.tag, (unsigned long long)R.w->step, R.w->time / 86400.0, rn_stop_name(why), wall,
+                rn_phase_seconds(&R, "biology"), rn_phase_seconds(&R, "chemistry"), rn_phase_seconds(&R, "mechanics"),
+                rn_phase_seconds(&R, "output"));
+    }
+    rc = 0;
+done:
+    if (R.stats) fclose(R.stats);
+    if (R.detach) fclose(R.detach);
+    free(R.pvd);
+    free(R.field_buf);
+    if (R.dem) ibm_dem_destroy(R.dem);
+    ibm_world_destroy(R.w);
+    return rc;
+}
+
+#endif /* RN_SCENE_H */

@@ -1,0 +1,1065 @@
+/* Tests of the scene runner build/ibm (examples/ibm.c): scene-file errors,
+   a run and its mass balance, determinism, every output file read back, the
+   command line. The runner is run as a program (popen/system), as a user
+   would; it is found next to this test's binary (build/ibm, or
+   build/sanitize/ibm under `make sanitize`). The key table is read from
+   examples/runner/ini.h only to list the keys the docs must hold. */
+#define _POSIX_C_SOURCE 200809L
+#include <stdarg.h>
+#include <stddef.h>
+#include <setjmp.h>
+#include <stdint.h>
+#include <cmocka.h>
+
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <math.h>
+#include <unistd.h>
+#include <dirent.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+
+#include "ibm.h"                     /* only for IBM_VERSION_STRING and the group numbers */
+#include "examples/runner/ini.h"     /* rn_keys: the key table */
+
+static char g_ibm[1024];             /* the runner */
+static char g_tmp[256];              /* a scratch directory for this test run */
+
+/* ---- helpers ------------------------------------------------------------- */
+
+static char *slurp(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    char *buf;
+    long n;
+    if (!f) return NULL;
+    fseek(f, 0, SEEK_END);
+    n = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    buf = (char *)malloc((size_t)n + 1);
+    if (fread(buf, 1, (size_t)n, f) != (size_t)n) { free(buf); fclose(f); return NULL; }
+    fclose(f);
+    buf[n] = '\0';
+    if (len) *len = (size_t)n;
+    return buf;
+}
+
+static void spit(const char *path, const char *text)
+{
+    FILE *f = fopen(path, "w");
+    assert_non_null(f);
+    fputs(text, f);
+    fclose(f);
+}
+
+/* Runs `build/ibm ARGS` and returns its exit code; stdout and stderr go to
+   *out (malloc'd, may be NULL). */
+static int run_ibm(char **out, const char *fmt, ...)
+{
+    char args[2048], cmd[4096], log[600];
+    va_list ap;
+    int st;
+    va_start(ap, fmt);
+    vsnprintf(args, sizeof args, fmt, ap);
+    va_end(ap);
+    snprintf(log, sizeof log, "%s/last.log", g_tmp);
+    snprintf(cmd, sizeof cmd, "%s %s > %s 2>&1", g_ibm, args, log);
+    st = system(cmd);
+    if (out) *out = slurp(log, NULL);
+    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
+
+static int exists(const char *path)
+{
+    struct stat s;
+    return stat(path, &s) == 0;
+}
+
+static void tmp_path(char *buf, size_t n, const char *name)
+{
+    snprintf(buf, n, "%s/%s", g_tmp, name);
+}
+
+/* ---- scene-file errors: one test per class --------------------------------- */
+
+static const char *const valid_scene =
+    "[domain]\nlx = 32e-6\nly = 16e-6\nlz = 32e-6\n[grid]\nnx = 8\nny = 4\nnz = 8\nmode = bulk\n"
+    "[inoculum]\nhet = 4\n[mechanics]\nenabled = false\n[run]\nstop_time = 3000\n[output]\npng_width = 64\n";
+
+/* Writes `text` as a scene, runs it into a fresh DIR and checks: exit code 2,
+   the message holds every string of `want` (NULL-terminated), DIR was not
+   created. */
+static void expect_error(const char *text, const char *extra_args, const char *const *want)
+{
+    char scene[512], dir[512], *out = NULL;
+    int rc, k;
+    static int count;
+    tmp_path(scene, sizeof scene, "bad.ini");
+    snprintf(dir, sizeof dir, "%s/out_bad_%d", g_tmp, count++);
+    spit(scene, text);
+    rc = run_ibm(&out, "run %s --out %s %s", scene, dir, extra_args ? extra_args : "");
+    assert_non_null(out);
+    if (rc != 2) fprintf(stderr, "runner said: %s\n", out);
+    assert_int_equal(rc, 2);
+    for (k = 0; want[k]; k++) {
+        if (!strstr(out, want[k])) fprintf(stderr, "missing \"%s\" in: %s\n", want[k], out);
+        assert_non_null(strstr(out, want[k]));
+    }
+    assert_false(exists(dir));           /* nothing written */
+    free(out);
+    /* check says the same and also exits 2 */
+    rc = run_ibm(NULL, "check %s %s", scene, extra_args ? extra_args : "");
+    assert_int_equal(rc, 2);
+}
+
+static void test_valid_scene_checks(void **state)
+{
+    char scene[512], *out = NULL;
+    (void)state;
+    tmp_path(scene, sizeof scene, "valid.ini");
+    spit(scene, valid_scene);
+    assert_int_equal(run_ibm(&out, "check %s", scene), 0);
+    assert_non_null(strstr(out, "valid"));
+    free(out);
+}
+
+static void test_error_unknown_section(void **state)
+{
+    static const char *const want[] = { "bad.ini:2", "[domian]", "allowed", "[domain]", NULL };
+    (void)state;
+    expect_error("# typo\n[domian]\nlx = 1e-5\n", NULL, want);
+}
+
+static void test_error_unknown_key(void **state)
+{
+    static const char *const want[] = { "bad.ini:3", "\"lenx\"", "[domain]", "\"1e-5\"", "allowed keys: lx, ly, lz", NULL };
+    (void)state;
+    expect_error("[domain]\nlx = 1e-5\nlenx = 1e-5\n", NULL, want);
+}
+
+static void test_error_malformed_line(void **state)
+{
+    static const char *const want[] = { "bad.ini:2", "malformed", "key = value", NULL };
+    (void)state;
+    expect_error("[domain]\nlx 1e-5\n", NULL, want);
+}
+
+static void test_error_malformed_section(void **state)
+{
+    static const char *const want[] = { "bad.ini:1", "malformed section", NULL };
+    (void)state;
+    expect_error("[domain\nlx = 1e-5\n", NULL, want);
+}
+
+static void test_error_key_outside_section(void **state)
+{
+    static const char *const want[] = { "bad.ini:1", "\"lx\"", "before any [section]", NULL };
+    (void)state;
+    expect_error("lx = 1e-5\n[domain]\n", NULL, want);
+}
+
+static void test_error_value_not_a_number(void **state)
+{
+    static const char *const want[] = { "bad.ini:3", "[domain] ly", "\"4O e-6\"", "not a finite number", "(0, 0.01]", NULL };
+    (void)state;
+    expect_error("[domain]\nlx = 1e-4\nly = 4O e-6\nlz = 1e-4\n", NULL, want);
+}
+
+static void test_error_value_not_an_integer(void **state)
+{
+    static const char *const want[] = { "bad.ini:2", "[grid] nx", "\"30.5\"", "not an integer", "[1, 1024]", NULL };
+    (void)state;
+    expect_error("[grid]\nnx = 30.5\n", NULL, want);
+}
+
+static void test_error_out_of_range(void **state)
+{
+    static const char *const want[] = { "bad.ini:5", "[grid] diffusivity_ratio", "1.5", "out of range", "(0, 1]", NULL };
+    (void)state;
+    expect_error("[domain]\nlx = 1e-4\nly = 4e-5\n[grid]\ndiffusivity_ratio = 1.5\n", NULL, want);
+}
+
+static void test_error_bad_choice(void **state)
+{
+    static const char *const want[] = { "bad.ini:2", "[grid] mode", "\"steady\"", "solve|bulk", NULL };
+    (void)state;
+    expect_error("[grid]\nmode = steady\n", NULL, want);
+}
+
+static void test_error_bad_boolean(void **state)
+{
+    static const char *const want[] = { "bad.ini:2", "[mechanics] enabled", "\"maybe\"", "true|false", NULL };
+    (void)state;
+    expect_error("[mechanics]\nenabled = maybe\n", NULL, want);
+}
+
+static void test_error_missing_value(void **state)
+{
+    static const char *const want[] = { "bad.ini:2", "[domain] lx", "no value", NULL };
+    (void)state;
+    expect_error("[domain]\nlx =\n", NULL, want);
+}
+
+static void test_error_missing_required(void **state)
+{
+    static const char *const want[] = { "missing required key", "[domain] lz", "(0, 0.01]", NULL };
+    (void)state;
+    expect_error("[domain]\nlx = 1e-4\nly = 4e-5\n[run]\nstop_time = 1000\n", NULL, want);
+}
+
+static void test_error_duplicate_key(void **state)
+{
+    static const char *const want[] = { "bad.ini:4", "[domain] lx", "set twice", "line 2", NULL };
+    (void)state;
+    expect_error("[domain]\nlx = 1e-4\nly = 4e-5\nlx = 2e-4\n", NULL, want);
+}
+
+static void test_error_inconsistent_keys(void **state)
+{
+    /* 100 x 40 x 100 um on 30 x 30 x 30 voxels: not cubes */
+    static const char *const want[] = { "bad.ini:6", "[grid] nx", "cubes", NULL };
+    (void)state;
+    expect_error("[domain]\nlx = 1e-4\nly = 4e-5\nlz = 1e-4\n[grid]\nnx = 30\nny = 30\nnz = 30\n", NULL, want);
+}
+
+static void test_error_key_of_other_kinetics(void **state)
+{
+    static const char *const want[] = { "bad.ini:6", "[solutes] bulk_O2", "nitrifier only", NULL };
+    (void)state;
+    expect_error("[domain]\nlx = 1e-4\nly = 4e-5\nlz = 1e-4\n[solutes]\nbulk_O2 = 2e-2\n", NULL, want);
+}
+
+static void test_error_bad_set_override(void **state)
+{
+    static const char *const want1[] = { "--set:", "[grid] nx", "\"-3\"", "out of range", NULL };
+    static const char *const want2[] = { "--set:", "malformed", NULL };
+    static const char *const want3[] = { "--set:", "unknown key \"nxx\"", NULL };
+    (void)state;
+    expect_error(valid_scene, "--set grid.nx=-3", want1);
+    expect_error(valid_scene, "--set gridnx=3", want2);
+    expect_error(valid_scene, "--set grid.nxx=3", want3);
+}
+
+static void test_error_missing_file(void **state)
+{
+    char *out = NULL, dir[512];
+    (void)state;
+    tmp_path(dir, sizeof dir, "out_missing");
+    assert_int_equal(run_ibm(&out, "run %s/no_such.ini --out %s", g_tmp, dir), 2);
+    assert_non_null(strstr(out, "no_such.ini"));
+    assert_non_null(strstr(out, "cannot open"));
+    assert_false(exists(dir));
+    free(out);
+}
+
+static void test_error_command_line(void **state)
+{
+    char scene[512];
+    (void)state;
+    tmp_path(scene, sizeof scene, "valid.ini");
+    spit(scene, valid_scene);
+    assert_int_equal(run_ibm(NULL, "frobnicate %s", scene), 2);
+    assert_int_equal(run_ibm(NULL, "run %s --bogus", scene), 2);
+    assert_int_equal(run_ibm(NULL, "run %s --replicates 0", scene), 2);
+    assert_int_equal(run_ibm(NULL, "run"), 2);
+    assert_int_equal(run_ibm(NULL, ""), 2);
+}
+
+/* ---- help, version, docs --------------------------------------------------- */
+
+static void test_help_lists_every_command(void **state)
+{
+    static const char *const cmds[] = { "ibm run", "ibm check", "ibm render", "ibm keys", "ibm --help", "ibm --version",
+                                        "--out", "--set", "--seed", "--replicates", "--jobs", "--quiet", NULL };
+    char *out = NULL;
+    int k;
+    (void)state;
+    assert_int_equal(run_ibm(&out, "--help"), 0);
+    for (k = 0; cmds[k]; k++) {
+        if (!strstr(out, cmds[k])) fprintf(stderr, "--help does not mention %s\n", cmds[k]);
+        assert_non_null(strstr(out, cmds[k]));
+    }
+    free(out);
+    assert_int_equal(run_ibm(&out, "--version"), 0);
+    assert_non_null(strstr(out, IBM_VERSION_STRING));
+    free(out);
+}
+
+/* docs/scenes.md holds exactly what `ibm keys` prints from the key table, and
+   names every key of the table. */
+static void test_docs_match_key_table(void **state)
+{
+    char *doc = slurp("docs/scenes.md", NULL), *keys = NULL, *b, *e;
+    int i;
+    (void)state;
+    assert_non_null(doc);
+    assert_int_equal(run_ibm(&keys, "keys"), 0);
+    b = strstr(doc, "<!-- keys:begin -->\n");
+    e = strstr(doc, "<!-- keys:end -->");
+    assert_non_null(b);
+    assert_non_null(e);
+    b += strlen("<!-- keys:begin -->\n");
+    *e = '\0';
+    if (strcmp(b, keys) != 0)
+        fprintf(stderr, "docs/scenes.md is out of date: regenerate its key section with `build/ibm keys`\n");
+    assert_string_equal(b, keys);
+    for (i = 0; i < RN_NKEYS; i++) {
+        char pat[96];
+        snprintf(pat, sizeof pat, "| `%s` |", rn_keys[i].name);
+        assert_non_null(strstr(b, pat));
+    }
+    free(doc);
+    free(keys);
+}
+
+/* Every scene in scenes/ is valid. */
+static void test_shipped_scenes_check(void **state)
+{
+    DIR *d = opendir("scenes");
+    struct dirent *e;
+    int n = 0;
+    (void)state;
+    assert_non_null(d);
+    while ((e = readdir(d)) != NULL) {
+        size_t len = strlen(e->d_name);
+        char *out = NULL;
+        int rc;
+        if (len < 5 || strcmp(e->d_name + len - 4, ".ini")) continue;
+        rc = run_ibm(&out, "check scenes/%s", e->d_name);
+        if (rc != 0) fprintf(stderr, "scenes/%s: %s\n", e->d_name, out);
+        assert_int_equal(rc, 0);
+        free(out);
+        n++;
+    }
+    closedir(d);
+    assert_true(n >= 20);
+}
+
+/* ---- a run ------------------------------------------------------------------ */
+
+typedef struct table { int rows, cols; char name[128][48]; double *v; } table;
+
+static int col_of(const table *t, const char *name)
+{
+    int j;
+    for (j = 0; j < t->cols; j++) if (!strcmp(t->name[j], name)) return j;
+    return -1;
+}
+
+static double cell(const table *t, int row, const char *name)
+{
+    int j = col_of(t, name);
+    assert_true(j >= 0);
+    return t->v[(size_t)row * (size_t)t->cols + (size_t)j];
+}
+
+static void read_csv(const char *path, table *t)
+{
+    char *doc = slurp(path, NULL), *p, *line;
+    int cap = 64;
+    assert_non_null(doc);
+    memset(t, 0, sizeof *t);
+    line = strtok(doc, "\n");
+    assert_non_null(line);
+    for (p = line; ; ) {
+        char *c = strchr(p, ',');
+        if (c) *c = '\0';
+        assert_true(t->cols < 128);
+        snprintf(t->name[t->cols++], 48, "%s", p);
+        if (!c) break;
+        p = c + 1;
+    }
+    t->v = (double *)malloc(sizeof(double) * (size_t)cap * (size_t)t->cols);
+    while ((line = strtok(NULL, "\n")) != NULL) {
+        int j = 0;
+        if (t->rows == cap) { cap *= 2; t->v = (double *)realloc(t->v, sizeof(double) * (size_t)cap * (size_t)t->cols); }
+        for (p = line; j < t->cols; j++) {
+            char *end;
+            t->v[(size_t)t->rows * (size_t)t->cols + (size_t)j] = strtod(p, &end);
+            assert_true(end != p);
+            p = end;
+            if (*p == ',') p++;
+        }
+        assert_true(*p == '\0');                 /* as many values as columns */
+        t->rows++;
+    }
+    free(doc);
+}
+
+static void run_tiny(const char *name, const char *extra, char *dir, size_t n)
+{
+    char *out = NULL;
+    int rc;
+    tmp_path(dir, n, name);
+    rc = run_ibm(&out, "run tests/scenes/tiny.ini --out %s --quiet %s", dir, extra ? extra : "");
+    if (rc != 0) fprintf(stderr, "%s\n", out);
+    assert_int_equal(rc, 0);
+    free(out);
+}
+
+/* The ledger: over the run, the agents' mass changes by what grew, minus what
+   was lost and removed, plus the EPS made, minus what left the box. The sums
+   are of O(100) terms of similar size written with 17 digits, so 1e-12 of the
+   total mass bounds their rounding. */
+static void test_run_mass_balance(void **state)
+{
+    char dir[512], path[600];
+    table t;
+    int r;
+    double m0;
+    (void)state;
+    run_tiny("run_a", NULL, dir, sizeof dir);
+    snprintf(path, sizeof path, "%s/stats.csv", dir);
+    read_csv(path, &t);
+    assert_int_equal(t.rows, 17);                 /* step 0 and 16 steps of 1000 s */
+    m0 = cell(&t, 0, "total_mass");
+    assert_true(m0 > 0);
+    for (r = 0; r < t.rows; r++) {
+        double lhs = cell(&t, r, "total_mass") - m0;
+        double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
+        assert_int_equal((int)cell(&t, r, "step"), r);
+        assert_true(fabs(cell(&t, r, "time") - 1000.0 * r) < 1e-6);
+        assert_true(fabs(lhs - rhs) <= 1e-12 * cell(&t, r, "total_mass"));
+        /* the mass columns add up: cells of every group plus shells */
+        assert_true(fabs(cell(&t, r, "biomass_HET") + cell(&t, r, "biomass_EPS") + cell(&t, r, "biomass_inert") +
+                         cell(&t, r, "eps_shell_mass") - cell(&t, r, "total_mass")) <= 1e-12 * cell(&t, r, "total_mass"));
+        assert_true(cell(&t, r, "agents") == cell(&t, r, "agents_HET") + cell(&t, r, "agents_EPS") + cell(&t, r, "agents_inert"));
+    }
+    assert_true(cell(&t, t.rows - 1, "agents") > 4);       /* it grew and divided */
+    assert_true(cell(&t, t.rows - 1, "divisions") > 0);
+    assert_true(cell(&t, t.rows - 1, "relax_steps") > 0);  /* the mechanics ran */
+    free(t.v);
+}
+
+/* Two runs with one seed give the same files, byte for byte, except the
+   wall-time columns of stats.csv; another seed gives other agents. */
+static void strip_wall(char *csv)
+{
+    /* cut every line at the first wall_ column (they are the last four) */
+    char *hdr = strstr(csv, ",wall_biology");
+    int cut = 0, c;
+    char *p, *q;
+    assert_non_null(hdr);
+    for (p = csv; p < hdr; p++) if (*p == ',') cut++;
+    for (p = q = csv; *p; ) {
+        c = 0;
+        while (*p && *p != '\n') {
+            if (*p == ',' && ++c > cut) { while (*p && *p != '\n') p++; break; }
+            *q++ = *p++;
+        }
+        if (*p == '\n') *q++ = *p++;
+    }
+    *q = '\0';
+}
+
+static void test_same_seed_same_files(void **state)
+{
+    char a[512], b[512], c[512], pa[1024], pb[1024];
+    DIR *d;
+    struct dirent *e;
+    int files = 0;
+    (void)state;
+    run_tiny("det_a", NULL, a, sizeof a);
+    run_tiny("det_b", NULL, b, sizeof b);
+    run_tiny("det_c", "--seed 8", c, sizeof c);
+    d = opendir(a);
+    assert_non_null(d);
+    while ((e = readdir(d)) != NULL) {
+        char *fa, *fb;
+        size_t la, lb;
+        if (e->d_name[0] == '.' || !strcmp(e->d_name, "png")) continue;
+        snprintf(pa, sizeof pa, "%s/%s", a, e->d_name);
+        snprintf(pb, sizeof pb, "%s/%s", b, e->d_name);
+        fa = slurp(pa, &la);
+        fb = slurp(pb, &lb);
+        assert_non_null(fa);
+        assert_non_null(fb);
+        if (!strcmp(e->d_name, "stats.csv")) { strip_wall(fa); strip_wall(fb); la = strlen(fa); lb = strlen(fb); }
+        if (la != lb || memcmp(fa, fb, la)) fprintf(stderr, "%s differs between two runs with one seed\n", e->d_name);
+        assert_true(la == lb && memcmp(fa, fb, la) == 0);
+        free(fa);
+        free(fb);
+        files++;
+    }
+    closedir(d);
+    assert_true(files >= 8);
+    {   /* the renders too */
+        char *fa, *fb;
+        size_t la, lb;
+        snprintf(pa, sizeof pa, "%s/png/side_000016.png", a);
+        snprintf(pb, sizeof pb, "%s/png/side_000016.png", b);
+        fa = slurp(pa, &la);
+        fb = slurp(pb, &lb);
+        assert_non_null(fa);
+        assert_non_null(fb);
+        assert_true(la == lb && memcmp(fa, fb, la) == 0);
+        free(fa);
+        free(fb);
+    }
+    {   /* a different seed: different division draws, so different positions */
+        char *fa, *fc;
+        snprintf(pa, sizeof pa, "%s/agents_000016.vtp", a);
+        snprintf(pb, sizeof pb, "%s/agents_000016.vtp", c);
+        fa = slurp(pa, NULL);
+        fc = slurp(pb, NULL);
+        assert_non_null(fa);
+        assert_non_null(fc);
+        assert_true(strcmp(fa, fc) != 0);
+        free(fa);
+        free(fc);
+    }
+}
+
+/* ---- the outputs read back ---------------------------------------------------- */
+
+/* The numbers of <DataArray ... Name="name" ...> (or the Points array). */
+static double *xml_array(const char *doc, const char *name, size_t n)
+{
+    const char *p;
+    double *v = (double *)malloc(sizeof(double) * (n ? n : 1));
+    size_t i;
+    char pat[96];
+    if (name) { snprintf(pat, sizeof pat, "Name=\"%s\"", name); p = strstr(doc, pat); }
+    else { p = strstr(doc, "<Points>"); if (p) p = strstr(p, "<DataArray"); }
+    assert_non_null(p);
+    p = strchr(p, '>');
+    assert_non_null(p);
+    p++;
+    for (i = 0; i < n; i++) {
+        char *end;
+        v[i] = strtod(p, &end);
+        assert_true(end != p);
+        p = end;
+    }
+    while (*p == ' ' || *p == '\n') p++;
+    assert_true(!strncmp(p, "</DataArray>", 12));   /* exactly n values */
+    return v;
+}
+
+static size_t xml_count(const char *doc, const char *attr)
+{
+    const char *p = strstr(doc, attr);
+    assert_non_null(p);
+    return (size_t)strtoull(p + strlen(attr), NULL, 10);
+}
+
+/* Well-formed enough: every <Tag ...> has its </Tag> or is self-closing, in order. */
+static void xml_balanced(const char *doc)
+{
+    char stack[32][32];
+    int depth = 0;
+    const char *p = doc;
+    while ((p = strchr(p, '<')) != NULL) {
+        const char *e = strchr(p, '>');
+        assert_non_null(e);
+        if (p[1] == '?') { p = e; continue; }
+        if (p[1] == '/') {
+            size_t n = strcspn(p + 2, " >");
+            assert_true(depth > 0);
+            depth--;
+            assert_true(strlen(stack[depth]) == n && !strncmp(stack[depth], p + 2, n));
+        } else if (e[-1] != '/') {
+            size_t n = strcspn(p + 1, " >");
+            assert_true(depth < 32 && n < 32);
+            memcpy(stack[depth], p + 1, n);
+            stack[depth][n] = '\0';
+            depth++;
+        }
+        p = e;
+    }
+    assert_int_equal(depth, 0);
+}
+
+/* The last frame of the LAMMPS dump: id type x y z radius rows. */
+static size_t dump_last_frame(const char *path, double **rows)
+{
+    char *doc = slurp(path, NULL), *p, *last = NULL;
+    size_t n, i;
+    assert_non_null(doc);
+    for (p = doc; (p = strstr(p, "ITEM: TIMESTEP")) != NULL; p++) last = p;
+    assert_non_null(last);
+    p = strstr(last, "ITEM: NUMBER OF ATOMS\n");
+    assert_non_null(p);
+    n = (size_t)strtoull(p + 22, NULL, 10);
+    p = strstr(p, "ITEM: ATOMS id type x y z radius\n");
+    assert_non_null(p);
+    p += strlen("ITEM: ATOMS id type x y z radius\n");
+    *rows = (double *)malloc(sizeof(double) * 6 * (n ? n : 1));
+    for (i = 0; i < 6 * n; i++) {
+        char *end;
+        (*rows)[i] = strtod(p, &end);
+        assert_true(end != p);
+        p = end;
+    }
+    while (*p == '\n') p++;
+    assert_true(*p == '\0');
+    free(doc);
+    return n;
+}
+
+static void test_vtk_and_dump_read_back(void **state)
+{
+    char dir[512], path[700], *doc;
+    table t;
+    size_t n, i, nd;
+    double *rad, *grp, *id, *bio, *eps, *pts, *dump, sum[5] = { 0 }, eps_sum = 0;
+    int g;
+    (void)state;
+    run_tiny("vtk", NULL, dir, sizeof dir);
+    snprintf(path, sizeof path, "%s/stats.csv", dir);
+    read_csv(path, &t);
+
+    /* the agents of the last step against stats.csv and against the dump */
+    snprintf(path, sizeof path, "%s/agents_000016.vtp", dir);
+    doc = slurp(path, NULL);
+    assert_non_null(doc);
+    xml_balanced(doc);
+    assert_non_null(strstr(doc, "<VTKFile type=\"PolyData\""));
+    n = xml_count(doc, "NumberOfPoints=\"");
+    assert_int_equal(n, (size_t)cell(&t, 16, "agents"));
+    assert_int_equal(xml_count(doc, "NumberOfVerts=\""), n);
+    rad = xml_array(doc, "radius", n);
+    grp = xml_array(doc, "group", n);
+    id = xml_array(doc, "id", n);
+    bio = xml_array(doc, "biomass", n);
+    eps = xml_array(doc, "eps_mass", n);
+    pts = xml_array(doc, NULL, 3 * n);
+    free(xml_array(doc, "connectivity", n));
+    free(xml_array(doc, "offsets", n));
+    free(doc);
+    for (i = 0; i < n; i++) {
+        assert_true(grp[i] >= 0 && grp[i] < 5);
+        sum[(int)grp[i]] += bio[i];
+        eps_sum += eps[i];
+        assert_true(rad[i] > 0 && rad[i] < 1e-6);
+        assert_true(pts[3 * i + 2] > -1e-6);
+    }
+    /* 9 significant digits in the file: 1e-8 relative */
+    assert_true(fabs(sum[IBM_HET] - cell(&t, 16, "biomass_HET")) <= 1e-8 * cell(&t, 16, "biomass_HET"));
+    assert_true(fabs(sum[IBM_EPS] - cell(&t, 16, "biomass_EPS")) <= 1e-8 * cell(&t, 16, "biomass_EPS") + 1e-30);
+    assert_true(fabs(eps_sum - cell(&t, 16, "eps_shell_mass")) <= 1e-8 * cell(&t, 16, "eps_shell_mass") + 1e-30);
+
+    snprintf(path, sizeof path, "%s/agents.lammpstrj", dir);
+    nd = dump_last_frame(path, &dump);
+    assert_int_equal(nd, n);
+    for (i = 0; i < n; i++) {
+        assert_true(dump[6 * i] == id[i]);
+        assert_true(dump[6 * i + 1] == grp[i] + 1);
+        assert_true(dump[6 * i + 2] == pts[3 * i] && dump[6 * i + 3] == pts[3 * i + 1] && dump[6 * i + 4] == pts[3 * i + 2]);
+        assert_true(dump[6 * i + 5] == rad[i]);
+    }
+    free(dump);
+    free(rad); free(grp); free(id); free(bio); free(eps); free(pts);
+
+    /* the fields: the density of each group times the voxel volume adds up
+       to its biomass (centres outside the voxels in z do not count; none here) */
+    snprintf(path, sizeof path, "%s/fields_000016.vti", dir);
+    doc = slurp(path, NULL);
+    assert_non_null(doc);
+    xml_balanced(doc);
+    assert_non_null(strstr(doc, "WholeExtent=\"0 8 0 4 0 8\""));
+    assert_non_null(strstr(doc, "Spacing=\"4e-06 4e-06 4e-06\""));
+    for (g = 0; g < 5; g++) {
+        static const char *const names[5] = { "density_HET", "density_AOB", "density_NOB", "density_EPS", "density_inert" };
+        static const char *const cols[5] = { "biomass_HET", "biomass_AOB", "biomass_NOB", "biomass_EPS", "biomass_inert" };
+        double *f = xml_array(doc, names[g], 256), s = 0, want = cell(&t, 16, cols[g]);
+        for (i = 0; i < 256; i++) s += f[i] * 64e-18;
+        if (g == IBM_EPS) want += cell(&t, 16, "eps_shell_mass");   /* shells count with EPS */
+        assert_true(fabs(s - want) <= 1e-8 * want + 1e-30);
+        free(f);
+    }
+    free(doc);
+
+    /* the collection: every snapshot in time order, every file there */
+    snprintf(path, sizeof path, "%s/run.pvd", dir);
+    doc = slurp(path, NULL);
+    assert_non_null(doc);
+    xml_balanced(doc);
+    {
+        const char *p = doc;
+        double last = -1;
+        int k = 0;
+        static const int steps[] = { 0, 5, 10, 15, 16 };
+        while ((p = strstr(p, "<DataSet ")) != NULL) {
+            double ts = strtod(strstr(p, "timestep=\"") + 10, NULL);
+            const char *f = strstr(p, "file=\"") + 6;
+            char name[128], want[64];
+            size_t len = strcspn(f, "\"");
+            int part = atoi(strstr(p, "part=\"") + 6);
+            memcpy(name, f, len);
+            name[len] = '\0';
+            assert_true(ts >= last);
+            last = ts;
+            snprintf(want, sizeof want, part == 0 ? "agents_%06d.vtp" : "fields_%06d.vti", steps[k / 2]);
+            assert_string_equal(name, want);
+            assert_true(fabs(ts - 1000.0 * steps[k / 2]) < 1e-6);
+            snprintf(path, sizeof path, "%s/%s", dir, name);
+            assert_true(exists(path));
+            k++;
+            p++;
+        }
+        assert_int_equal(k, 10);
+    }
+    free(doc);
+
+    /* detachment.csv: a header (no detachment without flow) */
+    snprintf(path, sizeof path, "%s/detachment.csv", dir);
+    doc = slurp(path, NULL);
+    assert_non_null(doc);
+    assert_string_equal(doc, "time,step,agents,volume,biomass,id,last_link\n");
+    free(doc);
+    free(t.v);
+}
+
+/* ---- PNG: chunks, CRCs, an inflate (stored and fixed-Huffman blocks) ------- */
+
+static uint32_t crc32_of(const unsigned char *p, size_t n)
+{
+    uint32_t c = 0xFFFFFFFFu;
+    size_t i;
+    int k;
+    for (i = 0; i < n; i++) {
+        c ^= p[i];
+        for (k = 0; k < 8; k++) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
+    }
+    return ~c;
+}
+
+static uint32_t be32(const unsigned char *p) { return (uint32_t)p[0] << 24 | (uint32_t)p[1] << 16 | (uint32_t)p[2] << 8 | p[3]; }
+
+typedef struct bitin { const unsigned char *p; size_t n, pos; uint32_t bit; } bitin;
+
+static unsigned getbits(bitin *b, int n)
+{
+    unsigned v = 0;
+    int i;
+    for (i = 0; i < n; i++) {
+        assert_true(b->pos < b->n);
+        v |= (unsigned)((b->p[b->pos] >> b->bit) & 1u) << i;
+        if (++b->bit == 8) { b->bit = 0; b->pos++; }
+    }
+    return v;
+}
+
+/* One symbol of the fixed literal/length code (RFC 1951, 3.2.6). */
+static unsigned fixed_lit(bitin *b)
+{
+    unsigned code = 0;
+    int len;
+    for (len = 1; len <= 9; len++) {
+        code = code << 1 | getbits(b, 1);
+        if (len == 7 && code <= 0x17) return 256 + code;
+        if (len == 8 && code >= 0x30 && code <= 0xBF) return code - 0x30;
+        if (len == 8 && code >= 0xC0 && code <= 0xC7) return 280 + code - 0xC0;
+        if (len == 9 && code >= 0x190) return 144 + code - 0x190;
+    }
+    fail_msg("bad fixed Huffman code");
+    return 0;
+}
+
+static size_t inflate_zlib(const unsigned char *z, size_t zn, unsigned char *out, size_t cap)
+{
+    static const unsigned short lbase[29] = { 3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19, 23, 27, 31, 35, 43, 51, 59, 67, 83, 99, 115, 131, 163, 195, 227, 258 };
+    static const unsigned char lext[29] = { 0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4, 5, 5, 5, 5, 0 };
+    static const unsigned short dbase[30] = { 1, 2, 3, 4, 5, 7, 9, 13, 17, 25, 33, 49, 65, 97, 129, 193, 257, 385, 513, 769, 1025, 1537, 2049, 3073, 4097, 6145, 8193, 12289, 16385, 24577 };
+    static const unsigned char dext[30] = { 0, 0, 0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 8, 8, 9, 9, 10, 10, 11, 11, 12, 12, 13, 13 };
+    bitin b;
+    size_t o = 0;
+    unsigned final;
+    uint32_t a = 1, s2 = 0;
+    size_t i;
+    assert_true(zn >= 6);
+    assert_int_equal(z[0] & 0x0F, 8);                    /* deflate */
+    assert_int_equal(((unsigned)z[0] << 8 | z[1]) % 31, 0);
+    b.p = z + 2; b.n = zn - 6; b.pos = 0; b.bit = 0;
+    do {
+        unsigned type;
+        final = getbits(&b, 1);
+        type = getbits(&b, 2);
+        if (type == 0) {
+            unsigned len, nlen;
+            if (b.bit) { b.bit = 0; b.pos++; }
+            assert_true(b.pos + 4 <= b.n);
+            len = b.p[b.pos] | (unsigned)b.p[b.pos + 1] << 8;
+            nlen = b.p[b.pos + 2] | (unsigned)b.p[b.pos + 3] << 8;
+            assert_int_equal(len, (~nlen) & 0xFFFF);
+            b.pos += 4;
+            assert_true(b.pos + len <= b.n && o + len <= cap);
+            memcpy(out + o, b.p + b.pos, len);
+            o += len;
+            b.pos += len;
+        } else {
+            assert_int_equal(type, 1);                   /* the encoder writes fixed blocks only */
+            for (;;) {
+                unsigned sym = fixed_lit(&b);
+                if (sym < 256) { assert_true(o < cap); out[o++] = (unsigned char)sym; }
+                else if (sym == 256) break;
+                else {
+                    unsigned li = sym - 257, len, ds, dist;
+                    assert_true(li < 29);
+                    len = lbase[li] + getbits(&b, lext[li]);
+                    ds = 0;
+                    { int k; for (k = 0; k < 5; k++) ds = ds << 1 | getbits(&b, 1); }
+                    assert_true(ds < 30);
+                    dist = dbase[ds] + getbits(&b, dext[ds]);
+                    assert_true(dist <= o && o + len <= cap);
+                    while (len--) { out[o] = out[o - dist]; o++; }
+                }
+            }
+        }
+    } while (!final);
+    for (i = 0; i < o; i++) { a = (a + out[i]) % 65521u; s2 = (s2 + a) % 65521u; }
+    assert_int_equal(be32(z + zn - 4), s2 << 16 | a);    /* Adler-32 */
+    return o;
+}
+
+/* Decodes an 8-bit RGB PNG into *rgb; checks signature, every CRC, IEND. */
+static void png_decode(const char *path, int *w, int *h, unsigned char **rgb)
+{
+    size_t n, pos = 8, zn = 0, rawn, y, x, stride;
+    unsigned char *f = (unsigned char *)slurp(path, &n), *z = NULL, *raw;
+    int seen_end = 0;
+    assert_non_null(f);
+    assert_true(n > 8 && !memcmp(f, "\x89PNG\r\n\x1a\n", 8));
+    z = (unsigned char *)malloc(n);
+    while (pos + 12 <= n) {
+        uint32_t len = be32(f + pos);
+        const unsigned char *type = f + pos + 4;
+        assert_true(pos + 12 + len <= n);
+        assert_int_equal(crc32_of(type, 4 + len), be32(f + pos + 8 + len));
+        if (!memcmp(type, "IHDR", 4)) {
+            *w = (int)be32(type + 4);
+            *h = (int)be32(type + 8);
+            assert_int_equal(type[12], 8);   /* bit depth */
+            assert_int_equal(type[13], 2);   /* RGB */
+        } else if (!memcmp(type, "IDAT", 4)) {
+            memcpy(z + zn, type + 4, len);
+            zn += len;
+        } else if (!memcmp(type, "IEND", 4)) seen_end = 1;
+        pos += 12 + len;
+    }
+    assert_true(seen_end && pos == n);
+    stride = (size_t)*w * 3;
+    rawn = (size_t)*h * (stride + 1);
+    raw = (unsigned char *)malloc(rawn);
+    assert_int_equal(inflate_zlib(z, zn, raw, rawn), rawn);
+    *rgb = (unsigned char *)malloc(stride * (size_t)*h);
+    for (y = 0; y < (size_t)*h; y++) {
+        unsigned char ft = raw[y * (stride + 1)];
+        const unsigned char *src = raw + y * (stride + 1) + 1;
+        unsigned char *row = *rgb + y * stride, *up = y ? row - stride : NULL;
+        assert_true(ft <= 4);
+        for (x = 0; x < stride; x++) {
+            int av = x >= 3 ? row[x - 3] : 0, bv = up ? up[x] : 0, cv = (x >= 3 && up) ? up[x - 3] : 0, pred = 0;
+            if (ft == 1) pred = av;
+            else if (ft == 2) pred = bv;
+            else if (ft == 3) pred = (av + bv) / 2;
+            else if (ft == 4) {
+                int p = av + bv - cv, pa = abs(p - av), pb = abs(p - bv), pc = abs(p - cv);
+                pred = (pa <= pb && pa <= pc) ? av : pb <= pc ? bv : cv;
+            }
+            row[x] = (unsigned char)(src[x] + pred);
+        }
+    }
+    free(raw);
+    free(z);
+    free(f);
+}
+
+/* Pixels of the paper's HET blue: blue well above red and green. */
+static size_t blue_pixels(const unsigned char *rgb, int w, int h)
+{
+    size_t i, n = 0;
+    for (i = 0; i < (size_t)w * (size_t)h; i++) {
+        const unsigned char *p = rgb + 3 * i;
+        if (p[2] > 90 && p[2] > p[0] + 50 && p[2] > p[1] + 30) n++;
+    }
+    return n;
+}
+
+static void test_png_decodes(void **state)
+{
+    char dir[512], path[700];
+    int w, h;
+    unsigned char *rgb;
+    (void)state;
+    run_tiny("png", NULL, dir, sizeof dir);
+    snprintf(path, sizeof path, "%s/png/side_000016.png", dir);
+    png_decode(path, &w, &h, &rgb);
+    assert_int_equal(w, 160);
+    assert_true(h > 40 && h < 200);
+    assert_true(blue_pixels(rgb, w, h) > 20);              /* the HET cells are drawn in blue */
+    assert_int_equal(rgb[0], 255);                          /* the header band is white */
+    free(rgb);
+    snprintf(path, sizeof path, "%s/png/top_000016.png", dir);
+    png_decode(path, &w, &h, &rgb);
+    assert_int_equal(w, 160);
+    assert_true(blue_pixels(rgb, w, h) > 20);
+    free(rgb);
+    snprintf(path, sizeof path, "%s/png/side_000000.png", dir);
+    png_decode(path, &w, &h, &rgb);
+    free(rgb);
+
+    /* `ibm render DIR` draws the frames again from the .vtp files */
+    assert_int_equal(run_ibm(NULL, "render %s --quiet --width 96", dir), 0);
+    snprintf(path, sizeof path, "%s/png/top_000010.png", dir);
+    png_decode(path, &w, &h, &rgb);
+    assert_int_equal(w, 96);
+    free(rgb);
+    assert_int_equal(run_ibm(NULL, "render %s/no_such_dir", g_tmp), 2);
+}
+
+/* ---- the resolved scene, check, replicates, a failing run ---------------- */
+
+/* scene.resolved.ini names every key; running it again gives the same stats. */
+static void test_resolved_scene_repeats_run(void **state)
+{
+    char dir[512], dir2[512], path[700], *doc, *out = NULL, *s1, *s2;
+    int i;
+    (void)state;
+    run_tiny("res", "--set output.every=8", dir, sizeof dir);
+    snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
+    doc = slurp(path, NULL);
+    assert_non_null(doc);
+    for (i = 0; i < RN_NKEYS; i++) {
+        char pat[96];
+        snprintf(pat, sizeof pat, "\n%s = ", rn_keys[i].name);
+        assert_non_null(strstr(doc, pat));
+    }
+    assert_non_null(strstr(doc, "every = 8 "));
+    assert_non_null(strstr(doc, "# --set:"));
+    assert_non_null(strstr(doc, "seed = 7 "));
+    free(doc);
+    assert_int_equal(run_ibm(&out, "check %s", path), 0);
+    free(out);
+    tmp_path(dir2, sizeof dir2, "res2");
+    assert_int_equal(run_ibm(NULL, "run %s --out %s --quiet", path, dir2), 0);
+    snprintf(path, sizeof path, "%s/stats.csv", dir);
+    s1 = slurp(path, NULL);
+    snprintf(path, sizeof path, "%s/stats.csv", dir2);
+    s2 = slurp(path, NULL);
+    assert_non_null(s1);
+    assert_non_null(s2);
+    strip_wall(s1);
+    strip_wall(s2);
+    assert_string_equal(s1, s2);
+    free(s1);
+    free(s2);
+}
+
+static void test_replicates_summary(void **state)
+{
+    char dir[512], path[700], *out = NULL;
+    table t1, t2;
+    char *doc, *line;
+    int found = 0;
+    (void)state;
+    tmp_path(dir, sizeof dir, "reps");
+    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --out %s --quiet --replicates 2 --jobs 2 "
+                                   "--set output.png=false --set output.vtk=false", dir), 0);
+    free(out);
+    snprintf(path, sizeof path, "%s/rep-1/stats.csv", dir);
+    read_csv(path, &t1);
+    snprintf(path, sizeof path, "%s/rep-2/stats.csv", dir);
+    read_csv(path, &t2);
+    snprintf(path, sizeof path, "%s/rep-2/scene.resolved.ini", dir);
+    doc = slurp(path, NULL);
+    assert_non_null(strstr(doc, "seed = 8 "));           /* seed + K - 1 */
+    free(doc);
+    snprintf(path, sizeof path, "%s/summary.csv", dir);
+    doc = slurp(path, NULL);
+    assert_non_null(doc);
+    assert_true(!strncmp(doc, "metric,mean,sd,n\n", 17));
+    assert_null(strstr(doc, "wall_"));
+    for (line = strtok(doc, "\n"); line; line = strtok(NULL, "\n")) {
+        char name[64];
+        double mean, sd;
+        int n;
+        if (sscanf(line, "%63[^,],%lf,%lf,%d", name, &mean, &sd, &n) != 4) continue;
+        if (!strcmp(name, "agents") || !strcmp(name, "biofilm_volume_fraction") || !strcmp(name, "mean_height")) {
+            double a = cell(&t1, t1.rows - 1, name), b = cell(&t2, t2.rows - 1, name);
+            /* two values: mean (a+b)/2, sample sd |a-b|/sqrt(2); 1e-8 for the printed digits */
+            assert_int_equal(n, 2);
+            assert_true(fabs(mean - 0.5 * (a + b)) <= 1e-8 * fabs(mean) + 1e-30);
+            assert_true(fabs(sd - fabs(a - b) / sqrt(2.0)) <= 1e-8 * fabs(mean) + 1e-30);
+            found++;
+        }
+    }
+    assert_int_equal(found, 3);
+    free(doc);
+    free(t1.v);
+    free(t2.v);
+}
+
+static void test_failed_run_exit_1(void **state)
+{
+    char dir[512], *out = NULL;
+    (void)state;
+    tmp_path(dir, sizeof dir, "full");
+    /* a pool of 8 agents fills within a few steps */
+    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --out %s --quiet --set run.capacity=8", dir), 1);
+    assert_non_null(strstr(out, "capacity"));
+    free(out);
+}
+
+/* ---- setup ------------------------------------------------------------------- */
+
+static int make_tmp(void **state)
+{
+    (void)state;
+    snprintf(g_tmp, sizeof g_tmp, "/tmp/ibm_test_runner_XXXXXX");
+    return mkdtemp(g_tmp) ? 0 : -1;
+}
+
+static int remove_tmp(void **state)
+{
+    char cmd[400];
+    (void)state;
+    snprintf(cmd, sizeof cmd, "rm -rf '%s'", g_tmp);
+    return system(cmd) == 0 ? 0 : -1;
+}
+
+int main(int argc, char **argv)
+{
+    const struct CMUnitTest tests[] = {
+        cmocka_unit_test(test_help_lists_every_command),
+        cmocka_unit_test(test_valid_scene_checks),
+        cmocka_unit_test(test_error_unknown_section),
+        cmocka_unit_test(test_error_unknown_key),
+        cmocka_unit_test(test_error_malformed_line),
+        cmocka_unit_test(test_error_malformed_section),
+        cmocka_unit_test(test_error_key_outside_section),
+        cmocka_unit_test(test_error_value_not_a_number),
+        cmocka_unit_test(test_error_value_not_an_integer),
+        cmocka_unit_test(test_error_out_of_range),
+        cmocka_unit_test(test_error_bad_choice),
+        cmocka_unit_test(test_error_bad_boolean),
+        cmocka_unit_test(test_error_missing_value),
+        cmocka_unit_test(test_error_missing_required),
+        cmocka_unit_test(test_error_duplicate_key),
+        cmocka_unit_test(test_error_inconsistent_keys),
+        cmocka_unit_test(test_error_key_of_other_kinetics),
+        cmocka_unit_test(test_error_bad_set_override),
+        cmocka_unit_test(test_error_missing_file),
+        cmocka_unit_test(test_error_command_line),
+        cmocka_unit_test(test_docs_match_key_table),
+        cmocka_unit_test(test_shipped_scenes_check),
+        cmocka_unit_test(test_run_mass_balance),
+        cmocka_unit_test(test_same_seed_same_files),
+        cmocka_unit_test(test_vtk_and_dump_read_back),
+        cmocka_unit_test(test_png_decodes),
+        cmocka_unit_test(test_resolved_scene_repeats_run),
+        cmocka_unit_test(test_replicates_summary),
+        cmocka_unit_test(test_failed_run_exit_1),
+    };
+    const char *slash = strrchr(argv[0], '/');
+    (void)argc;
+    if (slash) snprintf(g_ibm, sizeof g_ibm, "%.*s/ibm", (int)(slash - argv[0]), argv[0]);
+    else snprintf(g_ibm, sizeof g_ibm, "./ibm");
+    if (access(g_ibm, X_OK) != 0) {
+        fprintf(stderr, "test_runner: %s is missing: build it first (make test builds it)\n", g_ibm);
+        return 1;
+    }
+    return cmocka_run_group_tests_name("runner", tests, make_tmp, remove_tmp);
+}
