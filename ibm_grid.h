@@ -1,8 +1,177 @@
-/* ibm_grid.h - nutrient fields and steady-state solvers for ibm.h.   v0.1.0
+/* ibm_grid.h - nutrient fields and steady-state solvers for ibm.h.   v0.2.0
 
-   Include ibm.h first. Define IBM_IMPLEMENTATION (or IBM_GRID_IMPL) in one
-   file before including it to compile the implementation.
-   (This module is being filled in; see the issue tracker.)
+   The advection-diffusion-reaction equation of the paper (Eq. 2) for every
+   solute, on a uniform cell-centred grid of cubic voxels, solved to quasi-
+   steady state after each biological step:
+
+       0 = div(D_e grad S) - u . grad S + R(S, biomass),   u = (shear_rate z, 0, 0)
+
+   with R from the core's kinetics (ibm_kinetics_reaction of ibm.h).
+
+   USING IT
+       Include ibm.h first. In *one* C or C++ file:
+           #define IBM_IMPLEMENTATION      (or IBM_GRID_IMPL for this header only)
+           #include "ibm.h"
+           #include "ibm_grid.h"
+       Link with -lm.
+
+   A COMPLETE EXAMPLE (the paper's scene: biology, then chemistry, every step)
+
+       #define IBM_IMPLEMENTATION
+       #include "ibm.h"
+       #include "ibm_grid.h"
+       int main(void) {
+           ibm_world_desc d = ibm_world_default_desc();     // Table 1
+           ibm_world *w = NULL;
+           ibm_grid *g = NULL;
+           ibm_grid_desc gd;
+           ibm_stop stop = { 0 };
+           d.capacity = 100000;
+           if (ibm_world_create(&d, &w) != IBM_OK) return 1;
+           ibm_world_add_agent(w, IBM_HET, 50e-6, 20e-6, 0.5e-6, 0, NULL);
+           gd = ibm_grid_desc_of_world(w);    // 30 x 12 x 30 over the box, paper BCs
+           if (ibm_grid_create(&gd, &g) != IBM_OK) return 1;
+           ibm_grid_fill(g, IBM_SUB, gd.params.bulk[IBM_SUB]);
+           ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0);
+           ibm_world_add_phase(w, "chemistry", ibm_grid_phase, g, 1, 10);
+           ibm_grid_phase(w, g);              // fields and sensed values before step 0
+           stop.time = 86400.0;
+           ibm_run(w, &stop, NULL);
+           ibm_grid_destroy(g);
+           ibm_world_destroy(w);
+           return 0;
+       }
+
+   CONTENTS (the file follows this order)
+       1. Types: boundary conditions, solvers, params, desc, the grid, reports
+       2. Setup: defaults, validation, memory, create/destroy
+       3. Coupling to agents: deposit and sense
+       4. The discretisation (operator, residual, flux, reaction integral)
+       5. Solvers: explicit, Jacobi, red-black SOR, multigrid
+       6. Solve-all with skipping, the reactor bulk, the scheduler phase
+
+   CONFIG MACROS
+       Those of ibm.h (IBM_API, IBM_STATIC, IBM_ASSERT, IBM_MALLOC/IBM_FREE,
+       IBM_MAX_SOLUTES, IBM_MAX_GROUPS). Also:
+       IBM_GRID_MAX_LEVELS (16)   multigrid levels at most.
+
+   THE DISCRETISATION (one for every solver)
+       Voxel (i, j, k) has its centre at ((i + 1/2) h, (j + 1/2) h, (k + 1/2) h);
+       the grid's corner is the origin and it must tile the box exactly.
+       Finite volumes, 7-point: a face between voxels a and b conducts
+       2 D_a D_b / (D_a + D_b) (harmonic mean; D_v = D, or ratio * D when an
+       agent's centre lies in v). Boundary faces: periodic faces couple the
+       opposite voxels (they come in pairs); a Dirichlet face conducts 2 D_v
+       to the bulk value half a voxel away; a no-flux face conducts nothing.
+       Advection u_x = shear_rate * z (z of the voxel centre) by first-order
+       upwind: monotone, it keeps the matrix an M-matrix (so every smoother
+       below converges and no negative values arise from it); its numerical
+       diffusion |u| h / 2 is small here (cell Peclet number u h / D is
+       0.02 for 0.1 1/s at the top of the paper's box). Flux is conservative:
+       the flux through the Dirichlet faces equals minus the integral of R.
+
+   THE RESIDUAL AND WHEN A SOLVE STOPS
+       Every solver stops on the TRUE residual of the discrete equation,
+       never on the change per sweep:
+           rel = ||r||_2 / (||d||_2 * S_ref)
+       r the residual per voxel (times h^2), d the diffusive+advective
+       diagonal per voxel (so ||d|| S_ref is the size of one diffusion term),
+       S_ref = the largest Dirichlet value of the solute (bulk), else the
+       largest |S| at the start of the solve, else 1. A solve stops as
+       CONVERGED when rel <= params.tol, CAP at params.max_sweeps, and
+       DIVERGING when rel exceeds 1e4 times its starting value or is not
+       finite; then the field is restored and IBM_ERR_DIVERGED returned.
+       Every solve warm-starts from the field as it is.
+
+   SOLVERS (params.solver)
+       IBM_SOLVER_EXPLICIT  NUFEB's pseudo-time iteration S += dt (D lap S + R)
+                            with one global dt = cfl / max(diag + h^2 |dR/dS|_S=0)
+                            (Gershgorin: stable for cfl <= 1). The baseline.
+       IBM_SOLVER_JACOBI    pointwise Newton-Jacobi (ping-pong buffers).
+       IBM_SOLVER_SOR       red-black SOR with pointwise Newton; omega =
+                            2 / (1 + sqrt(1 - rho_J^2)) with rho_J the theory
+                            for the grid and its BCs (ibm_grid_jacobi_rho),
+                            or params.omega when set.
+       IBM_SOLVER_MULTIGRID Newton-linearised multigrid: each iteration
+                            evaluates R and dR/dS once per voxel, then one
+                            linear V(nu1, nu2) cycle on the Newton correction
+                            equation. Coarsening is cell-centred by
+                            aggregation: voxel i of a level belongs to coarse
+                            voxel i / 2 in every dimension longer than 1, so
+                            an odd size leaves a last aggregate of one voxel
+                            (30 -> 15 -> 8 -> 4 -> 2). Coarse operators are
+                            built by summing the fine face conductances over
+                            a coarse face and dividing by the coarsening
+                            factor of that direction (which is exactly the
+                            re-discretised operator on 2:1 aggregates),
+                            advective coefficients and dR summed. Restriction
+                            sums the residual over the aggregate;
+                            prolongation is tensor-product linear (3/4, 1/4)
+                            with the BC's ghost rule at boundaries (constant
+                            in singleton aggregates). Smoother: red-black
+                            Gauss-Seidel. The coarsest level (every dimension
+                            <= 2) gets params.coarse_sweeps Gauss-Seidel
+                            sweeps. Reported "work" is fine-sweep
+                            equivalents: every smoothing sweep and residual
+                            on level l counts n_l / n_0, the R evaluation 1.
+       Newton uses max(-dR/dS, 0) as the reaction's diagonal (a product term
+       that grows with S is lagged), so the diagonal never weakens.
+
+   POSITIVITY
+       Every update (a pointwise Newton step, or a multigrid correction) is
+       limited so that a concentration never falls below 1/10 of its value
+       before the update: S_new = max(S_update, S_old / 10). The limiter acts
+       only while an update overshoots (far from the solution, e.g. a cold
+       start into zero-order-like Monod); it does not move the fixed point,
+       and since a Newton correction shrinks near the solution it becomes
+       inactive, so convergence rates are those of the unlimited method.
+       Concentrations start >= 0 and stay >= 0.
+
+   SKIPPING AND COST
+       ibm_grid_solve_all solves a solute again only when the biomass
+       densities changed by more than params.skip_tol (max norm, relative to
+       the largest density) since its last converged solve, or its bulk value
+       changed by more than skip_tol relative, or its last solve did not
+       converge. Work arrays are shared by the solutes (one is solved at a
+       time), so a scene with one solute pays for one. Solutes are coupled
+       through R by solving them one after another (block Gauss-Seidel), once
+       per call.
+
+   THE BULK
+       Fixed (the Dirichlet value params.bulk[s]), or with params.reactor a
+       completely mixed reactor: ibm_grid_update_bulk(g, dt) does
+       S_b += dt (Q/V (S_in - S_b) - A/V J), J the flux into the domain per
+       Dirichlet-face area, A params.reactor_area (0: that face area);
+       S_b is kept >= 0. ibm_grid_phase calls it with the biological dt.
+
+   COUPLING TO AGENTS
+       ibm_grid_deposit adds each agent's cell biomass (pool.mass, not the
+       EPS shell) per group into the voxel that holds its centre, as the
+       paper, or (params.cic) spreads it over the 8 nearest voxel centres
+       with cloud-in-cell weights (folded back at non-periodic walls, so mass
+       is conserved). A voxel holding an agent's centre gets the biofilm
+       diffusivity. ibm_grid_sense fills pool.conc from the voxel holding each
+       centre, or trilinearly (params.cic; constant beyond the outermost
+       centres at walls).
+
+   MEMORY
+       ibm_grid_mem_size(desc) then ibm_grid_init(desc, mem, bytes, grid), or
+       ibm_grid_create/ibm_grid_destroy (one IBM_MALLOC). Nothing allocates in
+       a solve. For n voxels, about (14 + 2 n_groups + n_solutes) n doubles
+       plus 1/7 of that for the coarse levels.
+
+   ERRORS
+       Bad settings (h <= 0, a grid that does not tile the box, a periodic face
+       without its partner, D <= 0, omega outside (0, 2), ...) return
+       IBM_ERR_INVALID with a logged message naming the value and the limit,
+       and change nothing. A diverging solve returns IBM_ERR_DIVERGED with
+       the field as before the solve.
+
+   THREADS AND DETERMINISM
+       Serial; a grid must not be used by two threads at once; separate grids
+       are independent. Loops run in index order: same inputs, same bits.
+
+   LICENSE: MIT (see the end of ibm.h).
 */
 #ifndef IBM_GRID_INCLUDED
 #define IBM_GRID_INCLUDED
@@ -10,9 +179,17 @@
 #error "include ibm.h before ibm_grid.h"
 #endif
 
+#include <stddef.h>
+#include <stdint.h>
+#include <stdbool.h>
+
 #define IBM_GRID_VERSION_MAJOR 0
-#define IBM_GRID_VERSION_MINOR 1
+#define IBM_GRID_VERSION_MINOR 2
 #define IBM_GRID_VERSION_PATCH 0
+
+#ifndef IBM_GRID_MAX_LEVELS
+#define IBM_GRID_MAX_LEVELS 16
+#endif
 
 #ifdef __cplusplus
 extern "C" {
@@ -20,12 +197,1454 @@ extern "C" {
 
 IBM_API const char *ibm_grid_version(void);
 
+/* ---- 1. Types ----------------------------------------------------------- */
+
+typedef enum ibm_grid_bc {
+    IBM_BC_PERIODIC = 0,
+    IBM_BC_NOFLUX = 1,
+    IBM_BC_DIRICHLET = 2      /* the solute's bulk value params.bulk[s] */
+} ibm_grid_bc;
+
+enum { IBM_FACE_XLO = 0, IBM_FACE_XHI = 1, IBM_FACE_YLO = 2, IBM_FACE_YHI = 3,
+       IBM_FACE_ZLO = 4, IBM_FACE_ZHI = 5 };
+
+typedef enum ibm_grid_bc_preset {
+    IBM_GRID_BC_PAPER = 0,     /* periodic x, y; no-flux z = 0; Dirichlet top */
+    IBM_GRID_BC_SUBSTRATUM = 1 /* periodic x, y; Dirichlet z = 0; no-flux top (Fig. 7) */
+} ibm_grid_bc_preset;
+
+typedef enum ibm_grid_solver {
+    IBM_SOLVER_MULTIGRID = 0, IBM_SOLVER_SOR = 1, IBM_SOLVER_JACOBI = 2, IBM_SOLVER_EXPLICIT = 3
+} ibm_grid_solver;
+
+typedef enum ibm_grid_stop {
+    IBM_GRID_NOT_RUN = 0, IBM_GRID_CONVERGED = 1, IBM_GRID_CAP = 2,
+    IBM_GRID_DIVERGING = 3, IBM_GRID_SKIPPED = 4
+} ibm_grid_stop;
+
+/* Physical and numerical settings; take them from ibm_grid_default_params().
+   Counts that are 0 mean "the default". */
+typedef struct ibm_grid_params {
+    ibm_grid_bc bc[6];                        /* per face, IBM_FACE_* */
+    ibm_real diffusivity[IBM_MAX_SOLUTES];    /* bulk D (m^2/s) */
+    ibm_real biofilm_ratio[IBM_MAX_SOLUTES];  /* D in biomass voxels / D (0.8) */
+    ibm_real bulk[IBM_MAX_SOLUTES];           /* Dirichlet value (kg/m^3) */
+    ibm_real shear_rate;                      /* u_x = shear_rate * z (1/s) */
+    ibm_grid_solver solver;
+    ibm_real tol;                             /* relative true residual (1e-8) */
+    int max_sweeps;                           /* cap; 0: 10^7 explicit/Jacobi, 10^6 SOR, 200 MG cycles */
+    ibm_real omega;                           /* SOR; 0: computed */
+    ibm_real cfl;                             /* explicit: fraction of the stable step (1) */
+    int nu1, nu2;                             /* MG pre/post sweeps; 0: 2 */
+    int coarse_sweeps;                        /* MG coarsest level; 0: 40 */
+    int check_period;                         /* SOR: sweeps between residual checks; 0: 4 */
+    ibm_real skip_tol;                        /* see SKIPPING (1e-6); 0: skip only if identical */
+    bool cic;                                 /* cloud-in-cell deposit, trilinear sense */
+    bool reactor;                             /* bulk from the reactor balance */
+    ibm_real reactor_flow;                    /* Q (m^3/s) */
+    ibm_real reactor_volume;                  /* V (m^3) */
+    ibm_real reactor_area;                    /* A (m^2); 0: the Dirichlet-face area */
+    ibm_real inflow[IBM_MAX_SOLUTES];         /* S_in (kg/m^3) */
+} ibm_grid_params;
+
+/* An optional replacement of the reaction (tests, user kinetics): R[s] in
+   kg/m^3/s and dR[s] = dR[s]/dS_s for the voxel's conc[n_solutes] and
+   density[n_groups] (kg/m^3). Default: ibm_kinetics_reaction. */
+typedef void (*ibm_grid_reaction_fn)(void *user, const ibm_real *conc, const ibm_real *density,
+                                     ibm_real *R, ibm_real *dR);
+/* Called at every residual check of a solve (benchmarks, logging). */
+typedef void (*ibm_grid_trace_fn)(void *user, int solute, int sweeps, double work, double residual);
+
+typedef struct ibm_grid_desc {
+    int nx, ny, nz;                 /* voxels; all three 0: 30 x 12 x 30 */
+    ibm_real h;                     /* voxel side (m), > 0 */
+    ibm_box box;                    /* all 0: n h; otherwise must equal n h */
+    ibm_kinetics kinetics;          /* copied; gives n_solutes and n_groups */
+    ibm_grid_params params;
+    ibm_grid_reaction_fn reaction;  /* NULL: the kinetics */
+    void *reaction_user;
+    ibm_logger logger;
+    void *alloc_ctx;                /* for IBM_MALLOC / IBM_FREE */
+} ibm_grid_desc;
+
+typedef struct ibm_grid_report {
+    ibm_grid_stop stop;
+    int sweeps;                     /* smoothing sweeps; MG: Newton V-cycles */
+    double work;                    /* fine-sweep equivalents (with residual checks) */
+    double residual0, residual;     /* relative true residual, start and end */
+} ibm_grid_report;
+
+/* One multigrid level (level 0 is the grid). Face arrays: x-faces
+   (nx+1) ny nz, y-faces nx (ny+1) nz, z-faces nx ny (nz+1). */
+typedef struct ibm_grid_level {
+    int nx, ny, nz, c[3];           /* c: coarsening factor to the next level */
+    size_t n;
+    ibm_real *kx, *ky, *kz;         /* diffusive conductances (times 1/h) */
+    ibm_real *ax;                   /* advective coefficient of x-faces, signed */
+    ibm_real *dbase, *diag, *rd;    /* diagonal without / with reaction; reaction part */
+    ibm_real *f, *u, *r;            /* right-hand side, unknown, residual */
+    int *pi[3];                     /* prolongation from level+1: 2 coarse indices per fine index */
+    ibm_real *pw[3];                /* and their weights */
+    ibm_real *wd[3], *xc[3];        /* width and centre of each slab (in h) */
+} ibm_grid_level;
+
+typedef struct ibm_grid {
+    int nx, ny, nz, n_solutes, n_groups, n_levels;
+    size_t n;
+    ibm_real h;
+    ibm_grid_params p;
+    ibm_kinetics kin;
+    ibm_grid_reaction_fn reaction;
+    void *reaction_user;
+    ibm_grid_trace_fn trace;        /* NULL; set freely */
+    void *trace_user;
+    ibm_logger log;
+    ibm_real *conc;                 /* n_solutes x n, solute-major: conc[s*n + v] */
+    ibm_real *density;              /* n_groups x n: biomass per volume (kg/m^3) */
+    unsigned char *filled;          /* an agent's centre is in the voxel (biofilm D) */
+    unsigned char *active;          /* some density > 0 (reaction evaluated) */
+    ibm_real *b;                    /* constant right-hand side from Dirichlet faces */
+    ibm_real *save;                 /* the field before a solve (restored on divergence) */
+    ibm_real *snap;                 /* densities at the last full solve (skipping) */
+    ibm_real bulk_solved[IBM_MAX_SOLUTES];
+    bool solved[IBM_MAX_SOLUTES];
+    ibm_grid_report last[IBM_MAX_SOLUTES];
+    ibm_grid_level lev[IBM_GRID_MAX_LEVELS];
+    int built_solute;               /* solute whose operator is in lev[]; -1: none */
+    void *owned;
+    void *alloc_ctx;
+} ibm_grid;
+
+/* ---- 2. Setup ----------------------------------------------------------- */
+
+/* Paper BCs, D of PARAMETERS.md (S 1.6e-9, O2 2.3e-9, NH4 1.97e-9, NO2 and
+   NO3 1.85e-9), ratio 0.8, bulk (1e-4, 1e-2, 1e-2, 0, 0), no shear,
+   multigrid, tol 1e-8, skip_tol 1e-6, nearest-voxel coupling, fixed bulk. */
+IBM_API ibm_grid_params ibm_grid_default_params(void);
+IBM_API void ibm_grid_params_bc(ibm_grid_params *p, ibm_grid_bc_preset preset);
+/* 30 x 12 x 30, h = 100 um / 30, the paper's box, Table 1 kinetics. */
+IBM_API ibm_grid_desc ibm_grid_default_desc(void);
+/* The world's voxels, box, kinetics and logger, default params. */
+IBM_API ibm_grid_desc ibm_grid_desc_of_world(const ibm_world *w);
+IBM_API size_t ibm_grid_mem_size(const ibm_grid_desc *d);
+IBM_API ibm_result ibm_grid_init(const ibm_grid_desc *d, void *mem, size_t bytes, ibm_grid *g);
+IBM_API ibm_result ibm_grid_create(const ibm_grid_desc *d, ibm_grid **out);
+IBM_API void ibm_grid_destroy(ibm_grid *g);
+/* Validates and applies new params (BCs, D, solver, ...). IBM_ERR_INVALID:
+   nothing changed. */
+IBM_API ibm_result ibm_grid_set_params(ibm_grid *g, const ibm_grid_params *p);
+IBM_API const char *ibm_grid_stop_string(ibm_grid_stop s);
+
+/* ---- 3. Coupling to agents ---------------------------------------------- */
+
+IBM_API size_t ibm_grid_index(const ibm_grid *g, int i, int j, int k);
+IBM_API ibm_real *ibm_grid_field(ibm_grid *g, int solute);
+IBM_API ibm_real *ibm_grid_density(ibm_grid *g, int group);
+IBM_API void ibm_grid_fill(ibm_grid *g, int solute, ibm_real value);
+/* Call after writing densities by hand: voxels with any density become
+   active and get the biofilm diffusivity. */
+IBM_API void ibm_grid_biomass_changed(ibm_grid *g);
+/* Densities from the agents (replaces them). Groups >= n_groups: INVALID. */
+IBM_API ibm_result ibm_grid_deposit(ibm_grid *g, const ibm_pool *p);
+/* pool.conc from the fields. pool.n_solutes must equal the grid's. */
+IBM_API ibm_result ibm_grid_sense(const ibm_grid *g, ibm_pool *p);
+
+/* ---- 4. The discretisation ---------------------------------------------- */
+
+/* Relative true residual of solute s now (see THE RESIDUAL). */
+IBM_API double ibm_grid_residual(ibm_grid *g, int solute);
+/* kg/s of solute entering the domain through its Dirichlet faces. */
+IBM_API double ibm_grid_flux(ibm_grid *g, int solute);
+/* Integral of R over the domain (kg/s). */
+IBM_API double ibm_grid_reaction_integral(ibm_grid *g, int solute);
+/* Theory for the Jacobi spectral radius of pure diffusion on this grid and
+   BCs: the mean over dimensions longer than one voxel of 1 (periodic or
+   no-flux at both ends), cos(pi / (2 n)) (one Dirichlet end), cos(pi / n)
+   (both). And omega_opt = 2 / (1 + sqrt(1 - rho^2)). */
+IBM_API double ibm_grid_jacobi_rho(const ibm_grid *g);
+IBM_API double ibm_grid_sor_omega(const ibm_grid *g);
+
+/* ---- 5. Solvers --------------------------------------------------------- */
+
+/* Solves solute s to params.tol with params.solver, from the field as it is.
+   IBM_OK when converged or capped (report->stop says which), IBM_ERR_DIVERGED
+   with the field restored. report may be NULL. */
+IBM_API ibm_result ibm_grid_solve(ibm_grid *g, int solute, ibm_grid_report *report);
+
+/* ---- 6. Solve-all, bulk, phase ------------------------------------------ */
+
+/* Every solute, skipping those whose sources did not change (see SKIPPING);
+   reports[n_solutes] may be NULL. force: solve all. */
+IBM_API ibm_result ibm_grid_solve_all(ibm_grid *g, bool force, ibm_grid_report *reports);
+/* The reactor balance over dt (no-op unless params.reactor). */
+IBM_API void ibm_grid_update_bulk(ibm_grid *g, ibm_real dt);
+/* Scheduler phase, user = the grid: takes the world's kinetics, deposits,
+   solves every solute (skipping), updates the reactor bulk by w->bio.dt,
+   senses. */
+IBM_API ibm_result ibm_grid_phase(ibm_world *w, void *user);
+
 #ifdef __cplusplus
 }
 #endif
 #endif /* IBM_GRID_INCLUDED */
 
+/* ======================================================================== */
+/*                              IMPLEMENTATION                              */
+/* ======================================================================== */
 #if (defined(IBM_IMPLEMENTATION) || defined(IBM_GRID_IMPL)) && !defined(IBM__GRID_IMPL_DONE)
 #define IBM__GRID_IMPL_DONE
-IBM_API const char *ibm_grid_version(void) { return "0.1.0"; }
+
+#include <math.h>
+#include <string.h>
+#ifndef IBM_ASSERT
+#include <assert.h>
+#define IBM_ASSERT(c) assert(c)
 #endif
+#ifndef IBM_MALLOC
+#include <stdlib.h>
+#define IBM_MALLOC(sz, ctx) ((void)(ctx), malloc(sz))
+#define IBM_FREE(p, ctx) ((void)(ctx), free(p))
+#endif
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define IBM__G_PI 3.14159265358979323846
+#define IBM__G_FLOOR 0.1   /* positivity: an update keeps at least this fraction */
+
+IBM_API const char *ibm_grid_version(void) { return "0.2.0"; }
+
+/* ---- 2. Setup ----------------------------------------------------------- */
+
+IBM_API void ibm_grid_params_bc(ibm_grid_params *p, ibm_grid_bc_preset preset)
+{
+    p->bc[IBM_FACE_XLO] = p->bc[IBM_FACE_XHI] = IBM_BC_PERIODIC;
+    p->bc[IBM_FACE_YLO] = p->bc[IBM_FACE_YHI] = IBM_BC_PERIODIC;
+    if (preset == IBM_GRID_BC_SUBSTRATUM) {
+        p->bc[IBM_FACE_ZLO] = IBM_BC_DIRICHLET; p->bc[IBM_FACE_ZHI] = IBM_BC_NOFLUX;
+    } else {
+        p->bc[IBM_FACE_ZLO] = IBM_BC_NOFLUX; p->bc[IBM_FACE_ZHI] = IBM_BC_DIRICHLET;
+    }
+}
+
+IBM_API ibm_grid_params ibm_grid_default_params(void)
+{
+    static const ibm_real D[5] = { 1.6e-9, 2.3e-9, 1.97e-9, 1.85e-9, 1.85e-9 };
+    static const ibm_real Sb[5] = { 1e-4, 1e-2, 1e-2, 0, 0 };
+    ibm_grid_params p;
+    int s;
+    memset(&p, 0, sizeof p);
+    ibm_grid_params_bc(&p, IBM_GRID_BC_PAPER);
+    for (s = 0; s < IBM_MAX_SOLUTES; s++) {
+        p.diffusivity[s] = s < 5 ? D[s] : 1e-9;
+        p.biofilm_ratio[s] = 0.8;
+        p.bulk[s] = s < 5 ? Sb[s] : 0;
+    }
+    p.solver = IBM_SOLVER_MULTIGRID;
+    p.tol = 1e-8;
+    p.cfl = 1;
+    p.skip_tol = 1e-6;
+    return p;
+}
+
+IBM_API ibm_grid_desc ibm_grid_default_desc(void)
+{
+    ibm_grid_desc d;
+    memset(&d, 0, sizeof d);
+    d.nx = 30; d.ny = 12; d.nz = 30;
+    d.h = 100e-6 / 30.0;
+    d.box.lx = 100e-6; d.box.ly = 40e-6; d.box.lz = 100e-6;
+    ibm_kinetics_preset_table1(&d.kinetics);
+    d.params = ibm_grid_default_params();
+    return d;
+}
+
+IBM_API ibm_grid_desc ibm_grid_desc_of_world(const ibm_world *w)
+{
+    ibm_grid_desc d = ibm_grid_default_desc();
+    IBM_ASSERT(w);
+    d.nx = w->voxels.nx; d.ny = w->voxels.ny; d.nz = w->voxels.nz; d.h = w->voxels.h;
+    d.box = w->box;
+    d.kinetics = w->kin;
+    d.logger = w->log;
+    d.alloc_ctx = w->alloc_ctx;
+    return d;
+}
+
+IBM_API const char *ibm_grid_stop_string(ibm_grid_stop s)
+{
+    switch (s) {
+    case IBM_GRID_NOT_RUN: return "not run";
+    case IBM_GRID_CONVERGED: return "converged";
+    case IBM_GRID_CAP: return "sweep cap";
+    case IBM_GRID_DIVERGING: return "diverging";
+    case IBM_GRID_SKIPPED: return "skipped";
+    }
+    return "unknown";
+}
+
+static void ibm__g_dims(const ibm_grid_desc *d, int *nx, int *ny, int *nz)
+{
+    if (d->nx == 0 && d->ny == 0 && d->nz == 0) { *nx = 30; *ny = 12; *nz = 30; }
+    else { *nx = d->nx; *ny = d->ny; *nz = d->nz; }
+}
+
+static ibm_result ibm__g_check_params(const ibm_grid_params *p, int n_solutes, const ibm_logger *log)
+{
+    static const char *face[6] = { "x-", "x+", "y-", "y+", "z-", "z+" };
+    int f, s;
+    for (f = 0; f < 6; f++) {
+        if ((int)p->bc[f] < 0 || (int)p->bc[f] > 2) {
+            ibm_log(log, IBM_LOG_ERROR, "grid: bc of face %s is %d: must be 0 (periodic), 1 (no-flux) or 2 (Dirichlet)",
+                    face[f], (int)p->bc[f]);
+            return IBM_ERR_INVALID;
+        }
+    }
+    for (f = 0; f < 6; f += 2) {
+        if ((p->bc[f] == IBM_BC_PERIODIC) != (p->bc[f + 1] == IBM_BC_PERIODIC)) {
+            ibm_log(log, IBM_LOG_ERROR, "grid: face %s is %s but face %s is not: periodic faces come in pairs",
+                    p->bc[f] == IBM_BC_PERIODIC ? face[f] : face[f + 1], "periodic",
+                    p->bc[f] == IBM_BC_PERIODIC ? face[f + 1] : face[f]);
+            return IBM_ERR_INVALID;
+        }
+    }
+    for (s = 0; s < n_solutes; s++) {
+        if (!(p->diffusivity[s] > 0) || !(p->diffusivity[s] < 1e300)) {
+            ibm_log(log, IBM_LOG_ERROR, "grid: diffusivity of solute %d is %g: must be > 0 and finite", s, p->diffusivity[s]);
+            return IBM_ERR_INVALID;
+        }
+        if (!(p->biofilm_ratio[s] > 0) || !(p->biofilm_ratio[s] < 1e300)) {
+            ibm_log(log, IBM_LOG_ERROR, "grid: biofilm diffusivity ratio of solute %d is %g: must be > 0", s, p->biofilm_ratio[s]);
+            return IBM_ERR_INVALID;
+        }
+        if (!(p->bulk[s] >= 0) || !(p->bulk[s] < 1e300)) {
+            ibm_log(log, IBM_LOG_ERROR, "grid: bulk value of solute %d is %g: must be >= 0 and finite", s, p->bulk[s]);
+            return IBM_ERR_INVALID;
+        }
+        if (p->reactor && !(p->inflow[s] >= 0)) {
+            ibm_log(log, IBM_LOG_ERROR, "grid: reactor inflow of solute %d is %g: must be >= 0", s, p->inflow[s]);
+            return IBM_ERR_INVALID;
+        }
+    }
+    if (!(p->shear_rate == p->shear_rate) || fabs(p->shear_rate) > 1e300) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: shear rate %g is not finite", p->shear_rate);
+        return IBM_ERR_INVALID;
+    }
+    if ((int)p->solver < 0 || (int)p->solver > 3) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: solver %d: must be 0..3", (int)p->solver);
+        return IBM_ERR_INVALID;
+    }
+    if (!(p->tol > 0) || !(p->tol < 1)) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: tolerance %g: must be in (0, 1)", p->tol);
+        return IBM_ERR_INVALID;
+    }
+    if (p->omega != 0 && !(p->omega > 0 && p->omega < 2)) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: SOR omega %g: must be in (0, 2), or 0 for the computed value", p->omega);
+        return IBM_ERR_INVALID;
+    }
+    if (!(p->cfl > 0 && p->cfl <= 1)) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: explicit cfl %g: must be in (0, 1] (1 is the Gershgorin stability limit)", p->cfl);
+        return IBM_ERR_INVALID;
+    }
+    if (p->max_sweeps < 0 || p->nu1 < 0 || p->nu2 < 0 || p->coarse_sweeps < 0 || p->check_period < 0) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: max_sweeps %d, nu1 %d, nu2 %d, coarse_sweeps %d, check_period %d: none may be < 0",
+                p->max_sweeps, p->nu1, p->nu2, p->coarse_sweeps, p->check_period);
+        return IBM_ERR_INVALID;
+    }
+    if (!(p->skip_tol >= 0)) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: skip tolerance %g: must be >= 0", p->skip_tol);
+        return IBM_ERR_INVALID;
+    }
+    if (p->reactor && (!(p->reactor_volume > 0) || !(p->reactor_flow >= 0) || !(p->reactor_area >= 0))) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: reactor volume %g (must be > 0), flow %g and area %g (must be >= 0)",
+                p->reactor_volume, p->reactor_flow, p->reactor_area);
+        return IBM_ERR_INVALID;
+    }
+    return IBM_OK;
+}
+
+static ibm_result ibm__g_check_desc(const ibm_grid_desc *d)
+{
+    const ibm_logger *log = &d->logger;
+    int nx, ny, nz, a;
+    ibm_real L[3], n[3];
+    static const char *ax = "xyz";
+    ibm__g_dims(d, &nx, &ny, &nz);
+    if (nx < 1 || ny < 1 || nz < 1 || (double)nx * ny * nz > 4e9) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: %d x %d x %d voxels: each must be >= 1 (and at most 4e9 in all)", nx, ny, nz);
+        return IBM_ERR_INVALID;
+    }
+    if (!(d->h > 0) || !(d->h < 1e300)) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: voxel size h = %g m: must be > 0", d->h);
+        return IBM_ERR_INVALID;
+    }
+    if (d->box.lx != 0 || d->box.ly != 0 || d->box.lz != 0) {
+        L[0] = d->box.lx; L[1] = d->box.ly; L[2] = d->box.lz;
+        n[0] = nx; n[1] = ny; n[2] = nz;
+        for (a = 0; a < 3; a++) {
+            if (!(fabs(n[a] * d->h - L[a]) <= 1e-9 * L[a])) {
+                ibm_log(log, IBM_LOG_ERROR, "grid: %d voxels of %g m along %c span %g m: the grid must tile the box (l%c = %g m) to 1e-9",
+                        (int)n[a], d->h, ax[a], n[a] * d->h, ax[a], L[a]);
+                return IBM_ERR_INVALID;
+            }
+        }
+    }
+    if (d->kinetics.n_solutes < 1 || d->kinetics.n_solutes > IBM_MAX_SOLUTES) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: %d solutes: must be 1..%d", d->kinetics.n_solutes, IBM_MAX_SOLUTES);
+        return IBM_ERR_INVALID;
+    }
+    if (d->kinetics.n_groups < 0 || d->kinetics.n_groups > IBM_MAX_GROUPS) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: %d groups: must be 0..%d", d->kinetics.n_groups, IBM_MAX_GROUPS);
+        return IBM_ERR_INVALID;
+    }
+    if (!d->reaction && ibm_kinetics_validate(&d->kinetics, log) != IBM_OK) return IBM_ERR_INVALID;
+    return ibm__g_check_params(&d->params, d->kinetics.n_solutes, log);
+}
+
+/* Carves aligned arrays out of one block; with base NULL it only counts. */
+typedef struct ibm__g_arena { char *base; size_t off; } ibm__g_arena;
+
+static void *ibm__g_take(ibm__g_arena *a, size_t bytes)
+{
+    void *p;
+    a->off = (a->off + 63u) & ~(size_t)63u;
+    p = a->base ? (void *)(a->base + a->off) : NULL;
+    a->off += bytes;
+    return p;
+}
+
+static ibm_real *ibm__g_reals(ibm__g_arena *a, size_t n) { return (ibm_real *)ibm__g_take(a, n * sizeof(ibm_real)); }
+
+/* Lays out (or counts) everything; fills the level geometry in g. */
+static size_t ibm__g_layout(ibm_grid *g, int nx, int ny, int nz, int ns, int ngr, void *mem)
+{
+    ibm__g_arena a;
+    size_t n = (size_t)nx * ny * nz;
+    int l, d;
+    a.base = (char *)mem; a.off = 0;
+    g->conc = ibm__g_reals(&a, n * (size_t)ns);
+    g->density = ibm__g_reals(&a, n * (size_t)(ngr > 0 ? ngr : 1));
+    g->snap = ibm__g_reals(&a, n * (size_t)(ngr > 0 ? ngr : 1));
+    g->b = ibm__g_reals(&a, n);
+    g->save = ibm__g_reals(&a, n);
+    g->filled = (unsigned char *)ibm__g_take(&a, n);
+    g->active = (unsigned char *)ibm__g_take(&a, n);
+    g->n_levels = 0;
+    for (l = 0; l < IBM_GRID_MAX_LEVELS; l++) {
+        ibm_grid_level *L = &g->lev[l];
+        int dims[3], last;
+        memset(L, 0, sizeof *L);
+        L->nx = nx; L->ny = ny; L->nz = nz;
+        L->n = (size_t)nx * ny * nz;
+        L->kx = ibm__g_reals(&a, (size_t)(nx + 1) * ny * nz);
+        L->ax = ibm__g_reals(&a, (size_t)(nx + 1) * ny * nz);
+        L->ky = ibm__g_reals(&a, (size_t)nx * (ny + 1) * nz);
+        L->kz = ibm__g_reals(&a, (size_t)nx * ny * (nz + 1));
+        L->dbase = ibm__g_reals(&a, L->n);
+        L->diag = ibm__g_reals(&a, L->n);
+        L->rd = ibm__g_reals(&a, L->n);
+        L->f = ibm__g_reals(&a, L->n);
+        L->u = ibm__g_reals(&a, L->n);
+        L->r = ibm__g_reals(&a, L->n);
+        L->wd[0] = ibm__g_reals(&a, (size_t)nx); L->xc[0] = ibm__g_reals(&a, (size_t)nx);
+        L->wd[1] = ibm__g_reals(&a, (size_t)ny); L->xc[1] = ibm__g_reals(&a, (size_t)ny);
+        L->wd[2] = ibm__g_reals(&a, (size_t)nz); L->xc[2] = ibm__g_reals(&a, (size_t)nz);
+        g->n_levels = l + 1;
+        last = (nx <= 2 && ny <= 2 && nz <= 2) || l == IBM_GRID_MAX_LEVELS - 1;
+        if (last) break;
+        dims[0] = nx; dims[1] = ny; dims[2] = nz;
+        for (d = 0; d < 3; d++) {
+            L->c[d] = dims[d] > 1 ? 2 : 1;
+            L->pi[d] = (int *)ibm__g_take(&a, 2 * (size_t)dims[d] * sizeof(int));
+            L->pw[d] = ibm__g_reals(&a, 2 * (size_t)dims[d]);
+        }
+        nx = (nx + L->c[0] - 1) / L->c[0];
+        ny = (ny + L->c[1] - 1) / L->c[1];
+        nz = (nz + L->c[2] - 1) / L->c[2];
+    }
+    return a.off + 64;
+}
+
+IBM_API size_t ibm_grid_mem_size(const ibm_grid_desc *d)
+{
+    ibm_grid tmp;
+    int nx, ny, nz;
+    IBM_ASSERT(d);
+    ibm__g_dims(d, &nx, &ny, &nz);
+    if (nx < 1 || ny < 1 || nz < 1) return 0;
+    return ibm__g_layout(&tmp, nx, ny, nz, d->kinetics.n_solutes > 0 ? d->kinetics.n_solutes : 1,
+                         d->kinetics.n_groups, NULL);
+}
+
+/* Prolongation weights of one dimension d of level L from the coarser C:
+   linear in the slab centres, with the homogeneous BC at a wall (zero at a
+   Dirichlet wall, constant at a no-flux wall), wrapped when periodic. */
+static void ibm__g_prolong_weights(ibm_grid_level *L, const ibm_grid_level *C, int d, int n, int nc,
+                                   ibm_grid_bc lo, ibm_grid_bc hi, ibm_real len)
+{
+    int i;
+    for (i = 0; i < n; i++) {
+        int I = L->c[d] == 2 ? i / 2 : i, o = I;
+        ibm_real xf = L->xc[d][i], X = C->xc[d][I], w0 = 1, w1 = 0;
+        if (L->c[d] == 2 && fabs(xf - X) > 1e-9) {
+            bool up = xf > X;
+            ibm_real Xo;
+            o = up ? I + 1 : I - 1;
+            if (o >= 0 && o < nc) Xo = C->xc[d][o];
+            else if (lo == IBM_BC_PERIODIC && nc > 1) { o = (o + nc) % nc; Xo = C->xc[d][o] + (up ? len : -len); }
+            else {
+                ibm_grid_bc bc = up ? hi : lo;
+                ibm_real wall = up ? len : 0;
+                o = I;
+                w0 = bc == IBM_BC_DIRICHLET ? (xf - wall) / (X - wall) : 1.0;
+                Xo = X;
+            }
+            if (Xo != X) { w1 = (xf - X) / (Xo - X); w0 = 1 - w1; }
+        }
+        L->pi[d][2 * i] = I; L->pi[d][2 * i + 1] = o;
+        L->pw[d][2 * i] = w0; L->pw[d][2 * i + 1] = w1;
+    }
+}
+
+static void ibm__g_setup_prolong(ibm_grid *g)
+{
+    int l, d, i;
+    ibm_real len[3];
+    len[0] = g->nx; len[1] = g->ny; len[2] = g->nz;
+    for (l = 0; l < g->n_levels; l++) {
+        ibm_grid_level *L = &g->lev[l];
+        int n[3];
+        n[0] = L->nx; n[1] = L->ny; n[2] = L->nz;
+        for (d = 0; d < 3; d++) {
+            ibm_real x = 0;
+            for (i = 0; i < n[d]; i++) {
+                if (l == 0) L->wd[d][i] = 1;
+                else {
+                    const ibm_grid_level *F = &g->lev[l - 1];
+                    int nf = d == 0 ? F->nx : d == 1 ? F->ny : F->nz, a;
+                    L->wd[d][i] = 0;
+                    for (a = 0; a < F->c[d]; a++) if (i * F->c[d] + a < nf) L->wd[d][i] += F->wd[d][i * F->c[d] + a];
+                }
+                L->xc[d][i] = x + 0.5 * L->wd[d][i];
+                x += L->wd[d][i];
+            }
+        }
+    }
+    for (l = 0; l + 1 < g->n_levels; l++) {
+        ibm_grid_level *L = &g->lev[l], *C = &g->lev[l + 1];
+        ibm__g_prolong_weights(L, C, 0, L->nx, C->nx, g->p.bc[0], g->p.bc[1], len[0]);
+        ibm__g_prolong_weights(L, C, 1, L->ny, C->ny, g->p.bc[2], g->p.bc[3], len[1]);
+        ibm__g_prolong_weights(L, C, 2, L->nz, C->nz, g->p.bc[4], g->p.bc[5], len[2]);
+    }
+}
+
+IBM_API ibm_result ibm_grid_init(const ibm_grid_desc *d, void *mem, size_t bytes, ibm_grid *g)
+{
+    int nx, ny, nz, s;
+    size_t need;
+    char *base;
+    IBM_ASSERT(d && g);
+    if (ibm__g_check_desc(d) != IBM_OK) return IBM_ERR_INVALID;
+    need = ibm_grid_mem_size(d);
+    if (!mem || bytes < need) {
+        ibm_log(&d->logger, IBM_LOG_ERROR, "grid: memory block of %zu bytes: needs %zu (ibm_grid_mem_size)", bytes, need);
+        return IBM_ERR_NO_MEMORY;
+    }
+    ibm__g_dims(d, &nx, &ny, &nz);
+    memset(g, 0, sizeof *g);
+    base = (char *)mem + ((64u - (size_t)((uintptr_t)mem & 63u)) & 63u);
+    ibm__g_layout(g, nx, ny, nz, d->kinetics.n_solutes, d->kinetics.n_groups, base);
+    g->nx = nx; g->ny = ny; g->nz = nz;
+    g->n = (size_t)nx * ny * nz;
+    g->h = d->h;
+    g->n_solutes = d->kinetics.n_solutes;
+    g->n_groups = d->kinetics.n_groups;
+    g->p = d->params;
+    g->kin = d->kinetics;
+    g->reaction = d->reaction;
+    g->reaction_user = d->reaction_user;
+    g->log = d->logger;
+    g->alloc_ctx = d->alloc_ctx;
+    g->built_solute = -1;
+    for (s = 0; s < g->n_solutes; s++) ibm_grid_fill(g, s, 0);
+    memset(g->density, 0, g->n * (size_t)(g->n_groups > 0 ? g->n_groups : 1) * sizeof(ibm_real));
+    memset(g->snap, 0, g->n * (size_t)(g->n_groups > 0 ? g->n_groups : 1) * sizeof(ibm_real));
+    memset(g->filled, 0, g->n);
+    memset(g->active, 0, g->n);
+    ibm__g_setup_prolong(g);
+    return IBM_OK;
+}
+
+IBM_API ibm_result ibm_grid_create(const ibm_grid_desc *d, ibm_grid **out)
+{
+    size_t head = (sizeof(ibm_grid) + 63u) & ~(size_t)63u, bytes;
+    char *mem;
+    ibm_result r;
+    IBM_ASSERT(d && out);
+    *out = NULL;
+    if (ibm__g_check_desc(d) != IBM_OK) return IBM_ERR_INVALID;
+    bytes = head + ibm_grid_mem_size(d);
+    mem = (char *)IBM_MALLOC(bytes, d->alloc_ctx);
+    if (!mem) {
+        ibm_log(&d->logger, IBM_LOG_ERROR, "grid: allocation of %zu bytes failed", bytes);
+        return IBM_ERR_NO_MEMORY;
+    }
+    r = ibm_grid_init(d, mem + head, bytes - head, (ibm_grid *)(void *)mem);
+    if (r != IBM_OK) { IBM_FREE(mem, d->alloc_ctx); return r; }
+    ((ibm_grid *)(void *)mem)->owned = mem;
+    *out = (ibm_grid *)(void *)mem;
+    return IBM_OK;
+}
+
+IBM_API void ibm_grid_destroy(ibm_grid *g)
+{
+    if (g && g->owned) {
+        void *ctx = g->alloc_ctx;
+        IBM_FREE(g->owned, ctx);
+    }
+}
+
+IBM_API ibm_result ibm_grid_set_params(ibm_grid *g, const ibm_grid_params *p)
+{
+    int s;
+    IBM_ASSERT(g && p);
+    if (ibm__g_check_params(p, g->n_solutes, &g->log) != IBM_OK) return IBM_ERR_INVALID;
+    g->p = *p;
+    g->built_solute = -1;
+    for (s = 0; s < IBM_MAX_SOLUTES; s++) g->solved[s] = false;
+    ibm__g_setup_prolong(g);
+    return IBM_OK;
+}
+
+/* ---- 3. Coupling to agents ---------------------------------------------- */
+
+IBM_API size_t ibm_grid_index(const ibm_grid *g, int i, int j, int k)
+{
+    IBM_ASSERT(i >= 0 && i < g->nx && j >= 0 && j < g->ny && k >= 0 && k < g->nz);
+    return (size_t)i + (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
+}
+
+IBM_API ibm_real *ibm_grid_field(ibm_grid *g, int solute)
+{
+    IBM_ASSERT(g && solute >= 0 && solute < g->n_solutes);
+    return g->conc + (size_t)solute * g->n;
+}
+
+IBM_API ibm_real *ibm_grid_density(ibm_grid *g, int group)
+{
+    IBM_ASSERT(g && group >= 0 && group < g->n_groups);
+    return g->density + (size_t)group * g->n;
+}
+
+IBM_API void ibm_grid_fill(ibm_grid *g, int solute, ibm_real value)
+{
+    ibm_real *S = ibm_grid_field(g, solute);
+    size_t v;
+    for (v = 0; v < g->n; v++) S[v] = value;
+    g->solved[solute] = false;
+}
+
+IBM_API void ibm_grid_biomass_changed(ibm_grid *g)
+{
+    size_t v;
+    int gr;
+    for (v = 0; v < g->n; v++) {
+        unsigned char a = 0;
+        for (gr = 0; gr < g->n_groups; gr++) if (g->density[(size_t)gr * g->n + v] != 0) a = 1;
+        g->active[v] = a;
+        g->filled[v] = a;
+    }
+    g->built_solute = -1;
+}
+
+/* Voxel index along one axis of a coordinate, wrapped (periodic) or clamped. */
+static int ibm__g_cell(ibm_real x, ibm_real h, int n, bool periodic)
+{
+    ibm_real t = floor(x / h);
+    int i;
+    if (periodic) {
+        t = fmod(t, (ibm_real)n);
+        if (t < 0) t += n;
+    }
+    if (t < 0) t = 0;
+    if (t > n - 1) t = n - 1;
+    i = (int)t;
+    return i;
+}
+
+/* Cloud-in-cell: the two voxel centres around x and the weight of the upper. */
+static void ibm__g_cic(ibm_real x, ibm_real h, int n, bool periodic, int *i0, int *i1, ibm_real *t)
+{
+    ibm_real f = x / h - 0.5, fl = floor(f);
+    int a = (int)fl, b = a + 1;
+    *t = f - fl;
+    if (periodic) { a = ((a % n) + n) % n; b = ((b % n) + n) % n; }
+    else {
+        if (a < 0) a = 0;
+        if (a > n - 1) a = n - 1;
+        if (b < 0) b = 0;
+        if (b > n - 1) b = n - 1;
+    }
+    *i0 = a; *i1 = b;
+}
+
+IBM_API ibm_result ibm_grid_deposit(ibm_grid *g, const ibm_pool *p)
+{
+    size_t a, ng = (size_t)(g->n_groups > 0 ? g->n_groups : 1);
+    ibm_real inv = 1.0 / (g->h * g->h * g->h);
+    bool px = g->p.bc[0] == IBM_BC_PERIODIC, py = g->p.bc[2] == IBM_BC_PERIODIC, pz = g->p.bc[4] == IBM_BC_PERIODIC;
+    IBM_ASSERT(g && p);
+    for (a = 0; a < p->count; a++) {
+        if (p->group[a] < 0 || p->group[a] >= g->n_groups) {
+            ibm_log(&g->log, IBM_LOG_ERROR, "grid: agent %zu has group %d: the grid knows groups 0..%d",
+                    a, (int)p->group[a], g->n_groups - 1);
+            return IBM_ERR_INVALID;
+        }
+    }
+    memset(g->density, 0, g->n * ng * sizeof(ibm_real));
+    memset(g->filled, 0, g->n);
+    for (a = 0; a < p->count; a++) {
+        ibm_real *rho = g->density + (size_t)p->group[a] * g->n, m = p->mass[a] * inv;
+        int i = ibm__g_cell(p->x[a], g->h, g->nx, px), j = ibm__g_cell(p->y[a], g->h, g->ny, py);
+        int k = ibm__g_cell(p->z[a], g->h, g->nz, pz);
+        size_t v = ibm_grid_index(g, i, j, k);
+        g->filled[v] = 1;
+        if (!g->p.cic) rho[v] += m;
+        else {
+            int i0, i1, j0, j1, k0, k1;
+            ibm_real tx, ty, tz;
+            ibm__g_cic(p->x[a], g->h, g->nx, px, &i0, &i1, &tx);
+            ibm__g_cic(p->y[a], g->h, g->ny, py, &j0, &j1, &ty);
+            ibm__g_cic(p->z[a], g->h, g->nz, pz, &k0, &k1, &tz);
+            rho[ibm_grid_index(g, i0, j0, k0)] += m * (1 - tx) * (1 - ty) * (1 - tz);
+            rho[ibm_grid_index(g, i1, j0, k0)] += m * tx * (1 - ty) * (1 - tz);
+            rho[ibm_grid_index(g, i0, j1, k0)] += m * (1 - tx) * ty * (1 - tz);
+            rho[ibm_grid_index(g, i1, j1, k0)] += m * tx * ty * (1 - tz);
+            rho[ibm_grid_index(g, i0, j0, k1)] += m * (1 - tx) * (1 - ty) * tz;
+            rho[ibm_grid_index(g, i1, j0, k1)] += m * tx * (1 - ty) * tz;
+            rho[ibm_grid_index(g, i0, j1, k1)] += m * (1 - tx) * ty * tz;
+            rho[ibm_grid_index(g, i1, j1, k1)] += m * tx * ty * tz;
+        }
+    }
+    for (a = 0; a < g->n; a++) {
+        int gr;
+        unsigned char act = 0;
+        for (gr = 0; gr < g->n_groups; gr++) if (g->density[(size_t)gr * g->n + a] != 0) act = 1;
+        g->active[a] = act;
+    }
+    g->built_solute = -1;
+    return IBM_OK;
+}
+
+IBM_API ibm_result ibm_grid_sense(const ibm_grid *g, ibm_pool *p)
+{
+    size_t a;
+    int s, ns = g->n_solutes;
+    bool px = g->p.bc[0] == IBM_BC_PERIODIC, py = g->p.bc[2] == IBM_BC_PERIODIC, pz = g->p.bc[4] == IBM_BC_PERIODIC;
+    IBM_ASSERT(g && p);
+    if (p->n_solutes != ns) {
+        ibm_log(&g->log, IBM_LOG_ERROR, "grid: the pool senses %d solutes, the grid holds %d: they must be equal", p->n_solutes, ns);
+        return IBM_ERR_INVALID;
+    }
+    for (a = 0; a < p->count; a++) {
+        ibm_real *out = p->conc + a * (size_t)ns;
+        if (!g->p.cic) {
+            size_t v = ibm_grid_index(g, ibm__g_cell(p->x[a], g->h, g->nx, px), ibm__g_cell(p->y[a], g->h, g->ny, py),
+                                      ibm__g_cell(p->z[a], g->h, g->nz, pz));
+            for (s = 0; s < ns; s++) out[s] = g->conc[(size_t)s * g->n + v];
+        } else {
+            int i0, i1, j0, j1, k0, k1;
+            ibm_real tx, ty, tz;
+            ibm__g_cic(p->x[a], g->h, g->nx, px, &i0, &i1, &tx);
+            ibm__g_cic(p->y[a], g->h, g->ny, py, &j0, &j1, &ty);
+            ibm__g_cic(p->z[a], g->h, g->nz, pz, &k0, &k1, &tz);
+            for (s = 0; s < ns; s++) {
+                const ibm_real *S = g->conc + (size_t)s * g->n;
+                ibm_real c00 = S[ibm_grid_index(g, i0, j0, k0)] * (1 - tx) + S[ibm_grid_index(g, i1, j0, k0)] * tx;
+                ibm_real c10 = S[ibm_grid_index(g, i0, j1, k0)] * (1 - tx) + S[ibm_grid_index(g, i1, j1, k0)] * tx;
+                ibm_real c01 = S[ibm_grid_index(g, i0, j0, k1)] * (1 - tx) + S[ibm_grid_index(g, i1, j0, k1)] * tx;
+                ibm_real c11 = S[ibm_grid_index(g, i0, j1, k1)] * (1 - tx) + S[ibm_grid_index(g, i1, j1, k1)] * tx;
+                out[s] = (c00 * (1 - ty) + c10 * ty) * (1 - tz) + (c01 * (1 - ty) + c11 * ty) * tz;
+            }
+        }
+    }
+    return IBM_OK;
+}
+
+/* ---- 4. The discretisation ---------------------------------------------- */
+
+/* Everything below works in the volume-integrated form divided by h: a face
+   conducts D (D h^2 / h / h), a Dirichlet face 2 D, an x-face advects
+   u h, and the reaction enters as h^2 R. The residual of voxel v is
+       r_v = b_v + sum_nb w_nb S_nb - dbase_v S_v + h^2 R_v.            (Eq. 2) */
+
+static ibm_real ibm__g_pos(ibm_real a) { return a > 0 ? a : 0; }
+
+/* Sum of neighbour weights times u, and the voxel's base diagonal. */
+static ibm_real ibm__g_nb(const ibm_grid_level *L, const ibm_real *u, const bool per[3],
+                          int i, int j, int k)
+{
+    int nx = L->nx, ny = L->ny, nz = L->nz;
+    size_t p = (size_t)i + (size_t)nx * ((size_t)j + (size_t)ny * (size_t)k);
+    size_t qx = (size_t)i + (size_t)(nx + 1) * ((size_t)j + (size_t)ny * (size_t)k);
+    size_t qy = (size_t)i + (size_t)nx * ((size_t)j + (size_t)(ny + 1) * (size_t)k);
+    size_t sxy = (size_t)nx * ny;
+    ibm_real s = 0;
+    if (i > 0) s += (L->kx[qx] + ibm__g_pos(L->ax[qx])) * u[p - 1];
+    else if (per[0] && nx > 1) s += (L->kx[qx] + ibm__g_pos(L->ax[qx])) * u[p + (size_t)nx - 1];
+    if (i < nx - 1) s += (L->kx[qx + 1] + ibm__g_pos(-L->ax[qx + 1])) * u[p + 1];
+    else if (per[0] && nx > 1) s += (L->kx[qx + 1] + ibm__g_pos(-L->ax[qx + 1])) * u[p - (size_t)nx + 1];
+    if (j > 0) s += L->ky[qy] * u[p - (size_t)nx];
+    else if (per[1] && ny > 1) s += L->ky[qy] * u[p + (size_t)nx * (size_t)(ny - 1)];
+    if (j < ny - 1) s += L->ky[qy + (size_t)nx] * u[p + (size_t)nx];
+    else if (per[1] && ny > 1) s += L->ky[qy + (size_t)nx] * u[p - (size_t)nx * (size_t)(ny - 1)];
+    if (k > 0) s += L->kz[p] * u[p - sxy];
+    else if (per[2] && nz > 1) s += L->kz[p] * u[p + sxy * (size_t)(nz - 1)];
+    if (k < nz - 1) s += L->kz[p + sxy] * u[p + sxy];
+    else if (per[2] && nz > 1) s += L->kz[p + sxy] * u[p - sxy * (size_t)(nz - 1)];
+    return s;
+}
+
+static void ibm__g_dbase(ibm_grid_level *L)
+{
+    int i, j, k, nx = L->nx, ny = L->ny, nz = L->nz;
+    size_t sxy = (size_t)nx * ny;
+    for (k = 0; k < nz; k++)
+        for (j = 0; j < ny; j++)
+            for (i = 0; i < nx; i++) {
+                size_t p = (size_t)i + (size_t)nx * ((size_t)j + (size_t)ny * (size_t)k);
+                size_t qx = (size_t)i + (size_t)(nx + 1) * ((size_t)j + (size_t)ny * (size_t)k);
+                size_t qy = (size_t)i + (size_t)nx * ((size_t)j + (size_t)(ny + 1) * (size_t)k);
+                L->dbase[p] = L->kx[qx] + L->kx[qx + 1] + L->ky[qy] + L->ky[qy + (size_t)nx]
+                            + L->kz[p] + L->kz[p + sxy] + ibm__g_pos(-L->ax[qx]) + ibm__g_pos(L->ax[qx + 1]);
+            }
+}
+
+static void ibm__g_per(const ibm_grid *g, bool per[3])
+{
+    per[0] = g->p.bc[0] == IBM_BC_PERIODIC;
+    per[1] = g->p.bc[2] == IBM_BC_PERIODIC;
+    per[2] = g->p.bc[4] == IBM_BC_PERIODIC;
+}
+
+static ibm_real ibm__g_hm(ibm_real a, ibm_real b) { return 2 * a * b / (a + b); }
+
+/* Conductance of the boundary face of voxel v (1 / 0 / harmonic wrap). */
+static ibm_real ibm__g_bface(ibm_grid_bc bc, int n, ibm_real Dv, ibm_real Dwrap)
+{
+    if (bc == IBM_BC_DIRICHLET) return 2 * Dv;
+    if (bc == IBM_BC_PERIODIC && n > 1) return ibm__g_hm(Dv, Dwrap);
+    return 0;
+}
+
+/* Centre distance across face f (0..n) of dimension d on level L, in h. */
+static ibm_real ibm__g_fdist(const ibm_grid_level *L, int d, int f, bool periodic)
+{
+    int n = d == 0 ? L->nx : d == 1 ? L->ny : L->nz;
+    const ibm_real *w = L->wd[d];
+    if (f > 0 && f < n) return 0.5 * (w[f - 1] + w[f]);
+    if (periodic) return 0.5 * (w[n - 1] + w[0]);
+    return 0.5 * w[f == 0 ? 0 : n - 1];
+}
+
+/* The fine operator of solute s (faces, dbase, b) and the coarse levels. */
+static void ibm__g_build(ibm_grid *g, int s)
+{
+    ibm_grid_level *L = &g->lev[0];
+    int nx = g->nx, ny = g->ny, nz = g->nz, i, j, k, l;
+    ibm_real D = g->p.diffusivity[s], Db = D * g->p.biofilm_ratio[s], h = g->h, Sb = g->p.bulk[s];
+    size_t sxy = (size_t)nx * ny, p;
+    const unsigned char *fl = g->filled;
+#define IBM__GD(v) (fl[(v)] ? Db : D)
+    for (k = 0; k < nz; k++) {
+        ibm_real adv = g->p.shear_rate * (k + 0.5) * h * h;   /* u h */
+        for (j = 0; j < ny; j++) {
+            size_t row = (size_t)nx * ((size_t)j + (size_t)ny * (size_t)k);
+            size_t qx = (size_t)(nx + 1) * ((size_t)j + (size_t)ny * (size_t)k);
+            for (i = 1; i < nx; i++) {
+                L->kx[qx + (size_t)i] = ibm__g_hm(IBM__GD(row + (size_t)i - 1), IBM__GD(row + (size_t)i));
+                L->ax[qx + (size_t)i] = adv;
+            }
+            L->kx[qx] = ibm__g_bface(g->p.bc[0], nx, IBM__GD(row), IBM__GD(row + (size_t)nx - 1));
+            L->kx[qx + (size_t)nx] = ibm__g_bface(g->p.bc[1], nx, IBM__GD(row + (size_t)nx - 1), IBM__GD(row));
+            L->ax[qx] = (g->p.bc[0] == IBM_BC_NOFLUX || nx == 1) && g->p.bc[0] != IBM_BC_DIRICHLET ? 0 : adv;
+            L->ax[qx + (size_t)nx] = (g->p.bc[1] == IBM_BC_NOFLUX || nx == 1) && g->p.bc[1] != IBM_BC_DIRICHLET ? 0 : adv;
+        }
+    }
+    for (k = 0; k < nz; k++)
+        for (i = 0; i < nx; i++) {
+            size_t base = (size_t)i + (size_t)nx * (size_t)(ny + 1) * (size_t)k;
+            size_t c0 = (size_t)i + sxy * (size_t)k;
+            for (j = 1; j < ny; j++)
+                L->ky[base + (size_t)nx * (size_t)j] = ibm__g_hm(IBM__GD(c0 + (size_t)nx * (size_t)(j - 1)), IBM__GD(c0 + (size_t)nx * (size_t)j));
+            L->ky[base] = ibm__g_bface(g->p.bc[2], ny, IBM__GD(c0), IBM__GD(c0 + (size_t)nx * (size_t)(ny - 1)));
+            L->ky[base + (size_t)nx * (size_t)ny] = ibm__g_bface(g->p.bc[3], ny, IBM__GD(c0 + (size_t)nx * (size_t)(ny - 1)), IBM__GD(c0));
+        }
+    for (p = 0; p < sxy; p++) {
+        for (k = 1; k < nz; k++) L->kz[p + sxy * (size_t)k] = ibm__g_hm(IBM__GD(p + sxy * (size_t)(k - 1)), IBM__GD(p + sxy * (size_t)k));
+        L->kz[p] = ibm__g_bface(g->p.bc[4], nz, IBM__GD(p), IBM__GD(p + sxy * (size_t)(nz - 1)));
+        L->kz[p + sxy * (size_t)nz] = ibm__g_bface(g->p.bc[5], nz, IBM__GD(p + sxy * (size_t)(nz - 1)), IBM__GD(p));
+    }
+#undef IBM__GD
+    ibm__g_dbase(L);
+    /* b: what Dirichlet faces bring in from the bulk value */
+    memset(g->b, 0, g->n * sizeof(ibm_real));
+    for (k = 0; k < nz; k++)
+        for (j = 0; j < ny; j++) {
+            size_t row = (size_t)nx * ((size_t)j + (size_t)ny * (size_t)k);
+            size_t qx = (size_t)(nx + 1) * ((size_t)j + (size_t)ny * (size_t)k);
+            if (g->p.bc[0] == IBM_BC_DIRICHLET) g->b[row] += (L->kx[qx] + ibm__g_pos(L->ax[qx])) * Sb;
+            if (g->p.bc[1] == IBM_BC_DIRICHLET) g->b[row + (size_t)nx - 1] += (L->kx[qx + (size_t)nx] + ibm__g_pos(-L->ax[qx + (size_t)nx])) * Sb;
+        }
+    for (k = 0; k < nz; k++)
+        for (i = 0; i < nx; i++) {
+            size_t c0 = (size_t)i + sxy * (size_t)k, base = (size_t)i + (size_t)nx * (size_t)(ny + 1) * (size_t)k;
+            if (g->p.bc[2] == IBM_BC_DIRICHLET) g->b[c0] += L->ky[base] * Sb;
+            if (g->p.bc[3] == IBM_BC_DIRICHLET) g->b[c0 + (size_t)nx * (size_t)(ny - 1)] += L->ky[base + (size_t)nx * (size_t)ny] * Sb;
+        }
+    for (p = 0; p < sxy; p++) {
+        if (g->p.bc[4] == IBM_BC_DIRICHLET) g->b[p] += L->kz[p] * Sb;
+        if (g->p.bc[5] == IBM_BC_DIRICHLET) g->b[p + sxy * (size_t)(nz - 1)] += L->kz[p + sxy * (size_t)nz] * Sb;
+    }
+    /* coarse levels: a coarse face conducts the sum of D A over its fine
+       faces divided by the coarse centre distance (re-discretisation on
+       slabs of unequal width); advection is summed */
+    for (l = 0; l + 1 < g->n_levels; l++) {
+        ibm_grid_level *F = &g->lev[l], *C = &g->lev[l + 1];
+        int I, J, K, a, bb, cx = F->c[0], cy = F->c[1], cz = F->c[2];
+        size_t v;
+        bool per[3];
+        ibm__g_per(g, per);
+        for (K = 0; K < C->nz; K++)
+            for (J = 0; J < C->ny; J++)
+                for (I = 0; I <= C->nx; I++) {
+                    int fi = cx == 2 ? (2 * I < F->nx ? 2 * I : F->nx) : I;
+                    ibm_real sk = 0, sa = 0;
+                    for (bb = 0; bb < cz; bb++)
+                        for (a = 0; a < cy; a++) {
+                            int fj = J * cy + a, fk = K * cz + bb;
+                            size_t q;
+                            if (fj >= F->ny || fk >= F->nz) continue;
+                            q = (size_t)fi + (size_t)(F->nx + 1) * ((size_t)fj + (size_t)F->ny * (size_t)fk);
+                            sk += F->kx[q]; sa += F->ax[q];
+                        }
+                    C->kx[(size_t)I + (size_t)(C->nx + 1) * ((size_t)J + (size_t)C->ny * (size_t)K)] =
+                        sk * ibm__g_fdist(F, 0, fi, per[0]) / ibm__g_fdist(C, 0, I, per[0]);
+                    C->ax[(size_t)I + (size_t)(C->nx + 1) * ((size_t)J + (size_t)C->ny * (size_t)K)] = sa;
+                }
+        for (K = 0; K < C->nz; K++)
+            for (J = 0; J <= C->ny; J++)
+                for (I = 0; I < C->nx; I++) {
+                    int fj = cy == 2 ? (2 * J < F->ny ? 2 * J : F->ny) : J;
+                    ibm_real sk = 0;
+                    for (bb = 0; bb < cz; bb++)
+                        for (a = 0; a < cx; a++) {
+                            int fi = I * cx + a, fk = K * cz + bb;
+                            if (fi >= F->nx || fk >= F->nz) continue;
+                            sk += F->ky[(size_t)fi + (size_t)F->nx * ((size_t)fj + (size_t)(F->ny + 1) * (size_t)fk)];
+                        }
+                    C->ky[(size_t)I + (size_t)C->nx * ((size_t)J + (size_t)(C->ny + 1) * (size_t)K)] =
+                        sk * ibm__g_fdist(F, 1, fj, per[1]) / ibm__g_fdist(C, 1, J, per[1]);
+                }
+        for (K = 0; K <= C->nz; K++)
+            for (J = 0; J < C->ny; J++)
+                for (I = 0; I < C->nx; I++) {
+                    int fk = cz == 2 ? (2 * K < F->nz ? 2 * K : F->nz) : K;
+                    ibm_real sk = 0;
+                    for (bb = 0; bb < cy; bb++)
+                        for (a = 0; a < cx; a++) {
+                            int fi = I * cx + a, fj = J * cy + bb;
+                            if (fi >= F->nx || fj >= F->ny) continue;
+                            sk += F->kz[(size_t)fi + (size_t)F->nx * ((size_t)fj + (size_t)F->ny * (size_t)fk)];
+                        }
+                    C->kz[(size_t)I + (size_t)C->nx * ((size_t)J + (size_t)C->ny * (size_t)K)] =
+                        sk * ibm__g_fdist(F, 2, fk, per[2]) / ibm__g_fdist(C, 2, K, per[2]);
+                }
+        /* a periodic dimension of one slab couples a voxel to itself: nothing */
+        if (per[0] && C->nx == 1) for (v = 0; v < (size_t)2 * C->ny * C->nz; v++) C->kx[v] = C->ax[v] = 0;
+        if (per[1] && C->ny == 1) for (v = 0; v < (size_t)2 * C->nx * C->nz; v++) C->ky[v] = 0;
+        if (per[2] && C->nz == 1) for (v = 0; v < (size_t)2 * C->nx * C->ny; v++) C->kz[v] = 0;
+        ibm__g_dbase(C);
+    }
+    g->built_solute = s;
+}
+
+/* R and dR/dS of solute s in voxel v with the solute's value Sv. */
+static void ibm__g_react(const ibm_grid *g, int s, size_t v, ibm_real Sv, ibm_real *R, ibm_real *dR)
+{
+    ibm_real c[IBM_MAX_SOLUTES], rho[IBM_MAX_GROUPS], RR[IBM_MAX_SOLUTES], dd[IBM_MAX_SOLUTES];
+    int q;
+    for (q = 0; q < g->n_solutes; q++) c[q] = g->conc[(size_t)q * g->n + v];
+    c[s] = Sv;
+    for (q = 0; q < g->n_groups; q++) rho[q] = g->density[(size_t)q * g->n + v];
+    if (g->reaction) g->reaction(g->reaction_user, c, rho, RR, dd);
+    else ibm_kinetics_reaction(&g->kin, c, rho, RR, dd);
+    *R = RR[s];
+    *dR = dd[s];
+}
+
+/* S_ref of THE RESIDUAL. */
+static ibm_real ibm__g_sref(const ibm_grid *g, int s, const ibm_real *S)
+{
+    int f;
+    size_t v;
+    ibm_real m = 0;
+    for (f = 0; f < 6; f++) if (g->p.bc[f] == IBM_BC_DIRICHLET && fabs(g->p.bulk[s]) > m) m = fabs(g->p.bulk[s]);
+    if (m > 0) return m;
+    for (v = 0; v < g->n; v++) if (fabs(S[v]) > m) m = fabs(S[v]);
+    return m > 0 ? m : 1;
+}
+
+static ibm_real ibm__g_dnorm(const ibm_grid *g)
+{
+    size_t v;
+    ibm_real s = 0;
+    for (v = 0; v < g->n; v++) s += g->lev[0].dbase[v] * g->lev[0].dbase[v];
+    s = sqrt(s);
+    return s > 0 ? s : 1;
+}
+
+/* Nonlinear residual of solute s for field S into out (may be NULL); rd
+   (may be NULL) gets the Newton diagonal h^2 max(-dR, 0). Returns ||r||_2. */
+static ibm_real ibm__g_residual(const ibm_grid *g, int s, const ibm_real *S, ibm_real *out, ibm_real *rd)
+{
+    const ibm_grid_level *L = &g->lev[0];
+    bool per[3];
+    int i, j, k;
+    ibm_real h2 = g->h * g->h, sum = 0;
+    ibm__g_per(g, per);
+    for (k = 0; k < g->nz; k++)
+        for (j = 0; j < g->ny; j++)
+            for (i = 0; i < g->nx; i++) {
+                size_t v = (size_t)i + (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
+                ibm_real r = g->b[v] + ibm__g_nb(L, S, per, i, j, k) - L->dbase[v] * S[v], R = 0, dR = 0;
+                if (g->active[v]) { ibm__g_react(g, s, v, S[v], &R, &dR); r += h2 * R; }
+                if (out) out[v] = r;
+                if (rd) rd[v] = h2 * ibm__g_pos(-dR);
+                sum += r * r;
+            }
+    return sqrt(sum);
+}
+
+IBM_API double ibm_grid_residual(ibm_grid *g, int s)
+{
+    const ibm_real *S = ibm_grid_field(g, s);
+    ibm__g_build(g, s);
+    return ibm__g_residual(g, s, S, NULL, NULL) / (ibm__g_dnorm(g) * ibm__g_sref(g, s, S));
+}
+
+IBM_API double ibm_grid_flux(ibm_grid *g, int s)
+{
+    const ibm_grid_level *L;
+    const ibm_real *S = ibm_grid_field(g, s);
+    int nx = g->nx, ny = g->ny, nz = g->nz, i, j, k;
+    size_t sxy = (size_t)nx * ny, p;
+    ibm_real Sb = g->p.bulk[s], J = 0;
+    ibm__g_build(g, s);
+    L = &g->lev[0];
+    for (k = 0; k < nz; k++)
+        for (j = 0; j < ny; j++) {
+            size_t row = (size_t)nx * ((size_t)j + (size_t)ny * (size_t)k);
+            size_t qx = (size_t)(nx + 1) * ((size_t)j + (size_t)ny * (size_t)k);
+            if (g->p.bc[0] == IBM_BC_DIRICHLET)
+                J += L->kx[qx] * (Sb - S[row]) + ibm__g_pos(L->ax[qx]) * Sb - ibm__g_pos(-L->ax[qx]) * S[row];
+            if (g->p.bc[1] == IBM_BC_DIRICHLET) {
+                size_t v = row + (size_t)nx - 1, q = qx + (size_t)nx;
+                J += L->kx[q] * (Sb - S[v]) + ibm__g_pos(-L->ax[q]) * Sb - ibm__g_pos(L->ax[q]) * S[v];
+            }
+        }
+    for (k = 0; k < nz; k++)
+        for (i = 0; i < nx; i++) {
+            size_t c0 = (size_t)i + sxy * (size_t)k, base = (size_t)i + (size_t)nx * (size_t)(ny + 1) * (size_t)k;
+            if (g->p.bc[2] == IBM_BC_DIRICHLET) J += L->ky[base] * (Sb - S[c0]);
+            if (g->p.bc[3] == IBM_BC_DIRICHLET)
+                J += L->ky[base + (size_t)nx * (size_t)ny] * (Sb - S[c0 + (size_t)nx * (size_t)(ny - 1)]);
+        }
+    for (p = 0; p < sxy; p++) {
+        if (g->p.bc[4] == IBM_BC_DIRICHLET) J += L->kz[p] * (Sb - S[p]);
+        if (g->p.bc[5] == IBM_BC_DIRICHLET) J += L->kz[p + sxy * (size_t)nz] * (Sb - S[p + sxy * (size_t)(nz - 1)]);
+    }
+    return J * g->h;   /* back from the form divided by h to kg/s */
+}
+
+IBM_API double ibm_grid_reaction_integral(ibm_grid *g, int s)
+{
+    const ibm_real *S = ibm_grid_field(g, s);
+    size_t v;
+    double sum = 0;
+    for (v = 0; v < g->n; v++) {
+        ibm_real R, dR;
+        if (!g->active[v]) continue;
+        ibm__g_react(g, s, v, S[v], &R, &dR);
+        sum += R;
+    }
+    return sum * g->h * g->h * g->h;
+}
+
+IBM_API double ibm_grid_jacobi_rho(const ibm_grid *g)
+{
+    int n[3], d, active = 0;
+    double sum = 0;
+    n[0] = g->nx; n[1] = g->ny; n[2] = g->nz;
+    for (d = 0; d < 3; d++) {
+        int dir = (g->p.bc[2 * d] == IBM_BC_DIRICHLET) + (g->p.bc[2 * d + 1] == IBM_BC_DIRICHLET);
+        if (n[d] == 1 && dir == 0) continue;
+        active++;
+        sum += dir == 0 ? 1.0 : dir == 1 ? cos(IBM__G_PI / (2.0 * n[d])) : cos(IBM__G_PI / n[d]);
+    }
+    return active ? sum / active : 0;
+}
+
+IBM_API double ibm_grid_sor_omega(const ibm_grid *g)
+{
+    double rho = ibm_grid_jacobi_rho(g);
+    if (g->p.omega > 0) return g->p.omega;
+    if (rho >= 1) rho = 1 - 1e-12;
+    return 2.0 / (1.0 + sqrt(1.0 - rho * rho));
+}
+
+/* ---- 5. Solvers --------------------------------------------------------- */
+
+static ibm_real ibm__g_limit(ibm_real snew, ibm_real sold)
+{
+    ibm_real floor_ = sold > 0 ? IBM__G_FLOOR * sold : 0;
+    return snew > floor_ ? snew : floor_;
+}
+
+typedef struct ibm__g_run {
+    ibm_grid *g;
+    int s, sweeps, cap;
+    double work, scale, r0, r;
+    ibm_grid_stop stop;
+} ibm__g_run;
+
+/* Records a residual norm; returns true when the solve must stop. */
+static bool ibm__g_check(ibm__g_run *run, ibm_real norm)
+{
+    double rel = norm / run->scale;
+    run->r = rel;
+    if (run->g->trace) run->g->trace(run->g->trace_user, run->s, run->sweeps, run->work, rel);
+    if (rel <= run->g->p.tol) { run->stop = IBM_GRID_CONVERGED; return true; }
+    if (!(rel == rel) || rel > 1e300 || rel > 1e4 * (run->r0 > run->g->p.tol ? run->r0 : run->g->p.tol)) {
+        run->stop = IBM_GRID_DIVERGING; return true;
+    }
+    if (run->sweeps >= run->cap) { run->stop = IBM_GRID_CAP; return true; }
+    return false;
+}
+
+/* Explicit pseudo-time (alpha = dt, uniform) and Jacobi (alpha = 0: 1/J per
+   voxel) share one sweep: the residual of the old field comes for free. */
+static void ibm__g_pointwise(ibm__g_run *run, bool jacobi)
+{
+    ibm_grid *g = run->g;
+    ibm_grid_level *L = &g->lev[0];
+    ibm_real *S = g->conc + (size_t)run->s * g->n, *A = S, *B = L->u, h2 = g->h * g->h, dt = 0;
+    bool per[3];
+    int i, j, k;
+    ibm__g_per(g, per);
+    if (!jacobi) {
+        /* the largest |dR/dS| is at S = 0 for Monod: the stiffest point */
+        size_t v;
+        ibm_real m = 0;
+        for (v = 0; v < g->n; v++) {
+            ibm_real d = L->dbase[v], R, dR;
+            if (g->active[v]) {
+                ibm_real d0;
+                ibm__g_react(g, run->s, v, 0, &R, &dR);
+                d0 = fabs(dR);
+                ibm__g_react(g, run->s, v, S[v], &R, &dR);
+                d += h2 * (d0 > fabs(dR) ? d0 : fabs(dR));
+            }
+            if (d > m) m = d;
+        }
+        dt = g->p.cfl / (m > 0 ? m : 1);
+    }
+    for (;;) {
+        ibm_real sum = 0, *tmp;
+        for (k = 0; k < g->nz; k++)
+            for (j = 0; j < g->ny; j++)
+                for (i = 0; i < g->nx; i++) {
+                    size_t v = (size_t)i + (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
+                    ibm_real r = g->b[v] + ibm__g_nb(L, A, per, i, j, k) - L->dbase[v] * A[v], R = 0, dR = 0, J;
+                    if (g->active[v]) { ibm__g_react(g, run->s, v, A[v], &R, &dR); r += h2 * R; }
+                    J = jacobi ? 1.0 / (L->dbase[v] + h2 * ibm__g_pos(-dR)) : dt;
+                    B[v] = ibm__g_limit(A[v] + J * r, A[v]);
+                    sum += r * r;
+                }
+        /* reaction of the other solutes reads the grid's field: keep it current */
+        if (ibm__g_check(run, sqrt(sum))) break;
+        run->sweeps++;
+        run->work += 1;
+        tmp = A; A = B; B = tmp;
+        if (A != S) memcpy(S, A, g->n * sizeof(ibm_real));
+        A = S; B = L->u;
+    }
+}
+
+/* One red-black sweep of the nonlinear pointwise Newton-SOR. */
+static void ibm__g_sor_sweep(ibm_grid *g, int s, ibm_real omega)
+{
+    ibm_grid_level *L = &g->lev[0];
+    ibm_real *S = g->conc + (size_t)s * g->n, h2 = g->h * g->h;
+    bool per[3];
+    int i, j, k, c;
+    ibm__g_per(g, per);
+    for (c = 0; c < 2; c++)
+        for (k = 0; k < g->nz; k++)
+            for (j = 0; j < g->ny; j++)
+                for (i = (j + k + c) & 1; i < g->nx; i += 2) {
+                    size_t v = (size_t)i + (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
+                    ibm_real r = g->b[v] + ibm__g_nb(L, S, per, i, j, k) - L->dbase[v] * S[v], R = 0, dR = 0;
+                    if (g->active[v]) { ibm__g_react(g, s, v, S[v], &R, &dR); r += h2 * R; }
+                    S[v] = ibm__g_limit(S[v] + omega * r / (L->dbase[v] + h2 * ibm__g_pos(-dR)), S[v]);
+                }
+}
+
+static void ibm__g_sor(ibm__g_run *run)
+{
+    ibm_grid *g = run->g;
+    ibm_real omega = ibm_grid_sor_omega(g);
+    int period = g->p.check_period > 0 ? g->p.check_period : 4, m;
+    const ibm_real *S = g->conc + (size_t)run->s * g->n;
+    for (;;) {
+        for (m = 0; m < period && run->sweeps < run->cap; m++) {
+            ibm__g_sor_sweep(g, run->s, omega);
+            run->sweeps++;
+            run->work += 1;
+        }
+        run->work += 1;   /* the residual check */
+        if (ibm__g_check(run, ibm__g_residual(g, run->s, S, NULL, NULL))) break;
+    }
+}
+
+/* Linear red-black Gauss-Seidel on level L: diag u = f + sum w u_nb. */
+static void ibm__g_gs(const ibm_grid *g, ibm_grid_level *L, int sweeps)
+{
+    bool per[3];
+    int i, j, k, c, m;
+    ibm__g_per(g, per);
+    for (m = 0; m < sweeps; m++)
+        for (c = 0; c < 2; c++)
+            for (k = 0; k < L->nz; k++)
+                for (j = 0; j < L->ny; j++)
+                    for (i = (j + k + c) & 1; i < L->nx; i += 2) {
+                        size_t v = (size_t)i + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
+                        if (L->diag[v] > 0) L->u[v] = (L->f[v] + ibm__g_nb(L, L->u, per, i, j, k)) / L->diag[v];
+                    }
+}
+
+static void ibm__g_lin_residual(const ibm_grid *g, ibm_grid_level *L)
+{
+    bool per[3];
+    int i, j, k;
+    ibm__g_per(g, per);
+    for (k = 0; k < L->nz; k++)
+        for (j = 0; j < L->ny; j++)
+            for (i = 0; i < L->nx; i++) {
+                size_t v = (size_t)i + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
+                L->r[v] = L->f[v] + ibm__g_nb(L, L->u, per, i, j, k) - L->diag[v] * L->u[v];
+            }
+}
+
+static void ibm__g_vcycle(ibm_grid *g, int l, double *work)
+{
+    ibm_grid_level *L = &g->lev[l], *C;
+    int nu1 = g->p.nu1 > 0 ? g->p.nu1 : 2, nu2 = g->p.nu2 > 0 ? g->p.nu2 : 2;
+    double frac = (double)L->n / (double)g->n;
+    int I, J, K, i, j, k;
+    if (l == g->n_levels - 1) {
+        int cs = g->p.coarse_sweeps > 0 ? g->p.coarse_sweeps : 40;
+        ibm__g_gs(g, L, cs);
+        *work += frac * cs;
+        return;
+    }
+    C = &g->lev[l + 1];
+    ibm__g_gs(g, L, nu1);
+    ibm__g_lin_residual(g, L);
+    *work += frac * (nu1 + 1);
+    /* restriction: sum over the aggregate */
+    memset(C->f, 0, C->n * sizeof(ibm_real));
+    memset(C->u, 0, C->n * sizeof(ibm_real));
+    for (k = 0; k < L->nz; k++)
+        for (j = 0; j < L->ny; j++)
+            for (i = 0; i < L->nx; i++) {
+                size_t v = (size_t)i + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
+                size_t V = (size_t)(i / L->c[0]) + (size_t)C->nx * ((size_t)(j / L->c[1]) + (size_t)C->ny * (size_t)(k / L->c[2]));
+                C->f[V] += L->r[v];
+            }
+    ibm__g_vcycle(g, l + 1, work);
+    /* prolongation: tensor-product linear */
+    for (k = 0; k < L->nz; k++)
+        for (j = 0; j < L->ny; j++)
+            for (i = 0; i < L->nx; i++) {
+                size_t v = (size_t)i + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
+                ibm_real e = 0;
+                int a, b2, c2;
+                for (c2 = 0; c2 < 2; c2++) {
+                    ibm_real wz = L->pw[2][2 * k + c2];
+                    if (wz == 0) continue;
+                    K = L->pi[2][2 * k + c2];
+                    for (b2 = 0; b2 < 2; b2++) {
+                        ibm_real wy = L->pw[1][2 * j + b2];
+                        if (wy == 0) continue;
+                        J = L->pi[1][2 * j + b2];
+                        for (a = 0; a < 2; a++) {
+                            ibm_real wx = L->pw[0][2 * i + a];
+                            if (wx == 0) continue;
+                            I = L->pi[0][2 * i + a];
+                            e += wx * wy * wz * C->u[(size_t)I + (size_t)C->nx * ((size_t)J + (size_t)C->ny * (size_t)K)];
+                        }
+                    }
+                }
+                L->u[v] += e;
+            }
+    ibm__g_gs(g, L, nu2);
+    *work += frac * nu2;
+}
+
+static void ibm__g_multigrid(ibm__g_run *run)
+{
+    ibm_grid *g = run->g;
+    ibm_grid_level *L0 = &g->lev[0];
+    ibm_real *S = g->conc + (size_t)run->s * g->n;
+    int l;
+    size_t v;
+    for (;;) {
+        ibm_real norm = ibm__g_residual(g, run->s, S, L0->f, L0->rd);
+        run->work += 1;
+        if (ibm__g_check(run, norm)) break;
+        /* the Newton operator on every level */
+        for (v = 0; v < L0->n; v++) L0->diag[v] = L0->dbase[v] + L0->rd[v];
+        for (l = 0; l + 1 < g->n_levels; l++) {
+            ibm_grid_level *F = &g->lev[l], *C = &g->lev[l + 1];
+            int i, j, k;
+            memset(C->rd, 0, C->n * sizeof(ibm_real));
+            for (k = 0; k < F->nz; k++)
+                for (j = 0; j < F->ny; j++)
+                    for (i = 0; i < F->nx; i++) {
+                        size_t f = (size_t)i + (size_t)F->nx * ((size_t)j + (size_t)F->ny * (size_t)k);
+                        C->rd[(size_t)(i / F->c[0]) + (size_t)C->nx * ((size_t)(j / F->c[1]) + (size_t)C->ny * (size_t)(k / F->c[2]))] += F->rd[f];
+                    }
+            for (v = 0; v < C->n; v++) C->diag[v] = C->dbase[v] + C->rd[v];
+        }
+        memset(L0->u, 0, L0->n * sizeof(ibm_real));
+        ibm__g_vcycle(g, 0, &run->work);
+        for (v = 0; v < L0->n; v++) S[v] = ibm__g_limit(S[v] + L0->u[v], S[v]);
+        run->sweeps++;
+    }
+}
+
+IBM_API ibm_result ibm_grid_solve(ibm_grid *g, int s, ibm_grid_report *report)
+{
+    ibm__g_run run;
+    ibm_real *S;
+    ibm_grid_report rep;
+    IBM_ASSERT(g && s >= 0 && s < g->n_solutes);
+    S = g->conc + (size_t)s * g->n;
+    ibm__g_build(g, s);
+    memcpy(g->save, S, g->n * sizeof(ibm_real));
+    memset(&run, 0, sizeof run);
+    run.g = g; run.s = s;
+    run.cap = g->p.max_sweeps > 0 ? g->p.max_sweeps
+            : g->p.solver == IBM_SOLVER_MULTIGRID ? 200 : g->p.solver == IBM_SOLVER_SOR ? 1000000 : 10000000;
+    run.scale = ibm__g_dnorm(g) * ibm__g_sref(g, s, S);
+    run.r0 = ibm__g_residual(g, s, S, NULL, NULL) / run.scale;
+    switch (g->p.solver) {
+    case IBM_SOLVER_EXPLICIT: ibm__g_pointwise(&run, false); break;
+    case IBM_SOLVER_JACOBI: ibm__g_pointwise(&run, true); break;
+    case IBM_SOLVER_SOR: ibm__g_sor(&run); break;
+    case IBM_SOLVER_MULTIGRID: ibm__g_multigrid(&run); break;
+    }
+    rep.stop = run.stop; rep.sweeps = run.sweeps; rep.work = run.work;
+    rep.residual0 = run.r0; rep.residual = run.r;
+    g->last[s] = rep;
+    if (report) *report = rep;
+    if (run.stop == IBM_GRID_DIVERGING) {
+        memcpy(S, g->save, g->n * sizeof(ibm_real));
+        g->solved[s] = false;
+        ibm_log(&g->log, IBM_LOG_ERROR, "grid: solute %d diverged after %d sweeps: residual %g from %g (limit 1e4 times the start); field restored",
+                s, run.sweeps, run.r, run.r0);
+        return IBM_ERR_DIVERGED;
+    }
+    if (run.stop == IBM_GRID_CAP)
+        ibm_log(&g->log, IBM_LOG_WARN, "grid: solute %d stopped at the cap of %d sweeps with residual %g (tolerance %g)",
+                s, run.cap, run.r, g->p.tol);
+    g->solved[s] = run.stop == IBM_GRID_CONVERGED;
+    g->bulk_solved[s] = g->p.bulk[s];
+    return IBM_OK;
+}
+
+/* ---- 6. Solve-all, bulk, phase ------------------------------------------ */
+
+IBM_API ibm_result ibm_grid_solve_all(ibm_grid *g, bool force, ibm_grid_report *reports)
+{
+    size_t v, m = g->n * (size_t)g->n_groups;
+    ibm_real dmax = 0, smax = 0, change;
+    bool sources_changed;
+    int s;
+    ibm_result res = IBM_OK;
+    for (v = 0; v < m; v++) {
+        ibm_real d = fabs(g->density[v] - g->snap[v]);
+        if (d > dmax) dmax = d;
+        if (fabs(g->snap[v]) > smax) smax = fabs(g->snap[v]);
+    }
+    change = smax > 0 ? dmax / smax : (dmax > 0 ? 1e300 : 0);
+    sources_changed = change > g->p.skip_tol || (g->p.skip_tol == 0 && dmax > 0);
+    for (s = 0; s < g->n_solutes; s++) {
+        ibm_grid_report rep;
+        bool bulk_same = fabs(g->p.bulk[s] - g->bulk_solved[s]) <= g->p.skip_tol * fabs(g->bulk_solved[s]);
+        if (!force && !sources_changed && bulk_same && g->solved[s]) {
+            memset(&rep, 0, sizeof rep);
+            rep.stop = IBM_GRID_SKIPPED;
+            rep.residual = rep.residual0 = g->last[s].residual;
+        } else {
+            ibm_result r = ibm_grid_solve(g, s, &rep);
+            if (r != IBM_OK && res == IBM_OK) res = r;
+        }
+        if (reports) reports[s] = rep;
+    }
+    if (sources_changed || force) memcpy(g->snap, g->density, m * sizeof(ibm_real));
+    return res;
+}
+
+IBM_API void ibm_grid_update_bulk(ibm_grid *g, ibm_real dt)
+{
+    int s, f;
+    ibm_real area = 0, A[3];
+    if (!g->p.reactor) return;
+    A[0] = g->ny * g->nz * g->h * g->h; A[1] = g->nx * g->nz * g->h * g->h; A[2] = g->nx * g->ny * g->h * g->h;
+    for (f = 0; f < 6; f++) if (g->p.bc[f] == IBM_BC_DIRICHLET) area += A[f / 2];
+    if (area == 0) return;
+    for (s = 0; s < g->n_solutes; s++) {
+        ibm_real J = ibm_grid_flux(g, s) / area;   /* kg / (m^2 s) into the biofilm */
+        ibm_real Ar = g->p.reactor_area > 0 ? g->p.reactor_area : area, V = g->p.reactor_volume;
+        ibm_real Sb = g->p.bulk[s] + dt * (g->p.reactor_flow / V * (g->p.inflow[s] - g->p.bulk[s]) - Ar / V * J);
+        g->p.bulk[s] = Sb > 0 ? Sb : 0;
+    }
+    g->built_solute = -1;
+}
+
+IBM_API ibm_result ibm_grid_phase(ibm_world *w, void *user)
+{
+    ibm_grid *g = (ibm_grid *)user;
+    ibm_result r;
+    IBM_ASSERT(w && g);
+    if (w->kin.n_solutes != g->n_solutes || w->kin.n_groups != g->n_groups) {
+        ibm_log(&g->log, IBM_LOG_ERROR, "grid: the world has %d solutes and %d groups, the grid %d and %d: they must match",
+                w->kin.n_solutes, w->kin.n_groups, g->n_solutes, g->n_groups);
+        return IBM_ERR_INVALID;
+    }
+    g->kin = w->kin;
+    r = ibm_grid_deposit(g, &w->pool);
+    if (r != IBM_OK) return r;
+    r = ibm_grid_solve_all(g, false, NULL);
+    if (r != IBM_OK) return r;
+    ibm_grid_update_bulk(g, w->bio.dt);
+    return ibm_grid_sense(g, &w->pool);
+}
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* IBM_GRID_IMPL */
