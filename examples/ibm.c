@@ -292,7 +292,7 @@ static int cmd_run(const cli *c)
     if (c->out) snprintf(dir, sizeof dir, "%s", c->out);
     else default_out(c->scene, dir, sizeof dir);
     if (c->replicates == 1) {
-        int rc = rn_run_scene(&s, &o, dir, c->quiet, "");
+        int rc = rn_run_scene(&s, &o, dir, c->quiet, "ibm: ");
         if (rc == 0 && !c->quiet) {
             printf("ibm: output in %s/\n"
                    "  stats.csv            one row per biological step (time, agents, height, roughness, ...)\n"
@@ -326,7 +326,7 @@ static int cmd_run(const cli *c)
                 ro.src[rn_find_key("run", "seed")] = "--replicates (seed + K - 1)";
                 ro.line[rn_find_key("run", "seed")] = (int)(next + 1);
                 snprintf(rdir, sizeof rdir, "%s/rep-%lld", dir, next + 1);
-                snprintf(tag, sizeof tag, "rep-%lld: ", next + 1);
+                snprintf(tag, sizeof tag, "ibm: rep-%lld: ", next + 1);
                 rc = rn_run_scene(&rs, &ro, rdir, c->quiet, tag);
                 fflush(NULL);
                 _exit(rc);

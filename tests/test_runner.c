@@ -992,6 +992,40 @@ static void test_replicates_summary(void **state)
     free(t2.v);
 }
 
+/* With the solver of ibm_grid.h: the substrate field lies between 0 and the
+   bulk value (a sink with a Dirichlet top: the maximum principle), each solve
+   ends below the tolerance, and the ledger still balances. */
+static void test_run_with_solver(void **state)
+{
+    char dir[512], path[700], *doc;
+    table t;
+    int r;
+    double *S, m0, lo = 1, hi = 0;
+    size_t i;
+    (void)state;
+    run_tiny("grid", "--set grid.mode=solve --set grid.tolerance=1e-8 --set output.png=false", dir, sizeof dir);
+    snprintf(path, sizeof path, "%s/stats.csv", dir);
+    read_csv(path, &t);
+    m0 = cell(&t, 0, "total_mass");
+    for (r = 1; r < t.rows; r++) {
+        double lhs = cell(&t, r, "total_mass") - m0;
+        double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
+        assert_true(fabs(lhs - rhs) <= 1e-12 * cell(&t, r, "total_mass"));
+        if (cell(&t, r, "sweeps_S") > 0) assert_true(cell(&t, r, "residual_S") <= 1e-8);
+    }
+    assert_true(cell(&t, 1, "sweeps_S") > 0);
+    snprintf(path, sizeof path, "%s/fields_000016.vti", dir);
+    doc = slurp(path, NULL);
+    assert_non_null(doc);
+    S = xml_array(doc, "S", 256);
+    for (i = 0; i < 256; i++) { if (S[i] < lo) lo = S[i]; if (S[i] > hi) hi = S[i]; }
+    assert_true(lo >= 0 && hi <= 1e-4 * (1 + 1e-8));
+    assert_true(lo < hi);                         /* the cells consume: the field is not flat */
+    free(S);
+    free(doc);
+    free(t.v);
+}
+
 static void test_failed_run_exit_1(void **state)
 {
     char dir[512], *out = NULL;
@@ -1051,6 +1085,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_png_decodes),
         cmocka_unit_test(test_resolved_scene_repeats_run),
         cmocka_unit_test(test_replicates_summary),
+        cmocka_unit_test(test_run_with_solver),
         cmocka_unit_test(test_failed_run_exit_1),
     };
     const char *slash = strrchr(argv[0], '/');

@@ -40,6 +40,8 @@ enum { RN_SUPPLY_TOP = 0, RN_SUPPLY_BOTTOM = 1 };
 enum { RN_KIN_TABLE1 = 0, RN_KIN_NITRIFIER = 1 };
 enum { RN_LAYOUT_EVEN = 0, RN_LAYOUT_RANDOM = 1, RN_LAYOUT_CENTER = 2 };
 enum { RN_CONTACT_HOOKE = 0, RN_CONTACT_HERTZ = 1 };
+enum { RN_SOLVER_MULTIGRID = 0, RN_SOLVER_SOR = 1, RN_SOLVER_JACOBI = 2, RN_SOLVER_EXPLICIT = 3 };
+enum { RN_COUPLING_VOXEL = 0, RN_COUPLING_CIC = 1 };
 
 typedef struct rn_scene {
     /* [domain] */
@@ -47,7 +49,7 @@ typedef struct rn_scene {
     int boundary_x;
     /* [grid] */
     long long nx, ny, nz;
-    int grid_mode, supply;
+    int grid_mode, supply, grid_solver, grid_cic;
     double grid_tol;
     long long grid_max_iter;
     double diff_ratio;
@@ -67,6 +69,7 @@ typedef struct rn_scene {
     long long mech_max_steps;
     /* [flow] */
     double shear, viscosity, flow_start, flow_start_height, flow_duration;
+    int advection;
     /* [run] */
     long long seed;
     double dt;
@@ -118,9 +121,14 @@ static const rn_key rn_keys[] = {
          "solve: solute fields at quasi-steady state after every biological step (Eq. 2); bulk: every agent senses the bulk values (no diffusion limitation)"),
     RN_E("grid", "supply", RN_SUPPLY_TOP, "top|bottom", supply,
          "where the bulk concentration is held: top (Dirichlet at z = lz, no flux at the substratum) or bottom (Fig 7: Dirichlet at z = 0, no flux at the top)"),
-    RN_R("grid", "tolerance", 1e-6, 0, 1, RN_LO_OPEN | RN_HI_OPEN, "-", grid_tol,
-         "solver stops when the true residual, relative to the reaction scale, is below this"),
-    RN_I("grid", "max_iterations", 200, 1, 1000000, grid_max_iter, "cap on solver iterations (cycles or sweeps) per solve"),
+    RN_E("grid", "solver", RN_SOLVER_MULTIGRID, "multigrid|sor|jacobi|explicit", grid_solver,
+         "steady-state solver of ibm_grid.h (explicit: NUFEB's pseudo-time iteration, the slow baseline)"),
+    RN_R("grid", "tolerance", 1e-8, 0, 1, RN_LO_OPEN | RN_HI_OPEN, "-", grid_tol,
+         "a solve stops when the true residual, relative to one diffusion term at the bulk value, is below this"),
+    RN_I("grid", "max_iterations", 0, 0, 10000000, grid_max_iter,
+         "cap on iterations per solve (multigrid cycles or sweeps); 0: the module's default (200 cycles; 1e6 SOR sweeps; 1e7 Jacobi/explicit)"),
+    RN_E("grid", "coupling", RN_COUPLING_VOXEL, "voxel|cic", grid_cic,
+         "voxel: an agent's biomass goes to, and it senses, the voxel of its centre (the paper); cic: cloud-in-cell over the 8 nearest voxels"),
     RN_R("grid", "diffusivity_ratio", 0.8, 0, 1, RN_LO_OPEN, "-", diff_ratio,
          "effective diffusivity in voxels holding biomass, as a fraction of the bulk value"),
 
@@ -167,6 +175,7 @@ static const rn_key rn_keys[] = {
 
     RN_R("flow", "shear_rate", 0, 0, 100, 0, "1/s", shear, "linear shear flow u_x = shear_rate * z (Eq. 6); 0: no flow"),
     RN_R("flow", "viscosity", 1e-3, 0, 10, RN_LO_OPEN, "Pa s", viscosity, "fluid viscosity mu (Stokes drag)"),
+    RN_B("flow", "advection", 1, advection, "the solutes are carried by the flow too (the U . grad S term of Eq. 2)"),
     RN_R("flow", "start_time", 0, 0, 1e9, 0, "s", flow_start, "the flow starts at the first step at or after this time ..."),
     RN_R("flow", "start_height", 0, 0, 1e-2, 0, "m", flow_start_height, "... at which the biofilm's maximum height has reached this"),
     RN_R("flow", "duration", 0, 0, 1e9, 0, "s", flow_duration, "the run stops this long after the flow started; 0: no such stop"),

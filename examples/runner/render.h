@@ -110,7 +110,7 @@ static void rn_disc(rn_canvas *c, int cx, int cy, int r, const float col[3])
 }
 
 /* The height of the side view (m): the box, cropped to what the biofilm
-   needs in steps of lz/8 (at least half the box) so that frames of a run
+   needs in steps of lz/8 (at least a quarter of the box) so that frames of a run
    mostly share one size. */
 static double rn_side_height(const rn_agents *a, double lz)
 {
@@ -118,7 +118,7 @@ static double rn_side_height(const rn_agents *a, double lz)
     size_t i;
     for (i = 0; i < a->n; i++) if (a->z[i] + a->r[i] > top) top = a->z[i] + a->r[i];
     h = ceil(1.25 * top / (lz / 8)) * (lz / 8);
-    if (h < lz / 2) h = lz / 2;
+    if (h < lz / 4) h = lz / 4;
     if (h > lz) h = lz;
     return h;
 }

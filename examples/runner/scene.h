@@ -51,6 +51,7 @@ typedef struct rn_run {
     const rn_origin *org;
     ibm_world *w;
     ibm_dem *dem;
+    ibm_grid *grid;
     char dir[512];
     int quiet, tty;
     const char *tag;              /* "rep-3: " in replicate runs, else "" */
@@ -73,6 +74,9 @@ typedef struct rn_run {
     uint64_t detach_events, detached_agents;
     double detached_volume, left_mass;
     int failed;
+    uint64_t last_progress;       /* the step of the last progress line */
+    int warnings;                 /* warnings printed; repeats beyond a few are counted only */
+    int warnings_dropped;
 } rn_run;
 
 static void rn_logger(void *user, ibm_log_level level, const char *msg)
@@ -80,6 +84,8 @@ static void rn_logger(void *user, ibm_log_level level, const char *msg)
     rn_run *r = (rn_run *)user;
     if (level > IBM_LOG_WARN && r->quiet) return;
     if (level == IBM_LOG_DEBUG) return;
+    /* a warning per step (a relaxation at its step cap) would bury the progress */
+    if (level == IBM_LOG_WARN && ++r->warnings > 5) { r->warnings_dropped++; return; }
     fprintf(stderr, "%s%s: %s\n", r->tag, level == IBM_LOG_ERROR ? "error" : level == IBM_LOG_WARN ? "warning" : "note", msg);
 }
 
@@ -172,16 +178,58 @@ static ibm_result rn_bulk_phase(ibm_world *w, void *user)
     return IBM_OK;
 }
 
+static ibm_grid_params rn_grid_params(const rn_scene *s, int n_solutes, double shear)
+{
+    static const ibm_grid_solver solvers[4] = { IBM_SOLVER_MULTIGRID, IBM_SOLVER_SOR, IBM_SOLVER_JACOBI, IBM_SOLVER_EXPLICIT };
+    ibm_grid_params p = ibm_grid_default_params();
+    int k;
+    ibm_grid_params_bc(&p, s->supply == RN_SUPPLY_BOTTOM ? IBM_GRID_BC_SUBSTRATUM : IBM_GRID_BC_PAPER);
+    for (k = 0; k < n_solutes && k < RN_NSOL; k++) {
+        p.diffusivity[k] = s->diff[k];
+        p.biofilm_ratio[k] = s->diff_ratio;
+        p.bulk[k] = s->bulk[k];
+    }
+    p.solver = solvers[s->grid_solver];
+    p.tol = s->grid_tol;
+    p.max_sweeps = (int)s->grid_max_iter;
+    p.cic = s->grid_cic == RN_COUPLING_CIC;
+    p.shear_rate = s->advection ? shear : 0;
+    return p;
+}
+
+/* Chemistry: ibm_grid_phase (deposit, solve every solute, sense), then the
+   solver reports into the stats of the step. */
+static ibm_result rn_grid_phase(ibm_world *w, void *user)
+{
+    rn_run *r = (rn_run *)user;
+    ibm_result res = ibm_grid_phase(w, r->grid);
+    int k;
+    for (k = 0; k < r->n_solutes; k++) {
+        const ibm_grid_report *rep = &r->grid->last[k];
+        r->sweeps[k] = rep->stop == IBM_GRID_SKIPPED ? 0 : rep->sweeps;
+        r->residual[k] = rep->residual;
+    }
+    return res;
+}
+
 static int rn_setup_chemistry(rn_run *r)
 {
-    if (r->sc->grid_mode == RN_GRID_BULK) {
+    const rn_scene *s = r->sc;
+    ibm_grid_desc d;
+    int k;
+    if (s->grid_mode == RN_GRID_BULK) {
         ibm_world_add_phase(r->w, "chemistry", rn_bulk_phase, r, 1, 10);
         ibm_pool_fill_conc(&r->w->pool, r->bulk);
         return 0;
     }
-    fprintf(stderr, "%serror: [grid] mode = solve needs the solvers of ibm_grid.h, which this build does not have yet; "
-                    "use --set grid.mode=bulk\n", r->tag);
-    return -1;
+    d = ibm_grid_desc_of_world(r->w);
+    d.params = rn_grid_params(s, r->n_solutes, 0);
+    if (ibm_grid_create(&d, &r->grid) != IBM_OK) return -1;
+    for (k = 0; k < r->n_solutes; k++) ibm_grid_fill(r->grid, k, r->bulk[k]);
+    /* the fields of the inoculum, and what the cells sense, before step 0 */
+    if (rn_grid_phase(r->w, r) != IBM_OK) return -1;
+    ibm_world_add_phase(r->w, "chemistry", rn_grid_phase, r, 1, 10);
+    return 0;
 }
 
 /* Mechanics: ibm_dem_phase, then its counters into the stats of the step. */
@@ -257,6 +305,10 @@ static int rn_flow_check(rn_run *r, double time)
     }
     p = rn_dem_params(s, s->shear);
     if (ibm_dem_set_params(r->dem, &p) != IBM_OK) return -1;
+    if (r->grid && s->advection) {
+        ibm_grid_params gp = rn_grid_params(s, r->n_solutes, s->shear);
+        if (ibm_grid_set_params(r->grid, &gp) != IBM_OK) return -1;
+    }
     r->flow_on = 1;
     r->flow_t0 = time;
     if (!r->quiet) fprintf(stderr, "%s%sshear flow %g 1/s from t = %.2f d\n", r->tty ? "\n" : "", r->tag, s->shear, time / 86400.0);
@@ -374,6 +426,10 @@ static int rn_snapshot(rn_run *r, uint64_t step, double time)
             names[nf] = nbuf[g];
             fields[nf++] = r->field_buf + (size_t)g * nv;
         }
+        for (g = 0; r->grid && g < r->n_solutes; g++) {
+            names[nf] = w->kin.solute[g].name;
+            fields[nf++] = ibm_grid_field(r->grid, g);
+        }
         snprintf(path, sizeof path, "%s/%s", r->dir, vti);
         if (rn_write_vti(path, w->voxels.nx, w->voxels.ny, w->voxels.nz, w->voxels.h, nf, names, fields) < 0) goto fail;
         if (r->npvd == r->cappvd) {
@@ -441,7 +497,8 @@ static void rn_progress(rn_run *r, uint64_t step, double time, int last)
         fprintf(stderr, "\r%s[%s] %5.1f%%  t %6.2f d  %8zu agents  volume %5.2f%%  ETA %s ", r->tag, bar, 100 * f,
                 time / 86400.0, r->w->pool.count, 100 * vf, last ? ela : eta);
         if (last) fputc('\n', stderr);
-    } else if (last || step % (uint64_t)s->progress_every == 0) {
+    } else if ((last && step != r->last_progress) || (!last && step % (uint64_t)s->progress_every == 0)) {
+        r->last_progress = step;
         fprintf(stderr, "%sstep %llu  t %.2f d  %zu agents  volume %.2f%%  wall %s  ETA %s\n", r->tag,
                 (unsigned long long)step, time / 86400.0, r->w->pool.count, 100 * vf, ela, last ? "0:00" : eta);
     }
@@ -561,6 +618,8 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
                 R.w->time, ibm_result_string(res));
         goto done;
     }
+    if (R.warnings_dropped)
+        fprintf(stderr, "%s%d more warnings were not shown\n", R.tag, R.warnings_dropped);
     if (!quiet) {
         double wall = rn_now() - R.wall0;
         fprintf(stderr, "%sstopped after %llu steps (%.2f d): %s; wall %.2f s (biology %.2f, chemistry %.2f, mechanics %.2f, output %.2f)\n",
@@ -575,6 +634,7 @@ done:
     free(R.pvd);
     free(R.field_buf);
     if (R.dem) ibm_dem_destroy(R.dem);
+    if (R.grid) ibm_grid_destroy(R.grid);
     ibm_world_destroy(R.w);
     return rc;
 }
