@@ -306,6 +306,7 @@ typedef struct ibm_grid {
     ibm_real *b;                    /* constant right-hand side from Dirichlet faces */
     ibm_real *save;                 /* the field before a solve (restored on divergence) */
     ibm_real *snap;                 /* densities at the last full solve (skipping) */
+    ibm_real *row;                  /* nx: neighbour sums of one row */
     ibm_real bulk_solved[IBM_MAX_SOLUTES];
     bool solved[IBM_MAX_SOLUTES];
     ibm_grid_report last[IBM_MAX_SOLUTES];
@@ -628,6 +629,7 @@ static size_t ibm__g_layout(ibm_grid *g, int nx, int ny, int nz, int ns, int ngr
     g->snap = ibm__g_reals(&a, n * (size_t)(ngr > 0 ? ngr : 1));
     g->b = ibm__g_reals(&a, n);
     g->save = ibm__g_reals(&a, n);
+    g->row = ibm__g_reals(&a, (size_t)nx);
     g->filled = (unsigned char *)ibm__g_take(&a, n);
     g->active = (unsigned char *)ibm__g_take(&a, n);
     g->n_levels = 0;
@@ -981,29 +983,31 @@ IBM_API ibm_result ibm_grid_sense(const ibm_grid *g, ibm_pool *p)
 
 static ibm_real ibm__g_pos(ibm_real a) { return a > 0 ? a : 0; }
 
-/* Sum of neighbour weights times u, and the voxel's base diagonal. */
-static ibm_real ibm__g_nb(const ibm_grid_level *L, const ibm_real *u, const bool per[3],
-                          int i, int j, int k)
+/* Sum over the neighbours of w_nb u_nb for the voxels i0, i0 + st, ... of
+   row (j, k), into out[i]: the hot loop. Missing neighbours (non-periodic ends) get a zero factor. */
+static void ibm__g_row_nb(const ibm_grid_level *L, const ibm_real *u, const bool per[3],
+                          int j, int k, int i0, int st, ibm_real *out)
 {
-    int nx = L->nx, ny = L->ny, nz = L->nz;
-    size_t p = (size_t)i + (size_t)nx * ((size_t)j + (size_t)ny * (size_t)k);
-    size_t qx = (size_t)i + (size_t)(nx + 1) * ((size_t)j + (size_t)ny * (size_t)k);
-    size_t qy = (size_t)i + (size_t)nx * ((size_t)j + (size_t)(ny + 1) * (size_t)k);
-    size_t sxy = (size_t)nx * ny;
-    ibm_real s = 0;
-    if (i > 0) s += (L->kx[qx] + ibm__g_pos(L->ax[qx])) * u[p - 1];
-    else if (per[0] && nx > 1) s += (L->kx[qx] + ibm__g_pos(L->ax[qx])) * u[p + (size_t)nx - 1];
-    if (i < nx - 1) s += (L->kx[qx + 1] + ibm__g_pos(-L->ax[qx + 1])) * u[p + 1];
-    else if (per[0] && nx > 1) s += (L->kx[qx + 1] + ibm__g_pos(-L->ax[qx + 1])) * u[p - (size_t)nx + 1];
-    if (j > 0) s += L->ky[qy] * u[p - (size_t)nx];
-    else if (per[1] && ny > 1) s += L->ky[qy] * u[p + (size_t)nx * (size_t)(ny - 1)];
-    if (j < ny - 1) s += L->ky[qy + (size_t)nx] * u[p + (size_t)nx];
-    else if (per[1] && ny > 1) s += L->ky[qy + (size_t)nx] * u[p - (size_t)nx * (size_t)(ny - 1)];
-    if (k > 0) s += L->kz[p] * u[p - sxy];
-    else if (per[2] && nz > 1) s += L->kz[p] * u[p + sxy * (size_t)(nz - 1)];
-    if (k < nz - 1) s += L->kz[p + sxy] * u[p + sxy];
-    else if (per[2] && nz > 1) s += L->kz[p + sxy] * u[p - sxy * (size_t)(nz - 1)];
-    return s;
+    int nx = L->nx, ny = L->ny, nz = L->nz, i;
+    size_t sxy = (size_t)nx * ny, p0 = (size_t)nx * ((size_t)j + (size_t)ny * (size_t)k);
+    const ibm_real *kxr = L->kx + (size_t)(nx + 1) * ((size_t)j + (size_t)ny * (size_t)k);
+    const ibm_real *axr = L->ax + (size_t)(nx + 1) * ((size_t)j + (size_t)ny * (size_t)k);
+    const ibm_real *kyS = L->ky + (size_t)nx * ((size_t)j + (size_t)(ny + 1) * (size_t)k), *kyN = kyS + nx;
+    const ibm_real *kzB = L->kz + p0, *kzT = kzB + sxy, *u0 = u + p0;
+    const ibm_real *uS, *uN, *uB, *uT;
+    ibm_real mS = 1, mN = 1, mB = 1, mT = 1;
+    if (j > 0) uS = u0 - nx; else if (per[1] && ny > 1) uS = u0 + (size_t)nx * (size_t)(ny - 1); else { uS = u0; mS = 0; }
+    if (j < ny - 1) uN = u0 + nx; else if (per[1] && ny > 1) uN = u0 - (size_t)nx * (size_t)(ny - 1); else { uN = u0; mN = 0; }
+    if (k > 0) uB = u0 - sxy; else if (per[2] && nz > 1) uB = u0 + sxy * (size_t)(nz - 1); else { uB = u0; mB = 0; }
+    if (k < nz - 1) uT = u0 + sxy; else if (per[2] && nz > 1) uT = u0 - sxy * (size_t)(nz - 1); else { uT = u0; mT = 0; }
+    for (i = i0; i < nx; i += st) {
+        ibm_real s = mS * kyS[i] * uS[i] + mN * kyN[i] * uN[i] + mB * kzB[i] * uB[i] + mT * kzT[i] * uT[i];
+        if (i > 0) s += (kxr[i] + ibm__g_pos(axr[i])) * u0[i - 1];
+        else if (per[0] && nx > 1) s += (kxr[0] + ibm__g_pos(axr[0])) * u0[nx - 1];
+        if (i < nx - 1) s += (kxr[i + 1] + ibm__g_pos(-axr[i + 1])) * u0[i + 1];
+        else if (per[0] && nx > 1) s += (kxr[nx] + ibm__g_pos(-axr[nx])) * u0[0];
+        out[i] = s;
+    }
 }
 
 static void ibm__g_dbase(ibm_grid_level *L)
@@ -1215,15 +1219,18 @@ static ibm_real ibm__g_residual(const ibm_grid *g, int s, const ibm_real *S, ibm
     ibm_real h2 = g->h * g->h, sum = 0;
     ibm__g_per(g, per);
     for (k = 0; k < g->nz; k++)
-        for (j = 0; j < g->ny; j++)
+        for (j = 0; j < g->ny; j++) {
+            size_t p0 = (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
+            ibm__g_row_nb(L, S, per, j, k, 0, 1, g->row);
             for (i = 0; i < g->nx; i++) {
-                size_t v = (size_t)i + (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
-                ibm_real r = g->b[v] + ibm__g_nb(L, S, per, i, j, k) - L->dbase[v] * S[v], R = 0, dR = 0;
+                size_t v = p0 + (size_t)i;
+                ibm_real r = g->b[v] + g->row[i] - L->dbase[v] * S[v], R = 0, dR = 0;
                 if (g->active[v]) { ibm__g_react(g, s, v, S[v], &R, &dR); r += h2 * R; }
                 if (out) out[v] = r;
                 if (rd) rd[v] = h2 * ibm__g_pos(-dR);
                 sum += r * r;
             }
+        }
     return sqrt(sum);
 }
 
@@ -1324,6 +1331,7 @@ static bool ibm__g_check(ibm__g_run *run, ibm_real norm)
 {
     double rel = norm / run->scale;
     run->r = rel;
+    if (run->r0 < 0) run->r0 = rel;
     if (run->g->trace) run->g->trace(run->g->trace_user, run->s, run->sweeps, run->work, rel);
     if (rel <= run->g->p.tol) { run->stop = IBM_GRID_CONVERGED; return true; }
     if (!(rel == rel) || rel > 1e300 || rel > 1e4 * (run->r0 > run->g->p.tol ? run->r0 : run->g->p.tol)) {
@@ -1360,26 +1368,30 @@ static void ibm__g_pointwise(ibm__g_run *run, bool jacobi)
         }
         dt = g->p.cfl / (m > 0 ? m : 1);
     }
+    /* ping-pong between the field and lev[0].u: the reaction reads solute
+       s from A (ibm__g_react is told its value); the other solutes do not
+       change during this solve */
     for (;;) {
         ibm_real sum = 0, *tmp;
         for (k = 0; k < g->nz; k++)
-            for (j = 0; j < g->ny; j++)
+            for (j = 0; j < g->ny; j++) {
+                size_t p0 = (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
+                ibm__g_row_nb(L, A, per, j, k, 0, 1, g->row);
                 for (i = 0; i < g->nx; i++) {
-                    size_t v = (size_t)i + (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
-                    ibm_real r = g->b[v] + ibm__g_nb(L, A, per, i, j, k) - L->dbase[v] * A[v], R = 0, dR = 0, J;
+                    size_t v = p0 + (size_t)i;
+                    ibm_real r = g->b[v] + g->row[i] - L->dbase[v] * A[v], R = 0, dR = 0, J;
                     if (g->active[v]) { ibm__g_react(g, run->s, v, A[v], &R, &dR); r += h2 * R; }
                     J = jacobi ? 1.0 / (L->dbase[v] + h2 * ibm__g_pos(-dR)) : dt;
                     B[v] = ibm__g_limit(A[v] + J * r, A[v]);
                     sum += r * r;
                 }
-        /* reaction of the other solutes reads the grid's field: keep it current */
-        if (ibm__g_check(run, sqrt(sum))) break;
+            }
+        if (ibm__g_check(run, sqrt(sum))) break;   /* A is the field checked */
         run->sweeps++;
         run->work += 1;
         tmp = A; A = B; B = tmp;
-        if (A != S) memcpy(S, A, g->n * sizeof(ibm_real));
-        A = S; B = L->u;
     }
+    if (A != S) memcpy(S, A, g->n * sizeof(ibm_real));
 }
 
 /* One red-black sweep of the nonlinear pointwise Newton-SOR. */
@@ -1392,13 +1404,17 @@ static void ibm__g_sor_sweep(ibm_grid *g, int s, ibm_real omega)
     ibm__g_per(g, per);
     for (c = 0; c < 2; c++)
         for (k = 0; k < g->nz; k++)
-            for (j = 0; j < g->ny; j++)
-                for (i = (j + k + c) & 1; i < g->nx; i += 2) {
-                    size_t v = (size_t)i + (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
-                    ibm_real r = g->b[v] + ibm__g_nb(L, S, per, i, j, k) - L->dbase[v] * S[v], R = 0, dR = 0;
+            for (j = 0; j < g->ny; j++) {
+                size_t p0 = (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
+                int i0 = (j + k + c) & 1;
+                ibm__g_row_nb(L, S, per, j, k, i0, 2, g->row);
+                for (i = i0; i < g->nx; i += 2) {
+                    size_t v = p0 + (size_t)i;
+                    ibm_real r = g->b[v] + g->row[i] - L->dbase[v] * S[v], R = 0, dR = 0;
                     if (g->active[v]) { ibm__g_react(g, s, v, S[v], &R, &dR); r += h2 * R; }
                     S[v] = ibm__g_limit(S[v] + omega * r / (L->dbase[v] + h2 * ibm__g_pos(-dR)), S[v]);
                 }
+            }
 }
 
 static void ibm__g_sor(ibm__g_run *run)
@@ -1407,6 +1423,8 @@ static void ibm__g_sor(ibm__g_run *run)
     ibm_real omega = ibm_grid_sor_omega(g);
     int period = g->p.check_period > 0 ? g->p.check_period : 4, m;
     const ibm_real *S = g->conc + (size_t)run->s * g->n;
+    run->work += 1;
+    if (ibm__g_check(run, ibm__g_residual(g, run->s, S, NULL, NULL))) return;
     for (;;) {
         for (m = 0; m < period && run->sweeps < run->cap; m++) {
             ibm__g_sor_sweep(g, run->s, omega);
@@ -1427,11 +1445,15 @@ static void ibm__g_gs(const ibm_grid *g, ibm_grid_level *L, int sweeps)
     for (m = 0; m < sweeps; m++)
         for (c = 0; c < 2; c++)
             for (k = 0; k < L->nz; k++)
-                for (j = 0; j < L->ny; j++)
-                    for (i = (j + k + c) & 1; i < L->nx; i += 2) {
-                        size_t v = (size_t)i + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
-                        if (L->diag[v] > 0) L->u[v] = (L->f[v] + ibm__g_nb(L, L->u, per, i, j, k)) / L->diag[v];
+                for (j = 0; j < L->ny; j++) {
+                    size_t p0 = (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
+                    int i0 = (j + k + c) & 1;
+                    ibm__g_row_nb(L, L->u, per, j, k, i0, 2, g->row);
+                    for (i = i0; i < L->nx; i += 2) {
+                        size_t v = p0 + (size_t)i;
+                        if (L->diag[v] > 0) L->u[v] = (L->f[v] + g->row[i]) / L->diag[v];
                     }
+                }
 }
 
 static void ibm__g_lin_residual(const ibm_grid *g, ibm_grid_level *L)
@@ -1440,11 +1462,28 @@ static void ibm__g_lin_residual(const ibm_grid *g, ibm_grid_level *L)
     int i, j, k;
     ibm__g_per(g, per);
     for (k = 0; k < L->nz; k++)
-        for (j = 0; j < L->ny; j++)
+        for (j = 0; j < L->ny; j++) {
+            size_t p0 = (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
+            ibm__g_row_nb(L, L->u, per, j, k, 0, 1, g->row);
             for (i = 0; i < L->nx; i++) {
-                size_t v = (size_t)i + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
-                L->r[v] = L->f[v] + ibm__g_nb(L, L->u, per, i, j, k) - L->diag[v] * L->u[v];
+                size_t v = p0 + (size_t)i;
+                L->r[v] = L->f[v] + g->row[i] - L->diag[v] * L->u[v];
             }
+        }
+}
+
+/* Restriction: out (level C) = sums of in (level L) over the aggregates. */
+static void ibm__g_restrict(const ibm_grid_level *L, ibm_grid_level *C, const ibm_real *in, ibm_real *out)
+{
+    int i, j, k;
+    memset(out, 0, C->n * sizeof(ibm_real));
+    for (k = 0; k < L->nz; k++)
+        for (j = 0; j < L->ny; j++) {
+            const ibm_real *r = in + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
+            ibm_real *o = out + (size_t)C->nx * ((size_t)L->pi[1][2 * j] + (size_t)C->ny * (size_t)L->pi[2][2 * k]);
+            const int *px = L->pi[0];
+            for (i = 0; i < L->nx; i++) o[px[2 * i]] += r[i];
+        }
 }
 
 static void ibm__g_vcycle(ibm_grid *g, int l, double *work)
@@ -1452,7 +1491,7 @@ static void ibm__g_vcycle(ibm_grid *g, int l, double *work)
     ibm_grid_level *L = &g->lev[l], *C;
     int nu1 = g->p.nu1 > 0 ? g->p.nu1 : 2, nu2 = g->p.nu2 > 0 ? g->p.nu2 : 2;
     double frac = (double)L->n / (double)g->n;
-    int I, J, K, i, j, k;
+    int J, K, i, j, k;
     if (l == g->n_levels - 1) {
         int cs = g->p.coarse_sweeps > 0 ? g->p.coarse_sweeps : 40;
         ibm__g_gs(g, L, cs);
@@ -1463,42 +1502,31 @@ static void ibm__g_vcycle(ibm_grid *g, int l, double *work)
     ibm__g_gs(g, L, nu1);
     ibm__g_lin_residual(g, L);
     *work += frac * (nu1 + 1);
-    /* restriction: sum over the aggregate */
-    memset(C->f, 0, C->n * sizeof(ibm_real));
+    ibm__g_restrict(L, C, L->r, C->f);
     memset(C->u, 0, C->n * sizeof(ibm_real));
-    for (k = 0; k < L->nz; k++)
-        for (j = 0; j < L->ny; j++)
-            for (i = 0; i < L->nx; i++) {
-                size_t v = (size_t)i + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
-                size_t V = (size_t)(i / L->c[0]) + (size_t)C->nx * ((size_t)(j / L->c[1]) + (size_t)C->ny * (size_t)(k / L->c[2]));
-                C->f[V] += L->r[v];
-            }
     ibm__g_vcycle(g, l + 1, work);
-    /* prolongation: tensor-product linear */
+    /* prolongation: tensor-product linear; per fine row up to 4 coarse rows */
     for (k = 0; k < L->nz; k++)
-        for (j = 0; j < L->ny; j++)
-            for (i = 0; i < L->nx; i++) {
-                size_t v = (size_t)i + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
-                ibm_real e = 0;
-                int a, b2, c2;
-                for (c2 = 0; c2 < 2; c2++) {
-                    ibm_real wz = L->pw[2][2 * k + c2];
-                    if (wz == 0) continue;
-                    K = L->pi[2][2 * k + c2];
-                    for (b2 = 0; b2 < 2; b2++) {
-                        ibm_real wy = L->pw[1][2 * j + b2];
-                        if (wy == 0) continue;
-                        J = L->pi[1][2 * j + b2];
-                        for (a = 0; a < 2; a++) {
-                            ibm_real wx = L->pw[0][2 * i + a];
-                            if (wx == 0) continue;
-                            I = L->pi[0][2 * i + a];
-                            e += wx * wy * wz * C->u[(size_t)I + (size_t)C->nx * ((size_t)J + (size_t)C->ny * (size_t)K)];
-                        }
-                    }
+        for (j = 0; j < L->ny; j++) {
+            ibm_real *u = L->u + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
+            const int *px = L->pi[0];
+            const ibm_real *wx = L->pw[0];
+            int b2, c2;
+            for (c2 = 0; c2 < 2; c2++) {
+                ibm_real wz = L->pw[2][2 * k + c2];
+                if (wz == 0) continue;
+                K = L->pi[2][2 * k + c2];
+                for (b2 = 0; b2 < 2; b2++) {
+                    ibm_real w = wz * L->pw[1][2 * j + b2];
+                    const ibm_real *cu;
+                    if (w == 0) continue;
+                    J = L->pi[1][2 * j + b2];
+                    cu = C->u + (size_t)C->nx * ((size_t)J + (size_t)C->ny * (size_t)K);
+                    for (i = 0; i < L->nx; i++)
+                        u[i] += w * (wx[2 * i] * cu[px[2 * i]] + wx[2 * i + 1] * cu[px[2 * i + 1]]);
                 }
-                L->u[v] += e;
             }
+        }
     ibm__g_gs(g, L, nu2);
     *work += frac * nu2;
 }
@@ -1517,15 +1545,8 @@ static void ibm__g_multigrid(ibm__g_run *run)
         /* the Newton operator on every level */
         for (v = 0; v < L0->n; v++) L0->diag[v] = L0->dbase[v] + L0->rd[v];
         for (l = 0; l + 1 < g->n_levels; l++) {
-            ibm_grid_level *F = &g->lev[l], *C = &g->lev[l + 1];
-            int i, j, k;
-            memset(C->rd, 0, C->n * sizeof(ibm_real));
-            for (k = 0; k < F->nz; k++)
-                for (j = 0; j < F->ny; j++)
-                    for (i = 0; i < F->nx; i++) {
-                        size_t f = (size_t)i + (size_t)F->nx * ((size_t)j + (size_t)F->ny * (size_t)k);
-                        C->rd[(size_t)(i / F->c[0]) + (size_t)C->nx * ((size_t)(j / F->c[1]) + (size_t)C->ny * (size_t)(k / F->c[2]))] += F->rd[f];
-                    }
+            ibm_grid_level *C = &g->lev[l + 1];
+            ibm__g_restrict(&g->lev[l], C, g->lev[l].rd, C->rd);
             for (v = 0; v < C->n; v++) C->diag[v] = C->dbase[v] + C->rd[v];
         }
         memset(L0->u, 0, L0->n * sizeof(ibm_real));
@@ -1549,7 +1570,7 @@ IBM_API ibm_result ibm_grid_solve(ibm_grid *g, int s, ibm_grid_report *report)
     run.cap = g->p.max_sweeps > 0 ? g->p.max_sweeps
             : g->p.solver == IBM_SOLVER_MULTIGRID ? 200 : g->p.solver == IBM_SOLVER_SOR ? 1000000 : 10000000;
     run.scale = ibm__g_dnorm(g) * ibm__g_sref(g, s, S);
-    run.r0 = ibm__g_residual(g, s, S, NULL, NULL) / run.scale;
+    run.r0 = -1;   /* set by the first residual check, of the field as it is */
     switch (g->p.solver) {
     case IBM_SOLVER_EXPLICIT: ibm__g_pointwise(&run, false); break;
     case IBM_SOLVER_JACOBI: ibm__g_pointwise(&run, true); break;
