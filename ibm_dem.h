@@ -394,6 +394,25 @@ IBM_API ibm_result ibm_dem_clusters(ibm_dem *dem, ibm_pool *pool, uint32_t *comp
 #define IBM__DEM_INLINE static inline
 #endif
 
+#if defined(__SSE2__) || defined(_M_X64)
+#include <emmintrin.h>
+/* 1.0 if a < b else 0.0, without a branch (cmpltsd + andpd): the contact
+   test of the pair loop is unpredictable, and compilers do not if-convert
+   a floating-point select on their own. */
+IBM__DEM_INLINE double ibm__dem_lt(double a, double b)
+{
+    return _mm_cvtsd_f64(_mm_and_pd(_mm_cmplt_sd(_mm_set_sd(a), _mm_set_sd(b)), _mm_set_sd(1.0)));
+}
+/* max(a, 0) without a branch (maxsd) */
+IBM__DEM_INLINE double ibm__dem_pos(double a)
+{
+    return _mm_cvtsd_f64(_mm_max_sd(_mm_set_sd(a), _mm_setzero_pd()));
+}
+#else
+IBM__DEM_INLINE double ibm__dem_lt(double a, double b) { return a < b ? 1.0 : 0.0; }
+IBM__DEM_INLINE double ibm__dem_pos(double a) { return a > 0 ? a : 0.0; }
+#endif
+
 #define IBM__DEM_PI 3.14159265358979323846
 #define IBM__DEM_JMASK 0x0FFFFFFFu       /* j in the low 28 bits of a list entry */
 #define IBM__DEM_NOSHIFT 4u              /* image code (sx+1) + 3 (sy+1) with no shift */
@@ -874,8 +893,14 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     size_t n = pool->count, k, e = 0;
     const ibm_real *x = pool->x, *y = pool->y, *z = pool->z, *r = pool->outer_radius;
     const ibm_real skin = dem->p.skin, cslack = 1 + dem->p.link_slack;
+    /* the own cell first (a == 0 below), then dz = +1 (9), dy = +1 at dz = 0 (3), dx = +1 */
+    static const int stx[14] = { 0, -1, 0, 1, -1, 0, 1, -1, 0, 1, -1, 0, 1, 1 };
+    static const int sty[14] = { 0, -1, -1, -1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0 };
+    static const int stz[14] = { 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0 };
     int cx, cy, cz;
+    bool any_eps = false;
     ibm_real cut;
+    for (k = 0; k < n && !any_eps; k++) any_eps = dem->meps[k] > 0;
     if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) pool->x[k] = ibm__dem_wrap(pool->x[k], dem->lx);
     if (dem->by == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) pool->y[k] = ibm__dem_wrap(pool->y[k], dem->ly);
     cut = ibm__dem_range(dem, pool) + skin;
@@ -891,13 +916,11 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
         uint32_t sc[14], code[14];
-        int ns = 0, dx, dy, dz, a;
+        int ns = 0, a, t;
         uint32_t c0 = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy)), p;
         /* half stencil: the own cell, then the 13 "forward" neighbours */
-        for (dy = -1; dy <= 1; dy++) for (dx = -1; dx <= 1; dx++) for (dz = -1; dz <= 1; dz++) {
-            int nx = cx + dx, ny = cy + dy, nz = cz + dz, sx = 0, sy = 0;
-            int fwd = dy > 0 || (dy == 0 && (dx > 0 || (dx == 0 && dz >= 0)));
-            if (!fwd) continue;
+        for (t = 0; t < 14; t++) {
+            int nx = cx + stx[t], ny = cy + sty[t], nz = cz + stz[t], sx = 0, sy = 0;
             if (nz < 0 || nz >= dem->ncz) continue;
             if (nx < 0 || nx >= dem->ncx) {
                 if (dem->bx != IBM_DEM_PERIODIC) continue;
@@ -915,24 +938,37 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             uint32_t i = dem->ord[p];
             ibm_real xi = x[i], yi = y[i], zi = z[i], ri = r[i];
             bool ei = dem->meps[i] > 0;
+            size_t cand = 0;
             dem->nb_start[p] = (uint32_t)e;
+            for (a = 0; a < ns; a++) cand += dem->cell_start[sc[a] + 1] - (a == 0 ? p + 1 : dem->cell_start[sc[a]]);
+            if (e + cand > dem->max_neighbors) {
+                ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list may need more than max_neighbors = %zu entries (%zu agents); raise max_neighbors",
+                        dem->max_neighbors, n);
+                dem->list_valid = false;
+                return IBM_ERR_CAPACITY;
+            }
             for (a = 0; a < ns; a++) {
                 uint32_t q = a == 0 ? p + 1 : dem->cell_start[sc[a]], qe = dem->cell_start[sc[a] + 1];
+                const uint32_t tag = code[a] << 28;
                 ibm_real shx = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
                 ibm_real shy = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
-                for (; q < qe; q++) {
-                    uint32_t j = dem->ord[q];
-                    ibm_real ddx = xi - x[j] + shx, ddy = yi - y[j] + shy, ddz = zi - z[j];
-                    ibm_real R = ri + r[j];
-                    ibm_real rng = (ei || dem->meps[j] > 0 ? 2 * R : cslack * R) + skin;
-                    if (ddx * ddx + ddy * ddy + ddz * ddz < rng * rng) {
-                        if (e >= dem->max_neighbors) {
-                            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list needs more than max_neighbors = %zu entries (%zu agents); raise max_neighbors",
-                                    dem->max_neighbors, n);
-                            dem->list_valid = false;
-                            return IBM_ERR_CAPACITY;
-                        }
-                        dem->nb[e++] = j | (code[a] << 28);
+                if (any_eps) {
+                    for (; q < qe; q++) {
+                        uint32_t j = dem->ord[q];
+                        ibm_real ddx = xi - x[j] + shx, ddy = yi - y[j] + shy, ddz = zi - z[j];
+                        ibm_real R = ri + r[j];
+                        ibm_real rng = (ei || dem->meps[j] > 0 ? 2 * R : cslack * R) + skin;
+                        dem->nb[e] = j | tag;
+                        e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
+                    }
+                } else {
+                    /* branch-free compaction: write always, advance when in range */
+                    for (; q < qe; q++) {
+                        uint32_t j = dem->ord[q];
+                        ibm_real ddx = xi - x[j] + shx, ddy = yi - y[j] + shy, ddz = zi - z[j];
+                        ibm_real rng = cslack * (ri + r[j]) + skin;
+                        dem->nb[e] = j | tag;
+                        e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
                     }
                 }
             }
@@ -989,34 +1025,41 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums 
             if (code != IBM__DEM_NOSHIFT) { delx += shx[code]; dely += shy[code]; }
             rsq = delx * delx + dely * dely + delz * delz;
             R = ri + r[j];
-            if (rsq < R * R) {
-                /* Eq. 4: F = (kn delta - m_eff gamma_n v_n) n with n = del / d, so
-                   ccel = F / d = (kn delta d (m_i + m_j) - m_i m_j gamma_n (v_r . del))
-                          / (d^2 (m_i + m_j)): one sqrt and one division per contact */
+            {
+                /* Branch-free over the list: a pair out of contact gets the
+                   mask in = 0 and adds exact zeros, which costs less than the
+                   mispredicted branches (a quarter of the list is not in
+                   contact). Eq. 4: F = (kn delta - m_eff gamma_n v_n) n with
+                   n = del / d, so ccel = F / d
+                       = (kn delta d (m_i + m_j) - m_i m_j gamma_n (v_r . del)) / (d^2 (m_i + m_j)):
+                   one sqrt and one division per pair. */
+                const ibm_real in = ibm__dem_lt(rsq, R * R);
                 const ibm_real rr = sqrt(rsq), mj = mt[j], msum = mi + mj;
                 const ibm_real vr1 = vxi - vx[j], vr2 = vyi - vy[j], vr3 = vzi - vz[j];
                 const ibm_real vnnr = vr1 * delx + vr2 * dely + vr3 * delz;
                 const ibm_real inv = 1 / (rsq * msum);
+                const ibm_real delta = (R - rr) * in;
                 ibm_real poly = 1;
-                ccel = (kn * (R - rr) * rr * msum - mi * mj * gn * vnnr) * inv;
-                if (HERTZ) { poly = sqrt((R - rr) * ri * r[j] / R); ccel *= poly; }
-                if (CLAMP && ccel < 0) ccel = 0;
+                ccel = (kn * delta * rr * msum - in * mi * mj * gn * vnnr) * inv;
+                if (HERTZ) { poly = sqrt(delta * ri * r[j] / R); ccel *= poly; }
+                if (CLAMP) ccel = ibm__dem_pos(ccel);
                 fxx = delx * ccel; fyy = dely * ccel; fzz = delz * ccel;
                 if (TANG) {
                     const ibm_real vn = vnnr * msum * inv;   /* (v_r . del) / d^2 */
                     const ibm_real vt1 = vr1 - delx * vn, vt2 = vr2 - dely * vn, vt3 = vr3 - delz * vn;
-                    const ibm_real g = mi * mj / msum * gt * poly;
+                    const ibm_real g = in * mi * mj / msum * gt * poly;
                     fxx -= g * vt1; fyy -= g * vt2; fzz -= g * vt3;
                 }
-                contacts++;
+                contacts += (size_t)in;
+                if (EPS) {
+                    /* Eq. 5: k_eps (m_eps_i + m_eps_j) (d - d0) for d0 < d < 2 d0, d0 = R */
+                    const ibm_real ine = ibm__dem_lt(rsq, 4 * R * R) - in;
+                    const ibm_real ce = -ke * (mei + me[j]) * (rr - R) * ine / rr;
+                    fxx += delx * ce; fyy += dely * ce; fzz += delz * ce;
+                    ccel += ce;
+                }
                 if (VIR) vir += ccel * rsq;
-            } else if (EPS && rsq < 4 * R * R && mei + me[j] > 0) {
-                /* Eq. 5: k_eps (m_eps_i + m_eps_j) (d - d0), attractive, d0 = R */
-                const ibm_real rr = sqrt(rsq);
-                ccel = -ke * (mei + me[j]) * (rr - R) / rr;
-                fxx = delx * ccel; fyy = dely * ccel; fzz = delz * ccel;
-                if (VIR) vir += ccel * rsq;
-            } else continue;
+            }
             fxi += fxx; fyi += fyy; fzi += fzz;
             fx[j] -= fxx; fy[j] -= fyy; fz[j] -= fzz;
         }
@@ -1026,9 +1069,103 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums 
     s->virial += vir;
 }
 
+#if defined(__SSE2__) || defined(_M_X64)
+/* The plain Hookean kernel (no Hertz, no tangential damping, no EPS: the
+   LAMMPS benchmark and EPS-free scenes) two list entries at a time with
+   SSE2, which every x86-64 has. Each lane does the operations of the scalar
+   kernel in the same order, and the sums are added in list order, so the
+   result has the same bits as the scalar kernel. */
+IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums *s, const int CLAMP, const int VIR)
+{
+    const ibm_real *x = pool->x, *y = pool->y, *z = pool->z;
+    const ibm_real *vx = pool->vx, *vy = pool->vy, *vz = pool->vz;
+    const ibm_real *r = pool->outer_radius, *mt = dem->mt;
+    ibm_real *fx = pool->fx, *fy = pool->fy, *fz = pool->fz;
+    const uint32_t *nb = dem->nb, *st = dem->nb_start, *ord = dem->ord;
+    const __m128d kn = _mm_set1_pd(dem->p.kn), gn = _mm_set1_pd(dem->p.gamma_n), one = _mm_set1_pd(1.0);
+    ibm_real shx[9], shy[9];
+    size_t k, n = dem->n;
+    double vir = 0, cnt = 0;
+    int c;
+    for (c = 0; c < 9; c++) {
+        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
+        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
+    }
+    for (k = 0; k < n; k++) {
+        const uint32_t i = ord[k];
+        const __m128d xi = _mm_set1_pd(x[i]), yi = _mm_set1_pd(y[i]), zi = _mm_set1_pd(z[i]);
+        const __m128d vxi = _mm_set1_pd(vx[i]), vyi = _mm_set1_pd(vy[i]), vzi = _mm_set1_pd(vz[i]);
+        const __m128d ri = _mm_set1_pd(r[i]), mi = _mm_set1_pd(mt[i]);
+        ibm_real fxi = 0, fyi = 0, fzi = 0;
+        uint32_t e, ee = st[k + 1];
+        for (e = st[k]; e < ee; e += 2) {
+            /* an odd last entry runs in both lanes; the second lane is dropped */
+            const int two = e + 1 < ee;
+            const uint32_t w0 = nb[e], w1 = nb[two ? e + 1 : e];
+            const uint32_t j0 = w0 & IBM__DEM_JMASK, j1 = w1 & IBM__DEM_JMASK;
+            __m128d delx = _mm_sub_pd(xi, _mm_setr_pd(x[j0], x[j1]));
+            __m128d dely = _mm_sub_pd(yi, _mm_setr_pd(y[j0], y[j1]));
+            const __m128d delz = _mm_sub_pd(zi, _mm_setr_pd(z[j0], z[j1]));
+            __m128d rsq, R, in, rr, mj, msum, vnnr, inv, delta, ccel, fxx, fyy, fzz;
+            double ax[2], ay[2], az[2], av[2], ai[2];
+            if ((w0 >> 28) != IBM__DEM_NOSHIFT || (w1 >> 28) != IBM__DEM_NOSHIFT) {
+                /* adding 0.0 to the unshifted lane leaves it as it is */
+                delx = _mm_add_pd(delx, _mm_setr_pd(shx[w0 >> 28], shx[w1 >> 28]));
+                dely = _mm_add_pd(dely, _mm_setr_pd(shy[w0 >> 28], shy[w1 >> 28]));
+            }
+            rsq = _mm_add_pd(_mm_add_pd(_mm_mul_pd(delx, delx), _mm_mul_pd(dely, dely)), _mm_mul_pd(delz, delz));
+            R = _mm_add_pd(ri, _mm_setr_pd(r[j0], r[j1]));
+            in = _mm_and_pd(_mm_cmplt_pd(rsq, _mm_mul_pd(R, R)), one);
+            rr = _mm_sqrt_pd(rsq);
+            mj = _mm_setr_pd(mt[j0], mt[j1]);
+            msum = _mm_add_pd(mi, mj);
+            {
+                const __m128d vr1 = _mm_sub_pd(vxi, _mm_setr_pd(vx[j0], vx[j1]));
+                const __m128d vr2 = _mm_sub_pd(vyi, _mm_setr_pd(vy[j0], vy[j1]));
+                const __m128d vr3 = _mm_sub_pd(vzi, _mm_setr_pd(vz[j0], vz[j1]));
+                vnnr = _mm_add_pd(_mm_add_pd(_mm_mul_pd(vr1, delx), _mm_mul_pd(vr2, dely)), _mm_mul_pd(vr3, delz));
+            }
+            inv = _mm_div_pd(one, _mm_mul_pd(rsq, msum));
+            delta = _mm_mul_pd(_mm_sub_pd(R, rr), in);
+            /* (kn * delta * rr * msum - in * mi * mj * gn * vnnr) * inv, left to right */
+            ccel = _mm_mul_pd(_mm_sub_pd(_mm_mul_pd(_mm_mul_pd(_mm_mul_pd(kn, delta), rr), msum),
+                                         _mm_mul_pd(_mm_mul_pd(_mm_mul_pd(_mm_mul_pd(in, mi), mj), gn), vnnr)), inv);
+            if (CLAMP) ccel = _mm_max_pd(ccel, _mm_setzero_pd());
+            fxx = _mm_mul_pd(delx, ccel); fyy = _mm_mul_pd(dely, ccel); fzz = _mm_mul_pd(delz, ccel);
+            _mm_storeu_pd(ax, fxx); _mm_storeu_pd(ay, fyy); _mm_storeu_pd(az, fzz);
+            _mm_storeu_pd(ai, in);
+            if (VIR) _mm_storeu_pd(av, _mm_mul_pd(ccel, rsq));
+            fxi += ax[0]; fyi += ay[0]; fzi += az[0];
+            fx[j0] -= ax[0]; fy[j0] -= ay[0]; fz[j0] -= az[0];
+            cnt += ai[0];
+            if (VIR) vir += av[0];
+            if (two) {
+                fxi += ax[1]; fyi += ay[1]; fzi += az[1];
+                fx[j1] -= ax[1]; fy[j1] -= ay[1]; fz[j1] -= az[1];
+                cnt += ai[1];
+                if (VIR) vir += av[1];
+            }
+        }
+        fx[i] += fxi; fy[i] += fyi; fz[i] += fzi;
+    }
+    s->contacts = (size_t)cnt;
+    s->virial += vir;
+}
+#define IBM__DEM_HAVE_SSE2 1
+#endif
+
 #define IBM__DEM_CASE(m) case m: ibm__dem_pairs(dem, pool, s, (m) & 1, ((m) >> 1) & 1, ((m) >> 2) & 1, ((m) >> 3) & 1, ((m) >> 4) & 1); break;
 static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums *s, int flags)
 {
+#ifdef IBM__DEM_HAVE_SSE2
+    switch (flags) {
+    case 0: ibm__dem_pairs_sse2(dem, pool, s, 0, 0); return;
+    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, pool, s, 1, 0); return;
+    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, pool, s, 0, 1); return;
+    case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, pool, s, 1, 1); return;
+    default: break;
+    }
+#endif
     switch (flags) {
     IBM__DEM_CASE(0) IBM__DEM_CASE(1) IBM__DEM_CASE(2) IBM__DEM_CASE(3) IBM__DEM_CASE(4) IBM__DEM_CASE(5)
     IBM__DEM_CASE(6) IBM__DEM_CASE(7) IBM__DEM_CASE(8) IBM__DEM_CASE(9) IBM__DEM_CASE(10) IBM__DEM_CASE(11)
