@@ -77,7 +77,8 @@
        r the residual per voxel (times h^2), d the diffusive+advective
        diagonal per voxel (so ||d|| S_ref is the size of one diffusion term),
        S_ref = the largest Dirichlet value of the solute (bulk), else the
-       largest |S| at the start of the solve, else 1. A solve stops as
+       largest |S| at the start of the solve; when both are 0 (a produced
+       solute, cold) rel is ||r||_2 over its value at the start. A solve stops as
        CONVERGED when rel <= params.tol, CAP at params.max_sweeps, and
        DIVERGING when rel exceeds 1e4 times its starting value or is not
        finite; then the field is restored and IBM_ERR_DIVERGED returned.
@@ -1197,7 +1198,7 @@ static ibm_real ibm__g_sref(const ibm_grid *g, int s, const ibm_real *S)
     for (f = 0; f < 6; f++) if (g->p.bc[f] == IBM_BC_DIRICHLET && fabs(g->p.bulk[s]) > m) m = fabs(g->p.bulk[s]);
     if (m > 0) return m;
     for (v = 0; v < g->n; v++) if (fabs(S[v]) > m) m = fabs(S[v]);
-    return m > 0 ? m : 1;
+    return m;   /* 0: no reference; the caller scales by the starting residual */
 }
 
 static ibm_real ibm__g_dnorm(const ibm_grid *g)
@@ -1238,7 +1239,9 @@ IBM_API double ibm_grid_residual(ibm_grid *g, int s)
 {
     const ibm_real *S = ibm_grid_field(g, s);
     ibm__g_build(g, s);
-    return ibm__g_residual(g, s, S, NULL, NULL) / (ibm__g_dnorm(g) * ibm__g_sref(g, s, S));
+    ibm_real r = ibm__g_residual(g, s, S, NULL, NULL), sref = ibm__g_sref(g, s, S);
+    if (sref == 0) return r > 0 ? 1.0 : 0.0;   /* a zero field is its own reference */
+    return r / (ibm__g_dnorm(g) * sref);
 }
 
 IBM_API double ibm_grid_flux(ibm_grid *g, int s)
@@ -1570,6 +1573,10 @@ IBM_API ibm_result ibm_grid_solve(ibm_grid *g, int s, ibm_grid_report *report)
     run.cap = g->p.max_sweeps > 0 ? g->p.max_sweeps
             : g->p.solver == IBM_SOLVER_MULTIGRID ? 200 : g->p.solver == IBM_SOLVER_SOR ? 1000000 : 10000000;
     run.scale = ibm__g_dnorm(g) * ibm__g_sref(g, s, S);
+    if (run.scale == 0) {   /* zero field and no Dirichlet value: relative to the start */
+        run.scale = ibm__g_residual(g, s, S, NULL, NULL);
+        if (run.scale == 0) run.scale = 1;
+    }
     run.r0 = -1;   /* set by the first residual check, of the field as it is */
     switch (g->p.solver) {
     case IBM_SOLVER_EXPLICIT: ibm__g_pointwise(&run, false); break;
@@ -1593,6 +1600,9 @@ IBM_API ibm_result ibm_grid_solve(ibm_grid *g, int s, ibm_grid_report *report)
                 s, run.cap, run.r, g->p.tol);
     g->solved[s] = run.stop == IBM_GRID_CONVERGED;
     g->bulk_solved[s] = g->p.bulk[s];
+    if (g->log.fn)
+        ibm_log(&g->log, IBM_LOG_DEBUG, "grid: solute %d %s after %d sweeps (%g sweep-equivalents): residual %g from %g",
+                s, ibm_grid_stop_string(run.stop), run.sweeps, run.work, run.r, run.r0);
     return IBM_OK;
 }
 

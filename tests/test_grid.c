@@ -767,6 +767,53 @@ static void test_reactor_bulk(void **state)
     ibm_grid_destroy(g);
 }
 
+/* Five solutes (the nitrifier preset: S, O2, NH4, NO2, NO3) with HET, AOB
+   and NOB in a slab: each solute's solve converges (also NO2 and NO3, whose
+   bulk is 0 and which only the biomass produces), every field stays >= 0,
+   the produced ones become > 0 inside, and each satisfies its own flux
+   balance right after its solve (bound as in test_flux_equals_reaction,
+   with S_ref the bulk value, or max S for a zero bulk). */
+static void test_five_solutes(void **state)
+{
+    ibm_grid_desc d = ibm_grid_default_desc();
+    ibm_grid *g = NULL;
+    int s, round, i, j, k;
+    size_t v;
+    (void)state;
+    ibm_kinetics_preset_nitrifier(&d.kinetics);
+    d.params.tol = 1e-10;
+    assert_int_equal(ibm_grid_create(&d, &g), IBM_OK);
+    for (s = 0; s < g->n_solutes; s++) ibm_grid_fill(g, s, d.params.bulk[s]);
+    for (k = 0; k < 8; k++)
+        for (j = 0; j < g->ny; j++)
+            for (i = 0; i < g->nx; i++) {
+                v = ibm_grid_index(g, i, j, k);
+                ibm_grid_density(g, IBM_HET)[v] = 10;
+                ibm_grid_density(g, IBM_AOB)[v] = 5;
+                ibm_grid_density(g, IBM_NOB)[v] = 5;
+            }
+    ibm_grid_biomass_changed(g);
+    for (round = 0; round < 2; round++)
+        for (s = 0; s < g->n_solutes; s++) {
+            ibm_grid_report rep;
+            double smax = 0, sref, bound, flux, integral;
+            const ibm_real *S = ibm_grid_field(g, s);
+            assert_int_equal(ibm_grid_solve(g, s, &rep), IBM_OK);
+            assert_int_equal(rep.stop, IBM_GRID_CONVERGED);
+            for (v = 0; v < g->n; v++) {
+                assert_true(S[v] >= 0);
+                if (S[v] > smax) smax = S[v];
+            }
+            assert_true(smax > 0);
+            sref = g->p.bulk[s] > 0 ? g->p.bulk[s] : smax;
+            flux = ibm_grid_flux(g, s);
+            integral = ibm_grid_reaction_integral(g, s);
+            bound = g->h * (double)g->n * ibm_grid_residual(g, s) * 7 * g->p.diffusivity[s] * sref;
+            assert_true(fabs(flux + integral) <= bound + 1e-300);
+        }
+    ibm_grid_destroy(g);
+}
+
 /* ---- errors ------------------------------------------------------------- */
 
 static void test_bad_settings(void **state)
@@ -878,6 +925,7 @@ int main(void)
         cmocka_unit_test(test_phase_in_world),
         cmocka_unit_test(test_skip_unchanged),
         cmocka_unit_test(test_reactor_bulk),
+        cmocka_unit_test(test_five_solutes),
         cmocka_unit_test(test_bad_settings),
         cmocka_unit_test(test_divergence_restores),
     };
