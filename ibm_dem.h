@@ -303,6 +303,7 @@ typedef struct ibm_dem {
     ibm_real *x0, *y0, *z0;   /* positions at the last build */
     ibm_real *mt, *meps;      /* dynamic mass, adhesive EPS mass */
     ibm_real *dfac, *ufac;    /* drag: half-step decay factor, u weight */
+    ibm_real *hdm;            /* dt / (2 m) */
     unsigned char *attached, *mark;
     uint32_t *cell, *ord, *nb_start, *uf;
     uint32_t *nb;             /* max_neighbors: j | image code << 28 */
@@ -498,6 +499,7 @@ static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nb
     m->meps = (ibm_real *)ibm__dem_take(a, R);
     m->dfac = (ibm_real *)ibm__dem_take(a, R);
     m->ufac = (ibm_real *)ibm__dem_take(a, R);
+    m->hdm = (ibm_real *)ibm__dem_take(a, R);
     m->attached = (unsigned char *)ibm__dem_take(a, cap);
     m->mark = (unsigned char *)ibm__dem_take(a, cap);
     m->cell = (uint32_t *)ibm__dem_take(a, U);
@@ -737,6 +739,7 @@ static void ibm__dem_agent_data(ibm_dem *dem, const ibm_pool *pool)
         ibm_real me = pool->eps_mass[i] + (pool->group[i] == dem->eps_group ? pool->mass[i] : 0);
         double c = 6.0 * IBM__DEM_PI * dem->p.mu * r, ctot = c + dem->p.viscous;
         dem->mt[i] = m;
+        dem->hdm[i] = half / m;
         dem->meps[i] = dem->p.k_eps > 0 ? me : 0;
         dem->dfac[i] = ctot > 0 ? exp(-half * ctot / m) : 1.0;
         dem->ufac[i] = ctot > 0 ? c / ctot : 0.0;
@@ -881,6 +884,7 @@ static ibm_result ibm__dem_sort(ibm_dem *dem, ibm_pool *pool)
     ibm__dem_permute_real(dem->meps, dem->order, n, dem->x0);
     ibm__dem_permute_real(dem->dfac, dem->order, n, dem->x0);
     ibm__dem_permute_real(dem->ufac, dem->order, n, dem->x0);
+    ibm__dem_permute_real(dem->hdm, dem->order, n, dem->x0);
     for (i = 0; i < n; i++) ta[i] = dem->attached[dem->order[i]];
     memcpy(dem->attached, ta, n);
     return IBM_OK;
@@ -1237,7 +1241,7 @@ static void ibm__dem_remove(ibm_dem *dem, ibm_pool *pool, size_t i)
     size_t last = pool->count - 1;
     if (i != last) {
         dem->mt[i] = dem->mt[last]; dem->meps[i] = dem->meps[last];
-        dem->dfac[i] = dem->dfac[last]; dem->ufac[i] = dem->ufac[last];
+        dem->dfac[i] = dem->dfac[last]; dem->ufac[i] = dem->ufac[last]; dem->hdm[i] = dem->hdm[last];
         dem->attached[i] = dem->attached[last]; dem->mark[i] = dem->mark[last];
     }
     ibm_pool_remove(pool, i);
@@ -1272,60 +1276,108 @@ static bool ibm__dem_moved(const ibm_dem *dem, const ibm_pool *pool)
     return false;
 }
 
-static ibm_result ibm__dem_ensure_list(ibm_dem *dem, ibm_pool *pool, bool force_sort)
+/* Drag and viscous damping over half a step, exactly:
+   v -> v_inf + (v - v_inf) e^(-c dt / 2m), v_inf = (6 pi mu r u(z) / c, 0, 0). */
+IBM__DEM_INLINE void ibm__dem_drag1(const ibm_dem *dem, ibm_pool *pool, size_t i)
 {
-    if (!ibm__dem_moved(dem, pool) && !force_sort) return IBM_OK;
-    return ibm__dem_build(dem, pool, force_sort || (dem->p.sort_every > 0 && dem->builds_since_sort >= dem->p.sort_every));
+    const ibm_real d = dem->dfac[i], ux = dem->ufac[i] * dem->p.shear_rate * pool->z[i];
+    pool->vx[i] = ux + (pool->vx[i] - ux) * d;
+    pool->vy[i] *= d;
+    pool->vz[i] *= d;
 }
 
-/* Drag and viscous damping over half a step, exactly: v -> v_inf + (v - v_inf) e^(-c dt / 2m). */
-static void ibm__dem_drag_half(ibm_dem *dem, ibm_pool *pool)
+/* v += dt/2 f/m, then the nve/limit cap |v| dt <= max_disp */
+IBM__DEM_INLINE void ibm__dem_kick1(const ibm_dem *dem, ibm_pool *pool, size_t i, const int CAP, ibm_real vmax)
 {
-    size_t i, n = pool->count;
-    const ibm_real g = dem->p.shear_rate;
-    for (i = 0; i < n; i++) {
-        const ibm_real d = dem->dfac[i], ux = dem->ufac[i] * g * pool->z[i];
-        pool->vx[i] = ux + (pool->vx[i] - ux) * d;
-        pool->vy[i] *= d;
-        pool->vz[i] *= d;
-    }
-}
-
-static void ibm__dem_kick(ibm_dem *dem, ibm_pool *pool)
-{
-    size_t i, n = pool->count;
-    const ibm_real dtf = 0.5 * dem->p.dt;
-    for (i = 0; i < n; i++) {
-        const ibm_real dtfm = dtf / dem->mt[i];
-        pool->vx[i] += dtfm * pool->fx[i];
-        pool->vy[i] += dtfm * pool->fy[i];
-        pool->vz[i] += dtfm * pool->fz[i];
-    }
-    if (dem->p.max_disp > 0) {
-        /* nve/limit: |v| dt <= max_disp */
-        const ibm_real vmax = dem->p.max_disp / dem->p.dt, vmax2 = vmax * vmax;
-        for (i = 0; i < n; i++) {
-            ibm_real v2 = pool->vx[i] * pool->vx[i] + pool->vy[i] * pool->vy[i] + pool->vz[i] * pool->vz[i];
-            if (v2 > vmax2) {
-                ibm_real s = vmax / sqrt(v2);
-                pool->vx[i] *= s; pool->vy[i] *= s; pool->vz[i] *= s;
-            }
+    const ibm_real dtfm = dem->hdm[i];
+    pool->vx[i] += dtfm * pool->fx[i];
+    pool->vy[i] += dtfm * pool->fy[i];
+    pool->vz[i] += dtfm * pool->fz[i];
+    if (CAP) {
+        ibm_real v2 = pool->vx[i] * pool->vx[i] + pool->vy[i] * pool->vy[i] + pool->vz[i] * pool->vz[i];
+        if (v2 > vmax * vmax) {
+            ibm_real sc = vmax / sqrt(v2);
+            pool->vx[i] *= sc; pool->vy[i] *= sc; pool->vz[i] *= sc;
         }
     }
 }
 
-static void ibm__dem_drift(ibm_pool *pool, ibm_real dt)
+/* One pass over the agents: the second half kick of the previous step
+   (PEND), then the first half of this one and the drift, and whether some
+   agent moved more than skin / 2 since the last build. The second half kick
+   of step n and the first of step n+1 use the same forces, so fusing them
+   gives the same bits as two passes and reads the arrays once. */
+IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, ibm_pool *pool, const int PEND, const int DRAG, const int CAP)
 {
     size_t i, n = pool->count;
+    const ibm_real dt = dem->p.dt, vmax = dem->p.max_disp / dem->p.dt, lim = 0.25 * dem->p.skin * dem->p.skin;
+    const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
+    int moved = 0;
     for (i = 0; i < n; i++) {
+        ibm_real dx, dy, dz;
+        if (PEND) { ibm__dem_kick1(dem, pool, i, CAP, vmax); if (DRAG) ibm__dem_drag1(dem, pool, i); }
+        if (DRAG) ibm__dem_drag1(dem, pool, i);
+        ibm__dem_kick1(dem, pool, i, CAP, vmax);
         pool->x[i] += dt * pool->vx[i];
         pool->y[i] += dt * pool->vy[i];
         pool->z[i] += dt * pool->vz[i];
+        dx = pool->x[i] - x0[i]; dy = pool->y[i] - y0[i]; dz = pool->z[i] - z0[i];
+        moved |= dx * dx + dy * dy + dz * dz > lim;
+    }
+    return moved != 0;
+}
+
+static bool ibm__dem_advance(ibm_dem *dem, ibm_pool *pool, bool pending)
+{
+    const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
+    switch ((pending ? 4 : 0) | (drag ? 2 : 0) | (cap ? 1 : 0)) {
+    case 0: return ibm__dem_advance_k(dem, pool, 0, 0, 0);
+    case 1: return ibm__dem_advance_k(dem, pool, 0, 0, 1);
+    case 2: return ibm__dem_advance_k(dem, pool, 0, 1, 0);
+    case 3: return ibm__dem_advance_k(dem, pool, 0, 1, 1);
+    case 4: return ibm__dem_advance_k(dem, pool, 1, 0, 0);
+    case 5: return ibm__dem_advance_k(dem, pool, 1, 0, 1);
+    case 6: return ibm__dem_advance_k(dem, pool, 1, 1, 0);
+    default: return ibm__dem_advance_k(dem, pool, 1, 1, 1);
+    }
+}
+
+/* The second half kick (and drag) that ends a step. */
+static void ibm__dem_finish(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t i, n = pool->count;
+    const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
+    const ibm_real vmax = dem->p.max_disp / dem->p.dt;
+    for (i = 0; i < n; i++) {
+        if (cap) ibm__dem_kick1(dem, pool, i, 1, vmax); else ibm__dem_kick1(dem, pool, i, 0, vmax);
+        if (drag) ibm__dem_drag1(dem, pool, i);
+    }
+}
+
+/* Undoes the first half of a step (to round-off) after an error. */
+static void ibm__dem_undo(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t i, n = pool->count;
+    const int drag = dem->p.mu > 0 || dem->p.viscous > 0;
+    for (i = 0; i < n; i++) {
+        pool->x[i] -= dem->p.dt * pool->vx[i];
+        pool->y[i] -= dem->p.dt * pool->vy[i];
+        pool->z[i] -= dem->p.dt * pool->vz[i];
+        pool->vx[i] -= dem->hdm[i] * pool->fx[i];
+        pool->vy[i] -= dem->hdm[i] * pool->fy[i];
+        pool->vz[i] -= dem->hdm[i] * pool->fz[i];
+        if (drag) {
+            const ibm_real d = dem->dfac[i], ux = dem->ufac[i] * dem->p.shear_rate * pool->z[i];
+            pool->vx[i] = ux + (pool->vx[i] - ux) / d;
+            pool->vy[i] /= d;
+            pool->vz[i] /= d;
+        }
     }
 }
 
 typedef struct ibm__dem_call {
     ibm_dem_report rep;
+    bool pending;            /* the second half kick of the last step is still to do */
     uint64_t builds0;
     size_t det0;
 } ibm__dem_call;
@@ -1365,6 +1417,8 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
 
 static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_dem_report *report)
 {
+    if (call->pending) ibm__dem_finish(dem, pool);
+    call->pending = false;
     if (ibm__dem_detecting(dem)) {
         ibm__dem_detect(dem, pool, call);
         ibm__dem_save_detached(dem, pool);
@@ -1377,23 +1431,20 @@ static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_
 /* One velocity-Verlet step. */
 static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, bool virial)
 {
-    const bool drag = dem->p.mu > 0 || dem->p.viscous > 0;
-    ibm_result r;
+    ibm_result r = IBM_OK;
     size_t left;
-    if (drag) ibm__dem_drag_half(dem, pool);
-    ibm__dem_kick(dem, pool);
-    ibm__dem_drift(pool, dem->p.dt);
+    bool moved = ibm__dem_advance(dem, pool, call->pending);
+    call->pending = false;
     left = ibm__dem_leavers(dem, pool);
     call->rep.left += left;
-    r = ibm__dem_ensure_list(dem, pool, false);
+    if (moved || !dem->list_valid || dem->n != pool->count)
+        r = ibm__dem_build(dem, pool, dem->p.sort_every > 0 && dem->builds_since_sort >= dem->p.sort_every);
     if (r != IBM_OK) {
-        /* undo the drift (to round-off) so the state is the last whole step */
-        ibm__dem_drift(pool, -dem->p.dt);
+        ibm__dem_undo(dem, pool);
         return r;
     }
     ibm__dem_eval(dem, pool, virial);
-    ibm__dem_kick(dem, pool);
-    if (drag) ibm__dem_drag_half(dem, pool);
+    call->pending = true;
     if (pool->count && !ibm__dem_finite_pos(pool->x[0] + pool->y[pool->count - 1] + pool->z[pool->count / 2])) {
         ibm_log(&dem->log, IBM_LOG_ERROR, "dem: positions became NaN/Inf at step %llu (dt %g s too large?)",
                 (unsigned long long)dem->steps_total, dem->p.dt);
