@@ -866,6 +866,7 @@ static int ibm__g_cell(ibm_real x, ibm_real h, int n, bool periodic)
 {
     ibm_real t = floor(x / h);
     int i;
+    if (!(t == t)) t = 0;   /* a NaN position: voxel 0 rather than undefined behaviour */
     if (periodic) {
         t = fmod(t, (ibm_real)n);
         if (t < 0) t += n;
@@ -879,8 +880,14 @@ static int ibm__g_cell(ibm_real x, ibm_real h, int n, bool periodic)
 /* Cloud-in-cell: the two voxel centres around x and the weight of the upper. */
 static void ibm__g_cic(ibm_real x, ibm_real h, int n, bool periodic, int *i0, int *i1, ibm_real *t)
 {
-    ibm_real f = x / h - 0.5, fl = floor(f);
-    int a = (int)fl, b = a + 1;
+    ibm_real f = x / h - 0.5, fl;
+    int a, b;
+    if (!(f == f)) f = 0;
+    if (periodic) { f = fmod(f, (ibm_real)n); if (f < 0) f += n; }
+    else if (f < -1) f = -1;            /* outside a wall: clamp before the int conversion */
+    else if (f > n) f = n;
+    fl = floor(f);
+    a = (int)fl; b = a + 1;
     *t = f - fl;
     if (periodic) { a = ((a % n) + n) % n; b = ((b % n) + n) % n; }
     else {
@@ -1002,7 +1009,15 @@ static void ibm__g_row_nb(const ibm_grid_level *L, const ibm_real *u, const bool
     if (k > 0) uB = u0 - sxy; else if (per[2] && nz > 1) uB = u0 + sxy * (size_t)(nz - 1); else { uB = u0; mB = 0; }
     if (k < nz - 1) uT = u0 + sxy; else if (per[2] && nz > 1) uT = u0 - sxy * (size_t)(nz - 1); else { uT = u0; mT = 0; }
     for (i = i0; i < nx; i += st) {
-        ibm_real s = mS * kyS[i] * uS[i] + mN * kyN[i] * uN[i] + mB * kzB[i] * uB[i] + mT * kzT[i] * uT[i];
+        ibm_real s;
+        if (i > 0 && i < nx - 1) {   /* the interior: no branches */
+            int last = nx - 2;
+            for (; i <= last; i += st)
+                out[i] = mS * kyS[i] * uS[i] + mN * kyN[i] * uN[i] + mB * kzB[i] * uB[i] + mT * kzT[i] * uT[i]
+                       + (kxr[i] + ibm__g_pos(axr[i])) * u0[i - 1] + (kxr[i + 1] + ibm__g_pos(-axr[i + 1])) * u0[i + 1];
+            if (i >= nx) break;
+        }
+        s = mS * kyS[i] * uS[i] + mN * kyN[i] * uN[i] + mB * kzB[i] * uB[i] + mT * kzT[i] * uT[i];
         if (i > 0) s += (kxr[i] + ibm__g_pos(axr[i])) * u0[i - 1];
         else if (per[0] && nx > 1) s += (kxr[0] + ibm__g_pos(axr[0])) * u0[nx - 1];
         if (i < nx - 1) s += (kxr[i + 1] + ibm__g_pos(-axr[i + 1])) * u0[i + 1];

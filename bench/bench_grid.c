@@ -256,8 +256,9 @@ static void weak_sink(int nx, int ny, int nz, int cap)
             /* theory: uniform dt = 1 / max diag = 1 / (7 D) (the top row); the slowest
                mode is constant in x, y and has 2 D (1 - cos(pi / (2 nz))) */
             double rate = 1 - 2.0 / 7.0 * (1 - cos(PI / (2.0 * nz)));
-            printf("%17s theory for explicit, no biomass: %.3g sweeps (residual from %.2e)\n", "",
-                   log(c.res[0] > 0 ? 1e-2 / 1e-6 : 1e4) / -log(rate) + (c.hit[0] ? c.sweeps[0] : 0), 1e-2);
+            double th = log(1e-2 / 1e-6) / -log(rate) + (c.hit[0] ? c.sweeps[0] : 0);
+            printf("%17s explicit, no biomass, by theory: %.3g sweeps (measured to 1e-2, then rate 1 - (2/7)(1 - cos(pi/(2 nz)))): %.0fx\n",
+                   "", th, th / mg);
         }
         ibm_grid_destroy(g);
     }
