@@ -1,0 +1,180 @@
+/* bench_dem: ibm_dem.h on the shared LAMMPS granular scene (confined), the
+   cost per particle-step against size. Prints a table; asserts nothing.
+
+   usage: bench_dem                 10k (5 runs) and 100k (3 runs)
+          bench_dem 1M              adds 1M (1 run, about 1 minute)
+          bench_dem 10k 100k 1M     any subset; -r N sets the runs per size
+          bench_dem --loop-time 10k prints "ibm loop time: S s" (best run),
+                                    for bench/vs_lammps.sh
+
+   The scene (../shared/bench-lammps/README.md): NX x NY x 10 spheres of
+   diameter 1 on a simple cubic lattice of spacing 0.85 with splitmix64
+   jitter (seed 12345), periodic x and y, walls at z = 0 and z = 8.65,
+   gran/hooke kn 2000, gamma_n 50, limit_damping, dt 7e-4, skin 0.2, 1000
+   timed steps. The pool is re-sorted by cell at the first list build and
+   every 20 builds after (LAMMPS keeps the lattice order: it sorts every 1000
+   steps). Timed: the 1000 steps (ibm_dem_steps), as LAMMPS's "Loop time". */
+#define _POSIX_C_SOURCE 199309L
+#define IBM_IMPLEMENTATION
+#include "ibm.h"
+#include "ibm_dem.h"
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+static double now(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+static uint64_t sm64(uint64_t *s)
+{
+    uint64_t z = (*s += 0x9E3779B97F4A7C15ull);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+    return z ^ (z >> 31);
+}
+
+static double uni(uint64_t *s) { return (double)(sm64(s) >> 11) * (1.0 / 9007199254740992.0); }
+
+typedef struct run {
+    double seconds, ke100, ke1000, cpp, neigh;
+    uint64_t builds;
+    double bytes_dem, bytes_pool;
+} run;
+
+static void print_log(void *user, ibm_log_level level, const char *msg)
+{
+    (void)user; (void)level;
+    fprintf(stderr, "bench_dem: %s\n", msg);
+}
+
+static int scene(int nx, int ny, run *out)
+{
+    const int nz = 10;
+    const double A = 0.85, J = 0.05;
+    size_t n = (size_t)nx * (size_t)ny * (size_t)nz, bytes = ibm_pool_mem_size(n, 0);
+    void *mem = malloc(bytes);
+    ibm_pool pool;
+    ibm_dem_desc d = ibm_dem_default_desc();
+    ibm_dem *dem = NULL;
+    ibm_dem_report r1, r2;
+    uint64_t s = 12345;
+    int ix, iy, iz;
+    double t0, t1;
+    if (!mem || ibm_pool_init(&pool, n, 0, mem, bytes) != IBM_OK) { free(mem); return 1; }
+    for (iz = 0; iz < nz; iz++) for (iy = 0; iy < ny; iy++) for (ix = 0; ix < nx; ix++) {
+        ibm_agent a;
+        double jx = J * (2.0 * uni(&s) - 1.0), jy = J * (2.0 * uni(&s) - 1.0), jz = J * (2.0 * uni(&s) - 1.0);
+        memset(&a, 0, sizeof a);
+        a.x = (ix + 0.5) * A + jx; a.y = (iy + 0.5) * A + jy; a.z = 0.5 + iz * A + jz;
+        a.radius = a.outer_radius = 0.5;
+        a.mass = 4.0 * 3.14159265358979323846 / 3.0 * 0.125;
+        ibm_pool_add(&pool, &a, NULL);
+    }
+    d.capacity = n;
+    d.lx = nx * A; d.ly = ny * A;
+    d.top_wall = 1 + (nz - 1) * A;
+    d.logger.fn = print_log;
+    d.params.dt = 7e-4; d.params.kn = 2000; d.params.gamma_n = 50; d.params.limit_damping = true;
+    d.params.k_eps = 0; d.params.mu = 0; d.params.skin = 0.2; d.params.link_slack = 0;
+    d.max_neighbors = 8 * n;
+    if (ibm_dem_create(&d, &dem) != IBM_OK) { free(mem); return 1; }
+    /* 100 + 900 steps: the split is the KE check at step 100 (LAMMPS
+       6.3120604 at 10k); it costs one extra force evaluation and list build */
+    t0 = now();
+    if (ibm_dem_steps(dem, &pool, 100, &r1) != IBM_OK) return 1;
+    t1 = now();
+    out->ke100 = ibm_dem_kinetic_energy(&pool) / (double)n;
+    {
+        double t2 = now();
+        if (ibm_dem_steps(dem, &pool, 900, &r2) != IBM_OK) return 1;
+        out->seconds = (t1 - t0) + (now() - t2);
+    }
+    out->ke1000 = ibm_dem_kinetic_energy(&pool) / (double)n;
+    out->cpp = ibm_dem_contacts_per_agent(dem);
+    out->neigh = (double)dem->n_pairs / (double)n;
+    out->builds = r1.list_builds + r2.list_builds;
+    out->bytes_dem = ibm_dem_bytes_per_agent(&d);
+    out->bytes_pool = (double)bytes / (double)n;
+    ibm_dem_destroy(dem);
+    free(mem);
+    return 0;
+}
+
+static int cmp_run(const void *a, const void *b)
+{
+    double x = ((const run *)a)->seconds, y = ((const run *)b)->seconds;
+    return x < y ? -1 : x > y;
+}
+
+int main(int argc, char **argv)
+{
+    const char *names[3] = { "10k", "100k", "1M" };
+    const int dims[3][2] = { { 40, 25 }, { 100, 100 }, { 400, 250 } };
+    const double lammps_ns[3] = { 159.9, 180.2, 262.6 };   /* the shared README's medians */
+    int want[3] = { 0, 0, 0 }, reps_set = 0, loop_time = 0, any = 0, a, k;
+    for (a = 1; a < argc; a++) {
+        int matched = 0;
+        if (!strcmp(argv[a], "-r") && a + 1 < argc) { reps_set = atoi(argv[++a]); continue; }
+        if (!strcmp(argv[a], "--loop-time")) { loop_time = 1; continue; }
+        for (k = 0; k < 3; k++) if (!strcmp(argv[a], names[k])) { want[k] = 1; any = 1; matched = 1; }
+        if (!matched) { fprintf(stderr, "usage: bench_dem [10k] [100k] [1M] [-r RUNS] [--loop-time]\n"); return 2; }
+    }
+    /* nothing: 10k and 100k; "1M" alone: all three */
+    if (!any || (argc == 2 && want[2])) { want[0] = want[1] = 1; }
+    if (!loop_time) {
+        printf("ibm_dem %s on the LAMMPS granular scene (confined, 1000 steps, 1 core)\n", ibm_dem_version());
+        printf("compiler %s, -ffp-contract=off%s%s%s; SSE2 pair kernel %s\n",
+#ifdef __VERSION__
+               __VERSION__,
+#else
+               "?",
+#endif
+#ifdef __OPTIMIZE__
+               ", optimized (make's CFLAGS, default -O2 -g)",
+#else
+               ", NOT optimized",
+#endif
+#ifdef __AVX2__
+               ", AVX2",
+#else
+               ", baseline x86-64 (no -march)",
+#endif
+#ifdef __FMA__
+               ", FMA",
+#else
+               "",
+#endif
+#ifdef IBM__DEM_HAVE_SSE2
+               "on"
+#else
+               "off"
+#endif
+               );
+        printf("| N | runs | ns/particle-step best | median | LAMMPS README ns | contacts/particle end | half-list neighbours/particle | list builds | bytes/agent (pool + dem) | KE/particle step 100 | step 1000 |\n");
+        printf("|---|---|---|---|---|---|---|---|---|---|---|\n");
+    }
+    for (k = 0; k < 3; k++) {
+        run runs[16];
+        int reps = reps_set > 0 ? reps_set : k == 0 ? 5 : k == 1 ? 3 : 1, i;
+        size_t n = (size_t)dims[k][0] * (size_t)dims[k][1] * 10;
+        if (!want[k]) continue;
+        if (reps > 16) reps = 16;
+        for (i = 0; i < reps; i++) if (scene(dims[k][0], dims[k][1], &runs[i])) { fprintf(stderr, "bench_dem: %s failed\n", names[k]); return 1; }
+        qsort(runs, (size_t)reps, sizeof runs[0], cmp_run);
+        if (loop_time) { printf("ibm loop time: %.6f s (N %zu, best of %d)\n", runs[0].seconds, n, reps); continue; }
+        printf("| %s | %d | %.1f | %.1f | %.1f | %.4f | %.2f | %llu | %.0f + %.0f | %.8g | %.8g |\n",
+               names[k], reps, runs[0].seconds / (double)n / 1000 * 1e9, runs[reps / 2].seconds / (double)n / 1000 * 1e9,
+               lammps_ns[k], runs[0].cpp, runs[0].neigh, (unsigned long long)runs[0].builds,
+               runs[0].bytes_pool, runs[0].bytes_dem, runs[0].ke100, runs[0].ke1000);
+        fflush(stdout);
+    }
+    if (!loop_time)
+        printf("LAMMPS (README): KE/particle at step 100 6.3120604 / 6.3083303 / 6.3218116, at 1000 0.15498901 / 0.14597778 / 0.15035145;\n"
+               "contacts/particle 9.43; 48 / 60 / 68 list builds. Builds here include one extra at step 100 (the KE check).\n");
+    return 0;
+}
