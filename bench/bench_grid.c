@@ -136,6 +136,14 @@ static void table(const char *title, int nx, int ny, int nz, const int cap[4], c
             }
         }
     }
+    {
+        /* a model for the explicit baseline's slow mode with this biofilm: the
+           diffusion layer between the biofilm (absorbing, ~10 voxels high) and
+           the Dirichlet top, rate 1 - (2/7)(1 - cos(pi / (nz - 10))) per sweep */
+        double rate = 1 - 2.0 / 7.0 * (1 - cos(PI / (nz - 10.0)));
+        printf("   explicit by the diffusion-layer model (%d voxels between biofilm and top): %.3g sweeps from 1e-3 to 1e-6\n",
+               nz - 10, log(1e3) / -log(rate));
+    }
     if (mg6 > 0 && ex6 > 0)
         printf("=> to 1e-6 from cold: multigrid %.1f sweep-eq, explicit %.3g%s sweeps: %.0fx%s fewer\n", mg6, ex6,
                ex6 > cap[3] ? "+" : "", ex6 / mg6, ex6 > cap[3] ? "+" : "");
