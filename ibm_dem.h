@@ -354,7 +354,9 @@ IBM_API ibm_result ibm_dem_phase(ibm_world *w, void *user);
 IBM_API double ibm_dem_pressure(const ibm_dem *dem);
 /* sum 1/2 (mass + eps_mass) v^2 (J). */
 IBM_API double ibm_dem_kinetic_energy(const ibm_pool *pool);
-/* Contacts (d < R) per agent counted for both partners, as LAMMPS's contact/atom. */
+/* Contacts (d < R) per agent counted for both partners, as LAMMPS's
+   contact/atom, at the last evaluation with the virial (the last step of
+   ibm_dem_steps, the pressure checks of ibm_dem_relax, ibm_dem_forces). */
 IBM_API double ibm_dem_contacts_per_agent(const ibm_dem *dem);
 
 /* ---- 8. Clusters ------------------------------------------------------------ */
@@ -1054,7 +1056,7 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums 
                     const ibm_real g = in * mi * mj / msum * gt * poly;
                     fxx -= g * vt1; fyy -= g * vt2; fzz -= g * vt3;
                 }
-                contacts += (size_t)in;
+                if (VIR) contacts += (size_t)in;
                 if (EPS) {
                     /* Eq. 5: k_eps (m_eps_i + m_eps_j) (d - d0) for d0 < d < 2 d0, d0 = R */
                     const ibm_real ine = ibm__dem_lt(rsq, 4 * R * R) - in;
@@ -1069,7 +1071,7 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums 
         }
         fx[i] += fxi; fy[i] += fyi; fz[i] += fzi;
     }
-    s->contacts = contacts;
+    if (VIR) s->contacts = contacts;
     s->virial += vir;
 }
 
@@ -1137,22 +1139,19 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_
             if (CLAMP) ccel = _mm_max_pd(ccel, _mm_setzero_pd());
             fxx = _mm_mul_pd(delx, ccel); fyy = _mm_mul_pd(dely, ccel); fzz = _mm_mul_pd(delz, ccel);
             _mm_storeu_pd(ax, fxx); _mm_storeu_pd(ay, fyy); _mm_storeu_pd(az, fzz);
-            _mm_storeu_pd(ai, in);
-            if (VIR) _mm_storeu_pd(av, _mm_mul_pd(ccel, rsq));
+            if (VIR) { _mm_storeu_pd(av, _mm_mul_pd(ccel, rsq)); _mm_storeu_pd(ai, in); }
             fxi += ax[0]; fyi += ay[0]; fzi += az[0];
             fx[j0] -= ax[0]; fy[j0] -= ay[0]; fz[j0] -= az[0];
-            cnt += ai[0];
-            if (VIR) vir += av[0];
+            if (VIR) { vir += av[0]; cnt += ai[0]; }
             if (two) {
                 fxi += ax[1]; fyi += ay[1]; fzi += az[1];
                 fx[j1] -= ax[1]; fy[j1] -= ay[1]; fz[j1] -= az[1];
-                cnt += ai[1];
-                if (VIR) vir += av[1];
+                if (VIR) { vir += av[1]; cnt += ai[1]; }
             }
         }
         fx[i] += fxi; fy[i] += fyi; fz[i] += fzi;
     }
-    s->contacts = (size_t)cnt;
+    if (VIR) s->contacts = (size_t)cnt;
     s->virial += vir;
 }
 #define IBM__DEM_HAVE_SSE2 1
@@ -1230,8 +1229,7 @@ static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
         else ibm__dem_walls(dem, pool, &s, 0, 1, 0);
     }
     if (dem->top_wall > 0) ibm__dem_walls(dem, pool, &s, dem->top_wall, -1, 0);
-    dem->contacts = s.contacts;
-    if (virial) dem->virial = s.virial;
+    if (virial) { dem->virial = s.virial; dem->contacts = s.contacts; }
 }
 
 /* ---- 7. Integration, relaxation, the phase ----------------------------------- */
