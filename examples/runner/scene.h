@@ -601,6 +601,7 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
         if (!f) goto done;
         fclose(f);
     }
+    if (rn_flow_check(&R, 0) < 0) goto done;        /* a flow from t = 0 acts in the first step */
     rn_stats_header(&R);
     rn_stats_row(&R, 0, 0);
     if (rn_snapshot(&R, 0, 0) < 0) goto done;
@@ -616,6 +617,9 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
     if (res != IBM_OK || R.failed) {
         fprintf(stderr, "%serror: the run failed at step %llu (t = %g s): %s\n", R.tag, (unsigned long long)R.w->step,
                 R.w->time, ibm_result_string(res));
+        if (res == IBM_ERR_POOL_FULL)
+            fprintf(stderr, "%s  the pool holds [run] capacity = %lld agents: raise it, e.g. --set run.capacity=%lld\n",
+                    R.tag, s->capacity, 2 * s->capacity);
         goto done;
     }
     if (R.warnings_dropped)
