@@ -279,6 +279,7 @@ typedef struct ibm_dem {
     ibm_real lx, ly, top_wall;
     bool substratum;
     int eps_group;
+    int simd;                 /* pair kernel: 0 scalar, 1 SSE2 (both give the same bits) */
     size_t capacity, max_neighbors, max_cells;
     ibm_logger log;
     ibm_dem_detach_fn on_detach;
@@ -604,6 +605,9 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
     out->on_leave = d->on_leave;
     out->user = d->user;
     out->alloc_ctx = d->alloc_ctx;
+#if defined(__SSE2__) || defined(_M_X64)
+    out->simd = 1;
+#endif
     return IBM_OK;
 }
 
@@ -1161,7 +1165,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_
 static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums *s, int flags)
 {
 #ifdef IBM__DEM_HAVE_SSE2
-    switch (flags) {
+    if (dem->simd > 0) switch (flags) {
     case 0: ibm__dem_pairs_sse2(dem, pool, s, 0, 0); return;
     case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, pool, s, 1, 0); return;
     case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, pool, s, 0, 1); return;

@@ -489,8 +489,24 @@ static void test_bruteforce_many_seeds(void **state)
         }
         assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
         brute_forces(&t->p, &d.params, L, true, d.top_wall, bx, by, bz, &cnt);
-        /* the list holds exactly the pairs within range + skin (the same criterion) */
+        /* the list holds exactly the pairs within range + skin (the same
+           criterion): the same number, and each listed pair is within it */
         assert_int_equal(dem->n_pairs, cnt);
+        {
+            size_t kk;
+            for (kk = 0; kk < n; kk++) {
+                uint32_t ii = dem->ord[kk], e;
+                for (e = dem->nb_start[kk]; e < dem->nb_start[kk + 1]; e++) {
+                    uint32_t j = dem->nb[e] & 0x0FFFFFFFu;
+                    double dx = t->p.x[ii] - t->p.x[j], dy = t->p.y[ii] - t->p.y[j], dz = t->p.z[ii] - t->p.z[j], R;
+                    bool eps = d.params.k_eps > 0 && t->p.eps_mass[ii] + t->p.eps_mass[j] > 0;
+                    dx -= L * floor(dx / L + 0.5); dy -= L * floor(dy / L + 0.5);
+                    R = t->p.outer_radius[ii] + t->p.outer_radius[j];
+                    assert_true(j != ii);
+                    assert_true(sqrt(dx * dx + dy * dy + dz * dz) < (eps ? 2 * R : R * 1.02) + 0.2 + 1e-12);
+                }
+            }
+        }
         for (i = 0; i < n; i++) {
             fscale = fmax(fscale, fabs(bx[i]) + fabs(by[i]) + fabs(bz[i]));
             err = fmax(err, fabs(t->p.fx[i] - bx[i]) + fabs(t->p.fy[i] - by[i]) + fabs(t->p.fz[i] - bz[i]));
@@ -498,6 +514,19 @@ static void test_bruteforce_many_seeds(void **state)
         /* different formula order and summation order: each force is a sum
            of at most ~20 terms of size <= fscale, each rounded: 1e-12 fscale */
         assert_true(err <= 1e-12 * fscale);
+        if (!d.params.hertz && d.params.gamma_t == 0 && d.params.k_eps == 0 && dem->simd > 0) {
+            /* the SIMD kernel and the scalar one give the same bits */
+            double *sx = (double *)malloc(3 * n * sizeof(double));
+            memcpy(sx, t->p.fx, n * sizeof(double));
+            memcpy(sx + n, t->p.fy, n * sizeof(double));
+            memcpy(sx + 2 * n, t->p.fz, n * sizeof(double));
+            dem->simd = 0;
+            assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+            assert_memory_equal(sx, t->p.fx, n * sizeof(double));
+            assert_memory_equal(sx + n, t->p.fy, n * sizeof(double));
+            assert_memory_equal(sx + 2 * n, t->p.fz, n * sizeof(double));
+            free(sx);
+        }
         free(bx);
         ibm_dem_destroy(dem);
         tpool_free(t);
