@@ -124,6 +124,39 @@ static void test_valid_scene_checks(void **state)
     free(out);
 }
 
+/* `check` prints every key, and Eq. 7's groups of the sweep's corners match
+   the paper: delta = 1.52e-2 and 3.05e-2, kappa = 0.35 and 1.40, beta =
+   1.33e-2 (Table 1 and Figs 4-6). The paper rounds rho_X ("about 150"), so
+   delta is compared to 1 %. */
+static void check_groups(const char *scene, double delta, double kappa)
+{
+    char *out = NULL, *p;
+    double d, k, b;
+    int i;
+    assert_int_equal(run_ibm(&out, "check %s", scene), 0);
+    for (i = 0; i < RN_NKEYS; i++) {
+        char pat[96];
+        snprintf(pat, sizeof pat, "\n%s = ", rn_keys[i].name);
+        assert_non_null(strstr(out, pat));
+    }
+    p = strstr(out, "delta = ");
+    assert_non_null(p);
+    assert_int_equal(sscanf(p, "delta = %lf, kappa = %lf, beta = %lf", &d, &k, &b), 3);
+    assert_true(fabs(d - delta) <= 0.01 * delta);
+    assert_true(fabs(k - kappa) <= 1e-3 * kappa);
+    assert_true(fabs(b - 1.33e-2) <= 1e-3 * 1.33e-2);
+    free(out);
+}
+
+static void test_check_prints_the_papers_groups(void **state)
+{
+    (void)state;
+    check_groups("scenes/fig4_delta_low_kappa_low.ini", 1.52e-2, 0.35);
+    check_groups("scenes/fig4_delta_high_kappa_low.ini", 3.05e-2, 0.35);
+    check_groups("scenes/fig4_delta_low_kappa_high.ini", 1.52e-2, 1.40);
+    check_groups("scenes/fig4_delta_high_kappa_high.ini", 3.05e-2, 1.40);
+}
+
 static void test_error_unknown_section(void **state)
 {
     static const char *const want[] = { "bad.ini:2", "[domian]", "allowed", "[domain]", NULL };
@@ -460,9 +493,10 @@ static void test_same_seed_same_files(void **state)
     struct dirent *e;
     int files = 0;
     (void)state;
-    run_tiny("det_a", NULL, a, sizeof a);
-    run_tiny("det_b", NULL, b, sizeof b);
-    run_tiny("det_c", "--seed 8", c, sizeof c);
+    /* with every phase: biology, the solver, mechanics, output */
+    run_tiny("det_a", "--set grid.mode=solve", a, sizeof a);
+    run_tiny("det_b", "--set grid.mode=solve", b, sizeof b);
+    run_tiny("det_c", "--set grid.mode=solve --seed 8", c, sizeof c);
     d = opendir(a);
     assert_non_null(d);
     while ((e = readdir(d)) != NULL) {
@@ -1059,6 +1093,7 @@ int main(int argc, char **argv)
     const struct CMUnitTest tests[] = {
         cmocka_unit_test(test_help_lists_every_command),
         cmocka_unit_test(test_valid_scene_checks),
+        cmocka_unit_test(test_check_prints_the_papers_groups),
         cmocka_unit_test(test_error_unknown_section),
         cmocka_unit_test(test_error_unknown_key),
         cmocka_unit_test(test_error_malformed_line),
