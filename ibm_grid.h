@@ -158,7 +158,7 @@
    MEMORY
        ibm_grid_mem_size(desc) then ibm_grid_init(desc, mem, bytes, grid), or
        ibm_grid_create/ibm_grid_destroy (one IBM_MALLOC). Nothing allocates in
-       a solve. For n voxels, about (14 + 2 n_groups + n_solutes) n doubles
+       a solve. For n voxels, about (12 + 2 n_groups + n_solutes) n doubles
        plus 1/7 of that for the coarse levels.
 
    ERRORS

@@ -261,12 +261,24 @@ static void weak_sink(int nx, int ny, int nz, int cap)
         printf("%4d x %4d x %4d %-17s multigrid %5.1f eq %8.3f ms | explicit %9.3g sweeps %10.4g ms | %6.0fx fewer%s\n",
                nx, ny, nz, pass == 0 ? "no biomass" : "40-cell inoculum", mg, 1e3 * mgt, ex, 1e3 * ext, ex / mg, note);
         if (pass == 0) {
-            /* theory: uniform dt = 1 / max diag = 1 / (7 D) (the top row); the slowest
-               mode is constant in x, y and has 2 D (1 - cos(pi / (2 nz))) */
-            double rate = 1 - 2.0 / 7.0 * (1 - cos(PI / (2.0 * nz)));
-            double th = log(1e-2 / 1e-6) / -log(rate) + (c.hit[0] ? c.sweeps[0] : 0);
-            printf("%17s explicit, no biomass, by theory: %.3g sweeps (measured to 1e-2, then rate 1 - (2/7)(1 - cos(pi/(2 nz)))): %.0fx\n",
-                   "", th, th / mg);
+            /* theory for the explicit iteration without biomass. dt = 1 / max diag
+               = 1 / (7 D) (the top row). The cold-start error is -S_b everywhere;
+               its slowest component is phi_0(j) = cos(theta (j + 1/2)), theta =
+               pi / (2 nz) (an exact eigenvector of the cell-centred no-flux /
+               Dirichlet operator, eigenvalue 2 D (1 - cos theta)), decaying by
+               1 - (2/7)(1 - cos theta) per sweep. Its share of the relative
+               residual starts at |lambda c0| ||phi_0|| / (||d|| S_b). */
+            double th = PI / (2.0 * nz), lam = 2 * (1 - cos(th)), rate = 1 - lam / 7.0;
+            double pp = 0, p1 = 0, dd = 0, amp, sweeps;
+            int jz;
+            for (jz = 0; jz < nz; jz++) {
+                double ph = cos(th * (jz + 0.5)), dj = jz == 0 ? 5 : jz == nz - 1 ? 7 : 6;
+                pp += ph * ph; p1 += ph; dd += dj * dj;
+            }
+            amp = lam * (p1 / pp) * sqrt(pp) / sqrt(dd);   /* D, S_b and nx ny cancel */
+            sweeps = log(amp / 1e-6) / -log(rate);
+            printf("%17s explicit, no biomass, by theory: %.3g sweeps (slowest mode: residual share %.2e, rate 1 - %.2e): %.0fx\n",
+                   "", sweeps, amp, lam / 7.0, sweeps / mg);
         }
         ibm_grid_destroy(g);
     }
