@@ -814,6 +814,21 @@ static void test_five_solutes(void **state)
     ibm_grid_destroy(g);
 }
 
+/* One solute costs one: the work arrays are shared, so every extra solute
+   adds exactly its field (n doubles, plus at most 64 bytes of alignment). */
+static void test_memory_per_solute(void **state)
+{
+    ibm_grid_desc d1 = ibm_grid_default_desc(), d5 = ibm_grid_default_desc();
+    size_t n = 30 * 12 * 30, m1, m5;
+    (void)state;
+    ibm_kinetics_preset_nitrifier(&d5.kinetics);
+    d1.kinetics.n_groups = d5.kinetics.n_groups;   /* same groups, 1 vs 5 solutes */
+    m1 = ibm_grid_mem_size(&d1);
+    m5 = ibm_grid_mem_size(&d5);
+    assert_true(m5 >= m1 + 4 * n * sizeof(ibm_real));
+    assert_true(m5 <= m1 + 4 * n * sizeof(ibm_real) + 64);
+}
+
 /* ---- errors ------------------------------------------------------------- */
 
 static void test_bad_settings(void **state)
@@ -926,6 +941,7 @@ int main(void)
         cmocka_unit_test(test_skip_unchanged),
         cmocka_unit_test(test_reactor_bulk),
         cmocka_unit_test(test_five_solutes),
+        cmocka_unit_test(test_memory_per_solute),
         cmocka_unit_test(test_bad_settings),
         cmocka_unit_test(test_divergence_restores),
     };
