@@ -1,7 +1,7 @@
 /* ibm - the scene runner: the program a new user runs first.
 
        build/ibm run scenes/default.ini --out out/default
-       build/ibm check scenes/fig4_low.ini
+       build/ibm check scenes/fig4_delta_low_kappa_low.ini
        build/ibm render out/default
        build/ibm --help
 

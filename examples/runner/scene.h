@@ -563,7 +563,8 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
     int rc = 1, k;
     memset(&R, 0, sizeof R);
     R.sc = s; R.org = o; R.quiet = quiet; R.tag = tag ? tag : "";
-    R.tty = isatty(2);
+    /* replicates share stderr: one line per N steps each, never a bar */
+    R.tty = isatty(2) && !strstr(R.tag, "rep-");
     snprintf(R.dir, sizeof R.dir, "%s", dir);
     if (rn_mkdirs(dir) < 0 || (s->png && (snprintf(path, sizeof path, "%s/png", dir), rn_mkdirs(path) < 0))) {
         fprintf(stderr, "%serror: cannot create the output directory %s: %s\n", R.tag, dir, strerror(errno));
