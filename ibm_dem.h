@@ -1117,7 +1117,6 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_
             __m128d dely = _mm_sub_pd(yi, _mm_setr_pd(y[j0], y[j1]));
             const __m128d delz = _mm_sub_pd(zi, _mm_setr_pd(z[j0], z[j1]));
             __m128d rsq, R, in, rr, mj, msum, vnnr, inv, delta, ccel, fxx, fyy, fzz;
-            double ax[2], ay[2], az[2], av[2], ai[2];
             if ((w0 >> 28) != IBM__DEM_NOSHIFT || (w1 >> 28) != IBM__DEM_NOSHIFT) {
                 /* adding 0.0 to the unshifted lane leaves it as it is */
                 delx = _mm_add_pd(delx, _mm_setr_pd(shx[w0 >> 28], shx[w1 >> 28]));
@@ -1142,15 +1141,21 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_
                                          _mm_mul_pd(_mm_mul_pd(_mm_mul_pd(_mm_mul_pd(in, mi), mj), gn), vnnr)), inv);
             if (CLAMP) ccel = _mm_max_pd(ccel, _mm_setzero_pd());
             fxx = _mm_mul_pd(delx, ccel); fyy = _mm_mul_pd(dely, ccel); fzz = _mm_mul_pd(delz, ccel);
-            _mm_storeu_pd(ax, fxx); _mm_storeu_pd(ay, fyy); _mm_storeu_pd(az, fzz);
-            if (VIR) { _mm_storeu_pd(av, _mm_mul_pd(ccel, rsq)); _mm_storeu_pd(ai, in); }
-            fxi += ax[0]; fyi += ay[0]; fzi += az[0];
-            fx[j0] -= ax[0]; fy[j0] -= ay[0]; fz[j0] -= az[0];
-            if (VIR) { vir += av[0]; cnt += ai[0]; }
+            {
+                const double x0 = _mm_cvtsd_f64(fxx), y0 = _mm_cvtsd_f64(fyy), z0 = _mm_cvtsd_f64(fzz);
+                fxi += x0; fyi += y0; fzi += z0;
+                fx[j0] -= x0; fy[j0] -= y0; fz[j0] -= z0;
+                if (VIR) {
+                    const __m128d t = _mm_mul_pd(ccel, rsq);
+                    vir += _mm_cvtsd_f64(t); cnt += _mm_cvtsd_f64(in);
+                    if (two) { vir += _mm_cvtsd_f64(_mm_unpackhi_pd(t, t)); cnt += _mm_cvtsd_f64(_mm_unpackhi_pd(in, in)); }
+                }
+            }
             if (two) {
-                fxi += ax[1]; fyi += ay[1]; fzi += az[1];
-                fx[j1] -= ax[1]; fy[j1] -= ay[1]; fz[j1] -= az[1];
-                if (VIR) { vir += av[1]; cnt += ai[1]; }
+                const double x1 = _mm_cvtsd_f64(_mm_unpackhi_pd(fxx, fxx)), y1 = _mm_cvtsd_f64(_mm_unpackhi_pd(fyy, fyy));
+                const double z1 = _mm_cvtsd_f64(_mm_unpackhi_pd(fzz, fzz));
+                fxi += x1; fyi += y1; fzi += z1;
+                fx[j1] -= x1; fy[j1] -= y1; fz[j1] -= z1;
             }
         }
         fx[i] += fxi; fy[i] += fyi; fz[i] += fzi;
