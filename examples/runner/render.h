@@ -136,7 +136,7 @@ static int rn_render(const rn_agents *a, int view, double lx, double ly, double 
     float *shade = (float *)malloc(sizeof(float) * (size_t)W * (size_t)H);
     rn_canvas cv;
     size_t i;
-    int rc, fs, hb;
+    int rc, fs, hb, img;
     const float L[3] = { -0.42f, 0.62f, 0.66f };
     float Hv[3], hn;
     if (!depth || !col || !shade) { free(depth); free(col); free(shade); return -1; }
@@ -158,12 +158,18 @@ static int rn_render(const rn_agents *a, int view, double lx, double ly, double 
         }
     }
 
-    for (i = 0; i < a->n; i++) {
-        double u = a->x[i] * scale, v, d, R = a->r[i] * scale;
+    /* x (and, seen from the top, y) are periodic: a sphere across an edge
+       shows on both sides */
+    for (i = 0; i < a->n; i++) for (img = 0; img < 9; img++) {
+        double xs = a->x[i] + (img % 3 - 1) * lx, ys = a->y[i] + (img / 3 - 1) * ly;
+        double u = xs * scale, v, d, R = a->r[i] * scale;
         float base[3];
         int x0, x1, y0, y1;
+        if (xs + a->r[i] < 0 || xs - a->r[i] > lx) continue;
+        if (view == RN_VIEW_SIDE && img / 3 != 1) continue;
+        if (view == RN_VIEW_TOP && (ys + a->r[i] < 0 || ys - a->r[i] > ly)) continue;
         if (view == RN_VIEW_SIDE) { v = (hw - a->z[i]) * scale; d = a->y[i]; }
-        else { v = (ly - a->y[i]) * scale; d = -a->z[i]; }
+        else { v = (ly - ys) * scale; d = -a->z[i]; }
         if (a->g[i] >= 0 && a->g[i] < 8) gpresent[a->g[i]] = 1;
         rn_group_colour(a->g[i], base);
         x0 = (int)floor(u - R); x1 = (int)ceil(u + R);
