@@ -101,14 +101,17 @@
                             voxel i / 2 in every dimension longer than 1, so
                             an odd size leaves a last aggregate of one voxel
                             (30 -> 15 -> 8 -> 4 -> 2). Coarse operators are
-                            built by summing the fine face conductances over
-                            a coarse face and dividing by the coarsening
-                            factor of that direction (which is exactly the
-                            re-discretised operator on 2:1 aggregates),
-                            advective coefficients and dR summed. Restriction
-                            sums the residual over the aggregate;
-                            prolongation is tensor-product linear (3/4, 1/4)
-                            with the BC's ghost rule at boundaries (constant
+                            re-discretised on these slabs of unequal width:
+                            a coarse face conducts the sum of D A over its
+                            fine faces divided by the coarse centre distance
+                            (half the slab width at a Dirichlet wall); the
+                            advective coefficients and the Newton term are
+                            summed. A periodic dimension coarsened to one
+                            slab drops its wrap faces. Restriction sums the
+                            residual over the aggregate; prolongation is
+                            tensor-product linear in the slab centres, with
+                            the homogeneous BC at walls (0 at a Dirichlet
+                            wall, constant at a no-flux wall; constant
                             in singleton aggregates). Smoother: red-black
                             Gauss-Seidel. The coarsest level (every dimension
                             <= 2) gets params.coarse_sweeps Gauss-Seidel
@@ -131,7 +134,7 @@
    SKIPPING AND COST
        ibm_grid_solve_all solves a solute again only when the biomass
        densities changed by more than params.skip_tol (max norm, relative to
-       the largest density) since its last converged solve, or its bulk value
+       the largest density) since the last solve of all solutes, or its bulk value
        changed by more than skip_tol relative, or its last solve did not
        converge. Work arrays are shared by the solutes (one is solved at a
        time), so a scene with one solute pays for one. Solutes are coupled
@@ -169,7 +172,9 @@
        the field as before the solve.
 
    THREADS AND DETERMINISM
-       Serial; a grid must not be used by two threads at once; separate grids
+       Serial; a grid must not be used by two threads at once (even
+       ibm_grid_residual and ibm_grid_flux rebuild the operator in the work
+       arrays); separate grids
        are independent. Loops run in index order: same inputs, same bits.
 
    LICENSE: MIT (see the end of ibm.h).
