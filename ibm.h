@@ -451,7 +451,8 @@ typedef struct ibm_world_desc {
     ibm_kinetics kinetics;
     ibm_bio_params bio;
     ibm_box box;
-    ibm_voxels voxels;             /* diagnostics grid; 0: 30 x 12 x 30 over the box */
+    ibm_voxels voxels;             /* diagnostics grid; 0: cubes of lz / 30 (the paper's
+                                      3.33 um) tiling the box, 30 x 12 x 30 in the paper's */
     ibm_logger logger;
     double (*clock)(void *user);   /* optional wall clock (s) for phase timings */
     void *clock_user;
@@ -1433,10 +1434,14 @@ IBM_API ibm_world_desc ibm_world_default_desc(void)
 
 static ibm_voxels ibm__voxels_of(const ibm_world_desc *d)
 {
+    /* default: the paper's voxel (Lz / 30, 3.33 um in every paper box),
+       as many as tile the box */
     ibm_voxels v = d->voxels;
-    if (v.nx == 0 && v.ny == 0 && v.nz == 0 && v.h == 0) {
-        v.nx = 30; v.ny = 12; v.nz = 30;
-        v.h = d->box.lx / 30.0;
+    if (v.nx == 0 && v.ny == 0 && v.nz == 0 && v.h == 0 && d->box.lz > 0) {
+        v.nz = 30;
+        v.h = d->box.lz / 30.0;
+        v.nx = (int)floor(d->box.lx / v.h + 0.5);
+        v.ny = (int)floor(d->box.ly / v.h + 0.5);
     }
     return v;
 }
@@ -1503,6 +1508,12 @@ static ibm_result ibm__check_desc(const ibm_world_desc *d, const ibm_logger *log
     }
     if (v.nx <= 0 || v.ny <= 0 || v.nz <= 0 || !(v.h > 0)) {
         ibm_log(log, IBM_LOG_ERROR, "world: diagnostic voxels %d x %d x %d of side %g m must all be > 0", v.nx, v.ny, v.nz, v.h);
+        return IBM_ERR_INVALID;
+    }
+    if (fabs(v.nx * v.h - d->box.lx) > 1e-9 * d->box.lx || fabs(v.ny * v.h - d->box.ly) > 1e-9 * d->box.ly ||
+        fabs(v.nz * v.h - d->box.lz) > 1e-9 * d->box.lz) {
+        ibm_log(log, IBM_LOG_ERROR, "world: %d x %d x %d voxels of %g m (%g x %g x %g m) do not tile the box %g x %g x %g m; "
+                "set desc.voxels", v.nx, v.ny, v.nz, v.h, v.nx * v.h, v.ny * v.h, v.nz * v.h, d->box.lx, d->box.ly, d->box.lz);
         return IBM_ERR_INVALID;
     }
     r = ibm_kinetics_validate(&d->kinetics, log);

@@ -119,6 +119,19 @@ static void test_bad_desc_is_named(void **state)
     d.bio.integrator = IBM_EXACT;   /* the exact integrator has no such limit */
     assert_int_equal(ibm_world_create(&d, &w), IBM_OK);
     ibm_world_destroy(w);
+    /* the default voxels follow the box: the detachment box 200 x 40 x 100 um
+       gets 60 x 12 x 30 voxels of 100/30 um */
+    d.box.lx = 200e-6;
+    assert_int_equal(ibm_world_create(&d, &w), IBM_OK);
+    assert_int_equal(w->voxels.nx, 60);
+    assert_int_equal(w->voxels.ny, 12);
+    assert_int_equal(w->voxels.nz, 30);
+    assert_true(rel(w->voxels.h, 100e-6 / 30) < 1e-15);
+    ibm_world_destroy(w);
+    /* voxels that do not tile the box are refused */
+    d.voxels.nx = 30; d.voxels.ny = 12; d.voxels.nz = 30; d.voxels.h = 3e-6;
+    assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "do not tile the box"));
 }
 
 /* ---- random numbers ------------------------------------------------------ */
