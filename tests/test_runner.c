@@ -1046,6 +1046,14 @@ static void test_run_with_solver(void **state)
         double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
         assert_true(fabs(lhs - rhs) <= 1e-12 * cell(&t, r, "total_mass"));
         if (cell(&t, r, "sweeps_S") > 0) assert_true(cell(&t, r, "residual_S") <= 1e-8);
+        /* The biology of step r consumed at the field solved after step r-1,
+           on the biomass of then: at steady state what it took is what came
+           in through the top, dt times the flux (sign: uptake < 0 < flux).
+           The solve stops at a residual of 1e-8 of one diffusion term per
+           voxel; the flux through the top is the net of many such terms and
+           agrees to about 1e-6 (measured), so 1e-5 leaves room. */
+        assert_true(cell(&t, r - 1, "flux_S") > 0);
+        assert_true(fabs(cell(&t, r, "uptake_S") + 1000.0 * cell(&t, r - 1, "flux_S")) <= 1e-5 * 1000.0 * cell(&t, r - 1, "flux_S"));
     }
     assert_true(cell(&t, 1, "sweeps_S") > 0);
     snprintf(path, sizeof path, "%s/fields_000016.vti", dir);

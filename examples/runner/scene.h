@@ -69,6 +69,7 @@ typedef struct rn_run {
     /* filled by the chemistry and mechanics phases, for stats.csv */
     int sweeps[IBM_MAX_SOLUTES];
     double residual[IBM_MAX_SOLUTES];
+    double flux[IBM_MAX_SOLUTES];   /* kg/s into the domain through the Dirichlet faces */
     long relax_steps;
     double pressure;
     uint64_t detach_events, detached_agents;
@@ -208,6 +209,7 @@ static ibm_result rn_grid_phase(ibm_world *w, void *user)
         const ibm_grid_report *rep = &r->grid->last[k];
         r->sweeps[k] = rep->stop == IBM_GRID_SKIPPED ? 0 : rep->sweeps;
         r->residual[k] = rep->residual;
+        r->flux[k] = ibm_grid_flux(r->grid, k);
     }
     return res;
 }
@@ -329,7 +331,8 @@ static void rn_stats_header(rn_run *r)
     for (g = 0; g < k->n_groups; g++) fprintf(f, ",vf_%s", k->group[g].name);
     fprintf(f, ",vf_bacteria,biofilm_volume,biofilm_volume_fraction,mean_height,max_height,roughness,roughness_rel,porosity");
     fprintf(f, ",total_mass,grown,lost,eps_produced,removed,left,divisions,excretions,deaths,removals");
-    for (s = 0; s < r->n_solutes; s++) fprintf(f, ",sweeps_%s,residual_%s", k->solute[s].name, k->solute[s].name);
+    for (s = 0; s < r->n_solutes; s++)
+        fprintf(f, ",sweeps_%s,residual_%s,flux_%s,uptake_%s", k->solute[s].name, k->solute[s].name, k->solute[s].name, k->solute[s].name);
     fprintf(f, ",relax_steps,pressure,shear_rate,detach_events,detached_agents,detached_volume");
     fprintf(f, ",wall_biology,wall_chemistry,wall_mechanics,wall_output\n");
 }
@@ -368,7 +371,8 @@ static void rn_stats_row(rn_run *r, uint64_t step, double time)
     fprintf(f, ",%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%llu,%llu,%llu,%llu", total, grown, lost, w->total.eps_produced,
             w->total.removed, r->left_mass, (unsigned long long)w->total.divisions, (unsigned long long)w->total.excretions,
             (unsigned long long)w->total.deaths, (unsigned long long)w->total.removals);
-    for (s = 0; s < r->n_solutes; s++) fprintf(f, ",%d,%.3g", r->sweeps[s], r->residual[s]);
+    for (s = 0; s < r->n_solutes; s++)
+        fprintf(f, ",%d,%.3g,%.9g,%.9g", r->sweeps[s], r->residual[s], r->flux[s], step ? w->ledger.solute[s] : 0.0);
     fprintf(f, ",%ld,%.6g,%.9g,%llu,%llu,%.9g", r->relax_steps, r->pressure, r->flow_on ? r->sc->shear : 0.0,
             (unsigned long long)r->detach_events, (unsigned long long)r->detached_agents, r->detached_volume);
     fprintf(f, ",%.4f,%.4f,%.4f,%.4f\n", rn_phase_seconds(r, "biology"), rn_phase_seconds(r, "chemistry"),
