@@ -49,6 +49,7 @@
        4. The discretisation (operator, residual, flux, reaction integral)
        5. Solvers: explicit, Jacobi, red-black SOR, multigrid
        6. Solve-all with skipping, the reactor bulk, the scheduler phase
+       7. Snapshot (checkpoints through ibm.h's ibm_snapshot_save/_load)
 
    CONFIG MACROS
        Those of ibm.h (IBM_API, IBM_STATIC, IBM_ASSERT, IBM_MALLOC/IBM_FREE,
@@ -389,6 +390,14 @@ IBM_API void ibm_grid_update_bulk(ibm_grid *g, ibm_real dt);
    solves every solute (skipping), updates the reactor bulk by w->bio.dt,
    senses. */
 IBM_API ibm_result ibm_grid_phase(ibm_world *w, void *user);
+
+/* ---- 7. Snapshot -------------------------------------------------------- */
+
+/* An ibm_snap_fn (see ibm.h section 9) for the grid's state: the fields, the
+   densities of the last full solve (so that skipping decides as it would
+   have), the bulk values (the reactor's), and the last reports. The grid must
+   have the same dimensions, solutes and groups as the one saved. */
+IBM_API ibm_result ibm_grid_snapshot(void *grid, ibm_snapshot *s);
 
 #ifdef __cplusplus
 }
@@ -1693,6 +1702,47 @@ IBM_API ibm_result ibm_grid_phase(ibm_world *w, void *user)
     if (r != IBM_OK) return r;
     ibm_grid_update_bulk(g, w->bio.dt);
     return ibm_grid_sense(g, &w->pool);
+}
+
+IBM_API ibm_result ibm_grid_snapshot(void *grid, ibm_snapshot *s)
+{
+    ibm_grid *g = (ibm_grid *)grid;
+    uint32_t dims[5], want[5];
+    unsigned char solved[IBM_MAX_SOLUTES];
+    size_t ns, ng;
+    int k;
+    want[0] = (uint32_t)g->nx; want[1] = (uint32_t)g->ny; want[2] = (uint32_t)g->nz;
+    want[3] = (uint32_t)g->n_solutes; want[4] = (uint32_t)g->n_groups;
+    ns = (size_t)g->n_solutes;
+    ng = (size_t)(g->n_groups > 0 ? g->n_groups : 1);
+    ibm_snap_begin_section(s, "GRID", 1);
+    if (ibm_snap_writing(s)) {
+        ibm_snap_put(s, want, sizeof want);
+    } else {
+        ibm_snap_get(s, dims, sizeof dims);
+        if (s->err != IBM_OK) return s->err;
+        if (memcmp(dims, want, sizeof dims) != 0) {
+            char msg[200];
+            ibm_format(msg, sizeof msg, "the snapshot's grid is %u x %u x %u with %u solutes and %u groups; "
+                       "this grid is %d x %d x %d with %d and %d", (unsigned)dims[0], (unsigned)dims[1], (unsigned)dims[2],
+                       (unsigned)dims[3], (unsigned)dims[4], g->nx, g->ny, g->nz, g->n_solutes, g->n_groups);
+            ibm_snap_error(s, IBM_ERR_INVALID, msg);
+            return s->err;
+        }
+    }
+    for (k = 0; k < g->n_solutes; k++) solved[k] = (unsigned char)g->solved[k];
+    ibm_snap_array(s, g->conc, ns * g->n * sizeof(ibm_real));
+    ibm_snap_array(s, g->snap, ng * g->n * sizeof(ibm_real));
+    ibm_snap_array(s, g->bulk_solved, ns * sizeof(ibm_real));
+    ibm_snap_array(s, solved, ns);
+    ibm_snap_array(s, g->p.bulk, ns * sizeof(ibm_real));
+    ibm_snap_array(s, g->last, ns * sizeof(ibm_grid_report));
+    ibm_snap_end_section(s);
+    if (s->mode == IBM_SNAP_LOAD && s->err == IBM_OK) {
+        for (k = 0; k < g->n_solutes; k++) g->solved[k] = solved[k] != 0;
+        g->built_solute = -1;       /* operators are rebuilt from the loaded state */
+    }
+    return s->err;
 }
 
 #ifdef __cplusplus

@@ -921,6 +921,82 @@ static void test_divergence_restores(void **state)
     ibm_grid_destroy(g);
 }
 
+/* Checkpoint: 2N steps of biology + chemistry in one go against N steps,
+   save (world and grid), load into a fresh world and grid, N steps: the
+   agents and the fields must be the same bytes. A reactor bulk makes the
+   bulk value part of the state. */
+typedef struct { ibm_world *w; ibm_grid *g; } wg_pair;
+
+static wg_pair wg_make(void)
+{
+    ibm_world_desc wd = ibm_world_default_desc();
+    ibm_grid_desc gd;
+    wg_pair r;
+    int i;
+    wd.capacity = 20000;
+    wd.seed = 99;
+    assert_int_equal(ibm_world_create(&wd, &r.w), IBM_OK);
+    for (i = 0; i < 8; i++) assert_int_equal(ibm_world_add_agent(r.w, IBM_HET, (6.0 + 12.5 * i) * 1e-6, 20e-6, 0.5e-6, 0, NULL), IBM_OK);
+    gd = ibm_grid_desc_of_world(r.w);
+    gd.params.reactor = true;
+    gd.params.reactor_volume = 1e-9;
+    gd.params.reactor_flow = 1e-12;
+    gd.params.inflow[0] = 1e-4;
+    assert_int_equal(ibm_grid_create(&gd, &r.g), IBM_OK);
+    ibm_grid_fill(r.g, 0, gd.params.bulk[0]);
+    assert_int_equal(ibm_world_add_phase(r.w, "biology", ibm_bio_phase, NULL, 1, 0), IBM_OK);
+    assert_int_equal(ibm_world_add_phase(r.w, "chemistry", ibm_grid_phase, r.g, 1, 10), IBM_OK);
+    assert_int_equal(ibm_grid_phase(r.w, r.g), IBM_OK);
+    return r;
+}
+
+static void test_snapshot_round_trip(void **state)
+{
+    wg_pair a = wg_make(), b = wg_make(), c;
+    ibm_snap_fn fns[2];
+    void *objs[2];
+    size_t n;
+    unsigned char *buf;
+    int i;
+    (void)state;
+    fns[0] = ibm_world_snapshot; fns[1] = ibm_grid_snapshot;
+    for (i = 0; i < 16; i++) assert_int_equal(ibm_world_step(a.w), IBM_OK);
+    for (i = 0; i < 8; i++) assert_int_equal(ibm_world_step(b.w), IBM_OK);
+    objs[0] = b.w; objs[1] = b.g;
+    n = ibm_snapshot_size(fns, objs, 2);
+    buf = (unsigned char *)malloc(n);
+    assert_int_equal(ibm_snapshot_save(fns, objs, 2, buf, n, &n, NULL), IBM_OK);
+    c = wg_make();
+    objs[0] = c.w; objs[1] = c.g;
+    assert_int_equal(ibm_snapshot_load(fns, objs, 2, buf, n, NULL), IBM_OK);
+    for (i = 0; i < 8; i++) assert_int_equal(ibm_world_step(c.w), IBM_OK);
+    assert_true(a.w->pool.count > 50);
+    assert_int_equal(a.w->pool.count, c.w->pool.count);
+    assert_memory_equal(a.w->pool.x, c.w->pool.x, a.w->pool.count * sizeof(ibm_real));
+    assert_memory_equal(a.w->pool.mass, c.w->pool.mass, a.w->pool.count * sizeof(ibm_real));
+    assert_memory_equal(a.w->pool.conc, c.w->pool.conc, a.w->pool.count * sizeof(ibm_real));
+    assert_memory_equal(a.g->conc, c.g->conc, a.g->n * sizeof(ibm_real));
+    assert_memory_equal(a.g->p.bulk, c.g->p.bulk, sizeof(ibm_real));
+    assert_true(a.g->p.bulk[0] != 1e-4);         /* the reactor did move the bulk */
+    /* a grid of another size refuses the snapshot and keeps its field */
+    {
+        ibm_grid_desc gd = ibm_grid_default_desc();
+        ibm_grid *other = NULL;
+        ibm_real before;
+        gd.nx = 15; gd.box.lx = 50e-6;
+        assert_int_equal(ibm_grid_create(&gd, &other), IBM_OK);
+        ibm_grid_fill(other, 0, 3e-5);
+        before = other->conc[7];
+        objs[0] = b.w; objs[1] = other;
+        assert_int_equal(ibm_snapshot_load(fns, objs, 2, buf, n, NULL), IBM_ERR_INVALID);
+        assert_true(other->conc[7] == before);
+        ibm_grid_destroy(other);
+    }
+    free(buf);
+    ibm_grid_destroy(a.g); ibm_grid_destroy(b.g); ibm_grid_destroy(c.g);
+    ibm_world_destroy(a.w); ibm_world_destroy(b.w); ibm_world_destroy(c.w);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -938,6 +1014,7 @@ int main(void)
         cmocka_unit_test(test_upwind_advection),
         cmocka_unit_test(test_deposit_and_sense),
         cmocka_unit_test(test_phase_in_world),
+        cmocka_unit_test(test_snapshot_round_trip),
         cmocka_unit_test(test_skip_unchanged),
         cmocka_unit_test(test_reactor_bulk),
         cmocka_unit_test(test_five_solutes),
