@@ -404,6 +404,51 @@ static void test_shear_drag(void **state)
     tpool_free(t);
 }
 
+static void test_viscous_and_displacement_cap(void **state)
+{
+    /* viscous damping alone: v(t) = v0 exp(-gamma t / m), exact per step */
+    const double m = PI / 6, g = 2.0, v0 = 3.0;
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    size_t a, b;
+    int k;
+    (void)state;
+    d.no_substratum = true;
+    d.params.viscous = g;
+    d.params.sort_every = 0;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    a = add_sphere(&t->p, 5, 5, 5, 0.5, m, 0);
+    t->p.vy[a] = v0;
+    for (k = 1; k <= 50; k++) {
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+        /* two exact exponentials of dt/2 per step: rounding only */
+        assert_true(fabs(t->p.vy[0] - v0 * exp(-g * k * d.params.dt / m)) <= 1e-13 * v0);
+    }
+    ibm_dem_destroy(dem);
+    /* the cap (nve/limit): two spheres overlapping by half a diameter with a
+       stiff spring fly apart, but no one moves more than max_disp per step */
+    t->p.count = 0;
+    d.params.viscous = 0;
+    d.params.kn = 2e6;
+    d.params.max_disp = 1e-3;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    a = add_sphere(&t->p, 5, 5, 5, 0.5, m, 0);
+    b = add_sphere(&t->p, 5.5, 5, 5, 0.5, m, 0);
+    for (k = 0; k < 100; k++) {
+        double xa = t->p.x[a], xb = t->p.x[b];
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+        /* max_disp plus the rounding of x + dt v */
+        assert_true(fabs(t->p.x[a] - xa) <= 1e-3 * (1 + 1e-12));
+        assert_true(fabs(t->p.x[b] - xb) <= 1e-3 * (1 + 1e-12));
+    }
+    /* and at the cap for the first steps: without it the first step alone
+       would move each by dt^2 kn delta / (2 m) = 0.47 */
+    assert_true(t->p.x[b] - t->p.x[a] > 0.5 + 2 * 50 * 1e-3);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
 /* ---- brute force --------------------------------------------------------------- */
 
 static void brute_forces(const ibm_pool *p, const ibm_dem_params *q, double L, bool substratum, double top,
@@ -563,6 +608,18 @@ static void test_lammps_scene_10k(void **state)
     assert_true(fabs(ibm_dem_contacts_per_agent(dem) - 5.8) < 1e-12);
     assert_int_equal(ibm_dem_steps(dem, &t->p, 100, NULL), IBM_OK);
     ke = ibm_dem_kinetic_energy(&t->p) / (double)N;
+    {   /* the pool was re-sorted by cell (ibm_pool_permute): the ids are
+           still 1..N, each once, and no longer in lattice order */
+        unsigned char *seen = (unsigned char *)calloc(N + 1, 1);
+        size_t i, moved = 0;
+        for (i = 0; i < N; i++) {
+            assert_true(t->p.id[i] >= 1 && t->p.id[i] <= N && !seen[t->p.id[i]]);
+            seen[t->p.id[i]] = 1;
+            moved += t->p.id[i] != i + 1;
+        }
+        assert_true(moved > N / 2);
+        free(seen);
+    }
     /* LAMMPS prints 6.3120604 (8 digits, so +-5e-8 relative of printing);
        the two codes sum forces in different orders, and 100 steps of this
        dense packing do not amplify rounding to anywhere near 1e-6. */
@@ -829,6 +886,7 @@ int main(void)
         cmocka_unit_test(test_eps_force_and_break),
         cmocka_unit_test(test_eps_bond_breaks),
         cmocka_unit_test(test_shear_drag),
+        cmocka_unit_test(test_viscous_and_displacement_cap),
         cmocka_unit_test(test_bruteforce_many_seeds),
         cmocka_unit_test(test_lammps_scene_10k),
         cmocka_unit_test(test_relax_overlapped_packing),
