@@ -807,7 +807,7 @@ static ibm_real ibm__dem_range(const ibm_dem *dem, const ibm_pool *pool)
 }
 
 /* Chooses the cell grid; false if a periodic length is too short. */
-static bool ibm__dem_grid(ibm_dem *dem, const ibm_pool *pool, ibm_real cut)
+static ibm_result ibm__dem_grid(ibm_dem *dem, const ibm_pool *pool, ibm_real cut)
 {
     size_t i, n = pool->count;
     ibm_real lo[3], hi[3], cs = cut;
@@ -822,6 +822,11 @@ static bool ibm__dem_grid(ibm_dem *dem, const ibm_pool *pool, ibm_real cut)
             if (i == 0 || c[k] > hi[k]) hi[k] = c[k];
         }
     }
+    if (!ibm__dem_finite_pos(lo[0] + lo[1] + lo[2] + hi[0] + hi[1] + hi[2]) || !ibm__dem_finite_pos(cut) || !(cut > 0)) {
+        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: a position or radius is NaN/Inf (bounding box %g..%g, %g..%g, %g..%g m); dt %g s too large?",
+                lo[0], hi[0], lo[1], hi[1], lo[2], hi[2], dem->p.dt);
+        return IBM_ERR_NOT_FINITE;
+    }
     for (;;) {
         double nx, ny, nz;
         if (dem->bx == IBM_DEM_PERIODIC) { nx = floor(dem->lx / cs); dem->ox = 0; }
@@ -832,13 +837,13 @@ static bool ibm__dem_grid(ibm_dem *dem, const ibm_pool *pool, ibm_real cut)
         if ((dem->bx == IBM_DEM_PERIODIC && nx < 3) || (dem->by == IBM_DEM_PERIODIC && ny < 3)) {
             ibm_log(&dem->log, IBM_LOG_ERROR, "dem: periodic box %g x %g m is shorter than 3 cells of %g m (the interaction range plus skin)",
                     dem->lx, dem->ly, cs);
-            return false;
+            return IBM_ERR_INVALID;
         }
         total = nx * ny * nz;
         if (total <= (double)dem->max_cells) {
             dem->ncx = (int)nx; dem->ncy = (int)ny; dem->ncz = (int)nz;
             dem->cell_size = cs;
-            return true;
+            return IBM_OK;
         }
         cs *= 1.01 * cbrt(total / (double)dem->max_cells);
     }
@@ -914,7 +919,10 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) pool->x[k] = ibm__dem_wrap(pool->x[k], dem->lx);
     if (dem->by == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) pool->y[k] = ibm__dem_wrap(pool->y[k], dem->ly);
     cut = ibm__dem_range(dem, pool) + skin;
-    if (!ibm__dem_grid(dem, pool, cut)) return IBM_ERR_INVALID;
+    {
+        ibm_result rg = ibm__dem_grid(dem, pool, cut);
+        if (rg != IBM_OK) { dem->list_valid = false; return rg; }
+    }
     ibm__dem_bin(dem, pool);
     if (sort) {
         ibm_result rs = ibm__dem_sort(dem, pool);
@@ -1329,7 +1337,7 @@ IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, ibm_pool *pool, const int 
         pool->y[i] += dt * pool->vy[i];
         pool->z[i] += dt * pool->vz[i];
         dx = pool->x[i] - x0[i]; dy = pool->y[i] - y0[i]; dz = pool->z[i] - z0[i];
-        moved |= dx * dx + dy * dy + dz * dz > lim;
+        moved |= !(dx * dx + dy * dy + dz * dz <= lim);   /* NaN counts as moved: the build reports it */
     }
     return moved != 0;
 }

@@ -789,6 +789,7 @@ static void test_dt_guard_and_bad_params(void **state)
     logbuf lb;
     double tc = ibm_dem_contact_time(2000, 50, PI / 12), x0;
     char want[64];
+    int k;
     (void)state;
     memset(&lb, 0, sizeof lb);
     d.logger.fn = log_keep;
@@ -825,6 +826,30 @@ static void test_dt_guard_and_bad_params(void **state)
     q.link_slack = 2;
     assert_int_equal(ibm_dem_set_params(dem, &q), IBM_ERR_INVALID);
     ibm_dem_destroy(dem);
+    /* an unstable dt with the guard lifted (a whisper of damping) between two
+       walls: the state blows up, and the run stops with IBM_ERR_NOT_FINITE
+       instead of running on (or looping) with NaN */
+    {
+        ibm_dem_desc d2 = reduced_desc(4, 10, 10);
+        ibm_dem *dem2 = NULL;
+        size_t i;
+        ibm_result r = IBM_OK;
+        d2.top_wall = 1.0;
+        d2.params.viscous = 1e-12;
+        d2.params.dt = 20 * tc;
+        d2.logger = d.logger;
+        assert_int_equal(ibm_dem_create(&d2, &dem2), IBM_OK);
+        t->p.count = 0;
+        i = add_sphere(&t->p, 5, 5, 0.3, 0.5, PI / 6, 0);
+        t->p.vz[i] = 1.0;
+        for (k = 0; k < 100 && r == IBM_OK; k++) r = ibm_dem_steps(dem2, &t->p, 100, NULL);
+        assert_int_equal(r, IBM_ERR_NOT_FINITE);
+        assert_non_null(strstr(lb.last, "NaN"));
+        ibm_dem_destroy(dem2);
+        t->p.count = 0;
+        add_sphere(&t->p, 5, 5, 0.45, 0.5, PI / 6, 0);
+        add_sphere(&t->p, 5, 5, 1.4, 0.5, PI / 6, 0);
+    }
     /* a periodic box shorter than 3 cells */
     d.lx = 2.0;
     d.params.viscous = 1.0;
