@@ -315,6 +315,14 @@ typedef struct ibm_dem {
     uint32_t *agg_count;
     uint64_t *agg_a, *agg_b, *agg_min;
     unsigned char *agg_kind;
+    /* the state during a call, in list order (slot p is row p of the list,
+       pool agent pidx[p]; see "packed state" in the implementation) */
+    ibm_real *P, *P2;         /* 8 per agent: x, y, z, outer radius, vx, vy, vz, m; P2 scratch */
+    ibm_real *F;              /* 4 per agent: fx, fy, fz, dt / (2 m) */
+    ibm_real *G;              /* 4 per agent: EPS mass, drag decay, drag u weight, 0 */
+    uint32_t *pidx, *inv;     /* slot -> pool index, pool index -> slot */
+    bool packed;              /* P, F hold the state; the pool's positions, velocities, forces are stale */
+    bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
     void *owned;
     void *alloc_ctx;
 } ibm_dem;
@@ -521,6 +529,12 @@ static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nb
     m->agg_b = (uint64_t *)ibm__dem_take(a, Q + sizeof(uint64_t));
     m->agg_min = (uint64_t *)ibm__dem_take(a, Q + sizeof(uint64_t));
     m->agg_kind = (unsigned char *)ibm__dem_take(a, cap + 1);
+    m->P = (ibm_real *)ibm__dem_take(a, 8 * R);
+    m->P2 = (ibm_real *)ibm__dem_take(a, 8 * R);
+    m->F = (ibm_real *)ibm__dem_take(a, 4 * R);
+    m->G = (ibm_real *)ibm__dem_take(a, 4 * R);
+    m->pidx = (uint32_t *)ibm__dem_take(a, U);
+    m->inv = (uint32_t *)ibm__dem_take(a, U);
 }
 
 IBM_API size_t ibm_dem_mem_size(const ibm_dem_desc *d)
@@ -776,6 +790,91 @@ static ibm_result ibm__dem_validate_pool(const ibm_dem *dem, const ibm_pool *poo
     return IBM_OK;
 }
 
+/* Packed state. During a call the positions, velocities and forces live in
+   dem-owned arrays in list order: slot p is row p of the neighbour list and
+   holds pool agent pidx[p]. P = (x, y, z, r, vx, vy, vz, m) is one 64-byte
+   line per agent, F = (fx, fy, fz, dt / 2m), G = (m_eps, drag decay, drag u
+   weight). The pair kernel then walks i sequentially and finds everything
+   of a j in one cache line (eleven arrays in the pool), and the list build
+   reads the candidates of a cell contiguously. Every operation is the one
+   of the pool version, in the same order (rows in cell order, j in list
+   order, sums over agents that reach a result in pool order), so the bits
+   are the same. The pool is written back (unpack) before anything reads it:
+   the end of each call, open-boundary leavers, cluster checks, the sort. */
+
+static void ibm__dem_writeback(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t p, n = pool->count;
+    for (p = 0; p < n; p++) {
+        const size_t i = dem->pidx[p];
+        const ibm_real *P = dem->P + 8 * p, *F = dem->F + 4 * p;
+        pool->x[i] = P[0]; pool->y[i] = P[1]; pool->z[i] = P[2];
+        pool->vx[i] = P[4]; pool->vy[i] = P[5]; pool->vz[i] = P[6];
+        pool->fx[i] = F[0]; pool->fy[i] = F[1]; pool->fz[i] = F[2];
+    }
+}
+
+/* a[] from slot order to pool order (to != 0) or back, through P2 */
+static void ibm__dem_remap(ibm_dem *dem, ibm_real *a, size_t n, int to_pool)
+{
+    size_t p;
+    ibm_real *t = dem->P2;
+    if (to_pool) for (p = 0; p < n; p++) t[dem->pidx[p]] = a[p];
+    else for (p = 0; p < n; p++) t[p] = a[dem->pidx[p]];
+    memcpy(a, t, n * sizeof(ibm_real));
+}
+
+/* Into the packed state: in list order when the list is valid (the list
+   and x0 are translated to slots), else in pool order (a build follows). */
+static void ibm__dem_pack(ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t p, e, n = pool->count;
+    const bool keep = dem->list_valid && dem->n == n && !dem->nb_slot;
+    for (p = 0; p < n; p++) {
+        const size_t i = keep ? dem->ord[p] : p;
+        ibm_real *P = dem->P + 8 * p, *F = dem->F + 4 * p, *G = dem->G + 4 * p;
+        P[0] = pool->x[i]; P[1] = pool->y[i]; P[2] = pool->z[i]; P[3] = pool->outer_radius[i];
+        P[4] = pool->vx[i]; P[5] = pool->vy[i]; P[6] = pool->vz[i]; P[7] = dem->mt[i];
+        F[0] = pool->fx[i]; F[1] = pool->fy[i]; F[2] = pool->fz[i]; F[3] = dem->hdm[i];
+        G[0] = dem->meps[i]; G[1] = dem->dfac[i]; G[2] = dem->ufac[i]; G[3] = 0;
+        dem->pidx[p] = (uint32_t)i;
+        dem->inv[i] = (uint32_t)p;
+    }
+    if (keep) {
+        for (e = 0; e < dem->n_pairs; e++) {
+            const uint32_t w = dem->nb[e];
+            dem->nb[e] = dem->inv[w & IBM__DEM_JMASK] | (w & ~IBM__DEM_JMASK);
+        }
+        ibm__dem_remap(dem, dem->x0, n, 0);
+        ibm__dem_remap(dem, dem->y0, n, 0);
+        ibm__dem_remap(dem, dem->z0, n, 0);
+        dem->nb_slot = true;
+    } else {
+        dem->list_valid = false;
+        dem->nb_slot = false;
+    }
+    dem->packed = true;
+}
+
+/* Back to the pool: state, list entries and x0 in pool indices. */
+static void ibm__dem_unpack(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t e, n = pool->count;
+    if (!dem->packed) return;
+    ibm__dem_writeback(dem, pool);
+    if (dem->nb_slot && dem->list_valid) {
+        for (e = 0; e < dem->n_pairs; e++) {
+            const uint32_t w = dem->nb[e];
+            dem->nb[e] = dem->pidx[w & IBM__DEM_JMASK] | (w & ~IBM__DEM_JMASK);
+        }
+        ibm__dem_remap(dem, dem->x0, n, 1);
+        ibm__dem_remap(dem, dem->y0, n, 1);
+        ibm__dem_remap(dem, dem->z0, n, 1);
+    }
+    dem->nb_slot = false;
+    dem->packed = false;
+}
+
 static ibm_real ibm__dem_wrap(ibm_real x, ibm_real L)
 {
     if (x < 0 || x >= L) {
@@ -815,8 +914,8 @@ static ibm_result ibm__dem_grid(ibm_dem *dem, const ibm_pool *pool, ibm_real cut
     int k;
     lo[0] = lo[1] = lo[2] = 0; hi[0] = hi[1] = hi[2] = 0;
     for (i = 0; i < n; i++) {
-        ibm_real c[3];
-        c[0] = pool->x[i]; c[1] = pool->y[i]; c[2] = pool->z[i];
+        /* pool order, as the pool version (which NaN shows depends on it) */
+        const ibm_real *c = dem->P + 8 * (size_t)dem->inv[i];
         for (k = 0; k < 3; k++) {
             if (i == 0 || c[k] < lo[k]) lo[k] = c[k];
             if (i == 0 || c[k] > hi[k]) hi[k] = c[k];
@@ -860,10 +959,12 @@ static void ibm__dem_bin(ibm_dem *dem, const ibm_pool *pool)
     uint32_t *start = dem->cell_start, sum = 0;
     for (c = 0; c <= nc; c++) start[c] = 0;
     for (i = 0; i < n; i++) {
-        /* z fastest: the film is thin in z, so x neighbours stay close in memory */
-        int cx = ibm__dem_ci(pool->x[i], dem->ox, ix, dem->ncx);
-        int cy = ibm__dem_ci(pool->y[i], dem->oy, iy, dem->ncy);
-        int cz = ibm__dem_ci(pool->z[i], dem->oz, iz, dem->ncz);
+        /* pool order: within a cell the agents stay in pool order.
+           z fastest: the film is thin in z, so x neighbours stay close in memory */
+        const ibm_real *q = dem->P + 8 * (size_t)dem->inv[i];
+        int cx = ibm__dem_ci(q[0], dem->ox, ix, dem->ncx);
+        int cy = ibm__dem_ci(q[1], dem->oy, iy, dem->ncy);
+        int cz = ibm__dem_ci(q[2], dem->oz, iz, dem->ncz);
         uint32_t cc = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy));
         dem->cell[i] = cc;
         start[cc]++;
@@ -906,7 +1007,7 @@ static ibm_result ibm__dem_sort(ibm_dem *dem, ibm_pool *pool)
 static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
 {
     size_t n = pool->count, k, e = 0;
-    const ibm_real *x = pool->x, *y = pool->y, *z = pool->z, *r = pool->outer_radius;
+    const ibm_real *P;
     const ibm_real skin = dem->p.skin, cslack = 1 + dem->p.link_slack;
     /* the own cell first (a == 0 below), then dz = +1 (9), dy = +1 at dz = 0 (3), dx = +1 */
     static const int stx[14] = { 0, -1, 0, 1, -1, 0, 1, -1, 0, 1, -1, 0, 1, 1 };
@@ -915,9 +1016,10 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     int cx, cy, cz;
     bool any_eps = false;
     ibm_real cut;
+    if (!dem->packed) { dem->list_valid = false; ibm__dem_pack(dem, pool); }
     for (k = 0; k < n && !any_eps; k++) any_eps = dem->meps[k] > 0;
-    if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) pool->x[k] = ibm__dem_wrap(pool->x[k], dem->lx);
-    if (dem->by == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) pool->y[k] = ibm__dem_wrap(pool->y[k], dem->ly);
+    if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k] = ibm__dem_wrap(dem->P[8 * k], dem->lx);
+    if (dem->by == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k + 1] = ibm__dem_wrap(dem->P[8 * k + 1], dem->ly);
     cut = ibm__dem_range(dem, pool) + skin;
     {
         ibm_result rg = ibm__dem_grid(dem, pool, cut);
@@ -925,11 +1027,34 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     }
     ibm__dem_bin(dem, pool);
     if (sort) {
-        ibm_result rs = ibm__dem_sort(dem, pool);
+        ibm_result rs;
+        ibm__dem_writeback(dem, pool);
+        rs = ibm__dem_sort(dem, pool);
         if (rs != IBM_OK) return rs;
+        dem->list_valid = false;
+        dem->nb_slot = false;
+        ibm__dem_pack(dem, pool);
         ibm__dem_bin(dem, pool);
         dem->builds_since_sort = 0;
     }
+    {
+        /* the state into list order: slot p takes pool agent ord[p] (the F
+           copy goes through P2 after the swap, which is free again) */
+        size_t p;
+        ibm_real *np = dem->P2, *t;
+        for (p = 0; p < n; p++) memcpy(np + 8 * p, dem->P + 8 * (size_t)dem->inv[dem->ord[p]], 8 * sizeof(ibm_real));
+        t = dem->P; dem->P = np; dem->P2 = t;
+        for (p = 0; p < n; p++) memcpy(t + 4 * p, dem->F + 4 * (size_t)dem->inv[dem->ord[p]], 4 * sizeof(ibm_real));
+        memcpy(dem->F, t, 4 * n * sizeof(ibm_real));
+        for (p = 0; p < n; p++) {
+            const uint32_t i = dem->ord[p];
+            ibm_real *G = dem->G + 4 * p;
+            G[0] = dem->meps[i]; G[1] = dem->dfac[i]; G[2] = dem->ufac[i]; G[3] = 0;
+            dem->pidx[p] = i;
+            dem->inv[i] = (uint32_t)p;
+        }
+    }
+    P = dem->P;
     for (cy = 0; cy < dem->ncy; cy++)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
@@ -953,9 +1078,10 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             ns++;
         }
         for (p = dem->cell_start[c0]; p < dem->cell_start[c0 + 1]; p++) {
-            uint32_t i = dem->ord[p];
-            ibm_real xi = x[i], yi = y[i], zi = z[i], ri = r[i];
-            bool ei = dem->meps[i] > 0;
+            /* slot p is agent ord[p]: i and the candidates j are slots */
+            const ibm_real *Pi = P + 8 * (size_t)p;
+            ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], ri = Pi[3];
+            bool ei = dem->G[4 * (size_t)p] > 0;
             size_t cand = 0;
             dem->nb_start[p] = (uint32_t)e;
             for (a = 0; a < ns; a++) cand += dem->cell_start[sc[a] + 1] - (a == 0 ? p + 1 : dem->cell_start[sc[a]]);
@@ -972,20 +1098,20 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
                 ibm_real shy = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
                 if (any_eps) {
                     for (; q < qe; q++) {
-                        uint32_t j = dem->ord[q];
-                        ibm_real ddx = xi - x[j] + shx, ddy = yi - y[j] + shy, ddz = zi - z[j];
-                        ibm_real R = ri + r[j];
-                        ibm_real rng = (ei || dem->meps[j] > 0 ? 2 * R : cslack * R) + skin;
-                        dem->nb[e] = j | tag;
+                        const ibm_real *Pj = P + 8 * (size_t)q;
+                        ibm_real ddx = xi - Pj[0] + shx, ddy = yi - Pj[1] + shy, ddz = zi - Pj[2];
+                        ibm_real R = ri + Pj[3];
+                        ibm_real rng = (ei || dem->G[4 * (size_t)q] > 0 ? 2 * R : cslack * R) + skin;
+                        dem->nb[e] = q | tag;
                         e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
                     }
                 } else {
                     /* branch-free compaction: write always, advance when in range */
                     for (; q < qe; q++) {
-                        uint32_t j = dem->ord[q];
-                        ibm_real ddx = xi - x[j] + shx, ddy = yi - y[j] + shy, ddz = zi - z[j];
-                        ibm_real rng = cslack * (ri + r[j]) + skin;
-                        dem->nb[e] = j | tag;
+                        const ibm_real *Pj = P + 8 * (size_t)q;
+                        ibm_real ddx = xi - Pj[0] + shx, ddy = yi - Pj[1] + shy, ddz = zi - Pj[2];
+                        ibm_real rng = cslack * (ri + Pj[3]) + skin;
+                        dem->nb[e] = q | tag;
                         e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
                     }
                 }
@@ -995,10 +1121,9 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     dem->nb_start[n] = (uint32_t)e;
     dem->n_pairs = e;
     dem->n = n;
-    memcpy(dem->x0, x, n * sizeof(ibm_real));
-    memcpy(dem->y0, y, n * sizeof(ibm_real));
-    memcpy(dem->z0, z, n * sizeof(ibm_real));
+    for (k = 0; k < n; k++) { dem->x0[k] = P[8 * k]; dem->y0[k] = P[8 * k + 1]; dem->z0[k] = P[8 * k + 2]; }
     dem->list_valid = true;
+    dem->nb_slot = true;
     dem->list_builds_total++;
     dem->builds_since_sort++;
     return IBM_OK;
@@ -1013,14 +1138,12 @@ typedef struct ibm__dem_sums { double virial; size_t contacts; } ibm__dem_sums;
 /* The pair loop, specialised at compile time on the switched-on terms
    (called with constant flags from the dispatcher below, so each variant is
    a loop without the terms it does not need). */
-IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums *s,
+IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
                                     const int HERTZ, const int CLAMP, const int TANG, const int EPS, const int VIR)
 {
-    const ibm_real *x = pool->x, *y = pool->y, *z = pool->z;
-    const ibm_real *vx = pool->vx, *vy = pool->vy, *vz = pool->vz;
-    const ibm_real *r = pool->outer_radius, *mt = dem->mt, *me = dem->meps;
-    ibm_real *fx = pool->fx, *fy = pool->fy, *fz = pool->fz;
-    const uint32_t *nb = dem->nb, *st = dem->nb_start, *ord = dem->ord;
+    const ibm_real *P = dem->P, *G = dem->G;
+    ibm_real *F = dem->F;
+    const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const ibm_real kn = dem->p.kn, gn = dem->p.gamma_n, gt = dem->p.gamma_t, ke = dem->p.k_eps;
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n, contacts = 0;
@@ -1031,18 +1154,21 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums 
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
     for (k = 0; k < n; k++) {
-        const uint32_t i = ord[k];
-        const ibm_real xi = x[i], yi = y[i], zi = z[i], vxi = vx[i], vyi = vy[i], vzi = vz[i];
-        const ibm_real ri = r[i], mi = mt[i];
-        const ibm_real mei = EPS ? me[i] : 0;
+        /* row k is slot k (packed state): i = k, j a slot */
+        const ibm_real *Pi = P + 8 * k;
+        const ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], vxi = Pi[4], vyi = Pi[5], vzi = Pi[6];
+        const ibm_real ri = Pi[3], mi = Pi[7];
+        const ibm_real mei = EPS ? G[4 * k] : 0;
         ibm_real fxi = 0, fyi = 0, fzi = 0;
         uint32_t e, ee = st[k + 1];
         for (e = st[k]; e < ee; e++) {
             const uint32_t w = nb[e], j = w & IBM__DEM_JMASK, code = w >> 28;
-            ibm_real delx = xi - x[j], dely = yi - y[j], delz = zi - z[j], rsq, R, ccel, fxx, fyy, fzz;
+            const ibm_real *Pj = P + 8 * (size_t)j;
+            ibm_real *Fj = F + 4 * (size_t)j;
+            ibm_real delx = xi - Pj[0], dely = yi - Pj[1], delz = zi - Pj[2], rsq, R, ccel, fxx, fyy, fzz;
             if (code != IBM__DEM_NOSHIFT) { delx += shx[code]; dely += shy[code]; }
             rsq = delx * delx + dely * dely + delz * delz;
-            R = ri + r[j];
+            R = ri + Pj[3];
             {
                 /* Branch-free over the list: a pair out of contact gets the
                    mask in = 0 and adds exact zeros, which costs less than the
@@ -1052,14 +1178,14 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums 
                        = (kn delta d (m_i + m_j) - m_i m_j gamma_n (v_r . del)) / (d^2 (m_i + m_j)):
                    one sqrt and one division per pair. */
                 const ibm_real in = ibm__dem_lt(rsq, R * R);
-                const ibm_real rr = sqrt(rsq), mj = mt[j], msum = mi + mj;
-                const ibm_real vr1 = vxi - vx[j], vr2 = vyi - vy[j], vr3 = vzi - vz[j];
+                const ibm_real rr = sqrt(rsq), mj = Pj[7], msum = mi + mj;
+                const ibm_real vr1 = vxi - Pj[4], vr2 = vyi - Pj[5], vr3 = vzi - Pj[6];
                 const ibm_real vnnr = vr1 * delx + vr2 * dely + vr3 * delz;
                 const ibm_real inv = 1 / (rsq * msum);
                 const ibm_real delta = (R - rr) * in;
                 ibm_real poly = 1;
                 ccel = (kn * delta * rr * msum - in * mi * mj * gn * vnnr) * inv;
-                if (HERTZ) { poly = sqrt(delta * ri * r[j] / R); ccel *= poly; }
+                if (HERTZ) { poly = sqrt(delta * ri * Pj[3] / R); ccel *= poly; }
                 if (CLAMP) ccel = ibm__dem_pos(ccel);
                 fxx = delx * ccel; fyy = dely * ccel; fzz = delz * ccel;
                 if (TANG) {
@@ -1072,16 +1198,16 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums 
                 if (EPS) {
                     /* Eq. 5: k_eps (m_eps_i + m_eps_j) (d - d0) for d0 < d < 2 d0, d0 = R */
                     const ibm_real ine = ibm__dem_lt(rsq, 4 * R * R) - in;
-                    const ibm_real ce = -ke * (mei + me[j]) * (rr - R) * ine / rr;
+                    const ibm_real ce = -ke * (mei + G[4 * (size_t)j]) * (rr - R) * ine / rr;
                     fxx += delx * ce; fyy += dely * ce; fzz += delz * ce;
                     ccel += ce;
                 }
                 if (VIR) vir += ccel * rsq;
             }
             fxi += fxx; fyi += fyy; fzi += fzz;
-            fx[j] -= fxx; fy[j] -= fyy; fz[j] -= fzz;
+            Fj[0] -= fxx; Fj[1] -= fyy; Fj[2] -= fzz;
         }
-        fx[i] += fxi; fy[i] += fyi; fz[i] += fzi;
+        F[4 * k] += fxi; F[4 * k + 1] += fyi; F[4 * k + 2] += fzi;
     }
     if (VIR) s->contacts = contacts;
     s->virial += vir;
@@ -1093,13 +1219,11 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums 
    SSE2, which every x86-64 has. Each lane does the operations of the scalar
    kernel in the same order, and the sums are added in list order, so the
    result has the same bits as the scalar kernel. */
-IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums *s, const int CLAMP, const int VIR)
+IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR)
 {
-    const ibm_real *x = pool->x, *y = pool->y, *z = pool->z;
-    const ibm_real *vx = pool->vx, *vy = pool->vy, *vz = pool->vz;
-    const ibm_real *r = pool->outer_radius, *mt = dem->mt;
-    ibm_real *fx = pool->fx, *fy = pool->fy, *fz = pool->fz;
-    const uint32_t *nb = dem->nb, *st = dem->nb_start, *ord = dem->ord;
+    const ibm_real *P = dem->P;
+    ibm_real *F = dem->F;
+    const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const __m128d kn = _mm_set1_pd(dem->p.kn), gn = _mm_set1_pd(dem->p.gamma_n), one = _mm_set1_pd(1.0);
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n;
@@ -1110,20 +1234,26 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
     for (k = 0; k < n; k++) {
-        const uint32_t i = ord[k];
-        const __m128d xi = _mm_set1_pd(x[i]), yi = _mm_set1_pd(y[i]), zi = _mm_set1_pd(z[i]);
-        const __m128d vxi = _mm_set1_pd(vx[i]), vyi = _mm_set1_pd(vy[i]), vzi = _mm_set1_pd(vz[i]);
-        const __m128d ri = _mm_set1_pd(r[i]), mi = _mm_set1_pd(mt[i]);
-        ibm_real fxi = 0, fyi = 0, fzi = 0;
+        const ibm_real *Pi = P + 8 * k;
+        const __m128d xi = _mm_set1_pd(Pi[0]), yi = _mm_set1_pd(Pi[1]), zi = _mm_set1_pd(Pi[2]);
+        const __m128d vxi = _mm_set1_pd(Pi[4]), vyi = _mm_set1_pd(Pi[5]), vzi = _mm_set1_pd(Pi[6]);
+        const __m128d ri = _mm_set1_pd(Pi[3]), mi = _mm_set1_pd(Pi[7]);
+        /* (fx_i, fy_i) in one register: each lane gets the scalar kernel's
+           additions in the same order */
+        __m128d fxyi = _mm_setzero_pd();
+        ibm_real fzi = 0;
         uint32_t e, ee = st[k + 1];
         for (e = st[k]; e < ee; e += 2) {
             /* an odd last entry runs in both lanes; the second lane is dropped */
             const int two = e + 1 < ee;
             const uint32_t w0 = nb[e], w1 = nb[two ? e + 1 : e];
-            const uint32_t j0 = w0 & IBM__DEM_JMASK, j1 = w1 & IBM__DEM_JMASK;
-            __m128d delx = _mm_sub_pd(xi, _mm_setr_pd(x[j0], x[j1]));
-            __m128d dely = _mm_sub_pd(yi, _mm_setr_pd(y[j0], y[j1]));
-            const __m128d delz = _mm_sub_pd(zi, _mm_setr_pd(z[j0], z[j1]));
+            const ibm_real *A = P + 8 * (size_t)(w0 & IBM__DEM_JMASK), *B = P + 8 * (size_t)(w1 & IBM__DEM_JMASK);
+            /* a j is one 64-byte line: (x, y), (z, r), (vx, vy), (vz, m);
+               unpacking two of them gives the lanes */
+            const __m128d a0 = _mm_load_pd(A), a1 = _mm_load_pd(B), b0 = _mm_load_pd(A + 2), b1 = _mm_load_pd(B + 2);
+            __m128d delx = _mm_sub_pd(xi, _mm_unpacklo_pd(a0, a1));
+            __m128d dely = _mm_sub_pd(yi, _mm_unpackhi_pd(a0, a1));
+            const __m128d delz = _mm_sub_pd(zi, _mm_unpacklo_pd(b0, b1));
             __m128d rsq, R, in, rr, mj, msum, vnnr, inv, delta, ccel, fxx, fyy, fzz;
             if ((w0 >> 28) != IBM__DEM_NOSHIFT || (w1 >> 28) != IBM__DEM_NOSHIFT) {
                 /* adding 0.0 to the unshifted lane leaves it as it is */
@@ -1131,17 +1261,18 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_
                 dely = _mm_add_pd(dely, _mm_setr_pd(shy[w0 >> 28], shy[w1 >> 28]));
             }
             rsq = _mm_add_pd(_mm_add_pd(_mm_mul_pd(delx, delx), _mm_mul_pd(dely, dely)), _mm_mul_pd(delz, delz));
-            R = _mm_add_pd(ri, _mm_setr_pd(r[j0], r[j1]));
+            R = _mm_add_pd(ri, _mm_unpackhi_pd(b0, b1));
             in = _mm_and_pd(_mm_cmplt_pd(rsq, _mm_mul_pd(R, R)), one);
             rr = _mm_sqrt_pd(rsq);
-            mj = _mm_setr_pd(mt[j0], mt[j1]);
-            msum = _mm_add_pd(mi, mj);
             {
-                const __m128d vr1 = _mm_sub_pd(vxi, _mm_setr_pd(vx[j0], vx[j1]));
-                const __m128d vr2 = _mm_sub_pd(vyi, _mm_setr_pd(vy[j0], vy[j1]));
-                const __m128d vr3 = _mm_sub_pd(vzi, _mm_setr_pd(vz[j0], vz[j1]));
+                const __m128d c0 = _mm_load_pd(A + 4), c1 = _mm_load_pd(B + 4), d0 = _mm_load_pd(A + 6), d1 = _mm_load_pd(B + 6);
+                const __m128d vr1 = _mm_sub_pd(vxi, _mm_unpacklo_pd(c0, c1));
+                const __m128d vr2 = _mm_sub_pd(vyi, _mm_unpackhi_pd(c0, c1));
+                const __m128d vr3 = _mm_sub_pd(vzi, _mm_unpacklo_pd(d0, d1));
+                mj = _mm_unpackhi_pd(d0, d1);
                 vnnr = _mm_add_pd(_mm_add_pd(_mm_mul_pd(vr1, delx), _mm_mul_pd(vr2, dely)), _mm_mul_pd(vr3, delz));
             }
+            msum = _mm_add_pd(mi, mj);
             inv = _mm_div_pd(one, _mm_mul_pd(rsq, msum));
             delta = _mm_mul_pd(_mm_sub_pd(R, rr), in);
             /* (kn * delta * rr * msum - in * mi * mj * gn * vnnr) * inv, left to right */
@@ -1150,9 +1281,12 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_
             if (CLAMP) ccel = _mm_max_pd(ccel, _mm_setzero_pd());
             fxx = _mm_mul_pd(delx, ccel); fyy = _mm_mul_pd(dely, ccel); fzz = _mm_mul_pd(delz, ccel);
             {
-                const double x0 = _mm_cvtsd_f64(fxx), y0 = _mm_cvtsd_f64(fyy), z0 = _mm_cvtsd_f64(fzz);
-                fxi += x0; fyi += y0; fzi += z0;
-                fx[j0] -= x0; fy[j0] -= y0; fz[j0] -= z0;
+                /* lane 0: (fx, fy) of the pair as one vector, to i and from j */
+                ibm_real *Fj = F + 4 * (size_t)(w0 & IBM__DEM_JMASK);
+                const __m128d f0 = _mm_unpacklo_pd(fxx, fyy);
+                const double z0 = _mm_cvtsd_f64(fzz);
+                fxyi = _mm_add_pd(fxyi, f0); fzi += z0;
+                _mm_store_pd(Fj, _mm_sub_pd(_mm_load_pd(Fj), f0)); Fj[2] -= z0;
                 if (VIR) {
                     const __m128d t = _mm_mul_pd(ccel, rsq);
                     vir += _mm_cvtsd_f64(t); cnt += _mm_cvtsd_f64(in);
@@ -1160,13 +1294,15 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_
                 }
             }
             if (two) {
-                const double x1 = _mm_cvtsd_f64(_mm_unpackhi_pd(fxx, fxx)), y1 = _mm_cvtsd_f64(_mm_unpackhi_pd(fyy, fyy));
+                ibm_real *Fj = F + 4 * (size_t)(w1 & IBM__DEM_JMASK);
+                const __m128d f1 = _mm_unpackhi_pd(fxx, fyy);
                 const double z1 = _mm_cvtsd_f64(_mm_unpackhi_pd(fzz, fzz));
-                fxi += x1; fyi += y1; fzi += z1;
-                fx[j1] -= x1; fy[j1] -= y1; fz[j1] -= z1;
+                fxyi = _mm_add_pd(fxyi, f1); fzi += z1;
+                _mm_store_pd(Fj, _mm_sub_pd(_mm_load_pd(Fj), f1)); Fj[2] -= z1;
             }
         }
-        fx[i] += fxi; fy[i] += fyi; fz[i] += fzi;
+        _mm_store_pd(F + 4 * k, _mm_add_pd(_mm_load_pd(F + 4 * k), fxyi));
+        F[4 * k + 2] += fzi;
     }
     if (VIR) s->contacts = (size_t)cnt;
     s->virial += vir;
@@ -1174,15 +1310,15 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm_pool *pool, ibm__dem_
 #define IBM__DEM_HAVE_SSE2 1
 #endif
 
-#define IBM__DEM_CASE(m) case m: ibm__dem_pairs(dem, pool, s, (m) & 1, ((m) >> 1) & 1, ((m) >> 2) & 1, ((m) >> 3) & 1, ((m) >> 4) & 1); break;
-static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums *s, int flags)
+#define IBM__DEM_CASE(m) case m: ibm__dem_pairs(dem, s, (m) & 1, ((m) >> 1) & 1, ((m) >> 2) & 1, ((m) >> 3) & 1, ((m) >> 4) & 1); break;
+static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
 #ifdef IBM__DEM_HAVE_SSE2
     if (dem->simd > 0) switch (flags) {
-    case 0: ibm__dem_pairs_sse2(dem, pool, s, 0, 0); return;
-    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, pool, s, 1, 0); return;
-    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, pool, s, 0, 1); return;
-    case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, pool, s, 1, 1); return;
+    case 0: ibm__dem_pairs_sse2(dem, s, 0, 0); return;
+    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0); return;
+    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1); return;
+    case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 1, 1); return;
     default: break;
     }
 #endif
@@ -1199,26 +1335,33 @@ static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums 
 #undef IBM__DEM_CASE
 
 /* One plane wall: h is the distance of the centre from the plane, sgn the
-   direction of the plane's normal (+1 for the substratum, -1 for the top). */
-IBM__DEM_INLINE void ibm__dem_walls(ibm_dem *dem, ibm_pool *pool, ibm__dem_sums *s, ibm_real zw, ibm_real sgn, const int ADH)
+   direction of the plane's normal (+1 for the substratum, -1 for the top).
+   Each agent's force is its own, so any order gives the same forces; the
+   virial is a sum over agents, so with map = inv it runs in pool order
+   (the order of the pool version), without (no virial wanted) in slots. */
+IBM__DEM_INLINE void ibm__dem_walls(ibm_dem *dem, size_t n, ibm__dem_sums *s, ibm_real zw, ibm_real sgn, const int ADH,
+                                    const uint32_t *map)
 {
     const ibm_real kn = dem->p.kn, gn = dem->p.gamma_n, gt = dem->p.gamma_t, ke = dem->p.k_eps;
     const bool hertz = dem->p.hertz, clamp = dem->p.wall_limit_damping;
-    size_t i, n = pool->count;
+    size_t t;
     double vir = 0;
-    for (i = 0; i < n; i++) {
-        const ibm_real h = sgn * (pool->z[i] - zw), ri = pool->outer_radius[i];
+    for (t = 0; t < n; t++) {
+        const size_t i = map ? map[t] : t;
+        const ibm_real *P = dem->P + 8 * i;
+        ibm_real *Fi = dem->F + 4 * i;
+        const ibm_real h = sgn * (P[2] - zw), ri = P[3];
         if (h < ri) {
-            const ibm_real m = dem->mt[i], vn = sgn * pool->vz[i], delta = ri - h;
+            const ibm_real m = P[7], vn = sgn * P[6], delta = ri - h;
             const ibm_real poly = hertz ? sqrt(delta * ri) : 1;
             ibm_real F = (kn * delta - m * gn * vn) * poly;
             if (clamp && F < 0) F = 0;
-            pool->fz[i] += sgn * F;
-            if (gt > 0) { pool->fx[i] -= m * gt * poly * pool->vx[i]; pool->fy[i] -= m * gt * poly * pool->vy[i]; }
+            Fi[2] += sgn * F;
+            if (gt > 0) { Fi[0] -= m * gt * poly * P[4]; Fi[1] -= m * gt * poly * P[5]; }
             vir += h * F;
-        } else if (ADH && h < 2 * ri && dem->meps[i] > 0) {
-            const ibm_real F = -ke * dem->meps[i] * (h - ri);
-            pool->fz[i] += sgn * F;
+        } else if (ADH && h < 2 * ri && dem->G[4 * i] > 0) {
+            const ibm_real F = -ke * dem->G[4 * i] * (h - ri);
+            Fi[2] += sgn * F;
             vir += h * F;
         }
     }
@@ -1230,22 +1373,22 @@ static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
 {
     ibm__dem_sums s;
     int flags = 0;
-    size_t n = pool->count;
-    memset(pool->fx, 0, n * sizeof(ibm_real));
-    memset(pool->fy, 0, n * sizeof(ibm_real));
-    memset(pool->fz, 0, n * sizeof(ibm_real));
+    size_t n = pool->count, k;
+    const uint32_t *map = virial ? dem->inv : NULL;
+    IBM_ASSERT(dem->packed);
+    for (k = 0; k < n; k++) { dem->F[4 * k] = 0; dem->F[4 * k + 1] = 0; dem->F[4 * k + 2] = 0; }
     s.virial = 0; s.contacts = 0;
     if (dem->p.hertz) flags |= IBM__DEM_F_HERTZ;
     if (dem->p.limit_damping) flags |= IBM__DEM_F_CLAMP;
     if (dem->p.gamma_t > 0) flags |= IBM__DEM_F_TANG;
     if (dem->p.k_eps > 0) flags |= IBM__DEM_F_EPS;
     if (virial) flags |= IBM__DEM_F_VIR;
-    ibm__dem_pairs_dispatch(dem, pool, &s, flags);
+    ibm__dem_pairs_dispatch(dem, &s, flags);
     if (dem->substratum) {
-        if (dem->p.wall_adhesion && dem->p.k_eps > 0) ibm__dem_walls(dem, pool, &s, 0, 1, 1);
-        else ibm__dem_walls(dem, pool, &s, 0, 1, 0);
+        if (dem->p.wall_adhesion && dem->p.k_eps > 0) ibm__dem_walls(dem, n, &s, 0, 1, 1, map);
+        else ibm__dem_walls(dem, n, &s, 0, 1, 0, map);
     }
-    if (dem->top_wall > 0) ibm__dem_walls(dem, pool, &s, dem->top_wall, -1, 0);
+    if (dem->top_wall > 0) ibm__dem_walls(dem, n, &s, dem->top_wall, -1, 0, map);
     if (virial) { dem->virial = s.virial; dem->contacts = s.contacts; }
 }
 
@@ -1292,27 +1435,28 @@ static bool ibm__dem_moved(const ibm_dem *dem, const ibm_pool *pool)
 }
 
 /* Drag and viscous damping over half a step, exactly:
-   v -> v_inf + (v - v_inf) e^(-c dt / 2m), v_inf = (6 pi mu r u(z) / c, 0, 0). */
-IBM__DEM_INLINE void ibm__dem_drag1(const ibm_dem *dem, ibm_pool *pool, size_t i)
+   v -> v_inf + (v - v_inf) e^(-c dt / 2m), v_inf = (6 pi mu r u(z) / c, 0, 0).
+   P, F, G: one agent's packed lines. */
+IBM__DEM_INLINE void ibm__dem_drag1(const ibm_dem *dem, ibm_real *P, const ibm_real *G)
 {
-    const ibm_real d = dem->dfac[i], ux = dem->ufac[i] * dem->p.shear_rate * pool->z[i];
-    pool->vx[i] = ux + (pool->vx[i] - ux) * d;
-    pool->vy[i] *= d;
-    pool->vz[i] *= d;
+    const ibm_real d = G[1], ux = G[2] * dem->p.shear_rate * P[2];
+    P[4] = ux + (P[4] - ux) * d;
+    P[5] *= d;
+    P[6] *= d;
 }
 
 /* v += dt/2 f/m, then the nve/limit cap |v| dt <= max_disp */
-IBM__DEM_INLINE void ibm__dem_kick1(const ibm_dem *dem, ibm_pool *pool, size_t i, const int CAP, ibm_real vmax)
+IBM__DEM_INLINE void ibm__dem_kick1(ibm_real *P, const ibm_real *F, const int CAP, ibm_real vmax)
 {
-    const ibm_real dtfm = dem->hdm[i];
-    pool->vx[i] += dtfm * pool->fx[i];
-    pool->vy[i] += dtfm * pool->fy[i];
-    pool->vz[i] += dtfm * pool->fz[i];
+    const ibm_real dtfm = F[3];
+    P[4] += dtfm * F[0];
+    P[5] += dtfm * F[1];
+    P[6] += dtfm * F[2];
     if (CAP) {
-        ibm_real v2 = pool->vx[i] * pool->vx[i] + pool->vy[i] * pool->vy[i] + pool->vz[i] * pool->vz[i];
+        ibm_real v2 = P[4] * P[4] + P[5] * P[5] + P[6] * P[6];
         if (v2 > vmax * vmax) {
             ibm_real sc = vmax / sqrt(v2);
-            pool->vx[i] *= sc; pool->vy[i] *= sc; pool->vz[i] *= sc;
+            P[4] *= sc; P[5] *= sc; P[6] *= sc;
         }
     }
 }
@@ -1322,21 +1466,24 @@ IBM__DEM_INLINE void ibm__dem_kick1(const ibm_dem *dem, ibm_pool *pool, size_t i
    agent moved more than skin / 2 since the last build. The second half kick
    of step n and the first of step n+1 use the same forces, so fusing them
    gives the same bits as two passes and reads the arrays once. */
-IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, ibm_pool *pool, const int PEND, const int DRAG, const int CAP)
+IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, const int DRAG, const int CAP)
 {
-    size_t i, n = pool->count;
+    size_t i;
     const ibm_real dt = dem->p.dt, vmax = dem->p.max_disp / dem->p.dt, lim = 0.25 * dem->p.skin * dem->p.skin;
     const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
     int moved = 0;
+    IBM_ASSERT(dem->packed);
     for (i = 0; i < n; i++) {
+        ibm_real *P = dem->P + 8 * i;
+        const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
         ibm_real dx, dy, dz;
-        if (PEND) { ibm__dem_kick1(dem, pool, i, CAP, vmax); if (DRAG) ibm__dem_drag1(dem, pool, i); }
-        if (DRAG) ibm__dem_drag1(dem, pool, i);
-        ibm__dem_kick1(dem, pool, i, CAP, vmax);
-        pool->x[i] += dt * pool->vx[i];
-        pool->y[i] += dt * pool->vy[i];
-        pool->z[i] += dt * pool->vz[i];
-        dx = pool->x[i] - x0[i]; dy = pool->y[i] - y0[i]; dz = pool->z[i] - z0[i];
+        if (PEND) { ibm__dem_kick1(P, F, CAP, vmax); if (DRAG) ibm__dem_drag1(dem, P, G); }
+        if (DRAG) ibm__dem_drag1(dem, P, G);
+        ibm__dem_kick1(P, F, CAP, vmax);
+        P[0] += dt * P[4];
+        P[1] += dt * P[5];
+        P[2] += dt * P[6];
+        dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
         moved |= !(dx * dx + dy * dy + dz * dz <= lim);   /* NaN counts as moved: the build reports it */
     }
     return moved != 0;
@@ -1345,49 +1492,69 @@ IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, ibm_pool *pool, const int 
 static bool ibm__dem_advance(ibm_dem *dem, ibm_pool *pool, bool pending)
 {
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
+    const size_t n = pool->count;
     switch ((pending ? 4 : 0) | (drag ? 2 : 0) | (cap ? 1 : 0)) {
-    case 0: return ibm__dem_advance_k(dem, pool, 0, 0, 0);
-    case 1: return ibm__dem_advance_k(dem, pool, 0, 0, 1);
-    case 2: return ibm__dem_advance_k(dem, pool, 0, 1, 0);
-    case 3: return ibm__dem_advance_k(dem, pool, 0, 1, 1);
-    case 4: return ibm__dem_advance_k(dem, pool, 1, 0, 0);
-    case 5: return ibm__dem_advance_k(dem, pool, 1, 0, 1);
-    case 6: return ibm__dem_advance_k(dem, pool, 1, 1, 0);
-    default: return ibm__dem_advance_k(dem, pool, 1, 1, 1);
+    case 0: return ibm__dem_advance_k(dem, n, 0, 0, 0);
+    case 1: return ibm__dem_advance_k(dem, n, 0, 0, 1);
+    case 2: return ibm__dem_advance_k(dem, n, 0, 1, 0);
+    case 3: return ibm__dem_advance_k(dem, n, 0, 1, 1);
+    case 4: return ibm__dem_advance_k(dem, n, 1, 0, 0);
+    case 5: return ibm__dem_advance_k(dem, n, 1, 0, 1);
+    case 6: return ibm__dem_advance_k(dem, n, 1, 1, 0);
+    default: return ibm__dem_advance_k(dem, n, 1, 1, 1);
     }
 }
 
-/* The second half kick (and drag) that ends a step. */
+/* The second half kick (and drag) that ends a step (packed state). */
 static void ibm__dem_finish(ibm_dem *dem, ibm_pool *pool)
 {
     size_t i, n = pool->count;
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
     const ibm_real vmax = dem->p.max_disp / dem->p.dt;
+    IBM_ASSERT(dem->packed);
     for (i = 0; i < n; i++) {
-        if (cap) ibm__dem_kick1(dem, pool, i, 1, vmax); else ibm__dem_kick1(dem, pool, i, 0, vmax);
-        if (drag) ibm__dem_drag1(dem, pool, i);
+        ibm_real *P = dem->P + 8 * i;
+        const ibm_real *F = dem->F + 4 * i;
+        if (cap) ibm__dem_kick1(P, F, 1, vmax); else ibm__dem_kick1(P, F, 0, vmax);
+        if (drag) ibm__dem_drag1(dem, P, dem->G + 4 * i);
     }
 }
 
-/* Undoes the first half of a step (to round-off) after an error. */
+/* Undoes the first half of a step (to round-off) after an error (packed state). */
 static void ibm__dem_undo(ibm_dem *dem, ibm_pool *pool)
 {
     size_t i, n = pool->count;
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0;
+    if (!dem->packed) ibm__dem_pack(dem, pool);
     for (i = 0; i < n; i++) {
-        pool->x[i] -= dem->p.dt * pool->vx[i];
-        pool->y[i] -= dem->p.dt * pool->vy[i];
-        pool->z[i] -= dem->p.dt * pool->vz[i];
-        pool->vx[i] -= dem->hdm[i] * pool->fx[i];
-        pool->vy[i] -= dem->hdm[i] * pool->fy[i];
-        pool->vz[i] -= dem->hdm[i] * pool->fz[i];
+        ibm_real *P = dem->P + 8 * i;
+        const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
+        P[0] -= dem->p.dt * P[4];
+        P[1] -= dem->p.dt * P[5];
+        P[2] -= dem->p.dt * P[6];
+        P[4] -= F[3] * F[0];
+        P[5] -= F[3] * F[1];
+        P[6] -= F[3] * F[2];
         if (drag) {
-            const ibm_real d = dem->dfac[i], ux = dem->ufac[i] * dem->p.shear_rate * pool->z[i];
-            pool->vx[i] = ux + (pool->vx[i] - ux) / d;
-            pool->vy[i] /= d;
-            pool->vz[i] /= d;
+            const ibm_real d = G[1], ux = G[2] * dem->p.shear_rate * P[2];
+            P[4] = ux + (P[4] - ux) / d;
+            P[5] /= d;
+            P[6] /= d;
         }
     }
+}
+
+/* Whether some agent is outside an open boundary (packed state). */
+static bool ibm__dem_any_leaver(const ibm_dem *dem, size_t n)
+{
+    size_t p;
+    const bool ox = dem->bx == IBM_DEM_OPEN, oy = dem->by == IBM_DEM_OPEN;
+    if (!ox && !oy) return false;
+    for (p = 0; p < n; p++) {
+        const ibm_real *P = dem->P + 8 * p;
+        if ((ox && (P[0] < 0 || P[0] >= dem->lx)) || (oy && (P[1] < 0 || P[1] >= dem->ly))) return true;
+    }
+    return false;
 }
 
 typedef struct ibm__dem_call {
@@ -1424,6 +1591,7 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
     if (r != IBM_OK) return r;
     ibm__dem_eval(dem, pool, true);
     if (ibm__dem_detecting(dem)) {
+        ibm__dem_unpack(dem, pool);
         r = ibm__dem_restore_detached(dem, pool);
         if (r != IBM_OK) return r;
     }
@@ -1432,10 +1600,15 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
 
 static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_dem_report *report)
 {
-    if (call->pending) ibm__dem_finish(dem, pool);
+    if (call->pending) {
+        if (!dem->packed) ibm__dem_pack(dem, pool);
+        ibm__dem_finish(dem, pool);
+    }
     call->pending = false;
+    ibm__dem_unpack(dem, pool);
     if (ibm__dem_detecting(dem)) {
         ibm__dem_detect(dem, pool, call);
+        ibm__dem_unpack(dem, pool);
         ibm__dem_save_detached(dem, pool);
     }
     call->rep.list_builds = dem->list_builds_total - call->builds0;
@@ -1447,10 +1620,17 @@ static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_
 static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, bool virial)
 {
     ibm_result r = IBM_OK;
-    size_t left;
-    bool moved = ibm__dem_advance(dem, pool, call->pending);
+    size_t left = 0;
+    bool moved;
+    if (!dem->packed) ibm__dem_pack(dem, pool);
+    moved = ibm__dem_advance(dem, pool, call->pending);
     call->pending = false;
-    left = ibm__dem_leavers(dem, pool);
+    if (ibm__dem_any_leaver(dem, pool->count)) {
+        /* rare: the pool version removes them (on_leave sees the pool) */
+        ibm__dem_unpack(dem, pool);
+        left = ibm__dem_leavers(dem, pool);
+        ibm__dem_pack(dem, pool);
+    }
     call->rep.left += left;
     if (moved || !dem->list_valid || dem->n != pool->count)
         r = ibm__dem_build(dem, pool, dem->p.sort_every > 0 && dem->builds_since_sort >= dem->p.sort_every);
@@ -1460,7 +1640,8 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
     }
     ibm__dem_eval(dem, pool, virial);
     call->pending = true;
-    if (pool->count && !ibm__dem_finite_pos(pool->x[0] + pool->y[pool->count - 1] + pool->z[pool->count / 2])) {
+    if (pool->count && !ibm__dem_finite_pos(dem->P[8 * (size_t)dem->inv[0]] + dem->P[8 * (size_t)dem->inv[pool->count - 1] + 1] +
+                                            dem->P[8 * (size_t)dem->inv[pool->count / 2] + 2])) {
         ibm_log(&dem->log, IBM_LOG_ERROR, "dem: positions became NaN/Inf at step %llu (dt %g s too large?)",
                 (unsigned long long)dem->steps_total, dem->p.dt);
         return IBM_ERR_NOT_FINITE;
@@ -1468,8 +1649,10 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
     dem->time += dem->p.dt;
     dem->steps_total++;
     call->rep.steps++;
-    if (dem->p.cluster_every > 0 && ibm__dem_detecting(dem) && call->rep.steps % dem->p.cluster_every == 0)
+    if (dem->p.cluster_every > 0 && ibm__dem_detecting(dem) && call->rep.steps % dem->p.cluster_every == 0) {
+        ibm__dem_unpack(dem, pool);
         return ibm__dem_detect(dem, pool, call);
+    }
     return IBM_OK;
 }
 
@@ -1482,9 +1665,9 @@ IBM_API ibm_result ibm_dem_forces(ibm_dem *dem, ibm_pool *pool)
     ibm__dem_agent_data(dem, pool);
     dem->list_valid = false;
     r = ibm__dem_build(dem, pool, false);
-    if (r != IBM_OK) return r;
-    ibm__dem_eval(dem, pool, true);
-    return IBM_OK;
+    if (r == IBM_OK) ibm__dem_eval(dem, pool, true);
+    ibm__dem_unpack(dem, pool);
+    return r;
 }
 
 IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report)
@@ -1627,9 +1810,12 @@ static void ibm__dem_components(ibm_dem *dem, const ibm_pool *pool)
 
 static ibm_result ibm__dem_fresh_list(ibm_dem *dem, ibm_pool *pool)
 {
+    ibm_result r;
     if (dem->list_valid && dem->n == pool->count && !ibm__dem_moved(dem, pool)) return IBM_OK;
     ibm__dem_agent_data(dem, pool);
-    return ibm__dem_build(dem, pool, false);
+    r = ibm__dem_build(dem, pool, false);
+    ibm__dem_unpack(dem, pool);
+    return r;
 }
 
 IBM_API ibm_result ibm_dem_clusters(ibm_dem *dem, ibm_pool *pool, uint32_t *component,
@@ -1643,6 +1829,7 @@ IBM_API ibm_result ibm_dem_clusters(ibm_dem *dem, ibm_pool *pool, uint32_t *comp
     if (r != IBM_OK) return r;
     ibm__dem_agent_data(dem, pool);
     r = ibm__dem_build(dem, pool, false);
+    ibm__dem_unpack(dem, pool);
     if (r != IBM_OK) return r;
     ibm__dem_components(dem, pool);
     wall = ibm__dem_find(dem->uf, (uint32_t)n);
