@@ -279,7 +279,7 @@ typedef struct ibm_dem {
     ibm_real lx, ly, top_wall;
     bool substratum;
     int eps_group;
-    int simd;                 /* pair kernel: 0 scalar, 1 SSE2 (both give the same bits) */
+    int simd;                 /* pair kernel: 0 scalar, 1 SSE2, 2 SSE2 in AVX encoding (all give the same bits) */
     size_t capacity, max_neighbors, max_cells;
     ibm_logger log;
     ibm_dem_detach_fn on_detach;
@@ -408,6 +408,11 @@ IBM_API ibm_result ibm_dem_clusters(ibm_dem *dem, ibm_pool *pool, uint32_t *comp
 
 #if defined(__SSE2__) || defined(_M_X64)
 #include <emmintrin.h>
+/* GCC and clang on x86-64 without -mavx: the SSE2 kernels get a second,
+   AVX-encoded copy chosen at run time (section 6); IBM_DEM_NO_AVX disables it */
+#if (defined(__GNUC__) || defined(__clang__)) && defined(__x86_64__) && !defined(__AVX__) && !defined(IBM_DEM_NO_AVX)
+#define IBM__DEM_HAVE_AVX 1
+#endif
 /* 1.0 if a < b else 0.0, without a branch (cmpltsd + andpd): the contact
    test of the pair loop is unpredictable, and compilers do not if-convert
    a floating-point select on their own. */
@@ -621,6 +626,10 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
     out->alloc_ctx = d->alloc_ctx;
 #if defined(__SSE2__) || defined(_M_X64)
     out->simd = 1;
+#endif
+#ifdef IBM__DEM_HAVE_AVX
+    __builtin_cpu_init();
+    if (__builtin_cpu_supports("avx")) out->simd = 2;
 #endif
     return IBM_OK;
 }
@@ -1002,6 +1011,42 @@ static ibm_result ibm__dem_sort(ibm_dem *dem, ibm_pool *pool)
     return IBM_OK;
 }
 
+/* The candidates q..qe (one cell, contiguous slots) of agent i without EPS:
+   the entries in range, appended at e with branch-free compaction (written
+   always, advanced when in range). With SSE2 two candidates at a time, each
+   lane doing the scalar operations in the same order, so the same list. */
+IBM__DEM_INLINE size_t ibm__dem_scan(const ibm_real *P, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi, ibm_real zi,
+                                     ibm_real ri, ibm_real shx, ibm_real shy, ibm_real cslack, ibm_real skin,
+                                     uint32_t tag, uint32_t *nb, size_t e)
+{
+#if defined(__SSE2__) || defined(_M_X64)
+    const __m128d X = _mm_set1_pd(xi), Y = _mm_set1_pd(yi), Z = _mm_set1_pd(zi), RI = _mm_set1_pd(ri);
+    const __m128d SX = _mm_set1_pd(shx), SY = _mm_set1_pd(shy), CS = _mm_set1_pd(cslack), SK = _mm_set1_pd(skin);
+    for (; q + 1 < qe; q += 2) {
+        const ibm_real *A = P + 8 * (size_t)q;   /* q and q + 1: consecutive lines */
+        const __m128d a0 = _mm_load_pd(A), a1 = _mm_load_pd(A + 8), b0 = _mm_load_pd(A + 2), b1 = _mm_load_pd(A + 10);
+        const __m128d ddx = _mm_add_pd(_mm_sub_pd(X, _mm_unpacklo_pd(a0, a1)), SX);
+        const __m128d ddy = _mm_add_pd(_mm_sub_pd(Y, _mm_unpackhi_pd(a0, a1)), SY);
+        const __m128d ddz = _mm_sub_pd(Z, _mm_unpacklo_pd(b0, b1));
+        const __m128d rng = _mm_add_pd(_mm_mul_pd(CS, _mm_add_pd(RI, _mm_unpackhi_pd(b0, b1))), SK);
+        const __m128d d2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(ddx, ddx), _mm_mul_pd(ddy, ddy)), _mm_mul_pd(ddz, ddz));
+        const int m = _mm_movemask_pd(_mm_cmplt_pd(d2, _mm_mul_pd(rng, rng)));
+        nb[e] = q | tag;
+        e += (size_t)(m & 1);
+        nb[e] = (q + 1) | tag;
+        e += (size_t)(m >> 1);
+    }
+#endif
+    for (; q < qe; q++) {
+        const ibm_real *Pj = P + 8 * (size_t)q;
+        ibm_real ddx = xi - Pj[0] + shx, ddy = yi - Pj[1] + shy, ddz = zi - Pj[2];
+        ibm_real rng = cslack * (ri + Pj[3]) + skin;
+        nb[e] = q | tag;
+        e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
+    }
+    return e;
+}
+
 /* Builds the half Verlet list: pairs closer than range + skin, where range is
    R (1 + slack), or 2 R when one of the two carries EPS. */
 static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
@@ -1058,9 +1103,10 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     for (cy = 0; cy < dem->ncy; cy++)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
-        uint32_t sc[14], code[14];
+        uint32_t sc[14], code[14], qs[14], qe[14], tag[14], fwd = 0;
+        ibm_real shx[14], shy[14];
         int ns = 0, a, t;
-        uint32_t c0 = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy)), p;
+        uint32_t p;
         /* half stencil: the own cell, then the 13 "forward" neighbours */
         for (t = 0; t < 14; t++) {
             int nx = cx + stx[t], ny = cy + sty[t], nz = cz + stz[t], sx = 0, sy = 0;
@@ -1077,43 +1123,40 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             code[ns] = (uint32_t)((sx + 1) + 3 * (sy + 1));
             ns++;
         }
-        for (p = dem->cell_start[c0]; p < dem->cell_start[c0 + 1]; p++) {
+        /* per stencil cell: the candidate range, the tag and the shift (the
+           own cell's range starts after p, below) */
+        for (a = 0; a < ns; a++) {
+            qs[a] = dem->cell_start[sc[a]]; qe[a] = dem->cell_start[sc[a] + 1];
+            tag[a] = code[a] << 28;
+            shx[a] = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
+            shy[a] = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
+            if (a > 0) fwd += qe[a] - qs[a];
+        }
+        for (p = qs[0]; p < qe[0]; p++) {
             /* slot p is agent ord[p]: i and the candidates j are slots */
             const ibm_real *Pi = P + 8 * (size_t)p;
             ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], ri = Pi[3];
             bool ei = dem->G[4 * (size_t)p] > 0;
-            size_t cand = 0;
             dem->nb_start[p] = (uint32_t)e;
-            for (a = 0; a < ns; a++) cand += dem->cell_start[sc[a] + 1] - (a == 0 ? p + 1 : dem->cell_start[sc[a]]);
-            if (e + cand > dem->max_neighbors) {
+            if (e + fwd + (qe[0] - p - 1) > dem->max_neighbors) {
                 ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list may need more than max_neighbors = %zu entries (%zu agents); raise max_neighbors",
                         dem->max_neighbors, n);
                 dem->list_valid = false;
                 return IBM_ERR_CAPACITY;
             }
             for (a = 0; a < ns; a++) {
-                uint32_t q = a == 0 ? p + 1 : dem->cell_start[sc[a]], qe = dem->cell_start[sc[a] + 1];
-                const uint32_t tag = code[a] << 28;
-                ibm_real shx = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
-                ibm_real shy = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
+                uint32_t q = a == 0 ? p + 1 : qs[a];
                 if (any_eps) {
-                    for (; q < qe; q++) {
+                    for (; q < qe[a]; q++) {
                         const ibm_real *Pj = P + 8 * (size_t)q;
-                        ibm_real ddx = xi - Pj[0] + shx, ddy = yi - Pj[1] + shy, ddz = zi - Pj[2];
+                        ibm_real ddx = xi - Pj[0] + shx[a], ddy = yi - Pj[1] + shy[a], ddz = zi - Pj[2];
                         ibm_real R = ri + Pj[3];
                         ibm_real rng = (ei || dem->G[4 * (size_t)q] > 0 ? 2 * R : cslack * R) + skin;
-                        dem->nb[e] = q | tag;
+                        dem->nb[e] = q | tag[a];
                         e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
                     }
                 } else {
-                    /* branch-free compaction: write always, advance when in range */
-                    for (; q < qe; q++) {
-                        const ibm_real *Pj = P + 8 * (size_t)q;
-                        ibm_real ddx = xi - Pj[0] + shx, ddy = yi - Pj[1] + shy, ddz = zi - Pj[2];
-                        ibm_real rng = cslack * (ri + Pj[3]) + skin;
-                        dem->nb[e] = q | tag;
-                        e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
-                    }
+                    e = ibm__dem_scan(P, q, qe[a], xi, yi, zi, ri, shx[a], shy[a], cslack, skin, tag[a], dem->nb, e);
                 }
             }
         }
@@ -1308,6 +1351,23 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     s->virial += vir;
 }
 #define IBM__DEM_HAVE_SSE2 1
+
+#ifdef IBM__DEM_HAVE_AVX
+/* The same two-lane kernels compiled with the VEX (AVX) encoding: the
+   three-operand forms drop the register copies that two-operand SSE2 needs
+   (about one instruction in six of the loop). The operations are the same
+   128-bit ones in the same order (no FMA, no wider vectors), so the bits
+   are the same; chosen at run time (simd = 2) where the CPU has AVX. */
+__attribute__((target("avx"))) static void ibm__dem_pairs_avx(ibm_dem *dem, ibm__dem_sums *s, int flags)
+{
+    switch (flags) {
+    case 0: ibm__dem_pairs_sse2(dem, s, 0, 0); break;
+    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0); break;
+    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1); break;
+    default: ibm__dem_pairs_sse2(dem, s, 1, 1); break;
+    }
+}
+#endif
 #endif
 
 #define IBM__DEM_CASE(m) case m: ibm__dem_pairs(dem, s, (m) & 1, ((m) >> 1) & 1, ((m) >> 2) & 1, ((m) >> 3) & 1, ((m) >> 4) & 1); break;
@@ -1315,6 +1375,14 @@ static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
 #ifdef IBM__DEM_HAVE_SSE2
     if (dem->simd > 0) switch (flags) {
+#ifdef IBM__DEM_HAVE_AVX
+    case 0: case IBM__DEM_F_CLAMP: case IBM__DEM_F_VIR: case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR:
+        if (dem->simd > 1) { ibm__dem_pairs_avx(dem, s, flags); return; }
+        break;
+    default: break;
+    }
+    if (dem->simd > 0) switch (flags) {
+#endif
     case 0: ibm__dem_pairs_sse2(dem, s, 0, 0); return;
     case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0); return;
     case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1); return;

@@ -565,6 +565,14 @@ static void test_bruteforce_many_seeds(void **state)
             memcpy(sx, t->p.fx, n * sizeof(double));
             memcpy(sx + n, t->p.fy, n * sizeof(double));
             memcpy(sx + 2 * n, t->p.fz, n * sizeof(double));
+            if (dem->simd > 1) {
+                /* the AVX-encoded copy of the SSE2 kernel and the plain one: the same bits too */
+                dem->simd = 1;
+                assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+                assert_memory_equal(sx, t->p.fx, n * sizeof(double));
+                assert_memory_equal(sx + n, t->p.fy, n * sizeof(double));
+                assert_memory_equal(sx + 2 * n, t->p.fz, n * sizeof(double));
+            }
             dem->simd = 0;
             assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
             assert_memory_equal(sx, t->p.fx, n * sizeof(double));
