@@ -28,7 +28,7 @@ static void rn_group_colour(int g, float c[3])
         { 0.16f, 0.36f, 0.86f },   /* HET: blue */
         { 0.86f, 0.16f, 0.14f },   /* AOB: red */
         { 0.18f, 0.70f, 0.22f },   /* NOB: green */
-        { 0.62f, 0.62f, 0.62f },   /* EPS: grey */
+        { 0.70f, 0.70f, 0.70f },   /* EPS: grey */
         { 0.10f, 0.80f, 0.86f },   /* inert: cyan */
         { 0.80f, 0.50f, 0.10f },   /* any other group: orange */
     };
@@ -139,6 +139,7 @@ static int rn_render(const rn_agents *a, int view, double lx, double ly, double 
     int rc, fs, hb, img;
     const float L[3] = { -0.42f, 0.62f, 0.66f };
     float Hv[3], hn;
+    double ztop = 1e-30;
     if (!depth || !col || !shade) { free(depth); free(col); free(shade); return -1; }
     hn = sqrtf(L[0] * L[0] + L[1] * L[1] + (L[2] + 1) * (L[2] + 1));
     Hv[0] = L[0] / hn; Hv[1] = L[1] / hn; Hv[2] = (L[2] + 1) / hn;
@@ -158,6 +159,8 @@ static int rn_render(const rn_agents *a, int view, double lx, double ly, double 
         }
     }
 
+    /* seen from the top, the highest agents are the brightest */
+    for (i = 0; i < a->n; i++) if (a->z[i] > ztop) ztop = a->z[i];
     /* x (and, seen from the top, y) are periodic: a sphere across an edge
        shows on both sides */
     for (i = 0; i < a->n; i++) for (img = 0; img < 9; img++) {
@@ -195,7 +198,7 @@ static int rn_render(const rn_agents *a, int view, double lx, double ly, double 
                 spec = spec > 0 ? powf(spec, 48) : 0;
                 /* far spheres a little darker: depth reads at a glance */
                 fog = 1.0f - 0.35f * (float)((d + (view == RN_VIEW_TOP ? dmax : 0)) / dmax);
-                if (view == RN_VIEW_TOP) fog = 0.65f + 0.35f * (float)(a->z[i] / (dmax * 0.5 > 1e-30 ? dmax * 0.5 : 1));
+                if (view == RN_VIEW_TOP) fog = 0.72f + 0.28f * (float)(a->z[i] / ztop);
                 if (fog > 1) fog = 1;
                 if (fog < 0.55f) fog = 0.55f;
                 for (k = 0; k < 3; k++) {
