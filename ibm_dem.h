@@ -323,6 +323,8 @@ typedef struct ibm_dem {
     uint32_t *pidx, *inv;     /* slot -> pool index, pool index -> slot */
     bool packed;              /* P, F hold the state; the pool's positions, velocities, forces are stale */
     bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
+    bool walls_due;           /* F lacks the wall forces (added by the next pass that reads F) */
+    size_t zahead;            /* largest cell index offset from a row's cell to a stencil cell */
     void *owned;
     void *alloc_ctx;
 } ibm_dem;
@@ -811,9 +813,12 @@ static ibm_result ibm__dem_validate_pool(const ibm_dem *dem, const ibm_pool *poo
    are the same. The pool is written back (unpack) before anything reads it:
    the end of each call, open-boundary leavers, cluster checks, the sort. */
 
+static void ibm__dem_walls_now(ibm_dem *dem, size_t n);
+
 static void ibm__dem_writeback(ibm_dem *dem, ibm_pool *pool)
 {
     size_t p, n = pool->count;
+    ibm__dem_walls_now(dem, n);
     for (p = 0; p < n; p++) {
         const size_t i = dem->pidx[p];
         const ibm_real *P = dem->P + 8 * p, *F = dem->F + 4 * p;
@@ -863,6 +868,7 @@ static void ibm__dem_pack(ibm_dem *dem, const ibm_pool *pool)
         dem->nb_slot = false;
     }
     dem->packed = true;
+    dem->walls_due = false;   /* the pool's forces are complete */
 }
 
 /* Back to the pool: state, list entries and x0 in pool indices. */
@@ -1059,6 +1065,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     static const int sty[14] = { 0, -1, -1, -1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0 };
     static const int stz[14] = { 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0 };
     int cx, cy, cz;
+    size_t zahead = 0;
     bool any_eps = false;
     ibm_real cut;
     if (!dem->packed) { dem->list_valid = false; ibm__dem_pack(dem, pool); }
@@ -1087,6 +1094,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
            copy goes through P2 after the swap, which is free again) */
         size_t p;
         ibm_real *np = dem->P2, *t;
+        ibm__dem_walls_now(dem, n);
         for (p = 0; p < n; p++) memcpy(np + 8 * p, dem->P + 8 * (size_t)dem->inv[dem->ord[p]], 8 * sizeof(ibm_real));
         t = dem->P; dem->P = np; dem->P2 = t;
         for (p = 0; p < n; p++) memcpy(t + 4 * p, dem->F + 4 * (size_t)dem->inv[dem->ord[p]], 4 * sizeof(ibm_real));
@@ -1106,6 +1114,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
         uint32_t sc[14], code[14], qs[14], qe[14], tag[14], fwd = 0;
         ibm_real shx[14], shy[14];
         int ns = 0, a, t;
+        const uint32_t c0 = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy));
         uint32_t p;
         /* half stencil: the own cell, then the 13 "forward" neighbours */
         for (t = 0; t < 14; t++) {
@@ -1131,6 +1140,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             shx[a] = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
             shy[a] = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
             if (a > 0) fwd += qe[a] - qs[a];
+            if (sc[a] > c0 && sc[a] - c0 > zahead) zahead = sc[a] - c0;
         }
         for (p = qs[0]; p < qe[0]; p++) {
             /* slot p is agent ord[p]: i and the candidates j are slots */
@@ -1163,6 +1173,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     }
     dem->nb_start[n] = (uint32_t)e;
     dem->n_pairs = e;
+    dem->zahead = zahead;
     dem->n = n;
     for (k = 0; k < n; k++) { dem->x0[k] = P[8 * k]; dem->y0[k] = P[8 * k + 1]; dem->z0[k] = P[8 * k + 2]; }
     dem->list_valid = true;
@@ -1178,6 +1189,18 @@ enum { IBM__DEM_F_HERTZ = 1, IBM__DEM_F_CLAMP = 2, IBM__DEM_F_TANG = 4, IBM__DEM
 
 typedef struct ibm__dem_sums { double virial; size_t contacts; } ibm__dem_sums;
 
+/* The kernels zero F as they go instead of in a pass of their own: before
+   the rows of cell c, the slots of the cells up to c + zahead (the furthest
+   a row's stencil reaches forward, periodic images included). Every write
+   to F[j] comes from a row at most zahead cells before j's cell, so each
+   F[j] is zeroed once before its first write, as by a memset beforehand. */
+IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size_t c, size_t nc, size_t zf)
+{
+    const size_t lim = dem->cell_start[c + dem->zahead + 1 < nc ? c + dem->zahead + 1 : nc];
+    for (; zf < lim; zf++) { F[4 * zf] = 0; F[4 * zf + 1] = 0; F[4 * zf + 2] = 0; }
+    return zf;
+}
+
 /* The pair loop, specialised at compile time on the switched-on terms
    (called with constant flags from the dispatcher below, so each variant is
    a loop without the terms it does not need). */
@@ -1189,14 +1212,15 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const ibm_real kn = dem->p.kn, gn = dem->p.gamma_n, gt = dem->p.gamma_t, ke = dem->p.k_eps;
     ibm_real shx[9], shy[9];
-    size_t k, n = dem->n, contacts = 0;
+    size_t k, contacts = 0, cell, zf = 0, nc = (size_t)dem->ncx * (size_t)dem->ncy * (size_t)dem->ncz;
     double vir = 0;
     int c;
     for (c = 0; c < 9; c++) {
         shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
-    for (k = 0; k < n; k++) {
+    for (cell = 0; cell < nc; cell++)
+    for (zf = ibm__dem_zero_ahead(dem, F, cell, nc, zf), k = dem->cell_start[cell]; k < dem->cell_start[cell + 1]; k++) {
         /* row k is slot k (packed state): i = k, j a slot */
         const ibm_real *Pi = P + 8 * k;
         const ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], vxi = Pi[4], vyi = Pi[5], vzi = Pi[6];
@@ -1269,14 +1293,15 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const __m128d kn = _mm_set1_pd(dem->p.kn), gn = _mm_set1_pd(dem->p.gamma_n), one = _mm_set1_pd(1.0);
     ibm_real shx[9], shy[9];
-    size_t k, n = dem->n;
+    size_t k, cell, zf = 0, nc = (size_t)dem->ncx * (size_t)dem->ncy * (size_t)dem->ncz;
     double vir = 0, cnt = 0;
     int c;
     for (c = 0; c < 9; c++) {
         shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
-    for (k = 0; k < n; k++) {
+    for (cell = 0; cell < nc; cell++)
+    for (zf = ibm__dem_zero_ahead(dem, F, cell, nc, zf), k = dem->cell_start[cell]; k < dem->cell_start[cell + 1]; k++) {
         const ibm_real *Pi = P + 8 * k;
         const __m128d xi = _mm_set1_pd(Pi[0]), yi = _mm_set1_pd(Pi[1]), zi = _mm_set1_pd(Pi[2]);
         const __m128d vxi = _mm_set1_pd(Pi[4]), vyi = _mm_set1_pd(Pi[5]), vzi = _mm_set1_pd(Pi[6]);
@@ -1402,38 +1427,64 @@ static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm__dem_sums *s, int flags)
 }
 #undef IBM__DEM_CASE
 
-/* One plane wall: h is the distance of the centre from the plane, sgn the
-   direction of the plane's normal (+1 for the substratum, -1 for the top).
-   Each agent's force is its own, so any order gives the same forces; the
-   virial is a sum over agents, so with map = inv it runs in pool order
-   (the order of the pool version), without (no virial wanted) in slots. */
-IBM__DEM_INLINE void ibm__dem_walls(ibm_dem *dem, size_t n, ibm__dem_sums *s, ibm_real zw, ibm_real sgn, const int ADH,
-                                    const uint32_t *map)
+/* One plane wall on one agent (P, F, G its packed lines): h is the distance
+   of the centre from the plane, sgn the direction of the plane's normal (+1
+   for the substratum, -1 for the top); h F goes to *vir. */
+IBM__DEM_INLINE void ibm__dem_wall1(const ibm_dem *dem, const ibm_real *P, ibm_real *Fi, const ibm_real *G,
+                                    ibm_real zw, ibm_real sgn, const int ADH, double *vir)
 {
     const ibm_real kn = dem->p.kn, gn = dem->p.gamma_n, gt = dem->p.gamma_t, ke = dem->p.k_eps;
-    const bool hertz = dem->p.hertz, clamp = dem->p.wall_limit_damping;
-    size_t t;
-    double vir = 0;
-    for (t = 0; t < n; t++) {
-        const size_t i = map ? map[t] : t;
-        const ibm_real *P = dem->P + 8 * i;
-        ibm_real *Fi = dem->F + 4 * i;
-        const ibm_real h = sgn * (P[2] - zw), ri = P[3];
-        if (h < ri) {
-            const ibm_real m = P[7], vn = sgn * P[6], delta = ri - h;
-            const ibm_real poly = hertz ? sqrt(delta * ri) : 1;
-            ibm_real F = (kn * delta - m * gn * vn) * poly;
-            if (clamp && F < 0) F = 0;
-            Fi[2] += sgn * F;
-            if (gt > 0) { Fi[0] -= m * gt * poly * P[4]; Fi[1] -= m * gt * poly * P[5]; }
-            vir += h * F;
-        } else if (ADH && h < 2 * ri && dem->G[4 * i] > 0) {
-            const ibm_real F = -ke * dem->G[4 * i] * (h - ri);
-            Fi[2] += sgn * F;
-            vir += h * F;
-        }
+    const ibm_real h = sgn * (P[2] - zw), ri = P[3];
+    if (h < ri) {
+        const ibm_real m = P[7], vn = sgn * P[6], delta = ri - h;
+        const ibm_real poly = dem->p.hertz ? sqrt(delta * ri) : 1;
+        ibm_real F = (kn * delta - m * gn * vn) * poly;
+        if (dem->p.wall_limit_damping && F < 0) F = 0;
+        Fi[2] += sgn * F;
+        if (gt > 0) { Fi[0] -= m * gt * poly * P[4]; Fi[1] -= m * gt * poly * P[5]; }
+        *vir += h * F;
+    } else if (ADH && h < 2 * ri && G[0] > 0) {
+        const ibm_real F = -ke * G[0] * (h - ri);
+        Fi[2] += sgn * F;
+        *vir += h * F;
     }
-    s->virial += vir;
+}
+
+/* Both walls on slot i, the substratum first: each agent's wall forces are
+   its own and come after all its pair forces, so this per-agent form gives
+   the bits of one pass per wall over all agents. */
+IBM__DEM_INLINE void ibm__dem_walls1(const ibm_dem *dem, size_t i, double *vs, double *vt)
+{
+    const ibm_real *P = dem->P + 8 * i, *G = dem->G + 4 * i;
+    ibm_real *Fi = dem->F + 4 * i;
+    if (dem->substratum) {
+        if (dem->p.wall_adhesion && dem->p.k_eps > 0) ibm__dem_wall1(dem, P, Fi, G, 0, 1, 1, vs);
+        else ibm__dem_wall1(dem, P, Fi, G, 0, 1, 0, vs);
+    }
+    if (dem->top_wall > 0) ibm__dem_wall1(dem, P, Fi, G, dem->top_wall, -1, 0, vt);
+}
+
+/* The wall forces of all agents. The virial is a sum over agents, one per
+   wall: with map = inv they run in pool order (the pool version's order). */
+static void ibm__dem_walls(ibm_dem *dem, size_t n, ibm__dem_sums *s, const uint32_t *map)
+{
+    size_t t;
+    double vs = 0, vt = 0;
+    for (t = 0; t < n; t++) ibm__dem_walls1(dem, map ? map[t] : t, &vs, &vt);
+    if (dem->substratum) s->virial += vs;
+    if (dem->top_wall > 0) s->virial += vt;
+    dem->walls_due = false;
+}
+
+/* The wall forces that an evaluation without virial left out, before
+   anything but the fused kick (ibm__dem_advance) reads F. */
+static void ibm__dem_walls_now(ibm_dem *dem, size_t n)
+{
+    if (dem->walls_due) {
+        ibm__dem_sums s;
+        s.virial = 0; s.contacts = 0;
+        ibm__dem_walls(dem, n, &s, NULL);
+    }
 }
 
 /* All forces of the current positions and velocities. */
@@ -1441,22 +1492,19 @@ static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
 {
     ibm__dem_sums s;
     int flags = 0;
-    size_t n = pool->count, k;
-    const uint32_t *map = virial ? dem->inv : NULL;
-    IBM_ASSERT(dem->packed);
-    for (k = 0; k < n; k++) { dem->F[4 * k] = 0; dem->F[4 * k + 1] = 0; dem->F[4 * k + 2] = 0; }
-    s.virial = 0; s.contacts = 0;
+    size_t n = pool->count;
+    IBM_ASSERT(dem->packed && dem->list_valid && dem->n == n);
+    s.virial = 0; s.contacts = 0;   /* the kernels zero F (ibm__dem_zero_ahead) */
     if (dem->p.hertz) flags |= IBM__DEM_F_HERTZ;
     if (dem->p.limit_damping) flags |= IBM__DEM_F_CLAMP;
     if (dem->p.gamma_t > 0) flags |= IBM__DEM_F_TANG;
     if (dem->p.k_eps > 0) flags |= IBM__DEM_F_EPS;
     if (virial) flags |= IBM__DEM_F_VIR;
     ibm__dem_pairs_dispatch(dem, &s, flags);
-    if (dem->substratum) {
-        if (dem->p.wall_adhesion && dem->p.k_eps > 0) ibm__dem_walls(dem, n, &s, 0, 1, 1, map);
-        else ibm__dem_walls(dem, n, &s, 0, 1, 0, map);
-    }
-    if (dem->top_wall > 0) ibm__dem_walls(dem, n, &s, dem->top_wall, -1, 0, map);
+    /* without the virial, the walls are left to the next step's kick pass,
+       which reads the same z, v and F lines anyway (one pass less) */
+    if (virial) ibm__dem_walls(dem, n, &s, dem->inv);
+    else dem->walls_due = dem->substratum || dem->top_wall > 0;
     if (virial) { dem->virial = s.virial; dem->contacts = s.contacts; }
 }
 
@@ -1534,7 +1582,7 @@ IBM__DEM_INLINE void ibm__dem_kick1(ibm_real *P, const ibm_real *F, const int CA
    agent moved more than skin / 2 since the last build. The second half kick
    of step n and the first of step n+1 use the same forces, so fusing them
    gives the same bits as two passes and reads the arrays once. */
-IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, const int DRAG, const int CAP)
+IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, const int DRAG, const int CAP, const int WALLS)
 {
     size_t i;
     const ibm_real dt = dem->p.dt, vmax = dem->p.max_disp / dem->p.dt, lim = 0.25 * dem->p.skin * dem->p.skin;
@@ -1545,7 +1593,11 @@ IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, 
         ibm_real *P = dem->P + 8 * i;
         const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
         ibm_real dx, dy, dz;
-        if (PEND) { ibm__dem_kick1(P, F, CAP, vmax); if (DRAG) ibm__dem_drag1(dem, P, G); }
+        if (PEND) {
+            if (WALLS) { double vs = 0, vt = 0; ibm__dem_walls1(dem, i, &vs, &vt); }   /* walls due from the last eval */
+            ibm__dem_kick1(P, F, CAP, vmax);
+            if (DRAG) ibm__dem_drag1(dem, P, G);
+        }
         if (DRAG) ibm__dem_drag1(dem, P, G);
         ibm__dem_kick1(P, F, CAP, vmax);
         P[0] += dt * P[4];
@@ -1561,15 +1613,22 @@ static bool ibm__dem_advance(ibm_dem *dem, ibm_pool *pool, bool pending)
 {
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
     const size_t n = pool->count;
-    switch ((pending ? 4 : 0) | (drag ? 2 : 0) | (cap ? 1 : 0)) {
-    case 0: return ibm__dem_advance_k(dem, n, 0, 0, 0);
-    case 1: return ibm__dem_advance_k(dem, n, 0, 0, 1);
-    case 2: return ibm__dem_advance_k(dem, n, 0, 1, 0);
-    case 3: return ibm__dem_advance_k(dem, n, 0, 1, 1);
-    case 4: return ibm__dem_advance_k(dem, n, 1, 0, 0);
-    case 5: return ibm__dem_advance_k(dem, n, 1, 0, 1);
-    case 6: return ibm__dem_advance_k(dem, n, 1, 1, 0);
-    default: return ibm__dem_advance_k(dem, n, 1, 1, 1);
+    const bool walls = dem->walls_due && pending;
+    if (!pending) ibm__dem_walls_now(dem, n);
+    dem->walls_due = false;
+    switch ((walls ? 8 : 0) | (pending ? 4 : 0) | (drag ? 2 : 0) | (cap ? 1 : 0)) {
+    case 0: return ibm__dem_advance_k(dem, n, 0, 0, 0, 0);
+    case 1: return ibm__dem_advance_k(dem, n, 0, 0, 1, 0);
+    case 2: return ibm__dem_advance_k(dem, n, 0, 1, 0, 0);
+    case 3: return ibm__dem_advance_k(dem, n, 0, 1, 1, 0);
+    case 4: return ibm__dem_advance_k(dem, n, 1, 0, 0, 0);
+    case 5: return ibm__dem_advance_k(dem, n, 1, 0, 1, 0);
+    case 6: return ibm__dem_advance_k(dem, n, 1, 1, 0, 0);
+    case 7: return ibm__dem_advance_k(dem, n, 1, 1, 1, 0);
+    case 12: return ibm__dem_advance_k(dem, n, 1, 0, 0, 1);
+    case 13: return ibm__dem_advance_k(dem, n, 1, 0, 1, 1);
+    case 14: return ibm__dem_advance_k(dem, n, 1, 1, 0, 1);
+    default: return ibm__dem_advance_k(dem, n, 1, 1, 1, 1);
     }
 }
 
@@ -1580,6 +1639,7 @@ static void ibm__dem_finish(ibm_dem *dem, ibm_pool *pool)
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
     const ibm_real vmax = dem->p.max_disp / dem->p.dt;
     IBM_ASSERT(dem->packed);
+    ibm__dem_walls_now(dem, n);
     for (i = 0; i < n; i++) {
         ibm_real *P = dem->P + 8 * i;
         const ibm_real *F = dem->F + 4 * i;
@@ -1594,6 +1654,7 @@ static void ibm__dem_undo(ibm_dem *dem, ibm_pool *pool)
     size_t i, n = pool->count;
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0;
     if (!dem->packed) ibm__dem_pack(dem, pool);
+    ibm__dem_walls_now(dem, n);
     for (i = 0; i < n; i++) {
         ibm_real *P = dem->P + 8 * i;
         const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
