@@ -88,12 +88,15 @@ $(BUILD)/fuzz_%: tests/fuzz/fuzz_%.c $(HEADERS) $(wildcard examples/runner/*.h) 
 	$(FUZZ_CC) $(BASE) $(FUZZFLAGS) $< -o $@ $(LDLIBS)
 
 # Runs each target on a copy of its seed corpus (the repository's stays as it is).
+# The targets' own stderr is closed (the scene parser reports every bad input);
+# sanitizer reports go to $(BUILD)/sanitizer_NAME.*, libFuzzer's to $(BUILD)/fuzz_NAME.log.
 fuzz: $(FUZZERS)
 	@set -e; for f in $(FUZZERS); do name=$${f##*/fuzz_}; dir=$(BUILD)/corpus_$$name; \
 	  mkdir -p $$dir; cp tests/fuzz/corpus_$$name/* $$dir/ 2>/dev/null || true; \
 	  echo "== fuzz $$name for $(FUZZ_SECONDS) s"; \
-	  ./$$f -max_total_time=$(FUZZ_SECONDS) -print_final_stats=1 -artifact_prefix=$(BUILD)/crash_$$name- $$dir 2>$(BUILD)/fuzz_$$name.log \
-	    || { tail -40 $(BUILD)/fuzz_$$name.log; echo "fuzz $$name: FAILED (artifact in $(BUILD)/)"; exit 1; }; \
+	  ASAN_OPTIONS=log_path=$(BUILD)/sanitizer_$$name UBSAN_OPTIONS=log_path=$(BUILD)/sanitizer_$$name \
+	  ./$$f -max_total_time=$(FUZZ_SECONDS) -print_final_stats=1 -close_fd_mask=2 -artifact_prefix=$(BUILD)/crash_$$name- $$dir 2>$(BUILD)/fuzz_$$name.log \
+	    || { tail -40 $(BUILD)/fuzz_$$name.log; cat $(BUILD)/sanitizer_$$name* 2>/dev/null | head -60; echo "fuzz $$name: FAILED (artifact in $(BUILD)/)"; exit 1; }; \
 	  grep -E "stat::number_of_executed_units|stat::peak_rss_mb" $(BUILD)/fuzz_$$name.log; \
 	done
 
