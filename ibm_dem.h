@@ -324,7 +324,7 @@ typedef struct ibm_dem {
     bool packed;              /* P, F hold the state; the pool's positions, velocities, forces are stale */
     bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
     bool walls_due;           /* F lacks the wall forces (added by the next pass that reads F) */
-    size_t zahead;            /* largest cell index offset from a row's cell to a stencil cell */
+    size_t zahead;            /* largest slot distance from a row to a candidate after it */
     void *owned;
     void *alloc_ctx;
 } ibm_dem;
@@ -1111,11 +1111,11 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     for (cy = 0; cy < dem->ncy; cy++)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
-        uint32_t sc[14], code[14], qs[14], qe[14], tag[14], fwd = 0;
+        uint32_t sc[14], code[14], qs[14], qe[14], tag[14], fwd = 0, hi = 0;
         ibm_real shx[14], shy[14];
         int ns = 0, a, t;
-        const uint32_t c0 = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy));
         uint32_t p;
+        qs[0] = qe[0] = 0;   /* always set below (the own cell is stencil cell 0); for the compiler */
         /* half stencil: the own cell, then the 13 "forward" neighbours */
         for (t = 0; t < 14; t++) {
             int nx = cx + stx[t], ny = cy + sty[t], nz = cz + stz[t], sx = 0, sy = 0;
@@ -1140,8 +1140,9 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             shx[a] = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
             shy[a] = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
             if (a > 0) fwd += qe[a] - qs[a];
-            if (sc[a] > c0 && sc[a] - c0 > zahead) zahead = sc[a] - c0;
+            if (qe[a] > qs[a] && qe[a] - 1 > hi) hi = qe[a] - 1;
         }
+        if (qe[0] > qs[0] && hi > qs[0] && hi - qs[0] > zahead) zahead = hi - qs[0];
         for (p = qs[0]; p < qe[0]; p++) {
             /* slot p is agent ord[p]: i and the candidates j are slots */
             const ibm_real *Pi = P + 8 * (size_t)p;
@@ -1190,13 +1191,13 @@ enum { IBM__DEM_F_HERTZ = 1, IBM__DEM_F_CLAMP = 2, IBM__DEM_F_TANG = 4, IBM__DEM
 typedef struct ibm__dem_sums { double virial; size_t contacts; } ibm__dem_sums;
 
 /* The kernels zero F as they go instead of in a pass of their own: before
-   the rows of cell c, the slots of the cells up to c + zahead (the furthest
-   a row's stencil reaches forward, periodic images included). Every write
-   to F[j] comes from a row at most zahead cells before j's cell, so each
-   F[j] is zeroed once before its first write, as by a memset beforehand. */
-IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size_t c, size_t nc, size_t zf)
+   row k, the slots up to k + zahead (the furthest candidate of any row lies
+   at most zahead slots after it, periodic images included). Every write to
+   F[j] comes from a row at most zahead slots before j, so each F[j] is
+   zeroed once before its first write, as by a memset beforehand. */
+IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size_t k, size_t n, size_t zf)
 {
-    const size_t lim = dem->cell_start[c + dem->zahead + 1 < nc ? c + dem->zahead + 1 : nc];
+    const size_t lim = k + dem->zahead < n ? k + dem->zahead + 1 : n;
     for (; zf < lim; zf++) { F[4 * zf] = 0; F[4 * zf + 1] = 0; F[4 * zf + 2] = 0; }
     return zf;
 }
@@ -1212,16 +1213,15 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const ibm_real kn = dem->p.kn, gn = dem->p.gamma_n, gt = dem->p.gamma_t, ke = dem->p.k_eps;
     ibm_real shx[9], shy[9];
-    size_t k, contacts = 0, cell, zf = 0, nc = (size_t)dem->ncx * (size_t)dem->ncy * (size_t)dem->ncz;
+    size_t k, n = dem->n, contacts = 0, zf = 0;
     double vir = 0;
     int c;
     for (c = 0; c < 9; c++) {
         shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
-    for (cell = 0; cell < nc; cell++)
-    for (zf = ibm__dem_zero_ahead(dem, F, cell, nc, zf), k = dem->cell_start[cell]; k < dem->cell_start[cell + 1]; k++) {
-        /* row k is slot k (packed state): i = k, j a slot */
+    /* row k is slot k (packed state): i = k, j a slot; F zeroed ahead of the rows */
+    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
         const ibm_real *Pi = P + 8 * k;
         const ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], vxi = Pi[4], vyi = Pi[5], vzi = Pi[6];
         const ibm_real ri = Pi[3], mi = Pi[7];
@@ -1293,15 +1293,15 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const __m128d kn = _mm_set1_pd(dem->p.kn), gn = _mm_set1_pd(dem->p.gamma_n), one = _mm_set1_pd(1.0);
     ibm_real shx[9], shy[9];
-    size_t k, cell, zf = 0, nc = (size_t)dem->ncx * (size_t)dem->ncy * (size_t)dem->ncz;
+    size_t k, n = dem->n, zf = 0;
     double vir = 0, cnt = 0;
     int c;
     for (c = 0; c < 9; c++) {
         shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
-    for (cell = 0; cell < nc; cell++)
-    for (zf = ibm__dem_zero_ahead(dem, F, cell, nc, zf), k = dem->cell_start[cell]; k < dem->cell_start[cell + 1]; k++) {
+    /* F zeroed ahead of the rows (ibm__dem_zero_ahead) */
+    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
         const ibm_real *Pi = P + 8 * k;
         const __m128d xi = _mm_set1_pd(Pi[0]), yi = _mm_set1_pd(Pi[1]), zi = _mm_set1_pd(Pi[2]);
         const __m128d vxi = _mm_set1_pd(Pi[4]), vyi = _mm_set1_pd(Pi[5]), vzi = _mm_set1_pd(Pi[6]);
