@@ -55,6 +55,7 @@
        IBM_NO_STDIO). This header adds:
        IBM_DEM_IMPL         compile this header's implementation (implied by
                             IBM_IMPLEMENTATION).
+       IBM_DEM_NO_AVX       no AVX-encoded copy of the SSE2 pair kernel.
 
    THE BOX
        x and y are each IBM_DEM_PERIODIC (default, lengths lx, ly),
@@ -97,6 +98,11 @@
        x += dt v, [leavers, list check], forces, v += dt/2 f/m, drag half
        step. Each call of ibm_dem_steps/_relax first evaluates the forces of
        the current state (the pool may have changed since the last call).
+       During a call the positions, velocities and forces live in the dem's
+       own arrays (one 64-byte line per agent, in neighbour-list order) and
+       are written back to the pool at the end of the call and before
+       on_leave and cluster checks (on_detach), so callbacks and the caller
+       see the pool as usual; the results are the bits of a pool-based loop.
        Time-step guard: with neither drag, viscous damping nor a displacement
        cap, dt > tc / 10 with tc = pi / sqrt(kn / m_eff - gamma_n^2 / 4) for
        the lightest pair is refused (IBM_ERR_UNSTABLE, both numbers logged).
@@ -140,7 +146,7 @@
        when the box would need more). ibm_dem_mem_size() then ibm_dem_init()
        on one block, or ibm_dem_create()/ibm_dem_destroy() with IBM_MALLOC.
        No function allocates in a step. ibm_dem_bytes_per_agent() tells the
-       cost.
+       cost (about 200 bytes of it are the packed state of a call).
 
    ERRORS
        IBM_ERR_INVALID for a bad parameter (the message names the value and
@@ -152,9 +158,12 @@
 
    THREADS AND DETERMINISM
        Serial. A dem object must not be used by two threads at once; separate
-       dem objects on separate pools may run in parallel. Forces are summed
-       in a fixed order that depends only on the pool order, so the same
-       inputs give the same bits.
+       dem objects on separate pools may run in parallel. The two-lane SSE2
+       pair kernel (plain Hookean, the LAMMPS case) is also compiled in AVX
+       encoding and chosen at run time where the CPU has AVX (GCC/clang on
+       x86-64; IBM_DEM_NO_AVX turns it off); scalar, SSE2 and AVX give the
+       same bits (tested). Forces are summed in a fixed order that depends
+       only on the pool order, so the same inputs give the same bits.
 
    UNITS
        SI (m, kg, s, N, Pa). Nothing depends on the units except the

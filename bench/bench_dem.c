@@ -44,6 +44,7 @@ typedef struct run {
     double seconds, ke100, ke1000, cpp, neigh;
     uint64_t builds;
     double bytes_dem, bytes_pool;
+    int simd;                 /* pair kernel: 0 scalar, 1 SSE2, 2 SSE2 in AVX encoding */
 } run;
 
 static void print_log(void *user, ibm_log_level level, const char *msg)
@@ -100,6 +101,7 @@ static int scene(int nx, int ny, run *out)
     out->builds = r1.list_builds + r2.list_builds;
     out->bytes_dem = ibm_dem_bytes_per_agent(&d);
     out->bytes_pool = (double)bytes / (double)n;
+    out->simd = dem->simd;
     ibm_dem_destroy(dem);
     free(mem);
     return 0;
@@ -116,7 +118,7 @@ int main(int argc, char **argv)
     const char *names[3] = { "10k", "100k", "1M" };
     const int dims[3][2] = { { 40, 25 }, { 100, 100 }, { 400, 250 } };
     const double lammps_ns[3] = { 159.9, 180.2, 262.6 };   /* the shared README's medians */
-    int want[3] = { 0, 0, 0 }, reps_set = 0, loop_time = 0, any = 0, a, k;
+    int want[3] = { 0, 0, 0 }, reps_set = 0, loop_time = 0, any = 0, a, k, simd = -1;
     for (a = 1; a < argc; a++) {
         int matched = 0;
         if (!strcmp(argv[a], "-r") && a + 1 < argc) { reps_set = atoi(argv[++a]); continue; }
@@ -167,12 +169,15 @@ int main(int argc, char **argv)
         for (i = 0; i < reps; i++) if (scene(dims[k][0], dims[k][1], &runs[i])) { fprintf(stderr, "bench_dem: %s failed\n", names[k]); return 1; }
         qsort(runs, (size_t)reps, sizeof runs[0], cmp_run);
         if (loop_time) { printf("ibm loop time: %.6f s (N %zu, best of %d)\n", runs[0].seconds, n, reps); continue; }
+        simd = runs[0].simd;
         printf("| %s | %d | %.1f | %.1f | %.1f | %.4f | %.2f | %llu | %.0f + %.0f | %.8g | %.8g |\n",
                names[k], reps, runs[0].seconds / (double)n / 1000 * 1e9, runs[reps / 2].seconds / (double)n / 1000 * 1e9,
                lammps_ns[k], runs[0].cpp, runs[0].neigh, (unsigned long long)runs[0].builds,
                runs[0].bytes_pool, runs[0].bytes_dem, runs[0].ke100, runs[0].ke1000);
         fflush(stdout);
     }
+    if (!loop_time && simd >= 0)
+        printf("pair kernel used: %s\n", simd == 2 ? "SSE2 in AVX encoding (chosen at run time, same bits)" : simd == 1 ? "SSE2" : "scalar");
     if (!loop_time)
         printf("LAMMPS (README): KE/particle at step 100 6.3120604 / 6.3083303 / 6.3218116, at 1000 0.15498901 / 0.14597778 / 0.15035145;\n"
                "contacts/particle 9.43; 48 / 60 / 68 list builds. Builds here include one extra at step 100 (the KE check).\n");
