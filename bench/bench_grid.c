@@ -284,6 +284,27 @@ static void weak_sink(int nx, int ny, int nz, int cap)
     }
 }
 
+/* The explicit baseline at NUFEB's own pseudo-time step (1e-4 s, the
+   diffusion step of PARAMETERS.md) rather than at the largest stable step
+   the table uses, to 1e-6 from S = 0, against multigrid. */
+static void nufeb_step(int with_biomass)
+{
+    ibm_grid *g = make(30, 12, 30, with_biomass);
+    ibm_grid_params p = g->p;
+    double h = g->h, dt_stable = h * h / (6 * p.diffusivity[0]);
+    crossing c, m;
+    p.cfl = 1e-4 / dt_stable;
+    ibm_grid_set_params(g, &p);
+    run(g, IBM_SOLVER_EXPLICIT, 400000, &c);
+    p.cfl = 1;
+    ibm_grid_set_params(g, &p);
+    run(g, IBM_SOLVER_MULTIGRID, 200, &m);
+    printf("  30 x 12 x 30 %-14s explicit at dt = 1e-4 s (cfl %.4f): %s%.0f sweeps to 1e-6; multigrid %.1f eq: %.0fx fewer\n",
+           with_biomass ? "Monod biofilm" : "no biomass", 1e-4 / dt_stable, c.hit[4] ? "" : "more than ",
+           c.hit[4] ? c.sweeps[4] : (double)c.last_sweeps, m.work[4], (c.hit[4] ? c.sweeps[4] : (double)c.last_sweeps) / m.work[4]);
+    ibm_grid_destroy(g);
+}
+
 int main(void)
 {
     static const int cap_small[4] = { 200, 20000, 200000, 200000 };
@@ -303,6 +324,10 @@ int main(void)
     printf("\nweak sinks, to 1e-6 from S = 0 (the case of a young biofilm):\n");
     weak_sink(30, 12, 30, 60000);
     weak_sink(128, 128, 64, 300);
+    printf("\nthe explicit baseline at NUFEB's pseudo-time step (1e-4 s) instead of the largest stable one (%.3g s):\n",
+           (100e-6 / 30) * (100e-6 / 30) / (6 * 1.6e-9));
+    nufeb_step(1);
+    nufeb_step(0);
     table("large grid", 128, 128, 64, cap_big, rep_big);
     printf("\nkernel cost (SOR and Jacobi without biomass; explicit with the biofilm, i.e. with kinetics calls):\n");
     kernel_cost(30, 12, 30);
