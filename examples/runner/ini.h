@@ -57,7 +57,7 @@ typedef struct rn_scene {
     int kinetics;
     double bulk[RN_NSOL], diff[RN_NSOL];
     /* [groups] */
-    double mu_max, ks, yield, eps_yield, decay;
+    double mu_max, ks, yield, eps_yield, decay, eps_decay, inert_decay;
     double density, eps_density, div_d, death_d, removal_d, eps_ratio;
     /* [inoculum] */
     long long n_het, n_aob, n_nob;
@@ -149,7 +149,9 @@ static const rn_key rn_keys[] = {
     RN_R("groups", "ks", 3.5e-5, 0, 10, 0, "kg/m^3", ks, "HET substrate affinity Ks; 0: S does not limit (kinetics = table1 only)"),
     RN_R("groups", "yield", 0.61, 0, 1, RN_LO_OPEN, "-", yield, "HET yield Y (kinetics = table1 only)"),
     RN_R("groups", "eps_yield", 0.18, 0, 1, RN_HI_OPEN, "-", eps_yield, "EPS yield Y_EPS (kinetics = table1 only)"),
-    RN_R("groups", "decay", 1.33e-2 / 3600.0, 0, 1e-3, 0, "1/s", decay, "decay b of HET, EPS and inert (1.33e-2 1/h; kinetics = table1 only)"),
+    RN_R("groups", "decay", 1.33e-2 / 3600.0, 0, 1e-3, 0, "1/s", decay, "decay b of HET, lost (1.33e-2 1/h; kinetics = table1 only)"),
+    RN_R("groups", "eps_decay", 1.33e-2 / 3600.0, 0, 1e-3, 0, "1/s", eps_decay, "decay of EPS particles back to S (Table 1 gives no rate: b; kinetics = table1 only)"),
+    RN_R("groups", "inert_decay", 1.33e-2 / 3600.0, 0, 1e-3, 0, "1/s", inert_decay, "decay of inert agents back to S (Table 1 gives no rate: b; kinetics = table1 only)"),
     RN_R("groups", "density", 150, 0, 2000, RN_LO_OPEN, "kg/m^3", density, "biomass density rho_X of HET, AOB, NOB and inert"),
     RN_R("groups", "eps_density", 30, 0, 2000, RN_LO_OPEN, "kg/m^3", eps_density, "density of EPS (shells and particles)"),
     RN_R("groups", "division_diameter", 1.36e-6, 0, 1e-4, RN_LO_OPEN, "m", div_d, "active cells divide at this diameter"),
@@ -569,8 +571,8 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
         return -1;
     }
     if (s->kinetics == RN_KIN_NITRIFIER) {
-        static const char *const only[] = { "mu_max", "ks", "yield", "eps_yield", "decay" };
-        for (i = 0; i < 5; i++) {
+        static const char *const only[] = { "mu_max", "ks", "yield", "eps_yield", "decay", "eps_decay", "inert_decay" };
+        for (i = 0; i < 7; i++) {
             if (rn_is_set(s, o, "groups", only[i])) {
                 rn_key_error(o, "groups", only[i], "applies to kinetics = table1 only (the nitrifier preset uses NUFEB's values); remove it or leave it at its default");
                 return -1;

@@ -106,7 +106,7 @@ static void rn_kinetics(const rn_scene *s, ibm_kinetics *k)
                 pr->stoich[IBM_SUB] = -1.0 / s->yield;
                 pr->eps_yield = s->eps_yield / s->yield;
             } else if (pr->kind == IBM_LOSS) {
-                pr->rate_max = s->decay;
+                pr->rate_max = pr->group == IBM_EPS ? s->eps_decay : pr->group == IBM_INERT ? s->inert_decay : s->decay;
             }
         }
     }
