@@ -847,11 +847,26 @@ static void ibm__dem_remap(ibm_dem *dem, ibm_real *a, size_t n, int to_pool)
     memcpy(a, t, n * sizeof(ibm_real));
 }
 
+/* The neighbour list and the list-build positions x0, y0, z0 from pool
+   indices to packed slots (to_pool = 0) or back (to_pool = 1). */
+static void ibm__dem_relabel(ibm_dem *dem, size_t n, int to_pool)
+{
+    const uint32_t *map = to_pool ? dem->pidx : dem->inv;
+    size_t e;
+    for (e = 0; e < dem->n_pairs; e++) {
+        const uint32_t w = dem->nb[e];
+        dem->nb[e] = map[w & IBM__DEM_JMASK] | (w & ~IBM__DEM_JMASK);
+    }
+    ibm__dem_remap(dem, dem->x0, n, to_pool);
+    ibm__dem_remap(dem, dem->y0, n, to_pool);
+    ibm__dem_remap(dem, dem->z0, n, to_pool);
+}
+
 /* Into the packed state: in list order when the list is valid (the list
    and x0 are translated to slots), else in pool order (a build follows). */
 static void ibm__dem_pack(ibm_dem *dem, const ibm_pool *pool)
 {
-    size_t p, e, n = pool->count;
+    size_t p, n = pool->count;
     const bool keep = dem->list_valid && dem->n == n && !dem->nb_slot;
     for (p = 0; p < n; p++) {
         const size_t i = keep ? dem->ord[p] : p;
@@ -864,13 +879,7 @@ static void ibm__dem_pack(ibm_dem *dem, const ibm_pool *pool)
         dem->inv[i] = (uint32_t)p;
     }
     if (keep) {
-        for (e = 0; e < dem->n_pairs; e++) {
-            const uint32_t w = dem->nb[e];
-            dem->nb[e] = dem->inv[w & IBM__DEM_JMASK] | (w & ~IBM__DEM_JMASK);
-        }
-        ibm__dem_remap(dem, dem->x0, n, 0);
-        ibm__dem_remap(dem, dem->y0, n, 0);
-        ibm__dem_remap(dem, dem->z0, n, 0);
+        ibm__dem_relabel(dem, n, 0);
         dem->nb_slot = true;
     } else {
         dem->list_valid = false;
@@ -883,18 +892,9 @@ static void ibm__dem_pack(ibm_dem *dem, const ibm_pool *pool)
 /* Back to the pool: state, list entries and x0 in pool indices. */
 static void ibm__dem_unpack(ibm_dem *dem, ibm_pool *pool)
 {
-    size_t e, n = pool->count;
     if (!dem->packed) return;
     ibm__dem_writeback(dem, pool);
-    if (dem->nb_slot && dem->list_valid) {
-        for (e = 0; e < dem->n_pairs; e++) {
-            const uint32_t w = dem->nb[e];
-            dem->nb[e] = dem->pidx[w & IBM__DEM_JMASK] | (w & ~IBM__DEM_JMASK);
-        }
-        ibm__dem_remap(dem, dem->x0, n, 1);
-        ibm__dem_remap(dem, dem->y0, n, 1);
-        ibm__dem_remap(dem, dem->z0, n, 1);
-    }
+    if (dem->nb_slot && dem->list_valid) ibm__dem_relabel(dem, pool->count, 1);
     dem->nb_slot = false;
     dem->packed = false;
 }
