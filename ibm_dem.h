@@ -86,7 +86,7 @@
            plus the whole mass for agents of the EPS group (eps_group).
        wall adhesion (wall_adhesion): the wall has no EPS, so
            F = - k_eps m_eps_i (h - r_i) towards the wall for r_i < h < 2 r_i.
-       Stokes drag (Eq. 6): 6 pi mu r (u(z) - v), u = (shear_rate z, 0, 0).
+       Stokes drag (Eq. 6): 6 pi mu r (u(z) - v), u = (shear_rate (z - shear_z0), 0, 0).
        viscous damping: - viscous v (kg/s), as LAMMPS's fix viscous.
        Drag and viscous damping are linear in v and are integrated exactly
        (v relaxes exponentially to 6 pi mu r u / (6 pi mu r + viscous) over
@@ -200,7 +200,8 @@ typedef struct ibm_dem_params {
     ibm_real k_eps;           /* EPS stiffness per EPS mass, 1/s^2; 5e9 (Table 1); 0 off */
     bool wall_adhesion;       /* EPS carriers stick to the substratum; true */
     ibm_real mu;              /* fluid viscosity, Pa s; 1e-3 (Table 1); 0: no drag */
-    ibm_real shear_rate;      /* 1/s, u_x = shear_rate z; 0 */
+    ibm_real shear_rate;      /* 1/s, u_x = shear_rate (z - shear_z0); 0 */
+    ibm_real shear_z0;        /* m, the height where the flow is at rest (a floc's centre); 0: the substratum */
     ibm_real viscous;         /* extra damping -viscous v, kg/s; 0 */
     ibm_real max_disp;        /* displacement cap per step, m; 0 off */
     ibm_real skin;            /* Verlet skin, m; 2e-7 */
@@ -700,6 +701,10 @@ IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logge
     IBM__DEM_NONNEG(max_disp, "max_disp (m)")
     IBM__DEM_POS(skin, "skin (m)")
     IBM__DEM_POS(pressure_tol, "pressure_tol (Pa)")
+    if (!ibm__dem_finite_pos(p->shear_z0)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: shear_z0 %g m must be finite", p->shear_z0);
+        return IBM_ERR_INVALID;
+    }
     if (!ibm__dem_finite_pos(p->shear_rate)) {
         ibm_log(log, IBM_LOG_ERROR, "dem: shear_rate %g 1/s must be finite", p->shear_rate);
         return IBM_ERR_INVALID;
@@ -1564,7 +1569,7 @@ static bool ibm__dem_moved(const ibm_dem *dem, const ibm_pool *pool)
    P, F, G: one agent's packed lines. */
 IBM__DEM_INLINE void ibm__dem_drag1(const ibm_dem *dem, ibm_real *P, const ibm_real *G)
 {
-    const ibm_real d = G[1], ux = G[2] * dem->p.shear_rate * P[2];
+    const ibm_real d = G[1], ux = G[2] * dem->p.shear_rate * (P[2] - dem->p.shear_z0);
     P[4] = ux + (P[4] - ux) * d;
     P[5] *= d;
     P[6] *= d;
@@ -1674,7 +1679,7 @@ static void ibm__dem_undo(ibm_dem *dem, ibm_pool *pool)
         P[5] -= F[3] * F[1];
         P[6] -= F[3] * F[2];
         if (drag) {
-            const ibm_real d = G[1], ux = G[2] * dem->p.shear_rate * P[2];
+            const ibm_real d = G[1], ux = G[2] * dem->p.shear_rate * (P[2] - dem->p.shear_z0);
             P[4] = ux + (P[4] - ux) / d;
             P[5] /= d;
             P[6] /= d;

@@ -378,30 +378,37 @@ static void test_eps_bond_breaks(void **state)
 
 static void test_shear_drag(void **state)
 {
+    /* u_x = G (z - shear_z0): once with the flow at rest on the substratum,
+       once at rest 5 um higher (a floc's centre) */
     const double r = 0.5e-6, rho = 150, m = rho * 4.0 / 3.0 * PI * r * r * r, mu = 1e-3, G = 0.1, z0 = 20e-6;
-    const double tau = m / (6 * PI * mu * r), u = G * z0;
-    tpool *t = tpool_new(2);
-    ibm_dem_desc d = ibm_dem_default_desc();
-    ibm_dem *dem = NULL;
-    int k;
+    const double tau = m / (6 * PI * mu * r), rest[2] = { 0, 5e-6 };
+    int c;
     (void)state;
-    d.capacity = 2;
-    d.lx = 100e-6; d.ly = 40e-6;
-    d.params.shear_rate = G;
-    d.params.dt = tau / 20;
-    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-    add_sphere(&t->p, 50e-6, 20e-6, z0, r, m, 0);
-    for (k = 1; k <= 100; k++) {
-        double tt = k * d.params.dt, expect = u * (1 - exp(-tt / tau));
-        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
-        /* the drag is integrated as an exact exponential over each half step
-           and z stays at z0 (vz stays 0), so only rounding separates the two:
-           1e-12 of u covers 100 steps of a few roundings each */
-        assert_true(fabs(t->p.vx[0] - expect) <= 1e-12 * u);
-        assert_true(t->p.vz[0] == 0 && t->p.vy[0] == 0);
+    for (c = 0; c < 2; c++) {
+        const double u = G * (z0 - rest[c]);
+        tpool *t = tpool_new(2);
+        ibm_dem_desc d = ibm_dem_default_desc();
+        ibm_dem *dem = NULL;
+        int k;
+        d.capacity = 2;
+        d.lx = 100e-6; d.ly = 40e-6;
+        d.params.shear_rate = G;
+        d.params.shear_z0 = rest[c];
+        d.params.dt = tau / 20;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        add_sphere(&t->p, 50e-6, 20e-6, z0, r, m, 0);
+        for (k = 1; k <= 100; k++) {
+            double tt = k * d.params.dt, expect = u * (1 - exp(-tt / tau));
+            assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+            /* the drag is integrated as an exact exponential over each half step
+               and z stays at z0 (vz stays 0), so only rounding separates the two:
+               1e-12 of u covers 100 steps of a few roundings each */
+            assert_true(fabs(t->p.vx[0] - expect) <= 1e-12 * u);
+            assert_true(t->p.vz[0] == 0 && t->p.vy[0] == 0);
+        }
+        ibm_dem_destroy(dem);
+        tpool_free(t);
     }
-    ibm_dem_destroy(dem);
-    tpool_free(t);
 }
 
 static void test_viscous_and_displacement_cap(void **state)
