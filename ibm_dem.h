@@ -106,6 +106,16 @@
        Time-step guard: with neither drag, viscous damping nor a displacement
        cap, dt > tc / 10 with tc = pi / sqrt(kn / m_eff - gamma_n^2 / 4) for
        the lightest pair is refused (IBM_ERR_UNSTABLE, both numbers logged).
+       overdamped: the inertia-free limit of Eq. 3, for cells in a viscous
+       fluid (the velocity relaxes to its terminal value in m / (6 pi mu r),
+       8 ns for the paper's cells): zeta dx/dt = F + 6 pi mu r u(z),
+       zeta = 6 pi mu r + viscous, by explicit Euler. The step is
+       od_safety / max_i (K_i / zeta_i), never more than dt, where K_i bounds
+       the stiffness of agent i's links until the next list build (Gershgorin:
+       the step is stable, and the contact energy cannot rise, for
+       od_safety <= 1); dem->dt_step is the step in use. Needs mu or viscous
+       > 0; refused (IBM_ERR_UNSTABLE) when m (gamma_n + gamma_t) / zeta >= 1/2,
+       where inertia is not negligible. The velocities hold u + F / zeta.
 
    RELAXATION
        ibm_dem_relax steps until the growth-induced pressure
@@ -212,6 +222,8 @@ typedef struct ibm_dem_params {
     uint32_t cluster_every;   /* detachment check period, steps; 0: end of call only */
     uint32_t sort_every;      /* re-sort the pool every this many list builds; 20; 0 never */
     bool remove_detached;     /* remove detached clusters at once; false */
+    bool overdamped;          /* first-order (Stokes) dynamics instead of velocity Verlet; false */
+    ibm_real od_safety;       /* overdamped: the step is od_safety x the stability bound (<= dt); 0.9 */
 } ibm_dem_params;
 
 typedef enum ibm_dem_boundary {
@@ -296,6 +308,8 @@ typedef struct ibm_dem {
     ibm_dem_leave_fn on_leave;
     void *user;
     double time;              /* s of mechanics simulated (the phase moves it to the world's time) */
+    double dt_step;           /* s, the step in use: dt (Verlet) or the overdamped step of the last list build */
+    double dt_bound;          /* s, overdamped: the stability bound of the last list build (0: no contacts) */
     uint64_t steps_total, list_builds_total;
     size_t detachments_total;
     /* state of the current list */
@@ -472,6 +486,8 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.check_every = 10;
     p.cluster_every = 0;
     p.sort_every = 20;
+    p.overdamped = false;
+    p.od_safety = 0.9;
     return p;
 }
 
@@ -623,6 +639,7 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
     a.off = 0;
     ibm__dem_layout(out, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d));
     out->p = d->params;
+    out->dt_step = d->params.dt;
     out->bx = d->bx; out->by = d->by;
     out->lx = d->lx; out->ly = d->ly;
     out->top_wall = d->top_wall;
@@ -721,6 +738,15 @@ IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logge
         ibm_log(log, IBM_LOG_ERROR, "dem: check_every 0 must be >= 1");
         return IBM_ERR_INVALID;
     }
+    if (p->overdamped && !(p->od_safety > 0 && p->od_safety <= 1)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: od_safety %g must be in (0, 1] (the fraction of the stability bound)", (double)p->od_safety);
+        return IBM_ERR_INVALID;
+    }
+    if (p->overdamped && !(p->mu > 0 || p->viscous > 0)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: overdamped dynamics needs a friction: mu %g Pa s and viscous %g kg/s are both 0",
+                (double)p->mu, (double)p->viscous);
+        return IBM_ERR_INVALID;
+    }
     return IBM_OK;
 }
 #undef IBM__DEM_NONNEG
@@ -731,6 +757,7 @@ IBM_API ibm_result ibm_dem_set_params(ibm_dem *dem, const ibm_dem_params *p)
     ibm_result r = ibm_dem_check_params(p, &dem->log);
     if (r != IBM_OK) return r;
     dem->p = *p;
+    dem->dt_step = p->dt;
     dem->list_valid = false;
     return IBM_OK;
 }
@@ -747,10 +774,34 @@ static bool ibm__dem_damped(const ibm_dem *dem)
     return dem->p.mu > 0 || dem->p.viscous > 0 || dem->p.max_disp > 0;
 }
 
+/* Overdamped: the dashpots act through the velocities of the last step,
+   v = F / zeta, so each is a delayed feedback of gain m_eff gamma / zeta
+   per step; below 1/2 it cannot amplify (for the paper's cells the gain is
+   about 1e-13: inertia is negligible, which is why the first-order model
+   is the physical one). The elastic part is bounded at every list build. */
+static ibm_result ibm__dem_check_od(const ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t i;
+    for (i = 0; i < pool->count; i++) {
+        const double m = pool->mass[i] + pool->eps_mass[i];
+        const double zeta = 6.0 * IBM__DEM_PI * dem->p.mu * pool->outer_radius[i] + dem->p.viscous;
+        const double gain = m * (dem->p.gamma_n + dem->p.gamma_t) / zeta;
+        if (!(gain < 0.5)) {
+            ibm_log(&dem->log, IBM_LOG_ERROR,
+                    "dem: overdamped dynamics needs m (gamma_n + gamma_t) / zeta < 0.5, but agent %llu has %g "
+                    "(m %g kg, zeta %g kg/s): its inertia is not negligible; use the Verlet integrator",
+                    (unsigned long long)pool->id[i], gain, m, zeta);
+            return IBM_ERR_UNSTABLE;
+        }
+    }
+    return IBM_OK;
+}
+
 IBM_API ibm_result ibm_dem_check_dt(const ibm_dem *dem, const ibm_pool *pool)
 {
     size_t i;
     double mmin = 0, tc;
+    if (dem->p.overdamped) return ibm__dem_check_od(dem, pool);
     if (ibm__dem_damped(dem) || dem->p.kn <= 0 || pool->count == 0) return IBM_OK;
     for (i = 0; i < pool->count; i++) {
         double m = pool->mass[i] + pool->eps_mass[i];
@@ -786,7 +837,9 @@ static void ibm__dem_agent_data(ibm_dem *dem, const ibm_pool *pool)
         dem->mt[i] = m;
         dem->hdm[i] = half / m;
         dem->meps[i] = dem->p.k_eps > 0 ? me : 0;
-        dem->dfac[i] = ctot > 0 ? exp(-half * ctot / m) : 1.0;
+        /* Verlet: the drag's decay factor over half a step; overdamped: the
+           mobility 1 / (6 pi mu r + viscous) (the slot is shared) */
+        dem->dfac[i] = dem->p.overdamped ? 1.0 / ctot : ctot > 0 ? exp(-half * ctot / m) : 1.0;
         dem->ufac[i] = ctot > 0 ? c / ctot : 0.0;
         vol += 4.0 / 3.0 * IBM__DEM_PI * r * r * r;
     }
@@ -1069,6 +1122,8 @@ IBM__DEM_INLINE size_t ibm__dem_scan(const ibm_real *P, uint32_t q, uint32_t qe,
 
 /* Builds the half Verlet list: pairs closer than range + skin, where range is
    R (1 + slack), or 2 R when one of the two carries EPS. */
+static void ibm__dem_od_bound(ibm_dem *dem);
+
 static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
 {
     size_t n = pool->count, k, e = 0;
@@ -1195,6 +1250,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     dem->nb_slot = true;
     dem->list_builds_total++;
     dem->builds_since_sort++;
+    if (dem->p.overdamped) ibm__dem_od_bound(dem);
     return IBM_OK;
 }
 
@@ -1623,11 +1679,143 @@ IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, 
     return moved != 0;
 }
 
+/* ---- Overdamped (first-order) dynamics --------------------------------------
+   With Stokes drag the velocity of a cell relaxes to its terminal value in
+   tau = m / (6 pi mu r), about 8 ns for the paper's cells, far below every
+   other time scale (contacts relax in zeta / kn, about 0.1 ms). Dropping
+   the inertia of Eq. 3 leaves
+       zeta_i dx_i/dt = F_i + 6 pi mu r_i u(z_i),   zeta_i = 6 pi mu r_i + viscous,
+   integrated by explicit Euler: x += dt (u_i + F_i / zeta_i) (u weighted as
+   in the drag). The velocity slots hold u_i + F_i / zeta_i (the dashpots and
+   the output read them).
+   Step size: Euler is stable when dt lambda_max < 2 for the Jacobian
+   -M H (M = diag(1/zeta), H the stiffness). By Gershgorin on its 3 x 3
+   blocks, lambda_max <= max_i 2 K_i / zeta_i with K_i the sum of the block
+   norms of the links of i, so dt = od_safety / max_i (K_i / zeta_i) gives
+   dt lambda_max <= 2 od_safety. At a list build every pair that can touch
+   before the next build is in the list (each agent moves less than
+   skin / 2), and its overlap can grow by at most the skin, so K_i bounds
+   the stiffness until the next build:
+       contact: kn (1 + delta+ / d)            (normal, and the transverse
+                                                 part F / d of a compressed pair)
+       Hertz:   kn sqrt(delta+ R_eff) (3/2 + delta+ / d)
+       EPS bond (Eq. 5): 2 k_eps (m_eps_i + m_eps_j)   (normal and transverse)
+       walls:   kn (Hertz: 3/2 kn sqrt(delta+ r)), adhesion k_eps m_eps_i
+   with delta+ = R - d + skin. The step is min(dt, that): dt is the cap. */
+static void ibm__dem_od_bound(ibm_dem *dem)
+{
+    const size_t n = dem->n;
+    const ibm_real *P = dem->P, *G = dem->G;
+    const ibm_real kn = dem->p.kn, ke = dem->p.k_eps, skin = dem->p.skin;
+    const bool hertz = dem->p.hertz;
+    const bool adh = dem->substratum && dem->p.wall_adhesion && ke > 0;
+    ibm_real *K = dem->P2, shx[9], shy[9];
+    double worst = 0;
+    size_t k;
+    int c;
+    IBM_ASSERT(dem->packed && dem->nb_slot && dem->list_valid);
+    for (c = 0; c < 9; c++) {
+        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
+        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
+    }
+    for (k = 0; k < n; k++) K[k] = 0;
+    for (k = 0; k < n; k++) {
+        const ibm_real *Pi = P + 8 * k;
+        uint32_t e;
+        for (e = dem->nb_start[k]; e < dem->nb_start[k + 1]; e++) {
+            const uint32_t w = dem->nb[e], j = w & IBM__DEM_JMASK, code = w >> 28;
+            const ibm_real *Pj = P + 8 * (size_t)j;
+            ibm_real dx = Pi[0] - Pj[0], dy = Pi[1] - Pj[1], dz = Pi[2] - Pj[2], d, R, dplus, kij = 0;
+            if (code != IBM__DEM_NOSHIFT) { dx += shx[code]; dy += shy[code]; }
+            d = sqrt(dx * dx + dy * dy + dz * dz);
+            R = Pi[3] + Pj[3];
+            dplus = R - d + skin;
+            if (dplus > 0 && d > 0) {
+                const ibm_real reff = Pi[3] * Pj[3] / R;
+                kij += hertz ? kn * sqrt(dplus * reff) * (1.5 + dplus / d) : kn * (1 + dplus / d);
+            } else if (dplus > 0) {
+                kij += kn * 1e300;   /* coincident centres: no finite bound (the step falls to 0 below) */
+            }
+            if (ke > 0 && d < 2 * R + skin) kij += 2 * ke * (G[4 * k] + G[4 * (size_t)j]);
+            K[k] += kij;
+            K[j] += kij;
+        }
+    }
+    for (k = 0; k < n; k++) {
+        const ibm_real *Pk = P + 8 * k;
+        const ibm_real r = Pk[3];
+        if (dem->substratum) {
+            const ibm_real dplus = r - Pk[2] + skin;
+            if (dplus > 0) K[k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
+            if (adh && Pk[2] < 2 * r + skin) K[k] += ke * G[4 * k];
+        }
+        if (dem->top_wall > 0) {
+            const ibm_real dplus = r - (dem->top_wall - Pk[2]) + skin;
+            if (dplus > 0) K[k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
+        }
+        /* G[1] is the mobility 1 / zeta */
+        if (K[k] * G[4 * k + 1] > worst) worst = K[k] * G[4 * k + 1];
+    }
+    dem->dt_bound = worst > 0 ? 1.0 / worst : 0.0;
+    dem->dt_step = worst > 0 && dem->p.od_safety / worst < dem->p.dt ? dem->p.od_safety / worst : dem->p.dt;
+}
+
+/* v = u weight x u(z) + F / zeta: the overdamped velocity of one agent */
+IBM__DEM_INLINE void ibm__dem_od_velocity(const ibm_dem *dem, ibm_real *P, const ibm_real *F, const ibm_real *G,
+                                          const int CAP, ibm_real vmax)
+{
+    const ibm_real mob = G[1], ux = G[2] * dem->p.shear_rate * (P[2] - dem->p.shear_z0);
+    P[4] = ux + mob * F[0];
+    P[5] = mob * F[1];
+    P[6] = mob * F[2];
+    if (CAP) {
+        ibm_real v2 = P[4] * P[4] + P[5] * P[5] + P[6] * P[6];
+        if (v2 > vmax * vmax) {
+            ibm_real sc = vmax / sqrt(v2);
+            P[4] *= sc; P[5] *= sc; P[6] *= sc;
+        }
+    }
+}
+
+/* One overdamped Euler step over the agents (the walls first if the last
+   evaluation left them), and whether some agent moved more than skin / 2. */
+IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP, const int WALLS)
+{
+    size_t i;
+    const ibm_real dt = dem->dt_step, vmax = dem->p.max_disp / dem->dt_step, lim = 0.25 * dem->p.skin * dem->p.skin;
+    const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
+    int moved = 0;
+    IBM_ASSERT(dem->packed);
+    for (i = 0; i < n; i++) {
+        ibm_real *P = dem->P + 8 * i;
+        const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
+        ibm_real dx, dy, dz;
+        if (WALLS) { double vs = 0, vt = 0; ibm__dem_walls1(dem, i, &vs, &vt); }
+        ibm__dem_od_velocity(dem, P, F, G, CAP, vmax);
+        P[0] += dt * P[4];
+        P[1] += dt * P[5];
+        P[2] += dt * P[6];
+        dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
+        moved |= !(dx * dx + dy * dy + dz * dz <= lim);
+    }
+    return moved != 0;
+}
+
 static bool ibm__dem_advance(ibm_dem *dem, ibm_pool *pool, bool pending)
 {
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
     const size_t n = pool->count;
     const bool walls = dem->walls_due && pending;
+    if (dem->p.overdamped) {
+        const bool w = dem->walls_due;
+        dem->walls_due = false;
+        switch ((w ? 2 : 0) | (cap ? 1 : 0)) {
+        case 0: return ibm__dem_advance_od_k(dem, n, 0, 0);
+        case 1: return ibm__dem_advance_od_k(dem, n, 1, 0);
+        case 2: return ibm__dem_advance_od_k(dem, n, 0, 1);
+        default: return ibm__dem_advance_od_k(dem, n, 1, 1);
+        }
+    }
     if (!pending) ibm__dem_walls_now(dem, n);
     dem->walls_due = false;
     switch ((walls ? 8 : 0) | (pending ? 4 : 0) | (drag ? 2 : 0) | (cap ? 1 : 0)) {
@@ -1651,9 +1839,14 @@ static void ibm__dem_finish(ibm_dem *dem, ibm_pool *pool)
 {
     size_t i, n = pool->count;
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
-    const ibm_real vmax = dem->p.max_disp / dem->p.dt;
+    const ibm_real vmax = dem->p.max_disp / dem->dt_step;
     IBM_ASSERT(dem->packed);
     ibm__dem_walls_now(dem, n);
+    if (dem->p.overdamped) {
+        /* the velocities of the final state */
+        for (i = 0; i < n; i++) ibm__dem_od_velocity(dem, dem->P + 8 * i, dem->F + 4 * i, dem->G + 4 * i, cap, vmax);
+        return;
+    }
     for (i = 0; i < n; i++) {
         ibm_real *P = dem->P + 8 * i;
         const ibm_real *F = dem->F + 4 * i;
@@ -1672,9 +1865,10 @@ static void ibm__dem_undo(ibm_dem *dem, ibm_pool *pool)
     for (i = 0; i < n; i++) {
         ibm_real *P = dem->P + 8 * i;
         const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
-        P[0] -= dem->p.dt * P[4];
-        P[1] -= dem->p.dt * P[5];
-        P[2] -= dem->p.dt * P[6];
+        P[0] -= dem->dt_step * P[4];
+        P[1] -= dem->dt_step * P[5];
+        P[2] -= dem->dt_step * P[6];
+        if (dem->p.overdamped) continue;   /* v is recomputed from the forces at the next step */
         P[4] -= F[3] * F[0];
         P[5] -= F[3] * F[1];
         P[6] -= F[3] * F[2];
@@ -1729,6 +1923,7 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
     r = ibm_dem_check_dt(dem, pool);
     if (r != IBM_OK) return r;
     ibm__dem_agent_data(dem, pool);
+    dem->dt_step = dem->p.dt;   /* the overdamped step comes from each list build */
     dem->list_valid = false;
     r = ibm__dem_build(dem, pool, dem->p.sort_every > 0);
     if (r != IBM_OK) return r;
@@ -1786,10 +1981,10 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
     if (pool->count && !ibm__dem_finite_pos(dem->P[8 * (size_t)dem->inv[0]] + dem->P[8 * (size_t)dem->inv[pool->count - 1] + 1] +
                                             dem->P[8 * (size_t)dem->inv[pool->count / 2] + 2])) {
         ibm_log(&dem->log, IBM_LOG_ERROR, "dem: positions became NaN/Inf at step %llu (dt %g s too large?)",
-                (unsigned long long)dem->steps_total, dem->p.dt);
+                (unsigned long long)dem->steps_total, dem->dt_step);
         return IBM_ERR_NOT_FINITE;
     }
-    dem->time += dem->p.dt;
+    dem->time += dem->dt_step;
     dem->steps_total++;
     call->rep.steps++;
     if (dem->p.cluster_every > 0 && ibm__dem_detecting(dem) && call->rep.steps % dem->p.cluster_every == 0) {

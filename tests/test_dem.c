@@ -686,6 +686,160 @@ static void test_relax_overlapped_packing(void **state)
     tpool_free(t);
 }
 
+
+/* ---- overdamped (first-order) dynamics ----------------------------------------------- */
+
+/* A sphere pressed into the substratum, then two spheres pressed together,
+   in zeta dx/dt = F: explicit Euler gives delta_n = delta_0 (1 - c dt)^n
+   exactly (c = kn / zeta for the wall, 2 kn / zeta for the pair: the
+   relative coordinate has twice the mobility), and at small dt the
+   continuous solution delta_0 exp(-c t). */
+static void test_overdamped_wall_pair_and_flow(void **state)
+{
+    const double zeta = 5.0, kn = 2000, r = 0.5, d0 = 0.1;
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    logbuf lb;
+    int k;
+    (void)state;
+    memset(&lb, 0, sizeof lb);
+    d.logger.fn = log_keep; d.logger.user = &lb;
+    d.params.overdamped = true;
+    d.params.viscous = zeta;
+    d.params.dt = 1.0;               /* the cap: the bound decides */
+    d.params.od_safety = 0.5;
+    /* the dashpot acts through the last velocity, a delayed gain
+       m gamma_n / zeta = (pi/6) 50 / 5 = 5.2 > 1/2: refused, the pool unchanged */
+    add_sphere(&t->p, 5, 5, r - d0, r, PI / 6, 0);
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_ERR_UNSTABLE);
+    assert_non_null(strstr(lb.last, "inertia"));
+    assert_true(t->p.z[0] == r - d0);
+    d.params.gamma_n = 0;
+    assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+    /* the wall alone: K = kn, so dt = 0.5 zeta / kn and delta halves each step */
+    for (k = 1; k <= 12; k++) {
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+        assert_true(fabs(dem->dt_step - 0.5 * zeta / kn) <= 1e-15 * zeta / kn);
+        /* rounding: z ~ 0.5 carries 1e-16 absolute per step, delta_0 = 0.1 */
+        assert_true(fabs((r - t->p.z[0]) - d0 * pow(0.5, k)) <= 1e-14);
+    }
+    /* the pair (no substratum), at a dt cap 1000x below the bound */
+    while (t->p.count) ibm_pool_remove(&t->p, 0);
+    d.no_substratum = true;
+    d.params.dt = zeta / (2 * kn) * 1e-3;
+    ibm_dem_destroy(dem);
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5 - r + 0.5 * d0, 5, 5, r, PI / 6, 0);
+    add_sphere(&t->p, 5 + r - 0.5 * d0, 5, 5, r, PI / 6, 0);
+    {
+        const double c = 2 * kn / zeta, dt = d.params.dt;
+        const int n = 3000;             /* c t = 3 */
+        double gap;
+        assert_int_equal(ibm_dem_steps(dem, &t->p, (uint64_t)n, NULL), IBM_OK);
+        assert_true(dem->dt_step == dt);
+        gap = 2 * r - fabs(t->p.x[1] - t->p.x[0]);
+        /* the exact discrete solution: roundings only (3000 steps of 1e-16 on x ~ 5) */
+        assert_true(fabs(gap - d0 * pow(1 - c * dt, n)) <= 1e-11 * d0);
+        /* Euler's error against exp(-c t): n (c dt)^2 / 2 = 1.5e-3 relative */
+        assert_true(fabs(gap / (d0 * exp(-3.0)) - 1) < 2e-3);
+        assert_true(fabs(t->p.x[0] + t->p.x[1] - 10) < 1e-12);   /* the centre stays */
+    }
+    /* a free sphere in shear (Stokes drag only, so it takes the flow's
+       velocity): v = shear_rate (z - shear_z0), x moves dt v per step */
+    while (t->p.count) ibm_pool_remove(&t->p, 0);
+    d.params.mu = 1;
+    d.params.viscous = 0;
+    d.params.shear_rate = 0.3;
+    d.params.shear_z0 = 1.0;
+    d.params.dt = 1e-3;
+    assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+    add_sphere(&t->p, 2, 5, 4, r, PI / 6, 0);
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 100, NULL), IBM_OK);
+    assert_true(fabs(t->p.vx[0] - 0.3 * 3.0) <= 1e-15);
+    assert_true(fabs(t->p.x[0] - (2 + 100 * 1e-3 * 0.9)) <= 1e-12);
+    assert_true(t->p.z[0] == 4 && t->p.vz[0] == 0);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* The potential energy of contacts and walls (Hooke), brute force over all
+   pairs with periodic images in x and y. */
+static double contact_energy(const ibm_pool *p, double kn, double L)
+{
+    double E = 0;
+    size_t i, j;
+    for (i = 0; i < p->count; i++) {
+        double h = p->z[i], r = p->outer_radius[i];
+        if (h < r) E += 0.5 * kn * (r - h) * (r - h);
+        for (j = i + 1; j < p->count; j++) {
+            double dx = p->x[i] - p->x[j], dy = p->y[i] - p->y[j], dz = p->z[i] - p->z[j], dd, R = r + p->outer_radius[j];
+            dx -= L * floor(dx / L + 0.5);
+            dy -= L * floor(dy / L + 0.5);
+            dd = sqrt(dx * dx + dy * dy + dz * dz);
+            if (dd < R) E += 0.5 * kn * (R - dd) * (R - dd);
+        }
+    }
+    return E;
+}
+
+/* Gradient descent in the mobility metric, x -= dt M grad E, lowers E at
+   every step when dt lambda_max(M H) < 2 (E(x - dt M g) <= E - dt g'Mg
+   (1 - dt lambda_max / 2)). The step from the Gershgorin bound gives
+   dt lambda_max <= 2 od_safety, so E must never rise, even at od_safety = 1
+   on a dense polydisperse packing; and relax must reach the pressure target. */
+static void test_overdamped_energy_descends(void **state)
+{
+    const size_t n = 200;
+    const double L = 6.0, kn = 2000;
+    const double safety[2] = { 0.5, 1.0 };
+    int c;
+    (void)state;
+    for (c = 0; c < 2; c++) {
+        tpool *t = tpool_new(n);
+        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem *dem = NULL;
+        ibm_dem_report rep;
+        uint64_t s = 7;
+        size_t i;
+        int k;
+        double E, E0, P0;
+        for (i = 0; i < n; i++) {
+            double r = 0.3 + 0.3 * uni(&s);   /* radii 0.3 to 0.6: a stiffness bound that varies */
+            add_sphere(&t->p, L * uni(&s), L * uni(&s), r + 2.0 * uni(&s), r, PI / 6 * 8 * r * r * r, 0);
+        }
+        d.params.overdamped = true;
+        d.params.od_safety = safety[c];
+        d.params.gamma_n = 0;
+        d.params.viscous = 5.0;
+        d.params.dt = 1.0;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        E0 = E = contact_energy(&t->p, kn, L);
+        assert_true(E0 > 0);
+        for (k = 0; k < 300; k++) {
+            double En;
+            assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+            En = contact_energy(&t->p, kn, L);
+            /* 1e-12 relative: the rounding of a sum of a few hundred terms */
+            assert_true(En <= E * (1 + 1e-12));
+            E = En;
+        }
+        assert_true(E < 0.5 * E0);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        P0 = ibm_dem_pressure(dem);
+        d.params.pressure_tol = 1e-3 * fabs(P0);
+        d.params.max_steps = 200000;
+        assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+        assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * fabs(P0));
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+}
+
 /* ---- clusters and detachment -------------------------------------------------------- */
 
 static void test_clusters_constructed(void **state)
@@ -926,6 +1080,8 @@ int main(void)
         cmocka_unit_test(test_eps_force_and_break),
         cmocka_unit_test(test_eps_bond_breaks),
         cmocka_unit_test(test_shear_drag),
+        cmocka_unit_test(test_overdamped_wall_pair_and_flow),
+        cmocka_unit_test(test_overdamped_energy_descends),
         cmocka_unit_test(test_viscous_and_displacement_cap),
         cmocka_unit_test(test_bruteforce_many_seeds),
         cmocka_unit_test(test_lammps_scene_10k),

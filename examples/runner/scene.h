@@ -269,6 +269,9 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
     p.gamma_n = s->gamma_n;
     p.k_eps = s->k_eps;
     p.hertz = s->contact == RN_CONTACT_HERTZ;
+    p.overdamped = s->mech_integrator == RN_OVERDAMPED;
+    p.od_safety = s->od_safety;
+    if (p.overdamped) p.dt = 1.0;   /* no cap: the stability bound sets the step */
     if (s->mech_dt > 0) p.dt = s->mech_dt;
     if (s->pressure_tol > 0) p.pressure_tol = s->pressure_tol;
     if (s->mech_max_steps > 0) p.max_steps = (uint64_t)s->mech_max_steps;
