@@ -388,6 +388,17 @@ IBM_API double ibm_dem_contacts_per_agent(const ibm_dem *dem);
 IBM_API ibm_result ibm_dem_clusters(ibm_dem *dem, ibm_pool *pool, uint32_t *component,
                                     unsigned char *attached, size_t *n_components);
 
+/* An ibm_snap_fn (ibm.h section 9) for the dem's state between calls: its
+   clock, step, build and detachment counters, the sorted set of detached ids
+   (the attachment baseline of the next call), and the virial, biomass volume
+   and contact count of the last evaluation (ibm_dem_pressure and
+   ibm_dem_contacts_per_agent read them). Lists, cells and per-agent data are
+   rebuilt at the start of every call, so they are not saved. Parameters are
+   configuration: a caller that changed them with ibm_dem_set_params sets them
+   again before loading. Save it with the world (ibm_world_snapshot) whose pool
+   it relaxes. */
+IBM_API ibm_result ibm_dem_snapshot(void *dem, ibm_snapshot *s);
+
 #ifdef __cplusplus
 }
 #endif
@@ -2132,6 +2143,68 @@ static ibm_result ibm__dem_detect(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *c
         ibm__dem_eval(dem, pool, false);
     }
     return IBM_OK;
+}
+
+/* ---- Snapshot (see the declaration) ------------------------------------------ */
+
+IBM_API ibm_result ibm_dem_snapshot(void *object, ibm_snapshot *s)
+{
+    ibm_dem *dem = (ibm_dem *)object;
+    double clock[3];                 /* time, virial, bio_volume */
+    uint64_t count[6];               /* steps, list builds, detachments, contacts, detached ids, list agents */
+    uint32_t since_sort;
+    size_t k;
+    clock[0] = dem->time; clock[1] = dem->virial; clock[2] = dem->bio_volume;
+    count[0] = dem->steps_total; count[1] = dem->list_builds_total; count[2] = (uint64_t)dem->detachments_total;
+    count[3] = (uint64_t)dem->contacts; count[4] = (uint64_t)dem->n_detached_ids;
+    count[5] = (uint64_t)dem->n;
+    since_sort = dem->builds_since_sort;
+    ibm_snap_begin_section(s, "DEM ", 1);
+    if (ibm_snap_writing(s)) {
+        ibm_snap_put(s, clock, sizeof clock);
+        ibm_snap_put(s, count, sizeof count);
+        ibm_snap_put(s, &since_sort, sizeof since_sort);
+    } else {
+        ibm_snap_get(s, clock, sizeof clock);
+        ibm_snap_get(s, count, sizeof count);
+        ibm_snap_get(s, &since_sort, sizeof since_sort);
+        if (s->err != IBM_OK) return s->err;
+        if (count[4] > (uint64_t)dem->capacity || count[5] > (uint64_t)dem->capacity) {
+            char msg[160];
+            ibm_format(msg, sizeof msg, "the dem snapshot holds %llu detached ids of %llu agents; this dem has capacity %zu",
+                       (unsigned long long)count[4], (unsigned long long)count[5], dem->capacity);
+            ibm_snap_error(s, IBM_ERR_INVALID, msg);
+            return s->err;
+        }
+        if (count[4] * sizeof(uint64_t) > s->cap - s->pos) { ibm_snap_error(s, IBM_ERR_FORMAT, "truncated"); return s->err; }
+        /* the look-up is a binary search: the set must be strictly increasing */
+        for (k = 1; k < (size_t)count[4]; k++) {
+            uint64_t a, b;
+            memcpy(&a, s->buf + s->pos + 8 * (k - 1), 8);
+            memcpy(&b, s->buf + s->pos + 8 * k, 8);
+            if (a >= b) { ibm_snap_error(s, IBM_ERR_FORMAT, "the detached ids are not sorted"); return s->err; }
+        }
+        if (!(clock[0] == clock[0] && clock[0] - clock[0] == 0)) {
+            ibm_snap_error(s, IBM_ERR_FORMAT, "the dem clock is not finite");
+            return s->err;
+        }
+    }
+    ibm_snap_array(s, dem->detached_ids, (size_t)count[4] * sizeof(uint64_t));
+    ibm_snap_end_section(s);
+    if (s->mode == IBM_SNAP_LOAD && s->err == IBM_OK) {
+        dem->time = clock[0]; dem->virial = clock[1]; dem->bio_volume = clock[2];
+        dem->steps_total = count[0]; dem->list_builds_total = count[1];
+        dem->detachments_total = (size_t)count[2]; dem->contacts = (size_t)count[3];
+        dem->n_detached_ids = (size_t)count[4];
+        dem->builds_since_sort = since_sort;
+        /* the pool was replaced: nothing of the last list applies */
+        dem->list_valid = false;
+        dem->packed = false;
+        dem->nb_slot = false;
+        dem->walls_due = false;
+        dem->n = (size_t)count[5];
+    }
+    return s->err;
 }
 
 #ifdef __cplusplus

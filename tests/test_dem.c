@@ -911,6 +911,245 @@ static void test_phase_in_world(void **state)
     ibm_world_destroy(w);
 }
 
+/* ---- snapshots --------------------------------------------------------------------- */
+
+/* world + dem saved together, loaded into a fresh pair */
+static unsigned char *save_pair(ibm_world *w, ibm_dem *dem, size_t *n)
+{
+    ibm_snap_fn fns[2] = { ibm_world_snapshot, ibm_dem_snapshot };
+    void *objs[2];
+    unsigned char *buf;
+    objs[0] = w; objs[1] = dem;
+    *n = ibm_snapshot_size(fns, objs, 2);
+    buf = (unsigned char *)malloc(*n);
+    assert_non_null(buf);
+    assert_int_equal(ibm_snapshot_save(fns, objs, 2, buf, *n, n, NULL), IBM_OK);
+    return buf;
+}
+
+static ibm_result load_pair(ibm_world *w, ibm_dem *dem, const unsigned char *buf, size_t n, const ibm_logger *log)
+{
+    ibm_snap_fn fns[2] = { ibm_world_snapshot, ibm_dem_snapshot };
+    void *objs[2];
+    objs[0] = w; objs[1] = dem;
+    return ibm_snapshot_load(fns, objs, 2, buf, n, log);
+}
+
+static void assert_same_dem(const ibm_dem *a, const ibm_dem *b)
+{
+    assert_true(a->time == b->time);
+    assert_true(a->steps_total == b->steps_total);
+    assert_true(a->list_builds_total == b->list_builds_total);
+    assert_true(a->detachments_total == b->detachments_total);
+    assert_true(a->n_detached_ids == b->n_detached_ids);
+    {
+        size_t k;
+        for (k = 0; k < a->n_detached_ids; k++) assert_true(a->detached_ids[k] == b->detached_ids[k]);
+    }
+    assert_true(ibm_dem_pressure(a) == ibm_dem_pressure(b));
+    assert_true(ibm_dem_contacts_per_agent(a) == ibm_dem_contacts_per_agent(b));
+}
+
+static void assert_same_pool(const ibm_pool *a, const ibm_pool *b)
+{
+    size_t n = a->count * sizeof(double);
+    assert_int_equal(a->count, b->count);
+    assert_memory_equal(a->id, b->id, a->count * sizeof(uint64_t));
+    assert_memory_equal(a->x, b->x, n); assert_memory_equal(a->y, b->y, n); assert_memory_equal(a->z, b->z, n);
+    assert_memory_equal(a->vx, b->vx, n); assert_memory_equal(a->vy, b->vy, n); assert_memory_equal(a->vz, b->vz, n);
+    assert_memory_equal(a->fx, b->fx, n); assert_memory_equal(a->fy, b->fy, n); assert_memory_equal(a->fz, b->fz, n);
+    assert_memory_equal(a->mass, b->mass, n); assert_memory_equal(a->eps_mass, b->eps_mass, n);
+    assert_memory_equal(a->outer_radius, b->outer_radius, n);
+}
+
+/* The paper's colony, biology then mechanics under shear with detection:
+   2N steps in one go against N steps, save, load into a fresh world and dem,
+   N steps: the same bits (pool, dem counters, the events). */
+typedef struct colony { ibm_world *w; ibm_dem *dem; events ev; } colony;
+
+static void colony_make(colony *c, int seeded)
+{
+    ibm_world_desc wd = ibm_world_default_desc();
+    ibm_dem_desc dd;
+    size_t i;
+    ibm_real S[1] = { 1e-4 };
+    memset(c, 0, sizeof *c);
+    wd.capacity = 4096;
+    wd.seed = 5;
+    assert_int_equal(ibm_world_create(&wd, &c->w), IBM_OK);
+    if (seeded)
+        for (i = 0; i < 12; i++)
+            assert_int_equal(ibm_world_add_agent(c->w, IBM_HET, (20 + 5.0 * (double)i) * 1e-6, 20e-6, 0.5e-6, 0, NULL), IBM_OK);
+    ibm_pool_fill_conc(&c->w->pool, S);
+    dd = ibm_dem_desc_for_world(c->w);
+    dd.params.shear_rate = 0.5;
+    dd.params.cluster_every = 50;
+    dd.params.sort_every = 3;
+    dd.on_detach = on_detach;
+    dd.user = &c->ev;
+    assert_int_equal(ibm_dem_create(&dd, &c->dem), IBM_OK);
+    assert_int_equal(ibm_world_add_phase(c->w, "biology", ibm_bio_phase, NULL, 1, 0), IBM_OK);
+    assert_int_equal(ibm_world_add_phase(c->w, "mechanics", ibm_dem_phase, c->dem, 1, 20), IBM_OK);
+}
+
+static void colony_steps(colony *c, int n)
+{
+    int k;
+    for (k = 0; k < n; k++) assert_int_equal(ibm_world_step(c->w), IBM_OK);
+}
+
+static void colony_free(colony *c)
+{
+    ibm_dem_destroy(c->dem);
+    ibm_world_destroy(c->w);
+}
+
+static void test_snapshot_round_trip_world_and_dem(void **state)
+{
+    colony a, b, fresh;
+    unsigned char *buf;
+    size_t n;
+    (void)state;
+    colony_make(&a, 1);
+    colony_make(&b, 1);
+    colony_steps(&a, 24);
+    colony_steps(&b, 12);
+    buf = save_pair(b.w, b.dem, &n);
+    colony_make(&fresh, 0);
+    assert_int_equal(load_pair(fresh.w, fresh.dem, buf, n, NULL), IBM_OK);
+    assert_same_dem(b.dem, fresh.dem);
+    fresh.ev = b.ev;                       /* the events so far were b's */
+    colony_steps(&fresh, 12);
+    assert_true(a.dem->steps_total > 24);  /* the mechanics did relax */
+    assert_true(a.w->total.divisions > 0); /* and the pool changed under it */
+    assert_same_pool(&a.w->pool, &fresh.w->pool);
+    assert_same_dem(a.dem, fresh.dem);
+    assert_int_equal(a.ev.n, fresh.ev.n);
+    free(buf);
+    colony_free(&a); colony_free(&b); colony_free(&fresh);
+}
+
+/* The detached-id set carries over: B and C leave A (one event); then, as
+   growth would, they are put back on A, moving away again. The dem knows them
+   as detached (the attachment baseline of the next call), so that is no new
+   event, in the dem that never stopped and in the one loaded from a
+   snapshot; a dem that lost the set reports a second. */
+static void detach_scene(ibm_world **w, ibm_dem **dem, events *ev)
+{
+    ibm_world_desc wd = ibm_world_default_desc();
+    ibm_dem_desc d = reduced_desc(8, 10, 10);
+    wd.capacity = 8;
+    assert_int_equal(ibm_world_create(&wd, w), IBM_OK);
+    d.params.kn = 0;             /* kinematics only, as test_detachment_and_open_boundary */
+    d.params.link_slack = 0.01;
+    d.params.cluster_every = 0;  /* checks at the end of each call: the baseline decides */
+    d.on_detach = on_detach;
+    d.user = ev;
+    assert_int_equal(ibm_dem_create(&d, dem), IBM_OK);
+}
+
+static void put_back(ibm_pool *p)
+{
+    size_t b = ibm_pool_find(p, 2), c = ibm_pool_find(p, 3);
+    p->z[b] = 1.5; p->z[c] = 2.5;
+    p->x[b] = p->x[c] = 5;
+    p->vz[b] = p->vz[c] = 1.0;
+}
+
+static void test_snapshot_keeps_detached_set(void **state)
+{
+    ibm_world *w1, *w2, *w3;
+    ibm_dem *d1, *d2, *d3;
+    events e1, e2, e3;
+    unsigned char *buf;
+    size_t n;
+    ibm_snap_fn world_only[1] = { ibm_world_snapshot };
+    (void)state;
+    {
+        memset(&e1, 0, sizeof e1); memset(&e2, 0, sizeof e2); memset(&e3, 0, sizeof e3);
+        detach_scene(&w1, &d1, &e1);
+        add_sphere(&w1->pool, 5, 5, 0.5, 0.5, PI / 6, 0);
+        add_sphere(&w1->pool, 5, 5, 1.5, 0.5, PI / 6, 0);
+        add_sphere(&w1->pool, 5, 5, 2.5, 0.5, PI / 6, 0);
+        w1->pool.vz[1] = w1->pool.vz[2] = 1.0;
+        assert_int_equal(ibm_dem_steps(d1, &w1->pool, 20, NULL), IBM_OK);
+        assert_int_equal(e1.n, 1);
+        assert_int_equal(d1->n_detached_ids, 2);
+        buf = save_pair(w1, d1, &n);
+        detach_scene(&w2, &d2, &e2);
+        assert_int_equal(load_pair(w2, d2, buf, n, NULL), IBM_OK);
+        detach_scene(&w3, &d3, &e3);
+        {
+            void *objs[1];
+            objs[0] = w3;
+            assert_int_equal(ibm_snapshot_load(world_only, objs, 1, buf, n, NULL), IBM_ERR_FORMAT); /* leftover DEM section */
+        }
+        /* the world alone, from a snapshot of the world alone */
+        {
+            void *objs[1];
+            size_t m;
+            unsigned char *wb;
+            objs[0] = w1;
+            m = ibm_snapshot_size(world_only, objs, 1);
+            wb = (unsigned char *)malloc(m);
+            assert_int_equal(ibm_snapshot_save(world_only, objs, 1, wb, m, &m, NULL), IBM_OK);
+            objs[0] = w3;
+            assert_int_equal(ibm_snapshot_load(world_only, objs, 1, wb, m, NULL), IBM_OK);
+            free(wb);
+        }
+        put_back(&w1->pool); put_back(&w2->pool); put_back(&w3->pool);
+        assert_int_equal(ibm_dem_steps(d1, &w1->pool, 20, NULL), IBM_OK);
+        assert_int_equal(ibm_dem_steps(d2, &w2->pool, 20, NULL), IBM_OK);
+        assert_int_equal(ibm_dem_steps(d3, &w3->pool, 20, NULL), IBM_OK);
+        assert_int_equal(e1.n, 1);
+        assert_int_equal(e2.n, 0);           /* the event of the first call was before the snapshot */
+        assert_int_equal(e3.n, 1);           /* without the set: a second event */
+        assert_same_pool(&w1->pool, &w2->pool);
+        assert_same_dem(d1, d2);
+        free(buf);
+        ibm_dem_destroy(d1); ibm_dem_destroy(d2); ibm_dem_destroy(d3);
+        ibm_world_destroy(w1); ibm_world_destroy(w2); ibm_world_destroy(w3);
+    }
+}
+
+/* A dem too small for the snapshot: refused with the numbers, nothing changed. */
+static void test_snapshot_dem_too_small(void **state)
+{
+    ibm_world *w1, *w2;
+    ibm_dem *d1, *d2;
+    ibm_dem_desc small = reduced_desc(1, 10, 10);
+    events e1, e2;
+    unsigned char *buf;
+    size_t n;
+    logbuf lb;
+    double x;
+    (void)state;
+    memset(&e1, 0, sizeof e1); memset(&e2, 0, sizeof e2); memset(&lb, 0, sizeof lb);
+    detach_scene(&w1, &d1, &e1);
+    add_sphere(&w1->pool, 5, 5, 0.5, 0.5, PI / 6, 0);
+    add_sphere(&w1->pool, 5, 5, 1.5, 0.5, PI / 6, 0);
+    add_sphere(&w1->pool, 5, 5, 2.5, 0.5, PI / 6, 0);
+    w1->pool.vz[1] = w1->pool.vz[2] = 1.0;
+    assert_int_equal(ibm_dem_steps(d1, &w1->pool, 20, NULL), IBM_OK);
+    buf = save_pair(w1, d1, &n);
+    detach_scene(&w2, &d2, &e2);
+    ibm_dem_destroy(d2);
+    small.logger.fn = log_keep;
+    small.logger.user = &lb;
+    assert_int_equal(ibm_dem_create(&small, &d2), IBM_OK);
+    add_sphere(&w2->pool, 1, 1, 0.5, 0.5, PI / 6, 0);
+    x = w2->pool.x[0];
+    assert_int_equal(load_pair(w2, d2, buf, n, &small.logger), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "2 detached ids"));
+    assert_non_null(strstr(lb.last, "capacity 1"));
+    assert_int_equal(w2->pool.count, 1);   /* checked before anything is applied */
+    assert_true(w2->pool.x[0] == x);
+    assert_true(d2->steps_total == 0);
+    free(buf);
+    ibm_dem_destroy(d1); ibm_dem_destroy(d2);
+    ibm_world_destroy(w1); ibm_world_destroy(w2);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -927,6 +1166,9 @@ int main(void)
         cmocka_unit_test(test_detachment_and_open_boundary),
         cmocka_unit_test(test_dt_guard_and_bad_params),
         cmocka_unit_test(test_phase_in_world),
+        cmocka_unit_test(test_snapshot_round_trip_world_and_dem),
+        cmocka_unit_test(test_snapshot_keeps_detached_set),
+        cmocka_unit_test(test_snapshot_dem_too_small),
     };
     return cmocka_run_group_tests_name("ibm_dem", tests, NULL, NULL);
 }
