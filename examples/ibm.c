@@ -40,8 +40,12 @@ static void usage(FILE *f)
         "\n"
         "usage:\n"
         "  ibm run SCENE.ini [--out DIR] [--set section.key=value ...] [--seed N]\n"
-        "                    [--replicates N] [--jobs N] [--quiet]\n"
+        "                    [--replicates N] [--jobs N] [--checkpoint-every K] [--quiet]\n"
         "                          run a scene; outputs in DIR (default out/SCENE)\n"
+        "  ibm resume DIR [--checkpoint-every K] [--quiet]\n"
+        "                          continue a run from DIR/checkpoint.bin (its scene is\n"
+        "                          DIR/scene.resolved.ini); the outputs are cut back to the\n"
+        "                          checkpoint and appended to, as if the run had never stopped\n"
         "  ibm check SCENE.ini [--set section.key=value ...] [--seed N]\n"
         "                          validate the scene and print it resolved; runs nothing\n"
         "  ibm render DIR [--width N]\n"
@@ -58,6 +62,9 @@ static void usage(FILE *f)
         "                          and DIR/summary.csv with the mean and standard deviation of\n"
         "                          the final metrics\n"
         "  --jobs N                replicates run in N processes at once (default 1)\n"
+        "  --checkpoint-every K    write DIR/checkpoint.bin at step 0, every K biological steps\n"
+        "                          and at the end, atomically (a run killed at any moment can be\n"
+        "                          resumed); with --replicates, one per DIR/rep-K\n"
         "  --quiet                 no progress and no notes on stderr (errors still)\n"
         "\n"
         "outputs in DIR: stats.csv (one row per biological step), run.pvd with agents_*.vtp and\n"
@@ -65,7 +72,7 @@ static void usage(FILE *f)
         "png/top_*.png, scene.resolved.ini (every key and the value used).\n"
         "\n"
         "exit codes: 0 success, 1 a run that failed, 2 bad input (nothing is written then).\n"
-        "scene keys: docs/scenes.md, or `ibm keys`.\n", IBM_VERSION_STRING);
+        "scene keys: docs/scenes.md, or `ibm keys`; every error message: docs/errors.md.\n", IBM_VERSION_STRING);
 }
 
 static int bad_usage(const char *fmt, const char *arg)
@@ -94,8 +101,10 @@ typedef struct cli {
     int nsets;
     const char *seed;
     int seed_argi;
-    long long replicates, jobs, width;
+    long long replicates, jobs, width, ckpt_every;
     int quiet;
+    int restricted;               /* resume: only --checkpoint-every and --quiet */
+    const char *forbidden;        /* the first option resume does not take */
 } cli;
 
 static int parse_cli(int argc, char **argv, cli *c)
@@ -111,22 +120,26 @@ static int parse_cli(int argc, char **argv, cli *c)
         const char *val = NULL;
         if (!strcmp(a, "--quiet") || !strcmp(a, "-q")) { c->quiet = 1; continue; }
         if (!strcmp(a, "--set") || !strcmp(a, "--out") || !strcmp(a, "--seed") || !strcmp(a, "--replicates") ||
-            !strcmp(a, "--jobs") || !strcmp(a, "--width")) {
+            !strcmp(a, "--jobs") || !strcmp(a, "--width") || !strcmp(a, "--checkpoint-every")) {
             if (i + 1 >= argc) return bad_usage("%s needs a value", a);
             val = argv[++i];
         } else if (!strncmp(a, "--", 2)) {
             const char *eq = strchr(a, '=');
-            static const char *const opts[] = { "--set", "--out", "--seed", "--replicates", "--jobs", "--width" };
+            static const char *const opts[] = { "--set", "--out", "--seed", "--replicates", "--jobs", "--width", "--checkpoint-every" };
             size_t k;
             if (eq) {
-                for (k = 0; k < 6; k++)
+                for (k = 0; k < 7; k++)
                     if ((size_t)(eq - a) == strlen(opts[k]) && !strncmp(a, opts[k], strlen(opts[k]))) break;
-                if (k < 6) { val = eq + 1; a = opts[k]; }
+                if (k < 7) { val = eq + 1; a = opts[k]; }
             }
             if (!val) return bad_usage("unknown option %s", a);
         }
         if (val) {
-            if (!strcmp(a, "--set")) {
+            if (strcmp(a, "--checkpoint-every") && !c->forbidden) c->forbidden = a;
+            if (!strcmp(a, "--checkpoint-every")) {
+                if (parse_count(val, 1, 100000000, &c->ckpt_every) < 0)
+                    return bad_usage("--checkpoint-every %s: allowed: integer in [1, 100000000] (biological steps)", val);
+            } else if (!strcmp(a, "--set")) {
                 if (c->nsets >= 256) return bad_usage("too many --set options (%s)", val);
                 c->set_argi[c->nsets] = i;
                 c->sets[c->nsets++] = val;
@@ -292,7 +305,7 @@ static int cmd_run(const cli *c)
     if (c->out) snprintf(dir, sizeof dir, "%s", c->out);
     else default_out(c->scene, dir, sizeof dir);
     if (c->replicates == 1) {
-        int rc = rn_run_scene(&s, &o, dir, c->quiet, "ibm: ");
+        int rc = rn_run_scene(&s, &o, dir, c->quiet, "ibm: ", (uint64_t)c->ckpt_every);
         if (rc == 0 && !c->quiet) {
             printf("ibm: output in %s/\n"
                    "  stats.csv            one row per biological step (time, agents, height, roughness, ...)\n"
@@ -302,11 +315,11 @@ static int cmd_run(const cli *c)
                    "  scene.resolved.ini   the scene as run: `ibm run %s/scene.resolved.ini` repeats it\n",
                    dir, dir, dir);
         }
-        return rc ? RN_EXIT_FAILED : RN_EXIT_OK;
+        return rc;
     }
-    if (rn_mkdirs(dir) < 0) {
-        fprintf(stderr, "ibm: error: cannot create %s: %s\n", dir, strerror(errno));
-        return RN_EXIT_FAILED;
+    if (rn_mkdirs(dir) < 0 || access(dir, W_OK) != 0) {
+        fprintf(stderr, "ibm: error: cannot create or write the output directory %s: %s\n", dir, strerror(errno));
+        return RN_EXIT_INPUT;
     }
     ok = (int *)calloc((size_t)c->replicates, sizeof *ok);
     pids = (pid_t *)calloc((size_t)c->replicates, sizeof *pids);
@@ -327,7 +340,7 @@ static int cmd_run(const cli *c)
                 ro.line[rn_find_key("run", "seed")] = (int)(next + 1);
                 snprintf(rdir, sizeof rdir, "%s/rep-%lld", dir, next + 1);
                 snprintf(tag, sizeof tag, "ibm: rep-%lld: ", next + 1);
-                rc = rn_run_scene(&rs, &ro, rdir, c->quiet, tag);
+                rc = rn_run_scene(&rs, &ro, rdir, c->quiet, tag, (uint64_t)c->ckpt_every);
                 fflush(NULL);
                 _exit(rc);
             }
@@ -355,6 +368,19 @@ static int cmd_run(const cli *c)
     free(ok);
     free(pids);
     return failed ? RN_EXIT_FAILED : RN_EXIT_OK;
+}
+
+/* ---- resume ------------------------------------------------------------ */
+
+static int cmd_resume(const cli *c)
+{
+    int rc;
+    if (!c->scene) return bad_usage("resume needs the output directory of a run%s", "");
+    if (c->forbidden)
+        return bad_usage("resume takes only --checkpoint-every and --quiet, not %s (the scene is DIR/scene.resolved.ini)", c->forbidden);
+    rc = rn_resume_scene(c->scene, c->quiet, (uint64_t)c->ckpt_every);
+    if (rc == 0 && !c->quiet) printf("ibm: output in %s/\n", c->scene);
+    return rc;
 }
 
 /* ---- render ------------------------------------------------------------ */
@@ -429,6 +455,7 @@ int main(int argc, char **argv)
     if (rc) return rc;
     if (!strcmp(c.cmd, "run")) return cmd_run(&c);
     if (!strcmp(c.cmd, "check")) return cmd_check(&c);
+    if (!strcmp(c.cmd, "resume")) return cmd_resume(&c);
     if (!strcmp(c.cmd, "render")) return cmd_render(&c);
-    return bad_usage("unknown command %s; the commands are run, check, render, keys, --help, --version", c.cmd);
+    return bad_usage("unknown command %s; the commands are run, resume, check, render, keys, --help, --version", c.cmd);
 }

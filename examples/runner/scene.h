@@ -18,6 +18,9 @@
 #include "ini.h"
 #include "vtk.h"
 #include "render.h"
+#include "checkpoint.h"
+
+#define RN_NOUT 3                 /* output files that grow by appending */
 
 static double rn_now(void)
 {
@@ -78,6 +81,11 @@ typedef struct rn_run {
     uint64_t last_progress;       /* the step of the last progress line */
     int warnings;                 /* warnings printed; repeats beyond a few are counted only */
     int warnings_dropped;
+    /* checkpoints (runner/checkpoint.h) */
+    uint64_t ckpt_every;          /* biological steps between checkpoints; 0: none */
+    int finished;                 /* the run reached its end (the last checkpoint says so) */
+    uint32_t scene_crc;           /* of DIR/scene.resolved.ini */
+    uint64_t offset[RN_NOUT];     /* bytes of stats.csv, detachment.csv, agents.lammpstrj at the checkpoint */
 } rn_run;
 
 static void rn_logger(void *user, ibm_log_level level, const char *msg)
@@ -555,43 +563,251 @@ static int rn_write_resolved(const char *dir, const rn_scene *s, const rn_origin
     return ok ? 0 : -1;
 }
 
-/* Runs the scene into dir. Returns the exit code: 0 done, 1 failed. */
-static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, int quiet, const char *tag)
+/* ---- checkpoints ------------------------------------------------------------ */
+
+/* The runner's own state in a snapshot section, after the world's, the
+   grid's and the dem's: what the outputs had reached (so that a resumed run
+   truncates whatever was written after the checkpoint), the flow, the
+   cumulative detachment counts and the .pvd entries. */
+#define RN_CKPT_FILE "checkpoint.bin"
+
+static ibm_result rn_run_snapshot(void *object, ibm_snapshot *s)
 {
-    rn_run R;
-    ibm_world_desc d;
+    rn_run *r = (rn_run *)object;
+    uint64_t u[9];     /* every, finished, flow_on, events, agents, last snapshot, npvd, scene crc, step */
+    double d[3];       /* flow_t0, detached volume, left mass */
+    size_t k;
+    u[0] = r->ckpt_every; u[1] = (uint64_t)r->finished; u[2] = (uint64_t)r->flow_on;
+    u[3] = r->detach_events; u[4] = r->detached_agents; u[5] = r->last_snapshot;
+    u[6] = (uint64_t)r->npvd; u[7] = r->scene_crc; u[8] = r->w->step;
+    d[0] = r->flow_t0; d[1] = r->detached_volume; d[2] = r->left_mass;
+    ibm_snap_begin_section(s, "RUNR", 1);
+    if (ibm_snap_writing(s)) {
+        ibm_snap_put(s, u, sizeof u);
+        ibm_snap_put(s, d, sizeof d);
+        ibm_snap_put(s, r->offset, sizeof r->offset);
+        for (k = 0; k < r->npvd; k++) {
+            ibm_snap_put(s, &r->pvd[k].time, sizeof(double));
+            ibm_snap_put(s, r->pvd[k].vtp, sizeof r->pvd[k].vtp);
+            ibm_snap_put(s, r->pvd[k].vti, sizeof r->pvd[k].vti);
+        }
+        ibm_snap_end_section(s);
+        return s->err;
+    }
+    ibm_snap_get(s, u, sizeof u);
+    ibm_snap_get(s, d, sizeof d);
+    if (s->err != IBM_OK) return s->err;
+    if (u[7] != r->scene_crc) {
+        ibm_snap_error(s, IBM_ERR_INVALID, "the checkpoint was written for another scene.resolved.ini (it was changed since)");
+        return s->err;
+    }
+    if (u[6] > (s->cap - s->pos) / (sizeof(double) + 128)) { ibm_snap_error(s, IBM_ERR_FORMAT, "truncated .pvd entries"); return s->err; }
+    if (s->mode == IBM_SNAP_LOAD) {
+        rn_pvd_entry *e = (rn_pvd_entry *)realloc(r->pvd, (size_t)(u[6] ? u[6] : 1) * sizeof *e);
+        if (!e) { ibm_snap_error(s, IBM_ERR_NO_MEMORY, "no memory for the .pvd entries"); return s->err; }
+        r->pvd = e;
+        r->cappvd = (size_t)(u[6] ? u[6] : 1);
+        r->ckpt_every = u[0]; r->finished = (int)u[1]; r->flow_on = (int)u[2];
+        r->detach_events = u[3]; r->detached_agents = u[4]; r->last_snapshot = u[5];
+        r->npvd = (size_t)u[6];
+        r->flow_t0 = d[0]; r->detached_volume = d[1]; r->left_mass = d[2];
+        ibm_snap_get(s, r->offset, sizeof r->offset);
+        for (k = 0; k < r->npvd; k++) {
+            ibm_snap_get(s, &r->pvd[k].time, sizeof(double));
+            ibm_snap_get(s, r->pvd[k].vtp, sizeof r->pvd[k].vtp);
+            ibm_snap_get(s, r->pvd[k].vti, sizeof r->pvd[k].vti);
+            r->pvd[k].vtp[sizeof r->pvd[k].vtp - 1] = '\0';
+            r->pvd[k].vti[sizeof r->pvd[k].vti - 1] = '\0';
+        }
+    } else {
+        uint64_t off[RN_NOUT];
+        ibm_snap_get(s, off, sizeof off);
+        for (k = 0; k < (size_t)u[6]; k++) {
+            rn_pvd_entry e;
+            ibm_snap_get(s, &e.time, sizeof(double));
+            ibm_snap_get(s, e.vtp, sizeof e.vtp);
+            ibm_snap_get(s, e.vti, sizeof e.vti);
+        }
+    }
+    ibm_snap_end_section(s);
+    return s->err;
+}
+
+/* The modules of the run in snapshot order. */
+static int rn_snap_modules(rn_run *r, ibm_snap_fn *fns, void **objs)
+{
+    int n = 0;
+    fns[n] = ibm_world_snapshot; objs[n++] = r->w;
+    if (r->grid) { fns[n] = ibm_grid_snapshot; objs[n++] = r->grid; }
+    if (r->dem) { fns[n] = ibm_dem_snapshot; objs[n++] = r->dem; }
+    fns[n] = rn_run_snapshot; objs[n++] = r;
+    return n;
+}
+
+static const char *const rn_out_names[RN_NOUT] = { "stats.csv", "detachment.csv", "agents.lammpstrj" };
+
+/* DIR/checkpoint.bin now (between steps), after the appended outputs are on disk. */
+static int rn_checkpoint(rn_run *r)
+{
+    ibm_snap_fn fns[4];
+    void *objs[4];
+    int n = rn_snap_modules(r, fns, objs), k;
+    size_t bytes, written = 0;
+    unsigned char *buf;
+    char what[800];
+    FILE *files[RN_NOUT];
+    files[0] = r->stats; files[1] = r->detach; files[2] = NULL;
+    for (k = 0; k < RN_NOUT; k++) {
+        char path[768];
+        long long len;
+        if (files[k] && rn_sync_file(files[k]) < 0) {
+            fprintf(stderr, "%serror: cannot write %s/%s: %s\n", r->tag, r->dir, rn_out_names[k], strerror(errno));
+            return -1;
+        }
+        snprintf(path, sizeof path, "%s/%s", r->dir, rn_out_names[k]);
+        if (k == 2) {   /* the dump is reopened per frame and closed: its data are in the kernel already */
+            int fd = open(path, O_RDONLY);
+            if (fd >= 0) { if (fsync(fd) != 0 && errno != EINVAL) { close(fd); return -1; } close(fd); }
+        }
+        len = rn_file_size(path);
+        r->offset[k] = len > 0 ? (uint64_t)len : 0;
+    }
+    bytes = ibm_snapshot_size(fns, objs, n);
+    buf = (unsigned char *)malloc(bytes);
+    if (!buf) { fprintf(stderr, "%serror: no memory for a checkpoint of %zu bytes\n", r->tag, bytes); return -1; }
+    if (ibm_snapshot_save(fns, objs, n, buf, bytes, &written, &r->w->log) != IBM_OK) { free(buf); return -1; }
+    if (rn_write_atomic(r->dir, RN_CKPT_FILE, buf, written, what) < 0) {
+        fprintf(stderr, "%serror: cannot write the checkpoint %s: %s\n", r->tag, what, strerror(errno));
+        free(buf);
+        return -1;
+    }
+    free(buf);
+    return 0;
+}
+
+/* ---- a whole run --------------------------------------------------------- */
+
+/* The world, its phases and modules from the scene (no files). 0 or -1. */
+static int rn_build(rn_run *R)
+{
+    const rn_scene *s = R->sc;
+    ibm_world_desc d = rn_world_desc(s);
+    int k;
+    d.logger.fn = rn_logger;
+    d.logger.user = R;
+    d.clock = rn_clock;
+    if (ibm_world_create(&d, &R->w) != IBM_OK) return -1;
+    R->n_solutes = R->w->kin.n_solutes;
+    for (k = 0; k < R->n_solutes && k < RN_NSOL; k++) R->bulk[k] = s->bulk[k];
+    R->field_buf = (double *)malloc(sizeof(double) * (size_t)(s->nx * s->ny * s->nz) * (size_t)R->w->kin.n_groups);
+    if (!R->field_buf) return -1;
+    if (rn_inoculate(s, R->w) != IBM_OK) return -1;
+    ibm_world_add_phase(R->w, "biology", ibm_bio_phase, NULL, 1, 0);
+    if (rn_setup_chemistry(R) < 0 || rn_setup_mechanics(R) < 0) return -1;
+    ibm_world_add_phase(R->w, "output", rn_output_phase, R, 1, 30);
+    return 0;
+}
+
+static void rn_free(rn_run *R)
+{
+    if (R->stats) fclose(R->stats);
+    if (R->detach) fclose(R->detach);
+    free(R->pvd);
+    free(R->field_buf);
+    if (R->dem) ibm_dem_destroy(R->dem);
+    if (R->grid) ibm_grid_destroy(R->grid);
+    if (R->w) ibm_world_destroy(R->w);
+}
+
+/* CRC-32 of DIR/scene.resolved.ini: ties a checkpoint to its scene. */
+static int rn_scene_crc(const char *dir, uint32_t *crc)
+{
+    char path[768], *doc;
+    size_t len;
+    snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
+    doc = rn_slurp(path, &len);
+    if (!doc) return -1;
+    *crc = ibm_crc32(0, doc, len);
+    free(doc);
+    return 0;
+}
+
+/* Steps to the end (in pieces of ckpt_every steps, a checkpoint after each),
+   the last snapshot, the final checkpoint. Returns the exit code: 0 or 1. */
+static int rn_steps(rn_run *R)
+{
+    const rn_scene *s = R->sc;
     ibm_stop stop;
     ibm_stop_reason why = IBM_STOPPED_ERROR;
-    ibm_result res;
+    ibm_result res = IBM_OK;
+    memset(&stop, 0, sizeof stop);
+    stop.time = s->stop_time;
+    stop.volume_fraction = s->stop_vf;
+    R->wall0 = rn_now();
+    for (;;) {
+        uint64_t max = (uint64_t)s->max_steps, K = R->ckpt_every;
+        if (max && R->w->step >= max) { why = IBM_STOPPED_STEPS; break; }
+        stop.steps = max ? max - R->w->step : 0;                 /* [run] max_steps counts from step 0 */
+        if (K && (stop.steps == 0 || K - R->w->step % K < stop.steps)) stop.steps = K - R->w->step % K;
+        res = ibm_run(R->w, &stop, &why);
+        if (res != IBM_OK || R->failed) break;
+        if (why != IBM_STOPPED_STEPS || (max && R->w->step >= max)) break;
+        if (K && R->w->step % K == 0 && rn_checkpoint(R) < 0) return 1;
+    }
+    if (res == IBM_OK && !R->failed && R->w->step != R->last_snapshot && rn_snapshot(R, R->w->step, R->w->time) < 0) return 1;
+    rn_progress(R, R->w->step, R->w->time, 1);
+    if (res != IBM_OK || R->failed) {
+        fprintf(stderr, "%serror: the run failed at step %llu (t = %g s): %s\n", R->tag, (unsigned long long)R->w->step,
+                R->w->time, ibm_result_string(res));
+        if (res == IBM_ERR_POOL_FULL)
+            fprintf(stderr, "%s  the pool holds [run] capacity = %lld agents: raise it, e.g. --set run.capacity=%lld\n",
+                    R->tag, s->capacity, 2 * s->capacity);
+        return 1;
+    }
+    R->finished = 1;
+    if (R->ckpt_every && rn_checkpoint(R) < 0) return 1;
+    if (R->warnings_dropped)
+        fprintf(stderr, "%s%d more warnings were not shown\n", R->tag, R->warnings_dropped);
+    if (!R->quiet) {
+        double wall = rn_now() - R->wall0;
+        fprintf(stderr, "%sstopped after %llu steps (%.2f d): %s; wall %.2f s (biology %.2f, chemistry %.2f, mechanics %.2f, output %.2f)\n",
+                R->tag, (unsigned long long)R->w->step, R->w->time / 86400.0, rn_stop_name(why), wall,
+                rn_phase_seconds(R, "biology"), rn_phase_seconds(R, "chemistry"), rn_phase_seconds(R, "mechanics"),
+                rn_phase_seconds(R, "output"));
+    }
+    return 0;
+}
+
+/* Runs the scene into dir, a checkpoint every ckpt_every steps (0: none).
+   Returns the exit code: 0 done, 1 failed, 2 bad input (the directory
+   cannot be written). */
+static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, int quiet, const char *tag,
+                        uint64_t ckpt_every)
+{
+    rn_run R;
     char path[768];
-    int rc = 1, k;
+    int rc = 1;
     memset(&R, 0, sizeof R);
     R.sc = s; R.org = o; R.quiet = quiet; R.tag = tag ? tag : "";
+    R.ckpt_every = ckpt_every;
     /* replicates share stderr: one line per N steps each, never a bar */
     R.tty = isatty(2) && !strstr(R.tag, "rep-");
     snprintf(R.dir, sizeof R.dir, "%s", dir);
-    if (rn_mkdirs(dir) < 0 || (s->png && (snprintf(path, sizeof path, "%s/png", dir), rn_mkdirs(path) < 0))) {
-        fprintf(stderr, "%serror: cannot create the output directory %s: %s\n", R.tag, dir, strerror(errno));
-        return 1;
+    if (rn_mkdirs(dir) < 0 || access(dir, W_OK) != 0 || (s->png && (snprintf(path, sizeof path, "%s/png", dir), rn_mkdirs(path) < 0))) {
+        fprintf(stderr, "%serror: cannot create or write the output directory %s: %s\n", R.tag, dir, strerror(errno));
+        return 2;
     }
-    if (rn_write_resolved(dir, s, o) < 0) {
-        fprintf(stderr, "%serror: cannot write %s/scene.resolved.ini\n", R.tag, dir);
-        return 1;
+    if (rn_write_resolved(dir, s, o) < 0 || rn_scene_crc(dir, &R.scene_crc) < 0) {
+        fprintf(stderr, "%serror: cannot write %s/scene.resolved.ini: %s\n", R.tag, dir, strerror(errno));
+        return 2;
     }
-    d = rn_world_desc(s);
-    d.logger.fn = rn_logger;
-    d.logger.user = &R;
-    d.clock = rn_clock;
-    if (ibm_world_create(&d, &R.w) != IBM_OK) return 1;
-    R.n_solutes = R.w->kin.n_solutes;
-    for (k = 0; k < R.n_solutes && k < RN_NSOL; k++) R.bulk[k] = s->bulk[k];
-    R.field_buf = (double *)malloc(sizeof(double) * (size_t)(s->nx * s->ny * s->nz) * (size_t)R.w->kin.n_groups);
-    if (!R.field_buf) goto done;
-    if (rn_inoculate(s, R.w) != IBM_OK) goto done;
-    ibm_world_add_phase(R.w, "biology", ibm_bio_phase, NULL, 1, 0);
-    if (rn_setup_chemistry(&R) < 0 || rn_setup_mechanics(&R) < 0) goto done;
-    ibm_world_add_phase(R.w, "output", rn_output_phase, &R, 1, 30);
-
+    /* a checkpoint of an earlier run in this directory would resume that run over this one's files */
+    snprintf(path, sizeof path, "%s/%s", dir, RN_CKPT_FILE);
+    if (unlink(path) != 0 && errno != ENOENT) {
+        fprintf(stderr, "%serror: cannot remove the old %s: %s\n", R.tag, path, strerror(errno));
+        return 2;
+    }
+    if (rn_build(&R) < 0) goto done;
     snprintf(path, sizeof path, "%s/stats.csv", dir);
     R.stats = fopen(path, "w");
     snprintf(path, sizeof path, "%s/detachment.csv", dir);
@@ -610,41 +826,108 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
     rn_stats_header(&R);
     rn_stats_row(&R, 0, 0);
     if (rn_snapshot(&R, 0, 0) < 0) goto done;
+    if (R.ckpt_every && rn_checkpoint(&R) < 0) goto done;   /* from here on every kill can be resumed */
+    rc = rn_steps(&R);
+done:
+    rn_free(&R);
+    return rc;
+}
 
-    memset(&stop, 0, sizeof stop);
-    stop.time = s->stop_time;
-    stop.volume_fraction = s->stop_vf;
-    stop.steps = (uint64_t)s->max_steps;
-    R.wall0 = rn_now();
-    res = ibm_run(R.w, &stop, &why);
-    if (R.w->step != R.last_snapshot && !R.failed && rn_snapshot(&R, R.w->step, R.w->time) < 0) goto done;
-    rn_progress(&R, R.w->step, R.w->time, 1);
-    if (res != IBM_OK || R.failed) {
-        fprintf(stderr, "%serror: the run failed at step %llu (t = %g s): %s\n", R.tag, (unsigned long long)R.w->step,
-                R.w->time, ibm_result_string(res));
-        if (res == IBM_ERR_POOL_FULL)
-            fprintf(stderr, "%s  the pool holds [run] capacity = %lld agents: raise it, e.g. --set run.capacity=%lld\n",
-                    R.tag, s->capacity, 2 * s->capacity);
+/* Continues the run in dir from dir/checkpoint.bin: the scene from
+   dir/scene.resolved.ini, every output cut back to its length at the
+   checkpoint, then the steps as rn_run_scene. ckpt_every 0: the period of
+   the checkpoint. Returns the exit code; 2 for a directory or checkpoint
+   that cannot be resumed, which changes nothing. */
+static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
+{
+    rn_run R;
+    rn_scene s;
+    rn_origin o;
+    char path[768], ckpt[768], *buf;
+    size_t len;
+    ibm_snap_fn fns[4];
+    void *objs[4];
+    int n, k, rc = 2;
+    ibm_logger log;
+    memset(&R, 0, sizeof R);
+    R.sc = &s; R.org = &o; R.quiet = quiet; R.tag = "";
+    R.tty = isatty(2);
+    snprintf(R.dir, sizeof R.dir, "%s", dir);
+    snprintf(ckpt, sizeof ckpt, "%s/%s", dir, RN_CKPT_FILE);
+    snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
+    if (rn_file_size(path) < 0) {
+        fprintf(stderr, "ibm: error: %s is not the output directory of a run (no %s)\n", dir, path);
+        return 2;
+    }
+    buf = rn_slurp(ckpt, &len);
+    if (!buf) {
+        fprintf(stderr, "ibm: error: %s: no checkpoint to resume from (%s); a run writes one with --checkpoint-every K\n", dir, ckpt);
+        return 2;
+    }
+    rn_scene_defaults(&s, &o);
+    if (rn_parse_file(path, &s, &o) < 0 || rn_scene_validate(&s, &o, path) < 0 || rn_scene_crc(dir, &R.scene_crc) < 0) {
+        free(buf);
+        return 2;
+    }
+    R.ckpt_every = 0;
+    if (rn_build(&R) < 0) { rc = 1; goto done; }
+    n = rn_snap_modules(&R, fns, objs);
+    log.fn = rn_logger;
+    log.user = &R;
+    if (ibm_snapshot_load(fns, objs, n, buf, len, &log) != IBM_OK) {
+        fprintf(stderr, "ibm: error: %s cannot be resumed: the checkpoint %s is not valid for this build and scene (see above)\n", dir, ckpt);
         goto done;
     }
-    if (R.warnings_dropped)
-        fprintf(stderr, "%s%d more warnings were not shown\n", R.tag, R.warnings_dropped);
-    if (!quiet) {
-        double wall = rn_now() - R.wall0;
-        fprintf(stderr, "%sstopped after %llu steps (%.2f d): %s; wall %.2f s (biology %.2f, chemistry %.2f, mechanics %.2f, output %.2f)\n",
-                R.tag, (unsigned long long)R.w->step, R.w->time / 86400.0, rn_stop_name(why), wall,
-                rn_phase_seconds(&R, "biology"), rn_phase_seconds(&R, "chemistry"), rn_phase_seconds(&R, "mechanics"),
-                rn_phase_seconds(&R, "output"));
+    if (R.finished) {
+        if (!quiet) fprintf(stderr, "ibm: %s: the run finished at step %llu; nothing to resume\n", dir, (unsigned long long)R.w->step);
+        rc = 0;
+        goto done;
     }
-    rc = 0;
+    if (ckpt_every) R.ckpt_every = ckpt_every;
+    /* every output must hold at least what the checkpoint counted, before any is cut */
+    for (k = 0; k < RN_NOUT; k++) {
+        long long have;
+        if (k == 2 && !s.dump) continue;
+        snprintf(path, sizeof path, "%s/%s", dir, rn_out_names[k]);
+        have = rn_file_size(path);
+        if (have < (long long)R.offset[k]) {
+            fprintf(stderr, "ibm: error: %s cannot be resumed: %s has %lld bytes, the checkpoint counted %llu (the outputs were changed)\n",
+                    dir, path, have, (unsigned long long)R.offset[k]);
+            goto done;
+        }
+    }
+    rc = 1;
+    for (k = 0; k < RN_NOUT; k++) {
+        if (k == 2 && !s.dump) continue;
+        snprintf(path, sizeof path, "%s/%s", dir, rn_out_names[k]);
+        if (truncate(path, (off_t)R.offset[k]) != 0) {
+            fprintf(stderr, "ibm: error: cannot cut %s back to %llu bytes: %s\n", path, (unsigned long long)R.offset[k], strerror(errno));
+            goto done;
+        }
+    }
+    if (s.vtk) {
+        snprintf(path, sizeof path, "%s/run.pvd", dir);
+        if (rn_write_pvd(path, R.pvd, R.npvd) < 0) { fprintf(stderr, "ibm: error: cannot write %s\n", path); goto done; }
+    }
+    snprintf(path, sizeof path, "%s/stats.csv", dir);
+    R.stats = fopen(path, "a");
+    snprintf(path, sizeof path, "%s/detachment.csv", dir);
+    R.detach = fopen(path, "a");
+    if (!R.stats || !R.detach) { fprintf(stderr, "ibm: error: cannot write in %s\n", dir); goto done; }
+    if (R.flow_on) {   /* the flow's parameters, as rn_flow_check set them */
+        ibm_dem_params p = rn_dem_params(&s, s.shear);
+        if (R.dem && ibm_dem_set_params(R.dem, &p) != IBM_OK) goto done;
+        if (R.grid && s.advection) {
+            ibm_grid_params gp = rn_grid_params(&s, R.n_solutes, s.shear);
+            if (ibm_grid_set_params(R.grid, &gp) != IBM_OK) goto done;
+        }
+    }
+    R.last_progress = R.w->step;
+    if (!quiet) fprintf(stderr, "ibm: resuming %s at step %llu (t = %.2f d)\n", dir, (unsigned long long)R.w->step, R.w->time / 86400.0);
+    rc = rn_steps(&R);
 done:
-    if (R.stats) fclose(R.stats);
-    if (R.detach) fclose(R.detach);
-    free(R.pvd);
-    free(R.field_buf);
-    if (R.dem) ibm_dem_destroy(R.dem);
-    if (R.grid) ibm_grid_destroy(R.grid);
-    ibm_world_destroy(R.w);
+    free(buf);
+    rn_free(&R);
     return rc;
 }
 
