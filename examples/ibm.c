@@ -180,7 +180,8 @@ static int load_scene(const cli *c, rn_scene *s, rn_origin *o)
         if (rn_parse_set(buf, c->seed_argi, s, o) < 0) return -1;
         o->src[rn_find_key("run", "seed")] = "--seed";
     }
-    return rn_scene_validate(s, o, c->scene);
+    if (rn_scene_validate(s, o, c->scene) < 0) return -1;
+    return rn_scene_check_mechanics(s, o);
 }
 
 static void default_out(const char *scene, char *buf, size_t n)

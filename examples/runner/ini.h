@@ -600,6 +600,10 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
         rn_key_error(o, "run", "capacity", "%lld is below the %lld inoculated cells", s->capacity, s->n_het + s->n_aob + s->n_nob);
         return -1;
     }
+    if (s->inoc_d > s->lx || s->inoc_d > s->ly || s->inoc_d > s->lz) {
+        rn_key_error(o, "inoculum", "diameter", "cells of %g m do not fit in the %g x %g x %g m box", s->inoc_d, s->lx, s->ly, s->lz);
+        return -1;
+    }
     if ((double)(s->n_het + s->n_aob + s->n_nob) * s->inoc_d * s->inoc_d > s->lx * s->ly) {
         rn_key_error(o, "inoculum", "het", "%lld cells of %g m do not fit side by side on the %g x %g m substratum",
                      s->n_het + s->n_aob + s->n_nob, s->inoc_d, s->lx, s->ly);

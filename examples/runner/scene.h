@@ -208,6 +208,31 @@ static ibm_grid_params rn_grid_params(const rn_scene *s, int n_solutes, double s
 
 /* Chemistry: ibm_grid_phase (deposit, solve every solute, sense), then the
    solver reports into the stats of the step. */
+/* NaN or Inf in a solute field: IBM_ERR_NOT_FINITE, logged with the
+   solute, the voxel (i, j, k) and the value. */
+static ibm_result rn_fields_finite(ibm_grid *g, const ibm_world *w)
+{
+    int s, i, j, k;
+    for (s = 0; s < g->n_solutes; s++) {
+        const ibm_real *f = ibm_grid_field(g, s);
+        double sum = 0;
+        size_t v;
+        for (v = 0; v < g->n; v++) sum += f[v] * 0;   /* NaN or Inf anywhere makes it NaN */
+        if (sum == 0) continue;
+        for (k = 0; k < g->nz; k++)
+            for (j = 0; j < g->ny; j++)
+                for (i = 0; i < g->nx; i++) {
+                    double c = f[ibm_grid_index(g, i, j, k)];
+                    if (!isfinite(c)) {
+                        ibm_log(&w->log, IBM_LOG_ERROR, "chemistry: solute %s at voxel (%d, %d, %d) = %g is not finite",
+                                w->kin.solute[s].name, i, j, k, c);
+                        return IBM_ERR_NOT_FINITE;
+                    }
+                }
+    }
+    return IBM_OK;
+}
+
 static ibm_result rn_grid_phase(ibm_world *w, void *user)
 {
     rn_run *r = (rn_run *)user;
@@ -219,6 +244,7 @@ static ibm_result rn_grid_phase(ibm_world *w, void *user)
         r->residual[k] = rep->residual;
         r->flux[k] = ibm_grid_flux(r->grid, k);
     }
+    if (res == IBM_OK) res = rn_fields_finite(r->grid, w);
     return res;
 }
 
@@ -243,6 +269,25 @@ static int rn_setup_chemistry(rn_run *r)
 }
 
 /* Mechanics: ibm_dem_phase, then its counters into the stats of the step. */
+/* The largest stable DEM step for contacts of agents of mass m (m_eff =
+   m / 2) and stiffness k: 1 / omega = sqrt(m_eff / k), half the limit
+   2 / omega of velocity Verlet on one isolated contact. The drag,
+   integrated exactly in the half steps, does not lift that limit: with its
+   decay factor near 0 (mu > 0, small agents) the step map of a contact
+   becomes x <- x (1 - k dt^2 / (2 m_eff)), stable for k dt^2 / (2 m_eff) < 2,
+   the same bound (the spectral radius of the step map (x, v, F) with drag and
+   gamma_n crosses 1 there, checked numerically for d = 0.1 .. 10 um and
+   kn = 1e-4 .. 1 N/m). In a packed film the springs of several contacts add
+   up, so the factor 1/2: tests/scenes/tiny.ini to 24 steps with kn = 1 threw
+   no cell off at dt = 0.48 x 2/omega, 2 of 439 at 0.64 x and 53 at 0.96 x;
+   with kn = 1e-2, 25 at 0.8 x (the default dt) and none at 0.64 x. Hertz: the
+   tangent stiffness 3/2 kn sqrt(delta R_eff) at an overlap delta = R_eff. */
+static double rn_contact_dt_limit(const rn_scene *s, double m, double r)
+{
+    double k = s->contact == RN_CONTACT_HERTZ ? 1.5 * s->kn * (0.5 * r) : s->kn;
+    return sqrt(0.5 * m / k);
+}
+
 static ibm_result rn_mech_phase(ibm_world *w, void *user)
 {
     rn_run *r = (rn_run *)user;
@@ -250,6 +295,19 @@ static ibm_result rn_mech_phase(ibm_world *w, void *user)
     ibm_result res = ibm_dem_phase(w, r->dem);
     r->relax_steps = (long)(r->dem->steps_total - before);
     r->pressure = ibm_dem_pressure(r->dem);
+    if (res != IBM_OK && w->pool.count > 0) {
+        /* a blown-up step shows as NaN or as a box too large for the cells:
+           name the stability limit of the lightest agent if dt is above it */
+        size_t i, light = 0;
+        double lim;
+        for (i = 1; i < w->pool.count; i++)
+            if (w->pool.mass[i] + w->pool.eps_mass[i] < w->pool.mass[light] + w->pool.eps_mass[light]) light = i;
+        lim = rn_contact_dt_limit(r->sc, w->pool.mass[light] + w->pool.eps_mass[light], w->pool.outer_radius[light]);
+        if (r->dem->p.dt > lim)
+            ibm_log(&w->log, IBM_LOG_ERROR, "mechanics: the step was unstable: dt = %g s is above the stability limit %g s = "
+                    "sqrt(m_eff / kn) of a contact of the lightest agent (id %llu, %g kg); lower [mechanics] dt",
+                    r->dem->p.dt, lim, (unsigned long long)w->pool.id[light], w->pool.mass[light] + w->pool.eps_mass[light]);
+    }
     return res;
 }
 
@@ -299,6 +357,54 @@ static int rn_setup_mechanics(rn_run *r)
     d.user = r;
     if (ibm_dem_create(&d, &r->dem) != IBM_OK) return -1;
     ibm_world_add_phase(r->w, "mechanics", rn_mech_phase, r, 1, 20);
+    return 0;
+}
+
+/* The scene against the mechanics module, before anything is written: a DEM
+   step above the stability limit of a contact of two inoculum cells (or of
+   an EPS bond), and periodic lengths shorter than 3 cells of the module's
+   cell list (the interaction range of the largest agent the biology makes,
+   plus the skin). Errors as rn_scene_validate's; 0 or -1. */
+static int rn_scene_check_mechanics(const rn_scene *s, const rn_origin *o)
+{
+    const double pi = 3.14159265358979323846;
+    ibm_dem_params p;
+    double m, lim, growth, rmax, cell, need;
+    const char *at;
+    if (!s->mech_on) return 0;
+    p = rn_dem_params(s, s->shear);
+    at = o->line[rn_find_key("mechanics", "dt")] > 0 ? "dt" : "kn";
+    m = s->density * pi / 6 * s->inoc_d * s->inoc_d * s->inoc_d;
+    lim = rn_contact_dt_limit(s, m, 0.5 * s->inoc_d);
+    if (p.dt > lim) {
+        rn_key_error(o, "mechanics", at, "the DEM step dt = %g s is above the stability limit %g s = sqrt(m_eff / kn) of a "
+                     "contact of two inoculum cells (m_eff = %g kg, kn = %g); set [mechanics] dt to at most %g s "
+                     "(tc / 10 = %g s keeps it accurate) or lower kn", p.dt, lim, 0.5 * m, s->kn, lim,
+                     ibm_dem_contact_time(s->kn, s->gamma_n, 0.5 * m) / 10);
+        return -1;
+    }
+    /* an EPS bond pulls with k_eps (m_eps_i + m_eps_j): on two EPS particles
+       (m_eff = m / 2) omega^2 = 4 k_eps, so 1 / omega = 1 / (2 sqrt(k_eps)) as above */
+    if (s->k_eps > 0 && p.dt > 0.5 / sqrt(s->k_eps)) {
+        rn_key_error(o, "mechanics", o->line[rn_find_key("mechanics", "dt")] > 0 ? "dt" : "k_eps",
+                     "the DEM step dt = %g s is above the stability limit %g s = 1 / (2 sqrt(k_eps)) of an EPS bond "
+                     "(k_eps = %g 1/s^2); lower [mechanics] dt or k_eps", p.dt, 0.5 / sqrt(s->k_eps), s->k_eps);
+        return -1;
+    }
+    /* the largest agent: a cell at its division diameter after one step's
+       growth (mass x (1 + mu_max dt), or exp(mu_max dt)) with its shell at
+       eps_ratio; its range is 2 r (1 + link_slack), or 2 x 2 r for EPS bonds */
+    growth = s->integrator ? exp(s->mu_max * s->dt) : 1 + s->mu_max * s->dt;
+    rmax = 0.5 * (s->div_d * cbrt(growth) > s->inoc_d ? s->div_d * cbrt(growth) : s->inoc_d) * (s->eps_ratio > 1 ? s->eps_ratio : 1);
+    cell = 2 * rmax * (s->k_eps > 0 ? 2.0 : 1 + p.link_slack) + p.skin;
+    need = 3 * cell;
+    if (s->ly < need || (s->boundary_x == RN_PERIODIC && s->lx < need)) {
+        const char *key = s->ly < need ? "ly" : "lx";
+        rn_key_error(o, "domain", key, "the periodic length %s = %g m is shorter than 3 cells of the mechanics' cell list, %g m "
+                     "(a cell is the interaction range of the largest agent, %g m in radius with its EPS shell, plus the skin %g m); "
+                     "make the box at least %g m long", key, s->ly < need ? s->ly : s->lx, need, rmax, p.skin, need);
+        return -1;
+    }
     return 0;
 }
 
@@ -865,7 +971,8 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
         return 2;
     }
     rn_scene_defaults(&s, &o);
-    if (rn_parse_file(path, &s, &o) < 0 || rn_scene_validate(&s, &o, path) < 0 || rn_scene_crc(dir, &R.scene_crc) < 0) {
+    if (rn_parse_file(path, &s, &o) < 0 || rn_scene_validate(&s, &o, path) < 0 || rn_scene_check_mechanics(&s, &o) < 0 ||
+        rn_scene_crc(dir, &R.scene_crc) < 0) {
         free(buf);
         return 2;
     }
@@ -876,6 +983,10 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
     log.user = &R;
     if (ibm_snapshot_load(fns, objs, n, buf, len, &log) != IBM_OK) {
         fprintf(stderr, "ibm: error: %s cannot be resumed: the checkpoint %s is not valid for this build and scene (see above)\n", dir, ckpt);
+        goto done;
+    }
+    if (ibm_world_check_finite(R.w) != IBM_OK || (R.grid && rn_fields_finite(R.grid, R.w) != IBM_OK)) {
+        fprintf(stderr, "ibm: error: %s cannot be resumed: the checkpoint %s holds a value that is not finite (see above)\n", dir, ckpt);
         goto done;
     }
     if (R.finished) {
