@@ -440,6 +440,13 @@ static void write_ckpt(const char *dir, const unsigned char *b, size_t n)
     spit(p, b, n);
 }
 
+/* Re-seals a checkpoint edited on purpose (the CRC over all but its last 4 bytes). */
+static void reseal(unsigned char *b, size_t n)
+{
+    uint32_t crc = ibm_crc32(0, b, n - 4);
+    memcpy(b + n - 4, &crc, 4);
+}
+
 static void test_refuse_corrupt_checkpoint(void **state)
 {
     static const char *const want[] = { "bad checksum", "cannot be resumed", "checkpoint.bin", NULL };
@@ -475,13 +482,12 @@ static void test_refuse_other_version(void **state)
     char dir[512];
     unsigned char *b;
     size_t n;
-    uint32_t v = 99, crc;
+    uint32_t v = 99;
     (void)state;
     stopped_run("version", dir, sizeof dir);
     b = read_ckpt(dir, &n);
     memcpy(b + 8, &v, 4);                      /* the format field after the 8-byte magic */
-    crc = ibm_crc32(0, b, n - 4);              /* a valid file of another version */
-    memcpy(b + n - 4, &crc, 4);
+    reseal(b, n);                              /* a valid file of another version */
     write_ckpt(dir, b, n);
     expect_refused(dir, want);
     free(b);
@@ -511,6 +517,14 @@ static void test_refuse_no_checkpoint(void **state)
     snprintf(p, sizeof p, "%s/scene.resolved.ini", dir);
     assert_int_equal(unlink(p), 0);
     expect_refused(dir, want2);
+    {   /* the parent of replicates: each is resumed on its own */
+        static const char *const want3[] = { "holds replicates", "rep-K", NULL };
+        char rep[600], cmd[2000];
+        snprintf(rep, sizeof rep, "%s/reps", g_tmp);
+        snprintf(cmd, sizeof cmd, "mkdir -p '%s/rep-1' && cp '%s/../stopped/scene.resolved.ini' '%s/rep-1/'", rep, dir, rep);
+        assert_int_equal(system(cmd), 0);
+        expect_refused(rep, want3);
+    }
 }
 
 static void test_refuse_changed_scene(void **state)
@@ -537,6 +551,42 @@ static void test_refuse_outputs_cut_short(void **state)
     snprintf(p, sizeof p, "%s/stats.csv", dir);
     assert_int_equal(truncate(p, 100), 0);
     expect_refused(dir, want);
+}
+
+/* A checkpoint whose checksum is right but whose state holds NaN (written by
+   a broken build, or edited): refused naming the agent and the quantity, or
+   the solute and the voxel. Offsets as in mask_timers. */
+static void test_refuse_not_finite_state(void **state)
+{
+    static const char *const want_agent[] = { "agent id", ": x = ", "is not finite", "cannot be resumed", NULL };
+    static const char *const want_field[] = { "solute S at voxel (0, 0, 0)", "is not finite", "cannot be resumed", NULL };
+    char dir[512];
+    unsigned char *b;
+    size_t n, at;
+    uint32_t nph;
+    uint64_t wrld_len;
+    double nan_value = strtod("nan", NULL);
+    (void)state;
+    stopped_run("nan_agent", dir, sizeof dir);
+    b = read_ckpt(dir, &n);
+    at = 32 + 16 + 48 + 2 * sizeof(ibm_ledger);
+    memcpy(&nph, b + at, 4);
+    at += 4 + 32 * (size_t)nph;                /* x[0] of the pool */
+    memcpy(b + at, &nan_value, 8);
+    reseal(b, n);
+    write_ckpt(dir, b, n);
+    expect_refused(dir, want_agent);
+    free(b);
+    stopped_run("nan_field", dir, sizeof dir);
+    b = read_ckpt(dir, &n);
+    memcpy(&wrld_len, b + 32 + 8, 8);
+    at = 32 + 16 + (size_t)wrld_len;           /* the GRID section: header, 5 dimensions, then the fields */
+    assert_memory_equal(b + at, "GRID", 4);
+    memcpy(b + at + 16 + 20, &nan_value, 8);
+    reseal(b, n);
+    write_ckpt(dir, b, n);
+    expect_refused(dir, want_field);
+    free(b);
 }
 
 static void test_refuse_options(void **state)
@@ -584,6 +634,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_refuse_no_checkpoint),
         cmocka_unit_test(test_refuse_changed_scene),
         cmocka_unit_test(test_refuse_outputs_cut_short),
+        cmocka_unit_test(test_refuse_not_finite_state),
         cmocka_unit_test(test_refuse_options),
     };
     const char *slash = strrchr(argv[0], '/');

@@ -289,14 +289,118 @@ static void test_error_missing_file(void **state)
 static void test_error_command_line(void **state)
 {
     char scene[512];
+    static const struct { const char *args, *want; } cases[] = {
+        { "frobnicate %s", "unknown command frobnicate; the commands are run, resume, check, render" },
+        { "run %s --bogus", "unknown option --bogus" },
+        { "run %s --replicates 0", "--replicates 0: allowed: integer in [1, 1000]" },
+        { "run %s --jobs 0", "--jobs 0: allowed: integer in [1, 256]" },
+        { "run %s --seed -1", "--seed -1: allowed: integer in [0, 4294967295]" },
+        { "run %s --checkpoint-every x", "--checkpoint-every x: allowed: integer in [1, 100000000]" },
+        { "run %s --out", "--out needs a value" },
+        { "run %s %s", "unexpected argument" },
+        { "run", "run needs a scene file" },
+        { "check", "check needs a scene file" },
+        { "render", "render needs the output directory of a run" },
+    };
+    size_t k;
     (void)state;
     tmp_path(scene, sizeof scene, "valid.ini");
     spit(scene, valid_scene);
-    assert_int_equal(run_ibm(NULL, "frobnicate %s", scene), 2);
-    assert_int_equal(run_ibm(NULL, "run %s --bogus", scene), 2);
-    assert_int_equal(run_ibm(NULL, "run %s --replicates 0", scene), 2);
-    assert_int_equal(run_ibm(NULL, "run"), 2);
+    for (k = 0; k < sizeof cases / sizeof cases[0]; k++) {
+        char *out = NULL;
+        assert_int_equal(run_ibm(&out, cases[k].args, scene, scene), 2);
+        if (!strstr(out, cases[k].want)) fprintf(stderr, "missing \"%s\" in: %s\n", cases[k].want, out);
+        assert_non_null(strstr(out, cases[k].want));
+        free(out);
+    }
     assert_int_equal(run_ibm(NULL, ""), 2);
+}
+
+/* The rules that join keys, and the scene against the mechanics: one entry
+   per class of docs/errors.md (the name is the class), each checked as above
+   (exit 2, the message, nothing written, `check` refuses it too). */
+typedef struct error_case { const char *name, *extra, *want[6]; } error_case;
+
+static void test_error_rules(void **state)
+{
+    static const error_case cases[] = {
+        { "voxels above the limit", "--set domain.lx=1e-2 --set domain.ly=1e-2 --set domain.lz=1e-2 --set grid.nx=1024 --set grid.ny=1024 --set grid.nz=1024",
+          { "[grid] nx", "1073741824 voxels", "limit of 67108864", NULL } },
+        { "death diameter at or above division", "--set groups.death_diameter=2e-6",
+          { "--set:", "[groups] death_diameter", "must be below division_diameter = 1.36e-06 m", NULL } },
+        { "eps_ratio between 0 and 1", "--set groups.eps_ratio=0.5", { "[groups] eps_ratio", "0.5 must be 0 (no excretion) or > 1", NULL } },
+        { "removal diameter at or above the inoculum's", "--set groups.removal_diameter=2e-6",
+          { "[groups] removal_diameter", "must be below the inoculum diameter 1e-06 m", NULL } },
+        { "key of the other kinetics (table1 only)", "--set solutes.kinetics=nitrifier --set groups.mu_max=1e-4",
+          { "[groups] mu_max", "applies to kinetics = table1 only", NULL } },
+        { "AOB or NOB without the nitrifier kinetics", "--set inoculum.aob=2", { "[inoculum] aob", "AOB and NOB grow only with kinetics = nitrifier", NULL } },
+        { "empty inoculum", "--set inoculum.het=0", { "[inoculum] het", "the inoculum is empty", NULL } },
+        { "capacity below the inoculum", "--set run.capacity=2", { "[run] capacity", "2 is below the 4 inoculated cells", NULL } },
+        { "inoculum cells larger than the box", "--set domain.lz=4e-6 --set grid.nz=1 --set inoculum.diameter=5e-6",
+          { "[inoculum] diameter", "cells of 5e-06 m do not fit in the 3.2e-05 x 1.6e-05 x 4e-06 m box", NULL } },
+        { "inoculum does not fit on the substratum", "--set inoculum.het=600",
+          { "[inoculum] het", "600 cells of 1e-06 m do not fit side by side on the 3.2e-05 x 1.6e-05 m substratum", NULL } },
+        { "inoculum row longer than the box", "--set inoculum.layout=center --set inoculum.het=40",
+          { "[inoculum] layout", "40 cells of 1e-06 m exceed lx = 3.2e-05 m", NULL } },
+        { "a run without an end", "--set run.stop_time=0 --set run.stop_volume_fraction=0", { "[run] stop_time", "the run has no end", NULL } },
+        { "open boundary without mechanics", "--set domain.boundary_x=open",
+          { "[domain] boundary_x", "open needs [mechanics] enabled = true", NULL } },
+        { "shear flow without mechanics", "--set flow.shear_rate=1", { "[flow] shear_rate", "1 1/s needs [mechanics] enabled = true", NULL } },
+        { "flow duration without a shear rate", "--set flow.duration=100", { "[flow] duration", "100 s is set but shear_rate is 0", NULL } },
+        /* sqrt(m_eff / kn) with m_eff = 150 kg/m^3 pi/6 (1 um)^3 / 2 = 3.92699e-17 kg: 6.26657e-09 s for kn = 1 */
+        { "DEM step above the contact stability limit", "--set mechanics.enabled=true --set mechanics.kn=1",
+          { "[mechanics] kn", "dt = 1e-07 s is above the stability limit 6.26657e-09 s = sqrt(m_eff / kn)", NULL } },
+        /* 1 / (2 sqrt(1e15)) = 1.58114e-08 s */
+        { "DEM step above the EPS-bond stability limit", "--set mechanics.enabled=true --set mechanics.k_eps=1e15",
+          { "[mechanics] k_eps", "above the stability limit 1.58114e-08 s = 1 / (2 sqrt(k_eps))", NULL } },
+        /* a cell: 2 x 2 x r_max + skin, r_max = 0.5 x 1.36 um x (1 + 1000/3600)^(1/3) x 1.25 = 0.922368 um: 3 cells 11.6684 um */
+        { "periodic length shorter than 3 DEM cells", "--set mechanics.enabled=true --set domain.ly=8e-6 --set grid.ny=2",
+          { "[domain] ly", "the periodic length ly = 8e-06 m is shorter than 3 cells", "1.16684e-05 m", NULL } },
+    };
+    size_t k;
+    (void)state;
+    for (k = 0; k < sizeof cases / sizeof cases[0]; k++) {
+        fprintf(stderr, "  class: %s\n", cases[k].name);
+        expect_error(valid_scene, cases[k].extra, cases[k].want);
+    }
+}
+
+static void test_error_scene_syntax_more(void **state)
+{
+    static const char *const want_long[] = { "bad.ini:2", "line longer than 1022 characters", NULL };
+    static const char *const want_nokey[] = { "bad.ini:2", "malformed line: no key before '='", NULL };
+    static const char *const want_sec[] = { "--set:", "unknown section [grod]", NULL };
+    char *text = (char *)malloc(1200);
+    (void)state;
+    snprintf(text, 1200, "[domain]\nlx = %01100d\n", 1);
+    expect_error(text, NULL, want_long);
+    free(text);
+    expect_error("[domain]\n= 1e-5\n", NULL, want_nokey);
+    expect_error(valid_scene, "--set grod.nx=3", want_sec);
+}
+
+/* An output directory that cannot be made: exit 2, and the file in its way is untouched. */
+static void test_error_output_dir(void **state)
+{
+    char scene[512], file[512], *out = NULL, *before, *after;
+    (void)state;
+    tmp_path(scene, sizeof scene, "valid.ini");
+    spit(scene, valid_scene);
+    tmp_path(file, sizeof file, "a_file");
+    spit(file, "not a directory\n");
+    before = slurp(file, NULL);
+    assert_int_equal(run_ibm(&out, "run %s --out %s/sub", scene, file), 2);
+    assert_non_null(strstr(out, "cannot create or write the output directory"));
+    assert_non_null(strstr(out, "a_file/sub"));
+    assert_non_null(strstr(out, "Not a directory"));
+    free(out);
+    assert_int_equal(run_ibm(&out, "run %s --out %s/sub --replicates 2", scene, file), 2);
+    assert_non_null(strstr(out, "cannot create or write the output directory"));
+    free(out);
+    after = slurp(file, NULL);
+    assert_string_equal(before, after);
+    free(before);
+    free(after);
 }
 
 /* ---- help, version, docs --------------------------------------------------- */
@@ -1120,6 +1224,9 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_error_bad_set_override),
         cmocka_unit_test(test_error_missing_file),
         cmocka_unit_test(test_error_command_line),
+        cmocka_unit_test(test_error_rules),
+        cmocka_unit_test(test_error_scene_syntax_more),
+        cmocka_unit_test(test_error_output_dir),
         cmocka_unit_test(test_docs_match_key_table),
         cmocka_unit_test(test_shipped_scenes_check),
         cmocka_unit_test(test_run_mass_balance),

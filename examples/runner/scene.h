@@ -956,15 +956,20 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
     int n, k, rc = 2;
     ibm_logger log;
     memset(&R, 0, sizeof R);
-    R.sc = &s; R.org = &o; R.quiet = quiet; R.tag = "";
+    R.sc = &s; R.org = &o; R.quiet = quiet; R.tag = "ibm: ";
     R.tty = isatty(2);
     snprintf(R.dir, sizeof R.dir, "%s", dir);
     snprintf(ckpt, sizeof ckpt, "%s/%s", dir, RN_CKPT_FILE);
     snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
     if (rn_file_size(path) < 0) {
-        fprintf(stderr, "ibm: error: %s is not the output directory of a run (no %s)\n", dir, path);
+        snprintf(ckpt, sizeof ckpt, "%s/rep-1/scene.resolved.ini", dir);
+        if (rn_file_size(ckpt) >= 0)
+            fprintf(stderr, "ibm: error: %s holds replicates: resume each of them (ibm resume %s/rep-K)\n", dir, dir);
+        else
+            fprintf(stderr, "ibm: error: %s is not the output directory of a run (no %s)\n", dir, path);
         return 2;
     }
+    snprintf(ckpt, sizeof ckpt, "%s/%s", dir, RN_CKPT_FILE);
     buf = rn_slurp(ckpt, &len);
     if (!buf) {
         fprintf(stderr, "ibm: error: %s: no checkpoint to resume from (%s); a run writes one with --checkpoint-every K\n", dir, ckpt);
