@@ -152,8 +152,13 @@ static const rn_key rn_keys[] = {
     RN_R("groups", "yield", 0.61, 0, 1, RN_LO_OPEN, "-", yield, "HET yield Y (kinetics = table1 only)"),
     RN_R("groups", "eps_yield", 0.18, 0, 1, RN_HI_OPEN, "-", eps_yield, "EPS yield Y_EPS (kinetics = table1 only)"),
     RN_R("groups", "decay", 1.33e-2 / 3600.0, 0, 1e-3, 0, "1/s", decay, "decay b of HET, lost (1.33e-2 1/h; kinetics = table1 only)"),
-    RN_R("groups", "eps_decay", 1.33e-2 / 3600.0, 0, 1e-3, 0, "1/s", eps_decay, "decay of EPS particles back to S (Table 1 gives no rate: b; kinetics = table1 only)"),
-    RN_R("groups", "inert_decay", 1.33e-2 / 3600.0, 0, 1e-3, 0, "1/s", inert_decay, "decay of inert agents back to S (Table 1 gives no rate: b; kinetics = table1 only)"),
+    /* Table 1's one decay rate b is the bacteria's. With EPS and inert mass
+       decaying at b too, the biofilm's steady state holds about delta^2 / beta
+       = 1.8 % of the box as biomass (supply D S_b Y / Lz against decay b) and
+       the Figs 4-6 runs never reach the paper's 15 %; so they do not decay
+       unless a scene says so (docs/reproduction.md) */
+    RN_R("groups", "eps_decay", 0, 0, 1e-3, 0, "1/s", eps_decay, "decay of EPS particles back to S (Table 1 gives none: 0; kinetics = table1 only)"),
+    RN_R("groups", "inert_decay", 0, 0, 1e-3, 0, "1/s", inert_decay, "decay of inert agents back to S (Table 1 gives none: 0; kinetics = table1 only)"),
     RN_R("groups", "density", 150, 0, 2000, RN_LO_OPEN, "kg/m^3", density, "biomass density rho_X of HET, AOB, NOB and inert"),
     RN_R("groups", "eps_density", 30, 0, 2000, RN_LO_OPEN, "kg/m^3", eps_density, "density of EPS (shells and particles)"),
     RN_R("groups", "division_diameter", 1.36e-6, 0, 1e-4, RN_LO_OPEN, "m", div_d, "active cells divide at this diameter"),
