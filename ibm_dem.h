@@ -224,6 +224,15 @@ typedef struct ibm_dem_params {
     bool remove_detached;     /* remove detached clusters at once; false */
     bool overdamped;          /* first-order (Stokes) dynamics instead of velocity Verlet; false */
     ibm_real od_safety;       /* overdamped: the step is od_safety x the stability bound (<= dt); 0.9 */
+    /* FIRE minimisation for ibm_dem_relax without flow (see RELAXATION); Bitzek et al. 2006's constants */
+    bool relax_fire;          /* relax by FIRE when shear_rate == 0 (with flow: the integrator); false */
+    ibm_real fire_dt_max;     /* the largest FIRE step as a fraction of the stability bound 2 / omega_max; 0.9 */
+    ibm_real fire_dt_start;   /* the first FIRE step as a fraction of the largest (Bitzek: dt_max = 10 dt_MD); 0.1 */
+    uint32_t fire_n_min;      /* steps with F.v > 0 before the step grows (N_min); 5 */
+    ibm_real fire_f_inc;      /* step growth (f_inc); 1.1 */
+    ibm_real fire_f_dec;      /* step cut when F.v <= 0 (f_dec); 0.5 */
+    ibm_real fire_alpha_start;/* mixing (alpha_start); 0.1 */
+    ibm_real fire_f_alpha;    /* mixing decay (f_alpha); 0.99 */
 } ibm_dem_params;
 
 typedef enum ibm_dem_boundary {
@@ -292,6 +301,7 @@ typedef struct ibm_dem_report {
     size_t detachments;       /* events during this call */
     size_t left;              /* agents removed through open boundaries */
     size_t removed_detached;  /* agents removed with their detached cluster */
+    bool fire;                /* relax: the steps were FIRE's (relax_fire and no flow), not the integrator's */
 } ibm_dem_report;
 
 /* Opaque in spirit: read the counters, change params only with ibm_dem_set_params. */
@@ -310,6 +320,8 @@ typedef struct ibm_dem {
     double time;              /* s of mechanics simulated (the phase moves it to the world's time) */
     double dt_step;           /* s, the step in use: dt (Verlet) or the overdamped step of the last list build */
     double dt_bound;          /* s, overdamped: the stability bound of the last list build (0: no contacts) */
+    double k_bound;           /* N/m, max_i K_i (the Gershgorin stiffness bound) of the last overdamped or FIRE list build */
+    bool fire_on;             /* a FIRE relaxation is running (its list builds compute k_bound) */
     uint64_t steps_total, list_builds_total;
     size_t detachments_total;
     /* state of the current list */
@@ -499,6 +511,14 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.sort_every = 20;
     p.overdamped = false;
     p.od_safety = 0.9;
+    p.relax_fire = false;
+    p.fire_dt_max = 0.9;
+    p.fire_dt_start = 0.1;
+    p.fire_n_min = 5;
+    p.fire_f_inc = 1.1;
+    p.fire_f_dec = 0.5;
+    p.fire_alpha_start = 0.1;
+    p.fire_f_alpha = 0.99;
     return p;
 }
 
@@ -752,6 +772,20 @@ IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logge
     if (p->overdamped && !(p->od_safety > 0 && p->od_safety <= 1)) {
         ibm_log(log, IBM_LOG_ERROR, "dem: od_safety %g must be in (0, 1] (the fraction of the stability bound)", (double)p->od_safety);
         return IBM_ERR_INVALID;
+    }
+    if (p->relax_fire) {
+        if (!(p->fire_dt_max > 0 && p->fire_dt_max <= 1) || !(p->fire_dt_start > 0 && p->fire_dt_start <= 1)) {
+            ibm_log(log, IBM_LOG_ERROR, "dem: fire_dt_max %g and fire_dt_start %g must be in (0, 1] (fractions of the stability bound and of fire_dt_max)",
+                    (double)p->fire_dt_max, (double)p->fire_dt_start);
+            return IBM_ERR_INVALID;
+        }
+        if (!(p->fire_f_inc >= 1 && p->fire_f_inc < 2) || !(p->fire_f_dec > 0 && p->fire_f_dec < 1) ||
+            !(p->fire_alpha_start > 0 && p->fire_alpha_start < 1) || !(p->fire_f_alpha > 0 && p->fire_f_alpha <= 1)) {
+            ibm_log(log, IBM_LOG_ERROR, "dem: FIRE constants f_inc %g (must be in [1, 2)), f_dec %g ((0, 1)), alpha_start %g ((0, 1)), "
+                    "f_alpha %g ((0, 1]) out of range", (double)p->fire_f_inc, (double)p->fire_f_dec,
+                    (double)p->fire_alpha_start, (double)p->fire_f_alpha);
+            return IBM_ERR_INVALID;
+        }
     }
     if (p->overdamped && !(p->mu > 0 || p->viscous > 0)) {
         ibm_log(log, IBM_LOG_ERROR, "dem: overdamped dynamics needs a friction: mu %g Pa s and viscous %g kg/s are both 0",
@@ -1261,7 +1295,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     dem->nb_slot = true;
     dem->list_builds_total++;
     dem->builds_since_sort++;
-    if (dem->p.overdamped) ibm__dem_od_bound(dem);
+    if (dem->p.overdamped || dem->fire_on) ibm__dem_od_bound(dem);
     return IBM_OK;
 }
 
@@ -1721,7 +1755,7 @@ static void ibm__dem_od_bound(ibm_dem *dem)
     const bool hertz = dem->p.hertz;
     const bool adh = dem->substratum && dem->p.wall_adhesion && ke > 0;
     ibm_real *K = dem->P2, shx[9], shy[9];
-    double worst = 0;
+    double worst = 0, kmax = 0;
     size_t k;
     int c;
     IBM_ASSERT(dem->packed && dem->nb_slot && dem->list_valid);
@@ -1764,9 +1798,12 @@ static void ibm__dem_od_bound(ibm_dem *dem)
             const ibm_real dplus = r - (dem->top_wall - Pk[2]) + skin;
             if (dplus > 0) K[k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
         }
-        /* G[1] is the mobility 1 / zeta */
+        /* G[1] is the mobility 1 / zeta (overdamped) */
         if (K[k] * G[4 * k + 1] > worst) worst = K[k] * G[4 * k + 1];
+        if (K[k] > kmax) kmax = K[k];
     }
+    dem->k_bound = kmax;   /* FIRE's step (equal fictitious masses) */
+    if (!dem->p.overdamped) return;
     dem->dt_bound = worst > 0 ? 1.0 / worst : 0.0;
     dem->dt_step = worst > 0 && dem->p.od_safety / worst < dem->p.dt ? dem->p.od_safety / worst : dem->p.dt;
 }
@@ -1905,9 +1942,158 @@ static bool ibm__dem_any_leaver(const ibm_dem *dem, size_t n)
     return false;
 }
 
+/* ---- FIRE minimisation (ibm_dem_relax without flow) ------------------------
+   Without flow only the equilibrium of a relaxation matters, not the path,
+   and steepest descent (the overdamped dynamics) on a jammed packing is
+   diffusive: the slowest mode of an L-agent-wide film relaxes in O(L^2)
+   steps. FIRE (Bitzek, Koskinen, Gaehler, Moseler, Gumbsch, PRL 97,
+   170201, 2006; LAMMPS's min_style fire) is MD with a fictitious mass and
+   a velocity that is steered downhill:
+       P = F . v                       (one number, over all agents)
+       P > 0:  v <- (1 - alpha) v + alpha |v| F / |F|, and once P > 0 for
+               more than N_min steps in a row: dt <- min(f_inc dt, dt_max),
+               alpha <- f_alpha alpha
+       P <= 0: v <- 0, dt <- f_dec dt, alpha <- alpha_start
+   then the MD step, semi-implicit Euler (as LAMMPS's fire): v += dt F / m,
+   the mixing (its |v| is the one before this kick, as LAMMPS), x += dt v.
+   The first step has v = 0, hence P = 0: it is the start, not an uphill
+   step, so it does not cut dt (this is FIRE 2.0's "initial delay" in its
+   simplest form; Guenole et al., Comput. Mater. Sci. 175, 109584, 2020).
+   Fictitious mass: the same m_f for every agent (the mean agent mass). The
+   minimum does not depend on it, and with equal masses the step is set by
+   the stiffest agent, not by the lightest (an inert cell near its removal
+   size weighs 1/500 of a dividing one). The trajectory depends on dt^2 /
+   m_f only, so m_f just makes dt a time of the size of a contact period.
+   Stable step: semi-implicit Euler on m_f x'' = -H x is stable for
+   dt omega_max < 2, omega_max^2 = lambda_max(H) / m_f. Gershgorin on the
+   3 x 3 blocks of H, as for the overdamped bound (ibm__dem_od_bound, which
+   also gives max_i K_i = k_bound at each list build): lambda_max(H) <=
+   2 max_i K_i, so
+       dt_max = fire_dt_max 2 / sqrt(2 k_bound / m_f) = fire_dt_max sqrt(2 m_f / k_bound)
+   keeps dt omega_max <= 2 fire_dt_max for the linearised forces until the
+   next build (the mixing is FIRE's own heuristic; P <= 0 undoes its
+   overshoots). The first step is fire_dt_start dt_max (Bitzek's dt_max =
+   10 dt_MD), and dt is cut to each new build's dt_max.
+   The dashpots (gamma_n, gamma_t) and the drag act on velocities, and
+   FIRE's velocities are not physical: they are off during a FIRE call (at
+   rest, v = 0, they are zero anyway, so the equilibrium is the same).
+   Determinism: P, |v|^2 and |F|^2 are summed in pool order (as the virial),
+   so they do not depend on the slot order of the packed state. The FIRE
+   state (dt, alpha, the count of P > 0 steps) lives in the call and starts
+   afresh at every ibm_dem_relax (v = 0 there too), so a snapshot has none of
+   it. The dem clock does not move: FIRE's time is fictitious. At the end the
+   velocities are those of the integrator at rest: overdamped u + F / zeta
+   (as after its own steps), Verlet 0. */
+typedef struct ibm__dem_fire {
+    double dt, last, alpha, mf; /* the step, the one of the last drift, the mixing, the fictitious mass */
+    uint64_t positive;       /* consecutive steps with P > 0 */
+} ibm__dem_fire;
+
+static double ibm__dem_fire_dt_max(const ibm_dem *dem, const ibm__dem_fire *f)
+{
+    return dem->k_bound > 0 ? dem->p.fire_dt_max * sqrt(2.0 * f->mf / dem->k_bound) : 0.0;
+}
+
+/* The start of a FIRE relaxation (packed state, list and forces of the
+   current positions ready): v = 0, dt and alpha at their start values. */
+static void ibm__dem_fire_start(ibm_dem *dem, ibm_pool *pool, ibm__dem_fire *f)
+{
+    size_t i, n = pool->count;
+    double msum = 0;
+    if (!dem->packed) ibm__dem_pack(dem, pool);   /* the call's start unpacks when it checks clusters */
+    for (i = 0; i < n; i++) msum += dem->mt[i];   /* pool order */
+    f->mf = n ? msum / (double)n : 1.0;
+    f->alpha = dem->p.fire_alpha_start;
+    f->positive = 0;
+    f->dt = dem->p.fire_dt_start * ibm__dem_fire_dt_max(dem, f);
+    f->last = f->dt;
+    for (i = 0; i < n; i++) { ibm_real *P = dem->P + 8 * i; P[4] = 0; P[5] = 0; P[6] = 0; }
+}
+
+/* One FIRE iteration from the forces of the current positions: the power
+   and norms (pool order), the FIRE rules, the MD step; whether some agent
+   moved more than skin / 2 since the last build. */
+static bool ibm__dem_fire_advance(ibm_dem *dem, size_t n, ibm__dem_fire *f)
+{
+    const ibm_real lim = 0.25 * dem->p.skin * dem->p.skin;
+    const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
+    const double dtmax = ibm__dem_fire_dt_max(dem, f);
+    double pw = 0, vv = 0, ff = 0, s1 = 1, s2 = 0, dtm, back = 0;
+    bool reset = false, mix = false;
+    int moved = 0;
+    size_t i;
+    IBM_ASSERT(dem->packed);
+    ibm__dem_walls_now(dem, n);
+    for (i = 0; i < n; i++) {
+        const size_t q = dem->inv[i];
+        const ibm_real *P = dem->P + 8 * q, *F = dem->F + 4 * q;
+        pw += F[0] * P[4] + F[1] * P[5] + F[2] * P[6];
+        vv += P[4] * P[4] + P[5] * P[5] + P[6] * P[6];
+        ff += F[0] * F[0] + F[1] * F[1] + F[2] * F[2];
+    }
+    if (dtmax > 0 && f->dt > dtmax) f->dt = dtmax;   /* the bound of the list in use */
+    if (pw > 0) {
+        mix = true;
+        s1 = 1 - f->alpha;
+        s2 = ff > 0 ? f->alpha * sqrt(vv / ff) : 0;
+        if (++f->positive > dem->p.fire_n_min) {
+            f->dt *= dem->p.fire_f_inc;
+            if (dtmax > 0 && f->dt > dtmax) f->dt = dtmax;
+            f->alpha *= dem->p.fire_f_alpha;
+        }
+    } else {
+        f->positive = 0;
+        if (vv > 0) {   /* uphill (v = 0 is the start: nothing to undo) */
+            reset = true;
+            back = 0.5 * f->last;   /* half of the last drift back (FIRE 2.0's correction): the minimum along it is nearer its middle */
+            f->dt *= dem->p.fire_f_dec;
+            f->alpha = dem->p.fire_alpha_start;
+        }
+    }
+    dtm = f->dt / f->mf;
+    f->last = f->dt;
+    for (i = 0; i < n; i++) {
+        ibm_real *P = dem->P + 8 * i;
+        const ibm_real *F = dem->F + 4 * i;
+        ibm_real dx, dy, dz;
+        if (reset) {
+            P[0] -= back * P[4]; P[1] -= back * P[5]; P[2] -= back * P[6];
+            P[4] = 0; P[5] = 0; P[6] = 0;
+        }
+        P[4] += dtm * F[0];
+        P[5] += dtm * F[1];
+        P[6] += dtm * F[2];
+        if (mix) {
+            P[4] = s1 * P[4] + s2 * F[0];
+            P[5] = s1 * P[5] + s2 * F[1];
+            P[6] = s1 * P[6] + s2 * F[2];
+        }
+        P[0] += f->dt * P[4];
+        P[1] += f->dt * P[5];
+        P[2] += f->dt * P[6];
+        dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
+        moved |= !(dx * dx + dy * dy + dz * dz <= lim);   /* NaN counts as moved: the build reports it */
+    }
+    return moved != 0;
+}
+
+/* After an error in a FIRE step: the drift back (to round-off), at rest. */
+static void ibm__dem_fire_undo(ibm_dem *dem, ibm_pool *pool, const ibm__dem_fire *f)
+{
+    size_t i, n = pool->count;
+    if (!dem->packed) ibm__dem_pack(dem, pool);
+    ibm__dem_walls_now(dem, n);
+    for (i = 0; i < n; i++) {
+        ibm_real *P = dem->P + 8 * i;
+        P[0] -= f->last * P[4]; P[1] -= f->last * P[5]; P[2] -= f->last * P[6];
+        P[4] = 0; P[5] = 0; P[6] = 0;
+    }
+}
+
 typedef struct ibm__dem_call {
     ibm_dem_report rep;
     bool pending;            /* the second half kick of the last step is still to do */
+    ibm__dem_fire *fire;     /* FIRE's state when relax minimises (else NULL) */
     uint64_t builds0;
     size_t det0;
 } ibm__dem_call;
@@ -1951,7 +2137,13 @@ static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_
 {
     if (call->pending) {
         if (!dem->packed) ibm__dem_pack(dem, pool);
-        ibm__dem_finish(dem, pool);
+        if (call->fire && !dem->p.overdamped) {
+            size_t i;
+            ibm__dem_walls_now(dem, pool->count);
+            for (i = 0; i < pool->count; i++) { ibm_real *P = dem->P + 8 * i; P[4] = 0; P[5] = 0; P[6] = 0; }
+        } else {
+            ibm__dem_finish(dem, pool);   /* overdamped after FIRE too: u + F / zeta */
+        }
     }
     call->pending = false;
     ibm__dem_unpack(dem, pool);
@@ -1972,7 +2164,7 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
     size_t left = 0;
     bool moved;
     if (!dem->packed) ibm__dem_pack(dem, pool);
-    moved = ibm__dem_advance(dem, pool, call->pending);
+    moved = call->fire ? ibm__dem_fire_advance(dem, pool->count, call->fire) : ibm__dem_advance(dem, pool, call->pending);
     call->pending = false;
     if (ibm__dem_any_leaver(dem, pool->count)) {
         /* rare: the pool version removes them (on_leave sees the pool) */
@@ -1984,7 +2176,7 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
     if (moved || !dem->list_valid || dem->n != pool->count)
         r = ibm__dem_build(dem, pool, dem->p.sort_every > 0 && dem->builds_since_sort >= dem->p.sort_every);
     if (r != IBM_OK) {
-        ibm__dem_undo(dem, pool);
+        if (call->fire) ibm__dem_fire_undo(dem, pool, call->fire); else ibm__dem_undo(dem, pool);
         return r;
     }
     ibm__dem_eval(dem, pool, virial);
@@ -1995,7 +2187,7 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
                 (unsigned long long)dem->steps_total, dem->dt_step);
         return IBM_ERR_NOT_FINITE;
     }
-    dem->time += dem->dt_step;
+    if (!call->fire) dem->time += dem->dt_step;   /* FIRE's time is fictitious */
     dem->steps_total++;
     call->rep.steps++;
     if (dem->p.cluster_every > 0 && ibm__dem_detecting(dem) && call->rep.steps % dem->p.cluster_every == 0) {
@@ -2037,14 +2229,25 @@ IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_d
     return r;
 }
 
-IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *report)
+/* FIRE when asked for and there is no flow; with flow the path matters
+   (drag, detachment), so the integrator runs. */
+static bool ibm__dem_use_fire(const ibm_dem *dem)
+{
+    return dem->p.relax_fire && dem->p.shear_rate == 0;
+}
+
+static ibm_result ibm__dem_relax_run(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *report, ibm__dem_fire *fire)
 {
     ibm__dem_call call;
     ibm_result r;
     double P;
-    IBM_ASSERT(dem && pool);
     r = ibm__dem_begin(dem, pool, &call);
     if (r != IBM_OK) return r;
+    if (fire) {
+        call.fire = fire;
+        ibm__dem_fire_start(dem, pool, fire);
+        call.rep.fire = true;
+    }
     P = ibm_dem_pressure(dem);
     call.rep.stop = IBM_DEM_STEP_CAP;
     if (fabs(P) < dem->p.pressure_tol) call.rep.stop = IBM_DEM_CONVERGED;
@@ -2059,6 +2262,23 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
     }
     call.rep.pressure = P;
     ibm__dem_end(dem, pool, &call, report);
+    return r;
+}
+
+IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *report)
+{
+    ibm__dem_fire fire;
+    ibm_result r;
+    ibm_real gn, gt;
+    IBM_ASSERT(dem && pool);
+    if (!ibm__dem_use_fire(dem)) return ibm__dem_relax_run(dem, pool, report, NULL);
+    /* the dashpots off for the call (see "FIRE minimisation"), the FIRE list builds with the stiffness bound */
+    gn = dem->p.gamma_n; gt = dem->p.gamma_t;
+    dem->p.gamma_n = 0; dem->p.gamma_t = 0;
+    dem->fire_on = true;
+    r = ibm__dem_relax_run(dem, pool, report, &fire);
+    dem->p.gamma_n = gn; dem->p.gamma_t = gt;
+    dem->fire_on = false;
     return r;
 }
 

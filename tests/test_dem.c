@@ -840,6 +840,304 @@ static void test_overdamped_energy_descends(void **state)
     }
 }
 
+/* ---- FIRE minimisation (relax without flow) ------------------------------------------ */
+
+/* Brute-force forces (Hooke contacts and the substratum, periodic x, y):
+   the largest |F_i|, and the smallest centre distance of a touching pair. */
+static double max_force(const ibm_pool *p, double kn, double L, double *dmin)
+{
+    size_t i, j, n = p->count;
+    double worst = 0, *f = (double *)calloc(3 * n, sizeof(double));
+    assert_non_null(f);
+    *dmin = 1e300;
+    for (i = 0; i < n; i++) {
+        double r = p->outer_radius[i];
+        if (p->z[i] < r) f[3 * i + 2] += kn * (r - p->z[i]);
+        for (j = i + 1; j < n; j++) {
+            double dx = p->x[i] - p->x[j], dy = p->y[i] - p->y[j], dz = p->z[i] - p->z[j], dd, R = r + p->outer_radius[j];
+            dx -= L * floor(dx / L + 0.5);
+            dy -= L * floor(dy / L + 0.5);
+            dd = sqrt(dx * dx + dy * dy + dz * dz);
+            if (dd < R) {
+                double c = kn * (R - dd) / dd;
+                f[3 * i] += c * dx; f[3 * i + 1] += c * dy; f[3 * i + 2] += c * dz;
+                f[3 * j] -= c * dx; f[3 * j + 1] -= c * dy; f[3 * j + 2] -= c * dz;
+                if (dd < *dmin) *dmin = dd;
+            }
+        }
+    }
+    for (i = 0; i < n; i++) {
+        double a = sqrt(f[3 * i] * f[3 * i] + f[3 * i + 1] * f[3 * i + 1] + f[3 * i + 2] * f[3 * i + 2]);
+        if (a > worst) worst = a;
+    }
+    free(f);
+    return worst;
+}
+
+/* The polydisperse packing of test_overdamped_energy_descends (200
+   spheres of radius 0.3 to 0.6 dropped into 6 x 6 x 2, about twice the
+   volume the layer can hold without overlap), relaxed from the same start
+   by the overdamped dynamics and by FIRE to the same pressure tolerance.
+   Independent checks of the end state: with only repulsive terms the
+   virial W = sum d kn delta (contacts) + z kn delta (wall) is a sum of
+   positive terms and 3 V |P| = W, so every overlap term is below W: the
+   largest force on an agent is at most W / d_min (d_min the smallest
+   contact distance), and the energy E = sum kn delta^2 / 2 <=
+   W^2 / (2 kn d_min^2) (sum a_i^2 <= (sum a_i)^2 for a_i >= 0). Both
+   methods end at E = 0 up to that bound, so their minima agree within it. */
+static void test_fire_packing(void **state)
+{
+    const size_t n = 200;
+    const double L = 6.0, kn = 2000;
+    uint64_t steps[2];
+    double E[2];
+    int c;
+    (void)state;
+    for (c = 0; c < 2; c++) {
+        tpool *t = tpool_new(n);
+        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem *dem = NULL;
+        ibm_dem_report rep;
+        uint64_t s = 7;
+        size_t i;
+        double P0, W, V = 0, fmax, dmin;
+        for (i = 0; i < n; i++) {
+            double r = 0.3 + 0.3 * uni(&s);
+            add_sphere(&t->p, L * uni(&s), L * uni(&s), r + 2.0 * uni(&s), r, PI / 6 * 8 * r * r * r, 0);
+            V += 4.0 / 3.0 * PI * r * r * r;
+        }
+        d.params.overdamped = true;   /* the integrator the FIRE run would fall back to */
+        d.params.od_safety = 0.9;
+        d.params.gamma_n = 0;
+        d.params.viscous = 5.0;
+        d.params.dt = 1.0;
+        d.params.relax_fire = c == 1;
+        d.params.max_steps = 1000000;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        P0 = ibm_dem_pressure(dem);
+        assert_true(P0 > 0);
+        d.params.pressure_tol = 1e-4 * P0;
+        assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+        assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+        assert_true(rep.fire == (c == 1));
+        steps[c] = rep.steps;
+        E[c] = contact_energy(&t->p, kn, L);
+        W = 3 * V * d.params.pressure_tol;
+        fmax = max_force(&t->p, kn, L, &dmin);
+        if (dmin > 1e299) dmin = 0.6;   /* no contact left: the smallest possible distance */
+        /* the bounds above, with 1e-9 relative for the rounding of sums of a few hundred terms */
+        assert_true(fmax <= W / dmin * (1 + 1e-9));
+        assert_true(E[c] <= W * W / (2 * kn * dmin * dmin) * (1 + 1e-9));
+        /* the velocities at rest: overdamped u + F / zeta, which the same bound makes small */
+        for (i = 0; i < n; i++) assert_true(fabs(t->p.vz[i]) <= W / dmin / 5.0 * (1 + 1e-9));
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+    print_message("FIRE packing (200 agents): overdamped %llu steps, FIRE %llu steps (%.1fx fewer); energies %.3g, %.3g\n",
+                  (unsigned long long)steps[0], (unsigned long long)steps[1], (double)steps[0] / (double)steps[1], E[0], E[1]);
+    /* FIRE's gain on a jammed start: steepest descent needs of order
+       (the condition number) steps, FIRE of order its square root. Here
+       the measured ratio is printed; 3x fewer is the floor asserted (a
+       loss of FIRE's acceleration, e.g. a step stuck at its start value,
+       falls below it). */
+    assert_true(3 * steps[1] < steps[0]);
+}
+
+/* Two spheres overlapping by delta0 (no walls): at rest they touch. FIRE's
+   inertia carries them past contact, where no force acts; there P = F . v
+   = 0 stops them (v = 0, half of the last drift taken back) or the
+   pressure check ends the call, so on the open side they end within one
+   drift of touching. That drift: the relative coordinate starts at rest,
+   omega^2 = 2 kn / m (equal masses); here K = kn (1 + delta+ / d) = 4/3 kn
+   at the start (delta+ = 0.3, d = 0.9), so dt_max omega = 0.9 sqrt(3) =
+   1.56 and the first step 0.156; the contact opens after about a quarter
+   period, pi / 2 / 0.156 = 10 steps, when dt has grown by at most 1.1^5
+   (from step 6 on): dt omega <= 0.25, and the speed is omega delta0 (to
+   1 %: symplectic Euler's energy at dt omega = 0.25), so the gap is at most
+   0.26 delta0 (0.3 asserted). On the compressed side the pressure
+   tolerance bounds the overlap: 3 V tol = d kn delta. Overdamped
+   relaxation ends touching from the inside (test_overdamped_*). */
+static void test_fire_pair_touches(void **state)
+{
+    const double r = 0.5, kn = 2000, d0 = 0.1;
+    const double V = 2 * 4.0 / 3.0 * PI * r * r * r;
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 0, 0);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    double gap;
+    (void)state;
+    d.bx = d.by = IBM_DEM_UNBOUNDED;
+    d.no_substratum = true;
+    d.params.relax_fire = true;
+    d.params.pressure_tol = 1e-9 * kn * d0 / (V / r);   /* about 1e-9 of the start's pressure */
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5 - r + 0.5 * d0, 5, 5, r, PI / 6, 0);
+    add_sphere(&t->p, 5 + r - 0.5 * d0, 5, 5, r, PI / 6, 0);
+    assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    assert_true(rep.fire);
+    gap = fabs(t->p.x[1] - t->p.x[0]) - 2 * r;
+    print_message("FIRE pair: %llu steps, gap %.3g delta0 at the end\n", (unsigned long long)rep.steps, gap / d0);
+    assert_true(gap >= -3 * V * d.params.pressure_tol / (kn * 2 * r) * 1.01);   /* 1 %: d < 2 r by at most that */
+    assert_true(gap <= 0.3 * d0);
+    /* the centre stays: the pair's forces are equal and opposite, and so are the kicks (rounding on x ~ 5) */
+    assert_true(fabs(t->p.x[0] + t->p.x[1] - 10) < 1e-12);
+    assert_true(t->p.vx[0] == 0 && t->p.vx[1] == 0);   /* Verlet integrator: at rest at the end */
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* A minimum with stored energy: A - B - C in a row, touching, with a
+   smaller B (r_B < r_A = r_C, so that d_AC = 2 (r_A + r_B) is inside the
+   bond range 2 d0, d0 = 2 r_A); A and C carry EPS, and their stretched
+   bond pulls them into B. Force balance on A: kn delta = 2 k_eps m_e
+   (d_AC - d0) = 2 k m (2 r_B - 2 delta), so delta* = 4 k m r_B / (kn +
+   4 k m). The virial vanishes there (2 d_AB kn delta = d_AC F_bond, d_AC =
+   2 d_AB), and near it W(delta) = 2 d_AB (kn delta - 2 k m (2 r_B -
+   2 delta)) has the slope 2 d_AB (kn + 4 k m): the pressure tolerance
+   bounds |delta - delta*| by 3 V tol / slope. */
+static void test_fire_eps_chain(void **state)
+{
+    const double ra = 0.5, rb = 0.3, kn = 2000, ke = 100, me = 0.5556;
+    const double km = ke * me, dstar = 4 * km * rb / (kn + 4 * km);
+    const double V = 4.0 / 3.0 * PI * (2 * ra * ra * ra + rb * rb * rb);
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 0, 0);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    size_t a, b, c;
+    double dab, dcb, slope, bound, E, Estar;
+    (void)state;
+    d.bx = d.by = IBM_DEM_UNBOUNDED;
+    d.no_substratum = true;
+    d.params.relax_fire = true;
+    d.params.k_eps = ke;
+    d.params.max_steps = 100000;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5 - ra - rb, 5, 5, ra, PI / 6, me);
+    add_sphere(&t->p, 5, 5, 5, rb, PI / 6 * 8 * rb * rb * rb, 0);
+    add_sphere(&t->p, 5 + ra + rb, 5, 5, ra, PI / 6, me);
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    assert_true(ibm_dem_pressure(dem) < 0);   /* the bond pulls */
+    d.params.pressure_tol = 1e-8 * fabs(ibm_dem_pressure(dem));
+    assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+    assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    a = ibm_pool_find(&t->p, 1); b = ibm_pool_find(&t->p, 2); c = ibm_pool_find(&t->p, 3);
+    dab = t->p.x[b] - t->p.x[a];
+    dcb = t->p.x[c] - t->p.x[b];
+    slope = 2 * (ra + rb - dstar) * (kn + 4 * km);
+    bound = 3 * V * d.params.pressure_tol / slope;
+    print_message("FIRE EPS chain: %llu steps, overlaps %.9g %.9g, expected %.9g (bound %.2g)\n", (unsigned long long)rep.steps,
+                  ra + rb - dab, ra + rb - dcb, dstar, bound);
+    /* 10 % over the linear bound for the curvature of W (its relative change over the bound is ~1e-8) and the asymmetry */
+    assert_true(fabs((ra + rb - dab) - dstar) <= 1.1 * bound);
+    assert_true(fabs((ra + rb - dcb) - dstar) <= 1.1 * bound);
+    /* the energy of the minimum: two contacts and the bond; E is stationary there, so the offset enters squared */
+    E = 0.5 * kn * ((ra + rb - dab) * (ra + rb - dab) + (ra + rb - dcb) * (ra + rb - dcb)) +
+        km * (dab + dcb - 2 * ra) * (dab + dcb - 2 * ra);
+    Estar = kn * dstar * dstar + km * (2 * rb - 2 * dstar) * (2 * rb - 2 * dstar);
+    assert_true(fabs(E / Estar - 1) < 1e-9);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+static uint64_t pool_hash(const ibm_pool *p)
+{
+    uint64_t h = 1469598103934665603ull;
+    size_t i, k;
+    for (i = 0; i < p->count; i++) {
+        double v[6];
+        unsigned char b[sizeof v];
+        v[0] = p->x[i]; v[1] = p->y[i]; v[2] = p->z[i]; v[3] = p->vx[i]; v[4] = p->vy[i]; v[5] = p->vz[i];
+        memcpy(b, v, sizeof v);
+        for (k = 0; k < sizeof b; k++) { h ^= b[k]; h *= 1099511628211ull; }
+        h ^= p->id[i]; h *= 1099511628211ull;
+    }
+    return h;
+}
+
+/* One packing relaxed with FIRE (pressure tolerance 1e-3 of the start's);
+   returns the hash of the pool's state and ids. flow: shear_rate 0.2 1/s
+   with mu = 1 (FIRE asked for, the integrator runs); simd: the pair kernel. */
+static uint64_t fire_run(int fire, double shear, int simd, ibm_dem_report *rep)
+{
+    const size_t n = 120;
+    const double L = 5.0;
+    tpool *t = tpool_new(n);
+    ibm_dem_desc d = reduced_desc(n, L, L);
+    ibm_dem *dem = NULL;
+    uint64_t s = 31, h;
+    size_t i;
+    for (i = 0; i < n; i++) {
+        double r = 0.3 + 0.3 * uni(&s);
+        add_sphere(&t->p, L * uni(&s), L * uni(&s), r + 2.0 * uni(&s), r, PI / 6 * 8 * r * r * r, 0);
+    }
+    d.params.overdamped = true;
+    d.params.gamma_n = 0;
+    d.params.mu = 1.0;
+    d.params.dt = 1.0;
+    d.params.shear_rate = shear;
+    d.params.relax_fire = fire != 0;
+    d.params.max_steps = 3000;
+    d.params.pressure_tol = 1.0;   /* about 1e-3 of the start's */
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    if (simd >= 0) dem->simd = simd;
+    assert_int_equal(ibm_dem_relax(dem, &t->p, rep), IBM_OK);
+    h = pool_hash(&t->p);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+    return h;
+}
+
+/* Determinism: the same input gives the same bits (twice, and with the
+   scalar pair kernel instead of SSE2/AVX, which are bit-identical by
+   design); with flow FIRE is not used and the result is the bits of the
+   run without the option. */
+static void test_fire_determinism_and_flow_fallback(void **state)
+{
+    ibm_dem_report r1, r2, r3;
+    uint64_t h1, h2, h3;
+    (void)state;
+    h1 = fire_run(1, 0, -1, &r1);
+    h2 = fire_run(1, 0, -1, &r2);
+    h3 = fire_run(1, 0, 0, &r3);
+    assert_true(r1.fire && r1.stop == IBM_DEM_CONVERGED);
+    assert_true(h1 == h2 && r1.steps == r2.steps && r1.pressure == r2.pressure);
+    assert_true(h1 == h3 && r1.steps == r3.steps);
+    h1 = fire_run(1, 0.2, -1, &r1);
+    h2 = fire_run(0, 0.2, -1, &r2);
+    assert_false(r1.fire);
+    assert_true(h1 == h2 && r1.steps == r2.steps && r1.pressure == r2.pressure);
+}
+
+/* FIRE's constants out of range are refused and named; nothing changes. */
+static void test_fire_bad_params(void **state)
+{
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    ibm_dem_params p;
+    logbuf lb;
+    (void)state;
+    memset(&lb, 0, sizeof lb);
+    d.logger.fn = log_keep; d.logger.user = &lb;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    p = d.params;
+    p.relax_fire = true;
+    p.fire_f_dec = 1.0;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "f_dec 1"));
+    p.fire_f_dec = 0.5;
+    p.fire_dt_max = 1.5;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "fire_dt_max 1.5"));
+    assert_false(dem->p.relax_fire);
+    ibm_dem_destroy(dem);
+}
+
 /* ---- clusters and detachment -------------------------------------------------------- */
 
 static void test_clusters_constructed(void **state)
@@ -1321,6 +1619,11 @@ int main(void)
         cmocka_unit_test(test_shear_drag),
         cmocka_unit_test(test_overdamped_wall_pair_and_flow),
         cmocka_unit_test(test_overdamped_energy_descends),
+        cmocka_unit_test(test_fire_packing),
+        cmocka_unit_test(test_fire_pair_touches),
+        cmocka_unit_test(test_fire_eps_chain),
+        cmocka_unit_test(test_fire_determinism_and_flow_fallback),
+        cmocka_unit_test(test_fire_bad_params),
         cmocka_unit_test(test_viscous_and_displacement_cap),
         cmocka_unit_test(test_bruteforce_many_seeds),
         cmocka_unit_test(test_lammps_scene_10k),

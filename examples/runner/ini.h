@@ -41,6 +41,7 @@ enum { RN_KIN_TABLE1 = 0, RN_KIN_NITRIFIER = 1 };
 enum { RN_LAYOUT_EVEN = 0, RN_LAYOUT_RANDOM = 1, RN_LAYOUT_CENTER = 2 };
 enum { RN_CONTACT_HOOKE = 0, RN_CONTACT_HERTZ = 1 };
 enum { RN_OVERDAMPED = 0, RN_VERLET = 1 };
+enum { RN_RELAX_FIRE = 0, RN_RELAX_DYNAMICS = 1 };
 enum { RN_SOLVER_MULTIGRID = 0, RN_SOLVER_SOR = 1, RN_SOLVER_JACOBI = 2, RN_SOLVER_EXPLICIT = 3 };
 enum { RN_COUPLING_VOXEL = 0, RN_COUPLING_CIC = 1 };
 
@@ -65,7 +66,7 @@ typedef struct rn_scene {
     int layout;
     double inoc_d;
     /* [mechanics] */
-    int mech_on, contact, mech_integrator;
+    int mech_on, contact, mech_integrator, mech_relax;
     double od_safety;
     double kn, gamma_n, k_eps, mech_dt, pressure_tol;
     long long mech_max_steps;
@@ -180,6 +181,8 @@ static const rn_key rn_keys[] = {
     RN_R("mechanics", "k_eps", 5e9, 0, 1e15, 0, "1/s^2", k_eps, "EPS adhesion stiffness per EPS mass (Eq. 5); 0: no adhesion"),
     RN_E("mechanics", "integrator", RN_OVERDAMPED, "overdamped|verlet", mech_integrator,
          "overdamped: zeta dx/dt = F + drag (the inertia-free limit of Eq. 3, Stokes friction zeta = 6 pi mu r), explicit Euler at a step from the stability bound; verlet: Eq. 3 with inertia (velocity Verlet, NUFEB's integration)"),
+    RN_E("mechanics", "relaxation", RN_RELAX_DYNAMICS, "fire|dynamics", mech_relax,
+         "without flow: fire minimises to the equilibrium (FIRE, Bitzek et al. 2006: the same end, fewer steps); dynamics runs the integrator; with flow the integrator always runs"),
     RN_R("mechanics", "od_safety", 0.9, 0, 1, RN_LO_OPEN, "-", od_safety, "overdamped: the step as a fraction of the stability bound (Gershgorin)"),
     RN_R("mechanics", "dt", 0, 0, 1, 0, "s", mech_dt, "DEM time step (verlet) or its cap (overdamped); 0: verlet 1e-7 s, overdamped no cap"),
     RN_R("mechanics", "pressure_tolerance", 0, 0, 1e6, 0, "Pa", pressure_tol, "relaxation ends when the growth-induced pressure is below this; 0: the module's default"),
