@@ -123,6 +123,34 @@
                / (3 V),   V = sum 4/3 pi r_outer^3 (the biomass volume),
        checked every check_every steps, satisfies |P| < pressure_tol (Pa), or
        max_steps steps are done; the report says which and how many steps.
+       relax_fire: without flow (shear_rate == 0) the steps are those of the
+       FIRE minimiser (Bitzek et al., PRL 97, 170201, 2006; LAMMPS's
+       min_style fire) instead of the integrator's: only the equilibrium
+       matters there, and steepest descent (overdamped) on a jammed film
+       needs O(L^2) steps, FIRE about O(L). Same forces, walls, bonds and
+       stopping rule (report.fire says FIRE ran). MD with one fictitious
+       mass m_f for all agents (the mean mass) by semi-implicit Euler, and
+           P = F . v > 0: v <- (1 - alpha) v + alpha |v| F / |F|; after more
+                          than fire_n_min such steps in a row dt <- min(dt
+                          fire_f_inc, dt_max), alpha <- alpha fire_f_alpha
+           P <= 0:        half the last drift back, v <- 0, dt <- dt
+                          fire_f_dec, alpha <- fire_alpha_start
+       (Bitzek's constants 5, 1.1, 0.5, 0.1, 0.99; the half step back is
+       FIRE 2.0's). Stable step: omega_max^2 <= 2 max_i K_i / m_f
+       (Gershgorin, K_i as for the overdamped step, at every list build), so
+       dt_max = fire_dt_max sqrt(2 m_f / max_i K_i), i.e. fire_dt_max times
+       the bound 2 / omega_max; the first step is fire_dt_start dt_max.
+       During FIRE the dashpots and the drag are off (they act on
+       velocities, which are fictitious here; at rest they vanish, so the
+       equilibrium is the same), the dem clock does not move, and the
+       state (dt, alpha, v = 0) starts afresh at each call (so it is not
+       in the snapshot). At the end the velocities are the integrator's at
+       rest: overdamped u + F / zeta, Verlet 0. FIRE's inertia can carry
+       a pair that separates past contact by up to one drift (no force acts
+       there), where overdamped relaxation ends touching. With flow the
+       path is physical (drag, detachment), so the integrator runs and
+       relax_fire changes nothing (the same bits). ibm_dem_steps always
+       runs the integrator.
 
    NEIGHBOURS
        A cell list (cells at least the largest interaction range plus the

@@ -182,7 +182,7 @@ static const rn_key rn_keys[] = {
     RN_E("mechanics", "integrator", RN_OVERDAMPED, "overdamped|verlet", mech_integrator,
          "overdamped: zeta dx/dt = F + drag (the inertia-free limit of Eq. 3, Stokes friction zeta = 6 pi mu r), explicit Euler at a step from the stability bound; verlet: Eq. 3 with inertia (velocity Verlet, NUFEB's integration)"),
     RN_E("mechanics", "relaxation", RN_RELAX_DYNAMICS, "fire|dynamics", mech_relax,
-         "without flow: fire minimises to the equilibrium (FIRE, Bitzek et al. 2006: the same end, fewer steps); dynamics runs the integrator; with flow the integrator always runs"),
+         "without flow: fire minimises to an equilibrium (FIRE, Bitzek et al. 2006; far fewer steps on a dense film, but a pair that separates may end apart by up to one step instead of touching); dynamics runs the integrator; with flow the integrator always runs"),
     RN_R("mechanics", "od_safety", 0.9, 0, 1, RN_LO_OPEN, "-", od_safety, "overdamped: the step as a fraction of the stability bound (Gershgorin)"),
     RN_R("mechanics", "dt", 0, 0, 1, 0, "s", mech_dt, "DEM time step (verlet) or its cap (overdamped); 0: verlet 1e-7 s, overdamped no cap"),
     RN_R("mechanics", "pressure_tolerance", 0, 0, 1e6, 0, "Pa", pressure_tol, "relaxation ends when the growth-induced pressure is below this; 0: the module's default"),
