@@ -127,7 +127,7 @@
        FIRE minimiser (Bitzek et al., PRL 97, 170201, 2006; LAMMPS's
        min_style fire) instead of the integrator's: only the equilibrium
        matters there, and steepest descent (overdamped) on a jammed film
-       needs O(L^2) steps, FIRE about O(L). Same forces, walls, bonds and
+       needs O(L^2) steps (FIRE: 20x fewer on fig7). Same forces, walls, bonds and
        stopping rule (report.fire says FIRE ran). MD with one fictitious
        mass m_f for all agents (the mean mass) by semi-implicit Euler, and
            P = F . v > 0: v <- (1 - alpha) v + alpha |v| F / |F|; after more
