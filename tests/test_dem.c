@@ -784,6 +784,22 @@ static double contact_energy(const ibm_pool *p, double kn, double L)
     return E;
 }
 
+/* n spheres of radius 0.3 to 0.6 (a stiffness bound that varies), uniform in
+   the L x L periodic box and 2 above their radius: about twice what one
+   layer holds without overlap. Returns their volume. */
+static double add_polydisperse(ibm_pool *p, size_t n, double L, uint64_t seed)
+{
+    uint64_t s = seed;
+    double V = 0;
+    size_t i;
+    for (i = 0; i < n; i++) {
+        double r = 0.3 + 0.3 * uni(&s);
+        add_sphere(p, L * uni(&s), L * uni(&s), r + 2.0 * uni(&s), r, PI / 6 * 8 * r * r * r, 0);
+        V += 4.0 / 3.0 * PI * r * r * r;
+    }
+    return V;
+}
+
 /* Gradient descent in the mobility metric, x -= dt M grad E, lowers E at
    every step when dt lambda_max(M H) < 2 (E(x - dt M g) <= E - dt g'Mg
    (1 - dt lambda_max / 2)). The step from the Gershgorin bound gives
@@ -801,14 +817,9 @@ static void test_overdamped_energy_descends(void **state)
         ibm_dem_desc d = reduced_desc(n, L, L);
         ibm_dem *dem = NULL;
         ibm_dem_report rep;
-        uint64_t s = 7;
-        size_t i;
         int k;
         double E, E0, P0;
-        for (i = 0; i < n; i++) {
-            double r = 0.3 + 0.3 * uni(&s);   /* radii 0.3 to 0.6: a stiffness bound that varies */
-            add_sphere(&t->p, L * uni(&s), L * uni(&s), r + 2.0 * uni(&s), r, PI / 6 * 8 * r * r * r, 0);
-        }
+        add_polydisperse(&t->p, n, L, 7);
         d.params.overdamped = true;
         d.params.od_safety = safety[c];
         d.params.gamma_n = 0;
@@ -898,14 +909,8 @@ static void test_fire_packing(void **state)
         ibm_dem_desc d = reduced_desc(n, L, L);
         ibm_dem *dem = NULL;
         ibm_dem_report rep;
-        uint64_t s = 7;
         size_t i;
-        double P0, W, V = 0, fmax, dmin;
-        for (i = 0; i < n; i++) {
-            double r = 0.3 + 0.3 * uni(&s);
-            add_sphere(&t->p, L * uni(&s), L * uni(&s), r + 2.0 * uni(&s), r, PI / 6 * 8 * r * r * r, 0);
-            V += 4.0 / 3.0 * PI * r * r * r;
-        }
+        double P0, W, V = add_polydisperse(&t->p, n, L, 7), fmax, dmin;
         d.params.overdamped = true;   /* the integrator the FIRE run would fall back to */
         d.params.od_safety = 0.9;
         d.params.gamma_n = 0;
@@ -1070,12 +1075,8 @@ static uint64_t fire_run(int fire, double shear, int simd, ibm_dem_report *rep)
     tpool *t = tpool_new(n);
     ibm_dem_desc d = reduced_desc(n, L, L);
     ibm_dem *dem = NULL;
-    uint64_t s = 31, h;
-    size_t i;
-    for (i = 0; i < n; i++) {
-        double r = 0.3 + 0.3 * uni(&s);
-        add_sphere(&t->p, L * uni(&s), L * uni(&s), r + 2.0 * uni(&s), r, PI / 6 * 8 * r * r * r, 0);
-    }
+    uint64_t h;
+    add_polydisperse(&t->p, n, L, 31);
     d.params.overdamped = true;
     d.params.gamma_n = 0;
     d.params.mu = 1.0;
