@@ -578,6 +578,62 @@ typedef struct ibm_aggregate {
 IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, const size_t *members, size_t n,
                                    const ibm_real period[3], ibm_real *scratch, ibm_aggregate *out);
 
+/* Floc tracking: splits and merges of components (flocs, clusters) between
+   two labellings of the agents, "before" (step n) and "after" (step n+1),
+   matched by agent id. An agent of after descends from the before agent of
+   its own id, or else of its parent's id, or else of its parent's parent's
+   (the parent born in the same interval), and so on; its component then
+   descends from that agent's component. Agents without such an ancestor
+   (none in before) and agents that are gone (dead and removed, left the box)
+   link nothing.
+       split  a component of before whose agents (and their offspring) are
+              in more than one component of after;
+       merge  more than one component of before whose agents are in one
+              component of after.
+   A component can split and merge in one interval (a fragment breaks off
+   and joins a neighbour): both are reported. A part's sizes are those of
+   the whole component it is (after for a split, before for a merge).
+   Labels of a frame are 0 .. n_components - 1; ids are unique in a frame.
+   scratch needs ibm_floc_match_mem_size() bytes, aligned for uint64_t (as
+   malloc's); nothing is allocated.
+   Events go to fn (may be NULL) in order: splits by the before label, then
+   merges by the after label; parts are ordered by label. The event and its
+   parts are valid during the call only. Errors (the message to log, which
+   may be NULL; no event is reported then): IBM_ERR_NO_MEMORY for scratch
+   below the size, IBM_ERR_INVALID for a label out of range or an id that
+   appears twice in a frame. O((n_before + n_after) log n). */
+typedef enum ibm_floc_kind { IBM_FLOC_SPLIT = 1, IBM_FLOC_MERGE = 2 } ibm_floc_kind;
+
+typedef struct ibm_floc_frame {
+    size_t n;                      /* agents */
+    size_t n_components;
+    const uint64_t *id;            /* n */
+    const uint64_t *parent;        /* n; 0: none; NULL: no births to trace */
+    const uint32_t *label;         /* n, component of each agent */
+    const ibm_real *mass;          /* n, kg per agent (cells and shells); NULL: 0 */
+} ibm_floc_frame;
+
+typedef struct ibm_floc_part {
+    uint32_t label;                /* in its frame */
+    size_t agents;
+    double mass;                   /* kg */
+} ibm_floc_part;
+
+typedef struct ibm_floc_event {
+    ibm_floc_kind kind;
+    ibm_floc_part whole;           /* split: the component before; merge: after */
+    size_t n_parts;
+    const ibm_floc_part *parts;    /* split: the components after; merge: before */
+} ibm_floc_event;
+
+typedef void (*ibm_floc_event_fn)(void *user, const ibm_floc_event *e);
+
+IBM_API size_t ibm_floc_match_mem_size(size_t n_before, size_t n_after, size_t nc_before, size_t nc_after);
+/* splits and merges (may be NULL) get the number of events of each kind. */
+IBM_API ibm_result ibm_floc_match(const ibm_floc_frame *before, const ibm_floc_frame *after, void *scratch,
+                                  size_t bytes, const ibm_logger *log, ibm_floc_event_fn fn, void *user,
+                                  size_t *splits, size_t *merges);
+
 /* ---- 8. Scheduler ------------------------------------------------------- */
 
 typedef ibm_result (*ibm_phase_fn)(ibm_world *w, void *user);
@@ -2047,6 +2103,188 @@ IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, con
         out->fit_rmin = rlo;
         out->fit_rmax = rhi;
     }
+}
+
+/* Heap sort of (key, value) pairs of 64-bit words by key. */
+static void ibm__sift_u64_pairs(uint64_t *kv, size_t root, size_t n)
+{
+    for (;;) {
+        size_t c = 2 * root + 1;
+        uint64_t t0, t1;
+        if (c >= n) return;
+        if (c + 1 < n && kv[2 * (c + 1)] > kv[2 * c]) c++;
+        if (kv[2 * root] >= kv[2 * c]) return;
+        t0 = kv[2 * root]; t1 = kv[2 * root + 1];
+        kv[2 * root] = kv[2 * c]; kv[2 * root + 1] = kv[2 * c + 1];
+        kv[2 * c] = t0; kv[2 * c + 1] = t1;
+        root = c;
+    }
+}
+
+static void ibm__sort_u64_pairs(uint64_t *kv, size_t n)
+{
+    size_t k;
+    uint64_t t0, t1;
+    if (n < 2) return;
+    for (k = n / 2; k-- > 0;) ibm__sift_u64_pairs(kv, k, n);
+    for (k = n - 1; k > 0; k--) {
+        t0 = kv[0]; t1 = kv[1];
+        kv[0] = kv[2 * k]; kv[1] = kv[2 * k + 1];
+        kv[2 * k] = t0; kv[2 * k + 1] = t1;
+        ibm__sift_u64_pairs(kv, 0, k);
+    }
+}
+
+/* Index of key in the sorted pairs kv[0..n), or n. */
+static size_t ibm__find_u64_pair(const uint64_t *kv, size_t n, uint64_t key)
+{
+    size_t lo = 0, hi = n;
+    while (lo < hi) {
+        size_t mid = lo + (hi - lo) / 2;
+        if (kv[2 * mid] < key) lo = mid + 1; else hi = mid;
+    }
+    return lo < n && kv[2 * lo] == key ? lo : n;
+}
+
+IBM_API size_t ibm_floc_match_mem_size(size_t n_before, size_t n_after, size_t nc_before, size_t nc_after)
+{
+    size_t ncmax = nc_before > nc_after ? nc_before : nc_after;
+    /* before by id, after by id, ancestor label per after agent, edges (all
+       64-bit words); agents and mass per component of each frame; the parts
+       of one event; slack to align the parts */
+    return sizeof(uint64_t) * (2 * n_before + 2 * n_after + n_after + 2 * n_after) +
+           (sizeof(uint64_t) + sizeof(double)) * (nc_before + nc_after) + sizeof(ibm_floc_part) * (ncmax + 1);
+}
+
+static ibm_result ibm__floc_check(const ibm_floc_frame *f, const char *name, const ibm_logger *log)
+{
+    size_t i;
+    for (i = 0; i < f->n; i++) {
+        if (f->label[i] >= f->n_components) {
+            ibm_log(log, IBM_LOG_ERROR, "floc match: %s agent %zu (id %llu) has label %lu, not below its %zu components",
+                    name, i, (unsigned long long)f->id[i], (unsigned long)f->label[i], f->n_components);
+            return IBM_ERR_INVALID;
+        }
+    }
+    return IBM_OK;
+}
+
+/* Agents and mass per component of a frame. */
+static void ibm__floc_sums(const ibm_floc_frame *f, uint64_t *agents, double *mass)
+{
+    size_t i;
+    for (i = 0; i < f->n_components; i++) { agents[i] = 0; mass[i] = 0; }
+    for (i = 0; i < f->n; i++) {
+        agents[f->label[i]]++;
+        if (f->mass) mass[f->label[i]] += f->mass[i];
+    }
+}
+
+/* Reports every run of equal high halves with more than one distinct low
+   half in the sorted unique keys e[0..m) (pairs: key, unused). */
+static size_t ibm__floc_report(const uint64_t *e, size_t m, ibm_floc_kind kind, const uint64_t *whole_agents,
+                               const double *whole_mass, const uint64_t *part_agents, const double *part_mass,
+                               ibm_floc_part *parts, ibm_floc_event_fn fn, void *user)
+{
+    size_t a = 0, events = 0;
+    while (a < m) {
+        size_t b = a + 1, q;
+        uint32_t hi = (uint32_t)(e[2 * a] >> 32);
+        while (b < m && (uint32_t)(e[2 * b] >> 32) == hi) b++;
+        if (b - a > 1) {
+            ibm_floc_event ev;
+            for (q = a; q < b; q++) {
+                uint32_t lo = (uint32_t)(e[2 * q] & 0xFFFFFFFFu);
+                parts[q - a].label = lo;
+                parts[q - a].agents = (size_t)part_agents[lo];
+                parts[q - a].mass = part_mass[lo];
+            }
+            ev.kind = kind;
+            ev.whole.label = hi;
+            ev.whole.agents = (size_t)whole_agents[hi];
+            ev.whole.mass = whole_mass[hi];
+            ev.n_parts = b - a;
+            ev.parts = parts;
+            events++;
+            if (fn) fn(user, &ev);
+        }
+        a = b;
+    }
+    return events;
+}
+
+IBM_API ibm_result ibm_floc_match(const ibm_floc_frame *before, const ibm_floc_frame *after, void *scratch,
+                                  size_t bytes, const ibm_logger *log, ibm_floc_event_fn fn, void *user,
+                                  size_t *splits, size_t *merges)
+{
+    const size_t nb = before->n, na = after->n, none = (size_t)-1;
+    size_t need = ibm_floc_match_mem_size(nb, na, before->n_components, after->n_components), i, m = 0, u;
+    uint64_t *B, *A, *anc, *E, *agents_b, *agents_a;
+    double *mass_b, *mass_a;
+    ibm_floc_part *parts;
+    ibm_result r;
+    IBM_ASSERT(before && after && (scratch || need == 0) && ((uintptr_t)scratch & 7) == 0);
+    if (splits) *splits = 0;
+    if (merges) *merges = 0;
+    if (bytes < need) {
+        ibm_log(log, IBM_LOG_ERROR, "floc match: scratch of %zu bytes is below the %zu needed", bytes, need);
+        return IBM_ERR_NO_MEMORY;
+    }
+    if ((r = ibm__floc_check(before, "before", log)) != IBM_OK || (r = ibm__floc_check(after, "after", log)) != IBM_OK)
+        return r;
+    B = (uint64_t *)scratch;
+    A = B + 2 * nb;
+    anc = A + 2 * na;
+    E = anc + na;
+    agents_b = E + 2 * na;
+    agents_a = agents_b + before->n_components;
+    mass_b = (double *)(void *)(agents_a + after->n_components);
+    mass_a = mass_b + before->n_components;
+    parts = (ibm_floc_part *)(void *)(mass_a + after->n_components);
+    for (i = 0; i < nb; i++) { B[2 * i] = before->id[i]; B[2 * i + 1] = before->label[i]; }
+    for (i = 0; i < na; i++) { A[2 * i] = after->id[i]; A[2 * i + 1] = i; }
+    ibm__sort_u64_pairs(B, nb);
+    ibm__sort_u64_pairs(A, na);
+    for (i = 1; i < nb || i < na; i++) {
+        const uint64_t *S = i < nb && B[2 * i] == B[2 * i - 2] ? B : i < na && A[2 * i] == A[2 * i - 2] ? A : NULL;
+        if (S) {
+            ibm_log(log, IBM_LOG_ERROR, "floc match: id %llu appears twice in the %s frame", (unsigned long long)S[2 * i],
+                    S == B ? "before" : "after");
+            return IBM_ERR_INVALID;
+        }
+    }
+    /* each after agent's ancestor in before: itself, or up its parents
+       through agents born since (ids only grow, so the walk ends; the cap
+       guards against a cycle in bad input) */
+    for (i = 0; i < na; i++) {
+        uint64_t id = after->id[i];
+        size_t j = i, hops = 0, at;
+        anc[i] = UINT64_MAX;
+        for (;;) {
+            at = ibm__find_u64_pair(B, nb, id);
+            if (at < nb) { anc[i] = B[2 * at + 1]; break; }
+            if (!after->parent || j == none || hops++ > na) break;
+            id = after->parent[j];
+            if (id == 0) break;
+            at = ibm__find_u64_pair(A, na, id);
+            j = at < na ? (size_t)A[2 * at + 1] : none;
+        }
+        if (anc[i] != UINT64_MAX) { E[2 * m] = anc[i] << 32 | after->label[i]; E[2 * m + 1] = 0; m++; }
+    }
+    ibm__floc_sums(before, agents_b, mass_b);
+    ibm__floc_sums(after, agents_a, mass_a);
+    /* unique (before, after) component links, by before: splits */
+    ibm__sort_u64_pairs(E, m);
+    for (i = 0, u = 0; i < m; i++) if (u == 0 || E[2 * i] != E[2 * (u - 1)]) { E[2 * u] = E[2 * i]; u++; }
+    m = u;
+    u = ibm__floc_report(E, m, IBM_FLOC_SPLIT, agents_b, mass_b, agents_a, mass_a, parts, fn, user);
+    if (splits) *splits = u;
+    /* the same links by after: merges */
+    for (i = 0; i < m; i++) E[2 * i] = E[2 * i] << 32 | E[2 * i] >> 32;
+    ibm__sort_u64_pairs(E, m);
+    u = ibm__floc_report(E, m, IBM_FLOC_MERGE, agents_a, mass_a, agents_b, mass_b, parts, fn, user);
+    if (merges) *merges = u;
+    return IBM_OK;
 }
 
 /* ---- 8. Scheduler ------------------------------------------------------- */

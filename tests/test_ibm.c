@@ -1088,6 +1088,220 @@ static void test_aggregate_sphere_and_chain(void **state)
     free(mem); free(scratch); free(members);
 }
 
+/* ---- floc tracking: splits and merges ------------------------------------------------ */
+
+typedef struct floc_log {
+    int n;
+    ibm_floc_kind kind[32];
+    ibm_floc_part whole[32];
+    size_t n_parts[32];
+    ibm_floc_part parts[32][8];
+} floc_log;
+
+static void floc_record(void *user, const ibm_floc_event *e)
+{
+    floc_log *L = (floc_log *)user;
+    size_t q;
+    assert_true(L->n < 32 && e->n_parts <= 8);
+    L->kind[L->n] = e->kind;
+    L->whole[L->n] = e->whole;
+    L->n_parts[L->n] = e->n_parts;
+    for (q = 0; q < e->n_parts; q++) L->parts[L->n][q] = e->parts[q];
+    L->n++;
+}
+
+static void assert_part(const ibm_floc_part *p, uint32_t label, size_t agents, double mass)
+{
+    assert_int_equal(p->label, label);
+    assert_int_equal(p->agents, agents);
+    /* masses are sums of at most 5 small integers: exact in binary */
+    assert_true(p->mass == mass);
+}
+
+/* A constructed interval: floc A splits in two; floc B splits in three, two
+   of its parts holding only agents born since (a daughter and her own
+   daughter); flocs C and D merge while an agent of D is removed; an agent of
+   B dies (turns inert, same id); a new agent without ancestry forms a floc
+   of its own (no event). The agents of after are given in a shuffled order. */
+static void test_floc_split_merge_constructed(void **state)
+{
+    /* before: A = {1,2,3,4} label 2, B = {5,6} label 0, C = {7,8} label 3, D = {9,10} label 1 */
+    const uint64_t bid[10] = { 1, 2, 3, 4, 5, 6, 7, 8, 9, 10 };
+    const uint32_t blab[10] = { 2, 2, 2, 2, 0, 0, 3, 3, 1, 1 };
+    const ibm_real bmass[10] = { 1, 1, 1, 1, 2, 2, 4, 4, 8, 8 };
+    /* after: Y = {3,4,11} label 0 (11 a daughter of 1), X = {1,2} label 3,
+       B' = {5,6} label 1, Z = {12} label 5 (daughter of 5), V = {13} label 4
+       (daughter of 12), W = {7,8,9} label 2 (10 removed), U = {14} label 6 */
+    const uint64_t aid[13] = { 13, 3, 9, 1, 11, 5, 14, 7, 2, 12, 4, 6, 8 };
+    const uint64_t apar[13] = { 12, 0, 0, 0, 1, 0, 0, 0, 0, 5, 0, 0, 0 };
+    const uint32_t alab[13] = { 4, 0, 2, 3, 0, 1, 6, 2, 3, 5, 0, 1, 2 };
+    const ibm_real amass[13] = { 1, 1, 8, 1, 1, 2, 16, 4, 1, 1, 1, 2, 4 };
+    ibm_floc_frame b = { 10, 4, bid, NULL, blab, bmass }, a = { 13, 7, aid, apar, alab, amass };
+    size_t bytes = ibm_floc_match_mem_size(10, 13, 4, 7), ns = 9, nm = 9;
+    void *scr = malloc(bytes);
+    floc_log L;
+    (void)state;
+    memset(&L, 0, sizeof L);
+    assert_int_equal(ibm_floc_match(&b, &a, scr, bytes, NULL, floc_record, &L, &ns, &nm), IBM_OK);
+    assert_int_equal(ns, 2);
+    assert_int_equal(nm, 1);
+    assert_int_equal(L.n, 3);
+    /* splits by the before label: B (0) first, then A (2) */
+    assert_int_equal(L.kind[0], IBM_FLOC_SPLIT);
+    assert_part(&L.whole[0], 0, 2, 4);
+    assert_int_equal(L.n_parts[0], 3);
+    assert_part(&L.parts[0][0], 1, 2, 4);        /* B' */
+    assert_part(&L.parts[0][1], 4, 1, 1);        /* V: the granddaughter */
+    assert_part(&L.parts[0][2], 5, 1, 1);        /* Z: the daughter */
+    assert_int_equal(L.kind[1], IBM_FLOC_SPLIT);
+    assert_part(&L.whole[1], 2, 4, 4);
+    assert_int_equal(L.n_parts[1], 2);
+    assert_part(&L.parts[1][0], 0, 3, 3);        /* Y with the daughter 11 */
+    assert_part(&L.parts[1][1], 3, 2, 2);        /* X */
+    /* the merge: W (2) from D (1) and C (3), with D at its size before */
+    assert_int_equal(L.kind[2], IBM_FLOC_MERGE);
+    assert_part(&L.whole[2], 2, 3, 16);
+    assert_int_equal(L.n_parts[2], 2);
+    assert_part(&L.parts[2][0], 1, 2, 16);
+    assert_part(&L.parts[2][1], 3, 2, 8);
+
+    /* without parents, the daughters have no ancestry: B does not split,
+       and A still splits (3 and 4 are in Y) */
+    a.parent = NULL;
+    memset(&L, 0, sizeof L);
+    assert_int_equal(ibm_floc_match(&b, &a, scr, bytes, NULL, floc_record, &L, &ns, &nm), IBM_OK);
+    assert_int_equal(ns, 1);
+    assert_int_equal(nm, 1);
+    assert_part(&L.whole[0], 2, 4, 4);
+
+    /* nothing changed: no events (the same frame twice) */
+    assert_int_equal(ibm_floc_match(&b, &b, scr, bytes, NULL, NULL, NULL, &ns, &nm), IBM_OK);
+    assert_int_equal(ns + nm, 0);
+    free(scr);
+}
+
+/* A fragment breaks off A and joins C in one interval: a split of A and a
+   merge into the fragment's new floc, both reported. */
+static void test_floc_split_and_merge_at_once(void **state)
+{
+    const uint64_t id[4] = { 1, 2, 3, 4 };
+    const uint32_t blab[4] = { 0, 0, 0, 1 }, alab[4] = { 0, 0, 1, 1 };
+    ibm_floc_frame b = { 4, 2, id, NULL, blab, NULL }, a = { 4, 2, id, NULL, alab, NULL };
+    size_t bytes = ibm_floc_match_mem_size(4, 4, 2, 2), ns, nm;
+    void *scr = malloc(bytes);
+    floc_log L;
+    (void)state;
+    memset(&L, 0, sizeof L);
+    assert_int_equal(ibm_floc_match(&b, &a, scr, bytes, NULL, floc_record, &L, &ns, &nm), IBM_OK);
+    assert_int_equal(ns, 1);
+    assert_int_equal(nm, 1);
+    assert_int_equal(L.kind[0], IBM_FLOC_SPLIT);
+    assert_part(&L.whole[0], 0, 3, 0);
+    assert_part(&L.parts[0][0], 0, 2, 0);
+    assert_part(&L.parts[0][1], 1, 2, 0);
+    assert_int_equal(L.kind[1], IBM_FLOC_MERGE);
+    assert_part(&L.whole[1], 1, 2, 0);
+    assert_part(&L.parts[1][0], 0, 3, 0);
+    assert_part(&L.parts[1][1], 1, 1, 0);
+    free(scr);
+}
+
+/* Bad input: a label out of range, an id twice, scratch too small; each is
+   named in the log and reports no event. */
+static void test_floc_match_bad_input(void **state)
+{
+    const uint64_t id[3] = { 1, 2, 3 }, dup[3] = { 1, 2, 2 };
+    const uint32_t lab[3] = { 0, 1, 1 }, bad[3] = { 0, 2, 1 };
+    ibm_floc_frame b = { 3, 2, id, NULL, lab, NULL }, a = { 3, 2, id, NULL, bad, NULL };
+    size_t bytes = ibm_floc_match_mem_size(3, 3, 2, 2), ns = 9, nm = 9;
+    void *scr = malloc(bytes);
+    log_box box;
+    ibm_logger log;
+    floc_log L;
+    (void)state;
+    memset(&L, 0, sizeof L);
+    memset(&box, 0, sizeof box);
+    log.fn = capture; log.user = &box;
+    assert_int_equal(ibm_floc_match(&b, &a, scr, bytes, &log, floc_record, &L, &ns, &nm), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "after agent 1 (id 2) has label 2, not below its 2 components"));
+    assert_int_equal(ns + nm, 0);
+    a.label = lab;
+    a.id = dup;
+    assert_int_equal(ibm_floc_match(&b, &a, scr, bytes, &log, floc_record, &L, &ns, &nm), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "id 2 appears twice in the after frame"));
+    a.id = id;
+    assert_int_equal(ibm_floc_match(&b, &a, scr, bytes - 1, &log, floc_record, &L, &ns, &nm), IBM_ERR_NO_MEMORY);
+    assert_non_null(strstr(box.last, "below the"));
+    assert_int_equal(L.n, 0);
+    free(scr);
+}
+
+/* Random intervals against the definition evaluated by brute force: for
+   every pair of components (before a, after b), a link exists when some
+   after agent of b has an ancestor (itself or up its parents, looked up by
+   linear search) in a. Splits: a with links to > 1 b; merges: b with links
+   from > 1 a. */
+static void test_floc_match_random_vs_brute_force(void **state)
+{
+    enum { NB = 120, NCB = 12, NCA = 15, NEW = 40 };
+    uint64_t bid[NB], aid[NB + NEW], apar[NB + NEW];
+    uint32_t blab[NB], alab[NB + NEW];
+    size_t bytes = ibm_floc_match_mem_size(NB, NB + NEW, NCB, NCA);
+    void *scr = malloc(bytes);
+    size_t total_s = 0, total_m = 0, quiet_s = 0;
+    int trial;
+    (void)state;
+    for (trial = 0; trial < 50; trial++) {
+        ibm_rng rng = ibm_rng_make(99, (uint64_t)trial, 0, IBM_RNG_USER);
+        size_t na = 0, i, j, ns, nm, want_s = 0, want_m = 0;
+        unsigned char link[NCB][NCA];
+        int x, y, cnt;
+        ibm_floc_frame b, a;
+        memset(link, 0, sizeof link);
+        for (i = 0; i < NB; i++) { bid[i] = 3 * i + 1; blab[i] = (uint32_t)(ibm_rng_uniform(&rng) * NCB) % NCB; }
+        /* most agents keep their floc (before label k is after label k), a
+           few move to a random one, so that some flocs split or merge and
+           others do not */
+        for (i = 0; i < NB; i++) {            /* a fifth of the agents are gone */
+            if (ibm_rng_uniform(&rng) < 0.2) continue;
+            aid[na] = bid[i]; apar[na] = 0;
+            alab[na] = ibm_rng_uniform(&rng) < 0.95 ? blab[i] : (uint32_t)(ibm_rng_uniform(&rng) * NCA) % NCA;
+            na++;
+        }
+        for (i = 0; i < NEW; i++) {           /* newborns of survivors, of earlier newborns, or of none */
+            double u = ibm_rng_uniform(&rng);
+            size_t k = (size_t)(ibm_rng_uniform(&rng) * (double)na) % na;
+            aid[na] = 1000 + i;
+            apar[na] = u < 0.1 ? 0 : aid[k];
+            alab[na] = ibm_rng_uniform(&rng) < 0.8 ? alab[k] : (uint32_t)(ibm_rng_uniform(&rng) * NCA) % NCA;
+            na++;
+        }
+        for (i = 0; i < na; i++) {            /* brute force ancestry */
+            uint64_t cur = aid[i];
+            int hops;
+            for (hops = 0; hops < 100; hops++) {
+                for (j = 0; j < NB && bid[j] != cur; j++) {}
+                if (j < NB) { link[blab[j]][alab[i]] = 1; break; }
+                for (j = 0; j < na && aid[j] != cur; j++) {}
+                if (j == na || apar[j] == 0) break;
+                cur = apar[j];
+            }
+        }
+        for (x = 0; x < NCB; x++) { for (cnt = 0, y = 0; y < NCA; y++) cnt += link[x][y]; want_s += cnt > 1; }
+        for (y = 0; y < NCA; y++) { for (cnt = 0, x = 0; x < NCB; x++) cnt += link[x][y]; want_m += cnt > 1; }
+        b.n = NB; b.n_components = NCB; b.id = bid; b.parent = NULL; b.label = blab; b.mass = NULL;
+        a.n = na; a.n_components = NCA; a.id = aid; a.parent = apar; a.label = alab; a.mass = NULL;
+        assert_int_equal(ibm_floc_match(&b, &a, scr, bytes, NULL, NULL, NULL, &ns, &nm), IBM_OK);
+        assert_int_equal(ns, want_s);
+        assert_int_equal(nm, want_m);
+        total_s += ns; total_m += nm; quiet_s += ns < NCB;
+    }
+    /* the sample is not degenerate: events of both kinds, and trials where
+       not every floc splits */
+    assert_true(total_s > 0 && total_m > 0 && quiet_s > 0);
+    free(scr);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -1121,6 +1335,10 @@ int main(void)
         cmocka_unit_test(test_crc32_check_value),
         cmocka_unit_test(test_nan_stops_the_step_and_names_the_agent),
         cmocka_unit_test(test_aggregate_sphere_and_chain),
+        cmocka_unit_test(test_floc_split_merge_constructed),
+        cmocka_unit_test(test_floc_split_and_merge_at_once),
+        cmocka_unit_test(test_floc_match_bad_input),
+        cmocka_unit_test(test_floc_match_random_vs_brute_force),
     };
     return cmocka_run_group_tests_name("ibm.h", tests, NULL, NULL);
 }
