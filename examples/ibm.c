@@ -61,8 +61,9 @@ static void usage(FILE *f)
         "  --quiet                 no progress and no notes on stderr (errors still)\n"
         "\n"
         "outputs in DIR: stats.csv (one row per biological step), run.pvd with agents_*.vtp and\n"
-        "fields_*.vti (ParaView), agents.lammpstrj (OVITO), detachment.csv, png/side_*.png and\n"
-        "png/top_*.png, scene.resolved.ini (every key and the value used).\n"
+        "fields_*.vti (ParaView), agents.lammpstrj (OVITO), detachment.csv, flocs.csv (split and\n"
+        "merge events, with [output] flocs), png/side_*.png and png/top_*.png, scene.resolved.ini\n"
+        "(every key and the value used).\n"
         "\n"
         "exit codes: 0 success, 1 a run that failed, 2 bad input (nothing is written then).\n"
         "scene keys: docs/scenes.md, or `ibm keys`.\n", IBM_VERSION_STRING);
@@ -402,8 +403,8 @@ static int cmd_render(const cli *c)
         snprintf(label, sizeof label, "t = %.2f d   N = %zu", t / 86400.0, l.n);
         snprintf(side, sizeof side, "%s/png/side_%06llu.png", c->scene, step);
         snprintf(top, sizeof top, "%s/png/top_%06llu.png", c->scene, step);
-        if (rn_render(&a, RN_VIEW_SIDE, s.lx, s.ly, s.lz, width, label, side) < 0 ||
-            rn_render(&a, RN_VIEW_TOP, s.lx, s.ly, s.lz, width, label, top) < 0) {
+        if (rn_render(&a, RN_VIEW_SIDE | (s.substratum ? 0 : RN_VIEW_FREE), s.lx, s.ly, s.lz, width, label, side) < 0 ||
+            rn_render(&a, RN_VIEW_TOP | (s.substratum ? 0 : RN_VIEW_FREE), s.lx, s.ly, s.lz, width, label, top) < 0) {
             fprintf(stderr, "ibm: error: cannot write %s\n", side);
             rn_loaded_free(&l);
             free(doc);

@@ -36,17 +36,18 @@ enum { RN_LO_OPEN = 1, RN_HI_OPEN = 2 };
 /* enum values, in the order of their choice strings */
 enum { RN_PERIODIC = 0, RN_OPEN = 1 };
 enum { RN_GRID_SOLVE = 0, RN_GRID_BULK = 1 };
-enum { RN_SUPPLY_TOP = 0, RN_SUPPLY_BOTTOM = 1 };
+enum { RN_SUPPLY_TOP = 0, RN_SUPPLY_BOTTOM = 1, RN_SUPPLY_ALL = 2 };
 enum { RN_KIN_TABLE1 = 0, RN_KIN_NITRIFIER = 1 };
-enum { RN_LAYOUT_EVEN = 0, RN_LAYOUT_RANDOM = 1, RN_LAYOUT_CENTER = 2 };
+enum { RN_LAYOUT_EVEN = 0, RN_LAYOUT_RANDOM = 1, RN_LAYOUT_CENTER = 2, RN_LAYOUT_CLUSTER = 3 };
 enum { RN_CONTACT_HOOKE = 0, RN_CONTACT_HERTZ = 1 };
 enum { RN_SOLVER_MULTIGRID = 0, RN_SOLVER_SOR = 1, RN_SOLVER_JACOBI = 2, RN_SOLVER_EXPLICIT = 3 };
 enum { RN_COUPLING_VOXEL = 0, RN_COUPLING_CIC = 1 };
+enum { RN_FLOCS_AUTO = 0, RN_FLOCS_ON = 1, RN_FLOCS_OFF = 2 };
 
 typedef struct rn_scene {
     /* [domain] */
     double lx, ly, lz;
-    int boundary_x;
+    int boundary_x, substratum;
     /* [grid] */
     long long nx, ny, nz;
     int grid_mode, supply, grid_solver, grid_cic;
@@ -68,7 +69,7 @@ typedef struct rn_scene {
     double kn, gamma_n, k_eps, mech_dt, pressure_tol;
     long long mech_max_steps;
     /* [flow] */
-    double shear, viscosity, flow_start, flow_start_height, flow_duration;
+    double shear, viscosity, flow_start, flow_start_height, flow_duration, rest_height;
     int advection;
     /* [run] */
     long long seed;
@@ -78,7 +79,7 @@ typedef struct rn_scene {
     long long max_steps, capacity;
     /* [output] */
     long long every, png_width, progress_every;
-    int vtk, dump, png;
+    int vtk, dump, png, flocs;
 } rn_scene;
 
 typedef struct rn_key {
@@ -110,17 +111,19 @@ static const char *const rn_sections[] = {
 static const rn_key rn_keys[] = {
     RN_RREQ("domain", "lx", 0, 1e-2, RN_LO_OPEN, "m", lx, "box length in x (Table 1: 100e-6; 200e-6 for detachment)"),
     RN_RREQ("domain", "ly", 0, 1e-2, RN_LO_OPEN, "m", ly, "box length in y (Table 1: 40e-6)"),
-    RN_RREQ("domain", "lz", 0, 1e-2, RN_LO_OPEN, "m", lz, "box height; the substratum is z = 0 (Table 1: 100e-6)"),
+    RN_RREQ("domain", "lz", 0, 1e-2, RN_LO_OPEN, "m", lz, "box height; the substratum (if any) is z = 0 (Table 1: 100e-6)"),
     RN_E("domain", "boundary_x", RN_PERIODIC, "periodic|open", boundary_x,
          "x faces: periodic, or open (agents carried out through x = 0 or x = lx leave the run; needs mechanics)"),
+    RN_B("domain", "substratum", 1, substratum,
+         "a substratum: a wall at z = 0 that agents rest and stick on; false: no walls (flocs, planktonic cells): x and y as set, z unbounded both ways"),
 
     RN_I("grid", "nx", 30, 1, 1024, nx, "voxels in x; voxels are cubes: lx/nx = ly/ny = lz/nz"),
     RN_I("grid", "ny", 12, 1, 1024, ny, "voxels in y"),
     RN_I("grid", "nz", 30, 1, 1024, nz, "voxels in z"),
     RN_E("grid", "mode", RN_GRID_SOLVE, "solve|bulk", grid_mode,
          "solve: solute fields at quasi-steady state after every biological step (Eq. 2); bulk: every agent senses the bulk values (no diffusion limitation)"),
-    RN_E("grid", "supply", RN_SUPPLY_TOP, "top|bottom", supply,
-         "where the bulk concentration is held: top (Dirichlet at z = lz, no flux at the substratum) or bottom (Fig 7: Dirichlet at z = 0, no flux at the top)"),
+    RN_E("grid", "supply", RN_SUPPLY_TOP, "top|bottom|all", supply,
+         "where the bulk concentration is held: top (Dirichlet at z = lz, no flux at the substratum), bottom (Fig 7: Dirichlet at z = 0, no flux at the top) or all (Dirichlet on all six faces: the bulk around a floc)"),
     RN_E("grid", "solver", RN_SOLVER_MULTIGRID, "multigrid|sor|jacobi|explicit", grid_solver,
          "steady-state solver of ibm_grid.h (explicit: NUFEB's pseudo-time iteration, the slow baseline)"),
     RN_R("grid", "tolerance", 1e-8, 0, 1, RN_LO_OPEN | RN_HI_OPEN, "-", grid_tol,
@@ -159,12 +162,12 @@ static const rn_key rn_keys[] = {
     RN_R("groups", "removal_diameter", 1e-7, 0, 1e-4, 0, "m", removal_d, "agents below it are removed"),
     RN_R("groups", "eps_ratio", 1.25, 0, 10, 0, "-", eps_ratio, "HET excrete an EPS particle when shell/cell diameter reaches this; 0: never (else > 1)"),
 
-    RN_I("inoculum", "het", 40, 0, 1000000, n_het, "HET cells placed on the substratum at t = 0"),
+    RN_I("inoculum", "het", 40, 0, 1000000, n_het, "HET cells inoculated at t = 0 (where: layout)"),
     RN_I("inoculum", "aob", 0, 0, 1000000, n_aob, "AOB cells (kinetics = nitrifier)"),
     RN_I("inoculum", "nob", 0, 0, 1000000, n_nob, "NOB cells (kinetics = nitrifier)"),
-    RN_E("inoculum", "layout", RN_LAYOUT_EVEN, "even|random|center", layout,
-         "even: a regular lattice over the substratum; random: uniform over it (from the seed); center: a row along x at the centre"),
-    RN_R("inoculum", "diameter", 1e-6, 0, 1e-5, RN_LO_OPEN, "m", inoc_d, "diameter of every inoculated cell (they rest on z = 0)"),
+    RN_E("inoculum", "layout", RN_LAYOUT_EVEN, "even|random|center|cluster", layout,
+         "even: a regular lattice over the substratum; random: uniform over it (from the seed); center: a row along x at the centre; cluster: touching cells on a cubic lattice around the centre (a floc's seed)"),
+    RN_R("inoculum", "diameter", 1e-6, 0, 1e-5, RN_LO_OPEN, "m", inoc_d, "diameter of every inoculated cell (they rest on z = 0; without a substratum they are at mid-height, z = lz/2)"),
 
     RN_B("mechanics", "enabled", 1, mech_on, "relax to force equilibrium after every biological step (Eq. 3); false: agents never move"),
     RN_E("mechanics", "contact", RN_CONTACT_HOOKE, "hooke|hertz", contact, "contact law (Eq. 4)"),
@@ -175,7 +178,8 @@ static const rn_key rn_keys[] = {
     RN_R("mechanics", "pressure_tolerance", 0, 0, 1e6, 0, "Pa", pressure_tol, "relaxation ends when the growth-induced pressure is below this; 0: the module's default"),
     RN_I("mechanics", "max_steps", 0, 0, 100000000, mech_max_steps, "cap on DEM steps per relaxation; 0: the module's default"),
 
-    RN_R("flow", "shear_rate", 0, 0, 100, 0, "1/s", shear, "linear shear flow u_x = shear_rate * z (Eq. 6); 0: no flow"),
+    RN_R("flow", "shear_rate", 0, 0, 100, 0, "1/s", shear, "linear shear flow u_x = shear_rate * (z - rest_height) (Eq. 6); 0: no flow"),
+    RN_R("flow", "rest_height", 0, 0, 1e-2, 0, "m", rest_height, "the height where the flow is at rest: 0 the substratum; a floc's centre (lz/2) shears it about itself"),
     RN_R("flow", "viscosity", 1e-3, 0, 10, RN_LO_OPEN, "Pa s", viscosity, "fluid viscosity mu (Stokes drag)"),
     RN_B("flow", "advection", 1, advection, "the solutes are carried by the flow too (the U . grad S term of Eq. 2)"),
     RN_R("flow", "start_time", 0, 0, 1e9, 0, "s", flow_start, "the flow starts at the first step at or after this time ..."),
@@ -196,6 +200,8 @@ static const rn_key rn_keys[] = {
     RN_B("output", "png", 1, png, "write side and top PNG renders"),
     RN_I("output", "png_width", 800, 64, 8192, png_width, "width of the PNG renders in pixels"),
     RN_I("output", "progress_every", 10, 1, 100000000, progress_every, "when stderr is not a terminal, one progress line every this many steps"),
+    RN_E("output", "flocs", RN_FLOCS_AUTO, "auto|on|off", flocs,
+         "floc metrics per step in stats.csv and split/merge events in flocs.csv (needs mechanics); auto: on when there is no substratum and mechanics is on"),
 };
 #define RN_NKEYS ((int)(sizeof rn_keys / sizeof rn_keys[0]))
 
@@ -617,6 +623,24 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
     }
     if (s->boundary_x == RN_OPEN && !s->mech_on) {
         rn_key_error(o, "domain", "boundary_x", "open needs [mechanics] enabled = true (agents leave only by moving)");
+        return -1;
+    }
+    if (s->flocs == RN_FLOCS_ON && !s->mech_on) {
+        rn_key_error(o, "output", "flocs", "on needs [mechanics] enabled = true (flocs are the components of its contacts and EPS bonds)");
+        return -1;
+    }
+    if (s->layout == RN_LAYOUT_CLUSTER) {
+        long long n = s->n_het + s->n_aob + s->n_nob, m = 1;
+        while (m * m * m < n) m++;
+        if ((double)m * s->inoc_d > fmin(s->lx, fmin(s->ly, s->lz))) {
+            rn_key_error(o, "inoculum", "layout", "cluster puts the cells on a %lld x %lld x %lld lattice of %g m; it exceeds the "
+                         "box (%g x %g x %g m)", m, m, m, s->inoc_d, s->lx, s->ly, s->lz);
+            return -1;
+        }
+    }
+    if (s->shear > 0 && s->advection && s->rest_height != 0 && s->grid_mode == RN_GRID_SOLVE) {
+        rn_key_error(o, "flow", "rest_height", "%g m with advection: the solver carries the solutes by u_x = shear_rate z "
+                     "(at rest at z = 0 only); set [flow] advection = false", s->rest_height);
         return -1;
     }
     if (s->shear > 0 && !s->mech_on) {

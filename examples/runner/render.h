@@ -21,6 +21,9 @@ typedef struct rn_agents {
 } rn_agents;
 
 enum { RN_VIEW_SIDE = 0, RN_VIEW_TOP = 1 };
+/* or'ed into the view: no substratum (a floc): the side view shows the
+   whole height lz without the ground band, the top view water, not ground */
+enum { RN_VIEW_FREE = 4 };
 
 static void rn_group_colour(int g, float c[3])
 {
@@ -124,11 +127,11 @@ static double rn_side_height(const rn_agents *a, double lz)
 }
 
 /* Renders one view to path. label: the first line of text (time etc.). */
-static int rn_render(const rn_agents *a, int view, double lx, double ly, double lz, int width, const char *label, const char *path)
+static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, double lz, int width, const char *label, const char *path)
 {
-    const int ss = 2;
-    const int strip = view == RN_VIEW_SIDE ? 6 : 0;     /* substratum band (output pixels) */
-    double hw = view == RN_VIEW_SIDE ? rn_side_height(a, lz) : ly;
+    const int ss = 2, free_view = (view_flags & RN_VIEW_FREE) != 0, view = view_flags & ~RN_VIEW_FREE;
+    const int strip = view == RN_VIEW_SIDE && !free_view ? 6 : 0;     /* substratum band (output pixels) */
+    double hw = view == RN_VIEW_SIDE ? (free_view ? lz : rn_side_height(a, lz)) : ly;
     double scale = (double)(width * ss) / lx, dmax = view == RN_VIEW_SIDE ? ly : lz;
     int W = width * ss, Hs = (int)ceil(hw * scale), H = Hs + strip * ss, x, y, k, gpresent[8] = { 0 };
     float *depth = (float *)malloc(sizeof(float) * (size_t)W * (size_t)H);
@@ -139,7 +142,7 @@ static int rn_render(const rn_agents *a, int view, double lx, double ly, double 
     int rc, fs, hb, img;
     const float L[3] = { -0.42f, 0.62f, 0.66f };
     float Hv[3], hn;
-    double ztop = 1e-30;
+    double ztop = 1e-30, zlow = free_view ? DBL_MAX : 0;
     if (!depth || !col || !shade) { free(depth); free(col); free(shade); return -1; }
     hn = sqrtf(L[0] * L[0] + L[1] * L[1] + (L[2] + 1) * (L[2] + 1));
     Hv[0] = L[0] / hn; Hv[1] = L[1] / hn; Hv[2] = (L[2] + 1) / hn;
@@ -149,7 +152,7 @@ static int rn_render(const rn_agents *a, int view, double lx, double ly, double 
     for (y = 0; y < H; y++) {
         float t = (float)y / (float)(Hs > 1 ? Hs - 1 : 1), bg[3];
         if (view == RN_VIEW_SIDE && y >= Hs) { bg[0] = 0.36f; bg[1] = 0.33f; bg[2] = 0.30f; }
-        else if (view == RN_VIEW_SIDE) { bg[0] = 0.97f - 0.10f * t; bg[1] = 0.98f - 0.08f * t; bg[2] = 1.0f - 0.05f * t; }
+        else if (view == RN_VIEW_SIDE || free_view) { bg[0] = 0.97f - 0.10f * t; bg[1] = 0.98f - 0.08f * t; bg[2] = 1.0f - 0.05f * t; }
         else { bg[0] = 0.83f; bg[1] = 0.81f; bg[2] = 0.77f; }
         for (x = 0; x < W; x++) {
             size_t p = (size_t)y * (size_t)W + (size_t)x;
@@ -160,7 +163,11 @@ static int rn_render(const rn_agents *a, int view, double lx, double ly, double 
     }
 
     /* seen from the top, the highest agents are the brightest */
-    for (i = 0; i < a->n; i++) if (a->z[i] > ztop) ztop = a->z[i];
+    for (i = 0; i < a->n; i++) {
+        if (a->z[i] > ztop) ztop = a->z[i];
+        if (a->z[i] < zlow) zlow = a->z[i];
+    }
+    if (!(ztop > zlow)) zlow = ztop - 1e-30;
     /* x (and, seen from the top, y) are periodic: a sphere across an edge
        shows on both sides */
     for (i = 0; i < a->n; i++) for (img = 0; img < 9; img++) {
@@ -198,7 +205,7 @@ static int rn_render(const rn_agents *a, int view, double lx, double ly, double 
                 spec = spec > 0 ? powf(spec, 48) : 0;
                 /* far spheres a little darker: depth reads at a glance */
                 fog = 1.0f - 0.35f * (float)((d + (view == RN_VIEW_TOP ? dmax : 0)) / dmax);
-                if (view == RN_VIEW_TOP) fog = 0.72f + 0.28f * (float)(a->z[i] / ztop);
+                if (view == RN_VIEW_TOP) fog = 0.72f + 0.28f * (float)((a->z[i] - zlow) / (ztop - zlow));
                 if (fog > 1) fog = 1;
                 if (fog < 0.55f) fog = 0.55f;
                 for (k = 0; k < 3; k++) {

@@ -18,6 +18,7 @@
 #include "ini.h"
 #include "vtk.h"
 #include "render.h"
+#include "floc.h"
 
 static double rn_now(void)
 {
@@ -78,6 +79,7 @@ typedef struct rn_run {
     uint64_t last_progress;       /* the step of the last progress line */
     int warnings;                 /* warnings printed; repeats beyond a few are counted only */
     int warnings_dropped;
+    rn_flocs flocs;               /* [output] flocs: metrics and split/merge events */
 } rn_run;
 
 static void rn_logger(void *user, ibm_log_level level, const char *msg)
@@ -136,13 +138,17 @@ static ibm_world_desc rn_world_desc(const rn_scene *s)
     return d;
 }
 
-/* The inoculum: cells of 1 um (the diameter key) resting on z = 0. */
+/* The inoculum: cells of 1 um (the diameter key) resting on z = 0, or
+   without a substratum at mid-height (z = lz/2). cluster: touching cells on
+   an m x m x m lattice (m^3 >= n, filled x first) centred on the box (its
+   bottom layer on the substratum if there is one). */
 static ibm_result rn_inoculate(const rn_scene *s, ibm_world *w)
 {
-    long long n = s->n_het + s->n_aob + s->n_nob, k;
-    double r = 0.5 * s->inoc_d;
+    long long n = s->n_het + s->n_aob + s->n_nob, k, m = 1;
+    double r = 0.5 * s->inoc_d, z = s->substratum ? r : 0.5 * s->lz;
     long long cols = 1, rows;
     ibm_result res;
+    while (m * m * m < n) m++;
     if (s->layout == RN_LAYOUT_EVEN) {
         cols = (long long)floor(sqrt((double)n * s->lx / s->ly) + 0.5);
         if (cols < 1) cols = 1;
@@ -151,8 +157,13 @@ static ibm_result rn_inoculate(const rn_scene *s, ibm_world *w)
     rows = (n + cols - 1) / cols;
     for (k = 0; k < n; k++) {
         int g = k < s->n_het ? IBM_HET : k < s->n_het + s->n_aob ? IBM_AOB : IBM_NOB;
-        double x, y;
-        if (s->layout == RN_LAYOUT_EVEN) {
+        double x, y, zk = z;
+        if (s->layout == RN_LAYOUT_CLUSTER) {
+            double c = 0.5 * (double)(m - 1);
+            x = 0.5 * s->lx + ((double)(k % m) - c) * s->inoc_d;
+            y = 0.5 * s->ly + ((double)(k / m % m) - c) * s->inoc_d;
+            zk = s->substratum ? r + (double)(k / (m * m)) * s->inoc_d : z + ((double)(k / (m * m)) - c) * s->inoc_d;
+        } else if (s->layout == RN_LAYOUT_EVEN) {
             x = ((double)(k % cols) + 0.5) * s->lx / (double)cols;
             y = ((double)(k / cols) + 0.5) * s->ly / (double)rows;
         } else if (s->layout == RN_LAYOUT_RANDOM) {
@@ -163,7 +174,7 @@ static ibm_result rn_inoculate(const rn_scene *s, ibm_world *w)
             x = 0.5 * s->lx + ((double)k - 0.5 * (double)(n - 1)) * s->inoc_d;
             y = 0.5 * s->ly;
         }
-        res = ibm_world_add_agent(w, g, x, y, r, ibm_world_mass_of_diameter(w, g, s->inoc_d), NULL);
+        res = ibm_world_add_agent(w, g, x, y, zk, ibm_world_mass_of_diameter(w, g, s->inoc_d), NULL);
         if (res != IBM_OK) return res;
     }
     return IBM_OK;
@@ -185,6 +196,8 @@ static ibm_grid_params rn_grid_params(const rn_scene *s, int n_solutes, double s
     ibm_grid_params p = ibm_grid_default_params();
     int k;
     ibm_grid_params_bc(&p, s->supply == RN_SUPPLY_BOTTOM ? IBM_GRID_BC_SUBSTRATUM : IBM_GRID_BC_PAPER);
+    if (s->supply == RN_SUPPLY_ALL)   /* the bulk around a floc */
+        for (k = 0; k < 6; k++) p.bc[k] = IBM_BC_DIRICHLET;
     for (k = 0; k < n_solutes && k < RN_NSOL; k++) {
         p.diffusivity[k] = s->diff[k];
         p.biofilm_ratio[k] = s->diff_ratio;
@@ -274,6 +287,7 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
     if (s->mech_max_steps > 0) p.max_steps = (uint64_t)s->mech_max_steps;
     p.mu = s->viscosity;
     p.shear_rate = shear;
+    p.shear_z0 = s->rest_height;
     return p;
 }
 
@@ -285,6 +299,7 @@ static int rn_setup_mechanics(rn_run *r)
     d = ibm_dem_desc_for_world(r->w);
     d.bx = s->boundary_x == RN_OPEN ? IBM_DEM_OPEN : IBM_DEM_PERIODIC;
     d.by = IBM_DEM_PERIODIC;
+    d.no_substratum = !s->substratum;
     d.params = rn_dem_params(s, 0);
     d.on_detach = rn_on_detach;
     d.on_leave = rn_on_leave;
@@ -334,6 +349,7 @@ static void rn_stats_header(rn_run *r)
     for (s = 0; s < r->n_solutes; s++)
         fprintf(f, ",sweeps_%s,residual_%s,flux_%s,uptake_%s", k->solute[s].name, k->solute[s].name, k->solute[s].name, k->solute[s].name);
     fprintf(f, ",relax_steps,pressure,shear_rate,detach_events,detached_agents,detached_volume");
+    rn_flocs_header(&r->flocs, f);
     fprintf(f, ",wall_biology,wall_chemistry,wall_mechanics,wall_output\n");
 }
 
@@ -375,6 +391,7 @@ static void rn_stats_row(rn_run *r, uint64_t step, double time)
         fprintf(f, ",%d,%.3g,%.9g,%.9g", r->sweeps[s], r->residual[s], r->flux[s], step ? w->ledger.solute[s] : 0.0);
     fprintf(f, ",%ld,%.6g,%.9g,%llu,%llu,%.9g", r->relax_steps, r->pressure, r->flow_on ? r->sc->shear : 0.0,
             (unsigned long long)r->detach_events, (unsigned long long)r->detached_agents, r->detached_volume);
+    rn_flocs_row(&r->flocs, f);
     fprintf(f, ",%.4f,%.4f,%.4f,%.4f\n", rn_phase_seconds(r, "biology"), rn_phase_seconds(r, "chemistry"),
             rn_phase_seconds(r, "mechanics"), rn_phase_seconds(r, "output"));
     fflush(f);
@@ -460,9 +477,9 @@ static int rn_snapshot(rn_run *r, uint64_t step, double time)
         a.n = w->pool.count; a.x = w->pool.x; a.y = w->pool.y; a.z = w->pool.z; a.r = w->pool.radius; a.g = w->pool.group;
         rn_render_label(label, sizeof label, time, w->pool.count);
         snprintf(path, sizeof path, "%s/png/side_%06llu.png", r->dir, (unsigned long long)step);
-        if (rn_render(&a, RN_VIEW_SIDE, s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
+        if (rn_render(&a, RN_VIEW_SIDE | (s->substratum ? 0 : RN_VIEW_FREE), s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
         snprintf(path, sizeof path, "%s/png/top_%06llu.png", r->dir, (unsigned long long)step);
-        if (rn_render(&a, RN_VIEW_TOP, s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
+        if (rn_render(&a, RN_VIEW_TOP | (s->substratum ? 0 : RN_VIEW_FREE), s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
     }
     r->last_snapshot = step;
     return 0;
@@ -517,6 +534,7 @@ static ibm_result rn_output_phase(ibm_world *w, void *user)
     double time = w->time + w->bio.dt;
     ibm_result verdict = IBM_OK;
     if (rn_flow_check(r, time) < 0) return IBM_ERR_INVALID;
+    if (r->flocs.on && (verdict = rn_flocs_update(&r->flocs, r->dem, w, step, time)) != IBM_OK) return verdict;
     rn_stats_row(r, step, time);
     if (step % (uint64_t)r->sc->every == 0 && rn_snapshot(r, step, time) < 0) { r->failed = 1; return IBM_ERR_IO; }
     rn_progress(r, step, time, 0);
@@ -553,6 +571,12 @@ static int rn_write_resolved(const char *dir, const rn_scene *s, const rn_origin
     ok = !ferror(f);
     if (fclose(f) != 0) ok = 0;
     return ok ? 0 : -1;
+}
+
+/* [output] flocs: on, or auto without a substratum (flocs need the mechanics' links). */
+static int rn_flocs_wanted(const rn_scene *s)
+{
+    return s->mech_on && (s->flocs == RN_FLOCS_ON || (s->flocs == RN_FLOCS_AUTO && !s->substratum));
 }
 
 /* Runs the scene into dir. Returns the exit code: 0 done, 1 failed. */
@@ -607,6 +631,16 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
         fclose(f);
     }
     if (rn_flow_check(&R, 0) < 0) goto done;        /* a flow from t = 0 acts in the first step */
+    if (rn_flocs_wanted(s)) {
+        ibm_real period[3] = { 0, 0, 0 };
+        if (s->boundary_x == RN_PERIODIC) period[0] = s->lx;
+        period[1] = s->ly;
+        if (rn_flocs_init(&R.flocs, (size_t)s->capacity, period, dir) < 0) {
+            fprintf(stderr, "%serror: cannot write %s/flocs.csv (or no memory for %lld agents)\n", R.tag, dir, s->capacity);
+            goto done;
+        }
+        if (rn_flocs_update(&R.flocs, R.dem, R.w, 0, 0) != IBM_OK) goto done;
+    }
     rn_stats_header(&R);
     rn_stats_row(&R, 0, 0);
     if (rn_snapshot(&R, 0, 0) < 0) goto done;
@@ -640,6 +674,7 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
 done:
     if (R.stats) fclose(R.stats);
     if (R.detach) fclose(R.detach);
+    rn_flocs_free(&R.flocs);
     free(R.pvd);
     free(R.field_buf);
     if (R.dem) ibm_dem_destroy(R.dem);
