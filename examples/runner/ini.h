@@ -69,7 +69,7 @@ typedef struct rn_scene {
     double kn, gamma_n, k_eps, mech_dt, pressure_tol;
     long long mech_max_steps;
     /* [flow] */
-    double shear, viscosity, flow_start, flow_start_height, flow_duration, rest_height;
+    double shear, viscosity, flow_start, flow_start_height, flow_duration, rest_height, flow_mech_time;
     int advection;
     /* [run] */
     long long seed;
@@ -178,13 +178,15 @@ static const rn_key rn_keys[] = {
     RN_R("mechanics", "pressure_tolerance", 0, 0, 1e6, 0, "Pa", pressure_tol, "relaxation ends when the growth-induced pressure is below this; 0: the module's default"),
     RN_I("mechanics", "max_steps", 0, 0, 100000000, mech_max_steps, "cap on DEM steps per relaxation; 0: the module's default"),
 
-    RN_R("flow", "shear_rate", 0, 0, 100, 0, "1/s", shear, "linear shear flow u_x = shear_rate * (z - rest_height) (Eq. 6); 0: no flow"),
+    RN_R("flow", "shear_rate", 0, 0, 1e4, 0, "1/s", shear, "linear shear flow u_x = shear_rate * (z - rest_height) (Eq. 6); 0: no flow"),
     RN_R("flow", "rest_height", 0, 0, 1e-2, 0, "m", rest_height, "the height where the flow is at rest: 0 the substratum; a floc's centre (lz/2) shears it about itself"),
     RN_R("flow", "viscosity", 1e-3, 0, 10, RN_LO_OPEN, "Pa s", viscosity, "fluid viscosity mu (Stokes drag)"),
     RN_B("flow", "advection", 1, advection, "the solutes are carried by the flow too (the U . grad S term of Eq. 2)"),
     RN_R("flow", "start_time", 0, 0, 1e9, 0, "s", flow_start, "the flow starts at the first step at or after this time ..."),
     RN_R("flow", "start_height", 0, 0, 1e-2, 0, "m", flow_start_height, "... at which the biofilm's maximum height has reached this"),
     RN_R("flow", "duration", 0, 0, 1e9, 0, "s", flow_duration, "the run stops this long after the flow started; 0: no such stop"),
+    RN_R("flow", "mechanics_time", 0, 0, 10, 0, "s", flow_mech_time,
+         "under flow, each biological step's mechanics runs this long (mechanics_time / [mechanics] dt DEM steps: a strain shear_rate * mechanics_time per step) instead of relaxing to the pressure tolerance; 0: relax"),
 
     RN_I("run", "seed", 1, 0, 4294967295.0, seed, "random seed (division, excretion, random inoculum); --seed overrides"),
     RN_R("run", "dt", 1000, 0, 1e5, RN_LO_OPEN, "s", dt, "biological step dt_bio"),
@@ -645,6 +647,16 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
     }
     if (s->shear > 0 && !s->mech_on) {
         rn_key_error(o, "flow", "shear_rate", "%g 1/s needs [mechanics] enabled = true (the flow acts through drag)", s->shear);
+        return -1;
+    }
+    if (s->flow_mech_time > 0 && s->shear == 0) {
+        rn_key_error(o, "flow", "mechanics_time", "%g s is set but shear_rate is 0", s->flow_mech_time);
+        return -1;
+    }
+    /* 1e-7 s: the mechanics module's default dt */
+    if (s->flow_mech_time > 0 && s->flow_mech_time / (s->mech_dt > 0 ? s->mech_dt : 1e-7) > 1e8) {
+        rn_key_error(o, "flow", "mechanics_time", "%g s is more than 1e8 DEM steps of %g s", s->flow_mech_time,
+                     s->mech_dt > 0 ? s->mech_dt : 1e-7);
         return -1;
     }
     if (s->flow_duration > 0 && s->shear == 0) {

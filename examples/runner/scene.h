@@ -252,7 +252,12 @@ static ibm_result rn_mech_phase(ibm_world *w, void *user)
 {
     rn_run *r = (rn_run *)user;
     uint64_t before = r->dem->steps_total;
-    ibm_result res = ibm_dem_phase(w, r->dem);
+    ibm_result res;
+    if (r->flow_on && r->sc->flow_mech_time > 0) {
+        /* a fixed stretch of mechanical time under the flow ([flow] mechanics_time) */
+        if (r->dem->time < w->time) r->dem->time = w->time;
+        res = ibm_dem_steps(r->dem, &w->pool, (uint64_t)ceil(r->sc->flow_mech_time / r->dem->p.dt - 1e-9), NULL);
+    } else res = ibm_dem_phase(w, r->dem);
     r->relax_steps = (long)(r->dem->steps_total - before);
     r->pressure = ibm_dem_pressure(r->dem);
     return res;
