@@ -686,6 +686,160 @@ static void test_relax_overlapped_packing(void **state)
     tpool_free(t);
 }
 
+
+/* ---- overdamped (first-order) dynamics ----------------------------------------------- */
+
+/* A sphere pressed into the substratum, then two spheres pressed together,
+   in zeta dx/dt = F: explicit Euler gives delta_n = delta_0 (1 - c dt)^n
+   exactly (c = kn / zeta for the wall, 2 kn / zeta for the pair: the
+   relative coordinate has twice the mobility), and at small dt the
+   continuous solution delta_0 exp(-c t). */
+static void test_overdamped_wall_pair_and_flow(void **state)
+{
+    const double zeta = 5.0, kn = 2000, r = 0.5, d0 = 0.1;
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    logbuf lb;
+    int k;
+    (void)state;
+    memset(&lb, 0, sizeof lb);
+    d.logger.fn = log_keep; d.logger.user = &lb;
+    d.params.overdamped = true;
+    d.params.viscous = zeta;
+    d.params.dt = 1.0;               /* the cap: the bound decides */
+    d.params.od_safety = 0.5;
+    /* the dashpot acts through the last velocity, a delayed gain
+       m gamma_n / zeta = (pi/6) 50 / 5 = 5.2 > 1/2: refused, the pool unchanged */
+    add_sphere(&t->p, 5, 5, r - d0, r, PI / 6, 0);
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_ERR_UNSTABLE);
+    assert_non_null(strstr(lb.last, "inertia"));
+    assert_true(t->p.z[0] == r - d0);
+    d.params.gamma_n = 0;
+    assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+    /* the wall alone: K = kn, so dt = 0.5 zeta / kn and delta halves each step */
+    for (k = 1; k <= 12; k++) {
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+        assert_true(fabs(dem->dt_step - 0.5 * zeta / kn) <= 1e-15 * zeta / kn);
+        /* rounding: z ~ 0.5 carries 1e-16 absolute per step, delta_0 = 0.1 */
+        assert_true(fabs((r - t->p.z[0]) - d0 * pow(0.5, k)) <= 1e-14);
+    }
+    /* the pair (no substratum), at a dt cap 1000x below the bound */
+    while (t->p.count) ibm_pool_remove(&t->p, 0);
+    d.no_substratum = true;
+    d.params.dt = zeta / (2 * kn) * 1e-3;
+    ibm_dem_destroy(dem);
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5 - r + 0.5 * d0, 5, 5, r, PI / 6, 0);
+    add_sphere(&t->p, 5 + r - 0.5 * d0, 5, 5, r, PI / 6, 0);
+    {
+        const double c = 2 * kn / zeta, dt = d.params.dt;
+        const int n = 3000;             /* c t = 3 */
+        double gap;
+        assert_int_equal(ibm_dem_steps(dem, &t->p, (uint64_t)n, NULL), IBM_OK);
+        assert_true(dem->dt_step == dt);
+        gap = 2 * r - fabs(t->p.x[1] - t->p.x[0]);
+        /* the exact discrete solution: roundings only (3000 steps of 1e-16 on x ~ 5) */
+        assert_true(fabs(gap - d0 * pow(1 - c * dt, n)) <= 1e-11 * d0);
+        /* Euler's error against exp(-c t): n (c dt)^2 / 2 = 1.5e-3 relative */
+        assert_true(fabs(gap / (d0 * exp(-3.0)) - 1) < 2e-3);
+        assert_true(fabs(t->p.x[0] + t->p.x[1] - 10) < 1e-12);   /* the centre stays */
+    }
+    /* a free sphere in shear (Stokes drag only, so it takes the flow's
+       velocity): v = shear_rate (z - shear_z0), x moves dt v per step */
+    while (t->p.count) ibm_pool_remove(&t->p, 0);
+    d.params.mu = 1;
+    d.params.viscous = 0;
+    d.params.shear_rate = 0.3;
+    d.params.shear_z0 = 1.0;
+    d.params.dt = 1e-3;
+    assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+    add_sphere(&t->p, 2, 5, 4, r, PI / 6, 0);
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 100, NULL), IBM_OK);
+    assert_true(fabs(t->p.vx[0] - 0.3 * 3.0) <= 1e-15);
+    assert_true(fabs(t->p.x[0] - (2 + 100 * 1e-3 * 0.9)) <= 1e-12);
+    assert_true(t->p.z[0] == 4 && t->p.vz[0] == 0);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* The potential energy of contacts and walls (Hooke), brute force over all
+   pairs with periodic images in x and y. */
+static double contact_energy(const ibm_pool *p, double kn, double L)
+{
+    double E = 0;
+    size_t i, j;
+    for (i = 0; i < p->count; i++) {
+        double h = p->z[i], r = p->outer_radius[i];
+        if (h < r) E += 0.5 * kn * (r - h) * (r - h);
+        for (j = i + 1; j < p->count; j++) {
+            double dx = p->x[i] - p->x[j], dy = p->y[i] - p->y[j], dz = p->z[i] - p->z[j], dd, R = r + p->outer_radius[j];
+            dx -= L * floor(dx / L + 0.5);
+            dy -= L * floor(dy / L + 0.5);
+            dd = sqrt(dx * dx + dy * dy + dz * dz);
+            if (dd < R) E += 0.5 * kn * (R - dd) * (R - dd);
+        }
+    }
+    return E;
+}
+
+/* Gradient descent in the mobility metric, x -= dt M grad E, lowers E at
+   every step when dt lambda_max(M H) < 2 (E(x - dt M g) <= E - dt g'Mg
+   (1 - dt lambda_max / 2)). The step from the Gershgorin bound gives
+   dt lambda_max <= 2 od_safety, so E must never rise, even at od_safety = 1
+   on a dense polydisperse packing; and relax must reach the pressure target. */
+static void test_overdamped_energy_descends(void **state)
+{
+    const size_t n = 200;
+    const double L = 6.0, kn = 2000;
+    const double safety[2] = { 0.5, 1.0 };
+    int c;
+    (void)state;
+    for (c = 0; c < 2; c++) {
+        tpool *t = tpool_new(n);
+        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem *dem = NULL;
+        ibm_dem_report rep;
+        uint64_t s = 7;
+        size_t i;
+        int k;
+        double E, E0, P0;
+        for (i = 0; i < n; i++) {
+            double r = 0.3 + 0.3 * uni(&s);   /* radii 0.3 to 0.6: a stiffness bound that varies */
+            add_sphere(&t->p, L * uni(&s), L * uni(&s), r + 2.0 * uni(&s), r, PI / 6 * 8 * r * r * r, 0);
+        }
+        d.params.overdamped = true;
+        d.params.od_safety = safety[c];
+        d.params.gamma_n = 0;
+        d.params.viscous = 5.0;
+        d.params.dt = 1.0;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        E0 = E = contact_energy(&t->p, kn, L);
+        assert_true(E0 > 0);
+        for (k = 0; k < 300; k++) {
+            double En;
+            assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+            En = contact_energy(&t->p, kn, L);
+            /* 1e-12 relative: the rounding of a sum of a few hundred terms */
+            assert_true(En <= E * (1 + 1e-12));
+            E = En;
+        }
+        assert_true(E < 0.5 * E0);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        P0 = ibm_dem_pressure(dem);
+        d.params.pressure_tol = 1e-3 * fabs(P0);
+        d.params.max_steps = 200000;
+        assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+        assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * fabs(P0));
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+}
+
 /* ---- clusters and detachment -------------------------------------------------------- */
 
 static void test_clusters_constructed(void **state)
@@ -918,6 +1072,245 @@ static void test_phase_in_world(void **state)
     ibm_world_destroy(w);
 }
 
+/* ---- snapshots --------------------------------------------------------------------- */
+
+/* world + dem saved together, loaded into a fresh pair */
+static unsigned char *save_pair(ibm_world *w, ibm_dem *dem, size_t *n)
+{
+    ibm_snap_fn fns[2] = { ibm_world_snapshot, ibm_dem_snapshot };
+    void *objs[2];
+    unsigned char *buf;
+    objs[0] = w; objs[1] = dem;
+    *n = ibm_snapshot_size(fns, objs, 2);
+    buf = (unsigned char *)malloc(*n);
+    assert_non_null(buf);
+    assert_int_equal(ibm_snapshot_save(fns, objs, 2, buf, *n, n, NULL), IBM_OK);
+    return buf;
+}
+
+static ibm_result load_pair(ibm_world *w, ibm_dem *dem, const unsigned char *buf, size_t n, const ibm_logger *log)
+{
+    ibm_snap_fn fns[2] = { ibm_world_snapshot, ibm_dem_snapshot };
+    void *objs[2];
+    objs[0] = w; objs[1] = dem;
+    return ibm_snapshot_load(fns, objs, 2, buf, n, log);
+}
+
+static void assert_same_dem(const ibm_dem *a, const ibm_dem *b)
+{
+    assert_true(a->time == b->time);
+    assert_true(a->steps_total == b->steps_total);
+    assert_true(a->list_builds_total == b->list_builds_total);
+    assert_true(a->detachments_total == b->detachments_total);
+    assert_true(a->n_detached_ids == b->n_detached_ids);
+    {
+        size_t k;
+        for (k = 0; k < a->n_detached_ids; k++) assert_true(a->detached_ids[k] == b->detached_ids[k]);
+    }
+    assert_true(ibm_dem_pressure(a) == ibm_dem_pressure(b));
+    assert_true(ibm_dem_contacts_per_agent(a) == ibm_dem_contacts_per_agent(b));
+}
+
+static void assert_same_pool(const ibm_pool *a, const ibm_pool *b)
+{
+    size_t n = a->count * sizeof(double);
+    assert_int_equal(a->count, b->count);
+    assert_memory_equal(a->id, b->id, a->count * sizeof(uint64_t));
+    assert_memory_equal(a->x, b->x, n); assert_memory_equal(a->y, b->y, n); assert_memory_equal(a->z, b->z, n);
+    assert_memory_equal(a->vx, b->vx, n); assert_memory_equal(a->vy, b->vy, n); assert_memory_equal(a->vz, b->vz, n);
+    assert_memory_equal(a->fx, b->fx, n); assert_memory_equal(a->fy, b->fy, n); assert_memory_equal(a->fz, b->fz, n);
+    assert_memory_equal(a->mass, b->mass, n); assert_memory_equal(a->eps_mass, b->eps_mass, n);
+    assert_memory_equal(a->outer_radius, b->outer_radius, n);
+}
+
+/* The paper's colony, biology then mechanics under shear with detection:
+   2N steps in one go against N steps, save, load into a fresh world and dem,
+   N steps: the same bits (pool, dem counters, the events). */
+typedef struct colony { ibm_world *w; ibm_dem *dem; events ev; } colony;
+
+static void colony_make(colony *c, int seeded)
+{
+    ibm_world_desc wd = ibm_world_default_desc();
+    ibm_dem_desc dd;
+    size_t i;
+    ibm_real S[1] = { 1e-4 };
+    memset(c, 0, sizeof *c);
+    wd.capacity = 4096;
+    wd.seed = 5;
+    assert_int_equal(ibm_world_create(&wd, &c->w), IBM_OK);
+    if (seeded)
+        for (i = 0; i < 12; i++)
+            assert_int_equal(ibm_world_add_agent(c->w, IBM_HET, (20 + 5.0 * (double)i) * 1e-6, 20e-6, 0.5e-6, 0, NULL), IBM_OK);
+    ibm_pool_fill_conc(&c->w->pool, S);
+    dd = ibm_dem_desc_for_world(c->w);
+    dd.params.shear_rate = 0.5;
+    dd.params.cluster_every = 50;
+    dd.params.sort_every = 3;
+    dd.on_detach = on_detach;
+    dd.user = &c->ev;
+    assert_int_equal(ibm_dem_create(&dd, &c->dem), IBM_OK);
+    assert_int_equal(ibm_world_add_phase(c->w, "biology", ibm_bio_phase, NULL, 1, 0), IBM_OK);
+    assert_int_equal(ibm_world_add_phase(c->w, "mechanics", ibm_dem_phase, c->dem, 1, 20), IBM_OK);
+}
+
+static void colony_steps(colony *c, int n)
+{
+    int k;
+    for (k = 0; k < n; k++) assert_int_equal(ibm_world_step(c->w), IBM_OK);
+}
+
+static void colony_free(colony *c)
+{
+    ibm_dem_destroy(c->dem);
+    ibm_world_destroy(c->w);
+}
+
+static void test_snapshot_round_trip_world_and_dem(void **state)
+{
+    colony a, b, fresh;
+    unsigned char *buf;
+    size_t n;
+    (void)state;
+    colony_make(&a, 1);
+    colony_make(&b, 1);
+    colony_steps(&a, 24);
+    colony_steps(&b, 12);
+    buf = save_pair(b.w, b.dem, &n);
+    colony_make(&fresh, 0);
+    assert_int_equal(load_pair(fresh.w, fresh.dem, buf, n, NULL), IBM_OK);
+    assert_same_dem(b.dem, fresh.dem);
+    fresh.ev = b.ev;                       /* the events so far were b's */
+    colony_steps(&fresh, 12);
+    assert_true(a.dem->steps_total > 24);  /* the mechanics did relax */
+    assert_true(a.w->total.divisions > 0); /* and the pool changed under it */
+    assert_same_pool(&a.w->pool, &fresh.w->pool);
+    assert_same_dem(a.dem, fresh.dem);
+    assert_int_equal(a.ev.n, fresh.ev.n);
+    free(buf);
+    colony_free(&a); colony_free(&b); colony_free(&fresh);
+}
+
+/* The detached-id set carries over: B and C leave A (one event); then, as
+   growth would, they are put back on A, moving away again. The dem knows them
+   as detached (the attachment baseline of the next call), so that is no new
+   event, in the dem that never stopped and in the one loaded from a
+   snapshot; a dem that lost the set reports a second. */
+static void detach_scene(ibm_world **w, ibm_dem **dem, events *ev)
+{
+    ibm_world_desc wd = ibm_world_default_desc();
+    ibm_dem_desc d = reduced_desc(8, 10, 10);
+    wd.capacity = 8;
+    assert_int_equal(ibm_world_create(&wd, w), IBM_OK);
+    d.params.kn = 0;             /* kinematics only, as test_detachment_and_open_boundary */
+    d.params.link_slack = 0.01;
+    d.params.cluster_every = 0;  /* checks at the end of each call: the baseline decides */
+    d.on_detach = on_detach;
+    d.user = ev;
+    assert_int_equal(ibm_dem_create(&d, dem), IBM_OK);
+}
+
+static void put_back(ibm_pool *p)
+{
+    size_t b = ibm_pool_find(p, 2), c = ibm_pool_find(p, 3);
+    p->z[b] = 1.5; p->z[c] = 2.5;
+    p->x[b] = p->x[c] = 5;
+    p->vz[b] = p->vz[c] = 1.0;
+}
+
+static void test_snapshot_keeps_detached_set(void **state)
+{
+    ibm_world *w1, *w2, *w3;
+    ibm_dem *d1, *d2, *d3;
+    events e1, e2, e3;
+    unsigned char *buf;
+    size_t n;
+    ibm_snap_fn world_only[1] = { ibm_world_snapshot };
+    (void)state;
+    {
+        memset(&e1, 0, sizeof e1); memset(&e2, 0, sizeof e2); memset(&e3, 0, sizeof e3);
+        detach_scene(&w1, &d1, &e1);
+        add_sphere(&w1->pool, 5, 5, 0.5, 0.5, PI / 6, 0);
+        add_sphere(&w1->pool, 5, 5, 1.5, 0.5, PI / 6, 0);
+        add_sphere(&w1->pool, 5, 5, 2.5, 0.5, PI / 6, 0);
+        w1->pool.vz[1] = w1->pool.vz[2] = 1.0;
+        assert_int_equal(ibm_dem_steps(d1, &w1->pool, 20, NULL), IBM_OK);
+        assert_int_equal(e1.n, 1);
+        assert_int_equal(d1->n_detached_ids, 2);
+        buf = save_pair(w1, d1, &n);
+        detach_scene(&w2, &d2, &e2);
+        assert_int_equal(load_pair(w2, d2, buf, n, NULL), IBM_OK);
+        detach_scene(&w3, &d3, &e3);
+        {
+            void *objs[1];
+            objs[0] = w3;
+            assert_int_equal(ibm_snapshot_load(world_only, objs, 1, buf, n, NULL), IBM_ERR_FORMAT); /* leftover DEM section */
+        }
+        /* the world alone, from a snapshot of the world alone */
+        {
+            void *objs[1];
+            size_t m;
+            unsigned char *wb;
+            objs[0] = w1;
+            m = ibm_snapshot_size(world_only, objs, 1);
+            wb = (unsigned char *)malloc(m);
+            assert_int_equal(ibm_snapshot_save(world_only, objs, 1, wb, m, &m, NULL), IBM_OK);
+            objs[0] = w3;
+            assert_int_equal(ibm_snapshot_load(world_only, objs, 1, wb, m, NULL), IBM_OK);
+            free(wb);
+        }
+        put_back(&w1->pool); put_back(&w2->pool); put_back(&w3->pool);
+        assert_int_equal(ibm_dem_steps(d1, &w1->pool, 20, NULL), IBM_OK);
+        assert_int_equal(ibm_dem_steps(d2, &w2->pool, 20, NULL), IBM_OK);
+        assert_int_equal(ibm_dem_steps(d3, &w3->pool, 20, NULL), IBM_OK);
+        assert_int_equal(e1.n, 1);
+        assert_int_equal(e2.n, 0);           /* the event of the first call was before the snapshot */
+        assert_int_equal(e3.n, 1);           /* without the set: a second event */
+        assert_same_pool(&w1->pool, &w2->pool);
+        assert_same_dem(d1, d2);
+        free(buf);
+        ibm_dem_destroy(d1); ibm_dem_destroy(d2); ibm_dem_destroy(d3);
+        ibm_world_destroy(w1); ibm_world_destroy(w2); ibm_world_destroy(w3);
+    }
+}
+
+/* A dem too small for the snapshot: refused with the numbers, nothing changed. */
+static void test_snapshot_dem_too_small(void **state)
+{
+    ibm_world *w1, *w2;
+    ibm_dem *d1, *d2;
+    ibm_dem_desc small = reduced_desc(1, 10, 10);
+    events e1, e2;
+    unsigned char *buf;
+    size_t n;
+    logbuf lb;
+    double x;
+    (void)state;
+    memset(&e1, 0, sizeof e1); memset(&e2, 0, sizeof e2); memset(&lb, 0, sizeof lb);
+    detach_scene(&w1, &d1, &e1);
+    add_sphere(&w1->pool, 5, 5, 0.5, 0.5, PI / 6, 0);
+    add_sphere(&w1->pool, 5, 5, 1.5, 0.5, PI / 6, 0);
+    add_sphere(&w1->pool, 5, 5, 2.5, 0.5, PI / 6, 0);
+    w1->pool.vz[1] = w1->pool.vz[2] = 1.0;
+    assert_int_equal(ibm_dem_steps(d1, &w1->pool, 20, NULL), IBM_OK);
+    buf = save_pair(w1, d1, &n);
+    detach_scene(&w2, &d2, &e2);
+    ibm_dem_destroy(d2);
+    small.logger.fn = log_keep;
+    small.logger.user = &lb;
+    assert_int_equal(ibm_dem_create(&small, &d2), IBM_OK);
+    add_sphere(&w2->pool, 1, 1, 0.5, 0.5, PI / 6, 0);
+    x = w2->pool.x[0];
+    assert_int_equal(load_pair(w2, d2, buf, n, &small.logger), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "2 detached ids"));
+    assert_non_null(strstr(lb.last, "capacity 1"));
+    assert_int_equal(w2->pool.count, 1);   /* checked before anything is applied */
+    assert_true(w2->pool.x[0] == x);
+    assert_true(d2->steps_total == 0);
+    free(buf);
+    ibm_dem_destroy(d1); ibm_dem_destroy(d2);
+    ibm_world_destroy(w1); ibm_world_destroy(w2);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -926,6 +1319,8 @@ int main(void)
         cmocka_unit_test(test_eps_force_and_break),
         cmocka_unit_test(test_eps_bond_breaks),
         cmocka_unit_test(test_shear_drag),
+        cmocka_unit_test(test_overdamped_wall_pair_and_flow),
+        cmocka_unit_test(test_overdamped_energy_descends),
         cmocka_unit_test(test_viscous_and_displacement_cap),
         cmocka_unit_test(test_bruteforce_many_seeds),
         cmocka_unit_test(test_lammps_scene_10k),
@@ -934,6 +1329,9 @@ int main(void)
         cmocka_unit_test(test_detachment_and_open_boundary),
         cmocka_unit_test(test_dt_guard_and_bad_params),
         cmocka_unit_test(test_phase_in_world),
+        cmocka_unit_test(test_snapshot_round_trip_world_and_dem),
+        cmocka_unit_test(test_snapshot_keeps_detached_set),
+        cmocka_unit_test(test_snapshot_dem_too_small),
     };
     return cmocka_run_group_tests_name("ibm_dem", tests, NULL, NULL);
 }

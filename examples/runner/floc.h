@@ -52,10 +52,9 @@ static void rn_flocs_free(rn_flocs *f)
     memset(f, 0, sizeof *f);
 }
 
-/* Memory for capacity agents and flocs.csv in dir. Returns 0 or -1. */
-static int rn_flocs_init(rn_flocs *f, size_t capacity, const ibm_real period[3], const char *dir)
+/* Memory for capacity agents (nothing is written yet). Returns 0 or -1. */
+static int rn_flocs_init(rn_flocs *f, size_t capacity, const ibm_real period[3])
 {
-    char path[768];
     memset(f, 0, sizeof *f);
     f->on = 1;
     f->capacity = capacity;
@@ -70,16 +69,24 @@ static int rn_flocs_init(rn_flocs *f, size_t capacity, const ibm_real period[3],
     f->prev_mass = (ibm_real *)malloc(capacity * sizeof *f->prev_mass);
     f->match_bytes = ibm_floc_match_mem_size(capacity, capacity, capacity, capacity);
     f->match = malloc(f->match_bytes);
-    snprintf(path, sizeof path, "%s/flocs.csv", dir);
-    f->csv = fopen(path, "w");
     if (!f->label || !f->mass || !f->floc_mass || !f->members || !f->scratch || !f->prev_id || !f->prev_label ||
-        !f->prev_mass || !f->match || !f->csv) {
+        !f->prev_mass || !f->match) {
         rn_flocs_free(f);
         return -1;
     }
-    fprintf(f->csv, "time,step,kind,agents,biomass,parts,part_agents,part_biomass\n");
-    fflush(f->csv);
     return 0;
+}
+
+/* dir/flocs.csv: a new file with its header, or (append, on resume) the
+   existing one, already cut back to its length at the checkpoint. 0 or -1. */
+static int rn_flocs_open(rn_flocs *f, const char *dir, int append)
+{
+    char path[768];
+    snprintf(path, sizeof path, "%s/flocs.csv", dir);
+    f->csv = fopen(path, append ? "a" : "w");
+    if (!f->csv) return -1;
+    if (!append) fprintf(f->csv, "time,step,kind,agents,biomass,parts,part_agents,part_biomass\n");
+    return fflush(f->csv) == 0 ? 0 : -1;
 }
 
 /* One row of flocs.csv: the whole, then the parts as ';'-separated lists. */
@@ -133,6 +140,48 @@ static ibm_result rn_flocs_update(rn_flocs *f, ibm_dem *dem, ibm_world *w, uint6
     f->prev_nc = nc;
     f->have_prev = 1;
     return IBM_OK;
+}
+
+/* The state carried from one step to the next (snapshot section FLOC): the
+   last step's agents, labels and masses for the events of the next, and
+   the cumulative counts. The metrics are recomputed at every step before
+   they are written, so they need not be saved. */
+static ibm_result rn_flocs_snapshot(void *object, ibm_snapshot *s)
+{
+    rn_flocs *f = (rn_flocs *)object;
+    uint64_t u[5];     /* have_prev, prev_n, prev_nc, splits, merges */
+    u[0] = (uint64_t)f->have_prev; u[1] = f->prev_n; u[2] = f->prev_nc; u[3] = f->splits; u[4] = f->merges;
+    ibm_snap_begin_section(s, "FLOC", 1);
+    if (ibm_snap_writing(s)) ibm_snap_put(s, u, sizeof u);
+    else {
+        ibm_snap_get(s, u, sizeof u);
+        if (s->err != IBM_OK) return s->err;
+        if (u[1] > f->capacity || u[2] > u[1] || u[0] > 1) {
+            char msg[160];
+            snprintf(msg, sizeof msg, "flocs: %llu agents in %llu flocs at the last step, above the capacity %zu",
+                     (unsigned long long)u[1], (unsigned long long)u[2], f->capacity);
+            ibm_snap_error(s, IBM_ERR_FORMAT, msg);
+            return s->err;
+        }
+    }
+    ibm_snap_array(s, f->prev_id, (size_t)u[1] * sizeof *f->prev_id);
+    if (!ibm_snap_writing(s) && s->err == IBM_OK && (size_t)u[1] * sizeof(uint32_t) <= s->cap - s->pos) {
+        /* every label names one of the flocs (checked before anything is loaded) */
+        size_t i;
+        for (i = 0; i < (size_t)u[1]; i++) {
+            uint32_t l;
+            memcpy(&l, s->buf + s->pos + i * sizeof l, sizeof l);
+            if (l >= u[2]) { ibm_snap_error(s, IBM_ERR_FORMAT, "flocs: a label beyond the number of flocs"); return s->err; }
+        }
+    }
+    ibm_snap_array(s, f->prev_label, (size_t)u[1] * sizeof *f->prev_label);
+    ibm_snap_array(s, f->prev_mass, (size_t)u[1] * sizeof *f->prev_mass);
+    if (s->mode == IBM_SNAP_LOAD && s->err == IBM_OK) {
+        f->have_prev = (int)u[0]; f->prev_n = (size_t)u[1]; f->prev_nc = (size_t)u[2];
+        f->splits = u[3]; f->merges = u[4];
+    }
+    ibm_snap_end_section(s);
+    return s->err;
 }
 
 static void rn_flocs_header(const rn_flocs *f, FILE *out)

@@ -40,6 +40,7 @@ enum { RN_SUPPLY_TOP = 0, RN_SUPPLY_BOTTOM = 1, RN_SUPPLY_ALL = 2 };
 enum { RN_KIN_TABLE1 = 0, RN_KIN_NITRIFIER = 1 };
 enum { RN_LAYOUT_EVEN = 0, RN_LAYOUT_RANDOM = 1, RN_LAYOUT_CENTER = 2, RN_LAYOUT_CLUSTER = 3 };
 enum { RN_CONTACT_HOOKE = 0, RN_CONTACT_HERTZ = 1 };
+enum { RN_OVERDAMPED = 0, RN_VERLET = 1 };
 enum { RN_SOLVER_MULTIGRID = 0, RN_SOLVER_SOR = 1, RN_SOLVER_JACOBI = 2, RN_SOLVER_EXPLICIT = 3 };
 enum { RN_COUPLING_VOXEL = 0, RN_COUPLING_CIC = 1 };
 enum { RN_FLOCS_AUTO = 0, RN_FLOCS_ON = 1, RN_FLOCS_OFF = 2 };
@@ -65,7 +66,8 @@ typedef struct rn_scene {
     int layout;
     double inoc_d;
     /* [mechanics] */
-    int mech_on, contact;
+    int mech_on, contact, mech_integrator;
+    double od_safety;
     double kn, gamma_n, k_eps, mech_dt, pressure_tol;
     long long mech_max_steps;
     /* [flow] */
@@ -174,7 +176,10 @@ static const rn_key rn_keys[] = {
     RN_R("mechanics", "kn", 1e-4, 0, 1, RN_LO_OPEN, "N/m", kn, "normal contact spring k_n"),
     RN_R("mechanics", "gamma_n", 1e-5, 0, 1, 0, "1/s", gamma_n, "normal contact damping gamma_n"),
     RN_R("mechanics", "k_eps", 5e9, 0, 1e15, 0, "1/s^2", k_eps, "EPS adhesion stiffness per EPS mass (Eq. 5); 0: no adhesion"),
-    RN_R("mechanics", "dt", 0, 0, 1, 0, "s", mech_dt, "DEM time step; 0: the mechanics module's stable default"),
+    RN_E("mechanics", "integrator", RN_OVERDAMPED, "overdamped|verlet", mech_integrator,
+         "overdamped: zeta dx/dt = F + drag (the inertia-free limit of Eq. 3, Stokes friction zeta = 6 pi mu r), explicit Euler at a step from the stability bound; verlet: Eq. 3 with inertia (velocity Verlet, NUFEB's integration)"),
+    RN_R("mechanics", "od_safety", 0.9, 0, 1, RN_LO_OPEN, "-", od_safety, "overdamped: the step as a fraction of the stability bound (Gershgorin)"),
+    RN_R("mechanics", "dt", 0, 0, 1, 0, "s", mech_dt, "DEM time step (verlet) or its cap (overdamped); 0: verlet 1e-7 s, overdamped no cap"),
     RN_R("mechanics", "pressure_tolerance", 0, 0, 1e6, 0, "Pa", pressure_tol, "relaxation ends when the growth-induced pressure is below this; 0: the module's default"),
     RN_I("mechanics", "max_steps", 0, 0, 100000000, mech_max_steps, "cap on DEM steps per relaxation; 0: the module's default"),
 
@@ -186,7 +191,7 @@ static const rn_key rn_keys[] = {
     RN_R("flow", "start_height", 0, 0, 1e-2, 0, "m", flow_start_height, "... at which the biofilm's maximum height has reached this"),
     RN_R("flow", "duration", 0, 0, 1e9, 0, "s", flow_duration, "the run stops this long after the flow started; 0: no such stop"),
     RN_R("flow", "mechanics_time", 0, 0, 10, 0, "s", flow_mech_time,
-         "under flow, each biological step's mechanics runs this long (mechanics_time / [mechanics] dt DEM steps: a strain shear_rate * mechanics_time per step) instead of relaxing to the pressure tolerance; 0: relax"),
+         "under flow, each biological step's mechanics runs this long (a strain shear_rate * mechanics_time per step; verlet: mechanics_time / dt DEM steps) instead of relaxing to the pressure tolerance; 0: relax"),
 
     RN_I("run", "seed", 1, 0, 4294967295.0, seed, "random seed (division, excretion, random inoculum); --seed overrides"),
     RN_R("run", "dt", 1000, 0, 1e5, RN_LO_OPEN, "s", dt, "biological step dt_bio"),
@@ -608,6 +613,10 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
         rn_key_error(o, "run", "capacity", "%lld is below the %lld inoculated cells", s->capacity, s->n_het + s->n_aob + s->n_nob);
         return -1;
     }
+    if (s->inoc_d > s->lx || s->inoc_d > s->ly || s->inoc_d > s->lz) {
+        rn_key_error(o, "inoculum", "diameter", "cells of %g m do not fit in the %g x %g x %g m box", s->inoc_d, s->lx, s->ly, s->lz);
+        return -1;
+    }
     if ((double)(s->n_het + s->n_aob + s->n_nob) * s->inoc_d * s->inoc_d > s->lx * s->ly) {
         rn_key_error(o, "inoculum", "het", "%lld cells of %g m do not fit side by side on the %g x %g m substratum",
                      s->n_het + s->n_aob + s->n_nob, s->inoc_d, s->lx, s->ly);
@@ -653,8 +662,9 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
         rn_key_error(o, "flow", "mechanics_time", "%g s is set but shear_rate is 0", s->flow_mech_time);
         return -1;
     }
-    /* 1e-7 s: the mechanics module's default dt */
-    if (s->flow_mech_time > 0 && s->flow_mech_time / (s->mech_dt > 0 ? s->mech_dt : 1e-7) > 1e8) {
+    /* Verlet steps are dt each (1e-7 s: the mechanics module's default);
+       overdamped steps come from the stability bound at run time */
+    if (s->flow_mech_time > 0 && s->mech_integrator == RN_VERLET && s->flow_mech_time / (s->mech_dt > 0 ? s->mech_dt : 1e-7) > 1e8) {
         rn_key_error(o, "flow", "mechanics_time", "%g s is more than 1e8 DEM steps of %g s", s->flow_mech_time,
                      s->mech_dt > 0 ? s->mech_dt : 1e-7);
         return -1;
