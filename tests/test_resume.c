@@ -45,6 +45,21 @@ static char g_tmp[256];
     "--set", "output.png_width=64"
 #define ROWS 37                      /* stats.csv rows: step 0 and 36 steps */
 
+/* The floc scene: tiny.ini without a substratum, 8 HET cells in a cluster,
+   the bulk held on all six faces, and from t = 16000 s a shear about the
+   floc's centre without EPS adhesion, a fixed 0.02 s of mechanics per step,
+   so that the floc breaks up and flocs.csv gets splits and merges: the floc
+   tracker's state (the last step's labels, the cumulative counts) and
+   flocs.csv must survive a checkpoint. 24 steps, a checkpoint every 3. */
+static const char *const g_floc_args[] = {
+    "tests/scenes/tiny.ini", "--quiet", "--checkpoint-every", "3", "--set", "domain.substratum=false",
+    "--set", "inoculum.layout=cluster", "--set", "inoculum.het=8", "--set", "grid.mode=solve", "--set", "grid.supply=all",
+    "--set", "run.stop_time=24000", "--set", "flow.shear_rate=50", "--set", "flow.start_time=16000",
+    "--set", "flow.rest_height=16e-6", "--set", "flow.advection=false", "--set", "flow.mechanics_time=0.02",
+    "--set", "mechanics.k_eps=0", "--set", "output.png_width=64", NULL };
+#define FLOC_ROWS 25                 /* step 0 and 24 steps */
+static int g_floc;                   /* start_run runs the floc scene */
+
 /* ---- helpers ------------------------------------------------------------- */
 
 static char *slurp(const char *path, size_t *len)
@@ -99,7 +114,15 @@ static pid_t start_run(const char *dir)
         snprintf(log, sizeof log, "%s.log", dir);
         fd = open(log, O_WRONLY | O_CREAT | O_TRUNC, 0666);
         if (fd >= 0) { dup2(fd, 1); dup2(fd, 2); close(fd); }
-        execl(g_ibm, "ibm", "run", SCENE_ARGS, "--out", dir, (char *)NULL);
+        if (g_floc) {
+            const char *argv[64];
+            int n = 0, k;
+            argv[n++] = "ibm"; argv[n++] = "run";
+            for (k = 0; g_floc_args[k]; k++) argv[n++] = g_floc_args[k];
+            argv[n++] = "--out"; argv[n++] = dir; argv[n] = NULL;
+            execv(g_ibm, (char *const *)argv);
+        } else
+            execl(g_ibm, "ibm", "run", SCENE_ARGS, "--out", dir, (char *)NULL);
         _exit(127);
     }
     return pid;
@@ -330,6 +353,42 @@ static void test_kill_and_resume(void **state)
     fprintf(stderr, "test_resume: %d kills, %d files compared\n", killed, compared);
     assert_true(killed >= 6);
     assert_true(compared >= 9 * 10);
+}
+
+/* The floc scene killed before the flow, just after it started and late in
+   it, and resumed: flocs.csv and the floc columns of stats.csv are those of
+   the uninterrupted run. */
+static void test_kill_and_resume_flocs(void **state)
+{
+    static const int at_rows[] = { 6, 19, 24 };
+    static const long extra[] = { 200, 0, 900 };
+    char ref[512], path[600];
+    int c, st, killed = 0, compared = 0;
+    pid_t pid;
+    (void)state;
+    g_floc = 1;
+    snprintf(ref, sizeof ref, "%s/floc_ref", g_tmp);
+    pid = start_run(ref);
+    assert_int_equal(waitpid(pid, &st, 0), pid);
+    assert_true(WIFEXITED(st) && WEXITSTATUS(st) == 0);
+    snprintf(path, sizeof path, "%s/stats.csv", ref);
+    assert_int_equal(lines_of(path), 1 + FLOC_ROWS);
+    snprintf(path, sizeof path, "%s/flocs.csv", ref);
+    assert_true(lines_of(path) > 10);          /* the floc breaks up: the events are exercised */
+    for (c = 0; c < (int)(sizeof at_rows / sizeof at_rows[0]); c++) {
+        char dir[512];
+        snprintf(dir, sizeof dir, "%s/floc_kill_%d", g_tmp, c);
+        pid = start_run(dir);
+        killed += kill_after_rows(pid, dir, at_rows[c], extra[c]);
+        pid = start_resume(dir);
+        assert_int_equal(waitpid(pid, &st, 0), pid);
+        assert_true(WIFEXITED(st) && WEXITSTATUS(st) == 0);
+        compared += same_tree(ref, dir, "");
+    }
+    g_floc = 0;
+    fprintf(stderr, "test_resume (flocs): %d kills, %d files compared\n", killed, compared);
+    assert_true(killed >= 2);
+    assert_true(compared >= 3 * 10);
 }
 
 /* Resuming a run that finished changes nothing and says so. */
@@ -626,6 +685,7 @@ int main(int argc, char **argv)
 {
     const struct CMUnitTest tests[] = {
         cmocka_unit_test(test_kill_and_resume),
+        cmocka_unit_test(test_kill_and_resume_flocs),
         cmocka_unit_test(test_resume_finished_run),
         cmocka_unit_test(test_refuse_corrupt_checkpoint),
         cmocka_unit_test(test_refuse_truncated_checkpoint),

@@ -528,6 +528,8 @@ static void read_csv(const char *path, table *t)
     free(doc);
 }
 
+static double rel(double a, double b) { return fabs(a - b) / fabs(b); }
+
 static void run_tiny(const char *name, const char *extra, char *dir, size_t n)
 {
     char *out = NULL;
@@ -570,6 +572,93 @@ static void test_run_mass_balance(void **state)
     assert_true(cell(&t, t.rows - 1, "agents") > 4);       /* it grew and divided */
     assert_true(cell(&t, t.rows - 1, "divisions") > 0);
     assert_true(cell(&t, t.rows - 1, "relax_steps") > 0);  /* the mechanics ran */
+    free(t.v);
+}
+
+/* A small floc without a substratum (tiny.ini: 8 HET cells of 1 um in a
+   2 x 2 x 2 cluster at the box's centre, the bulk on all six faces), grown
+   8 steps and then sheared about its centre without EPS adhesion so that it
+   breaks up. Checked against expectations that do not come from the code:
+   - flocs.csv and the floc columns of stats.csv are there, named as documented;
+   - step 0, the inoculum: one floc of the 8 touching cells holding all the
+     biomass; its equivalent diameter is that of 8 unit spheres, 2 um; its
+     radius of gyration that of 8 spheres of radius r = 0.5 um with centres
+     at (+-0.5, +-0.5, +-0.5) um: R_g^2 = 3 x 0.5^2 + 3/5 r^2 = 0.9 um^2;
+   - the ledger holds at every step (as test_run_mass_balance): no wall, no
+     open face, nothing leaves;
+   - the largest floc never holds more agents or biomass than the run;
+   - the cumulative floc_splits and floc_merges of each row of stats.csv are
+     the numbers of split and merge rows of flocs.csv up to that step, and
+     every event row lists as many parts (>= 2) as it says;
+   - the shear breaks the floc: more flocs and splits at the end than before it. */
+static void test_floc_scene(void **state)
+{
+    static const char *const cols[] = { "flocs", "floc_agents", "floc_biomass", "floc_eq_diameter", "floc_radius_gyration",
+                                        "floc_fractal_dimension", "floc_fit_rmin", "floc_fit_rmax", "floc_splits", "floc_merges" };
+    char dir[512], path[600], *doc, *line, *save = NULL;
+    table t;
+    int r, k, rows = 0, flow_row = -1;
+    long splits_upto[64], merges_upto[64];
+    double m0;
+    (void)state;
+    run_tiny("floc", "--set domain.substratum=false --set inoculum.layout=cluster --set inoculum.het=8 "
+             "--set grid.mode=solve --set grid.supply=all --set run.stop_time=16000 --set flow.shear_rate=50 "
+             "--set flow.start_time=8000 --set flow.rest_height=16e-6 --set flow.advection=false "
+             "--set flow.mechanics_time=0.02 --set mechanics.k_eps=0", dir, sizeof dir);
+    snprintf(path, sizeof path, "%s/stats.csv", dir);
+    read_csv(path, &t);
+    assert_int_equal(t.rows, 17);
+    for (k = 0; k < (int)(sizeof cols / sizeof cols[0]); k++) assert_true(col_of(&t, cols[k]) >= 0);
+    assert_int_equal((int)cell(&t, 0, "flocs"), 1);
+    assert_int_equal((int)cell(&t, 0, "floc_agents"), 8);
+    assert_true(rel(cell(&t, 0, "floc_biomass"), cell(&t, 0, "total_mass")) < 1e-12);
+    assert_true(rel(cell(&t, 0, "floc_eq_diameter"), 2e-6) < 1e-8);          /* 9 digits written */
+    assert_true(rel(cell(&t, 0, "floc_radius_gyration"), sqrt(0.9) * 1e-6) < 1e-8);
+    m0 = cell(&t, 0, "total_mass");
+    for (r = 0; r < t.rows; r++) {
+        double lhs = cell(&t, r, "total_mass") - m0;
+        double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
+        assert_true(fabs(lhs - rhs) <= 1e-12 * cell(&t, r, "total_mass"));
+        assert_true(cell(&t, r, "left") == 0);
+        assert_true(cell(&t, r, "floc_agents") <= cell(&t, r, "agents"));
+        assert_true(cell(&t, r, "floc_biomass") <= cell(&t, r, "total_mass") * (1 + 1e-12));
+        if (flow_row < 0 && cell(&t, r, "shear_rate") > 0) flow_row = r;
+    }
+    assert_true(flow_row > 0 && flow_row < t.rows - 2);
+    /* flocs.csv: its header, its rows counted per step */
+    snprintf(path, sizeof path, "%s/flocs.csv", dir);
+    doc = slurp(path, NULL);
+    assert_non_null(doc);
+    line = strtok_r(doc, "\n", &save);
+    assert_non_null(line);
+    assert_string_equal(line, "time,step,kind,agents,biomass,parts,part_agents,part_biomass");
+    for (r = 0; r < 64; r++) splits_upto[r] = merges_upto[r] = 0;
+    while ((line = strtok_r(NULL, "\n", &save)) != NULL) {
+        char kind[16], agents[4096], masses[4096];
+        double time, biomass;
+        int step, n, parts, na = 1, nm = 1;
+        const char *c;
+        assert_true(strlen(line) < 4000);
+        n = sscanf(line, "%lf,%d,%15[a-z],%d,%lf,%d,%4095[0-9;],%4095[-+0-9.e;]", &time, &step, kind, &r, &biomass, &parts, agents, masses);
+        assert_int_equal(n, 8);
+        assert_true(step >= 1 && step < t.rows && fabs(time - 1000.0 * step) < 1e-6);
+        assert_true(r >= 1 && biomass > 0 && parts >= 2);
+        for (c = agents; *c; c++) na += *c == ';';
+        for (c = masses; *c; c++) nm += *c == ';';
+        assert_int_equal(na, parts);
+        assert_int_equal(nm, parts);
+        assert_true(!strcmp(kind, "split") || !strcmp(kind, "merge"));
+        for (k = step; k < 64; k++) { if (kind[0] == 's') splits_upto[k]++; else merges_upto[k]++; }
+        rows++;
+    }
+    for (r = 0; r < t.rows; r++) {
+        assert_int_equal((long)cell(&t, r, "floc_splits"), splits_upto[r]);
+        assert_int_equal((long)cell(&t, r, "floc_merges"), merges_upto[r]);
+    }
+    assert_true(rows > 0);
+    assert_true(cell(&t, t.rows - 1, "flocs") > cell(&t, flow_row - 1, "flocs"));
+    assert_true(cell(&t, t.rows - 1, "floc_splits") > cell(&t, flow_row - 1, "floc_splits"));
+    free(doc);
     free(t.v);
 }
 
@@ -1234,6 +1323,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_docs_match_key_table),
         cmocka_unit_test(test_shipped_scenes_check),
         cmocka_unit_test(test_run_mass_balance),
+        cmocka_unit_test(test_floc_scene),
         cmocka_unit_test(test_same_seed_same_files),
         cmocka_unit_test(test_vtk_and_dump_read_back),
         cmocka_unit_test(test_png_decodes),
