@@ -563,7 +563,9 @@ IBM_API double ibm_world_volume_fraction(const ibm_world *w);
                           [fit_rmin, fit_rmax] = [3 mean outer radius,
                           0.8 max |r_i - c|], M(r) the mass within r of c;
                           0 (and the range 0) when that range is shorter than
-                          a factor 2 or there are fewer than 10 agents. */
+                          a factor 2, there are fewer than 10 agents, or no
+                          mass lies within fit_rmin of c (a ring or a thread
+                          around a periodic axis, its centre in empty space). */
 typedef struct ibm_aggregate {
     size_t agents;
     double mass;                   /* kg, cells and shells */
