@@ -664,6 +664,37 @@ static void test_refuse_options(void **state)
     free(out);
 }
 
+/* The floc tracker's section with a label beyond its number of flocs (the
+   CRC re-sealed, so only the section's own check can catch it). */
+static void test_refuse_bad_floc_section(void **state)
+{
+    static const char *const want[] = { "flocs: a label beyond the number of flocs", "cannot be resumed", NULL };
+    char dir[512];
+    unsigned char *b, *f = NULL;
+    size_t n, k;
+    uint64_t u[5];
+    uint32_t bad = 0xffffffffu;
+    pid_t pid;
+    (void)state;
+    g_floc = 1;
+    snprintf(dir, sizeof dir, "%s/floc_bad", g_tmp);
+    pid = start_run(dir);
+    assert_int_equal(kill_after_rows(pid, dir, 1 + 11, 0), 1);
+    g_floc = 0;
+    b = read_ckpt(dir, &n);
+    assert_non_null(b);
+    for (k = 0; k + 4 <= n; k++) if (!memcmp(b + k, "FLOC", 4)) { f = b + k; break; }
+    assert_non_null(f);
+    /* tag, version (4), length (8); have_prev, n, n_flocs, splits, merges; ids; labels */
+    memcpy(u, f + 16, sizeof u);
+    assert_true(u[0] == 1 && u[1] > 8 && u[2] >= 1);
+    memcpy(f + 16 + sizeof u + u[1] * 8, &bad, 4);
+    reseal(b, n);
+    write_ckpt(dir, b, n);
+    expect_refused(dir, want);
+    free(b);
+}
+
 /* ---- setup ------------------------------------------------------------------- */
 
 static int make_tmp(void **state)
@@ -696,6 +727,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_refuse_outputs_cut_short),
         cmocka_unit_test(test_refuse_not_finite_state),
         cmocka_unit_test(test_refuse_options),
+        cmocka_unit_test(test_refuse_bad_floc_section),
     };
     const char *slash = strrchr(argv[0], '/');
     (void)argc;

@@ -158,8 +158,9 @@ static ibm_result rn_flocs_snapshot(void *object, ibm_snapshot *s)
         if (s->err != IBM_OK) return s->err;
         if (u[1] > f->capacity || u[2] > u[1] || u[0] > 1) {
             char msg[160];
-            snprintf(msg, sizeof msg, "flocs: %llu agents in %llu flocs at the last step, above the capacity %zu",
-                     (unsigned long long)u[1], (unsigned long long)u[2], f->capacity);
+            snprintf(msg, sizeof msg, "flocs: the last step's %llu agents in %llu flocs (flag %llu) are not a state of "
+                     "a run of capacity %zu", (unsigned long long)u[1], (unsigned long long)u[2],
+                     (unsigned long long)u[0], f->capacity);
             ibm_snap_error(s, IBM_ERR_FORMAT, msg);
             return s->err;
         }
