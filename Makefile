@@ -19,7 +19,7 @@ TESTS    = $(patsubst tests/%.c,$(BUILD)/%,$(wildcard tests/test_*.c))
 BENCHES  = $(patsubst bench/%.c,$(BUILD)/%,$(wildcard bench/bench_*.c))
 EXAMPLES = $(patsubst examples/%.c,$(BUILD)/%,$(wildcard examples/*.c))
 
-.PHONY: all run test check sanitize valgrind bench fuzz install clean help cmocka-present readme-example
+.PHONY: all run test check sanitize valgrind bench fuzz install clean help cmocka-present readme-example reproduce
 
 all: $(EXAMPLES) $(BENCHES)
 
@@ -30,6 +30,7 @@ help:
 	@echo "make sanitize  the test suite under ASan + UBSan"
 	@echo "make valgrind  the test suite under valgrind memcheck"
 	@echo "make bench     build and run the benchmarks (print tables)"
+	@echo "make reproduce run the paper's scenes (REPLICATES=$(REPLICATES), JOBS=$(JOBS); hours) and write docs/reproduction.md"
 	@echo "make fuzz      each libFuzzer target for FUZZ_SECONDS (default $(FUZZ_SECONDS)) seconds"
 	@echo "make install   headers and ibm.pc into PREFIX ($(PREFIX))"
 	@echo "make clean     remove $(BUILD)/"
@@ -51,6 +52,13 @@ $(BUILD)/ibm: $(wildcard examples/runner/*.h)
 
 run: $(BUILD)/ibm
 	./$(BUILD)/ibm run scenes/default.ini --out out/default
+
+# the paper's figures (tools/reproduce.py: python3's standard library; plots with gnuplot
+# where installed). Long: not part of `make test`. REPRODUCE_ARGS=--reuse keeps finished runs.
+REPLICATES ?= 5
+JOBS ?= 2
+reproduce: $(BUILD)/ibm
+	python3 tools/reproduce.py --replicates $(REPLICATES) --jobs $(JOBS) $(REPRODUCE_ARGS)
 
 cmocka-present:
 	@sh tests/need_cmocka.sh
