@@ -245,6 +245,7 @@ typedef struct ibm_grid_params {
     int nu1, nu2;                             /* MG pre/post sweeps; 0: 2 */
     int coarse_sweeps;                        /* MG coarsest level; 0: 40 */
     int check_period;                         /* SOR: sweeps between residual checks; 0: 4 */
+    ibm_real fmg_above;                       /* MG: full-multigrid start above this residual; 0: 1e-3, < 0: never */
     ibm_real skip_tol;                        /* see SKIPPING (1e-6); 0: skip only if identical */
     bool cic;                                 /* cloud-in-cell deposit, trilinear sense */
     bool reactor;                             /* bulk from the reactor balance */
@@ -293,6 +294,11 @@ typedef struct ibm_grid_level {
     int *pi[3];                     /* prolongation from level+1: 2 coarse indices per fine index */
     ibm_real *pw[3];                /* and their weights */
     ibm_real *wd[3], *xc[3];        /* width and centre of each slab (in h) */
+    /* the nonlinear problem on this level, for full multigrid (level 0: the grid's own arrays) */
+    ibm_real *b;                    /* right-hand side from Dirichlet faces */
+    ibm_real *mass;                 /* per group: sum of the fine densities over the aggregate */
+    ibm_real *s;                    /* the solute being solved, on this level */
+    unsigned char *act;             /* some mass > 0: the reaction is evaluated */
 } ibm_grid_level;
 
 typedef struct ibm_grid {
@@ -310,10 +316,13 @@ typedef struct ibm_grid {
     ibm_real *density;              /* n_groups x n: biomass per volume (kg/m^3) */
     unsigned char *filled;          /* an agent's centre is in the voxel (biofilm D) */
     unsigned char *active;          /* some density > 0 (reaction evaluated) */
+    bool present[IBM_MAX_GROUPS];   /* some density of the group > 0 */
     ibm_real *b;                    /* constant right-hand side from Dirichlet faces */
     ibm_real *save;                 /* the field before a solve (restored on divergence) */
     ibm_real *snap;                 /* densities at the last full solve (skipping) */
     ibm_real *row;                  /* nx: neighbour sums of one row */
+    ibm_real *aa_x, *aa_f;          /* MG acceleration: the previous iterate and its correction */
+    bool aa_have;                   /* they hold a step of this solve */
     ibm_real bulk_solved[IBM_MAX_SOLUTES];
     bool solved[IBM_MAX_SOLUTES];
     ibm_grid_report last[IBM_MAX_SOLUTES];
@@ -428,6 +437,22 @@ extern "C" {
 
 #define IBM__G_PI 3.14159265358979323846
 #define IBM__G_FLOOR 0.1   /* positivity: an update keeps at least this fraction */
+#define IBM__G_NU1 2       /* MG pre-smoothing sweeps (params.nu1 = 0) */
+#define IBM__G_NU2 1       /* MG post-smoothing sweeps (params.nu2 = 0) */
+/* Work counted for the passes that are not stencil sweeps, in smoothing
+   sweeps of the finer level: their measured cost (restriction 0.11,
+   prolongation 0.6, a pointwise update 0.05-0.1 of a red-black sweep on
+   30 x 12 x 30 and 128 x 128 x 64), rounded up. */
+#define IBM__G_W_RESTRICT 0.25
+#define IBM__G_W_PROLONG 0.75
+#define IBM__G_W_POINTWISE 0.25
+#define IBM__G_W_HALF_RESIDUAL 0.75   /* the residual of one colour (measured 0.5-0.6) */
+#define IBM__G_FMG_ABOVE 1e-3  /* full multigrid start when the start's residual is above (params.fmg_above = 0) */
+#ifndef IBM__G_FMG_CYCLES
+#define IBM__G_FMG_CYCLES 1
+#endif
+   /* Newton V-cycles per level in full multigrid */
+#define IBM__G_FMG_COARSE_NEWTON 4 /* Newton steps on the coarsest level */
 
 IBM_API const char *ibm_grid_version(void) { return "0.2.0"; }
 
@@ -644,6 +669,8 @@ static size_t ibm__g_layout(ibm_grid *g, int nx, int ny, int nz, int ns, int ngr
     g->snap = ibm__g_reals(&a, n * (size_t)(ngr > 0 ? ngr : 1));
     g->b = ibm__g_reals(&a, n);
     g->save = ibm__g_reals(&a, n);
+    g->aa_x = ibm__g_reals(&a, n);
+    g->aa_f = ibm__g_reals(&a, n);
     g->row = ibm__g_reals(&a, (size_t)nx);
     g->filled = (unsigned char *)ibm__g_take(&a, n);
     g->active = (unsigned char *)ibm__g_take(&a, n);
@@ -667,6 +694,14 @@ static size_t ibm__g_layout(ibm_grid *g, int nx, int ny, int nz, int ns, int ngr
         L->wd[0] = ibm__g_reals(&a, (size_t)nx); L->xc[0] = ibm__g_reals(&a, (size_t)nx);
         L->wd[1] = ibm__g_reals(&a, (size_t)ny); L->xc[1] = ibm__g_reals(&a, (size_t)ny);
         L->wd[2] = ibm__g_reals(&a, (size_t)nz); L->xc[2] = ibm__g_reals(&a, (size_t)nz);
+        if (l == 0) {   /* the grid's arrays; L->s is pointed at the field by a solve */
+            L->b = g->b; L->mass = g->density; L->act = g->active;
+        } else {
+            L->b = ibm__g_reals(&a, L->n);
+            L->mass = ibm__g_reals(&a, L->n * (size_t)(ngr > 0 ? ngr : 1));
+            L->s = ibm__g_reals(&a, L->n);
+            L->act = (unsigned char *)ibm__g_take(&a, L->n);
+        }
         g->n_levels = l + 1;
         last = (nx <= 2 && ny <= 2 && nz <= 2) || l == IBM_GRID_MAX_LEVELS - 1;
         if (last) break;
@@ -866,9 +901,11 @@ IBM_API void ibm_grid_biomass_changed(ibm_grid *g)
 {
     size_t v;
     int gr;
+    for (gr = 0; gr < IBM_MAX_GROUPS; gr++) g->present[gr] = false;
     for (v = 0; v < g->n; v++) {
         unsigned char a = 0;
-        for (gr = 0; gr < g->n_groups; gr++) if (g->density[(size_t)gr * g->n + v] != 0) a = 1;
+        for (gr = 0; gr < g->n_groups; gr++)
+            if (g->density[(size_t)gr * g->n + v] != 0) { a = 1; g->present[gr] = true; }
         g->active[v] = a;
         g->filled[v] = a;
     }
@@ -951,10 +988,12 @@ IBM_API ibm_result ibm_grid_deposit(ibm_grid *g, const ibm_pool *p)
             rho[ibm_grid_index(g, i1, j1, k1)] += m * tx * ty * tz;
         }
     }
+    for (a = 0; a < IBM_MAX_GROUPS; a++) g->present[a] = false;
     for (a = 0; a < g->n; a++) {
         int gr;
         unsigned char act = 0;
-        for (gr = 0; gr < g->n_groups; gr++) if (g->density[(size_t)gr * g->n + a] != 0) act = 1;
+        for (gr = 0; gr < g->n_groups; gr++)
+            if (g->density[(size_t)gr * g->n + a] != 0) { act = 1; g->present[gr] = true; }
         g->active[a] = act;
     }
     g->built_solute = -1;
@@ -1082,6 +1121,33 @@ static ibm_real ibm__g_fdist(const ibm_grid_level *L, int d, int f, bool periodi
     return 0.5 * w[f == 0 ? 0 : n - 1];
 }
 
+/* L->b: what the Dirichlet faces of level L bring in from the bulk value Sb
+   (the face's conductance, and its inflowing advection, times Sb). */
+static void ibm__g_dirichlet_rhs(const ibm_grid *g, ibm_grid_level *L, ibm_real Sb)
+{
+    int nx = L->nx, ny = L->ny, nz = L->nz, i, j, k;
+    size_t sxy = (size_t)nx * ny, p;
+    ibm_real *b = L->b;
+    memset(b, 0, L->n * sizeof(ibm_real));
+    for (k = 0; k < nz; k++)
+        for (j = 0; j < ny; j++) {
+            size_t row = (size_t)nx * ((size_t)j + (size_t)ny * (size_t)k);
+            size_t qx = (size_t)(nx + 1) * ((size_t)j + (size_t)ny * (size_t)k);
+            if (g->p.bc[0] == IBM_BC_DIRICHLET) b[row] += (L->kx[qx] + ibm__g_pos(L->ax[qx])) * Sb;
+            if (g->p.bc[1] == IBM_BC_DIRICHLET) b[row + (size_t)nx - 1] += (L->kx[qx + (size_t)nx] + ibm__g_pos(-L->ax[qx + (size_t)nx])) * Sb;
+        }
+    for (k = 0; k < nz; k++)
+        for (i = 0; i < nx; i++) {
+            size_t c0 = (size_t)i + sxy * (size_t)k, base = (size_t)i + (size_t)nx * (size_t)(ny + 1) * (size_t)k;
+            if (g->p.bc[2] == IBM_BC_DIRICHLET) b[c0] += L->ky[base] * Sb;
+            if (g->p.bc[3] == IBM_BC_DIRICHLET) b[c0 + (size_t)nx * (size_t)(ny - 1)] += L->ky[base + (size_t)nx * (size_t)ny] * Sb;
+        }
+    for (p = 0; p < sxy; p++) {
+        if (g->p.bc[4] == IBM_BC_DIRICHLET) b[p] += L->kz[p] * Sb;
+        if (g->p.bc[5] == IBM_BC_DIRICHLET) b[p + sxy * (size_t)(nz - 1)] += L->kz[p + sxy * (size_t)nz] * Sb;
+    }
+}
+
 /* The fine operator of solute s (faces, dbase, b) and the coarse levels. */
 static void ibm__g_build(ibm_grid *g, int s)
 {
@@ -1122,25 +1188,7 @@ static void ibm__g_build(ibm_grid *g, int s)
     }
 #undef IBM__GD
     ibm__g_dbase(L);
-    /* b: what Dirichlet faces bring in from the bulk value */
-    memset(g->b, 0, g->n * sizeof(ibm_real));
-    for (k = 0; k < nz; k++)
-        for (j = 0; j < ny; j++) {
-            size_t row = (size_t)nx * ((size_t)j + (size_t)ny * (size_t)k);
-            size_t qx = (size_t)(nx + 1) * ((size_t)j + (size_t)ny * (size_t)k);
-            if (g->p.bc[0] == IBM_BC_DIRICHLET) g->b[row] += (L->kx[qx] + ibm__g_pos(L->ax[qx])) * Sb;
-            if (g->p.bc[1] == IBM_BC_DIRICHLET) g->b[row + (size_t)nx - 1] += (L->kx[qx + (size_t)nx] + ibm__g_pos(-L->ax[qx + (size_t)nx])) * Sb;
-        }
-    for (k = 0; k < nz; k++)
-        for (i = 0; i < nx; i++) {
-            size_t c0 = (size_t)i + sxy * (size_t)k, base = (size_t)i + (size_t)nx * (size_t)(ny + 1) * (size_t)k;
-            if (g->p.bc[2] == IBM_BC_DIRICHLET) g->b[c0] += L->ky[base] * Sb;
-            if (g->p.bc[3] == IBM_BC_DIRICHLET) g->b[c0 + (size_t)nx * (size_t)(ny - 1)] += L->ky[base + (size_t)nx * (size_t)ny] * Sb;
-        }
-    for (p = 0; p < sxy; p++) {
-        if (g->p.bc[4] == IBM_BC_DIRICHLET) g->b[p] += L->kz[p] * Sb;
-        if (g->p.bc[5] == IBM_BC_DIRICHLET) g->b[p + sxy * (size_t)(nz - 1)] += L->kz[p + sxy * (size_t)nz] * Sb;
-    }
+    ibm__g_dirichlet_rhs(g, L, Sb);
     /* coarse levels: a coarse face conducts the sum of D A over its fine
        faces divided by the coarse centre distance (re-discretisation on
        slabs of unequal width); advection is summed */
@@ -1200,6 +1248,7 @@ static void ibm__g_build(ibm_grid *g, int s)
         if (per[1] && C->ny == 1) for (v = 0; v < (size_t)2 * C->nx * C->nz; v++) C->ky[v] = 0;
         if (per[2] && C->nz == 1) for (v = 0; v < (size_t)2 * C->nx * C->ny; v++) C->kz[v] = 0;
         ibm__g_dbase(C);
+        ibm__g_dirichlet_rhs(g, C, Sb);
     }
     g->built_solute = s;
 }
@@ -1239,29 +1288,62 @@ static ibm_real ibm__g_dnorm(const ibm_grid *g)
     return s > 0 ? s : 1;
 }
 
-/* Nonlinear residual of solute s for field S into out (may be NULL); rd
-   (may be NULL) gets the Newton diagonal h^2 max(-dR, 0). Returns ||r||_2. */
-static ibm_real ibm__g_residual(const ibm_grid *g, int s, const ibm_real *S, ibm_real *out, ibm_real *rd)
+/* The reaction of coarse voxel v = (i, j, k) of level L, an aggregate of vol
+   fine voxels, with the solute's value Sv: vol R and vol dR/dS at the
+   aggregate's mean densities (exact for kinetics linear in the biomass,
+   as the paper's), the other solutes taken at the aggregate's first fine
+   voxel. Only full multigrid's starting guess comes from it. */
+static void ibm__g_react_coarse(const ibm_grid *g, int s, const ibm_grid_level *L, int i, int j, int k,
+                                ibm_real Sv, ibm_real *R, ibm_real *dR)
 {
-    const ibm_grid_level *L = &g->lev[0];
+    ibm_real c[IBM_MAX_SOLUTES], rho[IBM_MAX_GROUPS], RR[IBM_MAX_SOLUTES], dd[IBM_MAX_SOLUTES];
+    ibm_real vol = L->wd[0][i] * L->wd[1][j] * L->wd[2][k];
+    size_t v = (size_t)i + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
+    size_t f = ibm_grid_index(g, (int)(L->xc[0][i] - 0.5 * L->wd[0][i] + 0.5), (int)(L->xc[1][j] - 0.5 * L->wd[1][j] + 0.5),
+                              (int)(L->xc[2][k] - 0.5 * L->wd[2][k] + 0.5));
+    int q;
+    for (q = 0; q < g->n_solutes; q++) c[q] = g->conc[(size_t)q * g->n + f];
+    c[s] = Sv;
+    for (q = 0; q < g->n_groups; q++) rho[q] = L->mass[(size_t)q * L->n + v] / vol;
+    if (g->reaction) g->reaction(g->reaction_user, c, rho, RR, dd);
+    else ibm_kinetics_reaction(&g->kin, c, rho, RR, dd);
+    *R = vol * RR[s];
+    *dR = vol * dd[s];
+}
+
+/* Nonlinear residual of solute s on level l (0: the grid) for that level's
+   field S into out (may be NULL); rd (may be NULL) gets the Newton diagonal
+   h^2 max(-dR, 0). Returns ||r||_2. */
+static ibm_real ibm__g_residual_at(const ibm_grid *g, int s, int l, const ibm_real *S, ibm_real *out, ibm_real *rd)
+{
+    const ibm_grid_level *L = &g->lev[l];
     bool per[3];
     int i, j, k;
     ibm_real h2 = g->h * g->h, sum = 0;
     ibm__g_per(g, per);
-    for (k = 0; k < g->nz; k++)
-        for (j = 0; j < g->ny; j++) {
-            size_t p0 = (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
+    for (k = 0; k < L->nz; k++)
+        for (j = 0; j < L->ny; j++) {
+            size_t p0 = (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
             ibm__g_row_nb(L, S, per, j, k, 0, 1, g->row);
-            for (i = 0; i < g->nx; i++) {
+            for (i = 0; i < L->nx; i++) {
                 size_t v = p0 + (size_t)i;
-                ibm_real r = g->b[v] + g->row[i] - L->dbase[v] * S[v], R = 0, dR = 0;
-                if (g->active[v]) { ibm__g_react(g, s, v, S[v], &R, &dR); r += h2 * R; }
+                ibm_real r = L->b[v] + g->row[i] - L->dbase[v] * S[v], R = 0, dR = 0;
+                if (L->act[v]) {
+                    if (l == 0) ibm__g_react(g, s, v, S[v], &R, &dR);
+                    else ibm__g_react_coarse(g, s, L, i, j, k, S[v], &R, &dR);
+                    r += h2 * R;
+                }
                 if (out) out[v] = r;
                 if (rd) rd[v] = h2 * ibm__g_pos(-dR);
                 sum += r * r;
             }
         }
     return sqrt(sum);
+}
+
+static ibm_real ibm__g_residual(const ibm_grid *g, int s, const ibm_real *S, ibm_real *out, ibm_real *rd)
+{
+    return ibm__g_residual_at(g, s, 0, S, out, rd);
 }
 
 IBM_API double ibm_grid_residual(ibm_grid *g, int s)
@@ -1488,16 +1570,32 @@ static void ibm__g_gs(const ibm_grid *g, ibm_grid_level *L, int sweeps)
                 }
 }
 
-static void ibm__g_lin_residual(const ibm_grid *g, ibm_grid_level *L)
+/* True when red-black is a 2-colouring of level L: no periodic dimension
+   of odd length > 1 (its wrap would join two voxels of one colour). */
+static bool ibm__g_two_colour(const ibm_grid *g, const ibm_grid_level *L)
 {
     bool per[3];
-    int i, j, k;
+    ibm__g_per(g, per);
+    return !(per[0] && L->nx > 1 && (L->nx & 1)) && !(per[1] && L->ny > 1 && (L->ny & 1))
+        && !(per[2] && L->nz > 1 && (L->nz & 1));
+}
+
+/* r = f + sum w u_nb - diag u on level L. After a red-black sweep the
+   residual of the colour updated last ((i + j + k) odd) is zero (each of its
+   voxels was just solved with neighbours of the other colour only), so with
+   after_gs on a 2-coloured level only the other colour is computed. */
+static void ibm__g_lin_residual(const ibm_grid *g, ibm_grid_level *L, bool after_gs)
+{
+    bool per[3];
+    int i, j, k, st = after_gs ? 2 : 1;
     ibm__g_per(g, per);
     for (k = 0; k < L->nz; k++)
         for (j = 0; j < L->ny; j++) {
             size_t p0 = (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
-            ibm__g_row_nb(L, L->u, per, j, k, 0, 1, g->row);
-            for (i = 0; i < L->nx; i++) {
+            int i0 = after_gs ? (j + k) & 1 : 0;
+            ibm__g_row_nb(L, L->u, per, j, k, i0, st, g->row);
+            if (after_gs) for (i = 1 - i0; i < L->nx; i += 2) L->r[p0 + (size_t)i] = 0;
+            for (i = i0; i < L->nx; i += st) {
                 size_t v = p0 + (size_t)i;
                 L->r[v] = L->f[v] + g->row[i] - L->diag[v] * L->u[v];
             }
@@ -1518,12 +1616,44 @@ static void ibm__g_restrict(const ibm_grid_level *L, ibm_grid_level *C, const ib
         }
 }
 
+/* Prolongation: u (level L) += P cu (cu on level C = L + 1), tensor-product
+   linear in the slab centres. Per fine row the (up to 4) coarse rows are
+   combined first in y and z, then interpolated in x (P is separable), into
+   tmp (C->nx values). */
+static void ibm__g_prolong_add(const ibm_grid_level *L, const ibm_grid_level *C, const ibm_real *cu, ibm_real *u,
+                               ibm_real *tmp)
+{
+    int i, j, k, b2, c2, I;
+    const int *px = L->pi[0];
+    const ibm_real *wx = L->pw[0];
+    for (k = 0; k < L->nz; k++)
+        for (j = 0; j < L->ny; j++) {
+            ibm_real *ur = u + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
+            int any = 0;
+            for (c2 = 0; c2 < 2; c2++) {
+                ibm_real wz = L->pw[2][2 * k + c2];
+                if (wz == 0) continue;
+                for (b2 = 0; b2 < 2; b2++) {
+                    ibm_real w = wz * L->pw[1][2 * j + b2];
+                    const ibm_real *cr;
+                    if (w == 0) continue;
+                    cr = cu + (size_t)C->nx * ((size_t)L->pi[1][2 * j + b2] + (size_t)C->ny * (size_t)L->pi[2][2 * k + c2]);
+                    if (!any) for (I = 0; I < C->nx; I++) tmp[I] = w * cr[I];
+                    else for (I = 0; I < C->nx; I++) tmp[I] += w * cr[I];
+                    any = 1;
+                }
+            }
+            if (!any) continue;
+            for (i = 0; i < L->nx; i++) ur[i] += wx[2 * i] * tmp[px[2 * i]] + wx[2 * i + 1] * tmp[px[2 * i + 1]];
+        }
+}
+
 static void ibm__g_vcycle(ibm_grid *g, int l, double *work)
 {
     ibm_grid_level *L = &g->lev[l], *C;
-    int nu1 = g->p.nu1 > 0 ? g->p.nu1 : 2, nu2 = g->p.nu2 > 0 ? g->p.nu2 : 2;
+    int nu1 = g->p.nu1 > 0 ? g->p.nu1 : IBM__G_NU1, nu2 = g->p.nu2 > 0 ? g->p.nu2 : IBM__G_NU2;
     double frac = (double)L->n / (double)g->n;
-    int J, K, i, j, k;
+    bool half;
     if (l == g->n_levels - 1) {
         int cs = g->p.coarse_sweeps > 0 ? g->p.coarse_sweeps : 40;
         ibm__g_gs(g, L, cs);
@@ -1531,36 +1661,129 @@ static void ibm__g_vcycle(ibm_grid *g, int l, double *work)
         return;
     }
     C = &g->lev[l + 1];
+    half = ibm__g_two_colour(g, L);
     ibm__g_gs(g, L, nu1);
-    ibm__g_lin_residual(g, L);
-    *work += frac * (nu1 + 1);
+    ibm__g_lin_residual(g, L, half);
     ibm__g_restrict(L, C, L->r, C->f);
     memset(C->u, 0, C->n * sizeof(ibm_real));
+    *work += frac * (nu1 + (half ? IBM__G_W_HALF_RESIDUAL : 1) + IBM__G_W_RESTRICT + IBM__G_W_PROLONG);
     ibm__g_vcycle(g, l + 1, work);
-    /* prolongation: tensor-product linear; per fine row up to 4 coarse rows */
-    for (k = 0; k < L->nz; k++)
-        for (j = 0; j < L->ny; j++) {
-            ibm_real *u = L->u + (size_t)L->nx * ((size_t)j + (size_t)L->ny * (size_t)k);
-            const int *px = L->pi[0];
-            const ibm_real *wx = L->pw[0];
-            int b2, c2;
-            for (c2 = 0; c2 < 2; c2++) {
-                ibm_real wz = L->pw[2][2 * k + c2];
-                if (wz == 0) continue;
-                K = L->pi[2][2 * k + c2];
-                for (b2 = 0; b2 < 2; b2++) {
-                    ibm_real w = wz * L->pw[1][2 * j + b2];
-                    const ibm_real *cu;
-                    if (w == 0) continue;
-                    J = L->pi[1][2 * j + b2];
-                    cu = C->u + (size_t)C->nx * ((size_t)J + (size_t)C->ny * (size_t)K);
-                    for (i = 0; i < L->nx; i++)
-                        u[i] += w * (wx[2 * i] * cu[px[2 * i]] + wx[2 * i + 1] * cu[px[2 * i + 1]]);
-                }
-            }
-        }
+    ibm__g_prolong_add(L, C, C->u, L->u, g->row);
     ibm__g_gs(g, L, nu2);
     *work += frac * nu2;
+}
+
+/* The Newton operator on levels l.. from level l's reaction diagonal rd:
+   diag = dbase + rd, rd summed over the aggregates below. */
+static void ibm__g_newton_operator(ibm_grid *g, int l, double *work)
+{
+    size_t v;
+    int m;
+    for (m = l; m < g->n_levels; m++) {
+        ibm_grid_level *L = &g->lev[m];
+        if (m > l) {
+            ibm__g_restrict(&g->lev[m - 1], L, g->lev[m - 1].rd, L->rd);
+            *work += IBM__G_W_RESTRICT * (double)g->lev[m - 1].n / (double)g->n;
+        }
+        for (v = 0; v < L->n; v++) L->diag[v] = L->dbase[v] + L->rd[v];
+    }
+}
+
+/* One Newton step on level l for its field S, whose residual and reaction
+   diagonal are in lev[l].f and .rd: one linear V-cycle on the correction u,
+   then the limited update (see POSITIVITY). On the grid (l = 0) the update
+   is Anderson-accelerated with depth 1: with the previous iterate x' and
+   correction u', S + u - gamma ((S - x') + (u - u')), gamma minimising
+   |u - gamma (u - u')| (Walker & Ni 2011, Eq. 1.3 with m = 1). For a linear
+   problem this is one step of a Krylov method (GMRES-like) around the V-cycle:
+   it removes the few slow modes the V-cycle leaves (at the biofilm surface). */
+static void ibm__g_newton_step(ibm_grid *g, int l, ibm_real *S, double *work)
+{
+    ibm_grid_level *L = &g->lev[l];
+    double frac = (double)L->n / (double)g->n;
+    size_t v;
+    ibm__g_newton_operator(g, l, work);
+    memset(L->u, 0, L->n * sizeof(ibm_real));
+    ibm__g_vcycle(g, l, work);
+    if (l == 0) {
+        ibm_real num = 0, den = 0, gam = 0;
+        if (g->aa_have) {
+            for (v = 0; v < L->n; v++) {
+                ibm_real du = L->u[v] - g->aa_f[v];
+                num += L->u[v] * du;
+                den += du * du;
+            }
+            gam = den > 0 ? num / den : 0;
+            *work += IBM__G_W_POINTWISE;
+        }
+        for (v = 0; v < L->n; v++) {
+            ibm_real x = S[v], u = L->u[v], xn = x + u;
+            if (g->aa_have) xn -= gam * ((x - g->aa_x[v]) + (u - g->aa_f[v]));
+            g->aa_x[v] = x;
+            g->aa_f[v] = u;
+            S[v] = ibm__g_limit(xn, x);
+        }
+        g->aa_have = true;
+    } else {
+        for (v = 0; v < L->n; v++) S[v] = ibm__g_limit(S[v] + L->u[v], S[v]);
+    }
+    *work += IBM__G_W_POINTWISE * frac;
+}
+
+/* Full multigrid start (nested iteration): the nonlinear problem is solved
+   on the coarsest level, its solution interpolated to the next finer level,
+   improved there by IBM__G_FMG_CYCLES Newton V-cycles, and so on up to the
+   grid, whose field it overwrites. Coarse levels see the aggregates' mean
+   densities (see ibm__g_react_coarse) and the same Dirichlet value; the
+   interpolation is the prolongation applied to S - Sb, so that it takes the
+   value Sb at Dirichlet walls, and is a convex combination (keeps S >= 0). */
+static void ibm__g_fmg(ibm__g_run *run)
+{
+    ibm_grid *g = run->g;
+    int s = run->s, top = g->n_levels - 1, l, q, f, it;
+    ibm_real Sb = 0, *S0 = g->conc + (size_t)s * g->n;
+    size_t v;
+    for (f = 0; f < 6; f++) if (g->p.bc[f] == IBM_BC_DIRICHLET) Sb = g->p.bulk[s];
+    g->lev[0].s = S0;
+    /* the biomass on every level */
+    for (l = 1; l <= top; l++) {
+        ibm_grid_level *F = &g->lev[l - 1], *C = &g->lev[l];
+        for (q = 0; q < g->n_groups; q++) {
+            if (g->present[q]) {
+                ibm__g_restrict(F, C, F->mass + (size_t)q * F->n, C->mass + (size_t)q * C->n);
+                run->work += IBM__G_W_RESTRICT * (double)F->n / (double)g->n;
+            } else memset(C->mass + (size_t)q * C->n, 0, C->n * sizeof(ibm_real));
+        }
+        for (v = 0; v < C->n; v++) {
+            unsigned char a = 0;
+            for (q = 0; q < g->n_groups; q++) if (C->mass[(size_t)q * C->n + v] != 0) a = 1;
+            C->act[v] = a;
+        }
+    }
+    /* the coarsest level (at most 2 x 2 x 2): Newton from the bulk value */
+    {
+        ibm_grid_level *L = &g->lev[top];
+        for (v = 0; v < L->n; v++) L->s[v] = Sb;
+        for (it = 0; it < IBM__G_FMG_COARSE_NEWTON; it++) {
+            ibm__g_residual_at(g, s, top, L->s, L->f, L->rd);
+            ibm__g_newton_step(g, top, L->s, &run->work);
+            run->work += (double)L->n / (double)g->n;
+        }
+    }
+    for (l = top - 1; l >= 0; l--) {
+        ibm_grid_level *L = &g->lev[l], *C = &g->lev[l + 1];
+        for (v = 0; v < C->n; v++) C->u[v] = C->s[v] - Sb;
+        for (v = 0; v < L->n; v++) L->s[v] = Sb;
+        ibm__g_prolong_add(L, C, C->u, L->s, g->row);
+        for (v = 0; v < L->n; v++) if (L->s[v] < 0) L->s[v] = 0;   /* rounding only */
+        run->work += IBM__G_W_PROLONG * (double)L->n / (double)g->n;
+        if (l == 0) break;   /* the grid's own cycles follow, with their residual checks */
+        for (it = 0; it < IBM__G_FMG_CYCLES; it++) {
+            ibm__g_residual_at(g, s, l, L->s, L->f, L->rd);
+            run->work += (double)L->n / (double)g->n;
+            ibm__g_newton_step(g, l, L->s, &run->work);
+        }
+    }
 }
 
 static void ibm__g_multigrid(ibm__g_run *run)
@@ -1568,22 +1791,30 @@ static void ibm__g_multigrid(ibm__g_run *run)
     ibm_grid *g = run->g;
     ibm_grid_level *L0 = &g->lev[0];
     ibm_real *S = g->conc + (size_t)run->s * g->n;
-    int l;
-    size_t v;
+    ibm_real fmg_above = g->p.fmg_above > 0 ? g->p.fmg_above : IBM__G_FMG_ABOVE;
+    double last = -1;
+    int fmg = 0;   /* 1: the field is full multigrid's, not yet checked */
+    g->aa_have = false;
     for (;;) {
         ibm_real norm = ibm__g_residual(g, run->s, S, L0->f, L0->rd);
         run->work += 1;
-        if (ibm__g_check(run, norm)) break;
-        /* the Newton operator on every level */
-        for (v = 0; v < L0->n; v++) L0->diag[v] = L0->dbase[v] + L0->rd[v];
-        for (l = 0; l + 1 < g->n_levels; l++) {
-            ibm_grid_level *C = &g->lev[l + 1];
-            ibm__g_restrict(&g->lev[l], C, g->lev[l].rd, C->rd);
-            for (v = 0; v < C->n; v++) C->diag[v] = C->dbase[v] + C->rd[v];
+        if (fmg == 1) {
+            fmg = 2;
+            if (norm / run->scale > run->r0) {   /* worse than the start: back to it */
+                memcpy(S, g->save, g->n * sizeof(ibm_real));
+                norm = ibm__g_residual(g, run->s, S, L0->f, L0->rd);
+                run->work += 1;
+            }
         }
-        memset(L0->u, 0, L0->n * sizeof(ibm_real));
-        ibm__g_vcycle(g, 0, &run->work);
-        for (v = 0; v < L0->n; v++) S[v] = ibm__g_limit(S[v] + L0->u[v], S[v]);
+        if (ibm__g_check(run, norm)) break;
+        if (last >= 0 && run->r > last) g->aa_have = false;   /* a step that did not help: restart the acceleration */
+        last = run->r;
+        if (!fmg && g->p.fmg_above >= 0 && g->n_levels > 1 && run->r > fmg_above) {
+            ibm__g_fmg(run);
+            fmg = 1;
+        } else {
+            ibm__g_newton_step(g, 0, S, &run->work);
+        }
         run->sweeps++;
     }
 }
