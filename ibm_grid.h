@@ -96,8 +96,11 @@
                             or params.omega when set.
        IBM_SOLVER_MULTIGRID Newton-linearised multigrid: each iteration
                             evaluates R and dR/dS once per voxel, then one
-                            linear V(nu1, nu2) cycle on the Newton correction
-                            equation. Coarsening is cell-centred by
+                            linear V(nu1, nu2) cycle (default V(2,1)) on the
+                            Newton correction equation; the update is
+                            Anderson-accelerated with depth 1 (the previous
+                            iterate and correction; restarted when a step
+                            raises the residual). Coarsening is cell-centred by
                             aggregation: voxel i of a level belongs to coarse
                             voxel i / 2 in every dimension longer than 1, so
                             an odd size leaves a last aggregate of one voxel
@@ -116,9 +119,29 @@
                             in singleton aggregates). Smoother: red-black
                             Gauss-Seidel. The coarsest level (every dimension
                             <= 2) gets params.coarse_sweeps Gauss-Seidel
-                            sweeps. Reported "work" is fine-sweep
-                            equivalents: every smoothing sweep and residual
-                            on level l counts n_l / n_0, the R evaluation 1.
+                            sweeps.
+                            COLD STARTS: when the starting residual is above
+                            params.fmg_above (1e-2), full multigrid (nested
+                            iteration) replaces the field first: Newton on
+                            the coarsest level from the bulk value, then on
+                            each finer level the coarse solution
+                            interpolated (the prolongation of S - S_b, so
+                            S_b at Dirichlet walls) and one Newton V-cycle,
+                            up to the grid. Coarse levels carry their own
+                            nonlinear problem: the aggregate's mean
+                            densities, the Dirichlet faces' inflow, the
+                            other solutes from the aggregate's first voxel.
+                            If the result has a larger residual than the
+                            start, the start is restored. Every stop is
+                            still decided by the grid's true residual.
+                            Reported "sweeps" are Newton cycles (the
+                            full-multigrid start counts as one); "work" is
+                            fine-sweep equivalents: every smoothing sweep
+                            and residual on level l counts n_l / n_0, the
+                            residual with R 1, a one-colour residual 0.75,
+                            a restriction 0.25, a prolongation 0.75 and a
+                            pointwise pass 0.25 of their finer level (their
+                            measured costs, rounded up).
        Newton uses max(-dR/dS, 0) as the reaction's diagonal (a product term
        that grows with S is lagged), so the diagonal never weakens.
 
@@ -162,8 +185,8 @@
    MEMORY
        ibm_grid_mem_size(desc) then ibm_grid_init(desc, mem, bytes, grid), or
        ibm_grid_create/ibm_grid_destroy (one IBM_MALLOC). Nothing allocates in
-       a solve. For n voxels, about (12 + 2 n_groups + n_solutes) n doubles
-       plus 1/7 of that for the coarse levels.
+       a solve. For n voxels, about (14 + 2 n_groups + n_solutes) n doubles
+       plus (12 + n_groups) n / 7 for the coarse levels; a solute costs n.
 
    ERRORS
        Bad settings (h <= 0, a grid that does not tile the box, a periodic face
@@ -242,10 +265,10 @@ typedef struct ibm_grid_params {
     int max_sweeps;                           /* cap; 0: 10^7 explicit/Jacobi, 10^6 SOR, 200 MG cycles */
     ibm_real omega;                           /* SOR; 0: computed */
     ibm_real cfl;                             /* explicit: fraction of the stable step (1) */
-    int nu1, nu2;                             /* MG pre/post sweeps; 0: 2 */
+    int nu1, nu2;                             /* MG pre/post sweeps; 0: 2 and 1 */
     int coarse_sweeps;                        /* MG coarsest level; 0: 40 */
     int check_period;                         /* SOR: sweeps between residual checks; 0: 4 */
-    ibm_real fmg_above;                       /* MG: full-multigrid start above this residual; 0: 1e-3, < 0: never */
+    ibm_real fmg_above;                       /* MG: full-multigrid start above this residual; 0: 1e-2, < 0: never */
     ibm_real skip_tol;                        /* see SKIPPING (1e-6); 0: skip only if identical */
     bool cic;                                 /* cloud-in-cell deposit, trilinear sense */
     bool reactor;                             /* bulk from the reactor balance */
@@ -277,7 +300,7 @@ typedef struct ibm_grid_desc {
 
 typedef struct ibm_grid_report {
     ibm_grid_stop stop;
-    int sweeps;                     /* smoothing sweeps; MG: Newton V-cycles */
+    int sweeps;                     /* smoothing sweeps; MG: Newton cycles (a full-multigrid start: one) */
     double work;                    /* fine-sweep equivalents (with residual checks) */
     double residual0, residual;     /* relative true residual, start and end */
 } ibm_grid_report;
@@ -447,7 +470,7 @@ extern "C" {
 #define IBM__G_W_PROLONG 0.75
 #define IBM__G_W_POINTWISE 0.25
 #define IBM__G_W_HALF_RESIDUAL 0.75   /* the residual of one colour (measured 0.5-0.6) */
-#define IBM__G_FMG_ABOVE 1e-3  /* full multigrid start when the start's residual is above (params.fmg_above = 0) */
+#define IBM__G_FMG_ABOVE 1e-2  /* full multigrid start when the start's residual is above (params.fmg_above = 0) */
 #ifndef IBM__G_FMG_CYCLES
 #define IBM__G_FMG_CYCLES 1
 #endif
@@ -591,6 +614,10 @@ static ibm_result ibm__g_check_params(const ibm_grid_params *p, int n_solutes, c
     if (p->max_sweeps < 0 || p->nu1 < 0 || p->nu2 < 0 || p->coarse_sweeps < 0 || p->check_period < 0) {
         ibm_log(log, IBM_LOG_ERROR, "grid: max_sweeps %d, nu1 %d, nu2 %d, coarse_sweeps %d, check_period %d: none may be < 0",
                 p->max_sweeps, p->nu1, p->nu2, p->coarse_sweeps, p->check_period);
+        return IBM_ERR_INVALID;
+    }
+    if (!(p->fmg_above == p->fmg_above) || fabs(p->fmg_above) > 1e300) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: fmg_above %g is not finite (0: the default 1e-2, < 0: never)", p->fmg_above);
         return IBM_ERR_INVALID;
     }
     if (!(p->skip_tol >= 0)) {
