@@ -87,8 +87,11 @@
 
    SOLVERS (params.solver)
        IBM_SOLVER_EXPLICIT  NUFEB's pseudo-time iteration S += dt (D lap S + R)
-                            with one global dt = cfl / max(diag + h^2 |dR/dS|_S=0)
-                            (Gershgorin: stable for cfl <= 1). The baseline.
+                            with one global dt = 2 cfl / max_v(J_vv + sum_nb w_nb),
+                            J_vv = diag + h^2 max|dR/dS| (at S = 0 and as it is):
+                            the Gershgorin stability limit for cfl = 1 (every
+                            eigenvalue of I - dt J in the unit disc); on the
+                            paper grid h^2 / (6 D). The baseline.
        IBM_SOLVER_JACOBI    pointwise Newton-Jacobi (ping-pong buffers).
        IBM_SOLVER_SOR       red-black SOR with pointwise Newton; omega =
                             2 / (1 + sqrt(1 - rho_J^2)) with rho_J the theory
@@ -1493,21 +1496,40 @@ static void ibm__g_pointwise(ibm__g_run *run, bool jacobi)
     int i, j, k;
     ibm__g_per(g, per);
     if (!jacobi) {
-        /* the largest |dR/dS| is at S = 0 for Monod: the stiffest point */
+        /* The largest stable step by Gershgorin's theorem: every eigenvalue
+           of the Jacobian J lies in a disc centred at J_vv = dbase_v + h^2
+           |dR/dS| with radius o_v = sum_nb w_nb (the row's off-diagonal
+           weights, >= 0), so dt = 2 / max_v (J_vv + o_v) keeps every
+           eigenvalue of I - dt J in the unit disc; it is also the largest
+           dt with ||I - dt J||_inf <= 1 (|1 - dt J_vv| + dt o_v <= 1).
+           On the paper grid it is 2 / (12 D) = 1 / (6 D) (h^2 / (6 D) in
+           physical pseudo-time, the textbook 3D limit): the Dirichlet top
+           row's J_vv is 7 D, but its radius only 5 D. The largest |dR/dS|
+           is at S = 0 for Monod (the stiffest point) or at S as it is. o_v
+           is the row sum of the weights, ibm__g_row_nb of a field of ones
+           (in L->u, free during a pointwise solve). */
         size_t v;
         ibm_real m = 0;
-        for (v = 0; v < g->n; v++) {
-            ibm_real d = L->dbase[v], R, dR;
-            if (g->active[v]) {
-                ibm_real d0;
-                ibm__g_react(g, run->s, v, 0, &R, &dR);
-                d0 = fabs(dR);
-                ibm__g_react(g, run->s, v, S[v], &R, &dR);
-                d += h2 * (d0 > fabs(dR) ? d0 : fabs(dR));
+        for (v = 0; v < g->n; v++) B[v] = 1;
+        for (k = 0; k < g->nz; k++)
+            for (j = 0; j < g->ny; j++) {
+                size_t p0 = (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
+                ibm__g_row_nb(L, B, per, j, k, 0, 1, g->row);
+                for (i = 0; i < g->nx; i++) {
+                    ibm_real d, R, dR;
+                    v = p0 + (size_t)i;
+                    d = L->dbase[v] + g->row[i];
+                    if (g->active[v]) {
+                        ibm_real d0;
+                        ibm__g_react(g, run->s, v, 0, &R, &dR);
+                        d0 = fabs(dR);
+                        ibm__g_react(g, run->s, v, S[v], &R, &dR);
+                        d += h2 * (d0 > fabs(dR) ? d0 : fabs(dR));
+                    }
+                    if (d > m) m = d;
+                }
             }
-            if (d > m) m = d;
-        }
-        dt = g->p.cfl / (m > 0 ? m : 1);
+        dt = 2 * g->p.cfl / (m > 0 ? m : 1);
     }
     /* ping-pong between the field and lev[0].u: the reaction reads solute
        s from A (ibm__g_react is told its value); the other solutes do not
@@ -1750,7 +1772,9 @@ static void ibm__g_newton_step(ibm_grid *g, int l, ibm_real *S, double *work)
             g->aa_f[v] = u;
             S[v] = ibm__g_limit(xn, x);
         }
+#ifndef IBM__G_NO_AA
         g->aa_have = true;
+#endif
     } else {
         for (v = 0; v < L->n; v++) S[v] = ibm__g_limit(S[v] + L->u[v], S[v]);
     }

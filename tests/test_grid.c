@@ -127,6 +127,12 @@ static void check_first_order(int nx, int ny)
         size_t v;
         int k;
         p.tol = 1e-14;
+        /* explicit: at cfl = 1 (the Gershgorin limit 2 / (4 D + k h^2)) the
+           column's highest mode, eigenvalue 2 D (1 + cos(pi / 2N)) + k h^2,
+           decays by only 1 - 1.4e-3 per sweep and the iteration reaches its
+           rounding floor (4e-14, measured) before 1e-14; at 0.95 that mode
+           decays by 0.90 per sweep */
+        if (all_solvers[s] == IBM_SOLVER_EXPLICIT) p.cfl = 0.95;
         assert_int_equal(ibm_grid_set_params(g, &p), IBM_OK);
         fill_density(g, 0, 1);
         assert_int_equal(ibm_grid_solve(g, 0, &rep), IBM_OK);
