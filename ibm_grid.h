@@ -1772,9 +1772,7 @@ static void ibm__g_newton_step(ibm_grid *g, int l, ibm_real *S, double *work)
             g->aa_f[v] = u;
             S[v] = ibm__g_limit(xn, x);
         }
-#ifndef IBM__G_NO_AA
         g->aa_have = true;
-#endif
     } else {
         for (v = 0; v < L->n; v++) S[v] = ibm__g_limit(S[v] + L->u[v], S[v]);
     }

@@ -1,7 +1,10 @@
 /* bench_grid: time against error for every solver of ibm_grid.h.
    Prints tables, asserts nothing. Built by `make bench` with the Makefile's
    flags (-O2 -g -ffp-contract=off); the flags are printed with the table.
-   Timings are wall-clock, best of N repeats where N > 1 (shared machine). */
+   Timings are wall-clock, best of N repeats where N > 1 (shared machine).
+   The explicit baseline runs at its Gershgorin stability limit (cfl = 1:
+   dt = h^2 / (6 D) on these grids) and, like every solver, stops on the
+   true residual. */
 #define _POSIX_C_SOURCE 199309L
 #define IBM_IMPLEMENTATION
 #include "ibm.h"
@@ -32,6 +35,8 @@ typedef struct crossing {
     int last_sweeps;
     double last_work, last_res, half_res, last_time;
     int half_sweeps;
+    int have1;
+    double work1, res1;               /* after the first iteration (multigrid: the full-multigrid start) */
 } crossing;
 
 static void trace(void *user, int solute, int sweeps, double work, double residual)
@@ -47,6 +52,7 @@ static void trace(void *user, int solute, int sweeps, double work, double residu
         }
     }
     if (sweeps >= 2 * c->half_sweeps + 2 || c->half_sweeps == 0) { c->half_sweeps = sweeps; c->half_res = residual; }
+    if (sweeps == 1 && !c->have1) { c->have1 = 1; c->work1 = work; c->res1 = residual; }
     c->last_sweeps = sweeps; c->last_work = work; c->last_res = residual; c->last_time = t;
 }
 
@@ -103,6 +109,7 @@ static void table(const char *title, int nx, int ny, int nz, const int cap[4], c
     double n = (double)nx * ny * nz;
     int s, i, r;
     double mg6 = 0, ex6 = 0;
+    crossing keep[4];
     if (!g) { printf("cannot allocate %d x %d x %d\n", nx, ny, nz); return; }
     printf("\n%s: %d x %d x %d voxels (h = %.3g um), periodic x y, no-flux z=0, Dirichlet top S_b = %g kg/m^3,\n",
            title, nx, ny, nz, g->h * 1e6, g->p.bulk[0]);
@@ -118,6 +125,7 @@ static void table(const char *title, int nx, int ny, int nz, const int cap[4], c
             if (!have) { best = c; have = 1; }
             else for (i = 0; i < NT; i++) if (c.hit[i] && c.time[i] < best.time[i]) best.time[i] = c.time[i];
         }
+        keep[s] = best;
         for (i = 0; i < NT; i++) {
             double target = pow(10.0, -2 - i);
             if (best.hit[i]) {
@@ -139,14 +147,28 @@ static void table(const char *title, int nx, int ny, int nz, const int cap[4], c
     {
         /* a model for the explicit baseline's slow mode with this biofilm: the
            diffusion layer between the biofilm (absorbing, ~10 voxels high) and
-           the Dirichlet top, rate 1 - (2/7)(1 - cos(pi / (nz - 10))) per sweep */
-        double rate = 1 - 2.0 / 7.0 * (1 - cos(PI / (nz - 10.0)));
+           the Dirichlet top, rate 1 - (2/6)(1 - cos(pi / (nz - 10))) per sweep
+           at dt = 1 / (6 D) */
+        double rate = 1 - 2.0 / 6.0 * (1 - cos(PI / (nz - 10.0)));
         printf("   explicit by the diffusion-layer model (%d voxels between biofilm and top): %.3g sweeps from 1e-3 to 1e-6\n",
                nz - 10, log(1e3) / -log(rate));
     }
-    if (mg6 > 0 && ex6 > 0)
+    if (mg6 > 0 && ex6 > 0) {
+        const crossing *m = &keep[0], *e = &keep[3];
         printf("=> to 1e-6 from cold: multigrid %.1f sweep-eq, explicit %.3g%s sweeps: %.0fx%s fewer\n", mg6, ex6,
                ex6 > cap[3] ? "+" : "", ex6 / mg6, ex6 > cap[3] ? "+" : "");
+        /* why the ratio is what it is: cost per decimal digit of residual
+           (1e-6 -> 1e-10, the asymptotic regime) and the fixed costs */
+        if (m->hit[8] && e->hit[8])
+            printf("   per digit (1e-6 -> 1e-10): explicit %.0f sweeps, multigrid %.1f eq (%.1f Newton cycles): %.0fx per digit\n",
+                   (e->work[8] - e->work[4]) / 4, (m->work[8] - m->work[4]) / 4, (m->sweeps[8] - m->sweeps[4]) / 4,
+                   (e->work[8] - e->work[4]) / (m->work[8] - m->work[4]));
+        if (m->have1)
+            printf("   1000x would need multigrid <= %.2f eq to 1e-6; fixed costs: the cold start's residual check 1 eq, the\n"
+                   "   final check 1 eq; the full-multigrid start (all coarse work + interpolation) ends at residual %.2e\n"
+                   "   after %.2f eq (its check included), still %.1f digits above 1e-6\n",
+                   ex6 / 1000, m->res1, m->work1, log10(m->res1 / 1e-6));
+    }
     printf("   ('+': lower bound. A capped run is extrapolated at the per-sweep rate of its last half; for these\n"
            "   symmetric iterations that rate only slows as the run goes on, so the true count is larger.)\n");
     ibm_grid_destroy(g);
@@ -173,8 +195,8 @@ static void mg_cold_and_warm(void)
         if (t < best) best = t;
         cycles = rep.sweeps;
     }
-    printf("\nmultigrid, 30 x 12 x 30, Monod, to 1e-6 from S = 0: %d V(2,2) cycles, %.3f ms (best of 20; target < 2 ms)\n",
-           cycles, 1e3 * best);
+    printf("\nmultigrid, 30 x 12 x 30, Monod, to 1e-6 from S = 0: full-multigrid start + %d Newton V(2,1) cycles, %.1f eq,\n"
+           "   %.3f ms (best of 20; target < 2 ms)\n", cycles - 1, rep.work, 1e3 * best);
     for (r = 0; r < 20; r++) {
         ibm_real *rho = ibm_grid_density(g, IBM_HET);
         ibm_grid_fill(g, 0, 0);
@@ -261,14 +283,14 @@ static void weak_sink(int nx, int ny, int nz, int cap)
         printf("%4d x %4d x %4d %-17s multigrid %5.1f eq %8.3f ms | explicit %9.3g sweeps %10.4g ms | %6.0fx fewer%s\n",
                nx, ny, nz, pass == 0 ? "no biomass" : "40-cell inoculum", mg, 1e3 * mgt, ex, 1e3 * ext, ex / mg, note);
         if (pass == 0) {
-            /* theory for the explicit iteration without biomass. dt = 1 / max diag
-               = 1 / (7 D) (the top row). The cold-start error is -S_b everywhere;
+            /* theory for the explicit iteration without biomass. dt = 2 / max
+               (diag + off-diagonal sum) = 2 / (12 D). The cold-start error is -S_b everywhere;
                its slowest component is phi_0(j) = cos(theta (j + 1/2)), theta =
                pi / (2 nz) (an exact eigenvector of the cell-centred no-flux /
                Dirichlet operator, eigenvalue 2 D (1 - cos theta)), decaying by
-               1 - (2/7)(1 - cos theta) per sweep. Its share of the relative
+               1 - (2/6)(1 - cos theta) per sweep. Its share of the relative
                residual starts at |lambda c0| ||phi_0|| / (||d|| S_b). */
-            double th = PI / (2.0 * nz), lam = 2 * (1 - cos(th)), rate = 1 - lam / 7.0;
+            double th = PI / (2.0 * nz), lam = 2 * (1 - cos(th)), rate = 1 - lam / 6.0;
             double pp = 0, p1 = 0, dd = 0, amp, sweeps;
             int jz;
             for (jz = 0; jz < nz; jz++) {
@@ -278,7 +300,7 @@ static void weak_sink(int nx, int ny, int nz, int cap)
             amp = lam * (p1 / pp) * sqrt(pp) / sqrt(dd);   /* D, S_b and nx ny cancel */
             sweeps = log(amp / 1e-6) / -log(rate);
             printf("%17s explicit, no biomass, by theory: %.3g sweeps (slowest mode: residual share %.2e, rate 1 - %.2e): %.0fx\n",
-                   "", sweeps, amp, lam / 7.0, sweeps / mg);
+                   "", sweeps, amp, lam / 6.0, sweeps / mg);
         }
         ibm_grid_destroy(g);
     }
@@ -324,6 +346,9 @@ int main(void)
     printf("\nweak sinks, to 1e-6 from S = 0 (the case of a young biofilm):\n");
     weak_sink(30, 12, 30, 60000);
     weak_sink(128, 128, 64, 300);
+    printf("   (no biomass the solution is S = S_b everywhere, which the full-multigrid start finds on its coarsest\n"
+           "   level, and the 40 cells barely change it: these rows measure the explicit baseline's slowest diffusive\n"
+           "   mode, not multigrid; the biofilm tables are the test of multigrid)\n");
     printf("\nthe explicit baseline at NUFEB's pseudo-time step (1e-4 s) instead of the largest stable one (%.3g s):\n",
            (100e-6 / 30) * (100e-6 / 30) / (6 * 1.6e-9));
     nufeb_step(1);

@@ -472,11 +472,15 @@ static void test_jacobi_sor_rates(void **state)
    the grid size (the point of multigrid), also for sizes that are not powers
    of two. Compared to the smoother alone it must need far fewer fine-sweep
    equivalents: to reach 1e-8 from S = 0 on 30 x 12 x 30, theory for Jacobi
-   is ln(r0 / 1e-8) / -ln(rho_J) ~ 3.4e4 sweeps; multigrid must be within
-   1/300 of that on the two large grids (a V(2,2) cycle is ~7 fine sweeps;
-   0.3 per cycle gives 15 cycles, ~105 sweeps). The factor 0.3 per cycle is
-   the mesh-independence bound: the two-grid analysis of red-black
-   Gauss-Seidel with linear prolongation gives ~0.1 for V(2,2). */
+   is ln(r0 / 1e-8) / -ln(rho_J) ~ 3.4e4 sweeps (1.35e4 on 45 x 7 x 33 with
+   Dirichlet x); multigrid must be within 1/200 of that on the two large
+   grids: a V(2,1) cycle with its Newton residual, transfers and pointwise
+   passes counts ~7.5 fine-sweep equivalents, and at the two-grid bound of
+   ~0.1 per cycle (red-black Gauss-Seidel, linear prolongation) 8 decades
+   cost ~60, below 1.35e4 / 200 = 67. The factor 0.3 per cycle is the
+   mesh-independence bound. V-cycles only (fmg_above < 0): the full-
+   multigrid start would find this problem's solution S = S_b on its
+   coarsest level (tested below). */
 static void test_multigrid_mesh_independent(void **state)
 {
     static const int sizes[5][3] = { { 30, 12, 30 }, { 17, 9, 13 }, { 64, 64, 32 }, { 1, 1, 100 }, { 45, 7, 33 } };
@@ -488,6 +492,7 @@ static void test_multigrid_mesh_independent(void **state)
         ibm_grid_params p = g->p;
         double per_cycle, rhoJ = ibm_grid_jacobi_rho(g);
         p.tol = 1e-8;
+        p.fmg_above = -1;   /* V-cycles only (see above) */
         if (m == 4) { p.bc[0] = p.bc[1] = IBM_BC_DIRICHLET; p.bc[2] = IBM_BC_NOFLUX; p.bc[3] = IBM_BC_NOFLUX; }
         assert_int_equal(ibm_grid_set_params(g, &p), IBM_OK);
         rhoJ = ibm_grid_jacobi_rho(g);
@@ -496,7 +501,65 @@ static void test_multigrid_mesh_independent(void **state)
         per_cycle = pow(rep.residual / rep.residual0, 1.0 / rep.sweeps);
         assert_true(per_cycle < 0.3);
         if (sizes[m][2] >= 30 && sizes[m][0] >= 30)
-            assert_true(rep.work < log(rep.residual0 / 1e-8) / -log(rhoJ) / 300);
+            assert_true(rep.work < log(rep.residual0 / 1e-8) / -log(rhoJ) / 200);
+        ibm_grid_destroy(g);
+    }
+}
+
+/* The full-multigrid start alone (max_sweeps = 1: the start, its check,
+   then the cap) on the first-order problem of check_first_order in a
+   6 x 5 x 32 box: it must land within the discretisation error of the grid
+   below, not the algebraic error of a cold start (S = 0, error 100 %).
+   Expected: the solution of the level below (2h, its discretisation error
+   4 times the grid's, ~1e-3 here) interpolated linearly between centres 2h
+   apart to points h/2 and 3h/2 from them: an error of (1/2)(h/2)(3h/2)
+   |S''| = (3/8) h^2 S / lambda^2, lambda = sqrt(D / k) = 10 h, i.e.
+   3.75e-3 relative; one Newton V-cycle per coarse level (contraction ~0.1)
+   adds a tenth of the coarser level's error. Bound: 1e-2 of the exact
+   discrete solution at every voxel (measured 1.9e-3). Without the start
+   (fmg_above < 0) the one cycle from S = 0 must be worse than 5e-2
+   (measured 0.35). No biomass: S = S_b everywhere, found by the start to
+   rounding, one iteration. */
+static void test_full_multigrid_start(void **state)
+{
+    const int N = 32;
+    const double D = 1e-9, h = 1e-6, Ss = 2e-3;
+    int pass, k;
+    (void)state;
+    first_k = 0.005 * 2 * D / (h * h);
+    for (pass = 0; pass < 2; pass++) {
+        ibm_grid *g = make_grid(6, 5, N, D, Ss, IBM_SOLVER_MULTIGRID, first_order);
+        ibm_grid_params p = g->p;
+        ibm_grid_report rep;
+        double worst = 0;
+        size_t v;
+        p.max_sweeps = 1;
+        p.fmg_above = pass == 0 ? 0 : -1;
+        assert_int_equal(ibm_grid_set_params(g, &p), IBM_OK);
+        fill_density(g, 0, 1);
+        ibm_grid_fill(g, 0, 0);
+        assert_int_equal(ibm_grid_solve(g, 0, &rep), IBM_OK);
+        assert_int_equal(rep.sweeps, 1);
+        for (k = 0; k < N; k++) {
+            double ex = exact_first_order(first_k, D, h, Ss, N, k);
+            for (v = 0; v < 30; v++) {
+                double e = fabs(g->conc[v + 30 * (size_t)k] - ex) / ex;
+                if (e > worst) worst = e;
+            }
+        }
+        if (pass == 0) assert_true(worst < 1e-2);
+        else assert_true(worst > 5e-2);
+        ibm_grid_destroy(g);
+    }
+    {
+        ibm_grid *g = make_grid(6, 5, N, D, Ss, IBM_SOLVER_MULTIGRID, NULL);
+        ibm_grid_report rep;
+        size_t v;
+        ibm_grid_fill(g, 0, 0);
+        assert_int_equal(ibm_grid_solve(g, 0, &rep), IBM_OK);
+        assert_int_equal(rep.stop, IBM_GRID_CONVERGED);
+        assert_int_equal(rep.sweeps, 1);
+        for (v = 0; v < g->n; v++) assert_true(fabs(g->conc[v] - Ss) <= 1e-12 * Ss);
         ibm_grid_destroy(g);
     }
 }
@@ -1016,6 +1079,7 @@ int main(void)
         cmocka_unit_test(test_point_sink),
         cmocka_unit_test(test_jacobi_sor_rates),
         cmocka_unit_test(test_multigrid_mesh_independent),
+        cmocka_unit_test(test_full_multigrid_start),
         cmocka_unit_test(test_every_bc_combination),
         cmocka_unit_test(test_upwind_advection),
         cmocka_unit_test(test_deposit_and_sense),
