@@ -142,9 +142,15 @@
                             fine-sweep equivalents: every smoothing sweep
                             and residual on level l counts n_l / n_0, the
                             residual with R 1, a one-colour residual 0.75,
-                            a restriction 0.25, a prolongation 0.75 and a
-                            pointwise pass 0.25 of their finer level (their
-                            measured costs, rounded up).
+                            a restriction 0.25 and a prolongation 0.75 of
+                            their finer level, a pointwise pass 0.25 of its
+                            level (the Newton diagonal with the correction's
+                            zero start, zeroing a coarse correction, the
+                            limited update, Anderson's dot products, full
+                            multigrid's set-up passes): their measured costs,
+                            rounded up. Not counted, for any solver: the
+                            operator's assembly, the copy kept for restoring
+                            a diverged field, the residual's scale.
        Newton uses max(-dR/dS, 0) as the reaction's diagonal (a product term
        that grows with S is lagged), so the diagonal never weakens.
 
@@ -1665,12 +1671,24 @@ static void ibm__g_restrict(const ibm_grid_level *L, ibm_grid_level *C, const ib
         }
 }
 
+static void ibm__g_prolong(const ibm_grid_level *L, const ibm_grid_level *C, const ibm_real *cu, ibm_real *u,
+                           ibm_real *tmp, bool set, ibm_real base);
+
 /* Prolongation: u (level L) += P cu (cu on level C = L + 1), tensor-product
    linear in the slab centres. Per fine row the (up to 4) coarse rows are
    combined first in y and z, then interpolated in x (P is separable), into
    tmp (C->nx values). */
 static void ibm__g_prolong_add(const ibm_grid_level *L, const ibm_grid_level *C, const ibm_real *cu, ibm_real *u,
                                ibm_real *tmp)
+{
+    ibm__g_prolong(L, C, cu, u, tmp, false, 0);
+}
+
+/* The same, or with set: u = max(base + P cu, 0) (full multigrid's
+   interpolation of S - Sb; the clamp only removes rounding, P being a
+   convex combination), in the same single pass. */
+static void ibm__g_prolong(const ibm_grid_level *L, const ibm_grid_level *C, const ibm_real *cu, ibm_real *u,
+                           ibm_real *tmp, bool set, ibm_real base)
 {
     int i, j, k, b2, c2, I;
     const int *px = L->pi[0];
@@ -1691,6 +1709,14 @@ static void ibm__g_prolong_add(const ibm_grid_level *L, const ibm_grid_level *C,
                     else for (I = 0; I < C->nx; I++) tmp[I] += w * cr[I];
                     any = 1;
                 }
+            }
+            if (set) {
+                if (!any) { for (i = 0; i < L->nx; i++) ur[i] = base > 0 ? base : 0; continue; }
+                for (i = 0; i < L->nx; i++) {
+                    ibm_real x = base + (wx[2 * i] * tmp[px[2 * i]] + wx[2 * i + 1] * tmp[px[2 * i + 1]]);
+                    ur[i] = x > 0 ? x : 0;
+                }
+                continue;
             }
             if (!any) continue;
             for (i = 0; i < L->nx; i++) ur[i] += wx[2 * i] * tmp[px[2 * i]] + wx[2 * i + 1] * tmp[px[2 * i + 1]];
@@ -1714,8 +1740,9 @@ static void ibm__g_vcycle(ibm_grid *g, int l, double *work)
     ibm__g_gs(g, L, nu1);
     ibm__g_lin_residual(g, L, half);
     ibm__g_restrict(L, C, L->r, C->f);
-    memset(C->u, 0, C->n * sizeof(ibm_real));
-    *work += frac * (nu1 + (half ? IBM__G_W_HALF_RESIDUAL : 1) + IBM__G_W_RESTRICT + IBM__G_W_PROLONG);
+    memset(C->u, 0, C->n * sizeof(ibm_real));   /* counted as a pointwise pass of C */
+    *work += frac * (nu1 + (half ? IBM__G_W_HALF_RESIDUAL : 1) + IBM__G_W_RESTRICT + IBM__G_W_PROLONG)
+           + IBM__G_W_POINTWISE * (double)C->n / (double)g->n;
     ibm__g_vcycle(g, l + 1, work);
     ibm__g_prolong_add(L, C, C->u, L->u, g->row);
     ibm__g_gs(g, L, nu2);
@@ -1734,7 +1761,11 @@ static void ibm__g_newton_operator(ibm_grid *g, int l, double *work)
             ibm__g_restrict(&g->lev[m - 1], L, g->lev[m - 1].rd, L->rd);
             *work += IBM__G_W_RESTRICT * (double)g->lev[m - 1].n / (double)g->n;
         }
-        for (v = 0; v < L->n; v++) L->diag[v] = L->dbase[v] + L->rd[v];
+        /* the diagonal, and on level l the zero start of the correction, in
+           one pointwise pass */
+        if (m == l) for (v = 0; v < L->n; v++) { L->diag[v] = L->dbase[v] + L->rd[v]; L->u[v] = 0; }
+        else for (v = 0; v < L->n; v++) L->diag[v] = L->dbase[v] + L->rd[v];
+        *work += IBM__G_W_POINTWISE * (double)L->n / (double)g->n;
     }
 }
 
@@ -1751,8 +1782,7 @@ static void ibm__g_newton_step(ibm_grid *g, int l, ibm_real *S, double *work)
     ibm_grid_level *L = &g->lev[l];
     double frac = (double)L->n / (double)g->n;
     size_t v;
-    ibm__g_newton_operator(g, l, work);
-    memset(L->u, 0, L->n * sizeof(ibm_real));
+    ibm__g_newton_operator(g, l, work);   /* also L->u = 0 */
     ibm__g_vcycle(g, l, work);
     if (l == 0) {
         ibm_real num = 0, den = 0, gam = 0;
@@ -1808,6 +1838,7 @@ static void ibm__g_fmg(ibm__g_run *run)
             for (q = 0; q < g->n_groups; q++) if (C->mass[(size_t)q * C->n + v] != 0) a = 1;
             C->act[v] = a;
         }
+        run->work += IBM__G_W_POINTWISE * (double)C->n / (double)g->n;
     }
     /* the coarsest level (at most 2 x 2 x 2): Newton from the bulk value */
     {
@@ -1822,10 +1853,9 @@ static void ibm__g_fmg(ibm__g_run *run)
     for (l = top - 1; l >= 0; l--) {
         ibm_grid_level *L = &g->lev[l], *C = &g->lev[l + 1];
         for (v = 0; v < C->n; v++) C->u[v] = C->s[v] - Sb;
-        for (v = 0; v < L->n; v++) L->s[v] = Sb;
-        ibm__g_prolong_add(L, C, C->u, L->s, g->row);
-        for (v = 0; v < L->n; v++) if (L->s[v] < 0) L->s[v] = 0;   /* rounding only */
-        run->work += IBM__G_W_PROLONG * (double)L->n / (double)g->n;
+        ibm__g_prolong(L, C, C->u, L->s, g->row, true, Sb);
+        /* the prolongation, and a pointwise pass on C (S - Sb) */
+        run->work += IBM__G_W_PROLONG * (double)L->n / (double)g->n + IBM__G_W_POINTWISE * (double)C->n / (double)g->n;
         if (l == 0) break;   /* the grid's own cycles follow, with their residual checks */
         for (it = 0; it < IBM__G_FMG_CYCLES; it++) {
             ibm__g_residual_at(g, s, l, L->s, L->f, L->rd);
