@@ -83,13 +83,15 @@ static ibm_grid *make(int nx, int ny, int nz, int with_biomass)
     return g;
 }
 
+static double explicit_tol = 1e-10;   /* `bench_grid large`: 1e-6 */
+
 /* One cold solve (S = 0) to 1e-10 with solver s, capped at cap sweeps. */
 static void run(ibm_grid *g, ibm_grid_solver s, int cap, crossing *c)
 {
     ibm_grid_params p = g->p;
     ibm_grid_report rep;
     p.solver = s;
-    p.tol = 1e-10;
+    p.tol = s == IBM_SOLVER_EXPLICIT ? explicit_tol : 1e-10;
     p.max_sweeps = cap;
     ibm_grid_set_params(g, &p);
     memset(c, 0, sizeof *c);
@@ -138,7 +140,7 @@ static void table(const char *title, int nx, int ny, int nz, const int cap[4], c
                 double extra = rate < 0 ? log(target / best.last_res) / rate : 1e300;
                 double sw = best.last_sweeps + extra;
                 double per = best.last_time / (best.last_work > 0 ? best.last_work : 1);
-                printf("%-17s %7.0e %11.3g+ %10.4g+ %11s %9.2f  lower bound: capped at %d sweeps (residual %.2e), extrapolated\n",
+                printf("%-17s %7.0e %11.3g+ %10.4g+ %11s %9.2f  lower bound: run stopped at %d sweeps (residual %.2e), extrapolated\n",
                        i == 0 ? names[s] : "", target, sw, 1e3 * per * sw, "-", 1e9 * per / n, best.last_sweeps, best.last_res);
                 if (i == 4 && s == 3) ex6 = sw;
             }
@@ -174,7 +176,7 @@ static void table(const char *title, int nx, int ny, int nz, const int cap[4], c
     ibm_grid_destroy(g);
 }
 
-/* Multigrid to 1e-6 from cold, best of 20; and a warm re-solve after the
+/* Multigrid to 1e-6 from cold, best of 50; and a warm re-solve after the
    biomass grew by 5 % (what happens after each biological step). */
 static void mg_cold_and_warm(void)
 {
@@ -187,7 +189,7 @@ static void mg_cold_and_warm(void)
     if (!g) return;
     p = g->p; p.tol = 1e-6; p.solver = IBM_SOLVER_MULTIGRID;
     ibm_grid_set_params(g, &p);
-    for (r = 0; r < 20; r++) {
+    for (r = 0; r < 50; r++) {
         ibm_grid_fill(g, 0, 0);
         t = now();
         ibm_grid_solve(g, 0, &rep);
@@ -196,7 +198,7 @@ static void mg_cold_and_warm(void)
         cycles = rep.sweeps;
     }
     printf("\nmultigrid, 30 x 12 x 30, Monod, to 1e-6 from S = 0: full-multigrid start + %d Newton V(2,1) cycles, %.1f eq,\n"
-           "   %.3f ms (best of 20; target < 2 ms)\n", cycles - 1, rep.work, 1e3 * best);
+           "   %.3f ms (best of 50; target < 2 ms)\n", cycles - 1, rep.work, 1e3 * best);
     for (r = 0; r < 20; r++) {
         ibm_real *rho = ibm_grid_density(g, IBM_HET);
         ibm_grid_fill(g, 0, 0);
@@ -327,8 +329,15 @@ static void nufeb_step(int with_biomass)
     ibm_grid_destroy(g);
 }
 
-int main(void)
+/* `bench_grid quick`: only the multigrid timing and the kernel costs (for a
+   re-run when the machine is quieter); `bench_grid large`: only the
+   128 x 128 x 64 table, with the explicit baseline run to 1e-6 instead of
+   capped at 400 sweeps (~9400 sweeps, minutes of CPU); no argument:
+   everything. */
+int main(int argc, char **argv)
 {
+    int quick = argc > 1 && strcmp(argv[1], "quick") == 0;
+    int large = argc > 1 && strcmp(argv[1], "large") == 0;
     static const int cap_small[4] = { 200, 20000, 200000, 200000 };
     static const int rep_small[4] = { 10, 3, 1, 1 };
     static const int cap_big[4] = { 200, 1500, 400, 400 };
@@ -341,6 +350,19 @@ int main(void)
 #endif
            BENCH_FLAGS);
     printf("Wall time includes the residual checks (every sweep for explicit/Jacobi, where they are free; every 4 for SOR; every cycle for MG).\n");
+    if (large) {
+        static const int cap_large[4] = { 200, 1500, 400, 20000 };
+        explicit_tol = 1e-6;
+        table("large grid", 128, 128, 64, cap_large, rep_big);
+        return 0;
+    }
+    if (quick) {
+        mg_cold_and_warm();
+        printf("\nkernel cost (SOR and Jacobi without biomass; explicit with the biofilm, i.e. with kinetics calls):\n");
+        kernel_cost(30, 12, 30);
+        kernel_cost(128, 128, 64);
+        return 0;
+    }
     table("paper grid", 30, 12, 30, cap_small, rep_small);
     mg_cold_and_warm();
     printf("\nweak sinks, to 1e-6 from S = 0 (the case of a young biofilm):\n");
