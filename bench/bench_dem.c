@@ -6,6 +6,8 @@
           bench_dem 10k 100k 1M     any subset; -r N sets the runs per size
           bench_dem --loop-time 10k prints "ibm loop time: S s" (best run),
                                     for bench/vs_lammps.sh
+          bench_dem --cpu ...       times with the process's CPU clock instead
+                                    of the wall clock (a loaded shared machine)
 
    The scene (../shared/bench-lammps/README.md): NX x NY x 10 spheres of
    diameter 1 on a simple cubic lattice of spacing 0.85 with splitmix64
@@ -23,10 +25,14 @@
 #include <string.h>
 #include <time.h>
 
+/* wall time, or with --cpu the process's CPU time: on a shared machine the
+   scheduler's time slices then do not count (cache and SMT sharing still do) */
+static int use_cpu_time = 0;
+
 static double now(void)
 {
     struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
+    clock_gettime(use_cpu_time ? CLOCK_PROCESS_CPUTIME_ID : CLOCK_MONOTONIC, &t);
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
@@ -45,7 +51,29 @@ typedef struct run {
     uint64_t builds;
     double bytes_dem, bytes_pool;
     int simd;                 /* pair kernel: 0 scalar, 1 SSE2, 2 SSE2 in AVX encoding */
+    uint64_t hash;            /* FNV-1a of the final state (ids, x, v, f in pool order) */
 } run;
+
+/* FNV-1a over bytes: the final state's hash, to check that a change to the
+   kernels keeps the same bits (same hash) and not only the printed digits */
+static uint64_t fnv(uint64_t h, const void *p, size_t bytes)
+{
+    const unsigned char *c = (const unsigned char *)p;
+    size_t i;
+    for (i = 0; i < bytes; i++) { h ^= c[i]; h *= 0x100000001B3ull; }
+    return h;
+}
+
+static uint64_t state_hash(const ibm_pool *pool)
+{
+    uint64_t h = 0xCBF29CE484222325ull;
+    size_t n = pool->count;
+    h = fnv(h, pool->id, n * sizeof pool->id[0]);
+    h = fnv(h, pool->x, n * sizeof(ibm_real)); h = fnv(h, pool->y, n * sizeof(ibm_real)); h = fnv(h, pool->z, n * sizeof(ibm_real));
+    h = fnv(h, pool->vx, n * sizeof(ibm_real)); h = fnv(h, pool->vy, n * sizeof(ibm_real)); h = fnv(h, pool->vz, n * sizeof(ibm_real));
+    h = fnv(h, pool->fx, n * sizeof(ibm_real)); h = fnv(h, pool->fy, n * sizeof(ibm_real)); h = fnv(h, pool->fz, n * sizeof(ibm_real));
+    return h;
+}
 
 static void print_log(void *user, ibm_log_level level, const char *msg)
 {
@@ -96,6 +124,7 @@ static int scene(int nx, int ny, run *out)
         out->seconds = (t1 - t0) + (now() - t2);
     }
     out->ke1000 = ibm_dem_kinetic_energy(&pool) / (double)n;
+    out->hash = state_hash(&pool);
     out->cpp = ibm_dem_contacts_per_agent(dem);
     out->neigh = (double)dem->n_pairs / (double)n;
     out->builds = r1.list_builds + r2.list_builds;
@@ -123,13 +152,15 @@ int main(int argc, char **argv)
         int matched = 0;
         if (!strcmp(argv[a], "-r") && a + 1 < argc) { reps_set = atoi(argv[++a]); continue; }
         if (!strcmp(argv[a], "--loop-time")) { loop_time = 1; continue; }
+        if (!strcmp(argv[a], "--cpu")) { use_cpu_time = 1; continue; }
         for (k = 0; k < 3; k++) if (!strcmp(argv[a], names[k])) { want[k] = 1; any = 1; matched = 1; }
-        if (!matched) { fprintf(stderr, "usage: bench_dem [10k] [100k] [1M] [-r RUNS] [--loop-time]\n"); return 2; }
+        if (!matched) { fprintf(stderr, "usage: bench_dem [10k] [100k] [1M] [-r RUNS] [--loop-time] [--cpu]\n"); return 2; }
     }
     /* nothing: 10k and 100k; "1M" alone: all three */
     if (!any || (argc == 2 && want[2])) { want[0] = want[1] = 1; }
     if (!loop_time) {
-        printf("ibm_dem %s on the LAMMPS granular scene (confined, 1000 steps, 1 core)\n", ibm_dem_version());
+        printf("ibm_dem %s on the LAMMPS granular scene (confined, 1000 steps, 1 core; %s time)\n", ibm_dem_version(),
+               use_cpu_time ? "CPU" : "wall");
         printf("compiler %s, -ffp-contract=off%s%s%s; SSE2 pair kernel %s\n",
 #ifdef __VERSION__
                __VERSION__,
@@ -157,8 +188,8 @@ int main(int argc, char **argv)
                "off"
 #endif
                );
-        printf("| N | runs | ns/particle-step best | median | LAMMPS README ns | contacts/particle end | half-list neighbours/particle | list builds | bytes/agent (pool + dem) | KE/particle step 100 | step 1000 |\n");
-        printf("|---|---|---|---|---|---|---|---|---|---|---|\n");
+        printf("| N | runs | ns/particle-step best | median | LAMMPS README ns | contacts/particle end | half-list neighbours/particle | list builds | bytes/agent (pool + dem) | KE/particle step 100 | step 1000 | state hash step 1000 |\n");
+        printf("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     }
     for (k = 0; k < 3; k++) {
         run runs[16];
@@ -170,10 +201,10 @@ int main(int argc, char **argv)
         qsort(runs, (size_t)reps, sizeof runs[0], cmp_run);
         if (loop_time) { printf("ibm loop time: %.6f s (N %zu, best of %d)\n", runs[0].seconds, n, reps); continue; }
         simd = runs[0].simd;
-        printf("| %s | %d | %.1f | %.1f | %.1f | %.4f | %.2f | %llu | %.0f + %.0f | %.8g | %.8g |\n",
+        printf("| %s | %d | %.1f | %.1f | %.1f | %.4f | %.2f | %llu | %.0f + %.0f | %.8g | %.8g | %016llx |\n",
                names[k], reps, runs[0].seconds / (double)n / 1000 * 1e9, runs[reps / 2].seconds / (double)n / 1000 * 1e9,
                lammps_ns[k], runs[0].cpp, runs[0].neigh, (unsigned long long)runs[0].builds,
-               runs[0].bytes_pool, runs[0].bytes_dem, runs[0].ke100, runs[0].ke1000);
+               runs[0].bytes_pool, runs[0].bytes_dem, runs[0].ke100, runs[0].ke1000, (unsigned long long)runs[0].hash);
         fflush(stdout);
     }
     if (!loop_time && simd >= 0)
