@@ -127,7 +127,12 @@
    NEIGHBOURS
        A cell list (cells at least the largest interaction range plus the
        skin: contacts reach R (1 + link_slack), EPS bonds 2 R), a half stencil
-       (13 neighbour cells plus the own cell) with Newton's third law, and a
+       (13 neighbour cells plus the own cell) with Newton's third law; where
+       cells would hold 8 agents or more on average (EPS-rich biofilms, whose
+       cells are sized for the bonds of the largest agent), cells of half
+       that width and a stencil of +-2 cells, scanned as 13 columns of
+       contiguous slots (about 40 % fewer candidates; a different list order, so
+       not the same bits as the coarse grid would give), and a
        Verlet list rebuilt only when some agent has moved more than skin / 2
        since the last build. Every sort_every builds (and at the first build
        of each call) the pool is re-ordered by cell with ibm_pool_permute, so
@@ -315,8 +320,9 @@ typedef struct ibm_dem {
     /* state of the current list */
     size_t n;                 /* agents the list was built for */
     size_t n_pairs;           /* entries in the list */
-    ibm_real cell_size;
+    ibm_real cell_size;       /* the cut / cell_m (the cells' width where not periodic) */
     int ncx, ncy, ncz;
+    int cell_m;               /* cells per interaction range plus skin: 1, or 2 (stencil +-2) for dense cells */
     ibm_real ox, oy, oz;      /* origin of the cell grid */
     bool list_valid;
     uint32_t builds_since_sort;
@@ -1035,6 +1041,28 @@ static ibm_result ibm__dem_grid(ibm_dem *dem, const ibm_pool *pool, ibm_real cut
         if (total <= (double)dem->max_cells) {
             dem->ncx = (int)nx; dem->ncy = (int)ny; dem->ncz = (int)nz;
             dem->cell_size = cs;
+            dem->cell_m = 1;
+            /* Dense cells (8 agents or more on average, as in an EPS-rich
+               biofilm, whose cells are 2 x 2 r_max + skin for the bonds
+               while most pairs reach much less): cells of half the width
+               and a stencil of +-2 cells. The half stencil then covers
+               (5/2)^3 / 3^3 = 58 % of the volume, so of the candidates,
+               in 13 ranges as before (columns in z, ibm__dem_build). Not
+               for sparse cells (the LAMMPS scene has 3 agents per cell):
+               there it would change the list order (and so the bits) for
+               little (the build is a few % of its steps). Measured on
+               scenes/fig4_delta_low_kappa_low.ini at 4 days: 365 -> 228
+               candidates per agent and build. */
+            if ((double)n >= 8.0 * total) {
+                const double fx = dem->bx == IBM_DEM_PERIODIC ? floor(2 * dem->lx / cs) : floor(2 * (hi[0] - lo[0]) / cs) + 1;
+                const double fy = dem->by == IBM_DEM_PERIODIC ? floor(2 * dem->ly / cs) : floor(2 * (hi[1] - lo[1]) / cs) + 1;
+                const double fz = floor(2 * (hi[2] - lo[2]) / cs) + 1;
+                if (fx * fy * fz <= (double)dem->max_cells) {
+                    dem->ncx = (int)fx; dem->ncy = (int)fy; dem->ncz = (int)fz;
+                    dem->cell_size = cs / 2;
+                    dem->cell_m = 2;
+                }
+            }
             return IBM_OK;
         }
         cs *= 1.01 * cbrt(total / (double)dem->max_cells);
@@ -1131,6 +1159,48 @@ IBM__DEM_INLINE size_t ibm__dem_scan(const ibm_real *P, uint32_t q, uint32_t qe,
     return e;
 }
 
+/* As ibm__dem_scan with EPS in the scene: the range is 2 R when i (ei) or
+   the candidate carries EPS (G[4 q] > 0), else R (1 + slack); the same
+   operations per candidate as the scalar loop, so the same list. */
+IBM__DEM_INLINE size_t ibm__dem_scan_eps(const ibm_real *P, const ibm_real *G, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi,
+                                         ibm_real zi, ibm_real ri, bool ei, ibm_real shx, ibm_real shy, ibm_real cslack,
+                                         ibm_real skin, uint32_t tag, uint32_t *nb, size_t e)
+{
+#if defined(__SSE2__) || defined(_M_X64)
+    const __m128d X = _mm_set1_pd(xi), Y = _mm_set1_pd(yi), Z = _mm_set1_pd(zi), RI = _mm_set1_pd(ri);
+    const __m128d SX = _mm_set1_pd(shx), SY = _mm_set1_pd(shy), CS = _mm_set1_pd(cslack), SK = _mm_set1_pd(skin);
+    const __m128d TWO = _mm_set1_pd(2.0), ZERO = _mm_setzero_pd();
+    const __m128d EI = ei ? _mm_castsi128_pd(_mm_set1_epi32(-1)) : _mm_setzero_pd();
+    for (; q + 1 < qe; q += 2) {
+        const ibm_real *A = P + 8 * (size_t)q;
+        const __m128d a0 = _mm_load_pd(A), a1 = _mm_load_pd(A + 8), b0 = _mm_load_pd(A + 2), b1 = _mm_load_pd(A + 10);
+        const __m128d g = _mm_set_pd(G[4 * (size_t)q + 4], G[4 * (size_t)q]);
+        const __m128d ddx = _mm_add_pd(_mm_sub_pd(X, _mm_unpacklo_pd(a0, a1)), SX);
+        const __m128d ddy = _mm_add_pd(_mm_sub_pd(Y, _mm_unpackhi_pd(a0, a1)), SY);
+        const __m128d ddz = _mm_sub_pd(Z, _mm_unpacklo_pd(b0, b1));
+        const __m128d R = _mm_add_pd(RI, _mm_unpackhi_pd(b0, b1));
+        const __m128d eq = _mm_or_pd(EI, _mm_cmpgt_pd(g, ZERO));
+        const __m128d fac = _mm_or_pd(_mm_and_pd(eq, TWO), _mm_andnot_pd(eq, CS));
+        const __m128d rng = _mm_add_pd(_mm_mul_pd(fac, R), SK);
+        const __m128d d2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(ddx, ddx), _mm_mul_pd(ddy, ddy)), _mm_mul_pd(ddz, ddz));
+        const int m = _mm_movemask_pd(_mm_cmplt_pd(d2, _mm_mul_pd(rng, rng)));
+        nb[e] = q | tag;
+        e += (size_t)(m & 1);
+        nb[e] = (q + 1) | tag;
+        e += (size_t)(m >> 1);
+    }
+#endif
+    for (; q < qe; q++) {
+        const ibm_real *Pj = P + 8 * (size_t)q;
+        ibm_real ddx = xi - Pj[0] + shx, ddy = yi - Pj[1] + shy, ddz = zi - Pj[2];
+        ibm_real R = ri + Pj[3];
+        ibm_real rng = (ei || G[4 * (size_t)q] > 0 ? 2 * R : cslack * R) + skin;
+        nb[e] = q | tag;
+        e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
+    }
+    return e;
+}
+
 /* Builds the half Verlet list: pairs closer than range + skin, where range is
    R (1 + slack), or 2 R when one of the two carries EPS. */
 static void ibm__dem_od_bound(ibm_dem *dem);
@@ -1140,11 +1210,11 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     size_t n = pool->count, k, e = 0;
     const ibm_real *P;
     const ibm_real skin = dem->p.skin, cslack = 1 + dem->p.link_slack;
-    /* the own cell first (a == 0 below), then dz = +1 (9), dy = +1 at dz = 0 (3), dx = +1 */
+    /* cell_m 1: the own cell first (a == 0 below), then dz = +1 (9), dy = +1 at dz = 0 (3), dx = +1 */
     static const int stx[14] = { 0, -1, 0, 1, -1, 0, 1, -1, 0, 1, -1, 0, 1, 1 };
     static const int sty[14] = { 0, -1, -1, -1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0 };
     static const int stz[14] = { 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0 };
-    int cx, cy, cz;
+    int cx, cy, cz, m;
     size_t zahead = 0;
     bool any_eps = false;
     ibm_real cut;
@@ -1157,6 +1227,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
         ibm_result rg = ibm__dem_grid(dem, pool, cut);
         if (rg != IBM_OK) { dem->list_valid = false; return rg; }
     }
+    m = dem->cell_m;
     ibm__dem_bin(dem, pool);
     if (sort) {
         ibm_result rs;
@@ -1191,31 +1262,69 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     for (cy = 0; cy < dem->ncy; cy++)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
-        uint32_t sc[14], code[14], qs[14], qe[14], tag[14], fwd = 0, hi = 0;
+        uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0;
         ibm_real shx[14], shy[14];
         int ns = 0, a, t;
         uint32_t p;
         qs[0] = qe[0] = 0;   /* always set below (the own cell is stencil cell 0); for the compiler */
-        /* half stencil: the own cell, then the 13 "forward" neighbours */
-        for (t = 0; t < 14; t++) {
-            int nx = cx + stx[t], ny = cy + sty[t], nz = cz + stz[t], sx = 0, sy = 0;
-            if (nz < 0 || nz >= dem->ncz) continue;
-            if (nx < 0 || nx >= dem->ncx) {
-                if (dem->bx != IBM_DEM_PERIODIC) continue;
-                if (nx < 0) { nx += dem->ncx; sx = 1; } else { nx -= dem->ncx; sx = -1; }
+        if (m == 1) {
+            /* half stencil: the own cell, then the 13 "forward" neighbours */
+            for (t = 0; t < 14; t++) {
+                int nx = cx + stx[t], ny = cy + sty[t], nz = cz + stz[t], sx = 0, sy = 0;
+                uint32_t sc;
+                if (nz < 0 || nz >= dem->ncz) continue;
+                if (nx < 0 || nx >= dem->ncx) {
+                    if (dem->bx != IBM_DEM_PERIODIC) continue;
+                    if (nx < 0) { nx += dem->ncx; sx = 1; } else { nx -= dem->ncx; sx = -1; }
+                }
+                if (ny < 0 || ny >= dem->ncy) {
+                    if (dem->by != IBM_DEM_PERIODIC) continue;
+                    if (ny < 0) { ny += dem->ncy; sy = 1; } else { ny -= dem->ncy; sy = -1; }
+                }
+                sc = (uint32_t)(nz + dem->ncz * (nx + dem->ncx * ny));
+                qs[ns] = dem->cell_start[sc]; qe[ns] = dem->cell_start[sc + 1];
+                /* empty neighbour cells are left out (the own cell stays first) */
+                if (t > 0 && qs[ns] == qe[ns]) continue;
+                code[ns] = (uint32_t)((sx + 1) + 3 * (sy + 1));
+                ns++;
             }
-            if (ny < 0 || ny >= dem->ncy) {
-                if (dem->by != IBM_DEM_PERIODIC) continue;
-                if (ny < 0) { ny += dem->ncy; sy = 1; } else { ny -= dem->ncy; sy = -1; }
+            own_end = qe[0];
+        } else {
+            /* cell_m 2: columns of cells, dz from -2 to 2, which are
+               contiguous slots (z runs fastest in the cell order), so 13
+               ranges as for cell_m 1: the own column from the own cell up
+               (a == 0), then the half (dy, dx) > 0 in lexicographic order:
+               dx = 1, 2 at dy = 0, all dx at dy = 1, 2. */
+            const int zlo = cz - m < 0 ? 0 : cz - m, zhi = cz + m >= dem->ncz ? dem->ncz - 1 : cz + m;
+            const uint32_t own = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy));
+            int ddx, ddy;
+            qs[0] = dem->cell_start[own];
+            own_end = dem->cell_start[own + 1];
+            qe[0] = dem->cell_start[own + (uint32_t)(zhi - cz) + 1];
+            code[0] = IBM__DEM_NOSHIFT;
+            ns = 1;
+            for (ddy = 0; ddy <= m; ddy++)
+            for (ddx = ddy == 0 ? 1 : -m; ddx <= m; ddx++) {
+                int nx = cx + ddx, ny = cy + ddy, sx = 0, sy = 0;
+                uint32_t c0;
+                if (nx < 0 || nx >= dem->ncx) {
+                    if (dem->bx != IBM_DEM_PERIODIC) continue;
+                    if (nx < 0) { nx += dem->ncx; sx = 1; } else { nx -= dem->ncx; sx = -1; }
+                }
+                if (ny >= dem->ncy) {
+                    if (dem->by != IBM_DEM_PERIODIC) continue;
+                    ny -= dem->ncy; sy = -1;
+                }
+                c0 = (uint32_t)(dem->ncz * (nx + dem->ncx * ny));
+                qs[ns] = dem->cell_start[c0 + (uint32_t)zlo]; qe[ns] = dem->cell_start[c0 + (uint32_t)zhi + 1];
+                if (qs[ns] == qe[ns]) continue;
+                code[ns] = (uint32_t)((sx + 1) + 3 * (sy + 1));
+                ns++;
             }
-            sc[ns] = (uint32_t)(nz + dem->ncz * (nx + dem->ncx * ny));
-            code[ns] = (uint32_t)((sx + 1) + 3 * (sy + 1));
-            ns++;
         }
         /* per stencil cell: the candidate range, the tag and the shift (the
            own cell's range starts after p, below) */
         for (a = 0; a < ns; a++) {
-            qs[a] = dem->cell_start[sc[a]]; qe[a] = dem->cell_start[sc[a] + 1];
             tag[a] = code[a] << 28;
             shx[a] = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
             shy[a] = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
@@ -1223,7 +1332,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             if (qe[a] > qs[a] && qe[a] - 1 > hi) hi = qe[a] - 1;
         }
         if (qe[0] > qs[0] && hi > qs[0] && hi - qs[0] > zahead) zahead = hi - qs[0];
-        for (p = qs[0]; p < qe[0]; p++) {
+        for (p = qs[0]; p < own_end; p++) {
             /* slot p is agent ord[p]: i and the candidates j are slots */
             const ibm_real *Pi = P + 8 * (size_t)p;
             ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], ri = Pi[3];
@@ -1238,14 +1347,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             for (a = 0; a < ns; a++) {
                 uint32_t q = a == 0 ? p + 1 : qs[a];
                 if (any_eps) {
-                    for (; q < qe[a]; q++) {
-                        const ibm_real *Pj = P + 8 * (size_t)q;
-                        ibm_real ddx = xi - Pj[0] + shx[a], ddy = yi - Pj[1] + shy[a], ddz = zi - Pj[2];
-                        ibm_real R = ri + Pj[3];
-                        ibm_real rng = (ei || dem->G[4 * (size_t)q] > 0 ? 2 * R : cslack * R) + skin;
-                        dem->nb[e] = q | tag[a];
-                        e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
-                    }
+                    e = ibm__dem_scan_eps(P, dem->G, q, qe[a], xi, yi, zi, ri, ei, shx[a], shy[a], cslack, skin, tag[a], dem->nb, e);
                 } else {
                     e = ibm__dem_scan(P, q, qe[a], xi, yi, zi, ri, shx[a], shy[a], cslack, skin, tag[a], dem->nb, e);
                 }

@@ -512,10 +512,13 @@ static void brute_forces(const ibm_pool *p, const ibm_dem_params *q, double L, b
 static void test_bruteforce_many_seeds(void **state)
 {
     uint64_t seed;
+    int dense_grids = 0, coarse_grids = 0;
     (void)state;
-    for (seed = 1; seed <= 60; seed++) {
+    /* seeds 61..90 are dense (400..800 agents, 8 or more per cell of the
+       range): the grid of half cells with the +-2 stencil (cell_m 2) */
+    for (seed = 1; seed <= 90; seed++) {
         uint64_t s = seed * 7919;
-        size_t n = 60 + (size_t)(sm64(&s) % 200), i;
+        size_t n = seed <= 60 ? 60 + (size_t)(sm64(&s) % 200) : 400 + (size_t)(sm64(&s) % 400), i;
         /* L >= 3 cells of 2 (2 r_max) + skin = 2.2 */
         double L = 6.8 + 4.0 * uni(&s), H = 3.0 + 3.0 * uni(&s);
         tpool *t = tpool_new(n);
@@ -532,6 +535,7 @@ static void test_bruteforce_many_seeds(void **state)
         d.params.wall_adhesion = true;
         d.params.link_slack = 0.02;
         d.params.sort_every = 0;
+        d.max_neighbors = n * n / 2;   /* the build asks room for every candidate: all pairs at most */
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
         for (i = 0; i < n; i++) {
             double r = 0.25 + 0.25 * uni(&s);
@@ -540,6 +544,7 @@ static void test_bruteforce_many_seeds(void **state)
             t->p.vx[k] = 2 * uni(&s) - 1; t->p.vy[k] = 2 * uni(&s) - 1; t->p.vz[k] = 2 * uni(&s) - 1;
         }
         assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        if (dem->cell_m == 2) dense_grids++; else coarse_grids++;
         brute_forces(&t->p, &d.params, L, true, d.top_wall, bx, by, bz, &cnt);
         /* the list holds exactly the pairs within range + skin (the same
            criterion): the same number, and each listed pair is within it */
@@ -591,6 +596,8 @@ static void test_bruteforce_many_seeds(void **state)
         ibm_dem_destroy(dem);
         tpool_free(t);
     }
+    /* both grids were checked against the brute force */
+    assert_true(dense_grids >= 10 && coarse_grids >= 10);
 }
 
 /* ---- the LAMMPS scene ---------------------------------------------------------- */
