@@ -18,9 +18,10 @@
 #include "ini.h"
 #include "vtk.h"
 #include "render.h"
+#include "floc.h"
 #include "checkpoint.h"
 
-#define RN_NOUT 3                 /* output files that grow by appending */
+#define RN_NOUT 4                 /* output files that grow by appending */
 
 static double rn_now(void)
 {
@@ -81,11 +82,12 @@ typedef struct rn_run {
     uint64_t last_progress;       /* the step of the last progress line */
     int warnings;                 /* warnings printed; repeats beyond a few are counted only */
     int warnings_dropped;
+    rn_flocs flocs;               /* [output] flocs: metrics and split/merge events */
     /* checkpoints (runner/checkpoint.h) */
     uint64_t ckpt_every;          /* biological steps between checkpoints; 0: none */
     int finished;                 /* the run reached its end (the last checkpoint says so) */
     uint32_t scene_crc;           /* of DIR/scene.resolved.ini */
-    uint64_t offset[RN_NOUT];     /* bytes of stats.csv, detachment.csv, agents.lammpstrj at the checkpoint */
+    uint64_t offset[RN_NOUT];     /* bytes of stats.csv, detachment.csv, agents.lammpstrj, flocs.csv at the checkpoint */
 } rn_run;
 
 static void rn_logger(void *user, ibm_log_level level, const char *msg)
@@ -144,13 +146,17 @@ static ibm_world_desc rn_world_desc(const rn_scene *s)
     return d;
 }
 
-/* The inoculum: cells of 1 um (the diameter key) resting on z = 0. */
+/* The inoculum: cells of 1 um (the diameter key) resting on z = 0, or
+   without a substratum at mid-height (z = lz/2). cluster: touching cells on
+   an m x m x m lattice (m^3 >= n, filled x first) centred on the box (its
+   bottom layer on the substratum if there is one). */
 static ibm_result rn_inoculate(const rn_scene *s, ibm_world *w)
 {
-    long long n = s->n_het + s->n_aob + s->n_nob, k;
-    double r = 0.5 * s->inoc_d;
+    long long n = s->n_het + s->n_aob + s->n_nob, k, m = 1;
+    double r = 0.5 * s->inoc_d, z = s->substratum ? r : 0.5 * s->lz;
     long long cols = 1, rows;
     ibm_result res;
+    while (m * m * m < n) m++;
     if (s->layout == RN_LAYOUT_EVEN) {
         cols = (long long)floor(sqrt((double)n * s->lx / s->ly) + 0.5);
         if (cols < 1) cols = 1;
@@ -159,8 +165,13 @@ static ibm_result rn_inoculate(const rn_scene *s, ibm_world *w)
     rows = (n + cols - 1) / cols;
     for (k = 0; k < n; k++) {
         int g = k < s->n_het ? IBM_HET : k < s->n_het + s->n_aob ? IBM_AOB : IBM_NOB;
-        double x, y;
-        if (s->layout == RN_LAYOUT_EVEN) {
+        double x, y, zk = z;
+        if (s->layout == RN_LAYOUT_CLUSTER) {
+            double c = 0.5 * (double)(m - 1);
+            x = 0.5 * s->lx + ((double)(k % m) - c) * s->inoc_d;
+            y = 0.5 * s->ly + ((double)(k / m % m) - c) * s->inoc_d;
+            zk = s->substratum ? r + (double)(k / (m * m)) * s->inoc_d : z + ((double)(k / (m * m)) - c) * s->inoc_d;
+        } else if (s->layout == RN_LAYOUT_EVEN) {
             x = ((double)(k % cols) + 0.5) * s->lx / (double)cols;
             y = ((double)(k / cols) + 0.5) * s->ly / (double)rows;
         } else if (s->layout == RN_LAYOUT_RANDOM) {
@@ -171,7 +182,7 @@ static ibm_result rn_inoculate(const rn_scene *s, ibm_world *w)
             x = 0.5 * s->lx + ((double)k - 0.5 * (double)(n - 1)) * s->inoc_d;
             y = 0.5 * s->ly;
         }
-        res = ibm_world_add_agent(w, g, x, y, r, ibm_world_mass_of_diameter(w, g, s->inoc_d), NULL);
+        res = ibm_world_add_agent(w, g, x, y, zk, ibm_world_mass_of_diameter(w, g, s->inoc_d), NULL);
         if (res != IBM_OK) return res;
     }
     return IBM_OK;
@@ -193,6 +204,8 @@ static ibm_grid_params rn_grid_params(const rn_scene *s, int n_solutes, double s
     ibm_grid_params p = ibm_grid_default_params();
     int k;
     ibm_grid_params_bc(&p, s->supply == RN_SUPPLY_BOTTOM ? IBM_GRID_BC_SUBSTRATUM : IBM_GRID_BC_PAPER);
+    if (s->supply == RN_SUPPLY_ALL)   /* the bulk around a floc */
+        for (k = 0; k < 6; k++) p.bc[k] = IBM_BC_DIRICHLET;
     for (k = 0; k < n_solutes && k < RN_NSOL; k++) {
         p.diffusivity[k] = s->diff[k];
         p.biofilm_ratio[k] = s->diff_ratio;
@@ -292,7 +305,27 @@ static ibm_result rn_mech_phase(ibm_world *w, void *user)
 {
     rn_run *r = (rn_run *)user;
     uint64_t before = r->dem->steps_total;
-    ibm_result res = ibm_dem_phase(w, r->dem);
+    ibm_result res;
+    if (r->flow_on && r->sc->flow_mech_time > 0) {
+        /* a fixed stretch of mechanical time under the flow ([flow]
+           mechanics_time). Verlet steps are dt each: one call. Overdamped
+           steps come from the stability bound of each list build, so the
+           steps are asked for in pieces of half the time left at the step
+           in use (which the first piece, one step, establishes) until fewer
+           than 64 steps are left; the last piece may overrun the time by
+           the change of the bound during it (a few steps). */
+        double t_end;
+        if (r->dem->time < w->time) r->dem->time = w->time;
+        t_end = r->dem->time + r->sc->flow_mech_time;
+        res = IBM_OK;
+        if (r->dem->p.overdamped) res = ibm_dem_steps(r->dem, &w->pool, 1, NULL);
+        while (res == IBM_OK && r->dem->time < t_end - 1e-9 * r->sc->flow_mech_time) {
+            double left = (t_end - r->dem->time) / r->dem->dt_step;
+            uint64_t n = (uint64_t)ceil(left - 1e-9);
+            if (r->dem->p.overdamped && n > 64) n = (uint64_t)ceil(0.5 * left);
+            res = ibm_dem_steps(r->dem, &w->pool, n ? n : 1, NULL);
+        }
+    } else res = ibm_dem_phase(w, r->dem);
     r->relax_steps = (long)(r->dem->steps_total - before);
     r->pressure = ibm_dem_pressure(r->dem);
     if (res != IBM_OK && w->pool.count > 0) {
@@ -344,6 +377,7 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
     if (s->mech_max_steps > 0) p.max_steps = (uint64_t)s->mech_max_steps;
     p.mu = s->viscosity;
     p.shear_rate = shear;
+    p.shear_z0 = s->rest_height;
     return p;
 }
 
@@ -355,6 +389,7 @@ static int rn_setup_mechanics(rn_run *r)
     d = ibm_dem_desc_for_world(r->w);
     d.bx = s->boundary_x == RN_OPEN ? IBM_DEM_OPEN : IBM_DEM_PERIODIC;
     d.by = IBM_DEM_PERIODIC;
+    d.no_substratum = !s->substratum;
     d.params = rn_dem_params(s, 0);
     d.on_detach = rn_on_detach;
     d.on_leave = rn_on_leave;
@@ -468,6 +503,7 @@ static void rn_stats_header(rn_run *r)
     for (s = 0; s < r->n_solutes; s++)
         fprintf(f, ",sweeps_%s,residual_%s,flux_%s,uptake_%s", k->solute[s].name, k->solute[s].name, k->solute[s].name, k->solute[s].name);
     fprintf(f, ",relax_steps,pressure,shear_rate,detach_events,detached_agents,detached_volume");
+    rn_flocs_header(&r->flocs, f);
     fprintf(f, ",wall_biology,wall_chemistry,wall_mechanics,wall_output\n");
 }
 
@@ -509,6 +545,7 @@ static void rn_stats_row(rn_run *r, uint64_t step, double time)
         fprintf(f, ",%d,%.3g,%.9g,%.9g", r->sweeps[s], r->residual[s], r->flux[s], step ? w->ledger.solute[s] : 0.0);
     fprintf(f, ",%ld,%.6g,%.9g,%llu,%llu,%.9g", r->relax_steps, r->pressure, r->flow_on ? r->sc->shear : 0.0,
             (unsigned long long)r->detach_events, (unsigned long long)r->detached_agents, r->detached_volume);
+    rn_flocs_row(&r->flocs, f);
     fprintf(f, ",%.4f,%.4f,%.4f,%.4f\n", rn_phase_seconds(r, "biology"), rn_phase_seconds(r, "chemistry"),
             rn_phase_seconds(r, "mechanics"), rn_phase_seconds(r, "output"));
     fflush(f);
@@ -594,9 +631,9 @@ static int rn_snapshot(rn_run *r, uint64_t step, double time)
         a.n = w->pool.count; a.x = w->pool.x; a.y = w->pool.y; a.z = w->pool.z; a.r = w->pool.radius; a.g = w->pool.group;
         rn_render_label(label, sizeof label, time, w->pool.count);
         snprintf(path, sizeof path, "%s/png/side_%06llu.png", r->dir, (unsigned long long)step);
-        if (rn_render(&a, RN_VIEW_SIDE, s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
+        if (rn_render(&a, RN_VIEW_SIDE | (s->substratum ? 0 : RN_VIEW_FREE), s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
         snprintf(path, sizeof path, "%s/png/top_%06llu.png", r->dir, (unsigned long long)step);
-        if (rn_render(&a, RN_VIEW_TOP, s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
+        if (rn_render(&a, RN_VIEW_TOP | (s->substratum ? 0 : RN_VIEW_FREE), s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
     }
     r->last_snapshot = step;
     return 0;
@@ -651,6 +688,7 @@ static ibm_result rn_output_phase(ibm_world *w, void *user)
     double time = w->time + w->bio.dt;
     ibm_result verdict = IBM_OK;
     if (rn_flow_check(r, time) < 0) return IBM_ERR_INVALID;
+    if (r->flocs.on && (verdict = rn_flocs_update(&r->flocs, r->dem, w, step, time)) != IBM_OK) return verdict;
     rn_stats_row(r, step, time);
     if (step % (uint64_t)r->sc->every == 0 && rn_snapshot(r, step, time) < 0) { r->failed = 1; return IBM_ERR_IO; }
     rn_progress(r, step, time, 0);
@@ -689,12 +727,19 @@ static int rn_write_resolved(const char *dir, const rn_scene *s, const rn_origin
     return ok ? 0 : -1;
 }
 
+/* [output] flocs: on, or auto without a substratum (flocs need the mechanics' links). */
+static int rn_flocs_wanted(const rn_scene *s)
+{
+    return s->mech_on && (s->flocs == RN_FLOCS_ON || (s->flocs == RN_FLOCS_AUTO && !s->substratum));
+}
+
 /* ---- checkpoints ------------------------------------------------------------ */
 
 /* The runner's own state in a snapshot section, after the world's, the
    grid's and the dem's: what the outputs had reached (so that a resumed run
    truncates whatever was written after the checkpoint), the flow, the
-   cumulative detachment counts and the .pvd entries. */
+   cumulative detachment counts and the .pvd entries. (Version 2: four
+   output lengths, flocs.csv the fourth.) */
 #define RN_CKPT_FILE "checkpoint.bin"
 
 static ibm_result rn_run_snapshot(void *object, ibm_snapshot *s)
@@ -707,7 +752,7 @@ static ibm_result rn_run_snapshot(void *object, ibm_snapshot *s)
     u[3] = r->detach_events; u[4] = r->detached_agents; u[5] = r->last_snapshot;
     u[6] = (uint64_t)r->npvd; u[7] = r->scene_crc; u[8] = r->w->step;
     d[0] = r->flow_t0; d[1] = r->detached_volume; d[2] = r->left_mass;
-    ibm_snap_begin_section(s, "RUNR", 1);
+    ibm_snap_begin_section(s, "RUNR", 2);
     if (ibm_snap_writing(s)) {
         ibm_snap_put(s, u, sizeof u);
         ibm_snap_put(s, d, sizeof d);
@@ -766,23 +811,24 @@ static int rn_snap_modules(rn_run *r, ibm_snap_fn *fns, void **objs)
     fns[n] = ibm_world_snapshot; objs[n++] = r->w;
     if (r->grid) { fns[n] = ibm_grid_snapshot; objs[n++] = r->grid; }
     if (r->dem) { fns[n] = ibm_dem_snapshot; objs[n++] = r->dem; }
+    if (r->flocs.on) { fns[n] = rn_flocs_snapshot; objs[n++] = &r->flocs; }
     fns[n] = rn_run_snapshot; objs[n++] = r;
     return n;
 }
 
-static const char *const rn_out_names[RN_NOUT] = { "stats.csv", "detachment.csv", "agents.lammpstrj" };
+static const char *const rn_out_names[RN_NOUT] = { "stats.csv", "detachment.csv", "agents.lammpstrj", "flocs.csv" };
 
 /* DIR/checkpoint.bin now (between steps), after the appended outputs are on disk. */
 static int rn_checkpoint(rn_run *r)
 {
-    ibm_snap_fn fns[4];
-    void *objs[4];
+    ibm_snap_fn fns[5];
+    void *objs[5];
     int n = rn_snap_modules(r, fns, objs), k;
     size_t bytes, written = 0;
     unsigned char *buf;
     char what[800];
     FILE *files[RN_NOUT];
-    files[0] = r->stats; files[1] = r->detach; files[2] = NULL;
+    files[0] = r->stats; files[1] = r->detach; files[2] = NULL; files[3] = r->flocs.csv;
     for (k = 0; k < RN_NOUT; k++) {
         char path[768];
         long long len;
@@ -830,6 +876,15 @@ static int rn_build(rn_run *R)
     if (rn_inoculate(s, R->w) != IBM_OK) return -1;
     ibm_world_add_phase(R->w, "biology", ibm_bio_phase, NULL, 1, 0);
     if (rn_setup_chemistry(R) < 0 || rn_setup_mechanics(R) < 0) return -1;
+    if (rn_flocs_wanted(s)) {
+        ibm_real period[3] = { 0, 0, 0 };
+        if (s->boundary_x == RN_PERIODIC) period[0] = s->lx;
+        period[1] = s->ly;
+        if (rn_flocs_init(&R->flocs, (size_t)s->capacity, period) < 0) {
+            fprintf(stderr, "%serror: no memory for the floc tracking of %lld agents\n", R->tag, s->capacity);
+            return -1;
+        }
+    }
     ibm_world_add_phase(R->w, "output", rn_output_phase, R, 1, 30);
     return 0;
 }
@@ -838,6 +893,7 @@ static void rn_free(rn_run *R)
 {
     if (R->stats) fclose(R->stats);
     if (R->detach) fclose(R->detach);
+    rn_flocs_free(&R->flocs);
     free(R->pvd);
     free(R->field_buf);
     if (R->dem) ibm_dem_destroy(R->dem);
@@ -949,6 +1005,10 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
         fclose(f);
     }
     if (rn_flow_check(&R, 0) < 0) goto done;        /* a flow from t = 0 acts in the first step */
+    if (R.flocs.on) {
+        if (rn_flocs_open(&R.flocs, dir, 0) < 0) { fprintf(stderr, "%serror: cannot write %s/flocs.csv\n", R.tag, dir); goto done; }
+        if (rn_flocs_update(&R.flocs, R.dem, R.w, 0, 0) != IBM_OK) goto done;
+    }
     rn_stats_header(&R);
     rn_stats_row(&R, 0, 0);
     if (rn_snapshot(&R, 0, 0) < 0) goto done;
@@ -971,8 +1031,8 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
     rn_origin o;
     char path[768], ckpt[768], *buf;
     size_t len;
-    ibm_snap_fn fns[4];
-    void *objs[4];
+    ibm_snap_fn fns[5];
+    void *objs[5];
     int n, k, rc = 2;
     ibm_logger log;
     memset(&R, 0, sizeof R);
@@ -1023,7 +1083,7 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
     /* every output must hold at least what the checkpoint counted, before any is cut */
     for (k = 0; k < RN_NOUT; k++) {
         long long have;
-        if (k == 2 && !s.dump) continue;
+        if ((k == 2 && !s.dump) || (k == 3 && !R.flocs.on)) continue;
         snprintf(path, sizeof path, "%s/%s", dir, rn_out_names[k]);
         have = rn_file_size(path);
         if (have < (long long)R.offset[k]) {
@@ -1034,7 +1094,7 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
     }
     rc = 1;
     for (k = 0; k < RN_NOUT; k++) {
-        if (k == 2 && !s.dump) continue;
+        if ((k == 2 && !s.dump) || (k == 3 && !R.flocs.on)) continue;
         snprintf(path, sizeof path, "%s/%s", dir, rn_out_names[k]);
         if (truncate(path, (off_t)R.offset[k]) != 0) {
             fprintf(stderr, "ibm: error: cannot cut %s back to %llu bytes: %s\n", path, (unsigned long long)R.offset[k], strerror(errno));
@@ -1049,7 +1109,10 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
     R.stats = fopen(path, "a");
     snprintf(path, sizeof path, "%s/detachment.csv", dir);
     R.detach = fopen(path, "a");
-    if (!R.stats || !R.detach) { fprintf(stderr, "ibm: error: cannot write in %s\n", dir); goto done; }
+    if (!R.stats || !R.detach || (R.flocs.on && rn_flocs_open(&R.flocs, dir, 1) < 0)) {
+        fprintf(stderr, "ibm: error: cannot write in %s\n", dir);
+        goto done;
+    }
     if (R.flow_on) {   /* the flow's parameters, as rn_flow_check set them */
         ibm_dem_params p = rn_dem_params(&s, s.shear);
         if (R.dem && ibm_dem_set_params(R.dem, &p) != IBM_OK) goto done;
