@@ -40,7 +40,9 @@ SCENES = [
     ("fig4_dhigh_klow", "fig4_delta_high_kappa_low.ini", [], "4-6"),
     ("fig4_dlow_khigh", "fig4_delta_low_kappa_high.ini", [], "4-6"),
     ("fig4_dhigh_khigh", "fig4_delta_high_kappa_high.ini", [], "4-6"),
-    ("fig7", "fig7.ini", [], "7"),
+    # every cell of Fig. 7 grows at mu_max, and the overdamped relaxation then
+    # takes thousands of steps per biological step: FIRE (docs/dem.md) is 6x cheaper
+    ("fig7", "fig7.ini", ["mechanics.relaxation=fire"], "7"),
     ("fig8_shear0", "fig8_shear0.ini", [], "8-9"),
     ("fig8_shear108", "fig8_shear108.ini", [], "8-9"),
     ("fig8_shear144", "fig8_shear144.ini", [], "8-9"),
@@ -76,7 +78,7 @@ def run_scene(name, scene, sets, args):
         return
     if os.path.exists(out):
         shutil.rmtree(out)
-    cmd = [IBM, "run", os.path.join(ROOT, "scenes", scene), "--out", out, "--quiet",
+    cmd = [args.ibm, "run", os.path.join(ROOT, "scenes", scene), "--out", out, "--quiet",
            "--replicates", str(args.replicates), "--jobs", str(args.jobs)]
     for s in sets + args.set:
         cmd += ["--set", s]
@@ -593,11 +595,12 @@ def main():
     ap.add_argument("--reuse", action="store_true", help="keep runs that finished before")
     ap.add_argument("--report-only", action="store_true", help="run nothing; report what is in --runs")
     ap.add_argument("--doc", default=os.path.join(DOCS, "reproduction.md"))
+    ap.add_argument("--ibm", default=IBM, help="the runner to use (default build/ibm)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="passed to every run (for a quick look: --set run.stop_time=20000)")
     args = ap.parse_args()
-    if not args.report_only and not os.access(IBM, os.X_OK):
-        sys.exit("reproduce: %s is missing; run `make` first" % IBM)
+    if not args.report_only and not os.access(args.ibm, os.X_OK):
+        sys.exit("reproduce: %s is missing; run `make` first" % args.ibm)
     only = set(s for s in args.only.split(",") if s)
     for name, scene, sets, _ in SCENES:
         if not only or name in only:
