@@ -1128,7 +1128,7 @@ static void assert_same_pool(const ibm_pool *a, const ibm_pool *b)
    N steps: the same bits (pool, dem counters, the events). */
 typedef struct colony { ibm_world *w; ibm_dem *dem; events ev; } colony;
 
-static void colony_make(colony *c, int seeded)
+static void colony_make(colony *c, int seeded, bool overdamped)
 {
     ibm_world_desc wd = ibm_world_default_desc();
     ibm_dem_desc dd;
@@ -1146,6 +1146,7 @@ static void colony_make(colony *c, int seeded)
     dd.params.shear_rate = 0.5;
     dd.params.cluster_every = 50;
     dd.params.sort_every = 3;
+    dd.params.overdamped = overdamped;
     dd.on_detach = on_detach;
     dd.user = &c->ev;
     assert_int_equal(ibm_dem_create(&dd, &c->dem), IBM_OK);
@@ -1165,18 +1166,17 @@ static void colony_free(colony *c)
     ibm_world_destroy(c->w);
 }
 
-static void test_snapshot_round_trip_world_and_dem(void **state)
+static void snapshot_round_trip(bool overdamped)
 {
     colony a, b, fresh;
     unsigned char *buf;
     size_t n;
-    (void)state;
-    colony_make(&a, 1);
-    colony_make(&b, 1);
+    colony_make(&a, 1, overdamped);
+    colony_make(&b, 1, overdamped);
     colony_steps(&a, 24);
     colony_steps(&b, 12);
     buf = save_pair(b.w, b.dem, &n);
-    colony_make(&fresh, 0);
+    colony_make(&fresh, 0, overdamped);
     assert_int_equal(load_pair(fresh.w, fresh.dem, buf, n, NULL), IBM_OK);
     assert_same_dem(b.dem, fresh.dem);
     fresh.ev = b.ev;                       /* the events so far were b's */
@@ -1185,9 +1185,27 @@ static void test_snapshot_round_trip_world_and_dem(void **state)
     assert_true(a.w->total.divisions > 0); /* and the pool changed under it */
     assert_same_pool(&a.w->pool, &fresh.w->pool);
     assert_same_dem(a.dem, fresh.dem);
+    assert_true(a.dem->dt_step == fresh.dem->dt_step); /* the overdamped step of the last list build */
+    assert_true(a.dem->dt_bound == fresh.dem->dt_bound);
     assert_int_equal(a.ev.n, fresh.ev.n);
     free(buf);
     colony_free(&a); colony_free(&b); colony_free(&fresh);
+}
+
+static void test_snapshot_round_trip_world_and_dem(void **state)
+{
+    (void)state;
+    snapshot_round_trip(false);
+}
+
+/* The same with the overdamped integrator (the runner's default): its step is
+   recomputed from the stability bound at each list build, and every call
+   starts with a build, so nothing of it needs to be in the snapshot - this
+   checks that claim bit for bit. */
+static void test_snapshot_round_trip_overdamped(void **state)
+{
+    (void)state;
+    snapshot_round_trip(true);
 }
 
 /* The detached-id set carries over: B and C leave A (one event); then, as
@@ -1330,6 +1348,7 @@ int main(void)
         cmocka_unit_test(test_dt_guard_and_bad_params),
         cmocka_unit_test(test_phase_in_world),
         cmocka_unit_test(test_snapshot_round_trip_world_and_dem),
+        cmocka_unit_test(test_snapshot_round_trip_overdamped),
         cmocka_unit_test(test_snapshot_keeps_detached_set),
         cmocka_unit_test(test_snapshot_dem_too_small),
     };
