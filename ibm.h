@@ -670,8 +670,9 @@ IBM_API bool ibm_snap_writing(const ibm_snapshot *s);
 /* The core's state: clocks, ledgers, the pool. */
 IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s);
 
-/* NaN or Inf in any agent's position, velocity, force, masses or radii:
-   IBM_ERR_NOT_FINITE, with a message naming the agent id and the quantity.
+/* NaN or Inf in any agent's position, velocity, force, masses, radii or
+   sensed concentrations: IBM_ERR_NOT_FINITE, with a message naming the agent
+   id and the quantity (the solute for a sensed concentration).
    The scheduler runs it after every phase unless desc.skip_finite_check. */
 IBM_API ibm_result ibm_world_check_finite(const ibm_world *w);
 
@@ -2403,14 +2404,16 @@ IBM_API ibm_result ibm_world_check_finite(const ibm_world *w)
     const ibm_real *arr[13];
     static const char *names[13] = { "x", "y", "z", "vx", "vy", "vz", "fx", "fy", "fz",
                                      "mass", "radius", "outer_radius", "eps_mass" };
+    const size_t ns = (size_t)p->n_solutes;
     size_t i;
     int k;
+    ibm_real sum = 0;
     arr[0] = p->x; arr[1] = p->y; arr[2] = p->z; arr[3] = p->vx; arr[4] = p->vy; arr[5] = p->vz;
     arr[6] = p->fx; arr[7] = p->fy; arr[8] = p->fz; arr[9] = p->mass; arr[10] = p->radius;
     arr[11] = p->outer_radius; arr[12] = p->eps_mass;
     for (k = 0; k < 13; k++) {
         const ibm_real *a = arr[k];
-        ibm_real sum = 0;
+        sum = 0;
         for (i = 0; i < p->count; i++) sum += a[i] * 0;   /* NaN or Inf anywhere makes it NaN */
         if (sum == 0) continue;
         for (i = 0; i < p->count; i++)
@@ -2420,6 +2423,17 @@ IBM_API ibm_result ibm_world_check_finite(const ibm_world *w)
                 return IBM_ERR_NOT_FINITE;
             }
     }
+    /* the sensed concentrations, agent-major: conc[i * n_solutes + s] */
+    sum = 0;
+    for (i = 0; i < p->count * ns; i++) sum += p->conc[i] * 0;
+    if (sum != 0)
+        for (i = 0; i < p->count * ns; i++)
+            if (!isfinite(p->conc[i])) {
+                const size_t a = i / ns, sol = i % ns;
+                ibm_log(&w->log, IBM_LOG_ERROR, "agent id %llu (index %zu): sensed %s = %g is not finite",
+                        (unsigned long long)p->id[a], a, w->kin.solute[sol].name, p->conc[i]);
+                return IBM_ERR_NOT_FINITE;
+            }
     return IBM_OK;
 }
 

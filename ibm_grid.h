@@ -386,9 +386,12 @@ IBM_API ibm_result ibm_grid_solve(ibm_grid *g, int solute, ibm_grid_report *repo
 IBM_API ibm_result ibm_grid_solve_all(ibm_grid *g, bool force, ibm_grid_report *reports);
 /* The reactor balance over dt (no-op unless params.reactor). */
 IBM_API void ibm_grid_update_bulk(ibm_grid *g, ibm_real dt);
+/* NaN or Inf in a field or a bulk value: IBM_ERR_NOT_FINITE, logged with
+   the solute, the voxel (i, j, k) and the value. */
+IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g);
 /* Scheduler phase, user = the grid: takes the world's kinetics, deposits,
    solves every solute (skipping), updates the reactor bulk by w->bio.dt,
-   senses. */
+   checks the fields are finite (ibm_grid_check_finite), senses. */
 IBM_API ibm_result ibm_grid_phase(ibm_world *w, void *user);
 
 /* ---- 7. Snapshot -------------------------------------------------------- */
@@ -1685,6 +1688,33 @@ IBM_API void ibm_grid_update_bulk(ibm_grid *g, ibm_real dt)
     g->built_solute = -1;
 }
 
+IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g)
+{
+    int s, i, j, k;
+    for (s = 0; s < g->n_solutes; s++) {
+        const ibm_real *f = g->conc + (size_t)s * g->n;
+        ibm_real sum = 0;
+        size_t v;
+        if (!isfinite(g->p.bulk[s])) {
+            ibm_log(&g->log, IBM_LOG_ERROR, "grid: the bulk value of solute %s = %g is not finite", g->kin.solute[s].name, g->p.bulk[s]);
+            return IBM_ERR_NOT_FINITE;
+        }
+        for (v = 0; v < g->n; v++) sum += f[v] * 0;   /* NaN or Inf anywhere makes it NaN */
+        if (sum == 0) continue;
+        for (k = 0; k < g->nz; k++)
+            for (j = 0; j < g->ny; j++)
+                for (i = 0; i < g->nx; i++) {
+                    const ibm_real c = f[ibm_grid_index(g, i, j, k)];
+                    if (!isfinite(c)) {
+                        ibm_log(&g->log, IBM_LOG_ERROR, "grid: solute %s at voxel (%d, %d, %d) = %g is not finite",
+                                g->kin.solute[s].name, i, j, k, c);
+                        return IBM_ERR_NOT_FINITE;
+                    }
+                }
+    }
+    return IBM_OK;
+}
+
 IBM_API ibm_result ibm_grid_phase(ibm_world *w, void *user)
 {
     ibm_grid *g = (ibm_grid *)user;
@@ -1701,6 +1731,8 @@ IBM_API ibm_result ibm_grid_phase(ibm_world *w, void *user)
     r = ibm_grid_solve_all(g, false, NULL);
     if (r != IBM_OK) return r;
     ibm_grid_update_bulk(g, w->bio.dt);
+    r = ibm_grid_check_finite(g);
+    if (r != IBM_OK) return r;
     return ibm_grid_sense(g, &w->pool);
 }
 

@@ -921,6 +921,64 @@ static void test_divergence_restores(void **state)
     ibm_grid_destroy(g);
 }
 
+/* NaN or Inf in a field stops the step: the chemistry phase reports the
+   solute, the voxel and the value, the step is not counted and the agents do
+   not sense the bad field. The solve after the poison is skipped (nothing
+   changed), so only the guard can see it. A bulk value is named too. */
+typedef struct { int n; char last[2048]; } nf_box;
+static void nf_capture(void *user, ibm_log_level level, const char *msg)
+{
+    nf_box *b = (nf_box *)user;
+    (void)level;
+    b->n++;
+    if (strlen(b->last) + strlen(msg) + 2 < sizeof b->last) { strcat(b->last, msg); strcat(b->last, "\n"); }
+}
+
+static void test_field_not_finite_stops_the_step(void **state)
+{
+    static const double bad[3] = { NAN, INFINITY, -INFINITY };
+    static const char *const shown[3] = { "= nan", "= inf", "= -inf" };
+    int b;
+    (void)state;
+    for (b = 0; b < 3; b++) {
+        ibm_world_desc wd = ibm_world_default_desc();
+        ibm_world *w = NULL;
+        ibm_grid_desc gd;
+        ibm_grid *g = NULL;
+        nf_box box;
+        ibm_real sensed[8];
+        int i;
+        memset(&box, 0, sizeof box);
+        wd.capacity = 100;
+        wd.logger.fn = nf_capture; wd.logger.user = &box;
+        assert_int_equal(ibm_world_create(&wd, &w), IBM_OK);
+        for (i = 0; i < 8; i++) assert_int_equal(ibm_world_add_agent(w, IBM_HET, (6.0 + 12.5 * i) * 1e-6, 20e-6, 0.5e-6, 0, NULL), IBM_OK);
+        gd = ibm_grid_desc_of_world(w);
+        assert_int_equal(ibm_grid_create(&gd, &g), IBM_OK);
+        ibm_grid_fill(g, 0, gd.params.bulk[0]);
+        assert_int_equal(ibm_world_add_phase(w, "chemistry", ibm_grid_phase, g, 1, 10), IBM_OK);
+        assert_int_equal(ibm_world_step(w), IBM_OK);
+        assert_int_equal(ibm_grid_check_finite(g), IBM_OK);
+        memcpy(sensed, w->pool.conc, sizeof sensed);
+        g->conc[ibm_grid_index(g, 3, 2, 1)] = bad[b];
+        assert_int_equal(ibm_world_step(w), IBM_ERR_NOT_FINITE);
+        assert_int_equal(w->step, 1);
+        assert_memory_equal(sensed, w->pool.conc, sizeof sensed);
+        assert_non_null(strstr(box.last, "grid: solute S at voxel (3, 2, 1)"));
+        assert_non_null(strstr(box.last, shown[b]));
+        assert_non_null(strstr(box.last, "phase chemistry failed"));
+        /* a bulk value */
+        g->conc[ibm_grid_index(g, 3, 2, 1)] = gd.params.bulk[0];
+        g->p.bulk[0] = bad[b];
+        box.last[0] = 0;
+        assert_int_equal(ibm_grid_check_finite(g), IBM_ERR_NOT_FINITE);
+        assert_non_null(strstr(box.last, "grid: the bulk value of solute S"));
+        assert_non_null(strstr(box.last, shown[b]));
+        ibm_grid_destroy(g);
+        ibm_world_destroy(w);
+    }
+}
+
 /* Checkpoint: 2N steps of biology + chemistry in one go against N steps,
    save (world and grid), load into a fresh world and grid, N steps: the
    agents and the fields must be the same bytes. A reactor bulk makes the
@@ -1021,6 +1079,7 @@ int main(void)
         cmocka_unit_test(test_memory_per_solute),
         cmocka_unit_test(test_bad_settings),
         cmocka_unit_test(test_divergence_restores),
+        cmocka_unit_test(test_field_not_finite_stops_the_step),
     };
     return cmocka_run_group_tests(tests, NULL, NULL);
 }

@@ -1023,6 +1023,54 @@ static void test_nan_stops_the_step_and_names_the_agent(void **state)
     ibm_world_destroy(w);
 }
 
+/* Every agent quantity, each of NaN, +Inf and -Inf: the step stops with the
+   agent id and the quantity named, the step not counted. The poison is put
+   in by a phase at step 2 on agent index 1 (id 2: ids count from 1). */
+static int g_poison_q, g_poison_b;
+static ibm_result poison_any(ibm_world *w, void *u)
+{
+    static const double bad[3] = { NAN, INFINITY, -INFINITY };
+    ibm_pool *p = &w->pool;
+    ibm_real *arr[14];
+    (void)u;
+    arr[0] = p->x; arr[1] = p->y; arr[2] = p->z; arr[3] = p->vx; arr[4] = p->vy; arr[5] = p->vz;
+    arr[6] = p->fx; arr[7] = p->fy; arr[8] = p->fz; arr[9] = p->mass; arr[10] = p->radius;
+    arr[11] = p->outer_radius; arr[12] = p->eps_mass; arr[13] = p->conc;   /* conc: agent 1, solute 0 */
+    if (w->step == 2) arr[g_poison_q][g_poison_q == 13 ? (size_t)p->n_solutes : 1] = bad[g_poison_b];
+    return IBM_OK;
+}
+
+static void test_every_agent_quantity_is_guarded(void **state)
+{
+    static const char *const names[14] = { "x", "y", "z", "vx", "vy", "vz", "fx", "fy", "fz",
+                                           "mass", "radius", "outer_radius", "eps_mass", "sensed S" };
+    static const char *const shown[3] = { "nan", "inf", "-inf" };
+    (void)state;
+    for (g_poison_q = 0; g_poison_q < 14; g_poison_q++)
+        for (g_poison_b = 0; g_poison_b < 3; g_poison_b++) {
+            ibm_world_desc d = ibm_world_default_desc();
+            ibm_world *w = NULL;
+            log_box box;
+            char want[96];
+            memset(&box, 0, sizeof box);
+            d.capacity = 10;
+            d.logger.fn = capture; d.logger.user = &box;
+            assert_int_equal(ibm_world_create(&d, &w), IBM_OK);
+            assert_int_equal(ibm_world_add_agent(w, IBM_HET, 1e-6, 1e-6, 1e-6, 0, NULL), IBM_OK);
+            assert_int_equal(ibm_world_add_agent(w, IBM_HET, 3e-6, 1e-6, 1e-6, 0, NULL), IBM_OK);
+            assert_int_equal(ibm_world_add_phase(w, "poison", poison_any, NULL, 1, 20), IBM_OK);
+            assert_int_equal(ibm_world_step(w), IBM_OK);
+            assert_int_equal(ibm_world_step(w), IBM_OK);
+            assert_int_equal(ibm_world_step(w), IBM_ERR_NOT_FINITE);
+            assert_int_equal(w->step, 2);                /* the failed step is not counted */
+            ibm_format(want, sizeof want, "agent id %llu (index 1): %s = %s is not finite",
+                       (unsigned long long)w->pool.id[1], names[g_poison_q], shown[g_poison_b]);
+            if (!strstr(box.last, want)) fail_msg("want \"%s\" in:\n%s", want, box.last);
+            assert_non_null(strstr(box.last, "phase poison failed"));
+            ibm_world_destroy(w);
+        }
+}
+
 /* ---- aggregates (flocs) ------------------------------------------------------------- */
 
 static void test_aggregate_sphere_and_chain(void **state)
@@ -1120,6 +1168,7 @@ int main(void)
         cmocka_unit_test(test_snapshot_bad_input_changes_nothing),
         cmocka_unit_test(test_crc32_check_value),
         cmocka_unit_test(test_nan_stops_the_step_and_names_the_agent),
+        cmocka_unit_test(test_every_agent_quantity_is_guarded),
         cmocka_unit_test(test_aggregate_sphere_and_chain),
     };
     return cmocka_run_group_tests_name("ibm.h", tests, NULL, NULL);

@@ -208,31 +208,6 @@ static ibm_grid_params rn_grid_params(const rn_scene *s, int n_solutes, double s
 
 /* Chemistry: ibm_grid_phase (deposit, solve every solute, sense), then the
    solver reports into the stats of the step. */
-/* NaN or Inf in a solute field: IBM_ERR_NOT_FINITE, logged with the
-   solute, the voxel (i, j, k) and the value. */
-static ibm_result rn_fields_finite(ibm_grid *g, const ibm_world *w)
-{
-    int s, i, j, k;
-    for (s = 0; s < g->n_solutes; s++) {
-        const ibm_real *f = ibm_grid_field(g, s);
-        double sum = 0;
-        size_t v;
-        for (v = 0; v < g->n; v++) sum += f[v] * 0;   /* NaN or Inf anywhere makes it NaN */
-        if (sum == 0) continue;
-        for (k = 0; k < g->nz; k++)
-            for (j = 0; j < g->ny; j++)
-                for (i = 0; i < g->nx; i++) {
-                    double c = f[ibm_grid_index(g, i, j, k)];
-                    if (!isfinite(c)) {
-                        ibm_log(&w->log, IBM_LOG_ERROR, "chemistry: solute %s at voxel (%d, %d, %d) = %g is not finite",
-                                w->kin.solute[s].name, i, j, k, c);
-                        return IBM_ERR_NOT_FINITE;
-                    }
-                }
-    }
-    return IBM_OK;
-}
-
 static ibm_result rn_grid_phase(ibm_world *w, void *user)
 {
     rn_run *r = (rn_run *)user;
@@ -244,7 +219,6 @@ static ibm_result rn_grid_phase(ibm_world *w, void *user)
         r->residual[k] = rep->residual;
         r->flux[k] = ibm_grid_flux(r->grid, k);
     }
-    if (res == IBM_OK) res = rn_fields_finite(r->grid, w);
     return res;
 }
 
@@ -1009,7 +983,7 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
         fprintf(stderr, "ibm: error: %s cannot be resumed: the checkpoint %s is not valid for this build and scene (see above)\n", dir, ckpt);
         goto done;
     }
-    if (ibm_world_check_finite(R.w) != IBM_OK || (R.grid && rn_fields_finite(R.grid, R.w) != IBM_OK)) {
+    if (ibm_world_check_finite(R.w) != IBM_OK || (R.grid && ibm_grid_check_finite(R.grid) != IBM_OK)) {
         fprintf(stderr, "ibm: error: %s cannot be resumed: the checkpoint %s holds a value that is not finite (see above)\n", dir, ckpt);
         goto done;
     }
