@@ -362,11 +362,17 @@ static void test_error_rules(void **state)
           { "[domain] ly", "the periodic length ly = 8e-06 m is shorter than 3 cells", "1.16684e-05 m", NULL } },
     };
     size_t k;
+    char *doc = slurp("docs/errors.md", NULL);
     (void)state;
+    assert_non_null(doc);
     for (k = 0; k < sizeof cases / sizeof cases[0]; k++) {
+        char row[200];
         fprintf(stderr, "  class: %s\n", cases[k].name);
         expect_error(valid_scene, cases[k].extra, cases[k].want);
+        snprintf(row, sizeof row, "| %s |", cases[k].name);
+        if (!strstr(doc, row)) fail_msg("docs/errors.md has no class \"%s\"", cases[k].name);
     }
+    free(doc);
 }
 
 static void test_error_scene_syntax_more(void **state)
@@ -408,6 +414,77 @@ static void test_error_output_dir(void **state)
 }
 
 /* ---- help, version, docs --------------------------------------------------- */
+
+/* docs/errors.md against the tests: every row of its tables (class | trigger
+   | message | exit | checked | test) names a test that exists in the named
+   file, its checked part is in its message cell, and the file's source looks
+   for that part (as a C string: '"' written \"). A row without a checked part
+   (in backticks) is checked by its exit code only. Markdown's \| is |. */
+static void md_unescape(char *s)
+{
+    char *o = s;
+    for (; *s; s++) {
+        if (s[0] == '\\' && s[1] == '|') s++;
+        *o++ = *s;
+    }
+    *o = 0;
+}
+
+static void test_errors_doc(void **state)
+{
+    char *doc = slurp("docs/errors.md", NULL), *line, *save = NULL;
+    int rows = 0, checked = 0;
+    (void)state;
+    assert_non_null(doc);
+    for (line = strtok_r(doc, "\n", &save); line; line = strtok_r(NULL, "\n", &save)) {
+        char *cell[8], *p = line + 1, *frag, *end, *src, *colon, want_fn[200], esc[600];
+        int n = 0;
+        size_t k, e = 0;
+        if (line[0] != '|') continue;
+        /* split on the | that are not \| */
+        cell[n++] = p;
+        for (; *p && n < 8; p++)
+            if (*p == '|' && p[-1] != '\\') { *p = 0; cell[n++] = p + 1; }
+        if (n != 7) continue;                          /* the exit-code table has 3 columns */
+        if (strstr(cell[0], "class") || strstr(cell[0], "---")) continue;
+        for (k = 0; k < 6; k++) md_unescape(cell[k]);
+        rows++;
+        /* the test: "tests/FILE.c: name" */
+        colon = strchr(cell[5], ':');
+        if (!colon) fail_msg("errors.md: row \"%s\" names no test", cell[0]);
+        *colon = 0;
+        while (*cell[5] == ' ') cell[5]++;
+        src = slurp(cell[5], NULL);
+        if (!src) fail_msg("errors.md: row \"%s\": no file %s", cell[0], cell[5]);
+        end = colon + 1;
+        while (*end == ' ') end++;
+        k = strcspn(end, " ");
+        end[k] = 0;
+        snprintf(want_fn, sizeof want_fn, "static void %s(void **state)", end);
+        if (!strstr(src, want_fn)) fail_msg("errors.md: row \"%s\": %s has no %s", cell[0], cell[5], end);
+        frag = strchr(cell[4], '`');
+        if (frag) {
+            char *close = strrchr(cell[4], '`');
+            assert_true(close > frag);
+            *close = 0;
+            frag++;
+            if (!strstr(cell[2], frag)) fail_msg("errors.md: row \"%s\": checked \"%s\" is not in its message", cell[0], frag);
+            for (k = 0; frag[k] && e + 2 < sizeof esc; k++) {
+                if (frag[k] == '"' || frag[k] == '\\') esc[e++] = '\\';
+                esc[e++] = frag[k];
+            }
+            esc[e] = 0;
+            if (!strstr(src, esc)) fail_msg("errors.md: row \"%s\": %s does not look for \"%s\"", cell[0], cell[5], esc);
+            checked++;
+        }
+        free(src);
+    }
+    free(doc);
+    /* one row per class; the count guards against the parser silently skipping the tables */
+    assert_true(rows >= 60);
+    assert_true(checked >= rows - 1);
+}
+
 
 static void test_help_lists_every_command(void **state)
 {
@@ -1049,7 +1126,12 @@ static void test_png_decodes(void **state)
     png_decode(path, &w, &h, &rgb);
     assert_int_equal(w, 96);
     free(rgb);
-    assert_int_equal(run_ibm(NULL, "render %s/no_such_dir", g_tmp), 2);
+    {
+        char *out = NULL;
+        assert_int_equal(run_ibm(&out, "render %s/no_such_dir", g_tmp), 2);
+        assert_non_null(strstr(out, "is not the output directory of a run"));
+        free(out);
+    }
 }
 
 /* ---- the resolved scene, check, replicates, a failing run ---------------- */
@@ -1178,13 +1260,27 @@ static void test_run_with_solver(void **state)
 
 static void test_failed_run_exit_1(void **state)
 {
-    char dir[512], *out = NULL;
+    char dir[512], p[600], *out = NULL, *stats;
+    int rows = 0;
+    const char *c;
     (void)state;
     tmp_path(dir, sizeof dir, "full");
-    /* a pool of 8 agents fills within a few steps */
+    /* a pool of 8 agents fills within a few steps: 4 cells of the tiny scene
+       divide into 8 at step 5 and would need 12 slots (the message says so) */
     assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --out %s --quiet --set run.capacity=8", dir), 1);
     assert_non_null(strstr(out, "capacity"));
+    assert_non_null(strstr(out, "the run failed at step"));
     free(out);
+    /* nothing lost: stats.csv holds the header and every step before the one that failed */
+    snprintf(p, sizeof p, "%s/stats.csv", dir);
+    stats = slurp(p, NULL);
+    assert_non_null(stats);
+    for (c = stats; *c; c++) rows += *c == '\n';
+    assert_true(rows >= 2);                    /* the header and step 0 at least */
+    assert_true(strstr(stats, "\n0,0,") != NULL);
+    free(stats);
+    snprintf(p, sizeof p, "%s/scene.resolved.ini", dir);
+    assert_true(exists(p));
 }
 
 /* ---- setup ------------------------------------------------------------------- */
@@ -1241,6 +1337,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_replicates_summary),
         cmocka_unit_test(test_run_with_solver),
         cmocka_unit_test(test_failed_run_exit_1),
+        cmocka_unit_test(test_errors_doc),
     };
     const char *slash = strrchr(argv[0], '/');
     (void)argc;
