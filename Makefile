@@ -19,7 +19,7 @@ TESTS    = $(patsubst tests/%.c,$(BUILD)/%,$(wildcard tests/test_*.c))
 BENCHES  = $(patsubst bench/%.c,$(BUILD)/%,$(wildcard bench/bench_*.c))
 EXAMPLES = $(patsubst examples/%.c,$(BUILD)/%,$(wildcard examples/*.c))
 
-.PHONY: all run test check sanitize valgrind bench fuzz install clean help cmocka-present readme-example
+.PHONY: all run test check sanitize valgrind bench stress fuzz install clean help cmocka-present readme-example
 
 all: $(EXAMPLES) $(BENCHES)
 
@@ -30,6 +30,7 @@ help:
 	@echo "make sanitize  the test suite under ASan + UBSan"
 	@echo "make valgrind  the test suite under valgrind memcheck"
 	@echo "make bench     build and run the benchmarks (print tables)"
+	@echo "make stress    the mechanics at 1e6 agents and at extreme parameters (STRESS_N, default 1000000)"
 	@echo "make fuzz      each libFuzzer target for FUZZ_SECONDS (default $(FUZZ_SECONDS)) seconds"
 	@echo "make install   headers and ibm.pc into PREFIX ($(PREFIX))"
 	@echo "make clean     remove $(BUILD)/"
@@ -70,10 +71,19 @@ test: $(BUILD)/ibm $(TESTS) readme-example
 sanitize:
 	$(MAKE) --no-print-directory test BUILD=build/sanitize CFLAGS="$(SANFLAGS)" LDFLAGS="$(SANFLAGS)"
 
-valgrind: $(TESTS)
+valgrind: $(BUILD)/ibm $(TESTS)
 	@fail=0; for t in $(TESTS); do \
 	  valgrind -q --error-exitcode=99 --leak-check=full ./$$t >/dev/null 2>$(BUILD)/vg.log || { cat $(BUILD)/vg.log; echo "valgrind: $$t failed"; fail=1; }; \
 	done; [ $$fail -eq 0 ] && echo "valgrind: all clean"
+
+# The mechanics at STRESS_N agents and at the limits of the runner's keys:
+# each case runs stably or is refused with a message (tests/stress.c).
+STRESS_N ?= 1000000
+$(BUILD)/stress: tests/stress.c $(HEADERS) | $(BUILD)
+	$(CC) $(BASE) $(CFLAGS) $< -o $@ $(LDFLAGS) $(LDLIBS)
+
+stress: $(BUILD)/stress
+	./$(BUILD)/stress $(STRESS_N)
 
 bench: $(BENCHES)
 	@for b in $(BENCHES); do echo "== $$b"; ./$$b || exit 1; done

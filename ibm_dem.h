@@ -106,6 +106,11 @@
        Time-step guard: with neither drag, viscous damping nor a displacement
        cap, dt > tc / 10 with tc = pi / sqrt(kn / m_eff - gamma_n^2 / 4) for
        the lightest pair is refused (IBM_ERR_UNSTABLE, both numbers logged).
+       With drag or damping (not a displacement cap) dt is still refused at
+       or above the hard limit of velocity Verlet, omega dt >= 2: a Hookean
+       contact of the two lightest agents (omega^2 = kn / m_eff) or an EPS
+       bond of two agents like the most EPS-laden one (omega^2 = 4 k_eps
+       m_eps / m); drag does not stabilise a spring the step cannot follow.
        overdamped: the inertia-free limit of Eq. 3, for cells in a viscous
        fluid (the velocity relaxes to its terminal value in m / (6 pi mu r),
        8 ns for the paper's cells): zeta dx/dt = F + 6 pi mu r u(z),
@@ -812,16 +817,45 @@ IBM_API ibm_result ibm_dem_check_dt(const ibm_dem *dem, const ibm_pool *pool)
 {
     size_t i;
     double mmin = 0, tc;
+    double qmax = 0;
+    size_t iq = 0;
     if (dem->p.overdamped) return ibm__dem_check_od(dem, pool);
-    if (ibm__dem_damped(dem) || dem->p.kn <= 0 || pool->count == 0) return IBM_OK;
+    if (pool->count == 0) return IBM_OK;
     for (i = 0; i < pool->count; i++) {
         double m = pool->mass[i] + pool->eps_mass[i];
+        double me = pool->eps_mass[i] + (pool->group[i] == dem->eps_group ? pool->mass[i] : 0);
         if (i == 0 || m < mmin) mmin = m;
+        if (m > 0 && me / m > qmax) { qmax = me / m; iq = i; }
     }
     if (!(mmin > 0)) {
         ibm_log(&dem->log, IBM_LOG_ERROR, "dem: an agent has mass %g kg; masses must be > 0", mmin);
         return IBM_ERR_INVALID;
     }
+    /* Drag and dashpots do not save velocity Verlet from a spring it cannot
+       follow: a pair of frequency omega diverges for omega dt >= 2, whatever
+       the damping. So, unless a displacement cap bounds the motion, a dt at
+       or above 2 / omega of a contact of the two lightest agents (Hookean,
+       omega^2 = kn / m_eff, m_eff = m_min / 2) or of an EPS bond between two
+       agents like the most EPS-laden one (omega^2 = k_eps (m_eps_i + m_eps_j)
+       / m_eff = 4 k_eps m_eps / m) is refused. */
+    if (dem->p.max_disp <= 0) {
+        if (!dem->p.hertz && dem->p.kn > 0 && dem->p.dt >= 2 * sqrt(0.5 * mmin / dem->p.kn)) {
+            ibm_log(&dem->log, IBM_LOG_ERROR,
+                    "dem: dt %g s is at or above the stability limit 2 sqrt(m_eff / kn) = %g s of a contact of the lightest agents "
+                    "(m_eff %g kg, kn %g N/m): velocity Verlet diverges there whatever the drag; lower dt or kn, or use overdamped dynamics",
+                    dem->p.dt, 2 * sqrt(0.5 * mmin / dem->p.kn), 0.5 * mmin, dem->p.kn);
+            return IBM_ERR_UNSTABLE;
+        }
+        if (dem->p.k_eps > 0 && qmax > 0 && dem->p.dt >= 1.0 / sqrt(dem->p.k_eps * qmax)) {
+            ibm_log(&dem->log, IBM_LOG_ERROR,
+                    "dem: dt %g s is at or above the stability limit 1 / sqrt(k_eps m_eps / m) = %g s of an EPS bond between two agents "
+                    "like agent %llu (k_eps %g 1/s^2, m_eps / m = %g): velocity Verlet diverges there whatever the drag; lower dt or k_eps, "
+                    "or use overdamped dynamics", dem->p.dt, 1.0 / sqrt(dem->p.k_eps * qmax), (unsigned long long)pool->id[iq],
+                    dem->p.k_eps, qmax);
+            return IBM_ERR_UNSTABLE;
+        }
+    }
+    if (ibm__dem_damped(dem) || dem->p.kn <= 0) return IBM_OK;
     /* the lightest pair, two agents of the smallest mass: m_eff = m / 2 */
     tc = ibm_dem_contact_time(dem->p.kn, dem->p.gamma_n, 0.5 * mmin);
     if (dem->p.dt > tc / 10) {

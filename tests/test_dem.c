@@ -995,9 +995,10 @@ static void test_dt_guard_and_bad_params(void **state)
     q.link_slack = 2;
     assert_int_equal(ibm_dem_set_params(dem, &q), IBM_ERR_INVALID);
     ibm_dem_destroy(dem);
-    /* an unstable dt with the guard lifted (a whisper of damping) between two
-       walls: the state blows up, and the run stops with IBM_ERR_NOT_FINITE
-       instead of running on (or looping) with NaN */
+    /* a dt far above the hard limit of velocity Verlet with a whisper of
+       damping (which lifts the tc / 10 guard): refused before any step,
+       naming the limit 2 sqrt(m_eff / kn) = 2 sqrt((pi / 12) / 2000) =
+       0.0228823 s (the sphere's mass is pi / 6); nothing moved */
     {
         ibm_dem_desc d2 = reduced_desc(4, 10, 10);
         ibm_dem *dem2 = NULL;
@@ -1011,6 +1012,28 @@ static void test_dt_guard_and_bad_params(void **state)
         t->p.count = 0;
         i = add_sphere(&t->p, 5, 5, 0.3, 0.5, PI / 6, 0);
         t->p.vz[i] = 1.0;
+        assert_int_equal(ibm_dem_steps(dem2, &t->p, 100, NULL), IBM_ERR_UNSTABLE);
+        assert_true(t->p.z[i] == 0.3 && t->p.vz[i] == 1.0);
+        assert_non_null(strstr(lb.last, "2 sqrt(m_eff / kn) = 0.0228823 s"));
+        assert_non_null(strstr(lb.last, "whatever the drag"));
+        /* an EPS bond: two EPS particles (m_eps / m = 1) at k_eps 1e4 1/s^2
+           have omega = 2 sqrt(k_eps) = 200 1/s: limit 1 / sqrt(1e4) = 0.01 s,
+           refused at dt 0.015 s (the contacts' limit 0.0229 s is above it) */
+        q = dem2->p;
+        q.dt = 0.015;
+        q.k_eps = 1e4;
+        assert_int_equal(ibm_dem_set_params(dem2, &q), IBM_OK);
+        t->p.group[i] = dem2->eps_group;
+        assert_int_equal(ibm_dem_steps(dem2, &t->p, 1, NULL), IBM_ERR_UNSTABLE);
+        assert_non_null(strstr(lb.last, "1 / sqrt(k_eps m_eps / m) = 0.01 s"));
+        t->p.group[i] = 0;
+        q.k_eps = 0;
+        q.dt = 20 * tc;
+        /* the guard is for Hookean contacts; a Hertzian one (stiffness kn
+           sqrt(delta R_eff), 447 N/m here) at the same dt blows up: the run
+           stops with IBM_ERR_NOT_FINITE instead of running on with NaN */
+        q.hertz = true;
+        assert_int_equal(ibm_dem_set_params(dem2, &q), IBM_OK);
         for (k = 0; k < 100 && r == IBM_OK; k++) r = ibm_dem_steps(dem2, &t->p, 100, NULL);
         assert_int_equal(r, IBM_ERR_NOT_FINITE);
         assert_non_null(strstr(lb.last, "NaN"));
