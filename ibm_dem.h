@@ -899,15 +899,23 @@ static ibm_result ibm__dem_validate_pool(const ibm_dem *dem, const ibm_pool *poo
         return IBM_ERR_CAPACITY;
     }
     for (i = 0; i < pool->count; i++) {
+        if (!ibm__dem_finite_pos(pool->x[i] + pool->y[i] + pool->z[i] + pool->vx[i] + pool->vy[i] + pool->vz[i] +
+                                 pool->outer_radius[i] + pool->mass[i] + pool->eps_mass[i])) {
+            /* which one: named for the message */
+            const ibm_real v[9] = { pool->x[i], pool->y[i], pool->z[i], pool->vx[i], pool->vy[i], pool->vz[i],
+                                    pool->outer_radius[i], pool->mass[i], pool->eps_mass[i] };
+            static const char *const name[9] = { "x", "y", "z", "vx", "vy", "vz", "outer_radius", "mass", "eps_mass" };
+            int k;
+            for (k = 0; k < 9 && ibm__dem_finite_pos(v[k]); k++) {}
+            if (k < 9) {            /* else all finite, only their sum overflowed */
+                ibm_log(&dem->log, IBM_LOG_ERROR, "dem: agent %llu has %s = %g, not finite", (unsigned long long)pool->id[i], name[k], v[k]);
+                return IBM_ERR_NOT_FINITE;
+            }
+        }
         if (!(pool->outer_radius[i] > 0) || !(pool->mass[i] + pool->eps_mass[i] > 0)) {
             ibm_log(&dem->log, IBM_LOG_ERROR, "dem: agent %llu has outer radius %g m and mass %g kg; both must be > 0",
                     (unsigned long long)pool->id[i], pool->outer_radius[i], pool->mass[i] + pool->eps_mass[i]);
             return IBM_ERR_INVALID;
-        }
-        if (!ibm__dem_finite_pos(pool->x[i]) || !ibm__dem_finite_pos(pool->y[i]) || !ibm__dem_finite_pos(pool->z[i]) ||
-            !ibm__dem_finite_pos(pool->vx[i]) || !ibm__dem_finite_pos(pool->vy[i]) || !ibm__dem_finite_pos(pool->vz[i])) {
-            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: agent %llu has a position or velocity that is not finite", (unsigned long long)pool->id[i]);
-            return IBM_ERR_NOT_FINITE;
         }
     }
     return IBM_OK;

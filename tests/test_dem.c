@@ -1056,6 +1056,46 @@ static void test_dt_guard_and_bad_params(void **state)
     tpool_free(t);
 }
 
+/* NaN or Inf in the pool a call is given: refused before any step, naming
+   the agent and the quantity; nothing moved. */
+static void test_not_finite_input_named(void **state)
+{
+    static const char *const name[9] = { "x", "y", "z", "vx", "vy", "vz", "outer_radius", "mass", "eps_mass" };
+    static const double bad[2] = { NAN, INFINITY };
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    logbuf lb;
+    int q, b;
+    (void)state;
+    memset(&lb, 0, sizeof lb);
+    d.logger.fn = log_keep;
+    d.logger.user = &lb;
+    d.params.viscous = 1.0;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, 0.45, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 5, 5, 1.4, 0.5, PI / 6, 0);
+    for (q = 0; q < 9; q++)
+        for (b = 0; b < 2; b++) {
+            ibm_real *arr[9];
+            ibm_real keep, z0 = t->p.z[0];
+            char want[96];
+            arr[0] = t->p.x; arr[1] = t->p.y; arr[2] = t->p.z; arr[3] = t->p.vx; arr[4] = t->p.vy; arr[5] = t->p.vz;
+            arr[6] = t->p.outer_radius; arr[7] = t->p.mass; arr[8] = t->p.eps_mass;
+            keep = arr[q][1];
+            arr[q][1] = bad[b];
+            assert_int_equal(ibm_dem_steps(dem, &t->p, 5, NULL), IBM_ERR_NOT_FINITE);
+            ibm_format(want, sizeof want, "dem: agent %llu has %s = %s, not finite", (unsigned long long)t->p.id[1], name[q],
+                       b ? "inf" : "nan");
+            if (!strstr(lb.last, want)) fail_msg("want \"%s\" in \"%s\"", want, lb.last);
+            assert_true(t->p.z[0] == z0);   /* nothing moved */
+            arr[q][1] = keep;
+        }
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 5, NULL), IBM_OK);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
 /* ---- the scheduler phase with the paper's parameters ------------------------------- */
 
 static void test_phase_in_world(void **state)
@@ -1369,6 +1409,7 @@ int main(void)
         cmocka_unit_test(test_clusters_constructed),
         cmocka_unit_test(test_detachment_and_open_boundary),
         cmocka_unit_test(test_dt_guard_and_bad_params),
+        cmocka_unit_test(test_not_finite_input_named),
         cmocka_unit_test(test_phase_in_world),
         cmocka_unit_test(test_snapshot_round_trip_world_and_dem),
         cmocka_unit_test(test_snapshot_round_trip_overdamped),
