@@ -1210,6 +1210,10 @@ static void colony_make(colony *c, int seeded, bool overdamped)
     dd.params.cluster_every = 50;
     dd.params.sort_every = 3;
     dd.params.overdamped = overdamped;
+    /* overdamped steps are short (the stability bound of stiff EPS bonds):
+       a cap keeps the test quick; relaxations that stop at it are as
+       deterministic as converged ones */
+    if (overdamped) dd.params.max_steps = 500;
     dd.on_detach = on_detach;
     dd.user = &c->ev;
     assert_int_equal(ibm_dem_create(&dd, &c->dem), IBM_OK);
@@ -1416,5 +1420,9 @@ int main(void)
         cmocka_unit_test(test_snapshot_keeps_detached_set),
         cmocka_unit_test(test_snapshot_dem_too_small),
     };
+    /* IBM_TEST_SKIP=pattern skips the matching tests (make valgrind skips
+       the largest scenes, too slow under memcheck); IBM_TEST_FILTER runs only those */
+    if (getenv("IBM_TEST_SKIP")) cmocka_set_skip_filter(getenv("IBM_TEST_SKIP"));
+    if (getenv("IBM_TEST_FILTER")) cmocka_set_test_filter(getenv("IBM_TEST_FILTER"));
     return cmocka_run_group_tests_name("ibm_dem", tests, NULL, NULL);
 }
