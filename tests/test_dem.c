@@ -1301,9 +1301,10 @@ static void test_dt_guard_and_bad_params(void **state)
     q.link_slack = 2;
     assert_int_equal(ibm_dem_set_params(dem, &q), IBM_ERR_INVALID);
     ibm_dem_destroy(dem);
-    /* an unstable dt with the guard lifted (a whisper of damping) between two
-       walls: the state blows up, and the run stops with IBM_ERR_NOT_FINITE
-       instead of running on (or looping) with NaN */
+    /* a dt far above the hard limit of velocity Verlet with a whisper of
+       damping (which lifts the tc / 10 guard): refused before any step,
+       naming the limit 2 sqrt(m_eff / kn) = 2 sqrt((pi / 12) / 2000) =
+       0.0228823 s (the sphere's mass is pi / 6); nothing moved */
     {
         ibm_dem_desc d2 = reduced_desc(4, 10, 10);
         ibm_dem *dem2 = NULL;
@@ -1317,6 +1318,28 @@ static void test_dt_guard_and_bad_params(void **state)
         t->p.count = 0;
         i = add_sphere(&t->p, 5, 5, 0.3, 0.5, PI / 6, 0);
         t->p.vz[i] = 1.0;
+        assert_int_equal(ibm_dem_steps(dem2, &t->p, 100, NULL), IBM_ERR_UNSTABLE);
+        assert_true(t->p.z[i] == 0.3 && t->p.vz[i] == 1.0);
+        assert_non_null(strstr(lb.last, "2 sqrt(m_eff / kn) = 0.0228823 s"));
+        assert_non_null(strstr(lb.last, "whatever the drag"));
+        /* an EPS bond: two EPS particles (m_eps / m = 1) at k_eps 1e4 1/s^2
+           have omega = 2 sqrt(k_eps) = 200 1/s: limit 1 / sqrt(1e4) = 0.01 s,
+           refused at dt 0.015 s (the contacts' limit 0.0229 s is above it) */
+        q = dem2->p;
+        q.dt = 0.015;
+        q.k_eps = 1e4;
+        assert_int_equal(ibm_dem_set_params(dem2, &q), IBM_OK);
+        t->p.group[i] = dem2->eps_group;
+        assert_int_equal(ibm_dem_steps(dem2, &t->p, 1, NULL), IBM_ERR_UNSTABLE);
+        assert_non_null(strstr(lb.last, "1 / sqrt(k_eps m_eps / m) = 0.01 s"));
+        t->p.group[i] = 0;
+        q.k_eps = 0;
+        q.dt = 20 * tc;
+        /* the guard is for Hookean contacts; a Hertzian one (stiffness kn
+           sqrt(delta R_eff), 447 N/m here) at the same dt blows up: the run
+           stops with IBM_ERR_NOT_FINITE instead of running on with NaN */
+        q.hertz = true;
+        assert_int_equal(ibm_dem_set_params(dem2, &q), IBM_OK);
         for (k = 0; k < 100 && r == IBM_OK; k++) r = ibm_dem_steps(dem2, &t->p, 100, NULL);
         assert_int_equal(r, IBM_ERR_NOT_FINITE);
         assert_non_null(strstr(lb.last, "NaN"));
@@ -1336,6 +1359,46 @@ static void test_dt_guard_and_bad_params(void **state)
     d.lx = -1;
     assert_int_equal(ibm_dem_create(&d, &dem), IBM_ERR_INVALID);
     assert_non_null(strstr(lb.last, "lx"));
+    tpool_free(t);
+}
+
+/* NaN or Inf in the pool a call is given: refused before any step, naming
+   the agent and the quantity; nothing moved. */
+static void test_not_finite_input_named(void **state)
+{
+    static const char *const name[9] = { "x", "y", "z", "vx", "vy", "vz", "outer_radius", "mass", "eps_mass" };
+    static const double bad[2] = { NAN, INFINITY };
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    logbuf lb;
+    int q, b;
+    (void)state;
+    memset(&lb, 0, sizeof lb);
+    d.logger.fn = log_keep;
+    d.logger.user = &lb;
+    d.params.viscous = 1.0;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, 0.45, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 5, 5, 1.4, 0.5, PI / 6, 0);
+    for (q = 0; q < 9; q++)
+        for (b = 0; b < 2; b++) {
+            ibm_real *arr[9];
+            ibm_real keep, z0 = t->p.z[0];
+            char want[96];
+            arr[0] = t->p.x; arr[1] = t->p.y; arr[2] = t->p.z; arr[3] = t->p.vx; arr[4] = t->p.vy; arr[5] = t->p.vz;
+            arr[6] = t->p.outer_radius; arr[7] = t->p.mass; arr[8] = t->p.eps_mass;
+            keep = arr[q][1];
+            arr[q][1] = bad[b];
+            assert_int_equal(ibm_dem_steps(dem, &t->p, 5, NULL), IBM_ERR_NOT_FINITE);
+            ibm_format(want, sizeof want, "dem: agent %llu has %s = %s, not finite", (unsigned long long)t->p.id[1], name[q],
+                       b ? "inf" : "nan");
+            if (!strstr(lb.last, want)) fail_msg("want \"%s\" in \"%s\"", want, lb.last);
+            assert_true(t->p.z[0] == z0);   /* nothing moved */
+            arr[q][1] = keep;
+        }
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 5, NULL), IBM_OK);
+    ibm_dem_destroy(dem);
     tpool_free(t);
 }
 
@@ -1434,7 +1497,7 @@ static void assert_same_pool(const ibm_pool *a, const ibm_pool *b)
    N steps: the same bits (pool, dem counters, the events). */
 typedef struct colony { ibm_world *w; ibm_dem *dem; events ev; } colony;
 
-static void colony_make(colony *c, int seeded)
+static void colony_make(colony *c, int seeded, bool overdamped)
 {
     ibm_world_desc wd = ibm_world_default_desc();
     ibm_dem_desc dd;
@@ -1452,6 +1515,11 @@ static void colony_make(colony *c, int seeded)
     dd.params.shear_rate = 0.5;
     dd.params.cluster_every = 50;
     dd.params.sort_every = 3;
+    dd.params.overdamped = overdamped;
+    /* overdamped steps are short (the stability bound of stiff EPS bonds):
+       a cap keeps the test quick; relaxations that stop at it are as
+       deterministic as converged ones */
+    if (overdamped) dd.params.max_steps = 500;
     dd.on_detach = on_detach;
     dd.user = &c->ev;
     assert_int_equal(ibm_dem_create(&dd, &c->dem), IBM_OK);
@@ -1471,18 +1539,17 @@ static void colony_free(colony *c)
     ibm_world_destroy(c->w);
 }
 
-static void test_snapshot_round_trip_world_and_dem(void **state)
+static void snapshot_round_trip(bool overdamped)
 {
     colony a, b, fresh;
     unsigned char *buf;
     size_t n;
-    (void)state;
-    colony_make(&a, 1);
-    colony_make(&b, 1);
+    colony_make(&a, 1, overdamped);
+    colony_make(&b, 1, overdamped);
     colony_steps(&a, 24);
     colony_steps(&b, 12);
     buf = save_pair(b.w, b.dem, &n);
-    colony_make(&fresh, 0);
+    colony_make(&fresh, 0, overdamped);
     assert_int_equal(load_pair(fresh.w, fresh.dem, buf, n, NULL), IBM_OK);
     assert_same_dem(b.dem, fresh.dem);
     fresh.ev = b.ev;                       /* the events so far were b's */
@@ -1491,9 +1558,27 @@ static void test_snapshot_round_trip_world_and_dem(void **state)
     assert_true(a.w->total.divisions > 0); /* and the pool changed under it */
     assert_same_pool(&a.w->pool, &fresh.w->pool);
     assert_same_dem(a.dem, fresh.dem);
+    assert_true(a.dem->dt_step == fresh.dem->dt_step); /* the overdamped step of the last list build */
+    assert_true(a.dem->dt_bound == fresh.dem->dt_bound);
     assert_int_equal(a.ev.n, fresh.ev.n);
     free(buf);
     colony_free(&a); colony_free(&b); colony_free(&fresh);
+}
+
+static void test_snapshot_round_trip_world_and_dem(void **state)
+{
+    (void)state;
+    snapshot_round_trip(false);
+}
+
+/* The same with the overdamped integrator (the runner's default): its step is
+   recomputed from the stability bound at each list build, and every call
+   starts with a build, so nothing of it needs to be in the snapshot - this
+   checks that claim bit for bit. */
+static void test_snapshot_round_trip_overdamped(void **state)
+{
+    (void)state;
+    snapshot_round_trip(true);
 }
 
 /* The detached-id set carries over: B and C leave A (one event); then, as
@@ -1639,10 +1724,16 @@ int main(void)
         cmocka_unit_test(test_clusters_constructed),
         cmocka_unit_test(test_detachment_and_open_boundary),
         cmocka_unit_test(test_dt_guard_and_bad_params),
+        cmocka_unit_test(test_not_finite_input_named),
         cmocka_unit_test(test_phase_in_world),
         cmocka_unit_test(test_snapshot_round_trip_world_and_dem),
+        cmocka_unit_test(test_snapshot_round_trip_overdamped),
         cmocka_unit_test(test_snapshot_keeps_detached_set),
         cmocka_unit_test(test_snapshot_dem_too_small),
     };
+    /* IBM_TEST_SKIP=pattern skips the matching tests (make valgrind skips
+       the largest scenes, too slow under memcheck); IBM_TEST_FILTER runs only those */
+    if (getenv("IBM_TEST_SKIP")) cmocka_set_skip_filter(getenv("IBM_TEST_SKIP"));
+    if (getenv("IBM_TEST_FILTER")) cmocka_set_test_filter(getenv("IBM_TEST_FILTER"));
     return cmocka_run_group_tests_name("ibm_dem", tests, NULL, NULL);
 }
