@@ -200,7 +200,7 @@ def gnuplot(png, script, data):
                     f.write(" ".join("%.9g" % v if isinstance(v, float) else str(v) for v in row) + "\n")
         script = script.replace("@%s@" % key, path)
     head = ("set terminal pngcairo size 720,440 font 'sans,11'\nset output '%s'\n"
-            "set grid lc rgb '#dddddd'\nset key top left\n" % os.path.join(IMG, png))
+            "set grid lc rgb '#dddddd'\nset key top left reverse Left\n" % os.path.join(IMG, png))
     subprocess.run(["gnuplot"], input=(head + script).encode(), check=False)
     return "img/" + png
 
@@ -518,8 +518,8 @@ def sec_fig10(R, runs):
             (nb, hours / nb, ", ".join("%.1f" % c for c in counts)))
         R.w()
         R.check("detachment events rise, then fall", 0 < peak < nb - 1 and counts[peak] > counts[0] and counts[peak] > counts[-1],
-                "the most events in bin %d of %d" % (peak + 1, nb))
-        img = gnuplot("fig10_events.png", "set xlabel 'hours of shear'\nset ylabel 'events per bin'\nset style fill solid 0.6\n"
+                "the most events in bin %d of %d" % (peak + 1, nb) if sum(counts) > 0 else "no detachment event at all")
+        img = None if sum(counts) == 0 else gnuplot("fig10_events.png", "set xlabel 'hours of shear'\nset ylabel 'events per bin'\nset style fill solid 0.6\n"
                       "set boxwidth %g\nplot '@d@' u 1:2 w boxes lc rgb '#1f4fd8' t 'detachment events, 0.2 1/s'\n" % (hours / nb * 0.9),
                       {"d": [((i + 0.5) * hours / nb, counts[i]) for i in range(nb)]})
         R.image(img, "detachment events over time")
