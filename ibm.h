@@ -2010,35 +2010,38 @@ IBM_API void ibm_world_stats(ibm_world *w, ibm_stats *out)
     ibm_diag_structure(p, w->voxels, w->filled, w->column, out);
 }
 
-/* Heap sort of (key, value) pairs by key, ascending. */
-static void ibm__sift_pairs(ibm_real *kv, size_t root, size_t n)
-{
-    for (;;) {
-        size_t c = 2 * root + 1;
-        ibm_real t0, t1;
-        if (c >= n) return;
-        if (c + 1 < n && kv[2 * (c + 1)] > kv[2 * c]) c++;
-        if (kv[2 * root] >= kv[2 * c]) return;
-        t0 = kv[2 * root]; t1 = kv[2 * root + 1];
-        kv[2 * root] = kv[2 * c]; kv[2 * root + 1] = kv[2 * c + 1];
-        kv[2 * c] = t0; kv[2 * c + 1] = t1;
-        root = c;
+/* Heap sort of n (key, value) pairs stored as kv[2 i], kv[2 i + 1], by key,
+   ascending, in place and without allocation; one definition for each type
+   (ibm_real pairs for the aggregate's radii, uint64_t pairs for ids). */
+#define IBM__DEFINE_SORT_PAIRS(sift, sort, T)                                   \
+    static void sift(T *kv, size_t root, size_t n)                              \
+    {                                                                           \
+        for (;;) {                                                              \
+            size_t c = 2 * root + 1;                                            \
+            T t0, t1;                                                           \
+            if (c >= n) return;                                                 \
+            if (c + 1 < n && kv[2 * (c + 1)] > kv[2 * c]) c++;                  \
+            if (kv[2 * root] >= kv[2 * c]) return;                              \
+            t0 = kv[2 * root]; t1 = kv[2 * root + 1];                           \
+            kv[2 * root] = kv[2 * c]; kv[2 * root + 1] = kv[2 * c + 1];         \
+            kv[2 * c] = t0; kv[2 * c + 1] = t1;                                 \
+            root = c;                                                           \
+        }                                                                       \
+    }                                                                           \
+    static void sort(T *kv, size_t n)                                           \
+    {                                                                           \
+        size_t k;                                                               \
+        T t0, t1;                                                               \
+        if (n < 2) return;                                                      \
+        for (k = n / 2; k-- > 0;) sift(kv, k, n);                               \
+        for (k = n - 1; k > 0; k--) {                                           \
+            t0 = kv[0]; t1 = kv[1];                                             \
+            kv[0] = kv[2 * k]; kv[1] = kv[2 * k + 1];                           \
+            kv[2 * k] = t0; kv[2 * k + 1] = t1;                                 \
+            sift(kv, 0, k);                                                     \
+        }                                                                       \
     }
-}
-
-static void ibm__sort_pairs(ibm_real *kv, size_t n)
-{
-    size_t k;
-    ibm_real t0, t1;
-    if (n < 2) return;
-    for (k = n / 2; k-- > 0;) ibm__sift_pairs(kv, k, n);
-    for (k = n - 1; k > 0; k--) {
-        t0 = kv[0]; t1 = kv[1];
-        kv[0] = kv[2 * k]; kv[1] = kv[2 * k + 1];
-        kv[2 * k] = t0; kv[2 * k + 1] = t1;
-        ibm__sift_pairs(kv, 0, k);
-    }
-}
+IBM__DEFINE_SORT_PAIRS(ibm__sift_pairs, ibm__sort_pairs, ibm_real)
 
 IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, const size_t *members, size_t n,
                                    const ibm_real period[3], ibm_real *scratch, ibm_aggregate *out)
@@ -2108,35 +2111,7 @@ IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, con
     }
 }
 
-/* Heap sort of (key, value) pairs of 64-bit words by key. */
-static void ibm__sift_u64_pairs(uint64_t *kv, size_t root, size_t n)
-{
-    for (;;) {
-        size_t c = 2 * root + 1;
-        uint64_t t0, t1;
-        if (c >= n) return;
-        if (c + 1 < n && kv[2 * (c + 1)] > kv[2 * c]) c++;
-        if (kv[2 * root] >= kv[2 * c]) return;
-        t0 = kv[2 * root]; t1 = kv[2 * root + 1];
-        kv[2 * root] = kv[2 * c]; kv[2 * root + 1] = kv[2 * c + 1];
-        kv[2 * c] = t0; kv[2 * c + 1] = t1;
-        root = c;
-    }
-}
-
-static void ibm__sort_u64_pairs(uint64_t *kv, size_t n)
-{
-    size_t k;
-    uint64_t t0, t1;
-    if (n < 2) return;
-    for (k = n / 2; k-- > 0;) ibm__sift_u64_pairs(kv, k, n);
-    for (k = n - 1; k > 0; k--) {
-        t0 = kv[0]; t1 = kv[1];
-        kv[0] = kv[2 * k]; kv[1] = kv[2 * k + 1];
-        kv[2 * k] = t0; kv[2 * k + 1] = t1;
-        ibm__sift_u64_pairs(kv, 0, k);
-    }
-}
+IBM__DEFINE_SORT_PAIRS(ibm__sift_u64_pairs, ibm__sort_u64_pairs, uint64_t)
 
 /* Index of key in the sorted pairs kv[0..n), or n. */
 static size_t ibm__find_u64_pair(const uint64_t *kv, size_t n, uint64_t key)
