@@ -126,6 +126,14 @@ def replicates(name, runs):
     return reps
 
 
+def rep_label(name, runs, reps):
+    """The replicates cell: the count, and whether the run had not finished
+    when the report was written (its rows are then its state so far)."""
+    if wall_of(name, runs):
+        return str(len(reps))
+    return "%d (unfinished: day %.1f)" % (len(reps), max(r["stats"][-1]["time"] for r in reps) / DAY)
+
+
 def wall_of(name, runs):
     try:
         with open(os.path.join(runs, name, "wall.txt")) as f:
@@ -309,13 +317,16 @@ def sec_fig4(R, runs):
                 len(reached), len(reps), fmt_ms(reached) if reached else "-",
                 fmt_ms([l["biofilm_volume_fraction"] for l, t in zip(last, t15) if t is None], scale=100),
                 fmt_ms([l["time"] / DAY for l, t in zip(last, t15) if t is None])))
-        rows.append([d, k, str(len(reps)), t15s, fmt_ms([l["max_height"] for l in last], scale=1e6),
+        rows.append([d, k, rep_label(name, runs, reps), t15s, fmt_ms([l["max_height"] for l in last], scale=1e6),
                      fmt_ms([l["roughness_rel"] for l in last]), fmt_ms([l["porosity"] for l in last]),
                      fmt_ms([l["vf_bacteria"] for l in last]), fmt_ms([l["vf_EPS"] for l in last]),
                      fmt_ms([l["vf_inert"] for l in last])])
     R.table(["delta", "kappa", "replicates", "days to 15 %", "max height (um)", "roughness", "porosity",
              "bacteria vf", "EPS vf", "inert vf"], rows)
-    if len(res) == 4:
+    if len(res) == 4 and not all(wall_of(n, runs) for n, _, _ in FIG4):
+        R.w("(The trend checks wait for all four runs to finish.)")
+        R.w()
+    elif len(res) == 4:
         m = {key: {q: mean_sd(v[q])[0] for q in ("rough", "por", "inert")} for key, v in res.items()}
         for k in ("low", "high"):
             R.check("smoother at higher delta (kappa %s)" % k, m[("high", k)]["rough"] < m[("low", k)]["rough"],
@@ -401,11 +412,14 @@ def sec_fig8(R, runs):
             continue
         last = [at_time(r["stats"], 140 / 2.7778e-4) for r in reps]
         m[g] = (mean_sd([l["roughness_rel"] for l in last])[0], mean_sd([l["porosity"] for l in last])[0], reps)
-        rows.append([str(g), str(len(reps)), fmt_ms([l["mean_height"] for l in last], scale=1e6),
+        rows.append([str(g), rep_label(name, runs, reps), fmt_ms([l["mean_height"] for l in last], scale=1e6),
                      fmt_ms([l["roughness_rel"] for l in last]), fmt_ms([l["porosity"] for l in last]),
                      fmt_ms([l["detach_events"] for l in last])])
     R.table(["shear_rate / mu_m", "replicates", "mean height (um)", "roughness", "porosity", "detachment events"], rows)
-    if len(m) == 3:
+    if len(m) == 3 and not all(wall_of(n, runs) for n, _ in FIG8):
+        R.w("(The trend checks wait for all three runs to finish.)")
+        R.w()
+    elif len(m) == 3:
         R.check("roughness falls with shear rate", m[0][0] > m[108][0] > m[144][0],
                 "%.3g, %.3g, %.3g at 0, 108, 144" % (m[0][0], m[108][0], m[144][0]))
         R.check("porosity falls with shear rate", m[0][1] > m[108][1] > m[144][1],
@@ -476,7 +490,7 @@ def sec_fig10(R, runs):
                 rows.append([str(x), "not run"] + ["-"] * 5)
                 continue
             series[name] = (x, ds, reps)
-            rows.append([str(x), str(len(ds)), fmt_ms([d["height0"] for d in ds], scale=1e6),
+            rows.append([str(x), rep_label(name, runs, reps), fmt_ms([d["height0"] for d in ds], scale=1e6),
                          fmt_ms([d["events"] for d in ds]), fmt_ms([d["rate"] for d in ds]),
                          fmt_ms([d["mean_vol"] for d in ds], scale=1e18), fmt_ms([d["frac"] for d in ds])])
         R.table([label, "replicates", "max height at shear start (um)", "events", "events per hour",
