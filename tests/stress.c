@@ -47,15 +47,6 @@ static double now(void)
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
-static uint64_t sm64(uint64_t *s)
-{
-    uint64_t z = (*s += 0x9E3779B97F4A7C15ull);
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-    return z ^ (z >> 31);
-}
-
-static double uni(uint64_t *s) { return (double)(sm64(s) >> 11) * (1.0 / 9007199254740992.0); }
 
 static char g_last[1024];
 static void keep_log(void *user, ibm_log_level level, const char *msg)
@@ -75,7 +66,7 @@ typedef struct slab {
 
 static int slab_make(slab *s, int nx, int ny)
 {
-    uint64_t seed = 2024;
+    ibm_rng rng = ibm_rng_make(2024, 0, 0, 0);   /* the core's counter-based generator */
     size_t bytes;
     int ix, iy, iz;
     memset(s, 0, sizeof *s);
@@ -90,15 +81,15 @@ static int slab_make(slab *s, int nx, int ny)
     for (iz = 0; iz < NZ; iz++) for (iy = 0; iy < ny; iy++) for (ix = 0; ix < nx; ix++) {
         ibm_agent a;
         const double J = 0.05e-6;
-        double r = 0.5e-6 * (0.8 + 0.4 * uni(&seed));
+        double r = 0.5e-6 * (0.8 + 0.4 * ibm_rng_uniform(&rng));
         size_t k;
         memset(&a, 0, sizeof a);
-        a.x = (ix + 0.5) * SPACING + J * (2 * uni(&seed) - 1);
-        a.y = (iy + 0.5) * SPACING + J * (2 * uni(&seed) - 1);
-        a.z = 0.5e-6 + iz * SPACING + J * (2 * uni(&seed) - 1);
+        a.x = (ix + 0.5) * SPACING + J * (2 * ibm_rng_uniform(&rng) - 1);
+        a.y = (iy + 0.5) * SPACING + J * (2 * ibm_rng_uniform(&rng) - 1);
+        a.z = 0.5e-6 + iz * SPACING + J * (2 * ibm_rng_uniform(&rng) - 1);
         a.radius = a.outer_radius = r;
         a.mass = RHO * 4.0 / 3.0 * 3.14159265358979323846 * r * r * r;
-        a.group = (sm64(&seed) % 5 == 0) ? IBM_EPS : IBM_HET;
+        a.group = (ibm_rng_u32(&rng) % 5 == 0) ? IBM_EPS : IBM_HET;
         if (ibm_pool_add(&s->pool, &a, &k) != IBM_OK) return -1;
     }
     return 0;
