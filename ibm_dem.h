@@ -156,6 +156,29 @@
        path is physical (drag, detachment), so the integrator runs and
        relax_fire changes nothing (the same bits). ibm_dem_steps always
        runs the integrator.
+       quasi_static (with shear_rate > 0): the flow acts for the whole
+       biological step (~1000 s), far longer than a film needs to reach
+       mechanical equilibrium (contacts zeta / kn ~ 1e-4 s, EPS bonds
+       zeta / (k_eps m_eps) ~ 0.1 s), so the state at the end of a step is
+       the equilibrium under the drag on agents at rest, if one exists
+       (athermal quasi-static shear). ibm_dem_relax then runs FIRE with the
+       load 6 pi mu r_i u(z_i) along x added to each agent's force, until
+       max_i |F_i + load_i| <= qs_force_tol max_i |load_i| (instead of the
+       pressure criterion) or max_steps. A cluster that loses its link to
+       the substratum has no equilibrium: clusters are checked every
+       cluster_every steps (0: every check_every) and detached ones are
+       reported and removed at once (remove_detached is on for the call).
+       No equilibrium exists without a fixed bed: contacts, bonds and walls
+       exert central or normal forces, so nothing balances the total drag
+       along x, and a film slides along the substratum (tested). Agents whose
+       centre is below anchor_height at the start of the call are held in
+       place and count as attached (NUFEB's deformation scene likewise fixes
+       the agents below 2 um). Limitation: FIRE's inertia can stretch a bond
+       past its range on the way to an equilibrium that exists (from rest,
+       a single bond loaded to 0.8 of its strength k d0 broke in the test,
+       where the overdamped path would hold), so bonds loaded near their
+       strength break more often than on the physical path. An agent moving
+       against its own net force is stopped (v = 0) in each quasi-static step.
 
    NEIGHBOURS
        A cell list (cells at least the largest interaction range plus the
@@ -271,6 +294,10 @@ typedef struct ibm_dem_params {
     ibm_real fire_f_dec;      /* step cut when F.v <= 0 (f_dec); 0.5 */
     ibm_real fire_alpha_start;/* mixing (alpha_start); 0.1 */
     ibm_real fire_f_alpha;    /* mixing decay (f_alpha); 0.99 */
+    /* Quasi-static shear (see RELAXATION): under flow, relax by FIRE to the equilibrium with the drag on agents at rest as a load */
+    bool quasi_static;        /* with shear_rate > 0: FIRE with the load 6 pi mu r u(z); detached clusters removed; false */
+    ibm_real qs_force_tol;    /* converged when max_i |F_i + load_i| <= this x max_i |load_i|; 0.01 */
+    ibm_real anchor_height;   /* quasi-static: agents whose centre is below this are held in place (a fixed bed, as NUFEB's); 0 none */
 } ibm_dem_params;
 
 typedef enum ibm_dem_boundary {
@@ -360,6 +387,7 @@ typedef struct ibm_dem {
     double dt_bound;          /* s, overdamped: the stability bound of the last list build (0: no contacts) */
     double k_bound;           /* N/m, max_i K_i (the Gershgorin stiffness bound) of the last overdamped or FIRE list build */
     bool fire_on;             /* a FIRE relaxation is running (its list builds compute k_bound) */
+    bool qs_on;               /* a quasi-static relaxation is running (the bed below anchor_height is held and attached) */
     uint64_t steps_total, list_builds_total;
     size_t detachments_total;
     /* state of the current list */
@@ -381,6 +409,7 @@ typedef struct ibm_dem {
     ibm_real *dfac, *ufac;    /* drag: half-step decay factor, u weight */
     ibm_real *hdm;            /* dt / (2 m) */
     unsigned char *attached, *mark;
+    unsigned char *held;      /* quasi-static: below anchor_height at the start of the call, held in place */
     uint32_t *cell, *ord, *nb_start, *uf;
     uint32_t *nb;             /* max_neighbors: j | image code << 28 */
     uint32_t *cell_start;     /* max_cells + 1 */
@@ -558,6 +587,8 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.fire_f_dec = 0.5;
     p.fire_alpha_start = 0.1;
     p.fire_f_alpha = 0.99;
+    p.quasi_static = false;
+    p.qs_force_tol = 0.01;
     return p;
 }
 
@@ -616,6 +647,7 @@ static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nb
     m->hdm = (ibm_real *)ibm__dem_take(a, R);
     m->attached = (unsigned char *)ibm__dem_take(a, cap);
     m->mark = (unsigned char *)ibm__dem_take(a, cap);
+    m->held = (unsigned char *)ibm__dem_take(a, cap);
     m->cell = (uint32_t *)ibm__dem_take(a, U);
     m->ord = (uint32_t *)ibm__dem_take(a, U);
     m->nb_start = (uint32_t *)ibm__dem_take(a, U + sizeof(uint32_t));
@@ -812,7 +844,20 @@ IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logge
         ibm_log(log, IBM_LOG_ERROR, "dem: od_safety %g must be in (0, 1] (the fraction of the stability bound)", (double)p->od_safety);
         return IBM_ERR_INVALID;
     }
-    if (p->relax_fire) {
+    if (p->quasi_static && !(p->qs_force_tol > 0 && p->qs_force_tol <= 1)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: qs_force_tol %g must be in (0, 1] (a fraction of the largest drag load)", (double)p->qs_force_tol);
+        return IBM_ERR_INVALID;
+    }
+    if (!(p->anchor_height >= 0)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: anchor_height %g m must be >= 0", (double)p->anchor_height);
+        return IBM_ERR_INVALID;
+    }
+    if (p->quasi_static && p->shear_rate != 0 && !(p->mu > 0)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: quasi_static with shear_rate %g 1/s needs a fluid viscosity mu > 0 (the load is its drag), not %g Pa s",
+                (double)p->shear_rate, (double)p->mu);
+        return IBM_ERR_INVALID;
+    }
+    if (p->relax_fire || p->quasi_static) {
         if (!(p->fire_dt_max > 0 && p->fire_dt_max <= 1) || !(p->fire_dt_start > 0 && p->fire_dt_start <= 1)) {
             ibm_log(log, IBM_LOG_ERROR, "dem: fire_dt_max %g and fire_dt_start %g must be in (0, 1] (fractions of the stability bound and of fire_dt_max)",
                     (double)p->fire_dt_max, (double)p->fire_dt_start);
@@ -1053,7 +1098,7 @@ static void ibm__dem_pack(ibm_dem *dem, const ibm_pool *pool)
         P[0] = pool->x[i]; P[1] = pool->y[i]; P[2] = pool->z[i]; P[3] = pool->outer_radius[i];
         P[4] = pool->vx[i]; P[5] = pool->vy[i]; P[6] = pool->vz[i]; P[7] = dem->mt[i];
         F[0] = pool->fx[i]; F[1] = pool->fy[i]; F[2] = pool->fz[i]; F[3] = dem->hdm[i];
-        G[0] = dem->meps[i]; G[1] = dem->dfac[i]; G[2] = dem->ufac[i]; G[3] = 0;
+        G[0] = dem->meps[i]; G[1] = dem->dfac[i]; G[2] = dem->ufac[i]; G[3] = dem->qs_on && dem->held[i] ? 1 : 0;
         dem->pidx[p] = (uint32_t)i;
         dem->inv[i] = (uint32_t)p;
     }
@@ -1224,6 +1269,8 @@ static ibm_result ibm__dem_sort(ibm_dem *dem, ibm_pool *pool)
     ibm__dem_permute_real(dem->hdm, dem->order, n, dem->x0);
     for (i = 0; i < n; i++) ta[i] = dem->attached[dem->order[i]];
     memcpy(dem->attached, ta, n);
+    for (i = 0; i < n; i++) ta[i] = dem->held[dem->order[i]];
+    memcpy(dem->held, ta, n);
     return IBM_OK;
 }
 
@@ -1357,7 +1404,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
         for (p = 0; p < n; p++) {
             const uint32_t i = dem->ord[p];
             ibm_real *G = dem->G + 4 * p;
-            G[0] = dem->meps[i]; G[1] = dem->dfac[i]; G[2] = dem->ufac[i]; G[3] = 0;
+            G[0] = dem->meps[i]; G[1] = dem->dfac[i]; G[2] = dem->ufac[i]; G[3] = dem->qs_on && dem->held[i] ? 1 : 0;
             dem->pidx[p] = i;
             dem->inv[i] = (uint32_t)p;
         }
@@ -1803,7 +1850,7 @@ static void ibm__dem_remove(ibm_dem *dem, ibm_pool *pool, size_t i)
     if (i != last) {
         dem->mt[i] = dem->mt[last]; dem->meps[i] = dem->meps[last];
         dem->dfac[i] = dem->dfac[last]; dem->ufac[i] = dem->ufac[last]; dem->hdm[i] = dem->hdm[last];
-        dem->attached[i] = dem->attached[last]; dem->mark[i] = dem->mark[last];
+        dem->attached[i] = dem->attached[last]; dem->mark[i] = dem->mark[last]; dem->held[i] = dem->held[last];
     }
     ibm_pool_remove(pool, i);
     dem->list_valid = false;
@@ -2159,7 +2206,14 @@ static bool ibm__dem_any_leaver(const ibm_dem *dem, size_t n)
 typedef struct ibm__dem_fire {
     double dt, last, alpha, mf; /* the step, the one of the last drift, the mixing, the fictitious mass */
     uint64_t positive;       /* consecutive steps with P > 0 */
+    double c_load;           /* quasi-static: load_x = c_load r (z - shear_z0), c_load = 6 pi mu shear_rate; 0 none */
 } ibm__dem_fire;
+
+/* Quasi-static shear: the drag of the flow on an agent at rest, 6 pi mu r u(z) (Eq. 6 with v = 0), along x. */
+IBM__DEM_INLINE ibm_real ibm__dem_load_x(const ibm_dem *dem, const ibm__dem_fire *f, const ibm_real *P)
+{
+    return f->c_load * P[3] * (P[2] - dem->p.shear_z0);
+}
 
 static double ibm__dem_fire_dt_max(const ibm_dem *dem, const ibm__dem_fire *f)
 {
@@ -2179,6 +2233,7 @@ static void ibm__dem_fire_start(ibm_dem *dem, ibm_pool *pool, ibm__dem_fire *f)
     f->positive = 0;
     f->dt = dem->p.fire_dt_start * ibm__dem_fire_dt_max(dem, f);
     f->last = f->dt;
+    f->c_load = dem->qs_on ? 6.0 * IBM__DEM_PI * dem->p.mu * dem->p.shear_rate : 0.0;
     for (i = 0; i < n; i++) { ibm_real *P = dem->P + 8 * i; P[4] = 0; P[5] = 0; P[6] = 0; }
 }
 
@@ -2199,9 +2254,11 @@ static bool ibm__dem_fire_advance(ibm_dem *dem, size_t n, ibm__dem_fire *f)
     for (i = 0; i < n; i++) {
         const size_t q = dem->inv[i];
         const ibm_real *P = dem->P + 8 * q, *F = dem->F + 4 * q;
-        pw += F[0] * P[4] + F[1] * P[5] + F[2] * P[6];
+        const ibm_real fx = f->c_load != 0 ? F[0] + ibm__dem_load_x(dem, f, P) : F[0];   /* the load: quasi-static only */
+        if (dem->G[4 * q + 3] != 0) continue;   /* held: the bed takes its force */
+        pw += fx * P[4] + F[1] * P[5] + F[2] * P[6];
         vv += P[4] * P[4] + P[5] * P[5] + P[6] * P[6];
-        ff += F[0] * F[0] + F[1] * F[1] + F[2] * F[2];
+        ff += fx * fx + F[1] * F[1] + F[2] * F[2];
     }
     if (dtmax > 0 && f->dt > dtmax) f->dt = dtmax;   /* the bound of the list in use */
     if (pw > 0) {
@@ -2227,18 +2284,26 @@ static bool ibm__dem_fire_advance(ibm_dem *dem, size_t n, ibm__dem_fire *f)
     for (i = 0; i < n; i++) {
         ibm_real *P = dem->P + 8 * i;
         const ibm_real *F = dem->F + 4 * i;
+        const ibm_real fx = f->c_load != 0 ? F[0] + ibm__dem_load_x(dem, f, P) : F[0];   /* at the positions before the drift */
         ibm_real dx, dy, dz;
+        if (dem->G[4 * i + 3] != 0) { P[4] = 0; P[5] = 0; P[6] = 0; continue; }   /* held (it never moved: dx = 0) */
         if (reset) {
             P[0] -= back * P[4]; P[1] -= back * P[5]; P[2] -= back * P[6];
             P[4] = 0; P[5] = 0; P[6] = 0;
         }
-        P[4] += dtm * F[0];
+        P[4] += dtm * fx;
         P[5] += dtm * F[1];
         P[6] += dtm * F[2];
         if (mix) {
-            P[4] = s1 * P[4] + s2 * F[0];
+            P[4] = s1 * P[4] + s2 * fx;
             P[5] = s1 * P[5] + s2 * F[1];
             P[6] = s1 * P[6] + s2 * F[2];
+        }
+        if (f->c_load != 0 && fx * P[4] + F[1] * P[5] + F[2] * P[6] < 0) {
+            /* quasi-static: an agent does not coast against its own force
+               (past its equilibrium it would stretch bonds beyond what the
+               overdamped path reaches, and break them) */
+            P[4] = 0; P[5] = 0; P[6] = 0;
         }
         P[0] += f->dt * P[4];
         P[1] += f->dt * P[5];
@@ -2402,10 +2467,59 @@ IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_d
 }
 
 /* FIRE when asked for and there is no flow; with flow the path matters
-   (drag, detachment), so the integrator runs. */
+   (drag, detachment), so the integrator runs, unless quasi-static. */
+static bool ibm__dem_quasi_static(const ibm_dem *dem)
+{
+    return dem->p.quasi_static && dem->p.shear_rate != 0;
+}
+
 static bool ibm__dem_use_fire(const ibm_dem *dem)
 {
-    return dem->p.relax_fire && dem->p.shear_rate == 0;
+    return (dem->p.relax_fire && dem->p.shear_rate == 0) || ibm__dem_quasi_static(dem);
+}
+
+/* Quasi-static: whether max_i |F_i + load_i| <= qs_force_tol max_i |load_i|
+   for the forces of the current positions (packed, or in the pool after a
+   cluster check). A maximum: the same in any order. */
+static bool ibm__dem_qs_balanced(ibm_dem *dem, const ibm_pool *pool, const ibm__dem_fire *f)
+{
+    double r2 = 0, l2 = 0;
+    size_t i, n = pool->count;
+    if (dem->packed) ibm__dem_walls_now(dem, n);
+    for (i = 0; i < n; i++) {
+        ibm_real P[4], F[3], lx, fx;
+        double a;
+        if (dem->packed) {
+            const ibm_real *Pp = dem->P + 8 * i, *Fp = dem->F + 4 * i;
+            if (dem->G[4 * i + 3] != 0) continue;   /* held */
+            P[2] = Pp[2]; P[3] = Pp[3]; F[0] = Fp[0]; F[1] = Fp[1]; F[2] = Fp[2];
+        } else {
+            if (dem->held[i]) continue;
+            P[2] = pool->z[i]; P[3] = pool->outer_radius[i]; F[0] = pool->fx[i]; F[1] = pool->fy[i]; F[2] = pool->fz[i];
+        }
+        lx = ibm__dem_load_x(dem, f, P);
+        fx = F[0] + lx;
+        a = fx * fx + F[1] * F[1] + F[2] * F[2];
+        if (a > r2) r2 = a;
+        if (lx * lx > l2) l2 = lx * lx;
+    }
+    return r2 <= dem->p.qs_force_tol * dem->p.qs_force_tol * l2;
+}
+
+/* Quasi-static: the bed, agents whose centre is below anchor_height at the
+   start of the call (pool order; permuted and removed with the pool). */
+static void ibm__dem_hold_bed(ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t i;
+    for (i = 0; i < pool->count; i++) dem->held[i] = (unsigned char)(dem->substratum && pool->z[i] < dem->p.anchor_height);
+}
+
+/* Whether the relaxation has converged: the pressure criterion, or for a
+   quasi-static one the force balance under the load. */
+static bool ibm__dem_relaxed(ibm_dem *dem, const ibm_pool *pool, const ibm__dem_call *call, double P)
+{
+    if (call->fire && call->fire->c_load != 0) return ibm__dem_qs_balanced(dem, pool, call->fire);
+    return fabs(P) < dem->p.pressure_tol;
 }
 
 static ibm_result ibm__dem_relax_run(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *report, ibm__dem_fire *fire)
@@ -2422,14 +2536,14 @@ static ibm_result ibm__dem_relax_run(ibm_dem *dem, ibm_pool *pool, ibm_dem_repor
     }
     P = ibm_dem_pressure(dem);
     call.rep.stop = IBM_DEM_STEP_CAP;
-    if (fabs(P) < dem->p.pressure_tol) call.rep.stop = IBM_DEM_CONVERGED;
+    if (ibm__dem_relaxed(dem, pool, &call, P)) call.rep.stop = IBM_DEM_CONVERGED;
     while (call.rep.stop != IBM_DEM_CONVERGED && call.rep.steps < dem->p.max_steps) {
         bool check = (call.rep.steps + 1) % dem->p.check_every == 0 || call.rep.steps + 1 == dem->p.max_steps;
         r = ibm__dem_step(dem, pool, &call, check);
         if (r != IBM_OK) break;
         if (check) {
             P = ibm_dem_pressure(dem);
-            if (fabs(P) < dem->p.pressure_tol) call.rep.stop = IBM_DEM_CONVERGED;
+            if (ibm__dem_relaxed(dem, pool, &call, P)) call.rep.stop = IBM_DEM_CONVERGED;
         }
     }
     call.rep.pressure = P;
@@ -2443,14 +2557,27 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
     ibm_result r;
     ibm_real gn, gt;
     IBM_ASSERT(dem && pool);
+    bool rd;
+    uint32_t ce;
     if (!ibm__dem_use_fire(dem)) return ibm__dem_relax_run(dem, pool, report, NULL);
     /* the dashpots off for the call (see "FIRE minimisation"), the FIRE list builds with the stiffness bound */
     gn = dem->p.gamma_n; gt = dem->p.gamma_t;
+    rd = dem->p.remove_detached; ce = dem->p.cluster_every;
     dem->p.gamma_n = 0; dem->p.gamma_t = 0;
+    if (ibm__dem_quasi_static(dem)) {
+        /* a detached cluster has no equilibrium under the load: removed at
+           once, checked every cluster_every steps (0: every check_every) */
+        dem->p.remove_detached = true;
+        if (dem->p.cluster_every == 0) dem->p.cluster_every = dem->p.check_every;
+        dem->qs_on = true;
+        ibm__dem_hold_bed(dem, pool);
+    }
     dem->fire_on = true;
     r = ibm__dem_relax_run(dem, pool, report, &fire);
     dem->p.gamma_n = gn; dem->p.gamma_t = gt;
+    dem->p.remove_detached = rd; dem->p.cluster_every = ce;
     dem->fire_on = false;
+    dem->qs_on = false;
     return r;
 }
 
@@ -2544,7 +2671,8 @@ static void ibm__dem_components(ibm_dem *dem, const ibm_pool *pool)
     if (dem->substratum) {
         for (k = 0; k < n; k++) {
             ibm_dem_link kind;
-            if (pool->z[k] < ibm__dem_wall_range(dem, pool, k, &kind)) ibm__dem_union(uf, (uint32_t)k, (uint32_t)n);
+            if (pool->z[k] < ibm__dem_wall_range(dem, pool, k, &kind) || (dem->qs_on && dem->held[k]))   /* the held bed is attached */
+                ibm__dem_union(uf, (uint32_t)k, (uint32_t)n);
         }
     }
 }

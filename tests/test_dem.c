@@ -1146,6 +1146,173 @@ static void test_fire_bad_params(void **state)
     ibm_dem_destroy(dem);
 }
 
+/* ---- quasi-static shear --------------------------------------------------------------- */
+
+/* A held bed agent A at height h and an EPS carrier B bonded to it
+   (k = k_eps m_eps = 100, d0 = 1) in the flow u_x = shear z. The load on B
+   at rest is L = 6 pi mu r shear z. An equilibrium needs the bond along the
+   load: B at the height of A, downstream, k (d - d0) = L(h). The bond holds
+   up to k d0 (at d = 2 d0, its range): below, that equilibrium; above, none,
+   and B detaches (one event, removed at once). */
+static void qs_pair(double load_over_kd0, tpool **out, events *ev, ibm_dem_report *rep)
+{
+    const double h = 5, r = 0.5, k = 100;
+    const double shear = load_over_kd0 * k * 1.0 / (6 * PI * 1.0 * r * h);
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem *dem = NULL;
+    memset(ev, 0, sizeof *ev);
+    d.params.k_eps = k;          /* B carries m_eps = 1 */
+    d.params.mu = 1.0;
+    d.params.shear_rate = shear;
+    d.params.quasi_static = true;
+    d.params.qs_force_tol = 1e-9;
+    d.params.anchor_height = h + 0.25;
+    d.params.max_steps = 200000;
+    d.params.cluster_every = 1;  /* the link that broke is found in the step it broke */
+    d.on_detach = on_detach;
+    d.user = ev;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);              /* A, held: its centre is below anchor_height */
+    add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);  /* B, bonded (d = 1.37 < 2 d0), above the bed */
+    assert_int_equal(ibm_dem_relax(dem, &t->p, rep), IBM_OK);
+    assert_true(rep->fire);
+    ibm_dem_destroy(dem);
+    *out = t;
+}
+
+static void test_quasi_static_pair_equilibrium(void **state)
+{
+    tpool *t;
+    events ev;
+    ibm_dem_report rep;
+    size_t a, b;
+    (void)state;
+    qs_pair(0.6, &t, &ev, &rep);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    assert_int_equal(ev.n, 0);
+    assert_int_equal(t->p.count, 2);
+    a = ibm_pool_find(&t->p, 1); b = ibm_pool_find(&t->p, 2);
+    print_message("quasi-static pair: %llu FIRE steps, B at (%.9f, %.9f, %.9f), expected (6.6, 5, 5)\n",
+                  (unsigned long long)rep.steps, t->p.x[b], t->p.y[b], t->p.z[b]);
+    /* A is held: not a bit moved */
+    assert_true(t->p.x[a] == 5 && t->p.y[a] == 5 && t->p.z[a] == 5);
+    /* the residual is below 1e-9 L = 6e-8; the softest direction is the
+       transverse one, stiffness T / d = 60 / 1.6 - 6 pi mu r shear (the load's
+       own gradient, 12), so positions are within 6e-8 / 25 = 2.4e-9 */
+    assert_true(fabs(t->p.x[b] - 6.6) < 1e-8);
+    assert_true(fabs(t->p.y[b] - 5) < 1e-8);
+    assert_true(fabs(t->p.z[b] - 5) < 1e-8);
+    tpool_free(t);
+}
+
+static void test_quasi_static_pair_breaks(void **state)
+{
+    tpool *t;
+    events ev;
+    ibm_dem_report rep;
+    (void)state;
+    /* 10 % above the strength of the bond: no equilibrium, B detaches */
+    qs_pair(1.1, &t, &ev, &rep);
+    assert_int_equal(ev.n, 1);
+    assert_int_equal(ev.last.agents, 1);
+    assert_int_equal(ev.last.id, 2);
+    assert_true(ev.last.removed);
+    assert_int_equal(ev.last.last_link, IBM_DEM_LINK_EPS);
+    assert_int_equal(rep.removed_detached, 1);
+    assert_int_equal(t->p.count, 1);
+    assert_int_equal(t->p.id[0], 1);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);   /* only the held bed is left */
+    tpool_free(t);
+    /* at 0.7 of the strength it holds, at d = 1.7. (From this start FIRE's
+       inertia swings B past d = 2 d0 for loads of 0.8 k d0 and more, where
+       the overdamped path would hold: the minimiser breaks bonds loaded
+       near their strength; see RELAXATION in ibm_dem.h.) */
+    qs_pair(0.7, &t, &ev, &rep);
+    assert_int_equal(ev.n, 0);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    assert_true(fabs(t->p.x[ibm_pool_find(&t->p, 2)] - 6.7) < 1e-8);
+    tpool_free(t);
+}
+
+/* Contacts, bonds and walls are central or normal forces, so nothing can
+   balance the total drag along x of a film on the substratum: without a
+   held bed a bonded pair on the wall slides out of the open box; with A
+   held, B settles downstream of it on the wall. */
+static void test_quasi_static_needs_a_bed(void **state)
+{
+    int bed;
+    (void)state;
+    for (bed = 0; bed < 2; bed++) {
+        tpool *t = tpool_new(4);
+        ibm_dem_desc d = reduced_desc(4, 20, 20);
+        ibm_dem *dem = NULL;
+        ibm_dem_report rep;
+        events ev;
+        memset(&ev, 0, sizeof ev);
+        d.bx = IBM_DEM_OPEN;
+        d.params.k_eps = 100;
+        d.params.mu = 1.0;
+        d.params.shear_rate = 20.0 / (6 * PI * 0.5 * 0.5);   /* the load at z = r: 20 = 0.2 k d0 */
+        d.params.quasi_static = true;
+        d.params.qs_force_tol = 1e-6;
+        d.params.anchor_height = bed ? 0.5 + 1e-9 : 0;   /* A (z = 0.5) is held, B (1e-9 higher) is not */
+        d.params.max_steps = 200000;
+        d.on_detach = on_detach;
+        d.on_leave = on_leave;
+        d.user = &ev;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        add_sphere(&t->p, 10, 5, 0.5, 0.5, PI / 6, 0);            /* A: the bond's stiffness is k_eps (0 + 1) = 100 */
+        add_sphere(&t->p, 11.1, 5, 0.5 + 2e-9, 0.5, PI / 6, 1.0);
+        assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+        print_message("quasi-static pair on the wall, bed %d: %llu steps, %zu left, %zu agents\n", bed,
+                      (unsigned long long)rep.steps, rep.left, t->p.count);
+        if (!bed) {
+            assert_int_equal(rep.left, 2);   /* both carried out, still attached to the wall: no event */
+            assert_int_equal(ev.n, 0);
+            assert_int_equal(t->p.count, 0);
+        } else {
+            size_t b = ibm_pool_find(&t->p, 2);
+            assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+            assert_int_equal(t->p.count, 2);
+            /* B rests on the wall at z = r, where the wall spring and the wall adhesion both vanish, so the bond is
+               horizontal and alone balances the load there: k (d - 1) = 20, d = 1.2, within the residual 1e-6 x 20 / k */
+            assert_true(fabs(t->p.x[b] - t->p.x[ibm_pool_find(&t->p, 1)] - 1.2) < 1e-6);
+        }
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+}
+
+/* Out-of-range quasi-static settings are refused and named; nothing changes. */
+static void test_quasi_static_bad_params(void **state)
+{
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    ibm_dem_params p;
+    logbuf lb;
+    (void)state;
+    memset(&lb, 0, sizeof lb);
+    d.logger.fn = log_keep; d.logger.user = &lb;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    p = d.params;
+    p.quasi_static = true;
+    p.qs_force_tol = 0;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "qs_force_tol 0"));
+    p.qs_force_tol = 0.01;
+    p.anchor_height = -1;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "anchor_height -1"));
+    p.anchor_height = 0;
+    p.shear_rate = 1;
+    p.mu = 0;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "mu > 0"));
+    assert_false(dem->p.quasi_static);
+    ibm_dem_destroy(dem);
+}
+
 /* ---- clusters and detachment -------------------------------------------------------- */
 
 static void test_clusters_constructed(void **state)
@@ -1717,6 +1884,10 @@ int main(void)
         cmocka_unit_test(test_fire_eps_chain),
         cmocka_unit_test(test_fire_determinism_and_flow_fallback),
         cmocka_unit_test(test_fire_bad_params),
+        cmocka_unit_test(test_quasi_static_pair_equilibrium),
+        cmocka_unit_test(test_quasi_static_pair_breaks),
+        cmocka_unit_test(test_quasi_static_needs_a_bed),
+        cmocka_unit_test(test_quasi_static_bad_params),
         cmocka_unit_test(test_viscous_and_displacement_cap),
         cmocka_unit_test(test_bruteforce_many_seeds),
         cmocka_unit_test(test_lammps_scene_10k),

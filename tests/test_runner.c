@@ -347,6 +347,8 @@ static void test_error_rules(void **state)
           { "[domain] boundary_x", "open needs [mechanics] enabled = true", NULL } },
         { "shear flow without mechanics", "--set flow.shear_rate=1", { "[flow] shear_rate", "1 1/s needs [mechanics] enabled = true", NULL } },
         { "flow duration without a shear rate", "--set flow.duration=100", { "[flow] duration", "100 s is set but shear_rate is 0", NULL } },
+        { "quasi-static together with mechanics_time", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.quasi_static=true --set flow.mechanics_time=0.01",
+          { "[flow] quasi_static", "true together with mechanics_time = 0.01 s", NULL } },
         /* sqrt(m_eff / kn) with m_eff = 150 kg/m^3 pi/6 (1 um)^3 / 2 = 3.92699e-17 kg: 6.26657e-09 s for kn = 1 */
         { "DEM step above the contact stability limit", "--set mechanics.enabled=true --set mechanics.integrator=verlet --set mechanics.kn=1",
           { "[mechanics] kn", "dt = 1e-07 s is above the stability limit 6.26657e-09 s = sqrt(m_eff / kn)", NULL } },
@@ -650,6 +652,49 @@ static void test_run_mass_balance(void **state)
     assert_true(cell(&t, t.rows - 1, "divisions") > 0);
     assert_true(cell(&t, t.rows - 1, "relax_steps") > 0);  /* the mechanics ran */
     free(t.v);
+}
+
+/* Quasi-static shear ([flow] quasi_static) on tiny.ini with an open x
+   boundary, the flow from step 8. Central contacts and bonds and a
+   frictionless substratum cannot hold anything against the drag, so without
+   a held bed the whole colony is carried out at the flow's first step (the
+   ledger's `left` takes all of its mass); with the 2 um bed (the 4 cells of
+   the inoculum sit in it) it stays and keeps growing. The ledger balances
+   at every step in both (tolerance as test_run_mass_balance). */
+static void test_run_quasi_static(void **state)
+{
+    int bed;
+    (void)state;
+    for (bed = 0; bed < 2; bed++) {
+        char dir[512], path[600];
+        table t;
+        int r;
+        double m0;
+        run_tiny(bed ? "qs_bed" : "qs_nobed",
+                 bed ? "--set domain.boundary_x=open --set flow.shear_rate=1 --set flow.start_time=8000 --set flow.quasi_static=true"
+                     : "--set domain.boundary_x=open --set flow.shear_rate=1 --set flow.start_time=8000 --set flow.quasi_static=true "
+                       "--set flow.anchor_height=0",
+                 dir, sizeof dir);
+        snprintf(path, sizeof path, "%s/stats.csv", dir);
+        read_csv(path, &t);
+        assert_int_equal(t.rows, 17);
+        m0 = cell(&t, 0, "total_mass");
+        for (r = 0; r < t.rows; r++) {
+            double lhs = cell(&t, r, "total_mass") - m0;
+            double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
+            assert_true(fabs(lhs - rhs) <= 1e-12 * (m0 + cell(&t, r, "grown")));
+            if (r <= 8) assert_true(cell(&t, r, "left") == 0);   /* no flow yet */
+        }
+        if (!bed) {
+            assert_true(cell(&t, 9, "agents") == 0);
+            assert_true(rel(cell(&t, 9, "left"), cell(&t, 8, "total_mass") + (cell(&t, 9, "grown") - cell(&t, 8, "grown")) -
+                            (cell(&t, 9, "lost") - cell(&t, 8, "lost")) + (cell(&t, 9, "eps_produced") - cell(&t, 8, "eps_produced"))) < 1e-12);
+        } else {
+            for (r = 9; r < t.rows; r++) assert_true(cell(&t, r, "agents") >= cell(&t, r - 1, "agents"));
+            assert_true(cell(&t, t.rows - 1, "left") == 0);
+        }
+        free(t.v);
+    }
 }
 
 /* A small floc without a substratum (tiny.ini: 8 HET cells of 1 um in a
@@ -1419,6 +1464,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_docs_match_key_table),
         cmocka_unit_test(test_shipped_scenes_check),
         cmocka_unit_test(test_run_mass_balance),
+        cmocka_unit_test(test_run_quasi_static),
         cmocka_unit_test(test_floc_scene),
         cmocka_unit_test(test_same_seed_same_files),
         cmocka_unit_test(test_vtk_and_dump_read_back),

@@ -73,7 +73,8 @@ typedef struct rn_scene {
     long long mech_max_steps;
     /* [flow] */
     double shear, viscosity, flow_start, flow_start_height, flow_duration, rest_height, flow_mech_time;
-    int advection;
+    int advection, flow_qs;
+    double qs_force_tol, anchor_height;
     /* [run] */
     long long seed;
     double dt;
@@ -200,6 +201,12 @@ static const rn_key rn_keys[] = {
     RN_R("flow", "duration", 0, 0, 1e9, 0, "s", flow_duration, "the run stops this long after the flow started; 0: no such stop"),
     RN_R("flow", "mechanics_time", 0, 0, 10, 0, "s", flow_mech_time,
          "under flow, each biological step's mechanics runs this long (a strain shear_rate * mechanics_time per step; verlet: mechanics_time / dt DEM steps) instead of relaxing to the pressure tolerance; 0: relax"),
+    RN_B("flow", "quasi_static", 0, flow_qs,
+         "under flow, each biological step relaxes (FIRE) to the equilibrium with the drag on agents at rest as a load; clusters without one detach and are removed"),
+    RN_R("flow", "qs_force_tol", 0.01, 0, 1, RN_LO_OPEN, "-", qs_force_tol,
+         "quasi-static: equilibrium when every net force is below this fraction of the largest drag load"),
+    RN_R("flow", "anchor_height", 2e-6, 0, 1e-2, 0, "m", anchor_height,
+         "quasi-static: agents whose centre is below this height are held in place, a bed fixed to the substratum (NUFEB's 2 um)"),
 
     RN_I("run", "seed", 1, 0, 4294967295.0, seed, "random seed (division, excretion, random inoculum); --seed overrides"),
     RN_R("run", "dt", 1000, 0, 1e5, RN_LO_OPEN, "s", dt, "biological step dt_bio"),
@@ -664,6 +671,11 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
     }
     if (s->shear > 0 && !s->mech_on) {
         rn_key_error(o, "flow", "shear_rate", "%g 1/s needs [mechanics] enabled = true (the flow acts through drag)", s->shear);
+        return -1;
+    }
+    if (s->flow_qs && s->flow_mech_time > 0) {
+        rn_key_error(o, "flow", "quasi_static", "true together with mechanics_time = %g s: a step either relaxes to the "
+                     "equilibrium under the load or runs a stretch of DEM time; set one of them", s->flow_mech_time);
         return -1;
     }
     if (s->flow_mech_time > 0 && s->shear == 0) {

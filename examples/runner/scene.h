@@ -324,6 +324,7 @@ static void rn_on_detach(void *user, const ibm_dem_detachment *e)
     r->detach_events++;
     r->detached_agents += e->agents;
     r->detached_volume += e->volume;
+    if (e->removed) r->left_mass += e->biomass;   /* quasi-static: the flow carries it out (the ledger's left) */
     if (r->detach)
         fprintf(r->detach, "%.17g,%llu,%zu,%.9g,%.9g,%llu,%d\n", e->time, (unsigned long long)r->w->step + 1, e->agents,
                 e->volume, e->biomass, (unsigned long long)e->id, (int)e->last_link);
@@ -352,6 +353,9 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
     p.mu = s->viscosity;
     p.shear_rate = shear;
     p.shear_z0 = s->rest_height;
+    p.quasi_static = s->flow_qs != 0;
+    p.qs_force_tol = s->qs_force_tol;
+    p.anchor_height = s->anchor_height;
     return p;
 }
 
