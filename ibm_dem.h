@@ -297,7 +297,7 @@ typedef struct ibm_dem_params {
     /* Quasi-static shear (see RELAXATION): under flow, relax by FIRE to the equilibrium with the drag on agents at rest as a load */
     bool quasi_static;        /* with shear_rate > 0: FIRE with the load 6 pi mu r u(z); detached clusters removed; false */
     ibm_real qs_force_tol;    /* converged when max_i |F_i + load_i| <= this x max_i |load_i|; 0.01 */
-    ibm_real anchor_height;   /* quasi-static: agents whose centre is below this are held in place (a fixed bed, as NUFEB's); 0 none */
+    ibm_real anchor_height;   /* under flow: agents whose centre is below this at the start of a call are held in place (a fixed bed, as NUFEB's); overdamped or quasi_static; 0 none */
 } ibm_dem_params;
 
 typedef enum ibm_dem_boundary {
@@ -387,7 +387,7 @@ typedef struct ibm_dem {
     double dt_bound;          /* s, overdamped: the stability bound of the last list build (0: no contacts) */
     double k_bound;           /* N/m, max_i K_i (the Gershgorin stiffness bound) of the last overdamped or FIRE list build */
     bool fire_on;             /* a FIRE relaxation is running (its list builds compute k_bound) */
-    bool qs_on;               /* a quasi-static relaxation is running (the bed below anchor_height is held and attached) */
+    bool bed_on;              /* a call under flow with anchor_height > 0: the bed below it is held and attached */
     uint64_t steps_total, list_builds_total;
     size_t detachments_total;
     /* state of the current list */
@@ -852,6 +852,11 @@ IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logge
         ibm_log(log, IBM_LOG_ERROR, "dem: anchor_height %g m must be >= 0", (double)p->anchor_height);
         return IBM_ERR_INVALID;
     }
+    if (p->anchor_height > 0 && !p->overdamped && !p->quasi_static) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: anchor_height %g m (a held bed) needs the overdamped integrator or quasi_static; "
+                "velocity Verlet does not hold agents", (double)p->anchor_height);
+        return IBM_ERR_INVALID;
+    }
     if (p->quasi_static && p->shear_rate != 0 && !(p->mu > 0)) {
         ibm_log(log, IBM_LOG_ERROR, "dem: quasi_static with shear_rate %g 1/s needs a fluid viscosity mu > 0 (the load is its drag), not %g Pa s",
                 (double)p->shear_rate, (double)p->mu);
@@ -1098,7 +1103,7 @@ static void ibm__dem_pack(ibm_dem *dem, const ibm_pool *pool)
         P[0] = pool->x[i]; P[1] = pool->y[i]; P[2] = pool->z[i]; P[3] = pool->outer_radius[i];
         P[4] = pool->vx[i]; P[5] = pool->vy[i]; P[6] = pool->vz[i]; P[7] = dem->mt[i];
         F[0] = pool->fx[i]; F[1] = pool->fy[i]; F[2] = pool->fz[i]; F[3] = dem->hdm[i];
-        G[0] = dem->meps[i]; G[1] = dem->dfac[i]; G[2] = dem->ufac[i]; G[3] = dem->qs_on && dem->held[i] ? 1 : 0;
+        G[0] = dem->meps[i]; G[1] = dem->dfac[i]; G[2] = dem->ufac[i]; G[3] = dem->bed_on && dem->held[i] ? 1 : 0;
         dem->pidx[p] = (uint32_t)i;
         dem->inv[i] = (uint32_t)p;
     }
@@ -1404,7 +1409,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
         for (p = 0; p < n; p++) {
             const uint32_t i = dem->ord[p];
             ibm_real *G = dem->G + 4 * p;
-            G[0] = dem->meps[i]; G[1] = dem->dfac[i]; G[2] = dem->ufac[i]; G[3] = dem->qs_on && dem->held[i] ? 1 : 0;
+            G[0] = dem->meps[i]; G[1] = dem->dfac[i]; G[2] = dem->ufac[i]; G[3] = dem->bed_on && dem->held[i] ? 1 : 0;
             dem->pidx[p] = i;
             dem->inv[i] = (uint32_t)p;
         }
@@ -2046,7 +2051,7 @@ IBM__DEM_INLINE void ibm__dem_od_velocity(const ibm_dem *dem, ibm_real *P, const
 
 /* One overdamped Euler step over the agents (the walls first if the last
    evaluation left them), and whether some agent moved more than skin / 2. */
-IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP, const int WALLS)
+IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP, const int WALLS, const int HELD)
 {
     size_t i;
     const ibm_real dt = dem->dt_step, vmax = dem->p.max_disp / dem->dt_step, lim = 0.25 * dem->p.skin * dem->p.skin;
@@ -2058,6 +2063,7 @@ IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP
         const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
         ibm_real dx, dy, dz;
         if (WALLS) { double vs = 0, vt = 0; ibm__dem_walls1(dem, i, &vs, &vt); }
+        if (HELD && G[3] != 0) { P[4] = 0; P[5] = 0; P[6] = 0; continue; }   /* the bed: held in place */
         ibm__dem_od_velocity(dem, P, F, G, CAP, vmax);
         P[0] += dt * P[4];
         P[1] += dt * P[5];
@@ -2076,11 +2082,12 @@ static bool ibm__dem_advance(ibm_dem *dem, ibm_pool *pool, bool pending)
     if (dem->p.overdamped) {
         const bool w = dem->walls_due;
         dem->walls_due = false;
+        if (dem->bed_on) return ibm__dem_advance_od_k(dem, n, cap, w, 1);   /* rare: flow with a held bed */
         switch ((w ? 2 : 0) | (cap ? 1 : 0)) {
-        case 0: return ibm__dem_advance_od_k(dem, n, 0, 0);
-        case 1: return ibm__dem_advance_od_k(dem, n, 1, 0);
-        case 2: return ibm__dem_advance_od_k(dem, n, 0, 1);
-        default: return ibm__dem_advance_od_k(dem, n, 1, 1);
+        case 0: return ibm__dem_advance_od_k(dem, n, 0, 0, 0);
+        case 1: return ibm__dem_advance_od_k(dem, n, 1, 0, 0);
+        case 2: return ibm__dem_advance_od_k(dem, n, 0, 1, 0);
+        default: return ibm__dem_advance_od_k(dem, n, 1, 1, 0);
         }
     }
     if (!pending) ibm__dem_walls_now(dem, n);
@@ -2111,7 +2118,11 @@ static void ibm__dem_finish(ibm_dem *dem, ibm_pool *pool)
     ibm__dem_walls_now(dem, n);
     if (dem->p.overdamped) {
         /* the velocities of the final state */
-        for (i = 0; i < n; i++) ibm__dem_od_velocity(dem, dem->P + 8 * i, dem->F + 4 * i, dem->G + 4 * i, cap, vmax);
+        for (i = 0; i < n; i++) {
+            ibm_real *P = dem->P + 8 * i;
+            if (dem->bed_on && dem->G[4 * i + 3] != 0) { P[4] = 0; P[5] = 0; P[6] = 0; continue; }   /* held */
+            ibm__dem_od_velocity(dem, P, dem->F + 4 * i, dem->G + 4 * i, cap, vmax);
+        }
         return;
     }
     for (i = 0; i < n; i++) {
@@ -2215,6 +2226,19 @@ IBM__DEM_INLINE ibm_real ibm__dem_load_x(const ibm_dem *dem, const ibm__dem_fire
     return f->c_load * P[3] * (P[2] - dem->p.shear_z0);
 }
 
+static bool ibm__dem_quasi_static(const ibm_dem *dem)
+{
+    return dem->p.quasi_static && dem->p.shear_rate != 0;
+}
+
+/* Under flow: the bed, agents whose centre is below anchor_height at the
+   start of the call (pool order; permuted and removed with the pool). */
+static void ibm__dem_hold_bed(ibm_dem *dem, const ibm_pool *pool)
+{
+    size_t i;
+    for (i = 0; i < pool->count; i++) dem->held[i] = (unsigned char)(dem->substratum && pool->z[i] < dem->p.anchor_height);
+}
+
 static double ibm__dem_fire_dt_max(const ibm_dem *dem, const ibm__dem_fire *f)
 {
     return dem->k_bound > 0 ? dem->p.fire_dt_max * sqrt(2.0 * f->mf / dem->k_bound) : 0.0;
@@ -2233,7 +2257,7 @@ static void ibm__dem_fire_start(ibm_dem *dem, ibm_pool *pool, ibm__dem_fire *f)
     f->positive = 0;
     f->dt = dem->p.fire_dt_start * ibm__dem_fire_dt_max(dem, f);
     f->last = f->dt;
-    f->c_load = dem->qs_on ? 6.0 * IBM__DEM_PI * dem->p.mu * dem->p.shear_rate : 0.0;
+    f->c_load = ibm__dem_quasi_static(dem) ? 6.0 * IBM__DEM_PI * dem->p.mu * dem->p.shear_rate : 0.0;
     for (i = 0; i < n; i++) { ibm_real *P = dem->P + 8 * i; P[4] = 0; P[5] = 0; P[6] = 0; }
 }
 
@@ -2357,6 +2381,9 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
     r = ibm_dem_check_dt(dem, pool);
     if (r != IBM_OK) return r;
     ibm__dem_agent_data(dem, pool);
+    /* under flow, the bed below anchor_height is held for the call (before the build packs it) */
+    dem->bed_on = dem->substratum && dem->p.anchor_height > 0 && dem->p.shear_rate != 0;
+    if (dem->bed_on) ibm__dem_hold_bed(dem, pool);
     dem->dt_step = dem->p.dt;   /* the overdamped step comes from each list build */
     dem->list_valid = false;
     r = ibm__dem_build(dem, pool, dem->p.sort_every > 0);
@@ -2392,6 +2419,7 @@ static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_
     call->rep.list_builds = dem->list_builds_total - call->builds0;
     call->rep.detachments = dem->detachments_total - call->det0;
     if (report) *report = call->rep;
+    dem->bed_on = false;
 }
 
 /* One velocity-Verlet step. */
@@ -2468,10 +2496,6 @@ IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_d
 
 /* FIRE when asked for and there is no flow; with flow the path matters
    (drag, detachment), so the integrator runs, unless quasi-static. */
-static bool ibm__dem_quasi_static(const ibm_dem *dem)
-{
-    return dem->p.quasi_static && dem->p.shear_rate != 0;
-}
 
 static bool ibm__dem_use_fire(const ibm_dem *dem)
 {
@@ -2507,15 +2531,7 @@ static bool ibm__dem_qs_balanced(ibm_dem *dem, const ibm_pool *pool, const ibm__
 }
 
 /* Quasi-static: the bed, agents whose centre is below anchor_height at the
-   start of the call (pool order; permuted and removed with the pool). */
-static void ibm__dem_hold_bed(ibm_dem *dem, const ibm_pool *pool)
-{
-    size_t i;
-    for (i = 0; i < pool->count; i++) dem->held[i] = (unsigned char)(dem->substratum && pool->z[i] < dem->p.anchor_height);
-}
-
-/* Whether the relaxation has converged: the pressure criterion, or for a
-   quasi-static one the force balance under the load. */
+   start of the call (pool order; permuter the load. */
 static bool ibm__dem_relaxed(ibm_dem *dem, const ibm_pool *pool, const ibm__dem_call *call, double P)
 {
     if (call->fire && call->fire->c_load != 0) return ibm__dem_qs_balanced(dem, pool, call->fire);
@@ -2569,15 +2585,12 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
            once, checked every cluster_every steps (0: every check_every) */
         dem->p.remove_detached = true;
         if (dem->p.cluster_every == 0) dem->p.cluster_every = dem->p.check_every;
-        dem->qs_on = true;
-        ibm__dem_hold_bed(dem, pool);
     }
     dem->fire_on = true;
     r = ibm__dem_relax_run(dem, pool, report, &fire);
     dem->p.gamma_n = gn; dem->p.gamma_t = gt;
     dem->p.remove_detached = rd; dem->p.cluster_every = ce;
     dem->fire_on = false;
-    dem->qs_on = false;
     return r;
 }
 
@@ -2671,7 +2684,7 @@ static void ibm__dem_components(ibm_dem *dem, const ibm_pool *pool)
     if (dem->substratum) {
         for (k = 0; k < n; k++) {
             ibm_dem_link kind;
-            if (pool->z[k] < ibm__dem_wall_range(dem, pool, k, &kind) || (dem->qs_on && dem->held[k]))   /* the held bed is attached */
+            if (pool->z[k] < ibm__dem_wall_range(dem, pool, k, &kind) || (dem->bed_on && dem->held[k]))   /* the held bed is attached */
                 ibm__dem_union(uf, (uint32_t)k, (uint32_t)n);
         }
     }

@@ -1284,6 +1284,46 @@ static void test_quasi_static_needs_a_bed(void **state)
     }
 }
 
+/* The held bed in the overdamped integrator: the pair of qs_pair under the
+   flow, stepped in time. v = u + F / zeta vanishes where the bond balances
+   the drag on B at rest, the quasi-static equilibrium: B level with A at
+   d = 1 + 0.6 k d0 / k = 1.6, A held (not a bit moved). The slowest mode
+   is the swing, rate (T / d - 6 pi mu r shear) / zeta = 25 / 9.42 = 2.7
+   per unit time; 20000 steps of the stability bound (0.042) run 850 units,
+   far past the 8 it takes to reach 1e-9. */
+static void test_overdamped_bed(void **state)
+{
+    const double h = 5, r = 0.5, k = 100, shear = 0.6 * k / (6 * PI * r * h);
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem *dem = NULL;
+    ibm_dem_params p;
+    size_t a, b;
+    (void)state;
+    d.params.k_eps = k;
+    d.params.mu = 1.0;
+    d.params.shear_rate = shear;
+    d.params.overdamped = true;
+    d.params.dt = 1.0;
+    d.params.gamma_n = 0;
+    d.params.anchor_height = h + 0.25;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);
+    add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);
+    assert_int_equal(ibm_dem_steps(dem, &t->p, 20000, NULL), IBM_OK);
+    a = ibm_pool_find(&t->p, 1); b = ibm_pool_find(&t->p, 2);
+    print_message("overdamped with a bed: B at (%.9f, %.9f, %.9f), dt %g, t %g\n", t->p.x[b], t->p.y[b], t->p.z[b], dem->dt_step, dem->time);
+    assert_true(t->p.x[a] == 5 && t->p.y[a] == 5 && t->p.z[a] == 5);
+    assert_true(t->p.vx[a] == 0 && t->p.vy[a] == 0 && t->p.vz[a] == 0);
+    assert_true(fabs(t->p.x[b] - 6.6) < 1e-8 && fabs(t->p.y[b] - 5) < 1e-8 && fabs(t->p.z[b] - 5) < 1e-8);
+    /* Verlet does not hold agents: refused, named */
+    p = d.params;
+    p.overdamped = false;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
 /* Out-of-range quasi-static settings are refused and named; nothing changes. */
 static void test_quasi_static_bad_params(void **state)
 {
@@ -1888,6 +1928,7 @@ int main(void)
         cmocka_unit_test(test_quasi_static_pair_breaks),
         cmocka_unit_test(test_quasi_static_needs_a_bed),
         cmocka_unit_test(test_quasi_static_bad_params),
+        cmocka_unit_test(test_overdamped_bed),
         cmocka_unit_test(test_viscous_and_displacement_cap),
         cmocka_unit_test(test_bruteforce_many_seeds),
         cmocka_unit_test(test_lammps_scene_10k),

@@ -206,7 +206,7 @@ static const rn_key rn_keys[] = {
     RN_R("flow", "qs_force_tol", 0.01, 0, 1, RN_LO_OPEN, "-", qs_force_tol,
          "quasi-static: equilibrium when every net force is below this fraction of the largest drag load"),
     RN_R("flow", "anchor_height", 2e-6, 0, 1e-2, 0, "m", anchor_height,
-         "quasi-static: agents whose centre is below this height are held in place, a bed fixed to the substratum (NUFEB's 2 um)"),
+         "with quasi_static or mechanics_time: agents whose centre is below this height are held in place, a bed fixed to the substratum (NUFEB's 2 um); 0: none"),
 
     RN_I("run", "seed", 1, 0, 4294967295.0, seed, "random seed (division, excretion, random inoculum); --seed overrides"),
     RN_R("run", "dt", 1000, 0, 1e5, RN_LO_OPEN, "s", dt, "biological step dt_bio"),

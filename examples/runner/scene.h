@@ -355,7 +355,9 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
     p.shear_z0 = s->rest_height;
     p.quasi_static = s->flow_qs != 0;
     p.qs_force_tol = s->qs_force_tol;
-    p.anchor_height = s->anchor_height;
+    /* the bed is held where the flow acts for a while (to equilibrium, or mechanics_time); the default
+       relaxation lets it act ~1e-4 s, and its results stay those of the model without a bed */
+    p.anchor_height = s->flow_qs || s->flow_mech_time > 0 ? s->anchor_height : 0;
     return p;
 }
 
