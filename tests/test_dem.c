@@ -1122,7 +1122,7 @@ static void test_fire_determinism_and_flow_fallback(void **state)
     assert_true(h1 == h2 && r1.steps == r2.steps && r1.pressure == r2.pressure);
 }
 
-/* FIRE's constants out of range are refused and named; nothing changes. */
+/* FIRE's constants and the quasi-static settings out of range are refused and named; nothing changes. */
 static void test_fire_bad_params(void **state)
 {
     ibm_dem_desc d = reduced_desc(4, 10, 10);
@@ -1143,6 +1143,22 @@ static void test_fire_bad_params(void **state)
     assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
     assert_non_null(strstr(lb.last, "fire_dt_max 1.5"));
     assert_false(dem->p.relax_fire);
+    /* the quasi-static settings likewise */
+    p = d.params;
+    p.quasi_static = true;
+    p.qs_force_tol = 0;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "qs_force_tol 0"));
+    p.qs_force_tol = 0.01;
+    p.anchor_height = -1;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "anchor_height -1"));
+    p.anchor_height = 0;
+    p.shear_rate = 1;
+    p.mu = 0;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "mu > 0"));
+    assert_false(dem->p.quasi_static);
     ibm_dem_destroy(dem);
 }
 
@@ -1322,35 +1338,6 @@ static void test_overdamped_bed(void **state)
     assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
     ibm_dem_destroy(dem);
     tpool_free(t);
-}
-
-/* Out-of-range quasi-static settings are refused and named; nothing changes. */
-static void test_quasi_static_bad_params(void **state)
-{
-    ibm_dem_desc d = reduced_desc(4, 10, 10);
-    ibm_dem *dem = NULL;
-    ibm_dem_params p;
-    logbuf lb;
-    (void)state;
-    memset(&lb, 0, sizeof lb);
-    d.logger.fn = log_keep; d.logger.user = &lb;
-    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-    p = d.params;
-    p.quasi_static = true;
-    p.qs_force_tol = 0;
-    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
-    assert_non_null(strstr(lb.last, "qs_force_tol 0"));
-    p.qs_force_tol = 0.01;
-    p.anchor_height = -1;
-    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
-    assert_non_null(strstr(lb.last, "anchor_height -1"));
-    p.anchor_height = 0;
-    p.shear_rate = 1;
-    p.mu = 0;
-    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
-    assert_non_null(strstr(lb.last, "mu > 0"));
-    assert_false(dem->p.quasi_static);
-    ibm_dem_destroy(dem);
 }
 
 /* ---- clusters and detachment -------------------------------------------------------- */
@@ -1927,7 +1914,6 @@ int main(void)
         cmocka_unit_test(test_quasi_static_pair_equilibrium),
         cmocka_unit_test(test_quasi_static_pair_breaks),
         cmocka_unit_test(test_quasi_static_needs_a_bed),
-        cmocka_unit_test(test_quasi_static_bad_params),
         cmocka_unit_test(test_overdamped_bed),
         cmocka_unit_test(test_viscous_and_displacement_cap),
         cmocka_unit_test(test_bruteforce_many_seeds),
