@@ -1620,17 +1620,18 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
 }
 
 #if defined(__SSE2__) || defined(_M_X64)
-/* The plain Hookean kernel (no Hertz, no tangential damping, no EPS: the
-   LAMMPS benchmark and EPS-free scenes) two list entries at a time with
-   SSE2, which every x86-64 has. Each lane does the operations of the scalar
-   kernel in the same order, and the sums are added in list order, so the
-   result has the same bits as the scalar kernel. */
-IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR)
+/* The Hookean kernel without Hertz or tangential damping (the LAMMPS
+   benchmark, and with EPS adhesion the biofilm scenes) two list entries at
+   a time with SSE2, which every x86-64 has. Each lane does the operations
+   of the scalar kernel in the same order, and the sums are added in list
+   order, so the result has the same bits as the scalar kernel. */
+IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR, const int EPS)
 {
-    const ibm_real *P = dem->P;
+    const ibm_real *P = dem->P, *G = dem->G;
     ibm_real *F = dem->F;
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const __m128d kn = _mm_set1_pd(dem->p.kn), gn = _mm_set1_pd(dem->p.gamma_n), one = _mm_set1_pd(1.0);
+    const __m128d mke = _mm_set1_pd(-dem->p.k_eps), four = _mm_set1_pd(4.0);
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n, zf = 0;
     double vir = 0, cnt = 0;
@@ -1645,6 +1646,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
         const __m128d xi = _mm_set1_pd(Pi[0]), yi = _mm_set1_pd(Pi[1]), zi = _mm_set1_pd(Pi[2]);
         const __m128d vxi = _mm_set1_pd(Pi[4]), vyi = _mm_set1_pd(Pi[5]), vzi = _mm_set1_pd(Pi[6]);
         const __m128d ri = _mm_set1_pd(Pi[3]), mi = _mm_set1_pd(Pi[7]);
+        const __m128d mei = _mm_set1_pd(EPS ? G[4 * k] : 0);
         /* (fx_i, fy_i) in one register: each lane gets the scalar kernel's
            additions in the same order */
         __m128d fxyi = _mm_setzero_pd();
@@ -1687,6 +1689,16 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
                                          _mm_mul_pd(_mm_mul_pd(_mm_mul_pd(_mm_mul_pd(in, mi), mj), gn), vnnr)), inv);
             if (CLAMP) ccel = _mm_max_pd(ccel, _mm_setzero_pd());
             fxx = _mm_mul_pd(delx, ccel); fyy = _mm_mul_pd(dely, ccel); fzz = _mm_mul_pd(delz, ccel);
+            if (EPS) {
+                /* Eq. 5 as in the scalar kernel: ce = -k_eps (m_eps_i + m_eps_j) (d - R) ine / d, left to right */
+                const __m128d mej = _mm_setr_pd(G[4 * (size_t)(w0 & IBM__DEM_JMASK)], G[4 * (size_t)(w1 & IBM__DEM_JMASK)]);
+                const __m128d ine = _mm_sub_pd(_mm_and_pd(_mm_cmplt_pd(rsq, _mm_mul_pd(_mm_mul_pd(four, R), R)), one), in);
+                const __m128d ce = _mm_div_pd(_mm_mul_pd(_mm_mul_pd(_mm_mul_pd(mke, _mm_add_pd(mei, mej)), _mm_sub_pd(rr, R)), ine), rr);
+                fxx = _mm_add_pd(fxx, _mm_mul_pd(delx, ce));
+                fyy = _mm_add_pd(fyy, _mm_mul_pd(dely, ce));
+                fzz = _mm_add_pd(fzz, _mm_mul_pd(delz, ce));
+                ccel = _mm_add_pd(ccel, ce);
+            }
             {
                 /* lane 0: (fx, fy) of the pair as one vector, to i and from j */
                 ibm_real *Fj = F + 4 * (size_t)(w0 & IBM__DEM_JMASK);
@@ -1725,10 +1737,14 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
 __attribute__((target("avx"))) static void ibm__dem_pairs_avx(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
     switch (flags) {
-    case 0: ibm__dem_pairs_sse2(dem, s, 0, 0); break;
-    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0); break;
-    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1); break;
-    default: ibm__dem_pairs_sse2(dem, s, 1, 1); break;
+    case 0: ibm__dem_pairs_sse2(dem, s, 0, 0, 0); break;
+    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0, 0); break;
+    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1, 0); break;
+    case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 1, 1, 0); break;
+    case IBM__DEM_F_EPS: ibm__dem_pairs_sse2(dem, s, 0, 0, 1); break;
+    case IBM__DEM_F_EPS | IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0, 1); break;
+    case IBM__DEM_F_EPS | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1, 1); break;
+    default: ibm__dem_pairs_sse2(dem, s, 1, 1, 1); break;
     }
 }
 #endif
@@ -1741,16 +1757,22 @@ static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm__dem_sums *s, int flags)
     if (dem->simd > 0) switch (flags) {
 #ifdef IBM__DEM_HAVE_AVX
     case 0: case IBM__DEM_F_CLAMP: case IBM__DEM_F_VIR: case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR:
+    case IBM__DEM_F_EPS: case IBM__DEM_F_EPS | IBM__DEM_F_CLAMP: case IBM__DEM_F_EPS | IBM__DEM_F_VIR:
+    case IBM__DEM_F_EPS | IBM__DEM_F_CLAMP | IBM__DEM_F_VIR:
         if (dem->simd > 1) { ibm__dem_pairs_avx(dem, s, flags); return; }
         break;
     default: break;
     }
     if (dem->simd > 0) switch (flags) {
 #endif
-    case 0: ibm__dem_pairs_sse2(dem, s, 0, 0); return;
-    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0); return;
-    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1); return;
-    case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 1, 1); return;
+    case 0: ibm__dem_pairs_sse2(dem, s, 0, 0, 0); return;
+    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0, 0); return;
+    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1, 0); return;
+    case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 1, 1, 0); return;
+    case IBM__DEM_F_EPS: ibm__dem_pairs_sse2(dem, s, 0, 0, 1); return;
+    case IBM__DEM_F_EPS | IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0, 1); return;
+    case IBM__DEM_F_EPS | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1, 1); return;
+    case IBM__DEM_F_EPS | IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 1, 1, 1); return;
     default: break;
     }
 #endif

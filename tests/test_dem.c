@@ -571,7 +571,7 @@ static void test_bruteforce_many_seeds(void **state)
         /* different formula order and summation order: each force is a sum
            of at most ~20 terms of size <= fscale, each rounded: 1e-12 fscale */
         assert_true(err <= 1e-12 * fscale);
-        if (!d.params.hertz && d.params.gamma_t == 0 && d.params.k_eps == 0 && dem->simd > 0) {
+        if (!d.params.hertz && d.params.gamma_t == 0 && dem->simd > 0) {
             /* the SIMD kernel and the scalar one give the same bits */
             double *sx = (double *)malloc(3 * n * sizeof(double));
             memcpy(sx, t->p.fx, n * sizeof(double));
