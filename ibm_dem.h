@@ -2021,13 +2021,17 @@ static void ibm__dem_od_bound(ibm_dem *dem)
             d = sqrt(dx * dx + dy * dy + dz * dz);
             R = Pi[3] + Pj[3];
             dplus = R - d + skin;
-            if (dplus > 0 && d > 0) {
+            if (!hertz && d > 0) {
+                /* branch-free (whether a listed pair can touch is unpredictable): the
+                   mask multiplies kn (1 + delta+ / d) by 1 or 0, the same bits as adding it or not */
+                kij = kn * (1 + dplus / d) * ibm__dem_lt(0, dplus);
+            } else if (dplus > 0 && d > 0) {
                 const ibm_real reff = Pi[3] * Pj[3] / R;
-                kij += hertz ? kn * sqrt(dplus * reff) * (1.5 + dplus / d) : kn * (1 + dplus / d);
+                kij += kn * sqrt(dplus * reff) * (1.5 + dplus / d);
             } else if (dplus > 0) {
                 kij += kn * 1e300;   /* coincident centres: no finite bound (the step falls to 0 below) */
             }
-            if (ke > 0 && d < 2 * R + skin) kij += 2 * ke * (G[4 * k] + G[4 * (size_t)j]);
+            if (ke > 0) kij += 2 * ke * (G[4 * k] + G[4 * (size_t)j]) * ibm__dem_lt(d, 2 * R + skin);
             K[k] += kij;
             K[j] += kij;
         }
