@@ -172,7 +172,7 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
        shows on both sides */
     for (i = 0; i < a->n; i++) for (img = 0; img < 9; img++) {
         double xs = a->x[i] + (img % 3 - 1) * lx, ys = a->y[i] + (img / 3 - 1) * ly;
-        double u = xs * scale, v, d, R = a->r[i] * scale;
+        double u = xs * scale, v, d, R = a->r[i] * scale, iR = 1 / R;
         float base[3];
         int x0, x1, y0, y1;
         if (xs + a->r[i] < 0 || xs - a->r[i] > lx) continue;
@@ -190,7 +190,7 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
         if (y1 > Hs - 1) y1 = Hs - 1;
         for (y = y0; y <= y1; y++) {
             for (x = x0; x <= x1; x++) {
-                double dx = (x + 0.5 - u) / R, dy = (y + 0.5 - v) / R, q = dx * dx + dy * dy, nz, pd;
+                double dx = (x + 0.5 - u) * iR, dy = (y + 0.5 - v) * iR, q = dx * dx + dy * dy, nz, pd;
                 size_t p = (size_t)y * (size_t)W + (size_t)x;
                 float n[3], dif, spec, fog, c;
                 if (q > 1) continue;
@@ -202,7 +202,10 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
                 dif = n[0] * L[0] + n[1] * L[1] + n[2] * L[2];
                 if (dif < 0) dif = 0;
                 spec = n[0] * Hv[0] + n[1] * Hv[1] + n[2] * Hv[2];
-                spec = spec > 0 ? powf(spec, 48) : 0;
+                if (spec > 0) {   /* spec^48 = spec^32 spec^16 by squaring (powf was a fifth of the render) */
+                    float s2 = spec * spec, s4 = s2 * s2, s8 = s4 * s4, s16 = s8 * s8;
+                    spec = s16 * s16 * s16;
+                } else spec = 0;
                 /* far spheres a little darker: depth reads at a glance */
                 fog = 1.0f - 0.35f * (float)((d + (view == RN_VIEW_TOP ? dmax : 0)) / dmax);
                 if (view == RN_VIEW_TOP) fog = 0.72f + 0.28f * (float)((a->z[i] - zlow) / (ztop - zlow));
