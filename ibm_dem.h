@@ -740,6 +740,7 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
     a.base = (char *)mem + pad;
     a.off = 0;
     ibm__dem_layout(out, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d));
+    memset(out->held, 0, d->capacity);   /* no bed until a call under flow sets one */
     out->p = d->params;
     out->dt_step = d->params.dt;
     out->bx = d->bx; out->by = d->by;
@@ -2544,7 +2545,7 @@ static bool ibm__dem_qs_balanced(ibm_dem *dem, const ibm_pool *pool, const ibm__
             if (dem->G[4 * i + 3] != 0) continue;   /* held */
             P[2] = Pp[2]; P[3] = Pp[3]; F[0] = Fp[0]; F[1] = Fp[1]; F[2] = Fp[2];
         } else {
-            if (dem->held[i]) continue;
+            if (dem->bed_on && dem->held[i]) continue;   /* held is set for calls with a bed only */
             P[2] = pool->z[i]; P[3] = pool->outer_radius[i]; F[0] = pool->fx[i]; F[1] = pool->fy[i]; F[2] = pool->fz[i];
         }
         lx = ibm__dem_load_x(dem, f, P);
