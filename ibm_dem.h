@@ -1729,6 +1729,14 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
 }
 #define IBM__DEM_HAVE_SSE2 1
 
+/* The SSE2 kernel's variants (CLAMP, VIR, EPS; no HERTZ, no TANG) by flags:
+   one switch for both encodings (inlined into the AVX-encoded copy below). */
+#define IBM__DEM_SSE2_FLAGS (IBM__DEM_F_CLAMP | IBM__DEM_F_VIR | IBM__DEM_F_EPS)
+IBM__DEM_INLINE void ibm__dem_pairs_sse2_flags(ibm_dem *dem, ibm__dem_sums *s, int flags)
+{
+    ibm__dem_pairs_sse2(dem, s, (flags & IBM__DEM_F_CLAMP) != 0, (flags & IBM__DEM_F_VIR) != 0, (flags & IBM__DEM_F_EPS) != 0);
+}
+
 #ifdef IBM__DEM_HAVE_AVX
 /* The same two-lane kernels compiled with the VEX (AVX) encoding: the
    three-operand forms drop the register copies that two-operand SSE2 needs
@@ -1737,16 +1745,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
    are the same; chosen at run time (simd = 2) where the CPU has AVX. */
 __attribute__((target("avx"))) static void ibm__dem_pairs_avx(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
-    switch (flags) {
-    case 0: ibm__dem_pairs_sse2(dem, s, 0, 0, 0); break;
-    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0, 0); break;
-    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1, 0); break;
-    case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 1, 1, 0); break;
-    case IBM__DEM_F_EPS: ibm__dem_pairs_sse2(dem, s, 0, 0, 1); break;
-    case IBM__DEM_F_EPS | IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0, 1); break;
-    case IBM__DEM_F_EPS | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1, 1); break;
-    default: ibm__dem_pairs_sse2(dem, s, 1, 1, 1); break;
-    }
+    ibm__dem_pairs_sse2_flags(dem, s, flags);
 }
 #endif
 #endif
@@ -1755,26 +1754,12 @@ __attribute__((target("avx"))) static void ibm__dem_pairs_avx(ibm_dem *dem, ibm_
 static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
 #ifdef IBM__DEM_HAVE_SSE2
-    if (dem->simd > 0) switch (flags) {
+    if (dem->simd > 0 && (flags & ~IBM__DEM_SSE2_FLAGS) == 0) {
 #ifdef IBM__DEM_HAVE_AVX
-    case 0: case IBM__DEM_F_CLAMP: case IBM__DEM_F_VIR: case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR:
-    case IBM__DEM_F_EPS: case IBM__DEM_F_EPS | IBM__DEM_F_CLAMP: case IBM__DEM_F_EPS | IBM__DEM_F_VIR:
-    case IBM__DEM_F_EPS | IBM__DEM_F_CLAMP | IBM__DEM_F_VIR:
         if (dem->simd > 1) { ibm__dem_pairs_avx(dem, s, flags); return; }
-        break;
-    default: break;
-    }
-    if (dem->simd > 0) switch (flags) {
 #endif
-    case 0: ibm__dem_pairs_sse2(dem, s, 0, 0, 0); return;
-    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0, 0); return;
-    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1, 0); return;
-    case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 1, 1, 0); return;
-    case IBM__DEM_F_EPS: ibm__dem_pairs_sse2(dem, s, 0, 0, 1); return;
-    case IBM__DEM_F_EPS | IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0, 1); return;
-    case IBM__DEM_F_EPS | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1, 1); return;
-    case IBM__DEM_F_EPS | IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 1, 1, 1); return;
-    default: break;
+        ibm__dem_pairs_sse2_flags(dem, s, flags);
+        return;
     }
 #endif
     switch (flags) {
