@@ -180,6 +180,31 @@
        strength break more often than on the physical path. An agent moving
        against its own net force is stopped (v = 0) in each quasi-static step.
 
+   IMPLICIT STEPS
+       ibm_dem_implicit_steps(dem, pool, n, report) takes n backward-Euler
+       steps of the overdamped model (v = ufac u(z) + F / zeta, Eq. 6 with
+       the contact and bond forces of Eqs. 4-5): each step finds the x with
+           F(x) + zeta (ufac u(z) - (x - x_n) / implicit_dt) = 0,
+       by FIRE from x_n (the residual is the force FIRE follows; every
+       agent's anchor x_n is a spring of stiffness zeta / implicit_dt, so
+       the minimisation is well posed even where a film has floppy modes),
+       until max_i |residual_i| <= qs_force_tol x the largest |F_i| or
+       zeta_i |u(z_i)| at the step's start, or max_steps iterations
+       (report->stop = IBM_DEM_STEP_CAP). Why: the explicit step is bounded
+       by the stiffest contact, dt < 2 zeta / sum k (about 5 us on the
+       paper's films at kn = 1e-4 N/m), while the flow deforms a film over
+       seconds; backward Euler is stable at any step (L-stable: stiff modes
+       settle, they do not ring) and first-order accurate (tested: halving
+       the step halves the error against fine explicit steps), so its step
+       is chosen for accuracy, a fraction of the time over which the flow
+       moves neighbours past each other. Clusters are checked at the end of
+       every step (detached clusters stay in the flow unless
+       remove_detached); the dem clock moves implicit_dt per step; the
+       dashpots are off for the call (FIRE's velocities are fictitious; in
+       the overdamped model they are a small correction at m gamma_n /
+       zeta < 1/2). Needs overdamped = true and mu > 0, and implicit_dt > 0
+       at create: the anchors (3 reals per agent) are allocated only then.
+
    NEIGHBOURS
        A cell list (cells at least the largest interaction range plus the
        skin: contacts reach R (1 + link_slack), EPS bonds 2 R), a half stencil
@@ -298,6 +323,8 @@ typedef struct ibm_dem_params {
     bool quasi_static;        /* with shear_rate > 0: FIRE with the load 6 pi mu r u(z); detached clusters removed; false */
     ibm_real qs_force_tol;    /* converged when max_i |F_i + load_i| <= this x max_i |load_i|; 0.01 */
     ibm_real anchor_height;   /* under flow: agents whose centre is below this at the start of a call are held in place (a fixed bed, as NUFEB's); overdamped or quasi_static; 0 none */
+    /* Implicit overdamped steps (see IMPLICIT STEPS): ibm_dem_implicit_steps takes backward-Euler steps of the overdamped model */
+    ibm_real implicit_dt;     /* s, the step; > 0 needs overdamped, mu > 0, and must be set at create (its anchors are allocated then); 0 none */
 } ibm_dem_params;
 
 typedef enum ibm_dem_boundary {
@@ -410,6 +437,9 @@ typedef struct ibm_dem {
     ibm_real *hdm;            /* dt / (2 m) */
     unsigned char *attached, *mark;
     unsigned char *held;      /* quasi-static: below anchor_height at the start of the call, held in place */
+    ibm_real *xa, *ya, *za;   /* implicit steps: the positions at the start of the step (pool order; anchor_cap of them) */
+    size_t anchor_cap;        /* capacity when implicit_dt > 0 at create, else 0 */
+    bool anchors_on;          /* an implicit step is running: xa, ya, za follow the pool's permutations and removals */
     uint32_t *cell, *ord, *nb_start, *uf;
     uint32_t *nb;             /* max_neighbors: j | image code << 28 */
     uint32_t *cell_start;     /* max_cells + 1 */
@@ -462,6 +492,11 @@ IBM_API ibm_result ibm_dem_forces(ibm_dem *dem, ibm_pool *pool);
 IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report);
 /* Steps until |P| < pressure_tol or max_steps. */
 IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *report);
+/* n backward-Euler steps of the overdamped model, implicit_dt each (see
+   IMPLICIT STEPS); the dem clock moves n implicit_dt. report->steps counts
+   FIRE iterations; report->stop is IBM_DEM_STEP_CAP if some step ended at
+   max_steps iterations short of qs_force_tol. */
+IBM_API ibm_result ibm_dem_implicit_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report);
 /* Scheduler phase (user = the ibm_dem): sets the dem clock to the world's
    time if it is behind, then ibm_dem_relax on w->pool. */
 IBM_API ibm_result ibm_dem_phase(ibm_world *w, void *user);
@@ -589,6 +624,7 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.fire_f_alpha = 0.99;
     p.quasi_static = false;
     p.qs_force_tol = 0.01;
+    p.implicit_dt = 0;
     return p;
 }
 
@@ -634,7 +670,13 @@ static size_t ibm__dem_cells_of(const ibm_dem_desc *d)
     return d->max_cells ? d->max_cells : 2u * d->capacity + 4096u;
 }
 
-static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nbmax, size_t cells)
+/* Agents with anchors: only a dem created for implicit steps pays for them. */
+static size_t ibm__dem_anchors_of(const ibm_dem_desc *d)
+{
+    return d->params.implicit_dt > 0 ? d->capacity : 0;
+}
+
+static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nbmax, size_t cells, size_t anch)
 {
     size_t R = cap * sizeof(ibm_real), U = cap * sizeof(uint32_t), Q = cap * sizeof(uint64_t);
     m->x0 = (ibm_real *)ibm__dem_take(a, R);
@@ -670,6 +712,10 @@ static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nb
     m->G = (ibm_real *)ibm__dem_take(a, 4 * R);
     m->pidx = (uint32_t *)ibm__dem_take(a, U);
     m->inv = (uint32_t *)ibm__dem_take(a, U);
+    m->xa = (ibm_real *)ibm__dem_take(a, anch * sizeof(ibm_real));
+    m->ya = (ibm_real *)ibm__dem_take(a, anch * sizeof(ibm_real));
+    m->za = (ibm_real *)ibm__dem_take(a, anch * sizeof(ibm_real));
+    m->anchor_cap = anch;
 }
 
 IBM_API size_t ibm_dem_mem_size(const ibm_dem_desc *d)
@@ -678,7 +724,7 @@ IBM_API size_t ibm_dem_mem_size(const ibm_dem_desc *d)
     ibm__dem_arena a;
     IBM_ASSERT(d);
     a.base = NULL; a.off = 0;
-    ibm__dem_layout(&m, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d));
+    ibm__dem_layout(&m, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d), ibm__dem_anchors_of(d));
     return a.off + 64u;
 }
 
@@ -739,7 +785,7 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
     pad = (64u - (size_t)((uintptr_t)mem & 63u)) & 63u;
     a.base = (char *)mem + pad;
     a.off = 0;
-    ibm__dem_layout(out, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d));
+    ibm__dem_layout(out, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d), ibm__dem_anchors_of(d));
     memset(out->held, 0, d->capacity);   /* no bed until a call under flow sets one */
     out->p = d->params;
     out->dt_step = d->params.dt;
@@ -863,7 +909,20 @@ IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logge
                 (double)p->shear_rate, (double)p->mu);
         return IBM_ERR_INVALID;
     }
-    if (p->relax_fire || p->quasi_static) {
+    if (!(p->implicit_dt >= 0) || !ibm__dem_finite_pos(p->implicit_dt)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: implicit_dt %g s must be >= 0 and finite (0: no implicit steps)", (double)p->implicit_dt);
+        return IBM_ERR_INVALID;
+    }
+    if (p->implicit_dt > 0 && !(p->overdamped && p->mu > 0)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: implicit_dt %g s (backward-Euler steps of the overdamped model) needs overdamped = true "
+                "(it is %s) and a fluid viscosity mu > 0 (it is %g Pa s)", (double)p->implicit_dt, p->overdamped ? "true" : "false", (double)p->mu);
+        return IBM_ERR_INVALID;
+    }
+    if (p->implicit_dt > 0 && !(p->qs_force_tol > 0 && p->qs_force_tol <= 1)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: qs_force_tol %g must be in (0, 1] (implicit steps: a fraction of the largest force or drag)", (double)p->qs_force_tol);
+        return IBM_ERR_INVALID;
+    }
+    if (p->relax_fire || p->quasi_static || p->implicit_dt > 0) {
         if (!(p->fire_dt_max > 0 && p->fire_dt_max <= 1) || !(p->fire_dt_start > 0 && p->fire_dt_start <= 1)) {
             ibm_log(log, IBM_LOG_ERROR, "dem: fire_dt_max %g and fire_dt_start %g must be in (0, 1] (fractions of the stability bound and of fire_dt_max)",
                     (double)p->fire_dt_max, (double)p->fire_dt_start);
@@ -891,6 +950,11 @@ IBM_API ibm_result ibm_dem_set_params(ibm_dem *dem, const ibm_dem_params *p)
 {
     ibm_result r = ibm_dem_check_params(p, &dem->log);
     if (r != IBM_OK) return r;
+    if (p->implicit_dt > 0 && dem->anchor_cap < dem->capacity) {
+        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: implicit_dt %g s set after create: the dem was created with implicit_dt 0, "
+                "so it has no room for the steps' anchors; set implicit_dt > 0 in the desc's params at create", (double)p->implicit_dt);
+        return IBM_ERR_INVALID;
+    }
     dem->p = *p;
     dem->dt_step = p->dt;
     dem->list_valid = false;
@@ -1273,6 +1337,11 @@ static ibm_result ibm__dem_sort(ibm_dem *dem, ibm_pool *pool)
     ibm__dem_permute_real(dem->dfac, dem->order, n, dem->x0);
     ibm__dem_permute_real(dem->ufac, dem->order, n, dem->x0);
     ibm__dem_permute_real(dem->hdm, dem->order, n, dem->x0);
+    if (dem->anchors_on) {
+        ibm__dem_permute_real(dem->xa, dem->order, n, dem->x0);
+        ibm__dem_permute_real(dem->ya, dem->order, n, dem->x0);
+        ibm__dem_permute_real(dem->za, dem->order, n, dem->x0);
+    }
     for (i = 0; i < n; i++) ta[i] = dem->attached[dem->order[i]];
     memcpy(dem->attached, ta, n);
     for (i = 0; i < n; i++) ta[i] = dem->held[dem->order[i]];
@@ -1864,6 +1933,7 @@ static void ibm__dem_remove(ibm_dem *dem, ibm_pool *pool, size_t i)
         dem->mt[i] = dem->mt[last]; dem->meps[i] = dem->meps[last];
         dem->dfac[i] = dem->dfac[last]; dem->ufac[i] = dem->ufac[last]; dem->hdm[i] = dem->hdm[last];
         dem->attached[i] = dem->attached[last]; dem->mark[i] = dem->mark[last]; dem->held[i] = dem->held[last];
+        if (dem->anchors_on) { dem->xa[i] = dem->xa[last]; dem->ya[i] = dem->ya[last]; dem->za[i] = dem->za[last]; }
     }
     ibm_pool_remove(pool, i);
     dem->list_valid = false;
@@ -2230,6 +2300,9 @@ typedef struct ibm__dem_fire {
     double dt, last, alpha, mf; /* the step, the one of the last drift, the mixing, the fictitious mass */
     uint64_t positive;       /* consecutive steps with P > 0 */
     double c_load;           /* quasi-static: load_x = c_load r (z - shear_z0), c_load = 6 pi mu shear_rate; 0 none */
+    double inv_dt;           /* implicit steps: 1 / implicit_dt; 0 none */
+    double k_teth;           /* implicit steps: max_i zeta_i / implicit_dt, the anchors' stiffness (FIRE's step bound) */
+    double scale2;           /* implicit steps: the step converged when max_i |residual_i|^2 <= qs_force_tol^2 scale2 */
 } ibm__dem_fire;
 
 /* Quasi-static shear: the drag of the flow on an agent at rest, 6 pi mu r u(z) (Eq. 6 with v = 0), along x. */
@@ -2253,7 +2326,37 @@ static void ibm__dem_hold_bed(ibm_dem *dem, const ibm_pool *pool)
 
 static double ibm__dem_fire_dt_max(const ibm_dem *dem, const ibm__dem_fire *f)
 {
-    return dem->k_bound > 0 ? dem->p.fire_dt_max * sqrt(2.0 * f->mf / dem->k_bound) : 0.0;
+    const double k = dem->k_bound + f->k_teth;   /* k_teth is 0 but in implicit steps: the same bits */
+    return k > 0 ? dem->p.fire_dt_max * sqrt(2.0 * f->mf / k) : 0.0;
+}
+
+/* Implicit steps: the backward-Euler residual of slot q (packed),
+   F + zeta (ufac u(z) - (x - x_n) / dt), zeta = 1 / mobility (G[1]): it
+   vanishes where (x - x_n) / dt is the overdamped velocity of Eq. 6 at the
+   end of the step. x - x_n is the minimum image in periodic directions (the
+   build wraps x into the box). */
+IBM__DEM_INLINE void ibm__dem_implicit_residual(const ibm_dem *dem, const ibm__dem_fire *f, size_t q, ibm_real out[3])
+{
+    const ibm_real *P = dem->P + 8 * q, *F = dem->F + 4 * q, *G = dem->G + 4 * q;
+    const uint32_t i = dem->pidx[q];
+    const ibm_real zeta = 1 / G[1], ux = G[2] * dem->p.shear_rate * (P[2] - dem->p.shear_z0);
+    ibm_real dx = P[0] - dem->xa[i], dy = P[1] - dem->ya[i], dz = P[2] - dem->za[i];
+    if (dem->bx == IBM_DEM_PERIODIC) dx -= dem->lx * floor(dx / dem->lx + 0.5);
+    if (dem->by == IBM_DEM_PERIODIC) dy -= dem->ly * floor(dy / dem->ly + 0.5);
+    out[0] = F[0] + zeta * (ux - f->inv_dt * dx);
+    out[1] = F[1] - zeta * f->inv_dt * dy;
+    out[2] = F[2] - zeta * f->inv_dt * dz;
+}
+
+/* The force FIRE follows at slot q (packed): F, plus the drag load on an
+   agent at rest (quasi-static), or the implicit step's residual. */
+IBM__DEM_INLINE void ibm__dem_fire_force(const ibm_dem *dem, const ibm__dem_fire *f, size_t q, ibm_real out[3])
+{
+    const ibm_real *P = dem->P + 8 * q, *F = dem->F + 4 * q;
+    if (f->inv_dt != 0) { ibm__dem_implicit_residual(dem, f, q, out); return; }
+    out[0] = f->c_load != 0 ? F[0] + ibm__dem_load_x(dem, f, P) : F[0];
+    out[1] = F[1];
+    out[2] = F[2];
 }
 
 /* The start of a FIRE relaxation (packed state, list and forces of the
@@ -2270,6 +2373,7 @@ static void ibm__dem_fire_start(ibm_dem *dem, ibm_pool *pool, ibm__dem_fire *f)
     f->dt = dem->p.fire_dt_start * ibm__dem_fire_dt_max(dem, f);
     f->last = f->dt;
     f->c_load = ibm__dem_quasi_static(dem) ? 6.0 * IBM__DEM_PI * dem->p.mu * dem->p.shear_rate : 0.0;
+    f->inv_dt = 0; f->k_teth = 0; f->scale2 = 0;
     for (i = 0; i < n; i++) { ibm_real *P = dem->P + 8 * i; P[4] = 0; P[5] = 0; P[6] = 0; }
 }
 
@@ -2289,12 +2393,13 @@ static bool ibm__dem_fire_advance(ibm_dem *dem, size_t n, ibm__dem_fire *f)
     ibm__dem_walls_now(dem, n);
     for (i = 0; i < n; i++) {
         const size_t q = dem->inv[i];
-        const ibm_real *P = dem->P + 8 * q, *F = dem->F + 4 * q;
-        const ibm_real fx = f->c_load != 0 ? F[0] + ibm__dem_load_x(dem, f, P) : F[0];   /* the load: quasi-static only */
+        const ibm_real *P = dem->P + 8 * q;
+        ibm_real Ft[3];
         if (dem->G[4 * q + 3] != 0) continue;   /* held: the bed takes its force */
-        pw += fx * P[4] + F[1] * P[5] + F[2] * P[6];
+        ibm__dem_fire_force(dem, f, q, Ft);      /* F, plus the load (quasi-static) or the implicit residual */
+        pw += Ft[0] * P[4] + Ft[1] * P[5] + Ft[2] * P[6];
         vv += P[4] * P[4] + P[5] * P[5] + P[6] * P[6];
-        ff += fx * fx + F[1] * F[1] + F[2] * F[2];
+        ff += Ft[0] * Ft[0] + Ft[1] * Ft[1] + Ft[2] * Ft[2];
     }
     if (dtmax > 0 && f->dt > dtmax) f->dt = dtmax;   /* the bound of the list in use */
     if (pw > 0) {
@@ -2319,10 +2424,10 @@ static bool ibm__dem_fire_advance(ibm_dem *dem, size_t n, ibm__dem_fire *f)
     f->last = f->dt;
     for (i = 0; i < n; i++) {
         ibm_real *P = dem->P + 8 * i;
-        const ibm_real *F = dem->F + 4 * i;
-        const ibm_real fx = f->c_load != 0 ? F[0] + ibm__dem_load_x(dem, f, P) : F[0];   /* at the positions before the drift */
-        ibm_real dx, dy, dz;
+        ibm_real F[3], fx, dx, dy, dz;
         if (dem->G[4 * i + 3] != 0) { P[4] = 0; P[5] = 0; P[6] = 0; continue; }   /* held (it never moved: dx = 0) */
+        ibm__dem_fire_force(dem, f, i, F);   /* at the positions before the drift */
+        fx = F[0];
         if (reset) {
             P[0] -= back * P[4]; P[1] -= back * P[5]; P[2] -= back * P[6];
             P[4] = 0; P[5] = 0; P[6] = 0;
@@ -2335,8 +2440,8 @@ static bool ibm__dem_fire_advance(ibm_dem *dem, size_t n, ibm__dem_fire *f)
             P[5] = s1 * P[5] + s2 * F[1];
             P[6] = s1 * P[6] + s2 * F[2];
         }
-        if (f->c_load != 0 && fx * P[4] + F[1] * P[5] + F[2] * P[6] < 0) {
-            /* quasi-static: an agent does not coast against its own force
+        if ((f->c_load != 0 || f->inv_dt != 0) && fx * P[4] + F[1] * P[5] + F[2] * P[6] < 0) {
+            /* quasi-static and implicit: an agent does not coast against its own force
                (past its equilibrium it would stretch bonds beyond what the
                overdamped path reaches, and break them) */
             P[4] = 0; P[5] = 0; P[6] = 0;
@@ -2603,6 +2708,111 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
     dem->p.gamma_n = gn; dem->p.gamma_t = gt;
     dem->p.remove_detached = rd; dem->p.cluster_every = ce;
     dem->fire_on = false;
+    return r;
+}
+
+/* The start of an implicit step (packed, forces of the current state
+   ready): FIRE at rest, the anchors x_n at the current positions, and the
+   scale of the convergence test, the largest of |F_i| and zeta_i |u(z_i)|
+   at the start (the forces that drive the step). */
+static void ibm__dem_implicit_start(ibm_dem *dem, ibm_pool *pool, ibm__dem_fire *f)
+{
+    size_t q, n = pool->count;
+    double s2 = 0, kt = 0;
+    ibm__dem_fire_start(dem, pool, f);
+    f->c_load = 0;
+    ibm__dem_walls_now(dem, n);
+    for (q = 0; q < n; q++) {
+        const ibm_real *P = dem->P + 8 * q, *F = dem->F + 4 * q, *G = dem->G + 4 * q;
+        const uint32_t i = dem->pidx[q];
+        const double zeta = 1 / G[1], du = zeta * G[2] * dem->p.shear_rate * (P[2] - dem->p.shear_z0);
+        const double f2 = F[0] * F[0] + F[1] * F[1] + F[2] * F[2];
+        dem->xa[i] = P[0]; dem->ya[i] = P[1]; dem->za[i] = P[2];
+        if (G[3] != 0) continue;   /* held */
+        if (f2 > s2) s2 = f2;
+        if (du * du > s2) s2 = du * du;
+        if (zeta > kt) kt = zeta;
+    }
+    f->inv_dt = 1.0 / dem->p.implicit_dt;
+    f->k_teth = kt * f->inv_dt;
+    f->scale2 = s2;
+    f->dt = dem->p.fire_dt_start * ibm__dem_fire_dt_max(dem, f);   /* the bound with the anchors' stiffness */
+    f->last = f->dt;
+}
+
+/* Implicit steps: whether max_i |residual_i| <= qs_force_tol sqrt(scale2)
+   (packed; a maximum, the same in any order). */
+static bool ibm__dem_implicit_converged(ibm_dem *dem, const ibm_pool *pool, const ibm__dem_fire *f)
+{
+    size_t q, n = pool->count;
+    double r2 = 0;
+    ibm__dem_walls_now(dem, n);
+    for (q = 0; q < n; q++) {
+        ibm_real R[3];
+        double a;
+        if (dem->G[4 * q + 3] != 0) continue;   /* held */
+        ibm__dem_implicit_residual(dem, f, q, R);
+        a = R[0] * R[0] + R[1] * R[1] + R[2] * R[2];
+        if (!(a <= r2)) r2 = a;   /* NaN propagates: never converged */
+    }
+    return r2 <= dem->p.qs_force_tol * dem->p.qs_force_tol * f->scale2;
+}
+
+IBM_API ibm_result ibm_dem_implicit_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report)
+{
+    ibm__dem_fire fire;
+    ibm__dem_call call;
+    ibm_result r;
+    ibm_real gn, gt;
+    uint32_t ce;
+    uint64_t s;
+    IBM_ASSERT(dem && pool);
+    if (!(dem->p.implicit_dt > 0) || dem->anchor_cap < dem->capacity) {
+        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: implicit steps need implicit_dt > 0 at create (it is %g s%s)", (double)dem->p.implicit_dt,
+                dem->anchor_cap < dem->capacity ? ", and was 0 at create" : "");
+        return IBM_ERR_INVALID;
+    }
+    /* FIRE's conventions (see RELAXATION): no dashpots (the velocities are
+       fictitious); clusters are checked at the end of each step */
+    gn = dem->p.gamma_n; gt = dem->p.gamma_t; ce = dem->p.cluster_every;
+    dem->p.gamma_n = 0; dem->p.gamma_t = 0; dem->p.cluster_every = 0;
+    dem->fire_on = true;
+    dem->anchors_on = true;
+    r = ibm__dem_begin(dem, pool, &call);
+    if (r == IBM_OK) {
+        call.fire = &fire;
+        call.rep.fire = true;
+        call.rep.stop = IBM_DEM_CONVERGED;
+        for (s = 0; s < n && r == IBM_OK; s++) {
+            uint64_t it = 0;
+            bool done;
+            if (!dem->packed) ibm__dem_pack(dem, pool);
+            ibm__dem_implicit_start(dem, pool, &fire);
+            done = ibm__dem_implicit_converged(dem, pool, &fire);
+            while (!done && it < dem->p.max_steps) {
+                bool check = (it + 1) % dem->p.check_every == 0 || it + 1 == dem->p.max_steps;
+                r = ibm__dem_step(dem, pool, &call, check);
+                if (r != IBM_OK) break;
+                it++;
+                if (check) {
+                    if (!dem->packed) ibm__dem_pack(dem, pool);
+                    done = ibm__dem_implicit_converged(dem, pool, &fire);
+                }
+            }
+            if (r != IBM_OK) break;
+            if (!done) call.rep.stop = IBM_DEM_STEP_CAP;
+            dem->time += dem->p.implicit_dt;   /* events of this step carry its end time */
+            if (ibm__dem_detecting(dem)) {
+                ibm__dem_unpack(dem, pool);
+                r = ibm__dem_detect(dem, pool, &call);
+            }
+        }
+        call.rep.pressure = ibm_dem_pressure(dem);
+        ibm__dem_end(dem, pool, &call, report);
+    }
+    dem->p.gamma_n = gn; dem->p.gamma_t = gt; dem->p.cluster_every = ce;
+    dem->fire_on = false;
+    dem->anchors_on = false;
     return r;
 }
 

@@ -1340,6 +1340,194 @@ static void test_overdamped_bed(void **state)
     tpool_free(t);
 }
 
+/* ---- implicit (backward-Euler) overdamped steps --------------------------------------- */
+
+/* A bonded pair level in shear (B carries m_eps = 1: k = k_eps m_eps): both
+   move with the flow at u, and the bond relaxes, zeta de/dt = -2 k e with
+   e = d - d0. Backward Euler gives the exact recursion
+   e_{n+1} = e_n / (1 + 2 k dt / zeta) and x_A + x_B = 11.2 + 2 n u dt; at
+   dt = zeta / (2 k) the error halves each step. */
+static void test_implicit_pair_recursion(void **state)
+{
+    const double h = 5, r = 0.5, k = 100, zeta = 6 * PI * 1.0 * r, shear = 0.2, u = shear * h;
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    double e = 0.2;
+    size_t a, b;
+    int n;
+    (void)state;
+    d.params.k_eps = k;
+    d.params.mu = 1.0;
+    d.params.shear_rate = shear;
+    d.params.overdamped = true;
+    d.params.dt = 1.0;
+    d.params.gamma_n = 0;
+    d.params.implicit_dt = zeta / (2 * k);
+    d.params.qs_force_tol = 1e-10;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);        /* A */
+    add_sphere(&t->p, 6.2, 5, h, r, PI / 6, 1.0);    /* B, bonded (d = 1.2), level with A: both stay on the line */
+    for (n = 1; n <= 8; n++) {
+        assert_int_equal(ibm_dem_implicit_steps(dem, &t->p, 1, &rep), IBM_OK);
+        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+        e /= 1 + 2 * k * d.params.implicit_dt / zeta;
+        a = ibm_pool_find(&t->p, 1); b = ibm_pool_find(&t->p, 2);
+        if (n == 8) print_message("implicit pair: step 8 after %llu FIRE iterations, d - d0 = %.6e, the recursion %.6e\n",
+                                  (unsigned long long)rep.steps, t->p.x[b] - t->p.x[a] - 1, e);
+        /* each step's residual is below 1e-10 x 20 (the bond's force at the
+           start), which moves an agent by at most 2e-9 / (zeta / dt) = 1e-11;
+           the errors of earlier steps halve, so they sum to under 4e-11 */
+        assert_true(fabs(t->p.x[b] - t->p.x[a] - 1 - e) < 1e-9);
+        assert_true(fabs(t->p.x[a] + t->p.x[b] - 11.2 - 2 * n * u * d.params.implicit_dt) < 1e-9);
+        /* nothing acts across the line: not a bit moved */
+        assert_true(t->p.y[a] == 5 && t->p.z[a] == h && t->p.y[b] == 5 && t->p.z[b] == h);
+    }
+    /* the clock moved 8 steps */
+    assert_true(fabs(dem->time - 8 * d.params.implicit_dt) < 1e-12);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* A free sphere in shear moves with the flow: x_{n+1} = x_n + u dt exactly,
+   across the periodic x boundary (the anchor is compared by minimum image). */
+static void test_implicit_free_sphere_wraps(void **state)
+{
+    const double z = 3, shear = 0.1, dt = 1.0;   /* u dt = 0.3 */
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    (void)state;
+    d.params.mu = 1.0;
+    d.params.shear_rate = shear;
+    d.params.overdamped = true;
+    d.params.dt = 1.0;
+    d.params.implicit_dt = dt;
+    d.params.qs_force_tol = 1e-10;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 19.9, 5, z, 0.5, PI / 6, 0);
+    assert_int_equal(ibm_dem_implicit_steps(dem, &t->p, 3, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    print_message("implicit free sphere: x %.12f (expected 0.8), vx %.12f (expected 0.3)\n", t->p.x[0], t->p.vx[0]);
+    /* the residual is below 1e-10 zeta u, so each step is within 1e-10 u dt */
+    assert_true(fabs(t->p.x[0] - 0.8) < 1e-9);
+    assert_true(t->p.y[0] == 5 && t->p.z[0] == z);
+    assert_true(fabs(t->p.vx[0] - shear * z) < 1e-9);   /* the final state's velocity: u + F / zeta, F = 0 */
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* A bonded cluster (EPS bonds, no contacts at the start) held at one agent
+   and sheared: backward Euler converges to the overdamped path at first
+   order. Reference: explicit overdamped steps at their stability bound,
+   over 100 times smaller than the implicit steps. */
+static double implicit_cluster_run(double implicit_dt, double T, double out[][3], int nag)
+{
+    const double r = 0.5, shear = 0.2;   /* the chain's drag, 240 x shear, stays under half the anchor bond's strength k d0 = 100 */
+    tpool *t = tpool_new(16);
+    ibm_dem_desc d = reduced_desc(16, 20, 20);
+    ibm_dem *dem = NULL;
+    unsigned long long state = 12345;
+    double iters = 0;
+    int i;
+    d.params.k_eps = 100;
+    d.params.mu = 1.0;
+    d.params.shear_rate = shear;
+    d.params.overdamped = true;
+    d.params.dt = 1.0;
+    d.params.gamma_n = 0;
+    d.params.anchor_height = 2.0;   /* the first agent (z = 1.5) is held */
+    d.params.implicit_dt = implicit_dt > 0 ? implicit_dt : 0;
+    d.params.qs_force_tol = 1e-9;
+    d.params.od_safety = 0.01;      /* the explicit reference: steps of 1/100 of the stability bound */
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, 1.5, r, PI / 6, 0.5);
+    for (i = 1; i < nag; i++) {
+        /* a chain up and downstream, 1.25 apart, jittered by up to 0.05 */
+        double jx, jy;
+        state = state * 6364136223846793005ULL + 1442695040888963407ULL; jx = (double)(state >> 11) / 9007199254740992.0 - 0.5;
+        state = state * 6364136223846793005ULL + 1442695040888963407ULL; jy = (double)(state >> 11) / 9007199254740992.0 - 0.5;
+        add_sphere(&t->p, 5 + 0.6 * i + 0.1 * jx, 5 + 0.1 * jy, 1.5 + 1.1 * i, r, PI / 6, 0.5);
+    }
+    if (implicit_dt > 0) {
+        ibm_dem_report rep;
+        assert_int_equal(ibm_dem_implicit_steps(dem, &t->p, (uint64_t)llround(T / implicit_dt), &rep), IBM_OK);
+        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+        iters = (double)rep.steps;
+    } else {
+        while (dem->time < T - 1e-12) {
+            uint64_t nstep = (uint64_t)ceil((T - dem->time) / dem->dt_step - 1e-9);
+            if (nstep > 64) nstep = nstep / 2;
+            assert_int_equal(ibm_dem_steps(dem, &t->p, nstep ? nstep : 1, NULL), IBM_OK);
+        }
+        iters = (double)dem->steps_total;
+    }
+    for (i = 0; i < nag; i++) {
+        size_t k = ibm_pool_find(&t->p, (uint64_t)(i + 1));
+        out[i][0] = t->p.x[k]; out[i][1] = t->p.y[k]; out[i][2] = t->p.z[k];
+    }
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+    return iters;
+}
+
+static void test_implicit_converges_first_order(void **state)
+{
+    enum { NAG = 6 };
+    const double T = 0.8;
+    double ref[NAG][3], a[NAG][3], b[NAG][3], ea = 0, eb = 0, its_a, its_b, its_ref;
+    int i, c;
+    (void)state;
+    its_ref = implicit_cluster_run(0, T, ref, NAG);
+    its_a = implicit_cluster_run(0.04, T, a, NAG);
+    its_b = implicit_cluster_run(0.02, T, b, NAG);
+    for (i = 0; i < NAG; i++)
+        for (c = 0; c < 3; c++) {
+            if (fabs(a[i][c] - ref[i][c]) > ea) ea = fabs(a[i][c] - ref[i][c]);
+            if (fabs(b[i][c] - ref[i][c]) > eb) eb = fabs(b[i][c] - ref[i][c]);
+        }
+    print_message("implicit cluster to t = %g: max error %.3e at dt 0.04 (%g FIRE iterations), %.3e at 0.02 (%g); "
+                  "explicit reference %g steps; top agent moved %.3f\n", T, ea, its_a, eb, its_b, its_ref, ref[NAG - 1][0] - 5 - 0.6 * (NAG - 1));
+    /* first order: halving dt halves the error; the O(dt^2) term and the
+       explicit reference's own O(dt_explicit) error (dt_explicit < dt / 100)
+       move the ratio by a few per cent, not to 0.4 or 0.6 */
+    assert_true(eb < ea);
+    assert_true(eb / ea > 0.4 && eb / ea < 0.6);
+}
+
+static void test_implicit_bad_params(void **state)
+{
+    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem *dem = NULL;
+    ibm_dem_params p;
+    tpool *t = tpool_new(4);
+    (void)state;
+    d.params.mu = 1.0;
+    d.params.implicit_dt = -1;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_ERR_INVALID);
+    d.params.implicit_dt = 0.1;   /* without the overdamped integrator */
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_ERR_INVALID);
+    d.params.overdamped = true;
+    d.params.mu = 0;              /* without drag */
+    d.params.viscous = 1;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_ERR_INVALID);
+    /* a dem created without implicit steps has no anchors: refused, the state kept */
+    d.params.implicit_dt = 0;
+    d.params.mu = 1.0;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, 3, 0.5, PI / 6, 0);
+    assert_int_equal(ibm_dem_implicit_steps(dem, &t->p, 1, NULL), IBM_ERR_INVALID);
+    assert_true(t->p.x[0] == 5 && dem->time == 0);
+    p = dem->p;
+    p.implicit_dt = 0.1;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_true(dem->p.implicit_dt == 0);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
 /* ---- clusters and detachment -------------------------------------------------------- */
 
 static void test_clusters_constructed(void **state)
@@ -1915,6 +2103,10 @@ int main(void)
         cmocka_unit_test(test_quasi_static_pair_breaks),
         cmocka_unit_test(test_quasi_static_needs_a_bed),
         cmocka_unit_test(test_overdamped_bed),
+        cmocka_unit_test(test_implicit_pair_recursion),
+        cmocka_unit_test(test_implicit_free_sphere_wraps),
+        cmocka_unit_test(test_implicit_converges_first_order),
+        cmocka_unit_test(test_implicit_bad_params),
         cmocka_unit_test(test_viscous_and_displacement_cap),
         cmocka_unit_test(test_bruteforce_many_seeds),
         cmocka_unit_test(test_lammps_scene_10k),

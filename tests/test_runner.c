@@ -347,6 +347,11 @@ static void test_error_rules(void **state)
           { "[domain] boundary_x", "open needs [mechanics] enabled = true", NULL } },
         { "shear flow without mechanics", "--set flow.shear_rate=1", { "[flow] shear_rate", "1 1/s needs [mechanics] enabled = true", NULL } },
         { "flow duration without a shear rate", "--set flow.duration=100", { "[flow] duration", "100 s is set but shear_rate is 0", NULL } },
+        { "implicit steps without mechanics_time", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.implicit_dt=0.1",
+          { "[flow] implicit_dt", "0.1 s is set but mechanics_time is 0", NULL } },
+        { "implicit steps with Verlet", "--set mechanics.enabled=true --set mechanics.integrator=verlet --set flow.shear_rate=1 "
+          "--set flow.mechanics_time=0.01 --set flow.implicit_dt=0.001",
+          { "[flow] implicit_dt", "0.001 s needs [mechanics] integrator = overdamped", NULL } },
         { "quasi-static together with mechanics_time", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.quasi_static=true --set flow.mechanics_time=0.01",
           { "[flow] quasi_static", "true together with mechanics_time = 0.01 s", NULL } },
         /* sqrt(m_eff / kn) with m_eff = 150 kg/m^3 pi/6 (1 um)^3 / 2 = 3.92699e-17 kg: 6.26657e-09 s for kn = 1 */
@@ -695,6 +700,36 @@ static void test_run_quasi_static(void **state)
         }
         free(t.v);
     }
+}
+
+/* Implicit steps ([flow] mechanics_time with implicit_dt) on tiny.ini with
+   an open x boundary, the flow from step 8: 0.5 s of flow per step in two
+   backward-Euler steps. The bed holds only the bottom layer (centres below
+   0.6 um; the 2 um default would hold the whole small colony, which then has
+   nothing to solve). The ledger balances at every step (tolerance as
+   test_run_mass_balance) and the mechanics runs (FIRE iterations counted as
+   relax_steps) at every step under flow. */
+static void test_run_implicit(void **state)
+{
+    char dir[512], path[600];
+    table t;
+    int r;
+    double m0;
+    (void)state;
+    run_tiny("implicit", "--set domain.boundary_x=open --set flow.shear_rate=1 --set flow.start_time=8000 "
+             "--set flow.mechanics_time=0.5 --set flow.implicit_dt=0.25 --set flow.anchor_height=0.6e-6", dir, sizeof dir);
+    snprintf(path, sizeof path, "%s/stats.csv", dir);
+    read_csv(path, &t);
+    assert_int_equal(t.rows, 17);
+    m0 = cell(&t, 0, "total_mass");
+    for (r = 0; r < t.rows; r++) {
+        double lhs = cell(&t, r, "total_mass") - m0;
+        double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
+        assert_true(fabs(lhs - rhs) <= 1e-12 * (m0 + cell(&t, r, "grown")));
+        if (r >= 9) assert_true(cell(&t, r, "relax_steps") > 0);
+    }
+    assert_true(cell(&t, t.rows - 1, "agents") > 0);
+    free(t.v);
 }
 
 /* A small floc without a substratum (tiny.ini: 8 HET cells of 1 um in a
@@ -1465,6 +1500,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_shipped_scenes_check),
         cmocka_unit_test(test_run_mass_balance),
         cmocka_unit_test(test_run_quasi_static),
+        cmocka_unit_test(test_run_implicit),
         cmocka_unit_test(test_floc_scene),
         cmocka_unit_test(test_same_seed_same_files),
         cmocka_unit_test(test_vtk_and_dump_read_back),

@@ -74,7 +74,7 @@ typedef struct rn_scene {
     /* [flow] */
     double shear, viscosity, flow_start, flow_start_height, flow_duration, rest_height, flow_mech_time;
     int advection, flow_qs;
-    double qs_force_tol, anchor_height;
+    double qs_force_tol, anchor_height, flow_implicit_dt;
     /* [run] */
     long long seed;
     double dt;
@@ -205,6 +205,8 @@ static const rn_key rn_keys[] = {
          "under flow, each biological step relaxes (FIRE) to the equilibrium with the drag on agents at rest as a load; clusters without one detach and are removed"),
     RN_R("flow", "qs_force_tol", 0.01, 0, 1, RN_LO_OPEN, "-", qs_force_tol,
          "quasi-static: equilibrium when every net force is below this fraction of the largest drag load"),
+    RN_R("flow", "implicit_dt", 0, 0, 10, 0, "s", flow_implicit_dt,
+         "with mechanics_time (overdamped): backward-Euler steps of about this length (a whole number of them fills mechanics_time), each solved by FIRE to qs_force_tol; the contacts' stiffness does not limit them; 0: explicit steps at the stability bound"),
     RN_R("flow", "anchor_height", 2e-6, 0, 1e-2, 0, "m", anchor_height,
          "with quasi_static or mechanics_time: agents whose centre is below this height are held in place, a bed fixed to the substratum (NUFEB's 2 um); 0: none"),
 
@@ -676,6 +678,16 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
     if (s->flow_qs && s->flow_mech_time > 0) {
         rn_key_error(o, "flow", "quasi_static", "true together with mechanics_time = %g s: a step either relaxes to the "
                      "equilibrium under the load or runs a stretch of DEM time; set one of them", s->flow_mech_time);
+        return -1;
+    }
+    if (s->flow_implicit_dt > 0 && s->flow_mech_time == 0) {
+        rn_key_error(o, "flow", "implicit_dt", "%g s is set but mechanics_time is 0 (implicit steps fill each step's mechanics_time)",
+                     s->flow_implicit_dt);
+        return -1;
+    }
+    if (s->flow_implicit_dt > 0 && s->mech_integrator != RN_OVERDAMPED) {
+        rn_key_error(o, "flow", "implicit_dt", "%g s needs [mechanics] integrator = overdamped (the steps are backward Euler of the "
+                     "overdamped model)", s->flow_implicit_dt);
         return -1;
     }
     if (s->flow_mech_time > 0 && s->shear == 0) {

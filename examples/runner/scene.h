@@ -291,6 +291,18 @@ static ibm_result rn_mech_phase(ibm_world *w, void *user)
         double t_end;
         if (r->dem->time < w->time) r->dem->time = w->time;
         t_end = r->dem->time + r->sc->flow_mech_time;
+        if (r->dem->p.implicit_dt > 0) {
+            /* backward-Euler steps ([flow] implicit_dt): a whole number fills mechanics_time */
+            ibm_dem_report rep;
+            uint64_t n = (uint64_t)llround(r->sc->flow_mech_time / r->dem->p.implicit_dt);
+            res = ibm_dem_implicit_steps(r->dem, &w->pool, n ? n : 1, &rep);
+            if (res == IBM_OK && rep.stop == IBM_DEM_STEP_CAP)
+                ibm_log(&w->log, IBM_LOG_WARN, "mechanics: an implicit step reached the cap of %llu FIRE iterations short of qs_force_tol %g",
+                        (unsigned long long)r->dem->p.max_steps, r->dem->p.qs_force_tol);
+            r->relax_steps = (long)(r->dem->steps_total - before);
+            r->pressure = ibm_dem_pressure(r->dem);
+            return res;
+        }
         res = IBM_OK;
         if (r->dem->p.overdamped) res = ibm_dem_steps(r->dem, &w->pool, 1, NULL);
         while (res == IBM_OK && r->dem->time < t_end - 1e-9 * r->sc->flow_mech_time) {
@@ -358,6 +370,10 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
     /* the bed is held where the flow acts for a while (to equilibrium, or mechanics_time); the default
        relaxation lets it act ~1e-4 s, and its results stay those of the model without a bed */
     p.anchor_height = s->flow_qs || s->flow_mech_time > 0 ? s->anchor_height : 0;
+    /* implicit steps: a whole number of them fills mechanics_time (set at
+       create: the module allocates their anchors then) */
+    if (s->flow_mech_time > 0 && s->flow_implicit_dt > 0)
+        p.implicit_dt = s->flow_mech_time / ceil(s->flow_mech_time / s->flow_implicit_dt - 1e-9);
     return p;
 }
 
