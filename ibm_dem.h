@@ -188,9 +188,10 @@
        by FIRE from x_n (the residual is the force FIRE follows; every
        agent's anchor x_n is a spring of stiffness zeta / implicit_dt, so
        the minimisation is well posed even where a film has floppy modes),
-       until max_i |residual_i| <= qs_force_tol x the largest |F_i| or
-       zeta_i |u(z_i)| at the step's start, or max_steps iterations
-       (report->stop = IBM_DEM_STEP_CAP). Why: the explicit step is bounded
+       until max_i |residual_i| <= qs_force_tol x the largest drag on an
+       agent at rest, zeta_i |u(z_i)| (without flow: the largest |F_i| at
+       the step's start), or max_steps iterations (report->stop =
+       IBM_DEM_STEP_CAP). Why: the explicit step is bounded
        by the stiffest contact, dt < 2 zeta / sum k (about 5 us on the
        paper's films at kn = 1e-4 N/m), while the flow deforms a film over
        seconds; backward Euler is stable at any step (L-stable: stiff modes
@@ -204,6 +205,17 @@
        the overdamped model they are a small correction at m gamma_n /
        zeta < 1/2). Needs overdamped = true and mu > 0, and implicit_dt > 0
        at create: the anchors (3 reals per agent) are allocated only then.
+       Unlike quasi-static FIRE, an agent moving against its force is not
+       stopped: the anchors bound the swings (a bond at 0.9 of its strength
+       holds at steps of 1 and 10 bond times, tested), and on the 18 um film
+       the per-agent stop took 4 times the iterations. Measured there (17,900
+       agents, 0.2 1/s, qs_force_tol 0.01): about 4,500 FIRE iterations per
+       step of 0.1 s and 6,600 per step of 0.5 s, so 13,000 per second of
+       flow at 0.5 s, against 200,000 explicit steps. Tried and dropped:
+       starting FIRE from x_n + (x_n - x_{n-1}) (no fewer iterations), and
+       heavy-ball iterations with the step's spectral bounds (1.4 times
+       fewer at 0.1 s, but their overshoot broke the 0.9 k d0 bond at 10
+       bond times).
 
    NEIGHBOURS
        A cell list (cells at least the largest interaction range plus the
@@ -2440,8 +2452,8 @@ static bool ibm__dem_fire_advance(ibm_dem *dem, size_t n, ibm__dem_fire *f)
             P[5] = s1 * P[5] + s2 * F[1];
             P[6] = s1 * P[6] + s2 * F[2];
         }
-        if ((f->c_load != 0 || f->inv_dt != 0) && fx * P[4] + F[1] * P[5] + F[2] * P[6] < 0) {
-            /* quasi-static and implicit: an agent does not coast against its own force
+        if (f->c_load != 0 && fx * P[4] + F[1] * P[5] + F[2] * P[6] < 0) {
+            /* quasi-static: an agent does not coast against its own force
                (past its equilibrium it would stretch bonds beyond what the
                overdamped path reaches, and break them) */
             P[4] = 0; P[5] = 0; P[6] = 0;
@@ -2713,12 +2725,15 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
 
 /* The start of an implicit step (packed, forces of the current state
    ready): FIRE at rest, the anchors x_n at the current positions, and the
-   scale of the convergence test, the largest of |F_i| and zeta_i |u(z_i)|
-   at the start (the forces that drive the step). */
+   scale of the convergence test: the largest drag on an agent at rest,
+   zeta_i |u(z_i)|, the flow's force scale (without flow, the largest |F_i|
+   at the start). Not the largest |F_i| under flow: after growth the
+   overlaps' forces are 1000 times the drag, and a tolerance on them would
+   leave the step far from its solution. */
 static void ibm__dem_implicit_start(ibm_dem *dem, ibm_pool *pool, ibm__dem_fire *f)
 {
     size_t q, n = pool->count;
-    double s2 = 0, kt = 0;
+    double s2 = 0, d2 = 0, kt = 0;
     ibm__dem_fire_start(dem, pool, f);
     f->c_load = 0;
     ibm__dem_walls_now(dem, n);
@@ -2730,12 +2745,12 @@ static void ibm__dem_implicit_start(ibm_dem *dem, ibm_pool *pool, ibm__dem_fire 
         dem->xa[i] = P[0]; dem->ya[i] = P[1]; dem->za[i] = P[2];
         if (G[3] != 0) continue;   /* held */
         if (f2 > s2) s2 = f2;
-        if (du * du > s2) s2 = du * du;
+        if (du * du > d2) d2 = du * du;
         if (zeta > kt) kt = zeta;
     }
     f->inv_dt = 1.0 / dem->p.implicit_dt;
     f->k_teth = kt * f->inv_dt;
-    f->scale2 = s2;
+    f->scale2 = d2 > 0 ? d2 : s2;
     f->dt = dem->p.fire_dt_start * ibm__dem_fire_dt_max(dem, f);   /* the bound with the anchors' stiffness */
     f->last = f->dt;
 }
