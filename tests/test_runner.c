@@ -625,6 +625,15 @@ static void run_tiny(const char *name, const char *extra, char *dir, size_t n)
     free(out);
 }
 
+/* |change of the agents' mass since row 0 - (grown - lost + EPS made -
+   removed - left)| at row r: the ledger's balance, 0 up to round-off */
+static double ledger_gap(const table *t, int r, double m0)
+{
+    double lhs = cell(t, r, "total_mass") - m0;
+    double rhs = cell(t, r, "grown") - cell(t, r, "lost") + cell(t, r, "eps_produced") - cell(t, r, "removed") - cell(t, r, "left");
+    return fabs(lhs - rhs);
+}
+
 /* The ledger: over the run, the agents' mass changes by what grew, minus what
    was lost and removed, plus the EPS made, minus what left the box. The sums
    are of O(100) terms of similar size written with 17 digits, so 1e-12 of the
@@ -643,11 +652,9 @@ static void test_run_mass_balance(void **state)
     m0 = cell(&t, 0, "total_mass");
     assert_true(m0 > 0);
     for (r = 0; r < t.rows; r++) {
-        double lhs = cell(&t, r, "total_mass") - m0;
-        double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
         assert_int_equal((int)cell(&t, r, "step"), r);
         assert_true(fabs(cell(&t, r, "time") - 1000.0 * r) < 1e-6);
-        assert_true(fabs(lhs - rhs) <= 1e-12 * cell(&t, r, "total_mass"));
+        assert_true(ledger_gap(&t, r, m0) <= 1e-12 * cell(&t, r, "total_mass"));
         /* the mass columns add up: cells of every group plus shells */
         assert_true(fabs(cell(&t, r, "biomass_HET") + cell(&t, r, "biomass_EPS") + cell(&t, r, "biomass_inert") +
                          cell(&t, r, "eps_shell_mass") - cell(&t, r, "total_mass")) <= 1e-12 * cell(&t, r, "total_mass"));
@@ -685,9 +692,7 @@ static void test_run_quasi_static(void **state)
         assert_int_equal(t.rows, 17);
         m0 = cell(&t, 0, "total_mass");
         for (r = 0; r < t.rows; r++) {
-            double lhs = cell(&t, r, "total_mass") - m0;
-            double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
-            assert_true(fabs(lhs - rhs) <= 1e-12 * (m0 + cell(&t, r, "grown")));
+            assert_true(ledger_gap(&t, r, m0) <= 1e-12 * (m0 + cell(&t, r, "grown")));
             if (r <= 8) assert_true(cell(&t, r, "left") == 0);   /* no flow yet */
         }
         if (!bed) {
@@ -723,9 +728,7 @@ static void test_run_implicit(void **state)
     assert_int_equal(t.rows, 17);
     m0 = cell(&t, 0, "total_mass");
     for (r = 0; r < t.rows; r++) {
-        double lhs = cell(&t, r, "total_mass") - m0;
-        double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
-        assert_true(fabs(lhs - rhs) <= 1e-12 * (m0 + cell(&t, r, "grown")));
+        assert_true(ledger_gap(&t, r, m0) <= 1e-12 * (m0 + cell(&t, r, "grown")));
         if (r >= 9) assert_true(cell(&t, r, "relax_steps") > 0);
     }
     assert_true(cell(&t, t.rows - 1, "agents") > 0);
@@ -773,9 +776,7 @@ static void test_floc_scene(void **state)
     assert_true(rel(cell(&t, 0, "floc_radius_gyration"), sqrt(0.9) * 1e-6) < 1e-8);
     m0 = cell(&t, 0, "total_mass");
     for (r = 0; r < t.rows; r++) {
-        double lhs = cell(&t, r, "total_mass") - m0;
-        double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
-        assert_true(fabs(lhs - rhs) <= 1e-12 * cell(&t, r, "total_mass"));
+        assert_true(ledger_gap(&t, r, m0) <= 1e-12 * cell(&t, r, "total_mass"));
         assert_true(cell(&t, r, "left") == 0);
         assert_true(cell(&t, r, "floc_agents") <= cell(&t, r, "agents"));
         assert_true(cell(&t, r, "floc_biomass") <= cell(&t, r, "total_mass") * (1 + 1e-12));
@@ -1401,9 +1402,7 @@ static void test_run_with_solver(void **state)
     read_csv(path, &t);
     m0 = cell(&t, 0, "total_mass");
     for (r = 1; r < t.rows; r++) {
-        double lhs = cell(&t, r, "total_mass") - m0;
-        double rhs = cell(&t, r, "grown") - cell(&t, r, "lost") + cell(&t, r, "eps_produced") - cell(&t, r, "removed") - cell(&t, r, "left");
-        assert_true(fabs(lhs - rhs) <= 1e-12 * cell(&t, r, "total_mass"));
+        assert_true(ledger_gap(&t, r, m0) <= 1e-12 * cell(&t, r, "total_mass"));
         if (cell(&t, r, "sweeps_S") > 0) assert_true(cell(&t, r, "residual_S") <= 1e-8);
         /* The biology of step r consumed at the field solved after step r-1,
            on the biomass of then: at steady state what it took is what came
