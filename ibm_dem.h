@@ -205,17 +205,24 @@
        the overdamped model they are a small correction at m gamma_n /
        zeta < 1/2). Needs overdamped = true and mu > 0, and implicit_dt > 0
        at create: the anchors (3 reals per agent) are allocated only then.
+       In a periodic x the flow may carry no agent more than lx / 4 in one
+       step (the anchors are compared by minimum image): refused, named.
        Unlike quasi-static FIRE, an agent moving against its force is not
-       stopped: the anchors bound the swings (a bond at 0.9 of its strength
-       holds at steps of 1 and 10 bond times, tested), and on the 18 um film
-       the per-agent stop took 4 times the iterations. Measured there (17,900
+       stopped: on the 18 um film the per-agent stop took 4 times the
+       iterations. Limitation: a step's iterates start at x_n and can cross
+       2 d0 on their way to the step's solution, which then loses its bond.
+       A bond loaded to 0.9 of its strength holds at steps of one bond time
+       zeta / (k_eps (m_i + m_j)) (tested); at 10 bond times it held in a
+       periodic box and broke in an open one (with or without the stop). So
+       bonds near their strength are only followed faithfully at steps of
+       about a bond time (0.06 s for two EPS particles of the paper's films). Measured there (17,900
        agents, 0.2 1/s, qs_force_tol 0.01): about 4,500 FIRE iterations per
        step of 0.1 s and 6,600 per step of 0.5 s, so 13,000 per second of
        flow at 0.5 s, against 200,000 explicit steps. Tried and dropped:
        starting FIRE from x_n + (x_n - x_{n-1}) (no fewer iterations), and
        heavy-ball iterations with the step's spectral bounds (1.4 times
-       fewer at 0.1 s, but their overshoot broke the 0.9 k d0 bond at 10
-       bond times).
+       fewer at 0.1 s; they broke the 0.9 k d0 bond at 10 bond times in the
+       periodic box where FIRE held it).
 
    NEIGHBOURS
        A cell list (cells at least the largest interaction range plus the
@@ -2786,6 +2793,22 @@ IBM_API ibm_result ibm_dem_implicit_steps(ibm_dem *dem, ibm_pool *pool, uint64_t
         ibm_log(&dem->log, IBM_LOG_ERROR, "dem: implicit steps need implicit_dt > 0 at create (it is %g s%s)", (double)dem->p.implicit_dt,
                 dem->anchor_cap < dem->capacity ? ", and was 0 at create" : "");
         return IBM_ERR_INVALID;
+    }
+    if (dem->bx == IBM_DEM_PERIODIC && pool->count) {
+        /* the anchors are compared by minimum image: a step must move no
+           agent near half the periodic length */
+        size_t i;
+        double umax = 0;
+        for (i = 0; i < pool->count; i++) {
+            const double u = fabs(dem->p.shear_rate * (pool->z[i] - dem->p.shear_z0));
+            if (u > umax) umax = u;
+        }
+        if (umax * dem->p.implicit_dt > 0.25 * dem->lx) {
+            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: implicit_dt %g s carries the fastest agent %g m in one step (flow %g m/s), "
+                    "more than a quarter of the periodic length lx = %g m; take implicit steps of at most %g s",
+                    (double)dem->p.implicit_dt, umax * dem->p.implicit_dt, umax, (double)dem->lx, 0.25 * dem->lx / umax);
+            return IBM_ERR_INVALID;
+        }
     }
     /* FIRE's conventions (see RELAXATION): no dashpots (the velocities are
        fictitious); clusters are checked at the end of each step */

@@ -1390,52 +1390,92 @@ static void test_implicit_pair_recursion(void **state)
     tpool_free(t);
 }
 
+/* Backward Euler is L-stable: one step of 1e4 bond times lands on the
+   equilibrium (the error is divided by 1 + k dt / zeta = 1e4 + 1). The held
+   pair of quasi_static_pair_equilibrium (load 0.6 k d0): B at d = 1.6,
+   level with A, in one step. */
+static void test_implicit_huge_step(void **state)
+{
+    const double h = 5, r = 0.5, k = 100, zeta = 6 * PI * 1.0 * r, shear = 0.6 * k / (6 * PI * r * h);
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    size_t b;
+    (void)state;
+    d.bx = IBM_DEM_OPEN;   /* the box is open in x: no periodic image to keep the step within */
+    d.params.k_eps = k;
+    d.params.mu = 1.0;
+    d.params.shear_rate = shear;
+    d.params.overdamped = true;
+    d.params.dt = 1.0;
+    d.params.gamma_n = 0;
+    d.params.anchor_height = h + 0.25;
+    d.params.implicit_dt = 1e4 * zeta / k;
+    d.params.qs_force_tol = 1e-10;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);
+    add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);
+    assert_int_equal(ibm_dem_implicit_steps(dem, &t->p, 1, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    b = ibm_pool_find(&t->p, 2);
+    print_message("implicit step of 1e4 bond times: B at (%.9f, %.9f, %.9f), %llu FIRE iterations\n", t->p.x[b], t->p.y[b], t->p.z[b],
+                  (unsigned long long)rep.steps);
+    /* what one step leaves of the start's offset is the anchors' stiffness
+       zeta / dt = k / 1e4 = 0.01 over it plus the restoring one: along the
+       bond 0.01 / 100 of about 0.4, across it 0.01 / (60 / 1.6 - 12) =
+       3.9e-4 of 0.3 (y) and 0.6 (z), so 2.4e-4 at most (linearised; the
+       residual bound adds 6e-9 / 25) */
+    assert_true(fabs(t->p.x[b] - 6.6) < 1e-4 && fabs(t->p.y[b] - 5) < 3e-4 && fabs(t->p.z[b] - 5) < 3e-4);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
 /* A bond loaded to 0.9 of its strength k d0 (A held, B downstream of it as
-   in qs_pair) holds on the implicit path, at any step: B settles at the
-   equilibrium d = 1.9 with no event, from steps of 1 and of 10 bond times
-   zeta / k. (FIRE's inertia within a step is bounded by the anchor springs;
-   the quasi-static minimiser, without them, breaks this bond.) */
+   in qs_pair) holds on the implicit path at steps of one bond time zeta / k:
+   B settles at the equilibrium d = 1.9 with no event. (At steps of 10 bond
+   times the iterates of one step can cross 2 d0 on the way and lose the
+   bond: it held in a periodic box and broke in this open one. See IMPLICIT
+   STEPS in ibm_dem.h.) */
 static void test_implicit_bond_holds(void **state)
 {
     const double h = 5, r = 0.5, k = 100, zeta = 6 * PI * 1.0 * r, shear = 0.9 * k / (6 * PI * r * h);
-    int big;
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    events ev;
+    size_t b;
     (void)state;
-    for (big = 0; big < 2; big++) {
-        tpool *t = tpool_new(4);
-        ibm_dem_desc d = reduced_desc(4, 20, 20);
-        ibm_dem *dem = NULL;
-        ibm_dem_report rep;
-        events ev;
-        size_t b;
-        memset(&ev, 0, sizeof ev);
-        d.params.k_eps = k;
-        d.params.mu = 1.0;
-        d.params.shear_rate = shear;
-        d.params.overdamped = true;
-        d.params.dt = 1.0;
-        d.params.gamma_n = 0;
-        d.params.anchor_height = h + 0.25;
-        d.params.implicit_dt = (big ? 10 : 1) * zeta / k;
-        d.params.qs_force_tol = 1e-10;
-        d.on_detach = on_detach;
-        d.user = &ev;
-        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-        add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);
-        add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);
-        assert_int_equal(ibm_dem_implicit_steps(dem, &t->p, big ? 40 : 400, &rep), IBM_OK);
-        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
-        b = ibm_pool_find(&t->p, 2);
-        print_message("implicit bond at 0.9 k d0, dt = %g zeta / k: %d events, B at (%.9f, %.9f, %.9f), %llu FIRE iterations\n",
-                      big ? 10.0 : 1.0, ev.n, t->p.x[b], t->p.y[b], t->p.z[b], (unsigned long long)rep.steps);
-        assert_int_equal(ev.n, 0);
-        assert_int_equal(t->p.count, 2);
-        /* 400 bond times (40 steps of 10): the transient, slowest in the
-           transverse direction (stiffness T / d = 90 / 1.9 - 6 pi mu r
-           shear, 47 - 18), has decayed below 1e-8 */
-        assert_true(fabs(t->p.x[b] - 6.9) < 1e-8 && fabs(t->p.y[b] - 5) < 1e-8 && fabs(t->p.z[b] - 5) < 1e-8);
-        ibm_dem_destroy(dem);
-        tpool_free(t);
-    }
+    memset(&ev, 0, sizeof ev);
+    d.bx = IBM_DEM_OPEN;
+    d.params.k_eps = k;
+    d.params.mu = 1.0;
+    d.params.shear_rate = shear;
+    d.params.overdamped = true;
+    d.params.dt = 1.0;
+    d.params.gamma_n = 0;
+    d.params.anchor_height = h + 0.25;
+    d.params.implicit_dt = zeta / k;
+    d.params.qs_force_tol = 1e-10;
+    d.on_detach = on_detach;
+    d.user = &ev;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);
+    add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);
+    assert_int_equal(ibm_dem_implicit_steps(dem, &t->p, 400, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    b = ibm_pool_find(&t->p, 2);
+    print_message("implicit bond at 0.9 k d0, dt = zeta / k: %d events, B at (%.9f, %.9f, %.9f), %llu FIRE iterations\n",
+                  ev.n, t->p.x[b], t->p.y[b], t->p.z[b], (unsigned long long)rep.steps);
+    assert_int_equal(ev.n, 0);
+    assert_int_equal(t->p.count, 2);
+    /* 400 bond times: the transient, slowest in the transverse direction
+       (stiffness T / d = 90 / 1.9 - 6 pi mu r shear, 47 - 18), has decayed
+       below 1e-8 */
+    assert_true(fabs(t->p.x[b] - 6.9) < 1e-8 && fabs(t->p.y[b] - 5) < 1e-8 && fabs(t->p.z[b] - 5) < 1e-8);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
 }
 
 /* A free sphere in shear moves with the flow: x_{n+1} = x_n + u dt exactly,
@@ -1572,6 +1612,14 @@ static void test_implicit_bad_params(void **state)
     p.implicit_dt = 0.1;
     assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
     assert_true(dem->p.implicit_dt == 0);
+    ibm_dem_destroy(dem);
+    /* a step that carries an agent more than lx / 4 (u dt = 0.3 x 3 x 10 =
+       9 > 20 / 4) in the periodic box: refused, nothing moved */
+    d.params.implicit_dt = 10;
+    d.params.shear_rate = 0.3;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    assert_int_equal(ibm_dem_implicit_steps(dem, &t->p, 1, NULL), IBM_ERR_INVALID);
+    assert_true(t->p.x[0] == 5 && t->p.z[0] == 3 && dem->time == 0);
     ibm_dem_destroy(dem);
     tpool_free(t);
 }
@@ -2153,6 +2201,7 @@ int main(void)
         cmocka_unit_test(test_overdamped_bed),
         cmocka_unit_test(test_implicit_pair_recursion),
         cmocka_unit_test(test_implicit_bond_holds),
+        cmocka_unit_test(test_implicit_huge_step),
         cmocka_unit_test(test_implicit_free_sphere_wraps),
         cmocka_unit_test(test_implicit_converges_first_order),
         cmocka_unit_test(test_implicit_bad_params),
