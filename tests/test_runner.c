@@ -352,6 +352,9 @@ static void test_error_rules(void **state)
         { "implicit steps with Verlet", "--set mechanics.enabled=true --set mechanics.integrator=verlet --set flow.shear_rate=1 "
           "--set flow.mechanics_time=0.01 --set flow.implicit_dt=0.001",
           { "[flow] implicit_dt", "0.001 s needs [mechanics] integrator = overdamped", NULL } },
+        { "implicit step too long for the periodic box", "--set mechanics.enabled=true --set flow.shear_rate=1 "
+          "--set flow.mechanics_time=10 --set flow.implicit_dt=10",
+          { "[flow] implicit_dt", "0.00032 m in one step, more than a quarter of the periodic length lx = 3.2e-05 m", NULL } },
         { "quasi-static together with mechanics_time", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.quasi_static=true --set flow.mechanics_time=0.01",
           { "[flow] quasi_static", "true together with mechanics_time = 0.01 s", NULL } },
         /* sqrt(m_eff / kn) with m_eff = 150 kg/m^3 pi/6 (1 um)^3 / 2 = 3.92699e-17 kg: 6.26657e-09 s for kn = 1 */

@@ -690,6 +690,18 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
                      "overdamped model)", s->flow_implicit_dt);
         return -1;
     }
+    if (s->flow_implicit_dt > 0 && s->boundary_x == RN_PERIODIC) {
+        /* the module compares each agent with its start by minimum image: a
+           step may carry no agent more than lx / 4 (checked at the box's top) */
+        double htop = s->lz - s->rest_height > s->rest_height ? s->lz - s->rest_height : s->rest_height;
+        double step = s->flow_mech_time / ceil(s->flow_mech_time / s->flow_implicit_dt - 1e-9);
+        if (s->shear * htop * step > 0.25 * s->lx) {
+            rn_key_error(o, "flow", "implicit_dt", "%g s carries the flow at the top of the box (%g m/s) %g m in one step, more than "
+                         "a quarter of the periodic length lx = %g m; use at most %g s or boundary_x = open", s->flow_implicit_dt,
+                         s->shear * htop, s->shear * htop * step, s->lx, 0.25 * s->lx / (s->shear * htop));
+            return -1;
+        }
+    }
     if (s->flow_mech_time > 0 && s->shear == 0) {
         rn_key_error(o, "flow", "mechanics_time", "%g s is set but shear_rate is 0", s->flow_mech_time);
         return -1;
