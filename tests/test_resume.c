@@ -58,7 +58,18 @@ static const char *const g_floc_args[] = {
     "--set", "flow.rest_height=16e-6", "--set", "flow.advection=false", "--set", "flow.mechanics_time=0.02",
     "--set", "mechanics.k_eps=0", "--set", "output.png_width=64", NULL };
 #define FLOC_ROWS 25                 /* step 0 and 24 steps */
-static int g_floc;                   /* start_run runs the floc scene */
+
+/* Implicit steps under flow: tiny.ini with an open x boundary, a bed of the
+   bottom layer and from t = 12000 s 0.5 s of flow per step in two
+   backward-Euler steps ([flow] implicit_dt): the anchors are set afresh at
+   every step, so nothing of them may leak across a checkpoint. 20 steps. */
+static const char *const g_impl_args[] = {
+    "tests/scenes/tiny.ini", "--quiet", "--checkpoint-every", "3", "--set", "domain.boundary_x=open",
+    "--set", "run.stop_time=20000", "--set", "flow.shear_rate=1", "--set", "flow.start_time=12000",
+    "--set", "flow.mechanics_time=0.5", "--set", "flow.implicit_dt=0.25", "--set", "flow.anchor_height=0.6e-6",
+    "--set", "output.png_width=64", NULL };
+#define IMPL_ROWS 21                 /* step 0 and 20 steps */
+static const char *const *g_args;    /* start_run runs this scene (NULL: SCENE_ARGS) */
 
 /* ---- helpers ------------------------------------------------------------- */
 
@@ -114,11 +125,11 @@ static pid_t start_run(const char *dir)
         snprintf(log, sizeof log, "%s.log", dir);
         fd = open(log, O_WRONLY | O_CREAT | O_TRUNC, 0666);
         if (fd >= 0) { dup2(fd, 1); dup2(fd, 2); close(fd); }
-        if (g_floc) {
+        if (g_args) {
             const char *argv[64];
             int n = 0, k;
             argv[n++] = "ibm"; argv[n++] = "run";
-            for (k = 0; g_floc_args[k]; k++) argv[n++] = g_floc_args[k];
+            for (k = 0; g_args[k]; k++) argv[n++] = g_args[k];
             argv[n++] = "--out"; argv[n++] = dir; argv[n] = NULL;
             execv(g_ibm, (char *const *)argv);
         } else
@@ -355,6 +366,35 @@ static void test_kill_and_resume(void **state)
     assert_true(compared >= 9 * 10);
 }
 
+/* A scene run once to the end (ref), then killed at each of n stats.csv
+   line counts (plus a delay that moves the kill within a step) and resumed:
+   every file equals the uninterrupted run's. */
+static void kill_resume_compare(const char *const *args, const char *name, int rows, const int *at_rows, const long *extra,
+                                int n, int *killed, int *compared)
+{
+    char ref[512], path[600];
+    int c, st;
+    pid_t pid;
+    g_args = args;
+    snprintf(ref, sizeof ref, "%s/%s_ref", g_tmp, name);
+    pid = start_run(ref);
+    assert_int_equal(waitpid(pid, &st, 0), pid);
+    assert_true(WIFEXITED(st) && WEXITSTATUS(st) == 0);
+    snprintf(path, sizeof path, "%s/stats.csv", ref);
+    assert_int_equal(lines_of(path), 1 + rows);
+    for (c = 0; c < n; c++) {
+        char dir[512];
+        snprintf(dir, sizeof dir, "%s/%s_kill_%d", g_tmp, name, c);
+        pid = start_run(dir);
+        *killed += kill_after_rows(pid, dir, at_rows[c], extra[c]);
+        pid = start_resume(dir);
+        assert_int_equal(waitpid(pid, &st, 0), pid);
+        assert_true(WIFEXITED(st) && WEXITSTATUS(st) == 0);
+        *compared += same_tree(ref, dir, "");
+    }
+    g_args = NULL;
+}
+
 /* The floc scene killed before the flow, just after it started and late in
    it, and resumed: flocs.csv and the floc columns of stats.csv are those of
    the uninterrupted run. */
@@ -362,31 +402,27 @@ static void test_kill_and_resume_flocs(void **state)
 {
     static const int at_rows[] = { 6, 19, 24 };
     static const long extra[] = { 200, 0, 900 };
-    char ref[512], path[600];
-    int c, st, killed = 0, compared = 0;
-    pid_t pid;
+    char path[600];
+    int killed = 0, compared = 0;
     (void)state;
-    g_floc = 1;
-    snprintf(ref, sizeof ref, "%s/floc_ref", g_tmp);
-    pid = start_run(ref);
-    assert_int_equal(waitpid(pid, &st, 0), pid);
-    assert_true(WIFEXITED(st) && WEXITSTATUS(st) == 0);
-    snprintf(path, sizeof path, "%s/stats.csv", ref);
-    assert_int_equal(lines_of(path), 1 + FLOC_ROWS);
-    snprintf(path, sizeof path, "%s/flocs.csv", ref);
+    kill_resume_compare(g_floc_args, "floc", FLOC_ROWS, at_rows, extra, 3, &killed, &compared);
+    snprintf(path, sizeof path, "%s/floc_ref/flocs.csv", g_tmp);
     assert_true(lines_of(path) > 10);          /* the floc breaks up: the events are exercised */
-    for (c = 0; c < (int)(sizeof at_rows / sizeof at_rows[0]); c++) {
-        char dir[512];
-        snprintf(dir, sizeof dir, "%s/floc_kill_%d", g_tmp, c);
-        pid = start_run(dir);
-        killed += kill_after_rows(pid, dir, at_rows[c], extra[c]);
-        pid = start_resume(dir);
-        assert_int_equal(waitpid(pid, &st, 0), pid);
-        assert_true(WIFEXITED(st) && WEXITSTATUS(st) == 0);
-        compared += same_tree(ref, dir, "");
-    }
-    g_floc = 0;
     fprintf(stderr, "test_resume (flocs): %d kills, %d files compared\n", killed, compared);
+    assert_true(killed >= 2);
+    assert_true(compared >= 3 * 10);
+}
+
+/* Implicit steps killed before the flow, at its start and late in it, and
+   resumed: the same files as the uninterrupted run. */
+static void test_kill_and_resume_implicit(void **state)
+{
+    static const int at_rows[] = { 8, 15, 19 };
+    static const long extra[] = { 300, 0, 600 };
+    int killed = 0, compared = 0;
+    (void)state;
+    kill_resume_compare(g_impl_args, "impl", IMPL_ROWS, at_rows, extra, 3, &killed, &compared);
+    fprintf(stderr, "test_resume (implicit): %d kills, %d files compared\n", killed, compared);
     assert_true(killed >= 2);
     assert_true(compared >= 3 * 10);
 }
@@ -676,11 +712,11 @@ static void test_refuse_bad_floc_section(void **state)
     uint32_t bad = 0xffffffffu;
     pid_t pid;
     (void)state;
-    g_floc = 1;
+    g_args = g_floc_args;
     snprintf(dir, sizeof dir, "%s/floc_bad", g_tmp);
     pid = start_run(dir);
     assert_int_equal(kill_after_rows(pid, dir, 1 + 11, 0), 1);
-    g_floc = 0;
+    g_args = NULL;
     b = read_ckpt(dir, &n);
     assert_non_null(b);
     for (k = 0; k + 4 <= n; k++) if (!memcmp(b + k, "FLOC", 4)) { f = b + k; break; }
@@ -717,6 +753,7 @@ int main(int argc, char **argv)
     const struct CMUnitTest tests[] = {
         cmocka_unit_test(test_kill_and_resume),
         cmocka_unit_test(test_kill_and_resume_flocs),
+        cmocka_unit_test(test_kill_and_resume_implicit),
         cmocka_unit_test(test_resume_finished_run),
         cmocka_unit_test(test_refuse_corrupt_checkpoint),
         cmocka_unit_test(test_refuse_truncated_checkpoint),
