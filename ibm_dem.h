@@ -215,8 +215,9 @@
        zeta / (k_eps (m_i + m_j)) (tested); at 10 bond times it held in a
        periodic box and broke in an open one (with or without the stop). So
        bonds near their strength are only followed faithfully at steps of
-       about a bond time (0.06 s for two EPS particles of the paper's films). Measured there (17,900
-       agents, 0.2 1/s, qs_force_tol 0.01): about 4,500 FIRE iterations per
+       about a bond time (0.06 s for two EPS particles of the paper's
+       films). Measured on the 18 um Fig. 10 film (17,900 agents, 0.2 1/s,
+       qs_force_tol 0.01): about 4,500 FIRE iterations per
        step of 0.1 s and 6,600 per step of 0.5 s, so 13,000 per second of
        flow at 0.5 s, against 200,000 explicit steps. Tried and dropped:
        starting FIRE from x_n + (x_n - x_{n-1}) (no fewer iterations), and
