@@ -1390,6 +1390,24 @@ static void test_implicit_pair_recursion(void **state)
     tpool_free(t);
 }
 
+/* The desc of the held pairs below: open in x, A held (centre below h +
+   0.25), overdamped with implicit steps of dt, residuals to 1e-10. */
+static ibm_dem_desc implicit_held_pair_desc(double shear, double h, double k, double dt)
+{
+    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    d.bx = IBM_DEM_OPEN;
+    d.params.k_eps = k;
+    d.params.mu = 1.0;
+    d.params.shear_rate = shear;
+    d.params.overdamped = true;
+    d.params.dt = 1.0;
+    d.params.gamma_n = 0;
+    d.params.anchor_height = h + 0.25;
+    d.params.implicit_dt = dt;
+    d.params.qs_force_tol = 1e-10;
+    return d;
+}
+
 /* Backward Euler is L-stable: one step of 1e4 bond times lands on the
    equilibrium (the error is divided by 1 + k dt / zeta = 1e4 + 1). The held
    pair of quasi_static_pair_equilibrium (load 0.6 k d0): B at d = 1.6,
@@ -1398,21 +1416,12 @@ static void test_implicit_huge_step(void **state)
 {
     const double h = 5, r = 0.5, k = 100, zeta = 6 * PI * 1.0 * r, shear = 0.6 * k / (6 * PI * r * h);
     tpool *t = tpool_new(4);
-    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem_desc d;
     ibm_dem *dem = NULL;
     ibm_dem_report rep;
     size_t b;
     (void)state;
-    d.bx = IBM_DEM_OPEN;   /* the box is open in x: no periodic image to keep the step within */
-    d.params.k_eps = k;
-    d.params.mu = 1.0;
-    d.params.shear_rate = shear;
-    d.params.overdamped = true;
-    d.params.dt = 1.0;
-    d.params.gamma_n = 0;
-    d.params.anchor_height = h + 0.25;
-    d.params.implicit_dt = 1e4 * zeta / k;
-    d.params.qs_force_tol = 1e-10;
+    d = implicit_held_pair_desc(shear, h, k, 1e4 * zeta / k);   /* open in x: no periodic image to keep the step within */
     assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
     add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);
     add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);
@@ -1441,23 +1450,14 @@ static void test_implicit_bond_holds(void **state)
 {
     const double h = 5, r = 0.5, k = 100, zeta = 6 * PI * 1.0 * r, shear = 0.9 * k / (6 * PI * r * h);
     tpool *t = tpool_new(4);
-    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem_desc d;
     ibm_dem *dem = NULL;
     ibm_dem_report rep;
     events ev;
     size_t b;
     (void)state;
     memset(&ev, 0, sizeof ev);
-    d.bx = IBM_DEM_OPEN;
-    d.params.k_eps = k;
-    d.params.mu = 1.0;
-    d.params.shear_rate = shear;
-    d.params.overdamped = true;
-    d.params.dt = 1.0;
-    d.params.gamma_n = 0;
-    d.params.anchor_height = h + 0.25;
-    d.params.implicit_dt = zeta / k;
-    d.params.qs_force_tol = 1e-10;
+    d = implicit_held_pair_desc(shear, h, k, zeta / k);
     d.on_detach = on_detach;
     d.user = &ev;
     assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
