@@ -58,6 +58,20 @@ SCENES = [
     ("fig10_height_48", "fig10_height_48.ini", [], "10-13"),
     ("fig10_height_58", "fig10_height_58.ini", [], "10-13"),
 ]
+# Figs. 10-13 again with seconds of flow: the runner's default relaxation lets
+# the flow act about 1e-4 s per biological step, so the scenes above see
+# milliseconds of shear in their day. Here each biological step gets 1 s of
+# flow in backward-Euler steps of 0.5 s ([flow] implicit_dt, ibm_dem.h
+# IMPLICIT STEPS), for 10 steps (10 s of flow; at about 35 s of CPU per
+# second of flow on the 18 um film, the paper's full day is out of reach).
+# The shear series uses the 18 um film (the 4.6-day film has 3.7x the
+# agents), and goes past the paper's largest rate to find where it yields.
+SECONDS_SETS = ["flow.mechanics_time=1", "flow.implicit_dt=0.5", "flow.duration=10000"]
+SECONDS_SHEARS = [("fig10s_shear_%g" % r, r) for r in (0.04, 0.08, 0.12, 0.16, 0.2, 0.24, 1, 2)]
+SECONDS_HEIGHTS = [("fig10s_shear_0.2", 18), ("fig10s_height_28", 28)]  # 18 um: the 0.2 1/s run above
+SCENES += [(name, "fig10_height_18.ini", SECONDS_SETS + ["flow.shear_rate=%g" % r], "10-13")
+           for name, r in SECONDS_SHEARS]
+SCENES += [("fig10s_height_28", "fig10_height_28.ini", SECONDS_SETS, "10-13")]
 
 FIG4 = [("fig4_dlow_klow", "low", "low"), ("fig4_dhigh_klow", "high", "low"),
         ("fig4_dlow_khigh", "low", "high"), ("fig4_dhigh_khigh", "high", "high")]
@@ -493,6 +507,46 @@ def detach_summary(reps):
     return out
 
 
+def spearman(pairs):
+    """Spearman's rank correlation of (x, y) pairs: a monotone trend without
+    assuming its form. Tied values share their mean rank; None when either
+    variable is constant (no trend can be read)."""
+    def ranks(v):
+        order = sorted(range(len(v)), key=lambda i: v[i])
+        r = [0.0] * len(v)
+        k = 0
+        while k < len(order):
+            m = k
+            while m + 1 < len(order) and v[order[m + 1]] == v[order[k]]:
+                m += 1
+            for q in range(k, m + 1):
+                r[order[q]] = (k + m) / 2.0
+            k = m + 1
+        return r
+    a, b = ranks([x for x, _ in pairs]), ranks([y for _, y in pairs])
+    ma, mb = sum(a) / len(a), sum(b) / len(b)
+    sab = sum((p - ma) * (q - mb) for p, q in zip(a, b))
+    saa = sum((p - ma) ** 2 for p in a)
+    sbb = sum((q - mb) ** 2 for q in b)
+    if saa == 0 or sbb == 0:
+        return None
+    return sab / math.sqrt(saa * sbb)
+
+
+def trend_check(R, series, scenes, key, what, falling):
+    """Check a monotone trend of a detachment metric over a series of scenes
+    (at least three run)."""
+    xs = [(series[n][0], mean_sd([d[key] for d in series[n][1]])[0]) for n, _ in scenes if n in series]
+    if len(xs) < 3:
+        return
+    rho = spearman(xs)
+    values = ", ".join("%g: %.3g" % p for p in xs)
+    if rho is None:
+        R.check(what, False, "the same value at every point, %s" % values)
+    else:
+        R.check(what, rho < 0 if falling else rho > 0, "Spearman rank correlation %.2f over %s" % (rho, values))
+
+
 def sec_fig10(R, runs):
     R.w("## Figs. 10-13: detachment under shear")
     R.w()
@@ -519,21 +573,7 @@ def sec_fig10(R, runs):
                  "mean detached volume (um^3)", "detached / initial biomass"], rows)
 
     def trend(scenes, key, what, falling):
-        xs = [(series[n][0], mean_sd([d[key] for d in series[n][1]])[0]) for n, _ in scenes if n in series]
-        if len(xs) < 3:
-            return
-        # Spearman's rank correlation: a monotone trend, without assuming its form
-        def ranks(v):
-            order = sorted(range(len(v)), key=lambda i: v[i])
-            r = [0.0] * len(v)
-            for k, i in enumerate(order):
-                r[i] = float(k)
-            return r
-        a, b = ranks([x for x, _ in xs]), ranks([y for _, y in xs])
-        n = len(xs)
-        rho = 1 - 6 * sum((p - q) ** 2 for p, q in zip(a, b)) / (n * (n * n - 1))
-        R.check(what, rho < 0 if falling else rho > 0,
-                "Spearman rank correlation %.2f over %s" % (rho, ", ".join("%g: %.3g" % p for p in xs)))
+        trend_check(R, series, scenes, key, what, falling)
 
     trend(SHEARS, "mean_vol", "mean detached volume falls with shear rate", True)
     trend(HEIGHTS, "mean_vol", "mean detached volume falls with initial height", True)
@@ -590,6 +630,68 @@ def sec_fig10(R, runs):
         R.table(["before the shear", "after one day of shear"],
                 [["![](%s)" % (render_at(reps[0], ds[0], "fig10_before.png") or ""),
                   "![](%s)" % (copy_render(reps[0], "side", "fig10_after.png") or "")]])
+
+
+def sec_fig10_seconds(R, runs):
+    R.w("### Figs. 10-13 with seconds of flow (implicit steps)")
+    R.w()
+    R.w("The scenes above relax the film by explicit overdamped steps, which the contacts limit to "
+        "about 1e-4 s: each biological step lets the flow act for milliseconds. Here each "
+        "biological step gets 1 s of flow, in backward-Euler steps of 0.5 s (`[flow] "
+        "mechanics_time = 1`, `implicit_dt = 0.5`; ibm_dem.h, IMPLICIT STEPS), for 10 biological "
+        "steps (`duration = 10000`): 10 s of flow, not the paper's day, which is out of reach at "
+        "about 35 s of CPU per second of flow on the 18 um film. The shear series uses the 18 um "
+        "film (scenes/fig10_height_18.ini with --set flow.shear_rate), and goes past the paper's "
+        "largest rate, 0.24 1/s, to 1 and 2 1/s to find where the film yields. Carried out: the "
+        "biomass that left through the open x faces (the ledger's `left`), as a fraction of the "
+        "biomass when the shear began.")
+    R.w()
+    by_shear, by_height, seconds_of_flow = {}, {}, {}
+    # one scene (0.2 1/s on the 18 um film) is a point of both series
+    for label, scenes, series in (("shear rate (1/s), 18 um film", SECONDS_SHEARS, by_shear),
+                                  ("height at shear start (um), 0.2 1/s", SECONDS_HEIGHTS, by_height)):
+        rows = []
+        for name, x in scenes:
+            reps = replicates(name, runs)
+            ds = [d for d in detach_summary(reps) if d]
+            if not ds:
+                rows.append([str(x), "not run"] + ["-"] * 6)
+                continue
+            series[name] = (x, ds, reps)
+            carried, flow_s, cpu = [], [], []
+            for r in reps:
+                st = r["stats"]
+                on = [i for i, row in enumerate(st) if row.get("shear_rate", 0) > 0]
+                if not on:
+                    continue
+                # the flow starts at the end of the first row that reports it and
+                # acts mechanics_time = 1 s in each later row; the wall timers are
+                # cumulative
+                before = st[on[0]]
+                seconds = len(on) - 1
+                carried.append((st[-1]["left"] - before["left"]) / before["total_mass"])
+                flow_s.append(seconds)
+                if seconds > 0:
+                    cpu.append((st[on[-1]]["wall_mechanics"] - before["wall_mechanics"]) / seconds)
+            seconds_of_flow[name] = flow_s[0] if flow_s else 0
+            rows.append([str(x), rep_label(name, runs, reps), fmt_ms([d["height0"] for d in ds], scale=1e6),
+                         fmt_ms(flow_s), fmt_ms([d["events"] for d in ds]),
+                         fmt_ms([d["frac"] for d in ds]), fmt_ms(carried), fmt_ms(cpu, digits=2)])
+        R.table([label, "replicates", "max height at shear start (um)", "s of flow", "events",
+                 "detached / initial biomass", "carried out / initial biomass",
+                 "mechanics wall s per s of flow"], rows)
+    paper = [(n, x) for n, x in SECONDS_SHEARS if x <= 0.24]
+    trend_check(R, by_shear, paper, "events", "with seconds of flow, detachment events rise with shear rate (0.04-0.24 1/s)", False)
+    trend_check(R, by_height, SECONDS_HEIGHTS, "events", "with seconds of flow, detachment events rise with initial height", False)
+    R.w()
+    pics = []
+    for name, x in SECONDS_SHEARS:
+        if name in by_shear and x in (0.2, 2):
+            img = copy_render(by_shear[name][2][0], "side", "fig10s_shear_%g_after.png" % x)
+            if img:
+                pics.append(("after %d s of flow at %g 1/s" % (seconds_of_flow[name], x), img))
+    if pics:
+        R.table([p[0] for p in pics], [["![](%s)" % p[1] for p in pics]])
 
 
 def render_at(rep, d, dest):
@@ -658,6 +760,7 @@ def main():
     sec_fig7(R, args.runs)
     sec_fig8(R, args.runs)
     sec_fig10(R, args.runs)
+    sec_fig10_seconds(R, args.runs)
     R.w("## Summary of the checks")
     R.w()
     held = sum(1 for _, ok in R.checks if ok)
