@@ -66,7 +66,8 @@ SCENES = [
 # second of flow on the 18 um film, the paper's full day is out of reach).
 # The shear series uses the 18 um film (the 4.6-day film has 3.7x the
 # agents), and goes past the paper's largest rate to find where it yields.
-SECONDS_SETS = ["flow.mechanics_time=1", "flow.implicit_dt=0.5", "flow.duration=10000"]
+SECONDS_SETS = ["flow.mechanics_time=1", "flow.implicit_dt=0.5", "flow.duration=10000",
+                "output.every=5"]   # dumps a few seconds into the flow, for the top's creep
 SECONDS_SHEARS = [("fig10s_shear_%g" % r, r) for r in (0.04, 0.08, 0.12, 0.16, 0.2, 0.24, 1, 2)]
 SECONDS_HEIGHTS = [("fig10s_shear_0.2", 18), ("fig10s_height_28", 28)]  # 18 um: the 0.2 1/s run above
 SCENES += [(name, "fig10_height_18.ini", SECONDS_SETS + ["flow.shear_rate=%g" % r], "10-13")
@@ -632,6 +633,59 @@ def sec_fig10(R, runs):
                   "![](%s)" % (copy_render(reps[0], "side", "fig10_after.png") or "")]])
 
 
+def dump_frames(path, wanted):
+    """{step: {id: (x, y, z)}} for the wanted steps of a LAMMPS text dump."""
+    frames, step, cur, mode = {}, None, None, None
+    try:
+        f = open(path)
+    except OSError:
+        return frames
+    with f:
+        for line in f:
+            if line.startswith("ITEM:"):
+                mode = line[6:].split()[0]
+                continue
+            if mode == "TIMESTEP":
+                step = int(line)
+                cur = {} if step in wanted else None
+                if cur is not None:
+                    frames[step] = cur
+            elif mode == "ATOMS" and cur is not None:
+                v = line.split()
+                cur[int(v[0])] = (float(v[2]), float(v[3]), float(v[4]))
+    return frames
+
+
+def top_creep(rep, on_step, height0):
+    """The top's creep speed late in the flow, in um/s: the median downstream
+    (x) displacement of the agents 2-4 um below the film's maximum height
+    when the shear began, from the first dump after the flow's start to the
+    final dump, over the seconds of flow between them (1 s per step). Both
+    frames are under flow, so the growth before the flow does not enter."""
+    path = os.path.join(rep["dir"], "agents.lammpstrj")
+    steps = []
+    try:
+        with open(path) as f:
+            prev = ""
+            for line in f:
+                if prev.startswith("ITEM: TIMESTEP"):
+                    steps.append(int(line))
+                prev = line
+    except OSError:
+        return None
+    after = [k for k in steps if k > on_step]
+    if len(after) < 2:
+        return None
+    a, b = after[0], after[-1]
+    fr = dump_frames(path, {a, b})
+    lo, hi = height0 - 4e-6, height0 - 2e-6
+    dx = sorted(fr[b][i][0] - p[0] for i, p in fr[a].items() if lo <= p[2] < hi and i in fr[b])
+    if not dx:
+        return None
+    m = dx[len(dx) // 2] if len(dx) % 2 else 0.5 * (dx[len(dx) // 2 - 1] + dx[len(dx) // 2])
+    return 1e6 * m / (b - a)
+
+
 def sec_fig10_seconds(R, runs):
     R.w("### Figs. 10-13 with seconds of flow (implicit steps)")
     R.w()
@@ -644,7 +698,9 @@ def sec_fig10_seconds(R, runs):
         "film (scenes/fig10_height_18.ini with --set flow.shear_rate), and goes past the paper's "
         "largest rate, 0.24 1/s, to 1 and 2 1/s to find where the film yields. Carried out: the "
         "biomass that left through the open x faces (the ledger's `left`), as a fraction of the "
-        "biomass when the shear began.")
+        "biomass when the shear began. Top's creep: the median downstream speed, from the first dump "
+        "after the flow's start to the last, of the agents 2-4 um below the maximum height when "
+        "the shear began; the free flow there moves at shear_rate x (that height - 3 um).")
     R.w()
     by_shear, by_height, seconds_of_flow = {}, {}, {}
     # one scene (0.2 1/s on the 18 um film) is a point of both series
@@ -655,10 +711,10 @@ def sec_fig10_seconds(R, runs):
             reps = replicates(name, runs)
             ds = [d for d in detach_summary(reps) if d]
             if not ds:
-                rows.append([str(x), "not run"] + ["-"] * 6)
+                rows.append([str(x), "not run"] + ["-"] * 7)
                 continue
             series[name] = (x, ds, reps)
-            carried, flow_s, cpu = [], [], []
+            carried, flow_s, cpu, shift = [], [], [], []
             for r in reps:
                 st = r["stats"]
                 on = [i for i, row in enumerate(st) if row.get("shear_rate", 0) > 0]
@@ -673,13 +729,17 @@ def sec_fig10_seconds(R, runs):
                 flow_s.append(seconds)
                 if seconds > 0:
                     cpu.append((st[on[-1]]["wall_mechanics"] - before["wall_mechanics"]) / seconds)
+                dxm = top_creep(r, int(before["step"]), before["max_height"])
+                if dxm is not None:
+                    shift.append(dxm)
             seconds_of_flow[name] = flow_s[0] if flow_s else 0
             rows.append([str(x), rep_label(name, runs, reps), fmt_ms([d["height0"] for d in ds], scale=1e6),
                          fmt_ms(flow_s), fmt_ms([d["events"] for d in ds]),
-                         fmt_ms([d["frac"] for d in ds]), fmt_ms(carried), fmt_ms(cpu, digits=2)])
+                         fmt_ms([d["frac"] for d in ds]), fmt_ms(carried),
+                         fmt_ms(shift, digits=2) if shift else "-", fmt_ms(cpu, digits=2)])
         R.table([label, "replicates", "max height at shear start (um)", "s of flow", "events",
                  "detached / initial biomass", "carried out / initial biomass",
-                 "mechanics wall s per s of flow"], rows)
+                 "top's creep late in the flow (um/s)", "mechanics wall s per s of flow"], rows)
     paper = [(n, x) for n, x in SECONDS_SHEARS if x <= 0.24]
     trend_check(R, by_shear, paper, "events", "with seconds of flow, detachment events rise with shear rate (0.04-0.24 1/s)", False)
     trend_check(R, by_height, SECONDS_HEIGHTS, "events", "with seconds of flow, detachment events rise with initial height", False)
