@@ -656,12 +656,12 @@ def dump_frames(path, wanted):
     return frames
 
 
-def top_creep(rep, on_step, height0):
+def top_creep(rep, on_step):
     """The top's creep speed late in the flow, in um/s: the median downstream
-    (x) displacement of the agents 2-4 um below the film's maximum height
-    when the shear began, from the first dump after the flow's start to the
-    final dump, over the seconds of flow between them (1 s per step). Both
-    frames are under flow, so the growth before the flow does not enter."""
+    (x) displacement of the agents whose centres lie 2-4 um below the highest
+    centre, from the first dump after the flow's start to the final dump,
+    over the seconds of flow between them (1 s per step). Both frames are
+    under flow, so the growth before the flow does not enter."""
     path = os.path.join(rep["dir"], "agents.lammpstrj")
     steps = []
     try:
@@ -678,7 +678,8 @@ def top_creep(rep, on_step, height0):
         return None
     a, b = after[0], after[-1]
     fr = dump_frames(path, {a, b})
-    lo, hi = height0 - 4e-6, height0 - 2e-6
+    top = max(p[2] for p in fr[a].values())
+    lo, hi = top - 4e-6, top - 2e-6
     dx = sorted(fr[b][i][0] - p[0] for i, p in fr[a].items() if lo <= p[2] < hi and i in fr[b])
     if not dx:
         return None
@@ -699,8 +700,8 @@ def sec_fig10_seconds(R, runs):
         "largest rate, 0.24 1/s, to 1 and 2 1/s to find where the film yields. Carried out: the "
         "biomass that left through the open x faces (the ledger's `left`), as a fraction of the "
         "biomass when the shear began. Top's creep: the median downstream speed, from the first dump "
-        "after the flow's start to the last, of the agents 2-4 um below the maximum height when "
-        "the shear began; the free flow there moves at shear_rate x (that height - 3 um).")
+        "after the flow's start to the last, of the agents whose centres lie 2-4 um below the "
+        "highest centre; the free flow there moves at shear_rate x (that height - 3 um).")
     R.w()
     by_shear, by_height, seconds_of_flow = {}, {}, {}
     # one scene (0.2 1/s on the 18 um film) is a point of both series
@@ -729,7 +730,7 @@ def sec_fig10_seconds(R, runs):
                 flow_s.append(seconds)
                 if seconds > 0:
                     cpu.append((st[on[-1]]["wall_mechanics"] - before["wall_mechanics"]) / seconds)
-                dxm = top_creep(r, int(before["step"]), before["max_height"])
+                dxm = top_creep(r, int(before["step"]))
                 if dxm is not None:
                     shift.append(dxm)
             seconds_of_flow[name] = flow_s[0] if flow_s else 0
