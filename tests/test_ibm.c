@@ -747,6 +747,33 @@ static void test_diagnostics_constructed(void **state)
     free(mem);
 }
 
+static void test_diag_structure_flat(void **state)
+{
+    /* A flat film, every column 7 voxels of h = 1/3 high: sigma is 0 exactly
+       (Eq. 8 on equal heights), not the round-off of a mean 7/3 that a double
+       cannot hold, and the porosity is 0. */
+    ibm_pool p;
+    size_t bytes = ibm_pool_mem_size(64, 0);
+    void *mem = malloc(bytes);
+    unsigned char filled[3 * 2 * 9];
+    int column[6], a, b, k;
+    ibm_voxels vx;
+    ibm_stats s;
+    (void)state;
+    ibm_pool_init(&p, 64, 0, mem, bytes);
+    vx.nx = 3; vx.ny = 2; vx.nz = 9; vx.h = 1.0 / 3.0;
+    for (a = 0; a < 3; a++)
+        for (b = 0; b < 2; b++)
+            for (k = 0; k < 7; k++) put(&p, (a + 0.5) / 3.0, (b + 0.5) / 3.0, (k + 0.5) / 3.0);
+    memset(&s, 0, sizeof s);
+    ibm_diag_structure(&p, vx, filled, column, &s);
+    assert_true(s.roughness == 0.0);
+    assert_true(s.roughness_rel == 0.0);
+    assert_true(s.porosity == 0.0);
+    assert_true(fabs(s.mean_height - 7.0 / 3.0) < 1e-15);
+    free(mem);
+}
+
 static void test_world_stats_volumes(void **state)
 {
     ibm_world *w = make_world(NULL, 16, 1);
@@ -1374,6 +1401,7 @@ int main(void)
         cmocka_unit_test(test_permuted_pool_same_state_per_id),
         cmocka_unit_test(test_pool_full_changes_nothing),
         cmocka_unit_test(test_diagnostics_constructed),
+        cmocka_unit_test(test_diag_structure_flat),
         cmocka_unit_test(test_world_stats_volumes),
         cmocka_unit_test(test_scheduler_order_period_stop),
         cmocka_unit_test(test_stop_on_volume_fraction),
