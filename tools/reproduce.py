@@ -750,7 +750,12 @@ def sec_fig10_seconds(R, runs):
         if name in by_shear and x in (0.2, 2):
             img = copy_render(by_shear[name][2][0], "side", "fig10s_shear_%g_after.png" % x)
             if img:
-                pics.append(("after %d s of flow at %g 1/s" % (seconds_of_flow[name], x), img))
+                pics.append(("the 18 um film after %d s of flow at %g 1/s" % (seconds_of_flow[name], x), img))
+    for name, x in SECONDS_HEIGHTS:
+        if name in by_height and x != 18:
+            img = copy_render(by_height[name][2][0], "side", "fig10s_height_%g_after.png" % x)
+            if img:
+                pics.append(("the %g um film after %d s of flow at 0.2 1/s" % (x, seconds_of_flow[name]), img))
     if pics:
         R.table([p[0] for p in pics], [["![](%s)" % p[1] for p in pics]])
 
