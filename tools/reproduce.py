@@ -747,7 +747,7 @@ def sec_fig10_seconds(R, runs):
     R.w()
     pics = []
     for name, x in SECONDS_SHEARS:
-        if name in by_shear and x in (0.2, 2):
+        if name in by_shear and x in (0.2, 1, 2):
             img = copy_render(by_shear[name][2][0], "side", "fig10s_shear_%g_after.png" % x)
             if img:
                 pics.append(("the 18 um film after %d s of flow at %g 1/s" % (seconds_of_flow[name], x), img))
@@ -756,8 +756,10 @@ def sec_fig10_seconds(R, runs):
             img = copy_render(by_height[name][2][0], "side", "fig10s_height_%g_after.png" % x)
             if img:
                 pics.append(("the %g um film after %d s of flow at 0.2 1/s" % (x, seconds_of_flow[name]), img))
-    if pics:
-        R.table([p[0] for p in pics], [["![](%s)" % p[1] for p in pics]])
+    for caption, img in pics:
+        R.w("*%s:*" % caption.capitalize())
+        R.w()
+        R.image(img, caption)
 
 
 def render_at(rep, d, dest):
