@@ -68,7 +68,7 @@ SCENES = [
 # agents), and goes past the paper's largest rate to find where it yields.
 SECONDS_SETS = ["flow.mechanics_time=1", "flow.implicit_dt=0.5", "flow.duration=10000",
                 "output.every=5"]   # dumps a few seconds into the flow, for the top's creep
-SECONDS_SHEARS = [("fig10s_shear_%g" % r, r) for r in (0.04, 0.08, 0.12, 0.16, 0.2, 0.24, 0.5, 1, 2)]
+SECONDS_SHEARS = [("fig10s_shear_%g" % r, r) for r in (0.04, 0.08, 0.12, 0.16, 0.2, 0.24, 0.3, 0.4, 0.5, 1, 2)]
 SECONDS_HEIGHTS = [("fig10s_shear_0.2", 18), ("fig10s_height_28", 28)]  # 18 um: the 0.2 1/s run above
 SCENES += [(name, "fig10_height_18.ini", SECONDS_SETS + ["flow.shear_rate=%g" % r], "10-13")
            for name, r in SECONDS_SHEARS]
@@ -697,7 +697,7 @@ def sec_fig10_seconds(R, runs):
         "steps (`duration = 10000`): 10 s of flow, not the paper's day, which is out of reach at "
         "about 35 s of CPU per second of flow on the 18 um film. The shear series uses the 18 um "
         "film (scenes/fig10_height_18.ini with --set flow.shear_rate), and goes past the paper's "
-        "largest rate, 0.24 1/s, to 0.5, 1 and 2 1/s to find where the film yields. Carried out: the "
+        "largest rate, 0.24 1/s, to 0.3-2 1/s to find where the film yields. Carried out: the "
         "biomass that left through the open x faces (the ledger's `left`), as a fraction of the "
         "biomass when the shear began. Top's creep: the median downstream speed, from the first dump "
         "after the flow's start to the last, of the agents whose centres lie 2-4 um below the "
