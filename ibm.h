@@ -1946,8 +1946,8 @@ IBM_API void ibm_diag_structure(const ibm_pool *p, ibm_voxels vx, unsigned char 
                                 int *column, ibm_stats *out)
 {
     size_t i, ncol = (size_t)vx.nx * (size_t)vx.ny, nfill = 0;
-    double sum = 0, sum2 = 0, mean;
-    uint64_t cells = 0;   /* sum of the column heights, in voxels */
+    double sum2 = 0, mean;
+    int64_t cells = 0;   /* sum of the column heights, in voxels */
     int kmax = 0;
     memset(filled, 0, ncol * (size_t)vx.nz);
     for (i = 0; i < ncol; i++) column[i] = 0;
@@ -1964,17 +1964,16 @@ IBM_API void ibm_diag_structure(const ibm_pool *p, ibm_voxels vx, unsigned char 
         if (c + 1 > column[(size_t)b * (size_t)vx.nx + (size_t)a]) column[(size_t)b * (size_t)vx.nx + (size_t)a] = c + 1;
     }
     for (i = 0; i < ncol; i++) {
-        sum += column[i] * vx.h;
-        cells += (uint64_t)column[i];
+        cells += column[i];
         if (column[i] > kmax) kmax = column[i];
     }
-    mean = sum / (double)ncol;
+    mean = (double)cells * vx.h / (double)ncol;
     /* The deviations in integers, h_ij - H = h (N c_ij - sum c) / N, so that a
        flat film has sigma = 0 exactly rather than the round-off of a mean
        that is not representable (1.5e-19 m on a flat 7-voxel film). N c_ij -
        sum c is exact in a double below 2^53. */
     for (i = 0; i < ncol; i++) {
-        double d = (double)((int64_t)column[i] * (int64_t)ncol - (int64_t)cells);
+        double d = (double)((int64_t)column[i] * (int64_t)ncol - cells);
         sum2 += d * d;
     }
     out->mean_height = mean;

@@ -1408,6 +1408,18 @@ static ibm_dem_desc implicit_held_pair_desc(double shear, double h, double k, do
     return d;
 }
 
+/* Creates the dem of desc d and puts the held pair in t: A held at (5, 5,
+   h), B bonded to it at (6.2, 5.3, h + 0.6), radius r, mass pi / 6, EPS
+   mass 0 (A) and 1 (B), as in qs_pair. */
+static ibm_dem *implicit_held_pair_start(const ibm_dem_desc *d, tpool *t, double h, double r)
+{
+    ibm_dem *dem = NULL;
+    assert_int_equal(ibm_dem_create(d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);
+    add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);
+    return dem;
+}
+
 /* Backward Euler is L-stable: one step of 1e4 bond times lands on the
    equilibrium (the error is divided by 1 + k dt / zeta = 1e4 + 1). The held
    pair of quasi_static_pair_equilibrium (load 0.6 k d0): B at d = 1.6,
@@ -1422,9 +1434,7 @@ static void test_implicit_huge_step(void **state)
     size_t b;
     (void)state;
     d = implicit_held_pair_desc(shear, h, k, 1e4 * zeta / k);   /* open in x: no periodic image to keep the step within */
-    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-    add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);
-    add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);
+    dem = implicit_held_pair_start(&d, t, h, r);
     assert_int_equal(ibm_dem_implicit_steps(dem, &t->p, 1, &rep), IBM_OK);
     assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
     b = ibm_pool_find(&t->p, 2);
@@ -1460,9 +1470,7 @@ static void test_implicit_bond_holds(void **state)
     d = implicit_held_pair_desc(shear, h, k, zeta / k);
     d.on_detach = on_detach;
     d.user = &ev;
-    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-    add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);
-    add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);
+    dem = implicit_held_pair_start(&d, t, h, r);
     assert_int_equal(ibm_dem_implicit_steps(dem, &t->p, 400, &rep), IBM_OK);
     assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
     b = ibm_pool_find(&t->p, 2);

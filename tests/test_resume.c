@@ -19,6 +19,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <math.h>
 #include <errno.h>
 #include <signal.h>
 #include <time.h>
@@ -163,6 +164,30 @@ static int lines_of(const char *path)
     for (p = doc; *p; p++) n += *p == '\n';
     free(doc);
     return n;
+}
+
+/* The value of column name in the last row of a CSV file (NaN if absent). */
+static double last_field(const char *path, const char *name)
+{
+    char *doc = slurp(path, NULL), *row, *p;
+    double v = NAN;
+    int col = 0, k;
+    size_t len = strlen(name);
+    if (!doc) return v;
+    for (p = doc; *p && *p != '\n'; col++) {           /* the header: find the column */
+        if (!strncmp(p, name, len) && (p[len] == ',' || p[len] == '\n')) break;
+        while (*p && *p != ',' && *p != '\n') p++;
+        if (*p == ',') p++;
+    }
+    row = doc + strlen(doc);
+    while (row > doc && row[-1] == '\n') row--;
+    while (row > doc && row[-1] != '\n') row--;       /* the start of the last row */
+    if (*p && *p != '\n' && row > doc) {
+        for (k = 0; k < col && *row; row++) k += *row == ',';
+        v = strtod(row, NULL);
+    }
+    free(doc);
+    return v;
 }
 
 static void sleep_us(long us)
@@ -419,9 +444,15 @@ static void test_kill_and_resume_implicit(void **state)
 {
     static const int at_rows[] = { 8, 15, 19 };
     static const long extra[] = { 300, 0, 600 };
+    char path[600];
     int killed = 0, compared = 0;
     (void)state;
     kill_resume_compare(g_impl_args, "impl", IMPL_ROWS, at_rows, extra, 3, &killed, &compared);
+    /* the flow ran, in implicit steps: the last step is under shear and its
+       relaxation took FIRE iterations */
+    snprintf(path, sizeof path, "%s/impl_ref/stats.csv", g_tmp);
+    assert_true(last_field(path, "shear_rate") == 1);
+    assert_true(last_field(path, "relax_steps") > 0);
     fprintf(stderr, "test_resume (implicit): %d kills, %d files compared\n", killed, compared);
     assert_true(killed >= 2);
     assert_true(compared >= 3 * 10);

@@ -633,58 +633,53 @@ def sec_fig10(R, runs):
                   "![](%s)" % (copy_render(reps[0], "side", "fig10_after.png") or "")]])
 
 
-def dump_frames(path, wanted):
-    """{step: {id: (x, y, z)}} for the wanted steps of a LAMMPS text dump."""
-    frames, step, cur, mode = {}, None, None, None
-    try:
-        f = open(path)
-    except OSError:
-        return frames
-    with f:
+def dump_frames(path):
+    """Yields (step, {id: (x, y, z)}) for each frame of a LAMMPS text dump."""
+    step, cur, mode = None, None, None
+    with open(path) as f:
         for line in f:
             if line.startswith("ITEM:"):
                 mode = line[6:].split()[0]
+                if mode == "TIMESTEP" and cur is not None:
+                    yield step, cur
                 continue
             if mode == "TIMESTEP":
-                step = int(line)
-                cur = {} if step in wanted else None
-                if cur is not None:
-                    frames[step] = cur
-            elif mode == "ATOMS" and cur is not None:
+                step, cur = int(line), {}
+            elif mode == "ATOMS":
                 v = line.split()
                 cur[int(v[0])] = (float(v[2]), float(v[3]), float(v[4]))
-    return frames
+    if cur is not None:
+        yield step, cur
 
 
-def top_creep(rep, on_step):
-    """The top's creep speed late in the flow, in um/s: the median downstream
-    (x) displacement of the agents whose centres lie 2-4 um below the highest
-    centre, from the first dump after the flow's start to the final dump,
-    over the seconds of flow between them (1 s per step). Both frames are
-    under flow, so the growth before the flow does not enter."""
-    path = os.path.join(rep["dir"], "agents.lammpstrj")
-    steps = []
+def top_creep(rep, on_step, shear):
+    """The top's creep late in the flow: the median downstream (x) speed, in
+    um/s, of the agents whose centres lie 2-4 um below the highest centre,
+    from the first dump after the flow's start to the final dump (1 s of
+    flow per step), and that speed over the free flow's at the band's middle
+    height (u = shear z; the runner's rest_height is 0 here). Both frames
+    are under flow, so the growth before the flow does not enter. None
+    without two such frames."""
+    first = last = None
     try:
-        with open(path) as f:
-            prev = ""
-            for line in f:
-                if prev.startswith("ITEM: TIMESTEP"):
-                    steps.append(int(line))
-                prev = line
+        for step, frame in dump_frames(os.path.join(rep["dir"], "agents.lammpstrj")):
+            if step > on_step:
+                if first is None:
+                    first = (step, frame)
+                else:
+                    last = (step, frame)
     except OSError:
         return None
-    after = [k for k in steps if k > on_step]
-    if len(after) < 2:
+    if first is None or last is None:
         return None
-    a, b = after[0], after[-1]
-    fr = dump_frames(path, {a, b})
-    top = max(p[2] for p in fr[a].values())
-    lo, hi = top - 4e-6, top - 2e-6
-    dx = sorted(fr[b][i][0] - p[0] for i, p in fr[a].items() if lo <= p[2] < hi and i in fr[b])
+    (a, fa), (b, fb) = first, last
+    top = max(p[2] for p in fa.values())
+    dx = sorted(fb[i][0] - p[0] for i, p in fa.items() if top - 4e-6 <= p[2] < top - 2e-6 and i in fb)
     if not dx:
         return None
     m = dx[len(dx) // 2] if len(dx) % 2 else 0.5 * (dx[len(dx) // 2 - 1] + dx[len(dx) // 2])
-    return 1e6 * m / (b - a)
+    speed = m / (b - a)
+    return 1e6 * speed, speed / (shear * (top - 3e-6))
 
 
 def sec_fig10_seconds(R, runs):
@@ -701,7 +696,7 @@ def sec_fig10_seconds(R, runs):
         "biomass that left through the open x faces (the ledger's `left`), as a fraction of the "
         "biomass when the shear began. Top's creep: the median downstream speed, from the first dump "
         "after the flow's start to the last, of the agents whose centres lie 2-4 um below the "
-        "highest centre; the free flow there moves at shear_rate x (that height - 3 um).")
+        "highest centre, and that speed as a fraction of the free flow's at the band's middle height.")
     R.w()
     by_shear, by_height, seconds_of_flow = {}, {}, {}
     # one scene (0.2 1/s on the 18 um film) is a point of both series
@@ -712,10 +707,10 @@ def sec_fig10_seconds(R, runs):
             reps = replicates(name, runs)
             ds = [d for d in detach_summary(reps) if d]
             if not ds:
-                rows.append([str(x), "not run"] + ["-"] * 7)
+                rows.append([str(x), "not run"] + ["-"] * 8)
                 continue
             series[name] = (x, ds, reps)
-            carried, flow_s, cpu, shift = [], [], [], []
+            carried, flow_s, cpu, shift, share = [], [], [], [], []
             for r in reps:
                 st = r["stats"]
                 on = [i for i, row in enumerate(st) if row.get("shear_rate", 0) > 0]
@@ -730,17 +725,19 @@ def sec_fig10_seconds(R, runs):
                 flow_s.append(seconds)
                 if seconds > 0:
                     cpu.append((st[on[-1]]["wall_mechanics"] - before["wall_mechanics"]) / seconds)
-                dxm = top_creep(r, int(before["step"]))
-                if dxm is not None:
-                    shift.append(dxm)
+                creep = top_creep(r, int(before["step"]), before["shear_rate"])
+                if creep is not None:
+                    shift.append(creep[0])
+                    share.append(creep[1])
             seconds_of_flow[name] = flow_s[0] if flow_s else 0
             rows.append([str(x), rep_label(name, runs, reps), fmt_ms([d["height0"] for d in ds], scale=1e6),
                          fmt_ms(flow_s), fmt_ms([d["events"] for d in ds]),
                          fmt_ms([d["frac"] for d in ds]), fmt_ms(carried),
-                         fmt_ms(shift, digits=2) if shift else "-", fmt_ms(cpu, digits=2)])
+                         fmt_ms(shift, digits=2) if shift else "-", fmt_ms(share, digits=2) if share else "-",
+                         fmt_ms(cpu, digits=2)])
         R.table([label, "replicates", "max height at shear start (um)", "s of flow", "events",
                  "detached / initial biomass", "carried out / initial biomass",
-                 "top's creep late in the flow (um/s)", "mechanics wall s per s of flow"], rows)
+                 "top's creep late in the flow (um/s)", "creep / free flow", "mechanics wall s per s of flow"], rows)
     paper = [(n, x) for n, x in SECONDS_SHEARS if x <= 0.24]
     trend_check(R, by_shear, paper, "events", "with seconds of flow, detachment events rise with shear rate (0.04-0.24 1/s)", False)
     trend_check(R, by_height, SECONDS_HEIGHTS, "events", "with seconds of flow, detachment events rise with initial height", False)
