@@ -327,7 +327,6 @@ typedef struct ibm_dem_params {
     uint32_t check_every;     /* pressure check period, steps; 10 */
     uint32_t cluster_every;   /* detachment check period, steps; 0: end of call only */
     uint32_t sort_every;      /* re-sort the pool every this many list builds; 20; 0 never */
-    uint32_t fuse_agents;     /* from this many agents, a step that another follows at once advances the agents inside its force pass (the same bits, less memory traffic); 262144; 0 never */
     bool remove_detached;     /* remove detached clusters at once; false */
     bool overdamped;          /* first-order (Stokes) dynamics instead of velocity Verlet; false */
     ibm_real od_safety;       /* overdamped: the step is od_safety x the stability bound (<= dt); 0.9 */
@@ -437,7 +436,6 @@ typedef struct ibm_dem {
     bool fire_on;             /* a FIRE relaxation is running (its list builds compute k_bound) */
     bool bed_on;              /* a call under flow with anchor_height > 0: the bed below it is held and attached */
     uint64_t steps_total, list_builds_total;
-    uint64_t fused_steps_total;   /* steps whose force pass also advanced the agents (ibm__dem_eval_advance) */
     size_t detachments_total;
     /* state of the current list */
     size_t n;                 /* agents the list was built for */
@@ -481,10 +479,6 @@ typedef struct ibm_dem {
     bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
     bool walls_due;           /* F lacks the wall forces (added by the next pass that reads F) */
     size_t zahead;            /* largest slot distance from a row to a candidate after it */
-    unsigned char *late;      /* per slot: some later row reads it (a periodic image pair), so a fused pass advances it later */
-    uint32_t *late_row;       /* per late slot: the last row that reads it */
-    uint32_t *late_list;      /* the late slots by the block of rows after which they advance */
-    uint32_t *late_start;     /* per block of IBM__DEM_FUSE_ROWS rows: its first entry in late_list (blocks + 1) */
     void *owned;
     void *alloc_ctx;
 } ibm_dem;
@@ -638,7 +632,6 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.check_every = 10;
     p.cluster_every = 0;
     p.sort_every = 20;
-    p.fuse_agents = 262144;
     p.overdamped = false;
     p.od_safety = 0.9;
     p.relax_fire = false;
@@ -703,10 +696,6 @@ static size_t ibm__dem_anchors_of(const ibm_dem_desc *d)
     return d->params.implicit_dt > 0 ? d->capacity : 0;
 }
 
-#ifndef IBM__DEM_FUSE_ROWS
-#define IBM__DEM_FUSE_ROWS 256   /* rows per block of a fused pass (ibm__dem_eval_advance) */
-#endif
-
 static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nbmax, size_t cells, size_t anch)
 {
     size_t R = cap * sizeof(ibm_real), U = cap * sizeof(uint32_t), Q = cap * sizeof(uint64_t);
@@ -743,10 +732,6 @@ static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nb
     m->G = (ibm_real *)ibm__dem_take(a, 4 * R);
     m->pidx = (uint32_t *)ibm__dem_take(a, U);
     m->inv = (uint32_t *)ibm__dem_take(a, U);
-    m->late = (unsigned char *)ibm__dem_take(a, cap);
-    m->late_row = (uint32_t *)ibm__dem_take(a, U);
-    m->late_list = (uint32_t *)ibm__dem_take(a, U);
-    m->late_start = (uint32_t *)ibm__dem_take(a, (cap / IBM__DEM_FUSE_ROWS + 2) * sizeof(uint32_t));
     m->xa = (ibm_real *)ibm__dem_take(a, anch * sizeof(ibm_real));
     m->ya = (ibm_real *)ibm__dem_take(a, anch * sizeof(ibm_real));
     m->za = (ibm_real *)ibm__dem_take(a, anch * sizeof(ibm_real));
@@ -1462,24 +1447,6 @@ IBM__DEM_INLINE size_t ibm__dem_scan_eps(const ibm_real *P, const ibm_real *G, u
     return e;
 }
 
-/* The late slots of a new list (those that a later row reads, the image of
-   a periodic pair; the build marks them and their last such row), listed
-   by the block of rows after which a fused pass advances them
-   (ibm__dem_eval_advance; a counting sort by block, O(n)). */
-static void ibm__dem_mark_late(ibm_dem *dem, size_t n)
-{
-    const size_t blocks = (n + IBM__DEM_FUSE_ROWS - 1) / IBM__DEM_FUSE_ROWS;
-    uint32_t *start = dem->late_start;
-    size_t k, c;
-    for (c = 0; c <= blocks; c++) start[c] = 0;
-    for (k = 0; k < n; k++) if (dem->late[k]) start[dem->late_row[k] / IBM__DEM_FUSE_ROWS + 1]++;
-    for (c = 0; c < blocks; c++) start[c + 1] += start[c];
-    /* start[c] is now the first entry of block c; place, then shift back */
-    for (k = 0; k < n; k++) if (dem->late[k]) dem->late_list[start[dem->late_row[k] / IBM__DEM_FUSE_ROWS]++] = (uint32_t)k;
-    for (c = blocks; c > 0; c--) start[c] = start[c - 1];
-    start[0] = 0;
-}
-
 /* Builds the half Verlet list: pairs closer than range + skin, where range is
    R (1 + slack), or 2 R when one of the two carries EPS. */
 static void ibm__dem_od_bound(ibm_dem *dem);
@@ -1538,7 +1505,6 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
         }
     }
     P = dem->P;
-    memset(dem->late, 0, n);   /* marked in the scan below */
     for (cy = 0; cy < dem->ncy; cy++)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
@@ -1626,20 +1592,10 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             }
             for (a = 0; a < ns; a++) {
                 uint32_t q = a == 0 ? p + 1 : qs[a];
-                const size_t e0 = e;
                 if (any_eps) {
                     e = ibm__dem_scan_eps(P, dem->G, q, qe[a], xi, yi, zi, ri, ei, shx[a], shy[a], cslack, skin, tag[a], dem->nb, e);
                 } else {
                     e = ibm__dem_scan(P, q, qe[a], xi, yi, zi, ri, shx[a], shy[a], cslack, skin, tag[a], dem->nb, e);
-                }
-                if (a > 0 && qs[a] < p) {
-                    /* a cell before p's (a periodic image): its agents are read by this later row,
-                       the late slots of a fused pass; rows ascend, so the last row is kept */
-                    size_t f;
-                    for (f = e0; f < e; f++) {
-                        const uint32_t j = dem->nb[f] & IBM__DEM_JMASK;
-                        dem->late[j] = 1; dem->late_row[j] = p;
-                    }
                 }
             }
         }
@@ -1648,7 +1604,6 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     dem->n_pairs = e;
     dem->zahead = zahead;
     dem->n = n;
-    ibm__dem_mark_late(dem, n);
     for (k = 0; k < n; k++) { dem->x0[k] = P[8 * k]; dem->y0[k] = P[8 * k + 1]; dem->z0[k] = P[8 * k + 2]; }
     dem->list_valid = true;
     dem->nb_slot = true;
@@ -1662,11 +1617,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
 
 enum { IBM__DEM_F_HERTZ = 1, IBM__DEM_F_CLAMP = 2, IBM__DEM_F_TANG = 4, IBM__DEM_F_EPS = 8, IBM__DEM_F_VIR = 16 };
 
-/* A pass of a pair kernel over the rows k0 <= k < k1 (all rows but in a
-   pass that advances the agents as it goes, ibm__dem_eval), zf the first
-   slot whose F the pass has not zeroed yet, and the sums of a pass with
-   virial (always over all rows). */
-typedef struct ibm__dem_sums { double virial; size_t contacts; size_t k0, k1, zf; } ibm__dem_sums;
+typedef struct ibm__dem_sums { double virial; size_t contacts; } ibm__dem_sums;
 
 /* The kernels zero F as they go instead of in a pass of their own: before
    row k, the slots up to k + zahead (the furthest candidate of any row lies
@@ -1699,7 +1650,7 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
     /* row k is slot k (packed state): i = k, j a slot; F zeroed ahead of the rows */
-    for (k = s->k0, zf = ibm__dem_zero_ahead(dem, F, k, n, s->zf); k < s->k1; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
+    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
         const ibm_real *Pi = P + 8 * k;
         const ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], vxi = Pi[4], vyi = Pi[5], vzi = Pi[6];
         const ibm_real ri = Pi[3], mi = Pi[7];
@@ -1756,7 +1707,6 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
     }
     if (VIR) s->contacts = contacts;
     s->virial += vir;
-    s->zf = zf;
 }
 
 #if defined(__SSE2__) || defined(_M_X64)
@@ -1781,7 +1731,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
     /* F zeroed ahead of the rows (ibm__dem_zero_ahead) */
-    for (k = s->k0, zf = ibm__dem_zero_ahead(dem, F, k, n, s->zf); k < s->k1; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
+    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
         const ibm_real *Pi = P + 8 * k;
         const __m128d xi = _mm_set1_pd(Pi[0]), yi = _mm_set1_pd(Pi[1]), zi = _mm_set1_pd(Pi[2]);
         const __m128d vxi = _mm_set1_pd(Pi[4]), vyi = _mm_set1_pd(Pi[5]), vzi = _mm_set1_pd(Pi[6]);
@@ -1865,7 +1815,6 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     }
     if (VIR) s->contacts = (size_t)cnt;
     s->virial += vir;
-    s->zf = zf;
 }
 #define IBM__DEM_HAVE_SSE2 1
 
@@ -1974,17 +1923,6 @@ static void ibm__dem_walls_now(ibm_dem *dem, size_t n)
     }
 }
 
-/* The pair kernel's terms that the parameters switch on. */
-static int ibm__dem_force_flags(const ibm_dem *dem)
-{
-    int flags = 0;
-    if (dem->p.hertz) flags |= IBM__DEM_F_HERTZ;
-    if (dem->p.limit_damping) flags |= IBM__DEM_F_CLAMP;
-    if (dem->p.gamma_t > 0) flags |= IBM__DEM_F_TANG;
-    if (dem->p.k_eps > 0) flags |= IBM__DEM_F_EPS;
-    return flags;
-}
-
 /* All forces of the current positions and velocities. */
 static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
 {
@@ -1993,8 +1931,10 @@ static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
     size_t n = pool->count;
     IBM_ASSERT(dem->packed && dem->list_valid && dem->n == n);
     s.virial = 0; s.contacts = 0;   /* the kernels zero F (ibm__dem_zero_ahead) */
-    s.k0 = 0; s.k1 = n; s.zf = 0;
-    flags = ibm__dem_force_flags(dem);
+    if (dem->p.hertz) flags |= IBM__DEM_F_HERTZ;
+    if (dem->p.limit_damping) flags |= IBM__DEM_F_CLAMP;
+    if (dem->p.gamma_t > 0) flags |= IBM__DEM_F_TANG;
+    if (dem->p.k_eps > 0) flags |= IBM__DEM_F_EPS;
     if (virial) flags |= IBM__DEM_F_VIR;
     ibm__dem_pairs_dispatch(dem, &s, flags);
     /* without the virial, the walls are left to the next step's kick pass,
@@ -2074,54 +2014,34 @@ IBM__DEM_INLINE void ibm__dem_kick1(ibm_real *P, const ibm_real *F, const int CA
     }
 }
 
-/* The agents' advance at the start of a step, one agent at a time: the
-   second half kick of the previous step (PEND), then the first half of this
-   one and the drift; whether the agent moved more than skin / 2 since the
-   last build. The second half kick of step n and the first of step n+1 use
-   the same forces, so fusing them gives the same bits as two passes and
-   reads the arrays once. */
-IBM__DEM_INLINE int ibm__dem_advance1(ibm_dem *dem, size_t i, const int PEND, const int DRAG, const int CAP, const int WALLS,
-                                      ibm_real dt, ibm_real vmax, ibm_real lim, const ibm_real *x0, const ibm_real *y0, const ibm_real *z0)
-{
-    ibm_real *P = dem->P + 8 * i;
-    const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
-    ibm_real dx, dy, dz;
-    if (PEND) {
-        if (WALLS) { double vs = 0, vt = 0; ibm__dem_walls1(dem, i, &vs, &vt); }   /* walls due from the last eval */
-        ibm__dem_kick1(P, F, CAP, vmax);
-        if (DRAG) ibm__dem_drag1(dem, P, G);
-    }
-    if (DRAG) ibm__dem_drag1(dem, P, G);
-    ibm__dem_kick1(P, F, CAP, vmax);
-    P[0] += dt * P[4];
-    P[1] += dt * P[5];
-    P[2] += dt * P[6];
-    dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
-    return !(dx * dx + dy * dy + dz * dz <= lim);   /* NaN counts as moved: the build reports it */
-}
-
-/* The advance of slots a <= i < b, or with REL (a pass that advances the
-   agents as the pair rows finish them, ibm__dem_eval) of those slots that
-   no later row reads, and at the end of the rows (b = n) the late ones. */
-IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t a, size_t b, const int REL,
-                                        const int PEND, const int DRAG, const int CAP, const int WALLS)
+/* One pass over the agents: the second half kick of the previous step
+   (PEND), then the first half of this one and the drift, and whether some
+   agent moved more than skin / 2 since the last build. The second half kick
+   of step n and the first of step n+1 use the same forces, so fusing them
+   gives the same bits as two passes and reads the arrays once. */
+IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, const int DRAG, const int CAP, const int WALLS)
 {
     size_t i;
     const ibm_real dt = dem->p.dt, vmax = dem->p.max_disp / dem->p.dt, lim = 0.25 * dem->p.skin * dem->p.skin;
     const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
-    const unsigned char *late = dem->late;
-    const uint32_t *late_list = dem->late_list;
     int moved = 0;
     IBM_ASSERT(dem->packed);
-    for (i = a; i < b; i++) {
-        if (REL && late[i]) continue;
-        moved |= ibm__dem_advance1(dem, i, PEND, DRAG, CAP, WALLS, dt, vmax, lim, x0, y0, z0);
-    }
-    if (REL) {
-        const size_t c = a / IBM__DEM_FUSE_ROWS;   /* the late agents whose last row is in this block */
-        uint32_t t;
-        for (t = dem->late_start[c]; t < dem->late_start[c + 1]; t++)
-            moved |= ibm__dem_advance1(dem, late_list[t], PEND, DRAG, CAP, WALLS, dt, vmax, lim, x0, y0, z0);
+    for (i = 0; i < n; i++) {
+        ibm_real *P = dem->P + 8 * i;
+        const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
+        ibm_real dx, dy, dz;
+        if (PEND) {
+            if (WALLS) { double vs = 0, vt = 0; ibm__dem_walls1(dem, i, &vs, &vt); }   /* walls due from the last eval */
+            ibm__dem_kick1(P, F, CAP, vmax);
+            if (DRAG) ibm__dem_drag1(dem, P, G);
+        }
+        if (DRAG) ibm__dem_drag1(dem, P, G);
+        ibm__dem_kick1(P, F, CAP, vmax);
+        P[0] += dt * P[4];
+        P[1] += dt * P[5];
+        P[2] += dt * P[6];
+        dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
+        moved |= !(dx * dx + dy * dy + dz * dz <= lim);   /* NaN counts as moved: the build reports it */
     }
     return moved != 0;
 }
@@ -2231,123 +2151,63 @@ IBM__DEM_INLINE void ibm__dem_od_velocity(const ibm_dem *dem, ibm_real *P, const
     }
 }
 
-/* One overdamped Euler step of slot i (the walls first if the last
-   evaluation left them), and whether it moved more than skin / 2. */
-IBM__DEM_INLINE int ibm__dem_advance1_od(ibm_dem *dem, size_t i, const int CAP, const int WALLS, const int HELD,
-                                         ibm_real dt, ibm_real vmax, ibm_real lim, const ibm_real *x0, const ibm_real *y0, const ibm_real *z0)
-{
-    ibm_real *P = dem->P + 8 * i;
-    const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
-    ibm_real dx, dy, dz;
-    if (WALLS) { double vs = 0, vt = 0; ibm__dem_walls1(dem, i, &vs, &vt); }
-    if (HELD && G[3] != 0) { P[4] = 0; P[5] = 0; P[6] = 0; return 0; }   /* the bed: held in place */
-    ibm__dem_od_velocity(dem, P, F, G, CAP, vmax);
-    P[0] += dt * P[4];
-    P[1] += dt * P[5];
-    P[2] += dt * P[6];
-    dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
-    return !(dx * dx + dy * dy + dz * dz <= lim);
-}
-
-/* The overdamped step of slots a <= i < b (REL as in ibm__dem_advance_k). */
-IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t a, size_t b, const int REL, const int CAP, const int WALLS, const int HELD)
+/* One overdamped Euler step over the agents (the walls first if the last
+   evaluation left them), and whether some agent moved more than skin / 2. */
+IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP, const int WALLS, const int HELD)
 {
     size_t i;
     const ibm_real dt = dem->dt_step, vmax = dem->p.max_disp / dem->dt_step, lim = 0.25 * dem->p.skin * dem->p.skin;
     const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
-    const unsigned char *late = dem->late;
-    const uint32_t *late_list = dem->late_list;
     int moved = 0;
     IBM_ASSERT(dem->packed);
-    for (i = a; i < b; i++) {
-        if (REL && late[i]) continue;
-        moved |= ibm__dem_advance1_od(dem, i, CAP, WALLS, HELD, dt, vmax, lim, x0, y0, z0);
-    }
-    if (REL) {
-        const size_t c = a / IBM__DEM_FUSE_ROWS;
-        uint32_t t;
-        for (t = dem->late_start[c]; t < dem->late_start[c + 1]; t++)
-            moved |= ibm__dem_advance1_od(dem, late_list[t], CAP, WALLS, HELD, dt, vmax, lim, x0, y0, z0);
-    }
-    return moved != 0;
-}
-
-/* The advance of slots a <= i < b (all of them, or with rel the rows a
-   fused pass has finished, ibm__dem_eval), the specialised kernel for the
-   switched-on terms; walls: the wall forces are due (the last evaluation
-   left them to this pass). */
-IBM__DEM_INLINE bool ibm__dem_advance_rows_k(ibm_dem *dem, size_t a, size_t b, const int rel, bool pending, bool walls)
-{
-    const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
-    if (dem->p.overdamped) {
-        if (dem->bed_on) return ibm__dem_advance_od_k(dem, a, b, rel, cap, walls, 1);   /* rare: flow with a held bed */
-        switch ((walls ? 2 : 0) | (cap ? 1 : 0)) {
-        case 0: return ibm__dem_advance_od_k(dem, a, b, rel, 0, 0, 0);
-        case 1: return ibm__dem_advance_od_k(dem, a, b, rel, 1, 0, 0);
-        case 2: return ibm__dem_advance_od_k(dem, a, b, rel, 0, 1, 0);
-        default: return ibm__dem_advance_od_k(dem, a, b, rel, 1, 1, 0);
-        }
-    }
-    switch ((walls && pending ? 8 : 0) | (pending ? 4 : 0) | (drag ? 2 : 0) | (cap ? 1 : 0)) {
-    case 0: return ibm__dem_advance_k(dem, a, b, rel, 0, 0, 0, 0);
-    case 1: return ibm__dem_advance_k(dem, a, b, rel, 0, 0, 1, 0);
-    case 2: return ibm__dem_advance_k(dem, a, b, rel, 0, 1, 0, 0);
-    case 3: return ibm__dem_advance_k(dem, a, b, rel, 0, 1, 1, 0);
-    case 4: return ibm__dem_advance_k(dem, a, b, rel, 1, 0, 0, 0);
-    case 5: return ibm__dem_advance_k(dem, a, b, rel, 1, 0, 1, 0);
-    case 6: return ibm__dem_advance_k(dem, a, b, rel, 1, 1, 0, 0);
-    case 7: return ibm__dem_advance_k(dem, a, b, rel, 1, 1, 1, 0);
-    case 12: return ibm__dem_advance_k(dem, a, b, rel, 1, 0, 0, 1);
-    case 13: return ibm__dem_advance_k(dem, a, b, rel, 1, 0, 1, 1);
-    case 14: return ibm__dem_advance_k(dem, a, b, rel, 1, 1, 0, 1);
-    default: return ibm__dem_advance_k(dem, a, b, rel, 1, 1, 1, 1);
-    }
-}
-
-static bool ibm__dem_advance_rows(ibm_dem *dem, size_t a, size_t b, int rel, bool pending, bool walls)
-{
-    return rel ? ibm__dem_advance_rows_k(dem, a, b, 1, pending, walls) : ibm__dem_advance_rows_k(dem, a, b, 0, pending, walls);
-}
-
-/* The forces of step s (no virial) with the advance that starts step
-   s + 1 in the same pass, for a step that another step follows at once.
-   The rows run in blocks; after each block the agents whose forces are
-   complete and whose lines no later row reads (all but the late ones,
-   those that a later row reads as the image of a periodic pair; the list
-   build marks them) take the second half kick of step s and the first half
-   and drift of step s + 1, and the late ones do so after the last row.
-   Every agent's operations, and the order of every sum, are those of the
-   two passes, so the bits are too, and each agent's lines are still in
-   cache when it advances: the separate pass over P and F, which at 1M
-   agents streams them from memory, is gone. Returns whether some agent
-   moved more than skin / 2 (the next step's build). */
-static bool ibm__dem_eval_advance(ibm_dem *dem, ibm_pool *pool)
-{
-    ibm__dem_sums s;
-    int flags, moved = 0;
-    const size_t n = pool->count;
-    const bool walls = dem->substratum || dem->top_wall > 0;
-    size_t a;
-    IBM_ASSERT(dem->packed && dem->list_valid && dem->n == n && !dem->walls_due);
-    s.virial = 0; s.contacts = 0; s.zf = 0;
-    flags = ibm__dem_force_flags(dem);
-    for (a = 0; a < n; a = s.k1) {
-        s.k0 = a;
-        s.k1 = n - a > IBM__DEM_FUSE_ROWS ? a + IBM__DEM_FUSE_ROWS : n;
-        ibm__dem_pairs_dispatch(dem, &s, flags);
-        moved |= ibm__dem_advance_rows(dem, s.k0, s.k1, 1, true, walls);
+    for (i = 0; i < n; i++) {
+        ibm_real *P = dem->P + 8 * i;
+        const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
+        ibm_real dx, dy, dz;
+        if (WALLS) { double vs = 0, vt = 0; ibm__dem_walls1(dem, i, &vs, &vt); }
+        if (HELD && G[3] != 0) { P[4] = 0; P[5] = 0; P[6] = 0; continue; }   /* the bed: held in place */
+        ibm__dem_od_velocity(dem, P, F, G, CAP, vmax);
+        P[0] += dt * P[4];
+        P[1] += dt * P[5];
+        P[2] += dt * P[6];
+        dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
+        moved |= !(dx * dx + dy * dy + dz * dz <= lim);
     }
     return moved != 0;
 }
 
-/* The advance at the start of a step, in a pass of its own. */
 static bool ibm__dem_advance(ibm_dem *dem, ibm_pool *pool, bool pending)
 {
+    const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
     const size_t n = pool->count;
-    const bool walls = dem->walls_due;
-    if (!dem->p.overdamped && !pending) ibm__dem_walls_now(dem, n);
+    const bool walls = dem->walls_due && pending;
+    if (dem->p.overdamped) {
+        const bool w = dem->walls_due;
+        dem->walls_due = false;
+        if (dem->bed_on) return ibm__dem_advance_od_k(dem, n, cap, w, 1);   /* rare: flow with a held bed */
+        switch ((w ? 2 : 0) | (cap ? 1 : 0)) {
+        case 0: return ibm__dem_advance_od_k(dem, n, 0, 0, 0);
+        case 1: return ibm__dem_advance_od_k(dem, n, 1, 0, 0);
+        case 2: return ibm__dem_advance_od_k(dem, n, 0, 1, 0);
+        default: return ibm__dem_advance_od_k(dem, n, 1, 1, 0);
+        }
+    }
+    if (!pending) ibm__dem_walls_now(dem, n);
     dem->walls_due = false;
-    return ibm__dem_advance_rows(dem, 0, n, 0, pending, walls);
+    switch ((walls ? 8 : 0) | (pending ? 4 : 0) | (drag ? 2 : 0) | (cap ? 1 : 0)) {
+    case 0: return ibm__dem_advance_k(dem, n, 0, 0, 0, 0);
+    case 1: return ibm__dem_advance_k(dem, n, 0, 0, 1, 0);
+    case 2: return ibm__dem_advance_k(dem, n, 0, 1, 0, 0);
+    case 3: return ibm__dem_advance_k(dem, n, 0, 1, 1, 0);
+    case 4: return ibm__dem_advance_k(dem, n, 1, 0, 0, 0);
+    case 5: return ibm__dem_advance_k(dem, n, 1, 0, 1, 0);
+    case 6: return ibm__dem_advance_k(dem, n, 1, 1, 0, 0);
+    case 7: return ibm__dem_advance_k(dem, n, 1, 1, 1, 0);
+    case 12: return ibm__dem_advance_k(dem, n, 1, 0, 0, 1);
+    case 13: return ibm__dem_advance_k(dem, n, 1, 0, 1, 1);
+    case 14: return ibm__dem_advance_k(dem, n, 1, 1, 0, 1);
+    default: return ibm__dem_advance_k(dem, n, 1, 1, 1, 1);
+    }
 }
 
 /* The second half kick (and drag) that ends a step (packed state). */
@@ -2631,8 +2491,6 @@ static void ibm__dem_fire_undo(ibm_dem *dem, ibm_pool *pool, const ibm__dem_fire
 typedef struct ibm__dem_call {
     ibm_dem_report rep;
     bool pending;            /* the second half kick of the last step is still to do */
-    bool advanced;           /* the last step's pass advanced the agents already (ibm__dem_eval_advance) */
-    bool moved;              /* ... and some agent moved more than skin / 2 */
     ibm__dem_fire *fire;     /* FIRE's state when relax minimises (else NULL) */
     uint64_t builds0;
     size_t det0;
@@ -2701,23 +2559,14 @@ static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_
     dem->bed_on = false;
 }
 
-/* One velocity-Verlet (or overdamped) step. next: another step follows
-   this one at once (not the last of a call, no check of the pressure, of
-   the clusters or of the balance after it), so its advance can be fused
-   into this step's force pass. */
-static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, bool virial, bool next)
+/* One velocity-Verlet step. */
+static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, bool virial)
 {
     ibm_result r = IBM_OK;
     size_t left = 0;
-    bool moved, fuse;
-    if (call->advanced) {
-        IBM_ASSERT(dem->packed);
-        moved = call->moved;
-        call->advanced = false;
-    } else {
-        if (!dem->packed) ibm__dem_pack(dem, pool);
-        moved = call->fire ? ibm__dem_fire_advance(dem, pool->count, call->fire) : ibm__dem_advance(dem, pool, call->pending);
-    }
+    bool moved;
+    if (!dem->packed) ibm__dem_pack(dem, pool);
+    moved = call->fire ? ibm__dem_fire_advance(dem, pool->count, call->fire) : ibm__dem_advance(dem, pool, call->pending);
     call->pending = false;
     if (ibm__dem_any_leaver(dem, pool->count)) {
         /* rare: the pool version removes them (on_leave sees the pool) */
@@ -2732,17 +2581,8 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
         if (call->fire) ibm__dem_fire_undo(dem, pool, call->fire); else ibm__dem_undo(dem, pool);
         return r;
     }
-    /* fused (ibm__dem_eval_advance) unless something reads the state between the steps */
-    fuse = next && !virial && !call->fire && dem->p.fuse_agents > 0 && pool->count >= dem->p.fuse_agents &&
-           !(dem->p.cluster_every > 0 && ibm__dem_detecting(dem) && (call->rep.steps + 1) % dem->p.cluster_every == 0);
-    if (fuse) {
-        call->moved = ibm__dem_eval_advance(dem, pool);
-        call->advanced = true;
-        dem->fused_steps_total++;
-    } else {
-        ibm__dem_eval(dem, pool, virial);
-        call->pending = true;
-    }
+    ibm__dem_eval(dem, pool, virial);
+    call->pending = true;
     if (pool->count && !ibm__dem_finite_pos(dem->P[8 * (size_t)dem->inv[0]] + dem->P[8 * (size_t)dem->inv[pool->count - 1] + 1] +
                                             dem->P[8 * (size_t)dem->inv[pool->count / 2] + 2])) {
         ibm_log(&dem->log, IBM_LOG_ERROR, "dem: positions became NaN/Inf at step %llu (dt %g s too large?)",
@@ -2782,7 +2622,7 @@ IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_d
     r = ibm__dem_begin(dem, pool, &call);
     if (r != IBM_OK) return r;
     for (s = 0; s < n; s++) {
-        r = ibm__dem_step(dem, pool, &call, s + 1 == n, s + 1 < n);
+        r = ibm__dem_step(dem, pool, &call, s + 1 == n);
         if (r != IBM_OK) break;
     }
     call.rep.stop = IBM_DEM_DONE;
@@ -2852,7 +2692,7 @@ static ibm_result ibm__dem_relax_run(ibm_dem *dem, ibm_pool *pool, ibm_dem_repor
     if (ibm__dem_relaxed(dem, pool, &call, P)) call.rep.stop = IBM_DEM_CONVERGED;
     while (call.rep.stop != IBM_DEM_CONVERGED && call.rep.steps < dem->p.max_steps) {
         bool check = (call.rep.steps + 1) % dem->p.check_every == 0 || call.rep.steps + 1 == dem->p.max_steps;
-        r = ibm__dem_step(dem, pool, &call, check, !check);
+        r = ibm__dem_step(dem, pool, &call, check);
         if (r != IBM_OK) break;
         if (check) {
             P = ibm_dem_pressure(dem);
@@ -2990,7 +2830,7 @@ IBM_API ibm_result ibm_dem_implicit_steps(ibm_dem *dem, ibm_pool *pool, uint64_t
             done = ibm__dem_implicit_converged(dem, pool, &fire);
             while (!done && it < dem->p.max_steps) {
                 bool check = (it + 1) % dem->p.check_every == 0 || it + 1 == dem->p.max_steps;
-                r = ibm__dem_step(dem, pool, &call, check, false);   /* FIRE: not fused */
+                r = ibm__dem_step(dem, pool, &call, check);
                 if (r != IBM_OK) break;
                 it++;
                 if (check) {

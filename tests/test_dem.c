@@ -1101,109 +1101,6 @@ static uint64_t fire_run(int fire, double shear, int simd, ibm_dem_report *rep)
     return h;
 }
 
-/* ---- the fused force-and-advance pass --------------------------------------- */
-
-/* One case of the fused pass (ibm__dem_eval_advance): the settings that
-   change which agents it advances when, and with which terms. */
-typedef struct fuse_case {
-    const char *name;
-    int overdamped, relax, eps, drag, cap, hertz, simd, open_x, bed, clusters;
-} fuse_case;
-
-static void fuse_detach_count(void *user, const ibm_dem_detachment *ev) { (void)ev; ++*(int *)user; }
-
-/* Runs the case with the fused pass always (fuse_agents = 1) or never (0)
-   and returns the hash of every position, velocity and id; *fused: the
-   steps that took the fused pass, *builds and *events for the comparison. */
-static uint64_t fuse_run(const fuse_case *c, uint32_t fuse_agents, uint64_t *fused, uint64_t *builds, uint64_t *steps, int *n_events, size_t *left)
-{
-    const size_t n = 1500;
-    const double L = 14.0, H = 4.0;
-    tpool *t = tpool_new(n);
-    ibm_dem_desc d = reduced_desc(n, L, L);
-    ibm_dem *dem = NULL;
-    ibm_dem_report rep;
-    uint64_t s = 99, h;
-    size_t i;
-    for (i = 0; i < n; i++) {
-        double r = 0.3 + 0.2 * uni(&s);
-        size_t k = add_sphere(&t->p, L * uni(&s), L * uni(&s), r + H * uni(&s), r, PI / 6 * 8 * r * r * r,
-                              c->eps ? 0.05 * uni(&s) : 0);
-        t->p.vx[k] = uni(&s) - 0.5; t->p.vy[k] = uni(&s) - 0.5; t->p.vz[k] = uni(&s) - 0.5;
-    }
-    d.max_neighbors = 200 * n;   /* EPS bonds reach 2 R, and EPS pulls the packing together */
-    if (c->open_x) d.bx = IBM_DEM_OPEN;
-    d.top_wall = H + 1.5;
-    d.params.limit_damping = !c->hertz;
-    d.params.hertz = c->hertz != 0;
-    d.params.gamma_t = c->hertz ? 20 : 0;
-    d.params.k_eps = c->eps ? 2000 : 0;
-    d.params.mu = c->drag || c->overdamped ? 0.5 : 0;
-    d.params.shear_rate = c->drag ? (c->open_x ? 20 : 0.3) : 0;   /* open x: fast enough that agents leave */
-    d.params.max_disp = c->cap ? 2e-4 : 0;
-    d.params.overdamped = c->overdamped != 0;
-    d.params.anchor_height = c->bed ? 1.0 : 0;
-    d.params.cluster_every = c->clusters ? 7 : 0;
-    d.params.sort_every = 3;   /* re-sorts between the calls' builds too */
-    d.params.pressure_tol = 1e-3;
-    d.params.max_steps = 400;
-    d.params.fuse_agents = fuse_agents;
-    if (c->overdamped) { d.params.dt = 1.0; d.params.gamma_n = 0; d.params.mu = 1.0; }   /* as fire_run: inertia negligible */
-    if (c->clusters) { d.on_detach = fuse_detach_count; d.user = n_events; }
-    *n_events = 0;
-    *left = 0;
-    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-    if (c->simd >= 0) dem->simd = c->simd;
-    for (i = 0; i < 3; i++) {
-        if (c->relax) assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
-        else assert_int_equal(ibm_dem_steps(dem, &t->p, 150, &rep), IBM_OK);
-        *left += rep.left;
-    }
-    h = pool_hash(&t->p);
-    *fused = dem->fused_steps_total;
-    *builds = dem->list_builds_total;
-    *steps = dem->steps_total;
-    ibm_dem_destroy(dem);
-    tpool_free(t);
-    return h;
-}
-
-/* The fused pass gives the bits of the separate passes (the reference: the
-   advance in a pass of its own after the force pass), over 450 steps of a
-   dense periodic packing of 1500 agents (six blocks of rows; late agents in
-   x and y), with list builds, re-sorts and every switched-on term. */
-static void test_fused_pass_same_bits(void **state)
-{
-    static const fuse_case cases[] = {
-        /* name                   od rlx eps drag cap hertz simd open bed clu */
-        { "verlet, walls",         0, 0,  0,  0,   0,  0,   -1,  0,   0,  0 },
-        { "verlet, eps, drag, cap", 0, 0, 1,  1,   1,  0,   -1,  0,   0,  0 },
-        { "verlet, scalar kernel", 0, 0,  1,  0,   0,  0,    0,  0,   0,  0 },
-        { "hertz, tangential",     0, 0,  0,  1,   0,  1,   -1,  0,   0,  0 },
-        { "open x, clusters",      0, 0,  1,  1,   1,  0,   -1,  1,   0,  1 },
-        { "overdamped steps",      1, 0,  1,  0,   0,  0,   -1,  0,   0,  0 },
-        { "overdamped relax",      1, 1,  1,  0,   0,  0,   -1,  0,   0,  0 },
-        { "overdamped, flow, bed", 1, 0,  1,  1,   1,  0,   -1,  1,   1,  1 },
-    };
-    size_t c;
-    (void)state;
-    for (c = 0; c < sizeof cases / sizeof cases[0]; c++) {
-        uint64_t f1, f0, b1, b0, h1, h0, s1, s0;
-        int e1, e0;
-        size_t l1, l0;
-        h1 = fuse_run(&cases[c], 1, &f1, &b1, &s1, &e1, &l1);
-        h0 = fuse_run(&cases[c], 0, &f0, &b0, &s0, &e0, &l0);
-        print_message("fused pass, %s: %llu of %llu steps fused, %llu builds, %d detachments, %zu left\n", cases[c].name,
-                      (unsigned long long)f1, (unsigned long long)s1, (unsigned long long)b1, e1, l1);
-        assert_true(f1 > 0);       /* the fused pass ran ... */
-        assert_true(f0 == 0);      /* ... and the reference did not take it */
-        assert_true(h1 == h0);     /* every bit of x, v and the ids */
-        assert_true(b1 == b0 && s1 == s0);
-        assert_int_equal(e1, e0);
-        assert_true(l1 == l0);
-    }
-}
-
 /* Determinism: the same input gives the same bits (twice, and with the
    scalar pair kernel instead of SSE2/AVX, which are bit-identical by
    design); with flow FIRE is not used and the result is the bits of the
@@ -2304,7 +2201,6 @@ int main(void)
         cmocka_unit_test(test_fire_packing),
         cmocka_unit_test(test_fire_pair_touches),
         cmocka_unit_test(test_fire_eps_chain),
-        cmocka_unit_test(test_fused_pass_same_bits),
         cmocka_unit_test(test_fire_determinism_and_flow_fallback),
         cmocka_unit_test(test_fire_bad_params),
         cmocka_unit_test(test_quasi_static_pair_equilibrium),
