@@ -156,6 +156,21 @@
        path is physical (drag, detachment), so the integrator runs and
        relax_fire changes nothing (the same bits). ibm_dem_steps always
        runs the integrator.
+       relax_descent (overdamped only; not with relax_fire): without flow
+       each step moves every agent by its own bound, x_i += od_safety F_i /
+       K_i (K_i as for the overdamped step, from each list build), instead
+       of the worst agent's, x_i += dt F_i / zeta_i with dt = od_safety /
+       max_j (K_j / zeta_j): steepest descent preconditioned by D =
+       diag(K_i). The rows of D^-1 H sum to at most 2 (Gershgorin), so the
+       energy cannot rise for od_safety <= 1, as for the overdamped step,
+       and the fixed points are the same (F = 0); the path is not the
+       physical one, so the dashpots are off, the clock does not move and
+       the velocity slots hold each step's displacement during the call
+       (at its end u + F / zeta, as after overdamped steps). The pressure
+       test and max_disp (a cap on each displacement) are unchanged. It
+       needs 2x fewer steps on a jammed packing (tests/test_dem.c) and on
+       the runner's make run (docs/dem.md). With flow the integrator runs
+       (the same bits as without the option).
        quasi_static (with shear_rate > 0): the flow acts for the whole
        biological step (~1000 s), far longer than a film needs to reach
        mechanical equilibrium (contacts zeta / kn ~ 1e-4 s, EPS bonds
@@ -332,6 +347,7 @@ typedef struct ibm_dem_params {
     ibm_real od_safety;       /* overdamped: the step is od_safety x the stability bound (<= dt); 0.9 */
     /* FIRE minimisation for ibm_dem_relax without flow (see RELAXATION); Bitzek et al. 2006's constants */
     bool relax_fire;          /* relax by FIRE when shear_rate == 0 (with flow: the integrator); false */
+    bool relax_descent;       /* overdamped: relax by preconditioned steepest descent when shear_rate == 0 (each agent steps od_safety / K_i along its force; see RELAXATION); false */
     ibm_real fire_dt_max;     /* the largest FIRE step as a fraction of the stability bound 2 / omega_max; 0.9 */
     ibm_real fire_dt_start;   /* the first FIRE step as a fraction of the largest (Bitzek: dt_max = 10 dt_MD); 0.1 */
     uint32_t fire_n_min;      /* steps with F.v > 0 before the step grows (N_min); 5 */
@@ -434,6 +450,7 @@ typedef struct ibm_dem {
     double dt_bound;          /* s, overdamped: the stability bound of the last list build (0: no contacts) */
     double k_bound;           /* N/m, max_i K_i (the Gershgorin stiffness bound) of the last overdamped or FIRE list build */
     bool fire_on;             /* a FIRE relaxation is running (its list builds compute k_bound) */
+    bool descent_on;          /* a relaxation by preconditioned steepest descent is running (relax_descent, no flow) */
     bool bed_on;              /* a call under flow with anchor_height > 0: the bed below it is held and attached */
     uint64_t steps_total, list_builds_total;
     size_t detachments_total;
@@ -474,6 +491,7 @@ typedef struct ibm_dem {
     ibm_real *P, *P2;         /* 8 per agent: x, y, z, outer radius, vx, vy, vz, m; P2 scratch */
     ibm_real *F;              /* 4 per agent: fx, fy, fz, dt / (2 m) */
     ibm_real *G;              /* 4 per agent: EPS mass, drag decay, drag u weight, 0 */
+    ibm_real *hstep;          /* per slot: od_safety / K_i of the last overdamped list build (the descent's step, m/N) */
     uint32_t *pidx, *inv;     /* slot -> pool index, pool index -> slot */
     bool packed;              /* P, F hold the state; the pool's positions, velocities, forces are stale */
     bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
@@ -635,6 +653,7 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.overdamped = false;
     p.od_safety = 0.9;
     p.relax_fire = false;
+    p.relax_descent = false;
     p.fire_dt_max = 0.9;
     p.fire_dt_start = 0.1;
     p.fire_n_min = 5;
@@ -730,6 +749,7 @@ static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nb
     m->P2 = (ibm_real *)ibm__dem_take(a, 8 * R);
     m->F = (ibm_real *)ibm__dem_take(a, 4 * R);
     m->G = (ibm_real *)ibm__dem_take(a, 4 * R);
+    m->hstep = (ibm_real *)ibm__dem_take(a, R);
     m->pidx = (uint32_t *)ibm__dem_take(a, U);
     m->inv = (uint32_t *)ibm__dem_take(a, U);
     m->xa = (ibm_real *)ibm__dem_take(a, anch * sizeof(ibm_real));
@@ -940,6 +960,11 @@ IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logge
     }
     if (p->implicit_dt > 0 && !(p->qs_force_tol > 0 && p->qs_force_tol <= 1)) {
         ibm_log(log, IBM_LOG_ERROR, "dem: qs_force_tol %g must be in (0, 1] (implicit steps: a fraction of the largest force or drag)", (double)p->qs_force_tol);
+        return IBM_ERR_INVALID;
+    }
+    if (p->relax_descent && (!p->overdamped || p->relax_fire)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: relax_descent (preconditioned steepest descent) needs overdamped = true (it is %s) and relax_fire = false (it is %s): "
+                "choose one relaxation", p->overdamped ? "true" : "false", p->relax_fire ? "true" : "false");
         return IBM_ERR_INVALID;
     }
     if (p->relax_fire || p->quasi_static || p->implicit_dt > 0) {
@@ -2126,6 +2151,7 @@ static void ibm__dem_od_bound(ibm_dem *dem)
         }
         /* G[1] is the mobility 1 / zeta (overdamped) */
         if (K[k] * G[4 * k + 1] > worst) worst = K[k] * G[4 * k + 1];
+        dem->hstep[k] = K[k] > 0 ? dem->p.od_safety / K[k] : 0;   /* no link: no force, no step */
         if (K[k] > kmax) kmax = K[k];
     }
     dem->k_bound = kmax;   /* FIRE's step (equal fictitious masses) */
@@ -2153,11 +2179,11 @@ IBM__DEM_INLINE void ibm__dem_od_velocity(const ibm_dem *dem, ibm_real *P, const
 
 /* One overdamped Euler step over the agents (the walls first if the last
    evaluation left them), and whether some agent moved more than skin / 2. */
-IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP, const int WALLS, const int HELD)
+IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP, const int WALLS, const int HELD, const int DESC)
 {
     size_t i;
     const ibm_real dt = dem->dt_step, vmax = dem->p.max_disp / dem->dt_step, lim = 0.25 * dem->p.skin * dem->p.skin;
-    const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
+    const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0, *hstep = dem->hstep;
     int moved = 0;
     IBM_ASSERT(dem->packed);
     for (i = 0; i < n; i++) {
@@ -2166,10 +2192,28 @@ IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP
         ibm_real dx, dy, dz;
         if (WALLS) { double vs = 0, vt = 0; ibm__dem_walls1(dem, i, &vs, &vt); }
         if (HELD && G[3] != 0) { P[4] = 0; P[5] = 0; P[6] = 0; continue; }   /* the bed: held in place */
-        ibm__dem_od_velocity(dem, P, F, G, CAP, vmax);
-        P[0] += dt * P[4];
-        P[1] += dt * P[5];
-        P[2] += dt * P[6];
+        if (DESC) {
+            /* preconditioned steepest descent: the step od_safety / K_i along F_i;
+               the velocity slots hold the step's displacement (ibm__dem_undo
+               reads it; the call's end sets u + F / zeta) */
+            const ibm_real h = hstep[i];
+            P[4] = h * F[0]; P[5] = h * F[1]; P[6] = h * F[2];
+            if (CAP) {
+                ibm_real d2 = P[4] * P[4] + P[5] * P[5] + P[6] * P[6];
+                if (d2 > dem->p.max_disp * dem->p.max_disp) {
+                    ibm_real sc = dem->p.max_disp / sqrt(d2);
+                    P[4] *= sc; P[5] *= sc; P[6] *= sc;
+                }
+            }
+            P[0] += P[4];
+            P[1] += P[5];
+            P[2] += P[6];
+        } else {
+            ibm__dem_od_velocity(dem, P, F, G, CAP, vmax);
+            P[0] += dt * P[4];
+            P[1] += dt * P[5];
+            P[2] += dt * P[6];
+        }
         dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
         moved |= !(dx * dx + dy * dy + dz * dz <= lim);
     }
@@ -2184,12 +2228,16 @@ static bool ibm__dem_advance(ibm_dem *dem, ibm_pool *pool, bool pending)
     if (dem->p.overdamped) {
         const bool w = dem->walls_due;
         dem->walls_due = false;
-        if (dem->bed_on) return ibm__dem_advance_od_k(dem, n, cap, w, 1);   /* rare: flow with a held bed */
-        switch ((w ? 2 : 0) | (cap ? 1 : 0)) {
-        case 0: return ibm__dem_advance_od_k(dem, n, 0, 0, 0);
-        case 1: return ibm__dem_advance_od_k(dem, n, 1, 0, 0);
-        case 2: return ibm__dem_advance_od_k(dem, n, 0, 1, 0);
-        default: return ibm__dem_advance_od_k(dem, n, 1, 1, 0);
+        if (dem->bed_on) return ibm__dem_advance_od_k(dem, n, cap, w, 1, 0);   /* rare: flow with a held bed */
+        switch ((dem->descent_on ? 4 : 0) | (w ? 2 : 0) | (cap ? 1 : 0)) {
+        case 0: return ibm__dem_advance_od_k(dem, n, 0, 0, 0, 0);
+        case 1: return ibm__dem_advance_od_k(dem, n, 1, 0, 0, 0);
+        case 2: return ibm__dem_advance_od_k(dem, n, 0, 1, 0, 0);
+        case 3: return ibm__dem_advance_od_k(dem, n, 1, 1, 0, 0);
+        case 4: return ibm__dem_advance_od_k(dem, n, 0, 0, 0, 1);
+        case 5: return ibm__dem_advance_od_k(dem, n, 1, 0, 0, 1);
+        case 6: return ibm__dem_advance_od_k(dem, n, 0, 1, 0, 1);
+        default: return ibm__dem_advance_od_k(dem, n, 1, 1, 0, 1);
         }
     }
     if (!pending) ibm__dem_walls_now(dem, n);
@@ -2245,9 +2293,10 @@ static void ibm__dem_undo(ibm_dem *dem, ibm_pool *pool)
     for (i = 0; i < n; i++) {
         ibm_real *P = dem->P + 8 * i;
         const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
-        P[0] -= dem->dt_step * P[4];
-        P[1] -= dem->dt_step * P[5];
-        P[2] -= dem->dt_step * P[6];
+        const ibm_real h = dem->descent_on ? 1 : dem->dt_step;   /* descent: the slots hold the displacement */
+        P[0] -= h * P[4];
+        P[1] -= h * P[5];
+        P[2] -= h * P[6];
         if (dem->p.overdamped) continue;   /* v is recomputed from the forces at the next step */
         P[4] -= F[3] * F[0];
         P[5] -= F[3] * F[1];
@@ -2589,7 +2638,7 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
                 (unsigned long long)dem->steps_total, dem->dt_step);
         return IBM_ERR_NOT_FINITE;
     }
-    if (!call->fire) dem->time += dem->dt_step;   /* FIRE's time is fictitious */
+    if (!call->fire && !dem->descent_on) dem->time += dem->dt_step;   /* FIRE's and the descent's time are fictitious */
     dem->steps_total++;
     call->rep.steps++;
     if (dem->p.cluster_every > 0 && ibm__dem_detecting(dem) && call->rep.steps % dem->p.cluster_every == 0) {
@@ -2712,6 +2761,17 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
     IBM_ASSERT(dem && pool);
     bool rd;
     uint32_t ce;
+    if (dem->p.relax_descent && dem->p.shear_rate == 0 && dem->p.overdamped) {
+        /* the dashpots off for the call: they act on velocities, which are
+           fictitious on the descent's path (at rest they vanish: the same equilibrium) */
+        gn = dem->p.gamma_n; gt = dem->p.gamma_t;
+        dem->p.gamma_n = 0; dem->p.gamma_t = 0;
+        dem->descent_on = true;
+        r = ibm__dem_relax_run(dem, pool, report, NULL);
+        dem->p.gamma_n = gn; dem->p.gamma_t = gt;
+        dem->descent_on = false;
+        return r;
+    }
     if (!ibm__dem_use_fire(dem)) return ibm__dem_relax_run(dem, pool, report, NULL);
     /* the dashpots off for the call (see "FIRE minimisation"), the FIRE list builds with the stiffness bound */
     gn = dem->p.gamma_n; gt = dem->p.gamma_t;

@@ -858,6 +858,91 @@ static void test_overdamped_energy_descends(void **state)
     }
 }
 
+static uint64_t pool_hash(const ibm_pool *p);
+
+/* Preconditioned steepest descent (relax_descent): x_i += (s / K_i) F_i.
+   With D = diag(K_i) and K_i the Gershgorin row sum of agent i's blocks of
+   the stiffness H (its diagonal block's norm plus its links', each at most
+   K_i), the rows of D^-1 H sum to at most 2, so lambda_max(D^-1 H) <= 2 and
+   E(x + s D^-1 F) <= E - s F'D^-1 F (1 - s lambda_max / 2): E never rises for
+   s <= 1 (the same argument as for the overdamped step, with each agent's
+   own bound instead of the worst agent's). One relax call of max_steps 1 is
+   one step; E must not rise over 300 of them at s = 0.5 and 1 on the dense
+   polydisperse packing, and it must fall faster than by the overdamped
+   steps (the point of the method: each agent at its own bound). With flow
+   the option changes nothing (the path is physical): the same bits. */
+static void test_descent_energy_descends(void **state)
+{
+    const size_t n = 200;
+    const double L = 6.0, kn = 2000;
+    const double safety[2] = { 0.5, 1.0 };
+    int c;
+    (void)state;
+    for (c = 0; c < 2; c++) {
+        double Eend[2];
+        int m;
+        for (m = 0; m < 2; m++) {   /* descent, then the overdamped steps from the same start */
+            tpool *t = tpool_new(n);
+            ibm_dem_desc d = reduced_desc(n, L, L);
+            ibm_dem *dem = NULL;
+            ibm_dem_report rep;
+            int k;
+            double E, E0;
+            add_polydisperse(&t->p, n, L, 7);
+            d.params.overdamped = true;
+            d.params.od_safety = safety[c];
+            d.params.gamma_n = 0;
+            d.params.viscous = 5.0;
+            d.params.dt = 1.0;
+            d.params.relax_descent = m == 0;
+            d.params.max_steps = 1;
+            d.params.pressure_tol = 1e-30;
+            assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+            E0 = E = contact_energy(&t->p, kn, L);
+            for (k = 0; k < 300; k++) {
+                double En;
+                assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+                assert_true(rep.steps == 1 && !rep.fire);
+                En = contact_energy(&t->p, kn, L);
+                /* 1e-12 relative: the rounding of a sum of a few hundred terms */
+                assert_true(En <= E * (1 + 1e-12));
+                E = En;
+            }
+            assert_true(E < 0.5 * E0);
+            if (m == 0) assert_true(dem->time == 0);   /* the descent's path is fictitious: the clock stays */
+            Eend[m] = E;
+            ibm_dem_destroy(dem);
+            tpool_free(t);
+        }
+        print_message("descent at od_safety %.1f: energy after 300 steps %.3g, overdamped steps %.3g\n", safety[c], Eend[0], Eend[1]);
+        assert_true(Eend[0] < Eend[1]);
+    }
+    {
+        /* with flow the integrator runs: relax_descent gives the bits of the run without it */
+        uint64_t h[2];
+        int m;
+        for (m = 0; m < 2; m++) {
+            tpool *t = tpool_new(n);
+            ibm_dem_desc d = reduced_desc(n, L, L);
+            ibm_dem *dem = NULL;
+            add_polydisperse(&t->p, n, L, 7);
+            d.params.overdamped = true;
+            d.params.gamma_n = 0;
+            d.params.mu = 1.0;
+            d.params.dt = 1.0;
+            d.params.shear_rate = 0.2;
+            d.params.relax_descent = m == 1;
+            d.params.max_steps = 500;
+            assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+            assert_int_equal(ibm_dem_relax(dem, &t->p, NULL), IBM_OK);
+            h[m] = pool_hash(&t->p);
+            ibm_dem_destroy(dem);
+            tpool_free(t);
+        }
+        assert_true(h[0] == h[1]);
+    }
+}
+
 /* ---- FIRE minimisation (relax without flow) ------------------------------------------ */
 
 /* Brute-force forces (Hooke contacts and the substratum, periodic x, y):
@@ -907,11 +992,11 @@ static void test_fire_packing(void **state)
 {
     const size_t n = 200;
     const double L = 6.0, kn = 2000;
-    uint64_t steps[2];
-    double E[2];
+    uint64_t steps[3];
+    double E[3];
     int c;
     (void)state;
-    for (c = 0; c < 2; c++) {
+    for (c = 0; c < 3; c++) {   /* overdamped dynamics, FIRE, preconditioned descent */
         tpool *t = tpool_new(n);
         ibm_dem_desc d = reduced_desc(n, L, L);
         ibm_dem *dem = NULL;
@@ -924,6 +1009,7 @@ static void test_fire_packing(void **state)
         d.params.viscous = 5.0;
         d.params.dt = 1.0;
         d.params.relax_fire = c == 1;
+        d.params.relax_descent = c == 2;
         d.params.max_steps = 1000000;
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
         assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
@@ -947,8 +1033,9 @@ static void test_fire_packing(void **state)
         ibm_dem_destroy(dem);
         tpool_free(t);
     }
-    print_message("FIRE packing (200 agents): overdamped %llu steps, FIRE %llu steps (%.1fx fewer); energies %.3g, %.3g\n",
-                  (unsigned long long)steps[0], (unsigned long long)steps[1], (double)steps[0] / (double)steps[1], E[0], E[1]);
+    print_message("FIRE packing (200 agents): overdamped %llu steps, FIRE %llu steps (%.1fx fewer), descent %llu steps (%.1fx fewer); "
+                  "energies %.3g, %.3g, %.3g\n", (unsigned long long)steps[0], (unsigned long long)steps[1], (double)steps[0] / (double)steps[1],
+                  (unsigned long long)steps[2], (double)steps[0] / (double)steps[2], E[0], E[1], E[2]);
     /* FIRE's gain on a jammed start: steepest descent needs of order
        (the condition number) steps, FIRE of order its square root. Here
        the measured ratio is printed; 3x fewer is the floor asserted (a
@@ -1159,6 +1246,15 @@ static void test_fire_bad_params(void **state)
     assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
     assert_non_null(strstr(lb.last, "mu > 0"));
     assert_false(dem->p.quasi_static);
+    /* the descent needs the overdamped model, and is one relaxation, not two */
+    p = d.params;
+    p.relax_descent = true;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "relax_descent (preconditioned steepest descent) needs overdamped = true (it is false)"));
+    p.overdamped = true; p.gamma_n = 0; p.viscous = 5; p.relax_fire = true;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "relax_fire = false (it is true)"));
+    assert_false(dem->p.relax_descent);
     ibm_dem_destroy(dem);
 }
 
@@ -2198,6 +2294,7 @@ int main(void)
         cmocka_unit_test(test_shear_drag),
         cmocka_unit_test(test_overdamped_wall_pair_and_flow),
         cmocka_unit_test(test_overdamped_energy_descends),
+        cmocka_unit_test(test_descent_energy_descends),
         cmocka_unit_test(test_fire_packing),
         cmocka_unit_test(test_fire_pair_touches),
         cmocka_unit_test(test_fire_eps_chain),

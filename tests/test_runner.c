@@ -347,6 +347,8 @@ static void test_error_rules(void **state)
           { "[domain] boundary_x", "open needs [mechanics] enabled = true", NULL } },
         { "shear flow without mechanics", "--set flow.shear_rate=1", { "[flow] shear_rate", "1 1/s needs [mechanics] enabled = true", NULL } },
         { "flow duration without a shear rate", "--set flow.duration=100", { "[flow] duration", "100 s is set but shear_rate is 0", NULL } },
+        { "descent relaxation with Verlet", "--set mechanics.enabled=true --set mechanics.integrator=verlet --set mechanics.relaxation=descent",
+          { "[mechanics] relaxation", "descent needs integrator = overdamped", NULL } },
         { "implicit steps without mechanics_time", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.implicit_dt=0.1",
           { "[flow] implicit_dt", "0.1 s is set but mechanics_time is 0", NULL } },
         { "implicit steps with Verlet", "--set mechanics.enabled=true --set mechanics.integrator=verlet --set flow.shear_rate=1 "
@@ -643,12 +645,14 @@ static double ledger_gap(const table *t, int r, double m0)
    total mass bounds their rounding. */
 static void test_run_mass_balance(void **state)
 {
+    int v;
+    (void)state;
+    for (v = 0; v < 2; v++) {   /* the default relaxation, and the preconditioned descent */
     char dir[512], path[600];
     table t;
     int r;
     double m0;
-    (void)state;
-    run_tiny("run_a", NULL, dir, sizeof dir);
+    run_tiny(v ? "run_descent" : "run_a", v ? "--set mechanics.relaxation=descent" : NULL, dir, sizeof dir);
     snprintf(path, sizeof path, "%s/stats.csv", dir);
     read_csv(path, &t);
     assert_int_equal(t.rows, 17);                 /* step 0 and 16 steps of 1000 s */
@@ -662,11 +666,14 @@ static void test_run_mass_balance(void **state)
         assert_true(fabs(cell(&t, r, "biomass_HET") + cell(&t, r, "biomass_EPS") + cell(&t, r, "biomass_inert") +
                          cell(&t, r, "eps_shell_mass") - cell(&t, r, "total_mass")) <= 1e-12 * cell(&t, r, "total_mass"));
         assert_true(cell(&t, r, "agents") == cell(&t, r, "agents_HET") + cell(&t, r, "agents_EPS") + cell(&t, r, "agents_inert"));
+        /* every relaxation reached the module's pressure tolerance, 1 Pa (tiny.ini sets neither it nor the step cap) */
+        assert_true(fabs(cell(&t, r, "pressure")) < 1.0);
     }
     assert_true(cell(&t, t.rows - 1, "agents") > 4);       /* it grew and divided */
     assert_true(cell(&t, t.rows - 1, "divisions") > 0);
     assert_true(cell(&t, t.rows - 1, "relax_steps") > 0);  /* the mechanics ran */
     free(t.v);
+    }
 }
 
 /* Quasi-static shear ([flow] quasi_static) on tiny.ini with an open x

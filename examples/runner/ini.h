@@ -41,7 +41,7 @@ enum { RN_KIN_TABLE1 = 0, RN_KIN_NITRIFIER = 1 };
 enum { RN_LAYOUT_EVEN = 0, RN_LAYOUT_RANDOM = 1, RN_LAYOUT_CENTER = 2, RN_LAYOUT_CLUSTER = 3 };
 enum { RN_CONTACT_HOOKE = 0, RN_CONTACT_HERTZ = 1 };
 enum { RN_OVERDAMPED = 0, RN_VERLET = 1 };
-enum { RN_RELAX_FIRE = 0, RN_RELAX_DYNAMICS = 1 };
+enum { RN_RELAX_FIRE = 0, RN_RELAX_DYNAMICS = 1, RN_RELAX_DESCENT = 2 };
 enum { RN_SOLVER_MULTIGRID = 0, RN_SOLVER_SOR = 1, RN_SOLVER_JACOBI = 2, RN_SOLVER_EXPLICIT = 3 };
 enum { RN_COUPLING_VOXEL = 0, RN_COUPLING_CIC = 1 };
 enum { RN_FLOCS_AUTO = 0, RN_FLOCS_ON = 1, RN_FLOCS_OFF = 2 };
@@ -185,8 +185,8 @@ static const rn_key rn_keys[] = {
     RN_R("mechanics", "k_eps", 5e9, 0, 1e15, 0, "1/s^2", k_eps, "EPS adhesion stiffness per EPS mass (Eq. 5); 0: no adhesion"),
     RN_E("mechanics", "integrator", RN_OVERDAMPED, "overdamped|verlet", mech_integrator,
          "overdamped: zeta dx/dt = F + drag (the inertia-free limit of Eq. 3, Stokes friction zeta = 6 pi mu r), explicit Euler at a step from the stability bound; verlet: Eq. 3 with inertia (velocity Verlet, NUFEB's integration)"),
-    RN_E("mechanics", "relaxation", RN_RELAX_DYNAMICS, "fire|dynamics", mech_relax,
-         "without flow: fire minimises to an equilibrium (FIRE, Bitzek et al. 2006; far fewer steps on a dense film, but a pair that separates may end apart by up to one step instead of touching); dynamics runs the integrator; with flow the integrator always runs"),
+    RN_E("mechanics", "relaxation", RN_RELAX_DYNAMICS, "fire|dynamics|descent", mech_relax,
+         "without flow: fire minimises to an equilibrium (FIRE, Bitzek et al. 2006; far fewer steps on a dense film, but a pair that separates may end apart by up to one step instead of touching); dynamics runs the integrator; descent (overdamped only) moves each agent od_safety / K_i along its force, K_i its stiffness bound (preconditioned steepest descent: the same fixed points F = 0 by another path; 2.2x fewer steps on make run); with flow the integrator always runs"),
     RN_R("mechanics", "od_safety", 0.9, 0, 1, RN_LO_OPEN, "-", od_safety, "overdamped: the step as a fraction of the stability bound (Gershgorin)"),
     RN_R("mechanics", "dt", 0, 0, 1, 0, "s", mech_dt, "DEM time step (verlet) or its cap (overdamped); 0: verlet 1e-7 s, overdamped no cap"),
     RN_R("mechanics", "pressure_tolerance", 0, 0, 1e6, 0, "Pa", pressure_tol, "relaxation ends when the growth-induced pressure is below this; 0: the module's default"),
@@ -678,6 +678,11 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
     if (s->flow_qs && s->flow_mech_time > 0) {
         rn_key_error(o, "flow", "quasi_static", "true together with mechanics_time = %g s: a step either relaxes to the "
                      "equilibrium under the load or runs a stretch of DEM time; set one of them", s->flow_mech_time);
+        return -1;
+    }
+    if (s->mech_relax == RN_RELAX_DESCENT && s->mech_integrator != RN_OVERDAMPED) {
+        rn_key_error(o, "mechanics", "relaxation", "descent needs integrator = overdamped (it is a step of the overdamped model "
+                     "with a step per agent)");
         return -1;
     }
     if (s->flow_implicit_dt > 0 && s->flow_mech_time == 0) {
