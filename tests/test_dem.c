@@ -807,6 +807,19 @@ static double add_polydisperse(ibm_pool *p, size_t n, double L, uint64_t seed)
     return V;
 }
 
+/* The overdamped settings of the polydisperse-packing tests: no dashpot,
+   a viscous friction of 5, no cap on the step from the stability bound. */
+static ibm_dem_desc packing_desc(size_t n, double L, double od_safety)
+{
+    ibm_dem_desc d = reduced_desc(n, L, L);
+    d.params.overdamped = true;
+    d.params.od_safety = od_safety;
+    d.params.gamma_n = 0;
+    d.params.viscous = 5.0;
+    d.params.dt = 1.0;
+    return d;
+}
+
 /* Gradient descent in the mobility metric, x -= dt M grad E, lowers E at
    every step when dt lambda_max(M H) < 2 (E(x - dt M g) <= E - dt g'Mg
    (1 - dt lambda_max / 2)). The step from the Gershgorin bound gives
@@ -821,17 +834,12 @@ static void test_overdamped_energy_descends(void **state)
     (void)state;
     for (c = 0; c < 2; c++) {
         tpool *t = tpool_new(n);
-        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem_desc d = packing_desc(n, L, safety[c]);
         ibm_dem *dem = NULL;
         ibm_dem_report rep;
         int k;
         double E, E0, P0;
         add_polydisperse(&t->p, n, L, 7);
-        d.params.overdamped = true;
-        d.params.od_safety = safety[c];
-        d.params.gamma_n = 0;
-        d.params.viscous = 5.0;
-        d.params.dt = 1.0;
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
         E0 = E = contact_energy(&t->p, kn, L);
         assert_true(E0 > 0);
@@ -883,17 +891,12 @@ static void test_descent_energy_descends(void **state)
         int m;
         for (m = 0; m < 2; m++) {   /* descent, then the overdamped steps from the same start */
             tpool *t = tpool_new(n);
-            ibm_dem_desc d = reduced_desc(n, L, L);
+            ibm_dem_desc d = packing_desc(n, L, safety[c]);
             ibm_dem *dem = NULL;
             ibm_dem_report rep;
             int k;
             double E, E0;
             add_polydisperse(&t->p, n, L, 7);
-            d.params.overdamped = true;
-            d.params.od_safety = safety[c];
-            d.params.gamma_n = 0;
-            d.params.viscous = 5.0;
-            d.params.dt = 1.0;
             d.params.relax_descent = m == 0;
             d.params.max_steps = 1;
             d.params.pressure_tol = 1e-30;
@@ -998,16 +1001,11 @@ static void test_fire_packing(void **state)
     (void)state;
     for (c = 0; c < 3; c++) {   /* overdamped dynamics, FIRE, preconditioned descent */
         tpool *t = tpool_new(n);
-        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem_desc d = packing_desc(n, L, 0.9);   /* overdamped: the integrator the FIRE run would fall back to */
         ibm_dem *dem = NULL;
         ibm_dem_report rep;
         size_t i;
         double P0, W, V = add_polydisperse(&t->p, n, L, 7), fmax, dmin;
-        d.params.overdamped = true;   /* the integrator the FIRE run would fall back to */
-        d.params.od_safety = 0.9;
-        d.params.gamma_n = 0;
-        d.params.viscous = 5.0;
-        d.params.dt = 1.0;
         d.params.relax_fire = c == 1;
         d.params.relax_descent = c == 2;
         d.params.max_steps = 1000000;
