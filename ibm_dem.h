@@ -277,7 +277,10 @@
        when the box would need more). ibm_dem_mem_size() then ibm_dem_init()
        on one block, or ibm_dem_create()/ibm_dem_destroy() with IBM_MALLOC.
        No function allocates in a step. ibm_dem_bytes_per_agent() tells the
-       cost (about 200 bytes of it are the packed state of a call).
+       cost (about 200 bytes of it are the packed state of a call; a dem
+       created overdamped adds 8 for the descent's per-agent steps, one
+       created with implicit_dt > 0 adds 24 for the anchors: options set
+       later by ibm_dem_set_params that need them are refused).
 
    ERRORS
        IBM_ERR_INVALID for a bad parameter (the message names the value and
@@ -476,6 +479,7 @@ typedef struct ibm_dem {
     unsigned char *held;      /* quasi-static: below anchor_height at the start of the call, held in place */
     ibm_real *xa, *ya, *za;   /* implicit steps: the positions at the start of the step (pool order; anchor_cap of them) */
     size_t anchor_cap;        /* capacity when implicit_dt > 0 at create, else 0 */
+    size_t hstep_cap;         /* capacity when overdamped at create, else 0 */
     bool anchors_on;          /* an implicit step is running: xa, ya, za follow the pool's permutations and removals */
     uint32_t *cell, *ord, *nb_start, *uf;
     uint32_t *nb;             /* max_neighbors: j | image code << 28 */
@@ -491,7 +495,7 @@ typedef struct ibm_dem {
     ibm_real *P, *P2;         /* 8 per agent: x, y, z, outer radius, vx, vy, vz, m; P2 scratch */
     ibm_real *F;              /* 4 per agent: fx, fy, fz, dt / (2 m) */
     ibm_real *G;              /* 4 per agent: EPS mass, drag decay, drag u weight, 0 */
-    ibm_real *hstep;          /* per slot: od_safety / K_i of the last overdamped list build (the descent's step, m/N) */
+    ibm_real *hstep;          /* per slot: od_safety / K_i of the last overdamped list build (the descent's step, m/N; hstep_cap of them) */
     uint32_t *pidx, *inv;     /* slot -> pool index, pool index -> slot */
     bool packed;              /* P, F hold the state; the pool's positions, velocities, forces are stale */
     bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
@@ -709,13 +713,19 @@ static size_t ibm__dem_cells_of(const ibm_dem_desc *d)
     return d->max_cells ? d->max_cells : 2u * d->capacity + 4096u;
 }
 
+/* The descent's per-agent steps: only a dem created overdamped pays for them. */
+static size_t ibm__dem_hsteps_of(const ibm_dem_desc *d)
+{
+    return d->params.overdamped ? d->capacity : 0;
+}
+
 /* Agents with anchors: only a dem created for implicit steps pays for them. */
 static size_t ibm__dem_anchors_of(const ibm_dem_desc *d)
 {
     return d->params.implicit_dt > 0 ? d->capacity : 0;
 }
 
-static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nbmax, size_t cells, size_t anch)
+static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nbmax, size_t cells, size_t anch, size_t hs)
 {
     size_t R = cap * sizeof(ibm_real), U = cap * sizeof(uint32_t), Q = cap * sizeof(uint64_t);
     m->x0 = (ibm_real *)ibm__dem_take(a, R);
@@ -749,13 +759,14 @@ static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nb
     m->P2 = (ibm_real *)ibm__dem_take(a, 8 * R);
     m->F = (ibm_real *)ibm__dem_take(a, 4 * R);
     m->G = (ibm_real *)ibm__dem_take(a, 4 * R);
-    m->hstep = (ibm_real *)ibm__dem_take(a, R);
+    m->hstep = (ibm_real *)ibm__dem_take(a, hs * sizeof(ibm_real));
     m->pidx = (uint32_t *)ibm__dem_take(a, U);
     m->inv = (uint32_t *)ibm__dem_take(a, U);
     m->xa = (ibm_real *)ibm__dem_take(a, anch * sizeof(ibm_real));
     m->ya = (ibm_real *)ibm__dem_take(a, anch * sizeof(ibm_real));
     m->za = (ibm_real *)ibm__dem_take(a, anch * sizeof(ibm_real));
     m->anchor_cap = anch;
+    m->hstep_cap = hs;
 }
 
 IBM_API size_t ibm_dem_mem_size(const ibm_dem_desc *d)
@@ -764,7 +775,7 @@ IBM_API size_t ibm_dem_mem_size(const ibm_dem_desc *d)
     ibm__dem_arena a;
     IBM_ASSERT(d);
     a.base = NULL; a.off = 0;
-    ibm__dem_layout(&m, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d), ibm__dem_anchors_of(d));
+    ibm__dem_layout(&m, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d), ibm__dem_anchors_of(d), ibm__dem_hsteps_of(d));
     return a.off + 64u;
 }
 
@@ -825,7 +836,7 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
     pad = (64u - (size_t)((uintptr_t)mem & 63u)) & 63u;
     a.base = (char *)mem + pad;
     a.off = 0;
-    ibm__dem_layout(out, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d), ibm__dem_anchors_of(d));
+    ibm__dem_layout(out, &a, d->capacity, ibm__dem_neighbors_of(d), ibm__dem_cells_of(d), ibm__dem_anchors_of(d), ibm__dem_hsteps_of(d));
     memset(out->held, 0, d->capacity);   /* no bed until a call under flow sets one */
     out->p = d->params;
     out->dt_step = d->params.dt;
@@ -998,6 +1009,11 @@ IBM_API ibm_result ibm_dem_set_params(ibm_dem *dem, const ibm_dem_params *p)
     if (p->implicit_dt > 0 && dem->anchor_cap < dem->capacity) {
         ibm_log(&dem->log, IBM_LOG_ERROR, "dem: implicit_dt %g s set after create: the dem was created with implicit_dt 0, "
                 "so it has no room for the steps' anchors; set implicit_dt > 0 in the desc's params at create", (double)p->implicit_dt);
+        return IBM_ERR_INVALID;
+    }
+    if (p->relax_descent && dem->hstep_cap < dem->capacity) {
+        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: relax_descent set after create on a dem created with overdamped = false, "
+                "which has no room for the per-agent steps; create it with overdamped = true");
         return IBM_ERR_INVALID;
     }
     dem->p = *p;
@@ -2151,7 +2167,7 @@ static void ibm__dem_od_bound(ibm_dem *dem)
         }
         /* G[1] is the mobility 1 / zeta (overdamped) */
         if (K[k] * G[4 * k + 1] > worst) worst = K[k] * G[4 * k + 1];
-        dem->hstep[k] = K[k] > 0 ? dem->p.od_safety / K[k] : 0;   /* no link: no force, no step */
+        if (dem->hstep_cap) dem->hstep[k] = K[k] > 0 ? dem->p.od_safety / K[k] : 0;   /* no link: no force, no step */
         if (K[k] > kmax) kmax = K[k];
     }
     dem->k_bound = kmax;   /* FIRE's step (equal fictitious masses) */

@@ -1252,6 +1252,9 @@ static void test_fire_bad_params(void **state)
     p.overdamped = true; p.gamma_n = 0; p.viscous = 5; p.relax_fire = true;
     assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
     assert_non_null(strstr(lb.last, "relax_fire = false (it is true)"));
+    p.relax_fire = false;   /* valid now, but this dem was created Verlet: no room for the per-agent steps */
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "relax_descent set after create on a dem created with overdamped = false"));
     assert_false(dem->p.relax_descent);
     ibm_dem_destroy(dem);
 }
