@@ -643,16 +643,13 @@ static double ledger_gap(const table *t, int r, double m0)
    was lost and removed, plus the EPS made, minus what left the box. The sums
    are of O(100) terms of similar size written with 17 digits, so 1e-12 of the
    total mass bounds their rounding. */
-static void test_run_mass_balance(void **state)
+static void check_mass_balance(const char *name, const char *extra)
 {
-    int v;
-    (void)state;
-    for (v = 0; v < 2; v++) {   /* the default relaxation, and the preconditioned descent */
     char dir[512], path[600];
     table t;
     int r;
     double m0;
-    run_tiny(v ? "run_descent" : "run_a", v ? "--set mechanics.relaxation=descent" : NULL, dir, sizeof dir);
+    run_tiny(name, extra, dir, sizeof dir);
     snprintf(path, sizeof path, "%s/stats.csv", dir);
     read_csv(path, &t);
     assert_int_equal(t.rows, 17);                 /* step 0 and 16 steps of 1000 s */
@@ -673,7 +670,14 @@ static void test_run_mass_balance(void **state)
     assert_true(cell(&t, t.rows - 1, "divisions") > 0);
     assert_true(cell(&t, t.rows - 1, "relax_steps") > 0);  /* the mechanics ran */
     free(t.v);
-    }
+}
+
+/* The default relaxation, and the preconditioned descent. */
+static void test_run_mass_balance(void **state)
+{
+    (void)state;
+    check_mass_balance("run_a", NULL);
+    check_mass_balance("run_descent", "--set mechanics.relaxation=descent");
 }
 
 /* Quasi-static shear ([flow] quasi_static) on tiny.ini with an open x
