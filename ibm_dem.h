@@ -495,7 +495,7 @@ typedef struct ibm_dem {
     ibm_real *P, *P2;         /* 8 per agent: x, y, z, outer radius, vx, vy, vz, m; P2 scratch */
     ibm_real *F;              /* 4 per agent: fx, fy, fz, dt / (2 m) */
     ibm_real *G;              /* 4 per agent: EPS mass, drag decay, drag u weight, 0 */
-    ibm_real *hstep;          /* per slot: od_safety / K_i of the last overdamped list build (the descent's step, m/N; hstep_cap of them) */
+    ibm_real *hstep;          /* per slot: od_safety / K_i of the last list build of a descent (the step, m/N; hstep_cap of them) */
     uint32_t *pidx, *inv;     /* slot -> pool index, pool index -> slot */
     bool packed;              /* P, F hold the state; the pool's positions, velocities, forces are stale */
     bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
@@ -2167,7 +2167,7 @@ static void ibm__dem_od_bound(ibm_dem *dem)
         }
         /* G[1] is the mobility 1 / zeta (overdamped) */
         if (K[k] * G[4 * k + 1] > worst) worst = K[k] * G[4 * k + 1];
-        if (dem->hstep_cap) dem->hstep[k] = K[k] > 0 ? dem->p.od_safety / K[k] : 0;   /* no link: no force, no step */
+        if (dem->descent_on) dem->hstep[k] = K[k] > 0 ? dem->p.od_safety / K[k] : 0;   /* no link: no force, no step */
         if (K[k] > kmax) kmax = K[k];
     }
     dem->k_bound = kmax;   /* FIRE's step (equal fictitious masses) */
@@ -2304,12 +2304,12 @@ static void ibm__dem_undo(ibm_dem *dem, ibm_pool *pool)
 {
     size_t i, n = pool->count;
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0;
+    const ibm_real h = dem->descent_on ? 1 : dem->dt_step;   /* descent: the slots hold the displacement */
     if (!dem->packed) ibm__dem_pack(dem, pool);
     ibm__dem_walls_now(dem, n);
     for (i = 0; i < n; i++) {
         ibm_real *P = dem->P + 8 * i;
         const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
-        const ibm_real h = dem->descent_on ? 1 : dem->dt_step;   /* descent: the slots hold the displacement */
         P[0] -= h * P[4];
         P[1] -= h * P[5];
         P[2] -= h * P[6];

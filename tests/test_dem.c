@@ -820,38 +820,48 @@ static ibm_dem_desc packing_desc(size_t n, double L, double od_safety)
     return d;
 }
 
-/* Gradient descent in the mobility metric, x -= dt M grad E, lowers E at
-   every step when dt lambda_max(M H) < 2 (E(x - dt M g) <= E - dt g'Mg
-   (1 - dt lambda_max / 2)). The step from the Gershgorin bound gives
-   dt lambda_max <= 2 od_safety, so E must never rise, even at od_safety = 1
-   on a dense polydisperse packing; and relax must reach the pressure target. */
-static void test_overdamped_energy_descends(void **state)
+static uint64_t pool_hash(const ibm_pool *p);
+
+/* 300 steps of the overdamped dynamics (descent = 0: ibm_dem_steps) or of
+   the preconditioned descent (descent = 1: relax calls of max_steps 1) on
+   the dense polydisperse packing; asserts that the contact energy never
+   rises and ends below half its start, and returns it. The overdamped run
+   then relaxes to 1e-3 of its pressure (the target must be reached); the
+   descent's clock must not move (its path is fictitious). */
+static double energy_descends(double od_safety, int descent)
 {
     const size_t n = 200;
     const double L = 6.0, kn = 2000;
-    const double safety[2] = { 0.5, 1.0 };
-    int c;
-    (void)state;
-    for (c = 0; c < 2; c++) {
-        tpool *t = tpool_new(n);
-        ibm_dem_desc d = packing_desc(n, L, safety[c]);
-        ibm_dem *dem = NULL;
-        ibm_dem_report rep;
-        int k;
-        double E, E0, P0;
-        add_polydisperse(&t->p, n, L, 7);
-        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-        E0 = E = contact_energy(&t->p, kn, L);
-        assert_true(E0 > 0);
-        for (k = 0; k < 300; k++) {
-            double En;
+    tpool *t = tpool_new(n);
+    ibm_dem_desc d = packing_desc(n, L, od_safety);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    int k;
+    double E, E0, P0;
+    add_polydisperse(&t->p, n, L, 7);
+    d.params.relax_descent = descent != 0;
+    d.params.max_steps = 1;        /* descent: one relax call is one step */
+    d.params.pressure_tol = 1e-30;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    E0 = E = contact_energy(&t->p, kn, L);
+    assert_true(E0 > 0);
+    for (k = 0; k < 300; k++) {
+        double En;
+        if (descent) {
+            assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+            assert_true(rep.steps == 1 && !rep.fire);
+        } else {
             assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
-            En = contact_energy(&t->p, kn, L);
-            /* 1e-12 relative: the rounding of a sum of a few hundred terms */
-            assert_true(En <= E * (1 + 1e-12));
-            E = En;
         }
-        assert_true(E < 0.5 * E0);
+        En = contact_energy(&t->p, kn, L);
+        /* 1e-12 relative: the rounding of a sum of a few hundred terms */
+        assert_true(En <= E * (1 + 1e-12));
+        E = En;
+    }
+    assert_true(E < 0.5 * E0);
+    if (descent) {
+        assert_true(dem->time == 0);
+    } else {
         assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
         P0 = ibm_dem_pressure(dem);
         d.params.pressure_tol = 1e-3 * fabs(P0);
@@ -861,67 +871,38 @@ static void test_overdamped_energy_descends(void **state)
         assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
         assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
         assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * fabs(P0));
-        ibm_dem_destroy(dem);
-        tpool_free(t);
     }
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+    return E;
 }
 
-static uint64_t pool_hash(const ibm_pool *p);
-
-/* Preconditioned steepest descent (relax_descent): x_i += (s / K_i) F_i.
-   With D = diag(K_i) and K_i the Gershgorin row sum of agent i's blocks of
-   the stiffness H (its diagonal block's norm plus its links', each at most
-   K_i), the rows of D^-1 H sum to at most 2, so lambda_max(D^-1 H) <= 2 and
-   E(x + s D^-1 F) <= E - s F'D^-1 F (1 - s lambda_max / 2): E never rises for
-   s <= 1 (the same argument as for the overdamped step, with each agent's
-   own bound instead of the worst agent's). One relax call of max_steps 1 is
-   one step; E must not rise over 300 of them at s = 0.5 and 1 on the dense
-   polydisperse packing, and it must fall faster than by the overdamped
-   steps (the point of the method: each agent at its own bound). With flow
-   the option changes nothing (the path is physical): the same bits. */
-static void test_descent_energy_descends(void **state)
+/* Gradient descent in the mobility metric, x -= dt M grad E, lowers E at
+   every step when dt lambda_max(M H) < 2 (E(x - dt M g) <= E - dt g'Mg
+   (1 - dt lambda_max / 2)). The step from the Gershgorin bound gives
+   dt lambda_max <= 2 od_safety, so E must never rise, even at od_safety = 1
+   on a dense polydisperse packing; and relax must reach the pressure target.
+   The preconditioned descent (relax_descent), x_i += (s / K_i) F_i: with D =
+   diag(K_i) and K_i the Gershgorin row sum of agent i's blocks of the
+   stiffness H (its diagonal block's norm plus its links', each at most K_i),
+   the rows of D^-1 H sum to at most 2, so lambda_max(D^-1 H) <= 2 and E never
+   rises for s <= 1 either (each agent at its own bound instead of the worst
+   agent's). From the same start it must end lower than the overdamped steps
+   (the point of the method). With flow the option changes nothing (the path
+   is physical): the same bits as without it. */
+static void test_overdamped_energy_descends(void **state)
 {
-    const size_t n = 200;
-    const double L = 6.0, kn = 2000;
     const double safety[2] = { 0.5, 1.0 };
     int c;
     (void)state;
     for (c = 0; c < 2; c++) {
-        double Eend[2];
-        int m;
-        for (m = 0; m < 2; m++) {   /* descent, then the overdamped steps from the same start */
-            tpool *t = tpool_new(n);
-            ibm_dem_desc d = packing_desc(n, L, safety[c]);
-            ibm_dem *dem = NULL;
-            ibm_dem_report rep;
-            int k;
-            double E, E0;
-            add_polydisperse(&t->p, n, L, 7);
-            d.params.relax_descent = m == 0;
-            d.params.max_steps = 1;
-            d.params.pressure_tol = 1e-30;
-            assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-            E0 = E = contact_energy(&t->p, kn, L);
-            for (k = 0; k < 300; k++) {
-                double En;
-                assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
-                assert_true(rep.steps == 1 && !rep.fire);
-                En = contact_energy(&t->p, kn, L);
-                /* 1e-12 relative: the rounding of a sum of a few hundred terms */
-                assert_true(En <= E * (1 + 1e-12));
-                E = En;
-            }
-            assert_true(E < 0.5 * E0);
-            if (m == 0) assert_true(dem->time == 0);   /* the descent's path is fictitious: the clock stays */
-            Eend[m] = E;
-            ibm_dem_destroy(dem);
-            tpool_free(t);
-        }
-        print_message("descent at od_safety %.1f: energy after 300 steps %.3g, overdamped steps %.3g\n", safety[c], Eend[0], Eend[1]);
-        assert_true(Eend[0] < Eend[1]);
+        const double E_od = energy_descends(safety[c], 0), E_desc = energy_descends(safety[c], 1);
+        print_message("energy after 300 steps at od_safety %.1f: overdamped %.3g, descent %.3g\n", safety[c], E_od, E_desc);
+        assert_true(E_desc < E_od);
     }
     {
-        /* with flow the integrator runs: relax_descent gives the bits of the run without it */
+        const size_t n = 200;
+        const double L = 6.0;
         uint64_t h[2];
         int m;
         for (m = 0; m < 2; m++) {
@@ -983,13 +964,14 @@ static double max_force(const ibm_pool *p, double kn, double L, double *dmin)
 /* The polydisperse packing of test_overdamped_energy_descends (200
    spheres of radius 0.3 to 0.6 dropped into 6 x 6 x 2, about twice the
    volume the layer can hold without overlap), relaxed from the same start
-   by the overdamped dynamics and by FIRE to the same pressure tolerance.
+   by the overdamped dynamics, by FIRE and by the preconditioned descent to
+   the same pressure tolerance.
    Independent checks of the end state: with only repulsive terms the
    virial W = sum d kn delta (contacts) + z kn delta (wall) is a sum of
    positive terms and 3 V |P| = W, so every overlap term is below W: the
    largest force on an agent is at most W / d_min (d_min the smallest
    contact distance), and the energy E = sum kn delta^2 / 2 <=
-   W^2 / (2 kn d_min^2) (sum a_i^2 <= (sum a_i)^2 for a_i >= 0). Both
+   W^2 / (2 kn d_min^2) (sum a_i^2 <= (sum a_i)^2 for a_i >= 0). All three
    methods end at E = 0 up to that bound, so their minima agree within it. */
 static void test_fire_packing(void **state)
 {
@@ -2295,7 +2277,6 @@ int main(void)
         cmocka_unit_test(test_shear_drag),
         cmocka_unit_test(test_overdamped_wall_pair_and_flow),
         cmocka_unit_test(test_overdamped_energy_descends),
-        cmocka_unit_test(test_descent_energy_descends),
         cmocka_unit_test(test_fire_packing),
         cmocka_unit_test(test_fire_pair_touches),
         cmocka_unit_test(test_fire_eps_chain),

@@ -770,7 +770,7 @@ static void test_diag_structure_flat(void **state)
     assert_true(s.roughness == 0.0);
     assert_true(s.roughness_rel == 0.0);
     assert_true(s.porosity == 0.0);
-    assert_true(fabs(s.mean_height - 7.0 / 3.0) < 1e-15);
+    assert_true(fabs(s.mean_height - 7.0 / 3.0) < 1e-15);   /* 42 h / 6: two roundings of a value near 2.3, 4.4e-16 each at most */
     free(mem);
 }
 

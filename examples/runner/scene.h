@@ -358,7 +358,7 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
     p.overdamped = s->mech_integrator == RN_OVERDAMPED;
     p.od_safety = s->od_safety;
     p.relax_fire = s->mech_relax == RN_RELAX_FIRE;   /* the module falls back to the integrator under flow */
-    p.relax_descent = s->mech_relax == RN_RELAX_DESCENT && p.overdamped;   /* likewise (validated: overdamped) */
+    p.relax_descent = s->mech_relax == RN_RELAX_DESCENT;   /* likewise; rn_scene_validate refused it with verlet */
     if (p.overdamped) p.dt = 1.0;   /* no cap: the stability bound sets the step */
     if (s->mech_dt > 0) p.dt = s->mech_dt;
     if (s->pressure_tol > 0) p.pressure_tol = s->pressure_tol;
