@@ -633,8 +633,9 @@ def sec_fig10(R, runs):
                   "![](%s)" % (copy_render(reps[0], "side", "fig10_after.png") or "")]])
 
 
-def dump_frames(path):
-    """Yields (step, {id: (x, y, z)}) for each frame of a LAMMPS text dump."""
+def dump_frames(path, after=-1):
+    """Yields (step, {id: (x, y, z)}) for each frame of a LAMMPS text dump
+    whose step is above after (the others are skipped unparsed)."""
     step, cur, mode = None, None, None
     with open(path) as f:
         for line in f:
@@ -642,10 +643,12 @@ def dump_frames(path):
                 mode = line[6:].split()[0]
                 if mode == "TIMESTEP" and cur is not None:
                     yield step, cur
+                    cur = None
                 continue
             if mode == "TIMESTEP":
-                step, cur = int(line), {}
-            elif mode == "ATOMS":
+                step = int(line)
+                cur = {} if step > after else None
+            elif mode == "ATOMS" and cur is not None:
                 v = line.split()
                 cur[int(v[0])] = (float(v[2]), float(v[3]), float(v[4]))
     if cur is not None:
@@ -662,12 +665,11 @@ def top_creep(rep, on_step, shear):
     without two such frames."""
     first = last = None
     try:
-        for step, frame in dump_frames(os.path.join(rep["dir"], "agents.lammpstrj")):
-            if step > on_step:
-                if first is None:
-                    first = (step, frame)
-                else:
-                    last = (step, frame)
+        for step, frame in dump_frames(os.path.join(rep["dir"], "agents.lammpstrj"), on_step):
+            if first is None:
+                first = (step, frame)
+            else:
+                last = (step, frame)
     except OSError:
         return None
     if first is None or last is None:
