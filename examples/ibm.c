@@ -40,7 +40,7 @@ static void usage(FILE *f)
         "\n"
         "usage:\n"
         "  ibm run SCENE.ini [--out DIR] [--set section.key=value ...] [--seed N]\n"
-        "                    [--replicates N] [--jobs N] [--checkpoint-every K] [--quiet]\n"
+        "                    [--replicates N] [--jobs N] [--checkpoint-every K] [--from SRC] [--quiet]\n"
         "                          run a scene; outputs in DIR (default out/SCENE)\n"
         "  ibm resume DIR [--checkpoint-every K] [--quiet]\n"
         "                          continue a run from DIR/checkpoint.bin (its scene is\n"
@@ -65,6 +65,10 @@ static void usage(FILE *f)
         "  --checkpoint-every K    write DIR/checkpoint.bin at step 0, every K biological steps\n"
         "                          and at the end, atomically (a run killed at any moment can be\n"
         "                          resumed); with --replicates, one per DIR/rep-K\n"
+        "  --from SRC              (run) start from SRC/checkpoint.bin, the state of another run,\n"
+        "                          instead of the inoculum: the scene must equal SRC/scene.resolved.ini\n"
+        "                          but in [flow], [output] and [run] stop_time, stop_volume_fraction,\n"
+        "                          max_steps (e.g. one grown biofilm sheared at several rates)\n"
         "  --quiet                 no progress and no notes on stderr (errors still)\n"
         "\n"
         "outputs in DIR: stats.csv (one row per biological step), run.pvd with agents_*.vtp and\n"
@@ -96,7 +100,7 @@ static int parse_count(const char *s, long long lo, long long hi, long long *out
 }
 
 typedef struct cli {
-    const char *cmd, *scene, *out;
+    const char *cmd, *scene, *out, *from;
     const char *sets[256];
     int set_argi[256];
     int nsets;
@@ -121,17 +125,17 @@ static int parse_cli(int argc, char **argv, cli *c)
         const char *val = NULL;
         if (!strcmp(a, "--quiet") || !strcmp(a, "-q")) { c->quiet = 1; continue; }
         if (!strcmp(a, "--set") || !strcmp(a, "--out") || !strcmp(a, "--seed") || !strcmp(a, "--replicates") ||
-            !strcmp(a, "--jobs") || !strcmp(a, "--width") || !strcmp(a, "--checkpoint-every")) {
+            !strcmp(a, "--jobs") || !strcmp(a, "--width") || !strcmp(a, "--checkpoint-every") || !strcmp(a, "--from")) {
             if (i + 1 >= argc) return bad_usage("%s needs a value", a);
             val = argv[++i];
         } else if (!strncmp(a, "--", 2)) {
             const char *eq = strchr(a, '=');
-            static const char *const opts[] = { "--set", "--out", "--seed", "--replicates", "--jobs", "--width", "--checkpoint-every" };
+            static const char *const opts[] = { "--set", "--out", "--seed", "--replicates", "--jobs", "--width", "--checkpoint-every", "--from" };
             size_t k;
             if (eq) {
-                for (k = 0; k < 7; k++)
+                for (k = 0; k < 8; k++)
                     if ((size_t)(eq - a) == strlen(opts[k]) && !strncmp(a, opts[k], strlen(opts[k]))) break;
-                if (k < 7) { val = eq + 1; a = opts[k]; }
+                if (k < 8) { val = eq + 1; a = opts[k]; }
             }
             if (!val) return bad_usage("unknown option %s", a);
         }
@@ -147,6 +151,9 @@ static int parse_cli(int argc, char **argv, cli *c)
             } else if (!strcmp(a, "--out")) {
                 if (!*val) return bad_usage("--out needs a directory%s", "");
                 c->out = val;
+            } else if (!strcmp(a, "--from")) {
+                if (!*val) return bad_usage("--from needs the output directory of a run%s", "");
+                c->from = val;
             } else if (!strcmp(a, "--seed")) {
                 long long v;
                 if (parse_count(val, 0, 4294967295LL, &v) < 0) return bad_usage("--seed %s: allowed: integer in [0, 4294967295]", val);
@@ -203,6 +210,7 @@ static int cmd_check(const cli *c)
     rn_origin o;
     double h, delta, kappa, beta;
     if (!c->scene) return bad_usage("check needs a scene file%s", "");
+    if (c->from) return bad_usage("--from is an option of run, not of check (%s)", c->from);
     if (load_scene(c, &s, &o) < 0) return RN_EXIT_INPUT;
     printf("# %s: valid. The resolved scene (every key, the value used, where it came from):\n\n", c->scene);
     rn_scene_write(stdout, &s, &o);
@@ -303,19 +311,21 @@ static int cmd_run(const cli *c)
     int *ok;
     pid_t *pids;
     if (!c->scene) return bad_usage("run needs a scene file%s", "");
+    if (c->from && c->replicates > 1)
+        return bad_usage("--from %s continues one run: not with --replicates (every replicate would continue the same state)", c->from);
     if (load_scene(c, &s, &o) < 0) return RN_EXIT_INPUT;
     if (c->out) snprintf(dir, sizeof dir, "%s", c->out);
     else default_out(c->scene, dir, sizeof dir);
     if (c->replicates == 1) {
-        int rc = rn_run_scene(&s, &o, dir, c->quiet, "ibm: ", (uint64_t)c->ckpt_every);
+        int rc = rn_run_scene(&s, &o, dir, c->quiet, "ibm: ", (uint64_t)c->ckpt_every, c->from);
         if (rc == 0 && !c->quiet) {
             printf("ibm: output in %s/\n"
                    "  stats.csv            one row per biological step (time, agents, height, roughness, ...)\n"
                    "  png/side_*.png, png/top_*.png   renders (`ibm render %s` redraws them)\n"
                    "  run.pvd              open in ParaView (agents_*.vtp: points, fields_*.vti: voxels)\n"
                    "  agents.lammpstrj     open in OVITO\n"
-                   "  scene.resolved.ini   the scene as run: `ibm run %s/scene.resolved.ini` repeats it\n",
-                   dir, dir, dir);
+                   "  scene.resolved.ini   the scene as run: `ibm run %s/scene.resolved.ini%s%s` repeats it\n",
+                   dir, dir, dir, c->from ? " --from " : "", c->from ? c->from : "");
         }
         return rc;
     }
@@ -342,7 +352,7 @@ static int cmd_run(const cli *c)
                 ro.line[rn_find_key("run", "seed")] = (int)(next + 1);
                 snprintf(rdir, sizeof rdir, "%s/rep-%lld", dir, next + 1);
                 snprintf(tag, sizeof tag, "ibm: rep-%lld: ", next + 1);
-                rc = rn_run_scene(&rs, &ro, rdir, c->quiet, tag, (uint64_t)c->ckpt_every);
+                rc = rn_run_scene(&rs, &ro, rdir, c->quiet, tag, (uint64_t)c->ckpt_every, NULL);
                 fflush(NULL);
                 _exit(rc);
             }

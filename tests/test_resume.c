@@ -764,6 +764,244 @@ static void test_refuse_bad_floc_section(void **state)
 
 /* ---- setup ------------------------------------------------------------------- */
 
+/* ---- a run from another run's checkpoint (ibm run --from SRC) ------------ */
+
+/* The value of column name in the data row of a stats.csv whose step is
+   step (NaN if there is none). */
+static double field_at(const char *path, const char *name, long step)
+{
+    char *doc = slurp(path, NULL), *p, *row;
+    double v = NAN;
+    int col = 0, k;
+    size_t len = strlen(name);
+    if (!doc) return v;
+    for (p = doc; *p && *p != '\n'; col++) {
+        if (!strncmp(p, name, len) && (p[len] == ',' || p[len] == '\n')) break;
+        while (*p && *p != ',' && *p != '\n') p++;
+        if (*p == ',') p++;
+    }
+    for (row = strchr(doc, '\n'); row && row[1]; row = strchr(row + 1, '\n')) {
+        char *r = row + 1;
+        if (strtol(r, NULL, 10) != step) continue;
+        for (k = 0; k < col && *r && *r != '\n'; r++) k += *r == ',';
+        v = strtod(r, NULL);
+        break;
+    }
+    free(doc);
+    return v;
+}
+
+/* The text of a stats.csv from the row of step `from` on, without the wall columns. */
+static char *rows_from(const char *path, long from)
+{
+    char *doc = slurp(path, NULL), *row, *out;
+    assert_non_null(doc);
+    strip_wall(doc);
+    for (row = strchr(doc, '\n'); row && row[1] && strtol(row + 1, NULL, 10) != from; row = strchr(row + 1, '\n')) {}
+    assert_non_null(row);
+    out = strdup(row + 1);
+    free(doc);
+    return out;
+}
+
+/* The last frame of a LAMMPS dump. */
+static char *last_frame(const char *path)
+{
+    char *doc = slurp(path, NULL), *p, *last = NULL, *out;
+    assert_non_null(doc);
+    for (p = doc; (p = strstr(p, "ITEM: TIMESTEP")) != NULL; p++) last = p;
+    assert_non_null(last);
+    out = strdup(last);
+    free(doc);
+    return out;
+}
+
+/* One grown film, two flows: the reference scene (shear 5 1/s from
+   t = 12000 s) against a branch started from the step-9 checkpoint of a
+   run of the same scene with another shear rate (2 1/s) stopped at step 9,
+   before its flow began. The state at step 9 does not depend on the shear
+   rate, so the branch must give the bits of the reference run from step 10
+   on: every stats.csv row (the wall columns aside), every detachment event
+   and the last dump frame. Its first row is the state at step 9 (agents,
+   mass, height, detachment counts as the reference's). The branch is also
+   killed once and resumed from its own checkpoints, and ends the same. */
+static void test_fork(void **state)
+{
+    static char src[512], fork_dir[512], killed[512];
+    static const char *args[64];
+    static const char *const common[] = { SCENE_ARGS, NULL };
+    char p[600], q[600], *a, *b, cmd[4096];
+    int rc, k, n = 0;
+    static const char *const cols[] = { "agents", "total_mass", "max_height", "biofilm_volume", "detach_events", NULL };
+    (void)state;
+    reference_run();
+    snprintf(src, sizeof src, "%s/fork_src", g_tmp);
+    snprintf(cmd, sizeof cmd, "run tests/scenes/tiny.ini --quiet --checkpoint-every 3 --set grid.mode=solve --set run.stop_time=9000 "
+             "--set flow.shear_rate=2 --set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
+             "--set output.png_width=64 --out %s", src);
+    assert_int_equal(run_ibm(NULL, "%s", cmd), 0);
+    snprintf(p, sizeof p, "%s/stats.csv", src);
+    assert_int_equal(lines_of(p), 1 + 10);                 /* steps 0..9: the flow never started */
+    assert_true(field_at(p, "shear_rate", 9) == 0);
+    /* the branch: the reference's own arguments plus --from */
+    for (k = 0; common[k]; k++) args[n++] = common[k];
+    args[n++] = "--from"; args[n++] = src; args[n] = NULL;
+    snprintf(fork_dir, sizeof fork_dir, "%s/fork", g_tmp);
+    g_args = args;
+    {
+        pid_t pid = start_run(fork_dir);
+        int st;
+        assert_int_equal(waitpid(pid, &st, 0), pid);
+        assert_true(WIFEXITED(st) && WEXITSTATUS(st) == 0);
+    }
+    snprintf(p, sizeof p, "%s/stats.csv", g_ref);
+    snprintf(q, sizeof q, "%s/stats.csv", fork_dir);
+    assert_int_equal(lines_of(q), 1 + (ROWS - 9));          /* step 9, then 10..36 */
+    for (k = 0; cols[k]; k++) assert_true(field_at(q, cols[k], 9) == field_at(p, cols[k], 9));
+    a = rows_from(p, 10);
+    b = rows_from(q, 10);
+    assert_string_equal(a, b);
+    free(a); free(b);
+    snprintf(p, sizeof p, "%s/detachment.csv", g_ref);
+    snprintf(q, sizeof q, "%s/detachment.csv", fork_dir);
+    a = slurp(p, NULL); b = slurp(q, NULL);
+    assert_non_null(a); assert_non_null(b);
+    assert_true(lines_of(p) > 5);
+    assert_string_equal(a, b);
+    free(a); free(b);
+    snprintf(p, sizeof p, "%s/agents.lammpstrj", g_ref);
+    snprintf(q, sizeof q, "%s/agents.lammpstrj", fork_dir);
+    a = last_frame(p); b = last_frame(q);
+    assert_string_equal(a, b);
+    free(a); free(b);
+    /* the source is read only */
+    snprintf(p, sizeof p, "%s/stats.csv", src);
+    assert_int_equal(lines_of(p), 1 + 10);
+    /* the branch killed after 12 rows (step 19) and resumed: the same files */
+    snprintf(killed, sizeof killed, "%s/fork_killed", g_tmp);
+    {
+        pid_t pid = start_run(killed);
+        rc = kill_after_rows(pid, killed, 1 + 12, 0);
+        g_args = NULL;
+        if (rc) {
+            pid = start_resume(killed);
+            {
+                int st;
+                assert_int_equal(waitpid(pid, &st, 0), pid);
+                assert_true(WIFEXITED(st) && WEXITSTATUS(st) == 0);
+            }
+        }
+    }
+    g_args = NULL;
+    snprintf(p, sizeof p, "%s/stats.csv", fork_dir);
+    snprintf(q, sizeof q, "%s/stats.csv", killed);
+    a = rows_from(p, 9); b = rows_from(q, 9);
+    assert_string_equal(a, b);
+    free(a); free(b);
+}
+
+/* Refused with exit code 2, naming the cause, without creating the output
+   directory or changing the source: a key that a continuation may not
+   change (and which file and line set it), another seed, --replicates, a
+   source without a checkpoint, a corrupt checkpoint, a source whose
+   scene.resolved.ini was edited after its run, and --from given to check. */
+static void test_refuse_fork(void **state)
+{
+    char src[512], out_dir[600], *out = NULL, p[600];
+    tree_copy t;
+    size_t n;
+    unsigned char *b;
+    int k;
+    static const char *const cases[][3] = {
+        { "--set mechanics.kn=2e-4", "mechanics.kn = 0.0002 (--set:", "may change only [flow], [output]" },
+        { "--seed 5", "run.seed = 5 (--seed", "differs from 7" },
+        { "--replicates 2", "continues one run: not with --replicates", "" },
+    };
+    (void)state;
+    stopped_run("fork_bad", src, sizeof src);
+    snprintf(out_dir, sizeof out_dir, "%s/fork_bad_out", g_tmp);
+    read_tree(src, &t);
+    for (k = 0; k < 3; k++) {
+        assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --set grid.mode=solve --set flow.shear_rate=5 "
+                                 "--set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
+                                 "--set output.png_width=64 --from %s --out %s %s", src, out_dir, cases[k][0]), 2);
+        if (!strstr(out, cases[k][1]) || !strstr(out, cases[k][2])) fprintf(stderr, "runner said: %s\n", out);
+        assert_non_null(strstr(out, cases[k][1]));
+        assert_non_null(strstr(out, cases[k][2]));
+        free(out);
+        assert_int_equal(access(out_dir, F_OK), -1);
+    }
+    assert_unchanged(src, &t);
+    /* a changed key of the scene file names its line */
+    {
+        char scene[600];
+        char *doc = slurp("tests/scenes/tiny.ini", NULL), *at;
+        FILE *f;
+        assert_non_null(doc);
+        snprintf(scene, sizeof scene, "%s/fork_other.ini", g_tmp);
+        at = strstr(doc, "seed = 7");
+        assert_non_null(at);
+        f = fopen(scene, "w");
+        assert_non_null(f);
+        fwrite(doc, 1, (size_t)(at - doc), f);
+        fprintf(f, "seed = 8%s", at + strlen("seed = 7"));
+        fclose(f);
+        free(doc);
+        assert_int_equal(run_ibm(&out, "run %s --set grid.mode=solve --set flow.shear_rate=5 --set flow.start_time=12000 "
+                                 "--set domain.boundary_x=open --set mechanics.k_eps=0 --set output.png_width=64 "
+                                 "--from %s --out %s", scene, src, out_dir), 2);
+        if (!strstr(out, "fork_other.ini:")) fprintf(stderr, "runner said: %s\n", out);
+        assert_non_null(strstr(out, "run.seed = 8"));
+        assert_non_null(strstr(out, "fork_other.ini:"));
+        free(out);
+        assert_int_equal(access(out_dir, F_OK), -1);
+    }
+    assert_int_equal(run_ibm(&out, "check tests/scenes/tiny.ini --from %s", src), 2);
+    assert_non_null(strstr(out, "--from is an option of run"));
+    free(out);
+    /* a corrupt checkpoint */
+    b = read_ckpt(src, &n);
+    assert_non_null(b);
+    b[n / 2] ^= 0x10;
+    write_ckpt(src, b, n);
+    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --set grid.mode=solve --set flow.shear_rate=5 "
+                             "--set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
+                             "--set output.png_width=64 --from %s --out %s", src, out_dir), 2);
+    assert_non_null(strstr(out, "bad checksum"));
+    assert_non_null(strstr(out, "its checkpoint is not valid"));
+    free(out);
+    assert_int_equal(access(out_dir, F_OK), -1);
+    b[n / 2] ^= 0x10;
+    write_ckpt(src, b, n);
+    free(b);
+    /* the source's scene edited after its run */
+    snprintf(p, sizeof p, "%s/scene.resolved.ini", src);
+    {
+        FILE *f = fopen(p, "a");
+        assert_non_null(f);
+        fprintf(f, "# edited\n");
+        fclose(f);
+    }
+    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --set grid.mode=solve --set flow.shear_rate=5 "
+                             "--set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
+                             "--set output.png_width=64 --from %s --out %s", src, out_dir), 2);
+    assert_non_null(strstr(out, "another scene.resolved.ini"));
+    free(out);
+    assert_int_equal(access(out_dir, F_OK), -1);
+    /* no checkpoint at all */
+    snprintf(p, sizeof p, "%s/checkpoint.bin", src);
+    assert_int_equal(unlink(p), 0);
+    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --set grid.mode=solve --set flow.shear_rate=5 "
+                             "--set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
+                             "--from %s --out %s", src, out_dir), 2);
+    assert_non_null(strstr(out, "no checkpoint to start from"));
+    free(out);
+    assert_int_equal(access(out_dir, F_OK), -1);
+    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --from %s/nowhere --out %s", g_tmp, out_dir), 2);
+    assert_non_null(strstr(out, "is not the output directory of a run"));
+    free(out);
+}
+
 static int make_tmp(void **state)
 {
     (void)state;
@@ -796,6 +1034,8 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_refuse_not_finite_state),
         cmocka_unit_test(test_refuse_options),
         cmocka_unit_test(test_refuse_bad_floc_section),
+        cmocka_unit_test(test_fork),
+        cmocka_unit_test(test_refuse_fork),
     };
     const char *slash = strrchr(argv[0], '/');
     (void)argc;

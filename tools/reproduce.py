@@ -46,6 +46,11 @@ SCENES = [
     ("fig8_shear0", "fig8_shear0.ini", [], "8-9"),
     ("fig8_shear108", "fig8_shear108.ini", [], "8-9"),
     ("fig8_shear144", "fig8_shear144.ini", [], "8-9"),
+    # the film of the shear series, grown once per seed to day 4.6 (step 397,
+    # the last before the flow), then sheared at each rate from its
+    # checkpoint (FORKS below): the same bits as a run of each scene from
+    # step 0 (tests/test_resume.c, test_fork), at a sixth of the cost
+    ("fig10_grown", "fig10.ini", ["run.stop_time=397000"], "10-13"),
     ("fig10_shear_0.04", "fig10_shear_0.04.ini", [], "10-13"),
     ("fig10_shear_0.08", "fig10_shear_0.08.ini", [], "10-13"),
     ("fig10_shear_0.12", "fig10_shear_0.12.ini", [], "10-13"),
@@ -74,6 +79,10 @@ SCENES += [(name, "fig10_height_18.ini", SECONDS_SETS + ["flow.shear_rate=%g" % 
            for name, r in SECONDS_SHEARS]
 SCENES += [("fig10s_height_28", "fig10_height_28.ini", SECONDS_SETS, "10-13")]
 
+CHECKPOINTED = {"fig10_grown"}          # runs that keep their final state for FORKS
+FORKS = {n: "fig10_grown" for n in ("fig10_shear_0.04", "fig10_shear_0.08", "fig10_shear_0.12",
+                                     "fig10_shear_0.16", "fig10_shear_0.20", "fig10_shear_0.24")}
+
 FIG4 = [("fig4_dlow_klow", "low", "low"), ("fig4_dhigh_klow", "high", "low"),
         ("fig4_dlow_khigh", "low", "high"), ("fig4_dhigh_khigh", "high", "high")]
 FIG8 = [("fig8_shear0", 0), ("fig8_shear108", 108), ("fig8_shear144", 144)]
@@ -86,6 +95,40 @@ DAY = 86400.0
 
 # ---- running --------------------------------------------------------------
 
+def resolved_seed(run_dir):
+    """The [run] seed of a run, from its scene.resolved.ini."""
+    with open(os.path.join(run_dir, "scene.resolved.ini")) as f:
+        section = ""
+        for line in f:
+            line = line.split("#")[0].strip()
+            if line.startswith("["):
+                section = line.strip("[]")
+            elif section == "run" and line.replace(" ", "").startswith("seed="):
+                return line.split("=")[1].strip()
+    raise SystemExit("reproduce: no [run] seed in %s/scene.resolved.ini" % run_dir)
+
+
+def run_forks(name, scene, sets, args, out):
+    """Each replicate of FORKS[name]'s run continued with this scene
+    (`ibm run SCENE --from SRC`, the source's seed), --jobs at a time.
+    Returns the worst exit code."""
+    src = os.path.join(args.runs, FORKS[name])
+    pairs = [(src, out)] if args.replicates == 1 else \
+        [(os.path.join(src, "rep-%d" % k), os.path.join(out, "rep-%d" % k)) for k in range(1, args.replicates + 1)]
+    todo, running, rc = list(pairs), [], 0
+    while todo or running:
+        while todo and len(running) < args.jobs:
+            s_dir, o_dir = todo.pop(0)
+            cmd = [args.ibm, "run", os.path.join(ROOT, "scenes", scene), "--out", o_dir, "--quiet",
+                   "--from", s_dir, "--seed", resolved_seed(s_dir)]
+            for s in sets + args.set:
+                cmd += ["--set", s]
+            running.append(subprocess.Popen(cmd))
+        running[0].wait()
+        rc = max(rc, running.pop(0).returncode)
+    return rc
+
+
 def run_scene(name, scene, sets, args):
     out = os.path.join(args.runs, name)
     wall_file = os.path.join(out, "wall.txt")
@@ -93,13 +136,19 @@ def run_scene(name, scene, sets, args):
         return
     if os.path.exists(out):
         shutil.rmtree(out)
-    cmd = [args.ibm, "run", os.path.join(ROOT, "scenes", scene), "--out", out, "--quiet",
-           "--replicates", str(args.replicates), "--jobs", str(args.jobs)]
-    for s in sets + args.set:
-        cmd += ["--set", s]
-    print("reproduce: %s (%d replicates, %d jobs)" % (name, args.replicates, args.jobs), flush=True)
+    print("reproduce: %s (%d replicates, %d jobs%s)" % (name, args.replicates, args.jobs,
+          ", from the checkpoints of " + FORKS[name] if name in FORKS else ""), flush=True)
     t0 = time.time()
-    rc = subprocess.call(cmd)
+    if name in FORKS:
+        rc = run_forks(name, scene, sets, args, out)
+    else:
+        cmd = [args.ibm, "run", os.path.join(ROOT, "scenes", scene), "--out", out, "--quiet",
+               "--replicates", str(args.replicates), "--jobs", str(args.jobs)]
+        if name in CHECKPOINTED:
+            cmd += ["--checkpoint-every", "100000000"]   # a checkpoint at step 0 and at the end
+        for s in sets + args.set:
+            cmd += ["--set", s]
+        rc = subprocess.call(cmd)
     wall = time.time() - t0
     if rc != 0:
         print("reproduce: %s failed (exit %d); its rows are marked" % (name, rc), file=sys.stderr)

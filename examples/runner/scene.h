@@ -709,7 +709,7 @@ static const char *rn_stop_name(ibm_stop_reason why)
     return "?";
 }
 
-static int rn_write_resolved(const char *dir, const rn_scene *s, const rn_origin *o)
+static int rn_write_resolved(const char *dir, const rn_scene *s, const rn_origin *o, const char *from)
 {
     char path[768];
     FILE *f;
@@ -717,7 +717,11 @@ static int rn_write_resolved(const char *dir, const rn_scene *s, const rn_origin
     snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
     f = fopen(path, "w");
     if (!f) return -1;
-    fprintf(f, "# every key of the scene with the value used; `ibm run` on this file repeats the run\n");
+    if (from)
+        fprintf(f, "# every key of the scene with the value used; the run started from the checkpoint of %s:\n"
+                   "# `ibm run` on this file with --from %s repeats it\n", from, from);
+    else
+        fprintf(f, "# every key of the scene with the value used; `ibm run` on this file repeats the run\n");
     rn_scene_write(f, s, o);
     ok = !ferror(f);
     if (fclose(f) != 0) ok = 0;
@@ -957,36 +961,155 @@ static int rn_steps(rn_run *R)
     return 0;
 }
 
+/* ---- a run from another run's checkpoint (ibm run SCENE --from SRC) ----------
+   The state (agents, fields, the mechanics' counters, the random stream,
+   whether the flow has started) comes from SRC/checkpoint.bin, and was made
+   with SRC's scene. So the scene must equal SRC/scene.resolved.ini in every
+   key but those a continuation may change: [flow], [output] and [run]
+   stop_time, stop_volume_fraction, max_steps. One grown biofilm can then be
+   sheared at several rates (Figs. 10-13), and each branch has the bits of a
+   run of its own scene from step 0 (tests/test_resume.c, test_fork). A flow
+   that had started in SRC stays on, with this scene's [flow] keys. */
+static int rn_fork_may_differ(const rn_key *k)
+{
+    return !strcmp(k->section, "flow") || !strcmp(k->section, "output") ||
+           (!strcmp(k->section, "run") &&
+            (!strcmp(k->name, "stop_time") || !strcmp(k->name, "stop_volume_fraction") || !strcmp(k->name, "max_steps")));
+}
+
+/* SRC's checkpoint (malloc'd, *len bytes) and the CRC of its scene, after
+   checking that s may continue it; NULL after an error message (bad input:
+   nothing has been written anywhere). */
+static char *rn_fork_source(const char *src, const rn_scene *s, const rn_origin *o, size_t *len, uint32_t *crc)
+{
+    rn_scene ss;
+    rn_origin so;
+    char path[768], ckpt[768], *buf;
+    int i, bad = 0;
+    snprintf(path, sizeof path, "%s/scene.resolved.ini", src);
+    if (rn_file_size(path) < 0) {
+        snprintf(ckpt, sizeof ckpt, "%s/rep-1/scene.resolved.ini", src);
+        if (rn_file_size(ckpt) >= 0)
+            fprintf(stderr, "ibm: error: --from %s holds replicates: start from one of them (--from %s/rep-K)\n", src, src);
+        else
+            fprintf(stderr, "ibm: error: --from %s is not the output directory of a run (no %s)\n", src, path);
+        return NULL;
+    }
+    rn_scene_defaults(&ss, &so);
+    if (rn_parse_file(path, &ss, &so) < 0 || rn_scene_validate(&ss, &so, path) < 0) {
+        fprintf(stderr, "ibm: error: --from %s: its scene %s is not valid (see above)\n", src, path);
+        return NULL;
+    }
+    for (i = 0; i < RN_NKEYS; i++) {
+        char a[64], b[64], where[300];
+        if (rn_fork_may_differ(&rn_keys[i])) continue;
+        rn_fmt_value(&rn_keys[i], &ss, a, sizeof a);
+        rn_fmt_value(&rn_keys[i], s, b, sizeof b);
+        if (!strcmp(a, b)) continue;
+        if (o->line[i] > 0) snprintf(where, sizeof where, "%s:%d", o->src[i], o->line[i]);
+        else snprintf(where, sizeof where, "the default");
+        fprintf(stderr, "ibm: error: %s.%s = %s (%s) differs from %s in %s: a run from another run's checkpoint may "
+                        "change only [flow], [output] and [run] stop_time, stop_volume_fraction, max_steps\n",
+                rn_keys[i].section, rn_keys[i].name, b, where, a, path);
+        bad = 1;
+    }
+    if (bad) return NULL;
+    if (rn_scene_crc(src, crc) < 0) {
+        fprintf(stderr, "ibm: error: --from %s: cannot read %s\n", src, path);
+        return NULL;
+    }
+    snprintf(ckpt, sizeof ckpt, "%s/%s", src, RN_CKPT_FILE);
+    buf = rn_slurp(ckpt, len);
+    if (!buf) fprintf(stderr, "ibm: error: --from %s: no checkpoint to start from (%s); a run writes one with --checkpoint-every K\n", src, ckpt);
+    return buf;
+}
+
+/* Loads SRC's checkpoint into the built run R (R->scene_crc is SRC's) and
+   makes it the start of a new run: its own checkpoint period, not finished,
+   no .pvd entries (they name SRC's files), the flow's parameters if the flow
+   is on. Returns 0, or -1 after an error message (nothing written). */
+static int rn_fork_load(rn_run *R, const char *src, char *buf, size_t len)
+{
+    ibm_snap_fn fns[5];
+    void *objs[5];
+    ibm_logger log;
+    const rn_scene *s = R->sc;
+    uint64_t every = R->ckpt_every;
+    int n = rn_snap_modules(R, fns, objs);
+    log.fn = rn_logger;
+    log.user = R;
+    if (ibm_snapshot_load(fns, objs, n, buf, len, &log) != IBM_OK) {
+        fprintf(stderr, "ibm: error: --from %s: its checkpoint is not valid for this build and scene (see above)\n", src);
+        return -1;
+    }
+    if (ibm_world_check_finite(R->w) != IBM_OK || (R->grid && ibm_grid_check_finite(R->grid) != IBM_OK)) {
+        fprintf(stderr, "ibm: error: --from %s: its checkpoint holds a value that is not finite (see above)\n", src);
+        return -1;
+    }
+    R->ckpt_every = every;
+    R->finished = 0;
+    R->npvd = 0;
+    if (R->flow_on) {   /* this scene's flow, as rn_flow_check sets it */
+        ibm_dem_params p = rn_dem_params(s, s->shear);
+        if (R->dem && ibm_dem_set_params(R->dem, &p) != IBM_OK) return -1;
+        if (R->grid && s->advection) {
+            ibm_grid_params gp = rn_grid_params(s, R->n_solutes, s->shear);
+            if (ibm_grid_set_params(R->grid, &gp) != IBM_OK) return -1;
+        }
+    }
+    return 0;
+}
+
 /* Runs the scene into dir, a checkpoint every ckpt_every steps (0: none).
    Returns the exit code: 0 done, 1 failed, 2 bad input (the directory
    cannot be written). */
 static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, int quiet, const char *tag,
-                        uint64_t ckpt_every)
+                        uint64_t ckpt_every, const char *from)
 {
     rn_run R;
     char path[768];
     int rc = 1;
+    uint64_t step0 = 0;
+    double t0 = 0;
     memset(&R, 0, sizeof R);
     R.sc = s; R.org = o; R.quiet = quiet; R.tag = tag ? tag : "";
     R.ckpt_every = ckpt_every;
     /* replicates share stderr: one line per N steps each, never a bar */
     R.tty = isatty(2) && !strstr(R.tag, "rep-");
     snprintf(R.dir, sizeof R.dir, "%s", dir);
+    if (from) {
+        /* the whole source is checked and loaded before anything is written */
+        size_t len;
+        char *buf = rn_fork_source(from, s, o, &len, &R.scene_crc);
+        if (!buf) return 2;
+        if (rn_build(&R) < 0) { free(buf); rn_free(&R); return 1; }
+        rc = rn_fork_load(&R, from, buf, len);
+        free(buf);
+        if (rc < 0) { rn_free(&R); return 2; }
+        rc = 1;
+        step0 = R.w->step;
+        t0 = R.w->time;
+    }
     if (rn_mkdirs(dir) < 0 || access(dir, W_OK) != 0 || (s->png && (snprintf(path, sizeof path, "%s/png", dir), rn_mkdirs(path) < 0))) {
         fprintf(stderr, "%serror: cannot create or write the output directory %s: %s\n", R.tag, dir, strerror(errno));
+        rn_free(&R);
         return 2;
     }
-    if (rn_write_resolved(dir, s, o) < 0 || rn_scene_crc(dir, &R.scene_crc) < 0) {
+    if (rn_write_resolved(dir, s, o, from) < 0 || rn_scene_crc(dir, &R.scene_crc) < 0) {
         fprintf(stderr, "%serror: cannot write %s/scene.resolved.ini: %s\n", R.tag, dir, strerror(errno));
+        rn_free(&R);
         return 2;
     }
     /* a checkpoint of an earlier run in this directory would resume that run over this one's files */
     snprintf(path, sizeof path, "%s/%s", dir, RN_CKPT_FILE);
     if (unlink(path) != 0 && errno != ENOENT) {
         fprintf(stderr, "%serror: cannot remove the old %s: %s\n", R.tag, path, strerror(errno));
+        rn_free(&R);
         return 2;
     }
-    if (rn_build(&R) < 0) goto done;
+    if (!from && rn_build(&R) < 0) goto done;
+    if (from && !quiet)
+        fprintf(stderr, "%sstarting from %s at step %llu (t = %.2f d)\n", R.tag, from, (unsigned long long)step0, t0 / 86400.0);
     snprintf(path, sizeof path, "%s/stats.csv", dir);
     R.stats = fopen(path, "w");
     snprintf(path, sizeof path, "%s/detachment.csv", dir);
@@ -1001,14 +1124,15 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
         if (!f) goto done;
         fclose(f);
     }
-    if (rn_flow_check(&R, 0) < 0) goto done;        /* a flow from t = 0 acts in the first step */
+    /* a flow from t = 0 acts in the first step (from SRC: as if checked at the end of its last step) */
+    if (rn_flow_check(&R, t0) < 0) goto done;
     if (R.flocs.on) {
         if (rn_flocs_open(&R.flocs, dir, 0) < 0) { fprintf(stderr, "%serror: cannot write %s/flocs.csv\n", R.tag, dir); goto done; }
-        if (rn_flocs_update(&R.flocs, R.dem, R.w, 0, 0) != IBM_OK) goto done;
+        if (!from && rn_flocs_update(&R.flocs, R.dem, R.w, 0, 0) != IBM_OK) goto done;
     }
     rn_stats_header(&R);
-    rn_stats_row(&R, 0, 0);
-    if (rn_snapshot(&R, 0, 0) < 0) goto done;
+    rn_stats_row(&R, step0, t0);   /* the state the run starts from, before any phase of this run */
+    if (rn_snapshot(&R, step0, t0) < 0) goto done;
     if (R.ckpt_every && rn_checkpoint(&R) < 0) goto done;   /* from here on every kill can be resumed */
     rc = rn_steps(&R);
 done:
