@@ -749,6 +749,68 @@ static void test_run_implicit(void **state)
     free(t.v);
 }
 
+/* Rows a and b of two stats tables agree in every column but the wall times. */
+static void assert_same_row(const table *t, int a, const table *u, int b)
+{
+    int j;
+    assert_int_equal(t->cols, u->cols);
+    for (j = 0; j < t->cols; j++) {
+        double x = t->v[(size_t)a * (size_t)t->cols + (size_t)j], y = u->v[(size_t)b * (size_t)u->cols + (size_t)j];
+        if (!strncmp(t->name[j], "wall_", 5)) continue;
+        if (!(x == y || (x != x && y != y))) fprintf(stderr, "column %s: %.17g against %.17g\n", t->name[j], x, y);
+        assert_true(x == y || (x != x && y != y));
+    }
+}
+
+/* [run] stop_height, and the height series' pipeline of tools/reproduce.py
+   (grow to a height, then shear from that checkpoint), against the run of
+   the sheared scene from step 0, whose flow starts when the film reaches H
+   (flow.start_height = H):
+   - with stop_height = H the run ends after the first step whose max_height
+     reaches H, with the rows of the reference up to there (the flow has
+     just been switched on in that step's output, as in the reference);
+   - a run from that checkpoint without stop_height gives the reference's
+     rows after it. */
+static void test_stop_height_and_fork_chain(void **state)
+{
+    char ref[512], stopped[512], branch[512], path[600], extra[1024];
+    /* 1 um voxels: Eq. 8's h_max counts voxels, and tiny.ini's 4 um ones stay at one voxel in 16 steps */
+    const char *flow = "--set grid.nx=32 --set grid.ny=16 --set grid.nz=32 --set domain.boundary_x=open --set flow.shear_rate=2 "
+                       "--set mechanics.k_eps=0 --set flow.start_time=0";
+    table t, u, v;
+    double H;
+    int k, kstop = -1;
+    (void)state;
+    /* H between the heights of rows 6 and 10 of an unsheared run: crossed mid-run */
+    run_tiny("sh_probe", "--set grid.nx=32 --set grid.ny=16 --set grid.nz=32", ref, sizeof ref);
+    snprintf(path, sizeof path, "%s/stats.csv", ref);
+    read_csv(path, &t);
+    H = 0.5 * (cell(&t, 6, "max_height") + cell(&t, 10, "max_height"));
+    free(t.v);
+    snprintf(extra, sizeof extra, "%s --set flow.start_height=%.17g", flow, H);
+    run_tiny("sh_ref", extra, ref, sizeof ref);
+    snprintf(path, sizeof path, "%s/stats.csv", ref);
+    read_csv(path, &t);
+    for (k = 1; k < t.rows && kstop < 0; k++) if (cell(&t, k, "max_height") >= H) kstop = k;
+    assert_true(kstop > 1 && kstop < t.rows - 3);
+    assert_true(cell(&t, kstop - 1, "shear_rate") == 0);
+    assert_true(cell(&t, kstop, "shear_rate") == 2);
+    snprintf(extra, sizeof extra, "%s --set flow.start_height=%.17g --set run.stop_height=%.17g --checkpoint-every 1000", flow, H, H);
+    run_tiny("sh_stopped", extra, stopped, sizeof stopped);
+    snprintf(path, sizeof path, "%s/stats.csv", stopped);
+    read_csv(path, &u);
+    assert_int_equal(u.rows, kstop + 1);
+    for (k = 0; k < u.rows; k++) assert_same_row(&t, k, &u, k);
+    snprintf(extra, sizeof extra, "%s --set flow.start_height=%.17g --from %s", flow, H, stopped);
+    run_tiny("sh_branch", extra, branch, sizeof branch);
+    snprintf(path, sizeof path, "%s/stats.csv", branch);
+    read_csv(path, &v);
+    assert_int_equal(v.rows, t.rows - kstop);
+    assert_true(cell(&v, 0, "step") == kstop);
+    for (k = 1; k < v.rows; k++) assert_same_row(&t, kstop + k, &v, k);
+    free(t.v); free(u.v); free(v.v);
+}
+
 /* A small floc without a substratum (tiny.ini: 8 HET cells of 1 um in a
    2 x 2 x 2 cluster at the box's centre, the bulk on all six faces), grown
    8 steps and then sheared about its centre without EPS adhesion so that it
@@ -1514,6 +1576,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_run_mass_balance),
         cmocka_unit_test(test_run_quasi_static),
         cmocka_unit_test(test_run_implicit),
+        cmocka_unit_test(test_stop_height_and_fork_chain),
         cmocka_unit_test(test_floc_scene),
         cmocka_unit_test(test_same_seed_same_files),
         cmocka_unit_test(test_vtk_and_dump_read_back),

@@ -57,9 +57,17 @@ SCENES = [
     ("fig10_shear_0.16", "fig10_shear_0.16.ini", [], "10-13"),
     ("fig10_shear_0.20", "fig10.ini", [], "10-13"),
     ("fig10_shear_0.24", "fig10_shear_0.24.ini", [], "10-13"),
+    # the height series: one film per seed grown from height to height
+    # (fig10_grown_H stops when it reaches H, [run] stop_height; each starts
+    # from the last one's checkpoint), and each fig10_height_H sheared from
+    # fig10_grown_H's (FORKS below); fig10_height_58 grows on from 48 um
+    ("fig10_grown_18", "fig10_height_58.ini", ["run.stop_height=18e-6"], "10-13"),
     ("fig10_height_18", "fig10_height_18.ini", [], "10-13"),
+    ("fig10_grown_28", "fig10_height_58.ini", ["run.stop_height=28e-6"], "10-13"),
     ("fig10_height_28", "fig10_height_28.ini", [], "10-13"),
+    ("fig10_grown_38", "fig10_height_58.ini", ["run.stop_height=38e-6"], "10-13"),
     ("fig10_height_38", "fig10_height_38.ini", [], "10-13"),
+    ("fig10_grown_48", "fig10_height_58.ini", ["run.stop_height=48e-6"], "10-13"),
     ("fig10_height_48", "fig10_height_48.ini", [], "10-13"),
     ("fig10_height_58", "fig10_height_58.ini", [], "10-13"),
 ]
@@ -79,9 +87,15 @@ SCENES += [(name, "fig10_height_18.ini", SECONDS_SETS + ["flow.shear_rate=%g" % 
            for name, r in SECONDS_SHEARS]
 SCENES += [("fig10s_height_28", "fig10_height_28.ini", SECONDS_SETS, "10-13")]
 
-CHECKPOINTED = {"fig10_grown"}          # runs that keep their final state for FORKS
+# runs that keep their final state (a checkpoint) for the runs of FORKS, and
+# for each such run the run whose final state it starts from (`--from`)
+CHECKPOINTED = {"fig10_grown", "fig10_grown_18", "fig10_grown_28", "fig10_grown_38", "fig10_grown_48"}
 FORKS = {n: "fig10_grown" for n in ("fig10_shear_0.04", "fig10_shear_0.08", "fig10_shear_0.12",
                                      "fig10_shear_0.16", "fig10_shear_0.20", "fig10_shear_0.24")}
+FORKS.update({"fig10_height_18": "fig10_grown_18", "fig10_grown_28": "fig10_grown_18",
+              "fig10_height_28": "fig10_grown_28", "fig10_grown_38": "fig10_grown_28",
+              "fig10_height_38": "fig10_grown_38", "fig10_grown_48": "fig10_grown_38",
+              "fig10_height_48": "fig10_grown_48", "fig10_height_58": "fig10_grown_48"})
 
 FIG4 = [("fig4_dlow_klow", "low", "low"), ("fig4_dhigh_klow", "high", "low"),
         ("fig4_dlow_khigh", "low", "high"), ("fig4_dhigh_khigh", "high", "high")]
@@ -121,6 +135,8 @@ def run_forks(name, scene, sets, args, out):
             s_dir, o_dir = todo.pop(0)
             cmd = [args.ibm, "run", os.path.join(ROOT, "scenes", scene), "--out", o_dir, "--quiet",
                    "--from", s_dir, "--seed", resolved_seed(s_dir)]
+            if name in CHECKPOINTED:
+                cmd += ["--checkpoint-every", "100000000"]   # its final state, for the next link of the chain
             for s in sets + args.set:
                 cmd += ["--set", s]
             running.append(subprocess.Popen(cmd))

@@ -79,7 +79,7 @@ typedef struct rn_scene {
     long long seed;
     double dt;
     int integrator;
-    double stop_time, stop_vf;
+    double stop_time, stop_vf, stop_height;
     long long max_steps, capacity;
     /* [output] */
     long long every, png_width, progress_every;
@@ -215,6 +215,8 @@ static const rn_key rn_keys[] = {
     RN_E("run", "integrator", 0, "euler|exact", integrator, "euler: m += dt r m (Eq. 1, as the paper); exact: m *= exp(r dt)"),
     RN_R("run", "stop_time", 0, 0, 1e9, 0, "s", stop_time, "stop at this simulated time; 0: no time limit"),
     RN_R("run", "stop_volume_fraction", 0.15, 0, 1, 0, "-", stop_vf, "stop when the biofilm fills this fraction of the box (the paper: 0.15); 0: no limit"),
+    RN_R("run", "stop_height", 0, 0, 1e-2, 0, "m", stop_height,
+         "stop after the step at which the biofilm's maximum height (Eq. 8's h_max) reaches this; 0: no such stop"),
     RN_I("run", "max_steps", 0, 0, 100000000, max_steps, "stop after this many biological steps; 0: no limit"),
     RN_I("run", "capacity", 200000, 1, 100000000, capacity, "the most agents the run can hold (a full pool stops the run with an error)"),
 
@@ -644,9 +646,9 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
                      s->n_het + s->n_aob + s->n_nob, s->inoc_d, s->lx);
         return -1;
     }
-    if (s->stop_time == 0 && s->stop_vf == 0 && s->max_steps == 0 && s->flow_duration == 0) {
+    if (s->stop_time == 0 && s->stop_vf == 0 && s->max_steps == 0 && s->stop_height == 0 && s->flow_duration == 0) {
         rn_key_error(o, "run", "stop_time", "the run has no end: set one of [run] stop_time, stop_volume_fraction, "
-                     "max_steps or [flow] duration above 0");
+                     "max_steps, stop_height or [flow] duration above 0");
         return -1;
     }
     if (s->boundary_x == RN_OPEN && !s->mech_on) {

@@ -80,6 +80,7 @@ typedef struct rn_run {
     double detached_volume, left_mass;
     int failed;
     uint64_t last_progress;       /* the step of the last progress line */
+    const char *stop_why;         /* why the output phase ended the run (IBM_STOPPED_PHASE) */
     int warnings;                 /* warnings printed; repeats beyond a few are counted only */
     int warnings_dropped;
     rn_flocs flocs;               /* [output] flocs: metrics and split/merge events */
@@ -689,8 +690,15 @@ static ibm_result rn_output_phase(ibm_world *w, void *user)
     rn_stats_row(r, step, time);
     if (step % (uint64_t)r->sc->every == 0 && rn_snapshot(r, step, time) < 0) { r->failed = 1; return IBM_ERR_IO; }
     rn_progress(r, step, time, 0);
-    if (r->sc->flow_duration > 0 && r->flow_on && time - r->flow_t0 >= r->sc->flow_duration - 1e-6 * w->bio.dt)
+    if (r->sc->flow_duration > 0 && r->flow_on && time - r->flow_t0 >= r->sc->flow_duration - 1e-6 * w->bio.dt) {
         verdict = IBM_STOP;
+        r->stop_why = "flow duration reached";
+    }
+    if (r->sc->stop_height > 0) {
+        ibm_stats st;
+        ibm_world_stats(w, &st);
+        if (st.max_height >= r->sc->stop_height) { verdict = IBM_STOP; r->stop_why = "stop_height reached"; }
+    }
     return verdict;
 }
 
@@ -954,7 +962,8 @@ static int rn_steps(rn_run *R)
     if (!R->quiet) {
         double wall = rn_now() - R->wall0;
         fprintf(stderr, "%sstopped after %llu steps (%.2f d): %s; wall %.2f s (biology %.2f, chemistry %.2f, mechanics %.2f, output %.2f)\n",
-                R->tag, (unsigned long long)R->w->step, R->w->time / 86400.0, rn_stop_name(why), wall,
+                R->tag, (unsigned long long)R->w->step, R->w->time / 86400.0,
+                why == IBM_STOPPED_PHASE && R->stop_why ? R->stop_why : rn_stop_name(why), wall,
                 rn_phase_seconds(R, "biology"), rn_phase_seconds(R, "chemistry"), rn_phase_seconds(R, "mechanics"),
                 rn_phase_seconds(R, "output"));
     }
@@ -965,8 +974,8 @@ static int rn_steps(rn_run *R)
    The state (agents, fields, the mechanics' counters, the random stream,
    whether the flow has started) comes from SRC/checkpoint.bin, and was made
    with SRC's scene. So the scene must equal SRC/scene.resolved.ini in every
-   key but those a continuation may change: [flow], [output] and [run]
-   stop_time, stop_volume_fraction, max_steps. One grown biofilm can then be
+   key but those a continuation may change: [flow], [output] and the [run]
+   stop keys (stop_time, stop_volume_fraction, max_steps, stop_height). One grown biofilm can then be
    sheared at several rates (Figs. 10-13), and each branch has the bits of a
    run of its own scene from step 0 (tests/test_resume.c, test_fork). A flow
    that had started in SRC stays on, with this scene's [flow] keys. */
@@ -974,7 +983,8 @@ static int rn_fork_may_differ(const rn_key *k)
 {
     return !strcmp(k->section, "flow") || !strcmp(k->section, "output") ||
            (!strcmp(k->section, "run") &&
-            (!strcmp(k->name, "stop_time") || !strcmp(k->name, "stop_volume_fraction") || !strcmp(k->name, "max_steps")));
+            (!strcmp(k->name, "stop_time") || !strcmp(k->name, "stop_volume_fraction") || !strcmp(k->name, "max_steps") ||
+             !strcmp(k->name, "stop_height")));
 }
 
 /* SRC's checkpoint (malloc'd, *len bytes) and the CRC of its scene, after
@@ -1009,7 +1019,7 @@ static char *rn_fork_source(const char *src, const rn_scene *s, const rn_origin 
         if (o->line[i] > 0) snprintf(where, sizeof where, "%s:%d", o->src[i], o->line[i]);
         else snprintf(where, sizeof where, "the default");
         fprintf(stderr, "ibm: error: %s.%s = %s (%s) differs from %s in %s: a run from another run's checkpoint may "
-                        "change only [flow], [output] and [run] stop_time, stop_volume_fraction, max_steps\n",
+                        "change only [flow], [output] and the [run] stop keys (stop_time, stop_volume_fraction, max_steps, stop_height)\n",
                 rn_keys[i].section, rn_keys[i].name, b, where, a, path);
         bad = 1;
     }
