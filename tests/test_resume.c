@@ -931,6 +931,12 @@ static void test_refuse_fork(void **state)
         free(out);
         assert_int_equal(access(out_dir, F_OK), -1);
     }
+    /* into the source itself */
+    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --set grid.mode=solve --set flow.shear_rate=5 "
+                             "--set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
+                             "--set output.png_width=64 --from %s --out %s/../fork_bad", src, src), 2);
+    assert_non_null(strstr(out, "the run would overwrite the state it starts from"));
+    free(out);
     assert_unchanged(src, &t);
     /* a changed key of the scene file names its line */
     {

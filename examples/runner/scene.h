@@ -1090,7 +1090,14 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
     if (from) {
         /* the whole source is checked and loaded before anything is written */
         size_t len;
-        char *buf = rn_fork_source(from, s, o, &len, &R.scene_crc);
+        char *buf;
+        struct stat a, b;
+        if (stat(from, &a) == 0 && stat(dir, &b) == 0 && a.st_dev == b.st_dev && a.st_ino == b.st_ino) {
+            fprintf(stderr, "%serror: --from %s is the output directory %s: the run would overwrite the state it starts from\n",
+                    R.tag, from, dir);
+            return 2;
+        }
+        buf = rn_fork_source(from, s, o, &len, &R.scene_crc);
         if (!buf) return 2;
         if (rn_build(&R) < 0) { free(buf); rn_free(&R); return 1; }
         rc = rn_fork_load(&R, from, buf, len);
