@@ -725,9 +725,13 @@ static int rn_write_resolved(const char *dir, const rn_scene *s, const rn_origin
     snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
     f = fopen(path, "w");
     if (!f) return -1;
-    if (from)
+    if (from) {
+        char abs[4096], cwd[3000];
+        const char *src = from;   /* absolute, so that the comment holds wherever the run is repeated from */
+        if (from[0] != '/' && getcwd(cwd, sizeof cwd)) { snprintf(abs, sizeof abs, "%s/%s", cwd, from); src = abs; }
         fprintf(f, "# every key of the scene with the value used; the run started from the checkpoint of %s:\n"
-                   "# `ibm run` on this file with --from %s repeats it\n", from, from);
+                   "# `ibm run` on this file with --from %s repeats it\n", src, src);
+    }
     else
         fprintf(f, "# every key of the scene with the value used; `ibm run` on this file repeats the run\n");
     rn_scene_write(f, s, o);
