@@ -121,6 +121,12 @@
        od_safety <= 1); dem->dt_step is the step in use. Needs mu or viscous
        > 0; refused (IBM_ERR_UNSTABLE) when m (gamma_n + gamma_t) / zeta >= 1/2,
        where inertia is not negligible. The velocities hold u + F / zeta.
+       od_fixed_step (with max_disp > 0): every step is dt whatever the
+       bound, and each displacement dt (u + F / zeta) is cut to max_disp.
+       This is NUFEB's integration (its inputs: DEM steps of 10 s under
+       nve/limit 1e-8 m), in which nearly every agent moves max_disp per step
+       along its force and an agent at rest jitters by up to max_disp about
+       its equilibrium: not a convergent scheme, but the one to compare with.
 
    RELAXATION
        ibm_dem_relax steps until the growth-induced pressure
@@ -348,6 +354,7 @@ typedef struct ibm_dem_params {
     bool remove_detached;     /* remove detached clusters at once; false */
     bool overdamped;          /* first-order (Stokes) dynamics instead of velocity Verlet; false */
     ibm_real od_safety;       /* overdamped: the step is od_safety x the stability bound (<= dt); 0.9 */
+    bool od_fixed_step;       /* overdamped: every step is dt, whatever the stability bound; needs max_disp > 0, which then bounds each displacement (NUFEB's integration: DEM steps of 10 s under nve/limit 1e-8 m); false */
     /* FIRE minimisation for ibm_dem_relax without flow (see RELAXATION); Bitzek et al. 2006's constants */
     bool relax_fire;          /* relax by FIRE when shear_rate == 0 (with flow: the integrator); false */
     bool relax_descent;       /* overdamped: relax by preconditioned steepest descent when shear_rate == 0 (each agent steps od_safety / K_i along its force; see RELAXATION); false */
@@ -971,6 +978,12 @@ IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logge
     }
     if (p->implicit_dt > 0 && !(p->qs_force_tol > 0 && p->qs_force_tol <= 1)) {
         ibm_log(log, IBM_LOG_ERROR, "dem: qs_force_tol %g must be in (0, 1] (implicit steps: a fraction of the largest force or drag)", (double)p->qs_force_tol);
+        return IBM_ERR_INVALID;
+    }
+    if (p->od_fixed_step && !(p->overdamped && p->max_disp > 0 && !p->relax_descent && !p->relax_fire)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: od_fixed_step (overdamped steps of dt whatever the stability bound) needs overdamped = true "
+                "(it is %s), a displacement cap max_disp > 0 (it is %g m: without one the steps diverge) and neither relax_descent nor relax_fire",
+                p->overdamped ? "true" : "false", (double)p->max_disp);
         return IBM_ERR_INVALID;
     }
     if (p->relax_descent && (!p->overdamped || p->relax_fire)) {
@@ -2174,6 +2187,7 @@ static void ibm__dem_od_bound(ibm_dem *dem)
     if (!dem->p.overdamped) return;
     dem->dt_bound = worst > 0 ? 1.0 / worst : 0.0;
     dem->dt_step = worst > 0 && dem->p.od_safety / worst < dem->p.dt ? dem->p.od_safety / worst : dem->p.dt;
+    if (dem->p.od_fixed_step) dem->dt_step = dem->p.dt;   /* the cap, not the bound, keeps each step bounded */
 }
 
 /* v = u weight x u(z) + F / zeta: the overdamped velocity of one agent */

@@ -1419,6 +1419,96 @@ static void test_overdamped_bed(void **state)
     tpool_free(t);
 }
 
+/* NUFEB's integration (od_fixed_step): overdamped steps of exactly dt with
+   each displacement cut to max_disp c.
+   - A free sphere in shear moves u dt per step while u dt <= c, and exactly
+     c along x per step once u dt > c (its velocity is u, along x).
+   - The held-bed pair of test_overdamped_bed (A held, B bonded downstream,
+     k = k_eps m_eps = 100, d0 = 1): at steps of dt = 10, where u dt is a
+     thousand times c, B moves c per step towards its equilibrium (6.6, 5, 5)
+     (k (d - d0) = 0.6 k d0) and then jitters about it: within c of it, no
+     event. Loaded to 1.05 k d0 (no equilibrium within 2 d0) the bond breaks:
+     one event, B alone, the link EPS.
+   - Without a cap the fixed step would diverge: refused, named. */
+static void test_overdamped_fixed_capped_steps(void **state)
+{
+    const double h = 5, r = 0.5, k = 100, zeta = 6 * PI * 1.0 * r, c = 0.01;
+    int load;
+    (void)state;
+    {   /* the free sphere: u = 0.2 h = 1 */
+        tpool *t = tpool_new(2);
+        ibm_dem_desc d = reduced_desc(2, 20, 20);
+        ibm_dem *dem = NULL;
+        int n;
+        d.params.mu = 1.0;
+        d.params.shear_rate = 0.2;
+        d.params.overdamped = true;
+        d.params.gamma_n = 0;
+        d.params.od_fixed_step = true;
+        d.params.dt = 1.0;
+        d.params.max_disp = 2.0;              /* u dt = 1 < c: uncut */
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        add_sphere(&t->p, 2, 5, h, r, PI / 6, 0);
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 5, NULL), IBM_OK);
+        assert_true(fabs(t->p.x[0] - 7) < 1e-12 && t->p.y[0] == 5 && t->p.z[0] == h);
+        d.params.dt = 10;
+        d.params.max_disp = c;                /* u dt = 10 = 1000 c: cut to c */
+        assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+        for (n = 0; n < 50; n++) assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+        assert_true(fabs(t->p.x[0] - (7 + 50 * c)) < 1e-12 && t->p.y[0] == 5 && t->p.z[0] == h);
+        assert_true(fabs(dem->time - (5 + 500)) < 1e-9);
+        /* without a cap: refused, named, nothing changed */
+        d.params.max_disp = 0;
+        assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_ERR_INVALID);
+        assert_true(dem->p.max_disp == c);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+    for (load = 0; load < 2; load++) {
+        const double f = load ? 1.05 : 0.6, shear = f * k / (zeta * h);
+        tpool *t = tpool_new(4);
+        ibm_dem_desc d = reduced_desc(4, 20, 20);
+        ibm_dem *dem = NULL;
+        events ev;
+        size_t b;
+        double dist;
+        memset(&ev, 0, sizeof ev);
+        d.params.k_eps = k;
+        d.params.mu = 1.0;
+        d.params.shear_rate = shear;
+        d.params.overdamped = true;
+        d.params.gamma_n = 0;
+        d.params.anchor_height = h + 0.25;
+        d.params.od_fixed_step = true;
+        d.params.dt = 10;
+        d.params.max_disp = c;
+        d.params.cluster_every = 1;
+        d.bx = IBM_DEM_OPEN;
+        d.on_detach = on_detach;
+        d.user = &ev;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);
+        add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 400, NULL), IBM_OK);   /* 0.72 to go at c per step: 72 steps, then jitter */
+        b = ibm_pool_find(&t->p, 2);
+        if (!load) {
+            dist = sqrt((t->p.x[b] - 6.6) * (t->p.x[b] - 6.6) + (t->p.y[b] - 5) * (t->p.y[b] - 5) + (t->p.z[b] - 5) * (t->p.z[b] - 5));
+            print_message("capped steps, load 0.6 k d0: B at (%.6f, %.6f, %.6f), %.3g c from the equilibrium, %d events\n",
+                          t->p.x[b], t->p.y[b], t->p.z[b], dist / c, ev.n);
+            assert_int_equal(ev.n, 0);
+            assert_true(dist <= c * (1 + 1e-9));
+        } else {
+            print_message("capped steps, load 1.05 k d0: %d events, B at x = %.6f\n", ev.n, b < t->p.count ? t->p.x[b] : -1.0);
+            assert_int_equal(ev.n, 1);
+            assert_int_equal(ev.last.agents, 1);
+            assert_int_equal(ev.last.id, 2);
+            assert_int_equal(ev.last.last_link, IBM_DEM_LINK_EPS);
+        }
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+}
+
 /* ---- implicit (backward-Euler) overdamped steps --------------------------------------- */
 
 /* A bonded pair level in shear (B carries m_eps = 1: k = k_eps m_eps): both
@@ -2286,6 +2376,7 @@ int main(void)
         cmocka_unit_test(test_quasi_static_pair_breaks),
         cmocka_unit_test(test_quasi_static_needs_a_bed),
         cmocka_unit_test(test_overdamped_bed),
+        cmocka_unit_test(test_overdamped_fixed_capped_steps),
         cmocka_unit_test(test_implicit_pair_recursion),
         cmocka_unit_test(test_implicit_bond_holds),
         cmocka_unit_test(test_implicit_huge_step),

@@ -357,6 +357,10 @@ static void test_error_rules(void **state)
         { "implicit step too long for the periodic box", "--set mechanics.enabled=true --set flow.shear_rate=1 "
           "--set flow.mechanics_time=10 --set flow.implicit_dt=10",
           { "[flow] implicit_dt", "0.00032 m in one step, more than a quarter of the periodic length lx = 3.2e-05 m", NULL } },
+        { "explicit flow steps for more than 10 s", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.mechanics_time=100",
+          { "[flow] mechanics_time", "100 s of explicit steps", "at most 10 s, or set implicit_dt or capped_dt", NULL } },
+        { "capped steps without mechanics_time", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.capped_dt=10",
+          { "[flow] capped_dt", "10 s needs mechanics_time > 0 (it is 0 s)", NULL } },
         { "quasi-static together with mechanics_time", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.quasi_static=true --set flow.mechanics_time=0.01",
           { "[flow] quasi_static", "true together with mechanics_time = 0.01 s", NULL } },
         /* sqrt(m_eff / kn) with m_eff = 150 kg/m^3 pi/6 (1 um)^3 / 2 = 3.92699e-17 kg: 6.26657e-09 s for kn = 1 */
@@ -746,6 +750,29 @@ static void test_run_implicit(void **state)
         if (r >= 9) assert_true(cell(&t, r, "relax_steps") > 0);
     }
     assert_true(cell(&t, t.rows - 1, "agents") > 0);
+    free(t.v);
+}
+
+/* NUFEB's capped integration under the flow ([flow] capped_dt): from the
+   flow's start each step runs mechanics_time / capped_dt = 1000 / 10 = 100
+   mechanics steps (before it, the usual relaxation), and the ledger holds. */
+static void test_run_capped(void **state)
+{
+    char dir[512], path[600];
+    table t;
+    int r;
+    double m0;
+    (void)state;
+    run_tiny("capped", "--set domain.boundary_x=open --set flow.shear_rate=1 --set flow.start_time=8000 "
+             "--set flow.mechanics_time=1000 --set flow.capped_dt=10", dir, sizeof dir);
+    snprintf(path, sizeof path, "%s/stats.csv", dir);
+    read_csv(path, &t);
+    assert_int_equal(t.rows, 17);
+    m0 = cell(&t, 0, "total_mass");
+    for (r = 0; r < t.rows; r++) {
+        assert_true(ledger_gap(&t, r, m0) <= 1e-12 * (m0 + cell(&t, r, "grown")));
+        if (r >= 9) assert_true(cell(&t, r, "relax_steps") == 100);
+    }
     free(t.v);
 }
 
@@ -1577,6 +1604,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_run_quasi_static),
         cmocka_unit_test(test_run_implicit),
         cmocka_unit_test(test_stop_height_and_fork_chain),
+        cmocka_unit_test(test_run_capped),
         cmocka_unit_test(test_floc_scene),
         cmocka_unit_test(test_same_seed_same_files),
         cmocka_unit_test(test_vtk_and_dump_read_back),

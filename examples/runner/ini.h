@@ -74,7 +74,7 @@ typedef struct rn_scene {
     /* [flow] */
     double shear, viscosity, flow_start, flow_start_height, flow_duration, rest_height, flow_mech_time;
     int advection, flow_qs;
-    double qs_force_tol, anchor_height, flow_implicit_dt;
+    double qs_force_tol, anchor_height, flow_implicit_dt, flow_capped_dt, flow_capped_disp;
     /* [run] */
     long long seed;
     double dt;
@@ -199,7 +199,7 @@ static const rn_key rn_keys[] = {
     RN_R("flow", "start_time", 0, 0, 1e9, 0, "s", flow_start, "the flow starts at the first step at or after this time ..."),
     RN_R("flow", "start_height", 0, 0, 1e-2, 0, "m", flow_start_height, "... at which the biofilm's maximum height has reached this"),
     RN_R("flow", "duration", 0, 0, 1e9, 0, "s", flow_duration, "the run stops this long after the flow started; 0: no such stop"),
-    RN_R("flow", "mechanics_time", 0, 0, 10, 0, "s", flow_mech_time,
+    RN_R("flow", "mechanics_time", 0, 0, 1e5, 0, "s", flow_mech_time,
          "under flow, each biological step's mechanics runs this long (a strain shear_rate * mechanics_time per step; verlet: mechanics_time / dt DEM steps) instead of relaxing to the pressure tolerance; 0: relax"),
     RN_B("flow", "quasi_static", 0, flow_qs,
          "under flow, each biological step relaxes (FIRE) to the equilibrium with the drag on agents at rest as a load; clusters without one detach and are removed"),
@@ -207,6 +207,9 @@ static const rn_key rn_keys[] = {
          "quasi-static: equilibrium when every net force is below this fraction of the largest drag load"),
     RN_R("flow", "implicit_dt", 0, 0, 10, 0, "s", flow_implicit_dt,
          "with mechanics_time (overdamped): backward-Euler steps of about this length (a whole number of them fills mechanics_time), each solved by FIRE to qs_force_tol; the contacts' stiffness does not limit them; 0: explicit steps at the stability bound"),
+    RN_R("flow", "capped_dt", 0, 0, 1e4, 0, "s", flow_capped_dt,
+         "with mechanics_time (overdamped): NUFEB's integration under the flow, steps of exactly this length whatever the stability bound, each agent's displacement cut to capped_disp (NUFEB's inputs: 10 s under nve/limit 1e-8 m); not convergent, for comparison with NUFEB; 0: off"),
+    RN_R("flow", "capped_disp", 1e-8, 0, 1e-6, RN_LO_OPEN, "m", flow_capped_disp, "with capped_dt: the largest displacement of an agent in one step"),
     RN_R("flow", "anchor_height", 2e-6, 0, 1e-2, 0, "m", anchor_height,
          "with quasi_static or mechanics_time: agents whose centre is below this height are held in place, a bed fixed to the substratum (NUFEB's 2 um); 0: none"),
 
@@ -708,6 +711,16 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
                          s->shear * htop, s->shear * htop * step, s->lx, 0.25 * s->lx / (s->shear * htop));
             return -1;
         }
+    }
+    if (s->flow_mech_time > 10 && s->flow_implicit_dt == 0 && s->flow_capped_dt == 0) {
+        rn_key_error(o, "flow", "mechanics_time", "%g s of explicit steps (about 5 us each at the contacts' stability bound) per biological "
+                     "step: at most 10 s, or set implicit_dt or capped_dt", s->flow_mech_time);
+        return -1;
+    }
+    if (s->flow_capped_dt > 0 && (s->flow_mech_time == 0 || s->mech_integrator != RN_OVERDAMPED || s->flow_implicit_dt > 0)) {
+        rn_key_error(o, "flow", "capped_dt", "%g s needs mechanics_time > 0 (it is %g s), [mechanics] integrator = overdamped and "
+                     "implicit_dt = 0 (it is %g s)", s->flow_capped_dt, s->flow_mech_time, s->flow_implicit_dt);
+        return -1;
     }
     if (s->flow_mech_time > 0 && s->shear == 0) {
         rn_key_error(o, "flow", "mechanics_time", "%g s is set but shear_rate is 0", s->flow_mech_time);

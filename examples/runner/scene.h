@@ -376,6 +376,13 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
        create: the module allocates their anchors then) */
     if (s->flow_mech_time > 0 && s->flow_implicit_dt > 0)
         p.implicit_dt = s->flow_mech_time / ceil(s->flow_mech_time / s->flow_implicit_dt - 1e-9);
+    /* NUFEB's capped steps, under the flow only (the growth before it relaxes as usual) */
+    if (shear > 0 && s->flow_capped_dt > 0) {
+        p.od_fixed_step = true;
+        p.dt = s->flow_capped_dt;
+        p.max_disp = s->flow_capped_disp;
+        p.relax_fire = p.relax_descent = false;
+    }
     return p;
 }
 
