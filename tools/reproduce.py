@@ -97,6 +97,14 @@ FORKS.update({"fig10_height_18": "fig10_grown_18", "fig10_grown_28": "fig10_grow
               "fig10_height_38": "fig10_grown_38", "fig10_grown_48": "fig10_grown_38",
               "fig10_height_48": "fig10_grown_48", "fig10_height_58": "fig10_grown_48"})
 
+# Figs. 10-13 with NUFEB's integration under the flow (its inputs: steps of
+# 10 s, each displacement cut to 10 nm; [flow] capped_dt), from the 4.6-day
+# film of fig10_grown, for a day of flow: 100 steps per biological step
+CAPPED_SETS = ["flow.mechanics_time=1000", "flow.capped_dt=10"]
+CAPPED = [("fig10c_shear_0.2", 0.2), ("fig10c_shear_1", 1.0)]
+SCENES += [(name, "fig10.ini", CAPPED_SETS + ["flow.shear_rate=%g" % r], "10-13") for name, r in CAPPED]
+FORKS.update({name: "fig10_grown" for name, _ in CAPPED})
+
 FIG4 = [("fig4_dlow_klow", "low", "low"), ("fig4_dhigh_klow", "high", "low"),
         ("fig4_dlow_khigh", "low", "high"), ("fig4_dhigh_khigh", "high", "high")]
 FIG8 = [("fig8_shear0", 0), ("fig8_shear108", 108), ("fig8_shear144", 144)]
@@ -749,6 +757,37 @@ def top_creep(rep, on_step, shear):
     return 1e6 * speed, speed / (shear * (top - 3e-6))
 
 
+def sec_fig10_capped(R, runs):
+    R.w("### Figs. 10-13 with NUFEB's integration (capped steps)")
+    R.w()
+    R.w("NUFEB's inputs integrate the mechanics in steps of 10 s with each displacement cut to "
+        "10 nm (`timestep 10`, `fix nve/limit 1e-8`). The same under the flow here: `[flow] "
+        "mechanics_time = 1000`, `capped_dt = 10` (capped_disp 1e-8 m; ibm_dem.h od_fixed_step), "
+        "100 steps per biological step for the day of flow, from the 4.6-day film of the shear "
+        "series above (fig10_grown), with the held bed of `anchor_height` standing in for NUFEB's "
+        "substratum friction. Not a convergent scheme; run to see whether NUFEB's integration "
+        "is what makes the paper's films erode.")
+    R.w()
+    rows = []
+    for name, x in CAPPED:
+        reps = replicates(name, runs)
+        ds = [d for d in detach_summary(reps) if d]
+        if not ds:
+            rows.append([str(x), "not run"] + ["-"] * 4)
+            continue
+        rows.append([str(x), rep_label(name, runs, reps), fmt_ms([d["height0"] for d in ds], scale=1e6),
+                     fmt_ms([d["events"] for d in ds]), fmt_ms([d["mean_vol"] for d in ds], scale=1e18),
+                     fmt_ms([d["frac"] for d in ds])])
+    R.table(["shear rate (1/s)", "replicates", "max height at shear start (um)", "events",
+             "mean detached volume (um^3)", "detached / initial biomass"], rows)
+    reps = replicates("fig10c_shear_1", runs)
+    if reps and copy_render(reps[0], "side", "fig10c_shear_1_after.png"):
+        R.w("*The 4.6-day film after a day of flow at 1 1/s by capped steps:*")
+        R.w()
+        R.w("![the 4.6-day film after a day of flow at 1 1/s by capped steps](img/fig10c_shear_1_after.png)")
+        R.w()
+
+
 def sec_fig10_seconds(R, runs):
     R.w("### Figs. 10-13 with seconds of flow (implicit steps)")
     R.w()
@@ -893,6 +932,7 @@ def main():
     sec_fig8(R, args.runs)
     sec_fig10(R, args.runs)
     sec_fig10_seconds(R, args.runs)
+    sec_fig10_capped(R, args.runs)
     R.w("## Summary of the checks")
     R.w()
     held = sum(1 for _, ok in R.checks if ok)
