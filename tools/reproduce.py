@@ -201,16 +201,44 @@ def read_csv(path):
     return out
 
 
+def fork_source(run_dir):
+    """The run a run started from (`ibm run --from`), as its scene.resolved.ini says, or None."""
+    try:
+        with open(os.path.join(run_dir, "scene.resolved.ini")) as f:
+            first = f.readline()
+    except OSError:
+        return None
+    key = "the run started from the checkpoint of "
+    return first.split(key, 1)[1].strip().rstrip(":") if key in first else None
+
+
+def history(run_dir, depth=0):
+    """A run's stats and detachment rows from step 0: those of the runs it
+    started from (`--from`, followed back) before its own first step, then
+    its own. A branch's first row is the state it started from, so its
+    source's rows up to that step come first."""
+    st = read_csv(os.path.join(run_dir, "stats.csv"))
+    de = read_csv(os.path.join(run_dir, "detachment.csv"))
+    src = fork_source(run_dir) if st else None
+    if src and depth < 16 and os.path.isdir(src):
+        s_st, s_de = history(src, depth + 1)
+        k = st[0]["step"]
+        st = [r for r in s_st if r["step"] < k] + st
+        de = [e for e in s_de if e["step"] <= k] + de
+    return st, de
+
+
 def replicates(name, runs):
-    """The stats and detachment rows of each replicate of a scene."""
+    """The stats and detachment rows of each replicate of a scene (from step 0,
+    through the runs a branch started from)."""
     base = os.path.join(runs, name)
     dirs = sorted(d for d in (os.listdir(base) if os.path.isdir(base) else []) if d.startswith("rep-"))
     dirs = [os.path.join(base, d) for d in dirs] or [base]
     reps = []
     for d in dirs:
-        st = read_csv(os.path.join(d, "stats.csv"))
+        st, de = history(d)
         if st:
-            reps.append({"dir": d, "stats": st, "detach": read_csv(os.path.join(d, "detachment.csv"))})
+            reps.append({"dir": d, "stats": st, "detach": de})
     return reps
 
 
@@ -245,6 +273,8 @@ def fmt(m, sd=None, n=None, digits=3):
         return "-"
     s = "%.*g" % (digits, m)
     if sd is not None and n and n > 1:
+        if abs(sd) <= 1e-12 * abs(m):
+            sd = 0   # equal values: the sample sd is the round-off of their mean
         s += " ± %.*g" % (2, sd)
     return s
 
