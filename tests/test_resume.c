@@ -900,48 +900,51 @@ static void test_fork(void **state)
     free(a); free(b);
 }
 
+/* The keys of SCENE_ARGS that a run from its checkpoint must repeat (its
+   stop_time may differ). */
+#define FORK_SETS "--set grid.mode=solve --set flow.shear_rate=5 --set flow.start_time=12000 " \
+    "--set domain.boundary_x=open --set mechanics.k_eps=0 --set output.png_width=64"
+
+/* `ibm run SCENE FORK_SETS --from SRC --out OUT EXTRA` exits 2 and says
+   want1 and want2 (either may be ""); OUT, if it did not exist, still does not. */
+static void expect_fork_refused(const char *scene, const char *src, const char *out_dir, const char *extra,
+                                const char *want1, const char *want2)
+{
+    char *out = NULL;
+    int existed = access(out_dir, F_OK) == 0;
+    assert_int_equal(run_ibm(&out, "run %s " FORK_SETS " --from %s --out %s %s", scene, src, out_dir, extra), 2);
+    if (!strstr(out, want1) || !strstr(out, want2)) fprintf(stderr, "runner said: %s\n", out);
+    assert_non_null(strstr(out, want1));
+    assert_non_null(strstr(out, want2));
+    free(out);
+    if (!existed) assert_int_equal(access(out_dir, F_OK), -1);
+}
+
 /* Refused with exit code 2, naming the cause, without creating the output
    directory or changing the source: a key that a continuation may not
    change (and which file and line set it), another seed, --replicates, a
    source without a checkpoint, a corrupt checkpoint, a source whose
-   scene.resolved.ini was edited after its run, and --from given to check. */
+   scene.resolved.ini was edited after its run, --out the source itself, a
+   directory that is not a run, and --from given to check. */
 static void test_refuse_fork(void **state)
 {
-    char src[512], out_dir[600], *out = NULL, p[600];
+    char src[512], out_dir[600], into_src[600], scene[600], p[600], *out = NULL;
+    const char *tiny = "tests/scenes/tiny.ini";
     tree_copy t;
     size_t n;
     unsigned char *b;
-    int k;
-    static const char *const cases[][3] = {
-        { "--set mechanics.kn=2e-4", "mechanics.kn = 0.0002 (--set:", "may change only [flow], [output]" },
-        { "--seed 5", "run.seed = 5 (--seed", "differs from 7" },
-        { "--replicates 2", "continues one run: not with --replicates", "" },
-    };
     (void)state;
     stopped_run("fork_bad", src, sizeof src);
     snprintf(out_dir, sizeof out_dir, "%s/fork_bad_out", g_tmp);
     read_tree(src, &t);
-    for (k = 0; k < 3; k++) {
-        assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --set grid.mode=solve --set flow.shear_rate=5 "
-                                 "--set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
-                                 "--set output.png_width=64 --from %s --out %s %s", src, out_dir, cases[k][0]), 2);
-        if (!strstr(out, cases[k][1]) || !strstr(out, cases[k][2])) fprintf(stderr, "runner said: %s\n", out);
-        assert_non_null(strstr(out, cases[k][1]));
-        assert_non_null(strstr(out, cases[k][2]));
-        free(out);
-        assert_int_equal(access(out_dir, F_OK), -1);
-    }
-    /* into the source itself */
-    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --set grid.mode=solve --set flow.shear_rate=5 "
-                             "--set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
-                             "--set output.png_width=64 --from %s --out %s/../fork_bad", src, src), 2);
-    assert_non_null(strstr(out, "the run would overwrite the state it starts from"));
-    free(out);
+    expect_fork_refused(tiny, src, out_dir, "--set mechanics.kn=2e-4", "mechanics.kn = 0.0002 (--set:", "may change only [flow], [output]");
+    expect_fork_refused(tiny, src, out_dir, "--seed 5", "run.seed = 5 (--seed", "differs from 7");
+    expect_fork_refused(tiny, src, out_dir, "--replicates 2", "continues one run: not with --replicates", "");
+    snprintf(into_src, sizeof into_src, "%s/../fork_bad", src);   /* the source itself */
+    expect_fork_refused(tiny, src, into_src, "", "the run would overwrite the state it starts from", "");
     assert_unchanged(src, &t);
-    /* a changed key of the scene file names its line */
-    {
-        char scene[600];
-        char *doc = slurp("tests/scenes/tiny.ini", NULL), *at;
+    {   /* a changed key of the scene file names its line */
+        char *doc = slurp(tiny, NULL), *at;
         FILE *f;
         assert_non_null(doc);
         snprintf(scene, sizeof scene, "%s/fork_other.ini", g_tmp);
@@ -953,16 +956,9 @@ static void test_refuse_fork(void **state)
         fprintf(f, "seed = 8%s", at + strlen("seed = 7"));
         fclose(f);
         free(doc);
-        assert_int_equal(run_ibm(&out, "run %s --set grid.mode=solve --set flow.shear_rate=5 --set flow.start_time=12000 "
-                                 "--set domain.boundary_x=open --set mechanics.k_eps=0 --set output.png_width=64 "
-                                 "--from %s --out %s", scene, src, out_dir), 2);
-        if (!strstr(out, "fork_other.ini:")) fprintf(stderr, "runner said: %s\n", out);
-        assert_non_null(strstr(out, "run.seed = 8"));
-        assert_non_null(strstr(out, "fork_other.ini:"));
-        free(out);
-        assert_int_equal(access(out_dir, F_OK), -1);
+        expect_fork_refused(scene, src, out_dir, "", "run.seed = 8", "fork_other.ini:");
     }
-    assert_int_equal(run_ibm(&out, "check tests/scenes/tiny.ini --from %s", src), 2);
+    assert_int_equal(run_ibm(&out, "check %s --from %s", tiny, src), 2);
     assert_non_null(strstr(out, "--from is an option of run"));
     free(out);
     /* a corrupt checkpoint */
@@ -970,13 +966,7 @@ static void test_refuse_fork(void **state)
     assert_non_null(b);
     b[n / 2] ^= 0x10;
     write_ckpt(src, b, n);
-    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --set grid.mode=solve --set flow.shear_rate=5 "
-                             "--set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
-                             "--set output.png_width=64 --from %s --out %s", src, out_dir), 2);
-    assert_non_null(strstr(out, "bad checksum"));
-    assert_non_null(strstr(out, "its checkpoint is not valid"));
-    free(out);
-    assert_int_equal(access(out_dir, F_OK), -1);
+    expect_fork_refused(tiny, src, out_dir, "", "bad checksum", "its checkpoint is not valid");
     b[n / 2] ^= 0x10;
     write_ckpt(src, b, n);
     free(b);
@@ -988,24 +978,13 @@ static void test_refuse_fork(void **state)
         fprintf(f, "# edited\n");
         fclose(f);
     }
-    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --set grid.mode=solve --set flow.shear_rate=5 "
-                             "--set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
-                             "--set output.png_width=64 --from %s --out %s", src, out_dir), 2);
-    assert_non_null(strstr(out, "another scene.resolved.ini"));
-    free(out);
-    assert_int_equal(access(out_dir, F_OK), -1);
-    /* no checkpoint at all */
+    expect_fork_refused(tiny, src, out_dir, "", "another scene.resolved.ini", "");
+    /* no checkpoint at all; no run at all */
     snprintf(p, sizeof p, "%s/checkpoint.bin", src);
     assert_int_equal(unlink(p), 0);
-    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --set grid.mode=solve --set flow.shear_rate=5 "
-                             "--set flow.start_time=12000 --set domain.boundary_x=open --set mechanics.k_eps=0 "
-                             "--from %s --out %s", src, out_dir), 2);
-    assert_non_null(strstr(out, "no checkpoint to start from"));
-    free(out);
-    assert_int_equal(access(out_dir, F_OK), -1);
-    assert_int_equal(run_ibm(&out, "run tests/scenes/tiny.ini --from %s/nowhere --out %s", g_tmp, out_dir), 2);
-    assert_non_null(strstr(out, "is not the output directory of a run"));
-    free(out);
+    expect_fork_refused(tiny, src, out_dir, "", "no checkpoint to start from", "");
+    snprintf(p, sizeof p, "%s/nowhere", g_tmp);
+    expect_fork_refused(tiny, p, out_dir, "", "is not the output directory of a run", "");
 }
 
 static int make_tmp(void **state)

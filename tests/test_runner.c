@@ -732,25 +732,35 @@ static void test_run_quasi_static(void **state)
    nothing to solve). The ledger balances at every step (tolerance as
    test_run_mass_balance) and the mechanics runs (FIRE iterations counted as
    relax_steps) at every step under flow. */
-static void test_run_implicit(void **state)
+/* tiny.ini with an open x face and a flow of 1 1/s from t = 8000 s (step
+   9 on) that runs mechanics_time per step, plus `extra`: the ledger holds at
+   every row (nothing is lost but what leaves), and from row 9 each row's
+   relaxation steps are `steps` (0: any number above 0). */
+static void check_flow_run(const char *name, const char *extra, double steps)
 {
-    char dir[512], path[600];
+    char dir[512], path[600], sets[1024];
     table t;
     int r;
     double m0;
-    (void)state;
-    run_tiny("implicit", "--set domain.boundary_x=open --set flow.shear_rate=1 --set flow.start_time=8000 "
-             "--set flow.mechanics_time=0.5 --set flow.implicit_dt=0.25 --set flow.anchor_height=0.6e-6", dir, sizeof dir);
+    snprintf(sets, sizeof sets, "--set domain.boundary_x=open --set flow.shear_rate=1 --set flow.start_time=8000 %s", extra);
+    run_tiny(name, sets, dir, sizeof dir);
     snprintf(path, sizeof path, "%s/stats.csv", dir);
     read_csv(path, &t);
     assert_int_equal(t.rows, 17);
     m0 = cell(&t, 0, "total_mass");
     for (r = 0; r < t.rows; r++) {
         assert_true(ledger_gap(&t, r, m0) <= 1e-12 * (m0 + cell(&t, r, "grown")));
-        if (r >= 9) assert_true(cell(&t, r, "relax_steps") > 0);
+        if (r >= 9 && steps > 0) assert_true(cell(&t, r, "relax_steps") == steps);
+        if (r >= 9 && steps == 0) assert_true(cell(&t, r, "relax_steps") > 0);
     }
     assert_true(cell(&t, t.rows - 1, "agents") > 0);
     free(t.v);
+}
+
+static void test_run_implicit(void **state)
+{
+    (void)state;
+    check_flow_run("implicit", "--set flow.mechanics_time=0.5 --set flow.implicit_dt=0.25 --set flow.anchor_height=0.6e-6", 0);
 }
 
 /* NUFEB's capped integration under the flow ([flow] capped_dt): from the
@@ -758,22 +768,8 @@ static void test_run_implicit(void **state)
    mechanics steps (before it, the usual relaxation), and the ledger holds. */
 static void test_run_capped(void **state)
 {
-    char dir[512], path[600];
-    table t;
-    int r;
-    double m0;
     (void)state;
-    run_tiny("capped", "--set domain.boundary_x=open --set flow.shear_rate=1 --set flow.start_time=8000 "
-             "--set flow.mechanics_time=1000 --set flow.capped_dt=10", dir, sizeof dir);
-    snprintf(path, sizeof path, "%s/stats.csv", dir);
-    read_csv(path, &t);
-    assert_int_equal(t.rows, 17);
-    m0 = cell(&t, 0, "total_mass");
-    for (r = 0; r < t.rows; r++) {
-        assert_true(ledger_gap(&t, r, m0) <= 1e-12 * (m0 + cell(&t, r, "grown")));
-        if (r >= 9) assert_true(cell(&t, r, "relax_steps") == 100);
-    }
-    free(t.v);
+    check_flow_run("capped", "--set flow.mechanics_time=1000 --set flow.capped_dt=10", 100);
 }
 
 /* Rows a and b of two stats tables agree in every column but the wall times. */

@@ -651,6 +651,24 @@ def trend_check(R, series, scenes, key, what, falling):
         R.check(what, rho < 0 if falling else rho > 0, "Spearman rank correlation %.2f over %s" % (rho, values))
 
 
+def detach_table(R, runs, label, scenes, series):
+    """The detachment table of a series of scenes (name, x); each scene that
+    ran goes into series[name] = (x, summaries, replicates)."""
+    rows = []
+    for name, x in scenes:
+        reps = replicates(name, runs)
+        ds = [d for d in detach_summary(reps) if d]
+        if not ds:
+            rows.append([str(x), "not run"] + ["-"] * 5)
+            continue
+        series[name] = (x, ds, reps)
+        rows.append([str(x), rep_label(name, runs, reps), fmt_ms([d["height0"] for d in ds], scale=1e6),
+                     fmt_ms([d["events"] for d in ds]), fmt_ms([d["rate"] for d in ds]),
+                     fmt_ms([d["mean_vol"] for d in ds], scale=1e18), fmt_ms([d["frac"] for d in ds])])
+    R.table([label, "replicates", "max height at shear start (um)", "events", "events per hour",
+             "mean detached volume (um^3)", "detached / initial biomass"], rows)
+
+
 def sec_fig10(R, runs):
     R.w("## Figs. 10-13: detachment under shear")
     R.w()
@@ -661,20 +679,8 @@ def sec_fig10(R, runs):
         "shear began.")
     R.w()
     series = {}
-    for label, scenes, unit in (("shear rate (1/s)", SHEARS, ""), ("height at shear start (um)", HEIGHTS, "")):
-        rows = []
-        for name, x in scenes:
-            reps = replicates(name, runs)
-            ds = [d for d in detach_summary(reps) if d]
-            if not ds:
-                rows.append([str(x), "not run"] + ["-"] * 5)
-                continue
-            series[name] = (x, ds, reps)
-            rows.append([str(x), rep_label(name, runs, reps), fmt_ms([d["height0"] for d in ds], scale=1e6),
-                         fmt_ms([d["events"] for d in ds]), fmt_ms([d["rate"] for d in ds]),
-                         fmt_ms([d["mean_vol"] for d in ds], scale=1e18), fmt_ms([d["frac"] for d in ds])])
-        R.table([label, "replicates", "max height at shear start (um)", "events", "events per hour",
-                 "mean detached volume (um^3)", "detached / initial biomass"], rows)
+    detach_table(R, runs, "shear rate (1/s)", SHEARS, series)
+    detach_table(R, runs, "height at shear start (um)", HEIGHTS, series)
 
     def trend(scenes, key, what, falling):
         trend_check(R, series, scenes, key, what, falling)
@@ -798,18 +804,7 @@ def sec_fig10_capped(R, runs):
         "substratum friction. Not a convergent scheme; run to see whether NUFEB's integration "
         "is what makes the paper's films erode.")
     R.w()
-    rows = []
-    for name, x in CAPPED:
-        reps = replicates(name, runs)
-        ds = [d for d in detach_summary(reps) if d]
-        if not ds:
-            rows.append([str(x), "not run"] + ["-"] * 4)
-            continue
-        rows.append([str(x), rep_label(name, runs, reps), fmt_ms([d["height0"] for d in ds], scale=1e6),
-                     fmt_ms([d["events"] for d in ds]), fmt_ms([d["mean_vol"] for d in ds], scale=1e18),
-                     fmt_ms([d["frac"] for d in ds])])
-    R.table(["shear rate (1/s)", "replicates", "max height at shear start (um)", "events",
-             "mean detached volume (um^3)", "detached / initial biomass"], rows)
+    detach_table(R, runs, "shear rate (1/s)", CAPPED, {})
     reps = replicates("fig10c_shear_1", runs)
     if reps and copy_render(reps[0], "side", "fig10c_shear_1_after.png"):
         R.w("*The 4.6-day film after a day of flow at 1 1/s by capped steps:*")

@@ -81,6 +81,7 @@ typedef struct rn_run {
     int failed;
     uint64_t last_progress;       /* the step of the last progress line */
     const char *stop_why;         /* why the output phase ended the run (IBM_STOPPED_PHASE) */
+    double max_height;            /* Eq. 8's h_max of the last stats row (m) */
     int warnings;                 /* warnings printed; repeats beyond a few are counted only */
     int warnings_dropped;
     rn_flocs flocs;               /* [output] flocs: metrics and split/merge events */
@@ -468,23 +469,33 @@ static int rn_scene_check_mechanics(const rn_scene *s, const rn_origin *o)
     return 0;
 }
 
+/* The mechanics' and the grid's parameters under the scene's flow: when it
+   starts, and when a run that it had started in is loaded (resume, --from). */
+static int rn_set_flow_params(rn_run *r)
+{
+    const rn_scene *s = r->sc;
+    if (r->dem) {
+        ibm_dem_params p = rn_dem_params(s, s->shear);
+        if (ibm_dem_set_params(r->dem, &p) != IBM_OK) return -1;
+    }
+    if (r->grid && s->advection) {
+        ibm_grid_params gp = rn_grid_params(s, r->n_solutes, s->shear);
+        if (ibm_grid_set_params(r->grid, &gp) != IBM_OK) return -1;
+    }
+    return 0;
+}
+
 /* The flow starts once its time and height conditions hold (checked after each step). */
 static int rn_flow_check(rn_run *r, double time)
 {
     const rn_scene *s = r->sc;
     ibm_stats st;
-    ibm_dem_params p;
     if (r->flow_on || !(s->shear > 0) || !r->dem || time < s->flow_start - 1e-6 * s->dt) return 0;
     if (s->flow_start_height > 0) {
         ibm_world_stats(r->w, &st);
         if (st.max_height < s->flow_start_height) return 0;
     }
-    p = rn_dem_params(s, s->shear);
-    if (ibm_dem_set_params(r->dem, &p) != IBM_OK) return -1;
-    if (r->grid && s->advection) {
-        ibm_grid_params gp = rn_grid_params(s, r->n_solutes, s->shear);
-        if (ibm_grid_set_params(r->grid, &gp) != IBM_OK) return -1;
-    }
+    if (rn_set_flow_params(r) < 0) return -1;
     r->flow_on = 1;
     r->flow_t0 = time;
     if (!r->quiet) fprintf(stderr, "%s%sshear flow %g 1/s from t = %.2f d\n", r->tty ? "\n" : "", r->tag, s->shear, time / 86400.0);
@@ -530,6 +541,7 @@ static void rn_stats_row(rn_run *r, uint64_t step, double time)
     size_t i;
     int g, s;
     ibm_world_stats(w, &st);
+    r->max_height = st.max_height;   /* for [run] stop_height */
     for (i = 0; i < w->pool.count; i++) total += w->pool.mass[i] + w->pool.eps_mass[i];
     for (g = 0; g < k->n_groups; g++) {
         grown += w->total.grown[g];
@@ -701,10 +713,9 @@ static ibm_result rn_output_phase(ibm_world *w, void *user)
         verdict = IBM_STOP;
         r->stop_why = "flow duration reached";
     }
-    if (r->sc->stop_height > 0) {
-        ibm_stats st;
-        ibm_world_stats(w, &st);
-        if (st.max_height >= r->sc->stop_height) { verdict = IBM_STOP; r->stop_why = "stop_height reached"; }
+    if (r->sc->stop_height > 0 && r->max_height >= r->sc->stop_height) {   /* the height of this step's row */
+        verdict = IBM_STOP;
+        r->stop_why = "stop_height reached";
     }
     return verdict;
 }
@@ -981,6 +992,43 @@ static int rn_steps(rn_run *R)
     return 0;
 }
 
+/* ---- loading a run's state (resume, --from) --------------------------------- */
+
+/* 0 if dir holds a run (its scene.resolved.ini), else -1 after an error
+   message: "LEAD holds replicates: HINT" or "LEAD is not the output
+   directory of a run". */
+static int rn_check_run_dir(const char *dir, const char *lead, const char *hint)
+{
+    char path[768], rep[768];
+    snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
+    if (rn_file_size(path) >= 0) return 0;
+    snprintf(rep, sizeof rep, "%s/rep-1/scene.resolved.ini", dir);
+    if (rn_file_size(rep) >= 0) fprintf(stderr, "ibm: error: %s holds replicates: %s\n", lead, hint);
+    else fprintf(stderr, "ibm: error: %s is not the output directory of a run (no %s)\n", lead, path);
+    return -1;
+}
+
+/* The checkpoint buf into the built run R, checked finite; -1 after an
+   error message "LEAD is not valid ..." or "LEAD holds a value ...". */
+static int rn_load_state(rn_run *R, char *buf, size_t len, const char *lead)
+{
+    ibm_snap_fn fns[5];
+    void *objs[5];
+    ibm_logger log;
+    int n = rn_snap_modules(R, fns, objs);
+    log.fn = rn_logger;
+    log.user = R;
+    if (ibm_snapshot_load(fns, objs, n, buf, len, &log) != IBM_OK) {
+        fprintf(stderr, "ibm: error: %s is not valid for this build and scene (see above)\n", lead);
+        return -1;
+    }
+    if (ibm_world_check_finite(R->w) != IBM_OK || (R->grid && ibm_grid_check_finite(R->grid) != IBM_OK)) {
+        fprintf(stderr, "ibm: error: %s holds a value that is not finite (see above)\n", lead);
+        return -1;
+    }
+    return 0;
+}
+
 /* ---- a run from another run's checkpoint (ibm run SCENE --from SRC) ----------
    The state (agents, fields, the mechanics' counters, the random stream,
    whether the flow has started) comes from SRC/checkpoint.bin, and was made
@@ -1005,17 +1053,12 @@ static char *rn_fork_source(const char *src, const rn_scene *s, const rn_origin 
 {
     rn_scene ss;
     rn_origin so;
-    char path[768], ckpt[768], *buf;
+    char path[768], ckpt[768], lead[800], hint[800], *buf;
     int i, bad = 0;
+    snprintf(lead, sizeof lead, "--from %s", src);
+    snprintf(hint, sizeof hint, "start from one of them (--from %s/rep-K)", src);
+    if (rn_check_run_dir(src, lead, hint) < 0) return NULL;
     snprintf(path, sizeof path, "%s/scene.resolved.ini", src);
-    if (rn_file_size(path) < 0) {
-        snprintf(ckpt, sizeof ckpt, "%s/rep-1/scene.resolved.ini", src);
-        if (rn_file_size(ckpt) >= 0)
-            fprintf(stderr, "ibm: error: --from %s holds replicates: start from one of them (--from %s/rep-K)\n", src, src);
-        else
-            fprintf(stderr, "ibm: error: --from %s is not the output directory of a run (no %s)\n", src, path);
-        return NULL;
-    }
     rn_scene_defaults(&ss, &so);
     if (rn_parse_file(path, &ss, &so) < 0 || rn_scene_validate(&ss, &so, path) < 0) {
         fprintf(stderr, "ibm: error: --from %s: its scene %s is not valid (see above)\n", src, path);
@@ -1051,34 +1094,14 @@ static char *rn_fork_source(const char *src, const rn_scene *s, const rn_origin 
    is on. Returns 0, or -1 after an error message (nothing written). */
 static int rn_fork_load(rn_run *R, const char *src, char *buf, size_t len)
 {
-    ibm_snap_fn fns[5];
-    void *objs[5];
-    ibm_logger log;
-    const rn_scene *s = R->sc;
     uint64_t every = R->ckpt_every;
-    int n = rn_snap_modules(R, fns, objs);
-    log.fn = rn_logger;
-    log.user = R;
-    if (ibm_snapshot_load(fns, objs, n, buf, len, &log) != IBM_OK) {
-        fprintf(stderr, "ibm: error: --from %s: its checkpoint is not valid for this build and scene (see above)\n", src);
-        return -1;
-    }
-    if (ibm_world_check_finite(R->w) != IBM_OK || (R->grid && ibm_grid_check_finite(R->grid) != IBM_OK)) {
-        fprintf(stderr, "ibm: error: --from %s: its checkpoint holds a value that is not finite (see above)\n", src);
-        return -1;
-    }
+    char lead[800];
+    snprintf(lead, sizeof lead, "--from %s: its checkpoint", src);
+    if (rn_load_state(R, buf, len, lead) < 0) return -1;
     R->ckpt_every = every;
     R->finished = 0;
     R->npvd = 0;
-    if (R->flow_on) {   /* this scene's flow, as rn_flow_check sets it */
-        ibm_dem_params p = rn_dem_params(s, s->shear);
-        if (R->dem && ibm_dem_set_params(R->dem, &p) != IBM_OK) return -1;
-        if (R->grid && s->advection) {
-            ibm_grid_params gp = rn_grid_params(s, R->n_solutes, s->shear);
-            if (ibm_grid_set_params(R->grid, &gp) != IBM_OK) return -1;
-        }
-    }
-    return 0;
+    return R->flow_on ? rn_set_flow_params(R) : 0;   /* this scene's flow, as rn_flow_check sets it */
 }
 
 /* Runs the scene into dir, a checkpoint every ckpt_every steps (0: none).
@@ -1178,26 +1201,16 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
     rn_run R;
     rn_scene s;
     rn_origin o;
-    char path[768], ckpt[768], *buf;
+    char path[768], ckpt[768], lead[1700], *buf;
     size_t len;
-    ibm_snap_fn fns[5];
-    void *objs[5];
-    int n, k, rc = 2;
-    ibm_logger log;
+    int k, rc = 2;
     memset(&R, 0, sizeof R);
     R.sc = &s; R.org = &o; R.quiet = quiet; R.tag = "ibm: ";
     R.tty = isatty(2);
     snprintf(R.dir, sizeof R.dir, "%s", dir);
-    snprintf(ckpt, sizeof ckpt, "%s/%s", dir, RN_CKPT_FILE);
+    snprintf(lead, sizeof lead, "resume each of them (ibm resume %s/rep-K)", dir);
+    if (rn_check_run_dir(dir, dir, lead) < 0) return 2;
     snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
-    if (rn_file_size(path) < 0) {
-        snprintf(ckpt, sizeof ckpt, "%s/rep-1/scene.resolved.ini", dir);
-        if (rn_file_size(ckpt) >= 0)
-            fprintf(stderr, "ibm: error: %s holds replicates: resume each of them (ibm resume %s/rep-K)\n", dir, dir);
-        else
-            fprintf(stderr, "ibm: error: %s is not the output directory of a run (no %s)\n", dir, path);
-        return 2;
-    }
     snprintf(ckpt, sizeof ckpt, "%s/%s", dir, RN_CKPT_FILE);
     buf = rn_slurp(ckpt, &len);
     if (!buf) {
@@ -1212,17 +1225,8 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
     }
     R.ckpt_every = 0;
     if (rn_build(&R) < 0) { rc = 1; goto done; }
-    n = rn_snap_modules(&R, fns, objs);
-    log.fn = rn_logger;
-    log.user = &R;
-    if (ibm_snapshot_load(fns, objs, n, buf, len, &log) != IBM_OK) {
-        fprintf(stderr, "ibm: error: %s cannot be resumed: the checkpoint %s is not valid for this build and scene (see above)\n", dir, ckpt);
-        goto done;
-    }
-    if (ibm_world_check_finite(R.w) != IBM_OK || (R.grid && ibm_grid_check_finite(R.grid) != IBM_OK)) {
-        fprintf(stderr, "ibm: error: %s cannot be resumed: the checkpoint %s holds a value that is not finite (see above)\n", dir, ckpt);
-        goto done;
-    }
+    snprintf(lead, sizeof lead, "%s cannot be resumed: the checkpoint %s", dir, ckpt);
+    if (rn_load_state(&R, buf, len, lead) < 0) goto done;
     if (R.finished) {
         if (!quiet) fprintf(stderr, "ibm: %s: the run finished at step %llu; nothing to resume\n", dir, (unsigned long long)R.w->step);
         rc = 0;
@@ -1262,14 +1266,7 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
         fprintf(stderr, "ibm: error: cannot write in %s\n", dir);
         goto done;
     }
-    if (R.flow_on) {   /* the flow's parameters, as rn_flow_check set them */
-        ibm_dem_params p = rn_dem_params(&s, s.shear);
-        if (R.dem && ibm_dem_set_params(R.dem, &p) != IBM_OK) goto done;
-        if (R.grid && s.advection) {
-            ibm_grid_params gp = rn_grid_params(&s, R.n_solutes, s.shear);
-            if (ibm_grid_set_params(R.grid, &gp) != IBM_OK) goto done;
-        }
-    }
+    if (R.flow_on && rn_set_flow_params(&R) < 0) goto done;   /* the flow's parameters, as rn_flow_check set them */
     R.last_progress = R.w->step;
     if (!quiet) fprintf(stderr, "ibm: resuming %s at step %llu (t = %.2f d)\n", dir, (unsigned long long)R.w->step, R.w->time / 86400.0);
     rc = rn_steps(&R);
