@@ -450,6 +450,7 @@ typedef struct ibm_dem {
     bool substratum;
     int eps_group;
     int simd;                 /* pair kernel: 0 scalar, 1 SSE2, 2 SSE2 in AVX encoding (all give the same bits) */
+    int prefetch;             /* 1: the pair kernels prefetch the slots ahead (a hint: the same bits) */
     size_t capacity, max_neighbors, max_cells;
     ibm_logger log;
     ibm_dem_detach_fn on_detach;
@@ -508,6 +509,7 @@ typedef struct ibm_dem {
     bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
     bool walls_due;           /* F lacks the wall forces (added by the next pass that reads F) */
     size_t zahead;            /* largest slot distance from a row to a candidate after it */
+    size_t zreach;            /* the same without periodic images (the prefetch distance) */
     void *owned;
     void *alloc_ctx;
 } ibm_dem;
@@ -860,6 +862,7 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
     out->on_leave = d->on_leave;
     out->user = d->user;
     out->alloc_ctx = d->alloc_ctx;
+    out->prefetch = 1;
 #if defined(__SSE2__) || defined(_M_X64)
     out->simd = 1;
 #endif
@@ -1515,7 +1518,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     static const int sty[14] = { 0, -1, -1, -1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0 };
     static const int stz[14] = { 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0 };
     int cx, cy, cz, m;
-    size_t zahead = 0;
+    size_t zahead = 0, zreach = 0;
     bool any_eps = false;
     ibm_real cut;
     if (!dem->packed) { dem->list_valid = false; ibm__dem_pack(dem, pool); }
@@ -1562,7 +1565,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     for (cy = 0; cy < dem->ncy; cy++)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
-        uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0;
+        uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0, hi0 = 0;
         ibm_real shx[14], shy[14];
         int ns = 0, a, t;
         uint32_t p;
@@ -1625,6 +1628,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
         /* per stencil cell: the candidate range, the tag and the shift (the
            own cell's range starts after p, below) */
         for (a = 0; a < ns; a++) {
+            if (code[a] == IBM__DEM_NOSHIFT && qe[a] > qs[a] && qe[a] - 1 > hi0) hi0 = qe[a] - 1;
             tag[a] = code[a] << 28;
             shx[a] = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
             shy[a] = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
@@ -1632,6 +1636,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             if (qe[a] > qs[a] && qe[a] - 1 > hi) hi = qe[a] - 1;
         }
         if (qe[0] > qs[0] && hi > qs[0] && hi - qs[0] > zahead) zahead = hi - qs[0];
+        if (qe[0] > qs[0] && hi0 > qs[0] && hi0 - qs[0] > zreach) zreach = hi0 - qs[0];
         for (p = qs[0]; p < own_end; p++) {
             /* slot p is agent ord[p]: i and the candidates j are slots */
             const ibm_real *Pi = P + 8 * (size_t)p;
@@ -1657,6 +1662,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     dem->nb_start[n] = (uint32_t)e;
     dem->n_pairs = e;
     dem->zahead = zahead;
+    dem->zreach = zreach;
     dem->n = n;
     for (k = 0; k < n; k++) { dem->x0[k] = P[8 * k]; dem->y0[k] = P[8 * k + 1]; dem->z0[k] = P[8 * k + 2]; }
     dem->list_valid = true;
@@ -1685,6 +1691,23 @@ IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size
     return zf;
 }
 
+/* Software prefetch, per row k, of slot k + zreach + IBM__DEM_PREFETCH_AHEAD
+   (its 64-byte line of P and its F). zreach is the furthest candidate of a
+   row without a periodic image, so that slot is about where the rows first
+   read a slot in the pass. Beyond the caches (the 1M benchmark) those first
+   reads, a plane of cells ahead of the row, missed: a third of the
+   kernel's samples were on the two loads of P[j], 2 % with the prefetch.
+   A hint only: the same bits (dem->prefetch = 0 switches it off). */
+#define IBM__DEM_PREFETCH_AHEAD 16
+#if defined(__GNUC__) || defined(__clang__)
+#define IBM__DEM_PREFETCH_ROW(k) do { \
+        const size_t pq_ = (k) + dem->zreach + IBM__DEM_PREFETCH_AHEAD; \
+        if (dem->prefetch && pq_ < n) { __builtin_prefetch(P + 8 * pq_, 0, 3); __builtin_prefetch(F + 4 * pq_, 1, 3); } \
+    } while (0)
+#else
+#define IBM__DEM_PREFETCH_ROW(k) ((void)0)
+#endif
+
 /* The pair loop, specialised at compile time on the switched-on terms
    (called with constant flags from the dispatcher below, so each variant is
    a loop without the terms it does not need). */
@@ -1705,6 +1728,7 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
     }
     /* row k is slot k (packed state): i = k, j a slot; F zeroed ahead of the rows */
     for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
+        IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], vxi = Pi[4], vyi = Pi[5], vzi = Pi[6];
         const ibm_real ri = Pi[3], mi = Pi[7];
@@ -1786,6 +1810,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     }
     /* F zeroed ahead of the rows (ibm__dem_zero_ahead) */
     for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
+        IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const __m128d xi = _mm_set1_pd(Pi[0]), yi = _mm_set1_pd(Pi[1]), zi = _mm_set1_pd(Pi[2]);
         const __m128d vxi = _mm_set1_pd(Pi[4]), vyi = _mm_set1_pd(Pi[5]), vzi = _mm_set1_pd(Pi[6]);

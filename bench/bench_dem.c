@@ -81,7 +81,7 @@ static void print_log(void *user, ibm_log_level level, const char *msg)
     fprintf(stderr, "bench_dem: %s\n", msg);
 }
 
-static int scene(int nx, int ny, run *out)
+static int scene(int nx, int ny, int prefetch, run *out)
 {
     const int nz = 10;
     const double A = 0.85, J = 0.05;
@@ -112,6 +112,7 @@ static int scene(int nx, int ny, run *out)
     d.params.k_eps = 0; d.params.mu = 0; d.params.skin = 0.2; d.params.link_slack = 0;
     d.max_neighbors = 8 * n;
     if (ibm_dem_create(&d, &dem) != IBM_OK) { free(mem); return 1; }
+    dem->prefetch = prefetch;
     /* 100 + 900 steps: the split is the KE check at step 100 (LAMMPS
        6.3120604 at 10k); it costs one extra force evaluation and list build */
     t0 = now();
@@ -147,14 +148,16 @@ int main(int argc, char **argv)
     const char *names[3] = { "10k", "100k", "1M" };
     const int dims[3][2] = { { 40, 25 }, { 100, 100 }, { 400, 250 } };
     const double lammps_ns[3] = { 159.9, 180.2, 262.6 };   /* the shared README's medians */
-    int want[3] = { 0, 0, 0 }, reps_set = 0, loop_time = 0, any = 0, a, k, simd = -1;
+    int want[3] = { 0, 0, 0 }, reps_set = 0, loop_time = 0, any = 0, a, k, simd = -1, ab = 0, prefetch = 1;
     for (a = 1; a < argc; a++) {
         int matched = 0;
         if (!strcmp(argv[a], "-r") && a + 1 < argc) { reps_set = atoi(argv[++a]); continue; }
         if (!strcmp(argv[a], "--loop-time")) { loop_time = 1; continue; }
         if (!strcmp(argv[a], "--cpu")) { use_cpu_time = 1; continue; }
+        if (!strcmp(argv[a], "--no-prefetch")) { prefetch = 0; continue; }
+        if (!strcmp(argv[a], "--ab")) { ab = 1; continue; }
         for (k = 0; k < 3; k++) if (!strcmp(argv[a], names[k])) { want[k] = 1; any = 1; matched = 1; }
-        if (!matched) { fprintf(stderr, "usage: bench_dem [10k] [100k] [1M] [-r RUNS] [--loop-time] [--cpu]\n"); return 2; }
+        if (!matched) { fprintf(stderr, "usage: bench_dem [10k] [100k] [1M] [-r RUNS] [--loop-time] [--cpu] [--no-prefetch] [--ab]\n"); return 2; }
     }
     /* nothing: 10k and 100k; "1M" alone: all three */
     if (!any || (argc == 2 && want[2])) { want[0] = want[1] = 1; }
@@ -197,7 +200,24 @@ int main(int argc, char **argv)
         size_t n = (size_t)dims[k][0] * (size_t)dims[k][1] * 10;
         if (!want[k]) continue;
         if (reps > 16) reps = 16;
-        for (i = 0; i < reps; i++) if (scene(dims[k][0], dims[k][1], &runs[i])) { fprintf(stderr, "bench_dem: %s failed\n", names[k]); return 1; }
+        if (ab) {
+            /* the kernel's software prefetch on (A) and off (B), alternating
+               in one run (the host's load drifts): best and median of each,
+               the ratio of the medians, and the state hashes, which must be
+               equal (a prefetch is a hint) */
+            run f[16], t[16];
+            for (i = 0; i < reps; i++)
+                if (scene(dims[k][0], dims[k][1], 1, &f[i]) || scene(dims[k][0], dims[k][1], 0, &t[i])) { fprintf(stderr, "bench_dem: %s failed\n", names[k]); return 1; }
+            qsort(f, (size_t)reps, sizeof f[0], cmp_run);
+            qsort(t, (size_t)reps, sizeof t[0], cmp_run);
+            printf("| %s | %d | A prefetch: best %.1f median %.1f | B no prefetch: best %.1f median %.1f | B / A (medians) %.3f | hashes %s |\n",
+                   names[k], reps, f[0].seconds / (double)n / 1000 * 1e9, f[reps / 2].seconds / (double)n / 1000 * 1e9,
+                   t[0].seconds / (double)n / 1000 * 1e9, t[reps / 2].seconds / (double)n / 1000 * 1e9,
+                   t[reps / 2].seconds / f[reps / 2].seconds, f[0].hash == t[0].hash ? "equal" : "DIFFER");
+            fflush(stdout);
+            continue;
+        }
+        for (i = 0; i < reps; i++) if (scene(dims[k][0], dims[k][1], prefetch, &runs[i])) { fprintf(stderr, "bench_dem: %s failed\n", names[k]); return 1; }
         qsort(runs, (size_t)reps, sizeof runs[0], cmp_run);
         if (loop_time) { printf("ibm loop time: %.6f s (N %zu, best of %d)\n", runs[0].seconds, n, reps); continue; }
         simd = runs[0].simd;

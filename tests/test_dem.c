@@ -590,6 +590,13 @@ static void test_bruteforce_many_seeds(void **state)
             assert_memory_equal(sx, t->p.fx, n * sizeof(double));
             assert_memory_equal(sx + n, t->p.fy, n * sizeof(double));
             assert_memory_equal(sx + 2 * n, t->p.fz, n * sizeof(double));
+            /* the kernels' prefetch is a hint: off, the same bits */
+            dem->prefetch = 0;
+            assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+            assert_memory_equal(sx, t->p.fx, n * sizeof(double));
+            assert_memory_equal(sx + n, t->p.fy, n * sizeof(double));
+            assert_memory_equal(sx + 2 * n, t->p.fz, n * sizeof(double));
+            dem->prefetch = 1;
             free(sx);
         }
         free(bx);
