@@ -1696,7 +1696,7 @@ IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size
    row without a periodic image, so that slot is about where the rows first
    read a slot in the pass. Beyond the caches (the 1M benchmark) those first
    reads, a plane of cells ahead of the row, missed: a third of the
-   kernel's samples were on the two loads of P[j], 2 % with the prefetch.
+   kernel's samples were on the two loads of P[j], 5 % with the prefetch.
    A hint only: the same bits (dem->prefetch = 0 switches it off). */
 #define IBM__DEM_PREFETCH_AHEAD 16
 #if defined(__GNUC__) || defined(__clang__)
