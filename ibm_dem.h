@@ -302,8 +302,10 @@
        pair kernel (plain Hookean, the LAMMPS case) is also compiled in AVX
        encoding and chosen at run time where the CPU has AVX (GCC/clang on
        x86-64; IBM_DEM_NO_AVX turns it off); scalar, SSE2 and AVX give the
-       same bits (tested). Forces are summed in a fixed order that depends
-       only on the pool order, so the same inputs give the same bits.
+       same bits (tested), and so do the kernels with and without their
+       software prefetch (ibm_dem.prefetch). Forces are summed in a fixed
+       order that depends only on the pool order, so the same inputs give
+       the same bits.
 
    UNITS
        SI (m, kg, s, N, Pa). Nothing depends on the units except the
@@ -1701,12 +1703,13 @@ IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size
 #define IBM__DEM_PREFETCH_AHEAD 16
 #if defined(__GNUC__) || defined(__clang__)
 #define IBM__DEM_PREFETCH_ROW(k) do { \
-        const size_t pq_ = (k) + dem->zreach + IBM__DEM_PREFETCH_AHEAD; \
-        if (dem->prefetch && pq_ < n) { __builtin_prefetch(P + 8 * pq_, 0, 3); __builtin_prefetch(F + 4 * pq_, 1, 3); } \
+        if ((k) + pf_reach < n) { __builtin_prefetch(P + 8 * ((k) + pf_reach), 0, 3); __builtin_prefetch(F + 4 * ((k) + pf_reach), 1, 3); } \
     } while (0)
 #else
-#define IBM__DEM_PREFETCH_ROW(k) ((void)0)
+#define IBM__DEM_PREFETCH_ROW(k) ((void)pf_reach)
 #endif
+/* the distance, set once per pass; off: beyond every slot */
+#define IBM__DEM_PREFETCH_REACH(dem) ((dem)->prefetch ? (dem)->zreach + IBM__DEM_PREFETCH_AHEAD : (size_t)-1 / 2)
 
 /* The pair loop, specialised at compile time on the switched-on terms
    (called with constant flags from the dispatcher below, so each variant is
@@ -1720,6 +1723,7 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
     const ibm_real kn = dem->p.kn, gn = dem->p.gamma_n, gt = dem->p.gamma_t, ke = dem->p.k_eps;
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n, contacts = 0, zf = 0;
+    const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
     double vir = 0;
     int c;
     for (c = 0; c < 9; c++) {
@@ -1802,6 +1806,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     const __m128d mke = _mm_set1_pd(-dem->p.k_eps), four = _mm_set1_pd(4.0);
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n, zf = 0;
+    const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
     double vir = 0, cnt = 0;
     int c;
     for (c = 0; c < 9; c++) {

@@ -137,6 +137,12 @@ static int scene(int nx, int ny, int prefetch, run *out)
     return 0;
 }
 
+/* the run's time per particle and step of its 1000 steps, in ns */
+static double ns_per_particle_step(const run *r, size_t n)
+{
+    return r->seconds / (double)n / 1000 * 1e9;
+}
+
 static int cmp_run(const void *a, const void *b)
 {
     double x = ((const run *)a)->seconds, y = ((const run *)b)->seconds;
@@ -211,8 +217,8 @@ int main(int argc, char **argv)
             qsort(f, (size_t)reps, sizeof f[0], cmp_run);
             qsort(t, (size_t)reps, sizeof t[0], cmp_run);
             printf("| %s | %d | A prefetch: best %.1f median %.1f | B no prefetch: best %.1f median %.1f | B / A (medians) %.3f | hashes %s |\n",
-                   names[k], reps, f[0].seconds / (double)n / 1000 * 1e9, f[reps / 2].seconds / (double)n / 1000 * 1e9,
-                   t[0].seconds / (double)n / 1000 * 1e9, t[reps / 2].seconds / (double)n / 1000 * 1e9,
+                   names[k], reps, ns_per_particle_step(&f[0], n), ns_per_particle_step(&f[reps / 2], n),
+                   ns_per_particle_step(&t[0], n), ns_per_particle_step(&t[reps / 2], n),
                    t[reps / 2].seconds / f[reps / 2].seconds, f[0].hash == t[0].hash ? "equal" : "DIFFER");
             fflush(stdout);
             continue;
@@ -222,7 +228,7 @@ int main(int argc, char **argv)
         if (loop_time) { printf("ibm loop time: %.6f s (N %zu, best of %d)\n", runs[0].seconds, n, reps); continue; }
         simd = runs[0].simd;
         printf("| %s | %d | %.1f | %.1f | %.1f | %.4f | %.2f | %llu | %.0f + %.0f | %.8g | %.8g | %016llx |\n",
-               names[k], reps, runs[0].seconds / (double)n / 1000 * 1e9, runs[reps / 2].seconds / (double)n / 1000 * 1e9,
+               names[k], reps, ns_per_particle_step(&runs[0], n), ns_per_particle_step(&runs[reps / 2], n),
                lammps_ns[k], runs[0].cpp, runs[0].neigh, (unsigned long long)runs[0].builds,
                runs[0].bytes_pool, runs[0].bytes_dem, runs[0].ke100, runs[0].ke1000, (unsigned long long)runs[0].hash);
         fflush(stdout);

@@ -456,6 +456,17 @@ static void test_viscous_and_displacement_cap(void **state)
     tpool_free(t);
 }
 
+/* The forces of the pool evaluated again equal f (fx, fy, fz of n agents, in
+   a row) bit for bit. */
+static void expect_same_forces(ibm_dem *dem, ibm_pool *p, const double *f)
+{
+    const size_t n = p->count;
+    assert_int_equal(ibm_dem_forces(dem, p), IBM_OK);
+    assert_memory_equal(f, p->fx, n * sizeof(double));
+    assert_memory_equal(f + n, p->fy, n * sizeof(double));
+    assert_memory_equal(f + 2 * n, p->fz, n * sizeof(double));
+}
+
 /* ---- brute force --------------------------------------------------------------- */
 
 static void brute_forces(const ibm_pool *p, const ibm_dem_params *q, double L, bool substratum, double top,
@@ -580,22 +591,13 @@ static void test_bruteforce_many_seeds(void **state)
             if (dem->simd > 1) {
                 /* the AVX-encoded copy of the SSE2 kernel and the plain one: the same bits too */
                 dem->simd = 1;
-                assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
-                assert_memory_equal(sx, t->p.fx, n * sizeof(double));
-                assert_memory_equal(sx + n, t->p.fy, n * sizeof(double));
-                assert_memory_equal(sx + 2 * n, t->p.fz, n * sizeof(double));
+                expect_same_forces(dem, &t->p, sx);
             }
             dem->simd = 0;
-            assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
-            assert_memory_equal(sx, t->p.fx, n * sizeof(double));
-            assert_memory_equal(sx + n, t->p.fy, n * sizeof(double));
-            assert_memory_equal(sx + 2 * n, t->p.fz, n * sizeof(double));
+            expect_same_forces(dem, &t->p, sx);
             /* the kernels' prefetch is a hint: off, the same bits */
             dem->prefetch = 0;
-            assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
-            assert_memory_equal(sx, t->p.fx, n * sizeof(double));
-            assert_memory_equal(sx + n, t->p.fy, n * sizeof(double));
-            assert_memory_equal(sx + 2 * n, t->p.fz, n * sizeof(double));
+            expect_same_forces(dem, &t->p, sx);
             dem->prefetch = 1;
             free(sx);
         }

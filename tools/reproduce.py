@@ -651,17 +651,25 @@ def trend_check(R, series, scenes, key, what, falling):
         R.check(what, rho < 0 if falling else rho > 0, "Spearman rank correlation %.2f over %s" % (rho, values))
 
 
-def detach_table(R, runs, label, scenes, series):
-    """The detachment table of a series of scenes (name, x); each scene that
-    ran goes into series[name] = (x, summaries, replicates)."""
-    rows = []
+def series_points(runs, scenes, series, rows, columns):
+    """The scenes (name, x) of a series that ran, as (name, x, detachment
+    summaries, replicates), each also put in series[name]; a scene that did
+    not run gets a "not run" row of the table's width in rows."""
     for name, x in scenes:
         reps = replicates(name, runs)
         ds = [d for d in detach_summary(reps) if d]
         if not ds:
-            rows.append([str(x), "not run"] + ["-"] * 5)
+            rows.append([str(x), "not run"] + ["-"] * (columns - 2))
             continue
         series[name] = (x, ds, reps)
+        yield name, x, ds, reps
+
+
+def detach_table(R, runs, label, scenes, series):
+    """The detachment table of a series of scenes (name, x); each scene that
+    ran goes into series[name] = (x, summaries, replicates)."""
+    rows = []
+    for name, x, ds, reps in series_points(runs, scenes, series, rows, 7):
         rows.append([str(x), rep_label(name, runs, reps), fmt_ms([d["height0"] for d in ds], scale=1e6),
                      fmt_ms([d["events"] for d in ds]), fmt_ms([d["rate"] for d in ds]),
                      fmt_ms([d["mean_vol"] for d in ds], scale=1e18), fmt_ms([d["frac"] for d in ds])])
@@ -834,13 +842,7 @@ def sec_fig10_seconds(R, runs):
     for label, scenes, series in (("shear rate (1/s), 18 um film", SECONDS_SHEARS, by_shear),
                                   ("height at shear start (um), 0.2 1/s", SECONDS_HEIGHTS, by_height)):
         rows = []
-        for name, x in scenes:
-            reps = replicates(name, runs)
-            ds = [d for d in detach_summary(reps) if d]
-            if not ds:
-                rows.append([str(x), "not run"] + ["-"] * 8)
-                continue
-            series[name] = (x, ds, reps)
+        for name, x, ds, reps in series_points(runs, scenes, series, rows, 10):
             carried, flow_s, cpu, shift, share = [], [], [], [], []
             for r in reps:
                 st = r["stats"]
