@@ -303,7 +303,9 @@
        encoding and chosen at run time where the CPU has AVX (GCC/clang on
        x86-64; IBM_DEM_NO_AVX turns it off); scalar, SSE2 and AVX give the
        same bits (tested), and so do the kernels with and without their
-       software prefetch (ibm_dem.prefetch). Forces are summed in a fixed
+       software prefetch (ibm_dem.prefetch), and the list builds with and
+       without the trimmed columns of dense cells (ibm_dem.trim: the same
+       list, from fewer candidates). Forces are summed in a fixed
        order that depends only on the pool order, so the same inputs give
        the same bits.
 
@@ -453,6 +455,7 @@ typedef struct ibm_dem {
     int eps_group;
     int simd;                 /* pair kernel: 0 scalar, 1 SSE2, 2 SSE2 in AVX encoding (all give the same bits) */
     int prefetch;             /* 1: the pair kernels prefetch the slots ahead (a hint: the same bits) */
+    int trim;                 /* 1: the list build trims the columns of dense cells to each agent's reach (the same list) */
     size_t capacity, max_neighbors, max_cells;
     ibm_logger log;
     ibm_dem_detach_fn on_detach;
@@ -865,6 +868,7 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
     out->user = d->user;
     out->alloc_ctx = d->alloc_ctx;
     out->prefetch = 1;
+    out->trim = 1;
 #if defined(__SSE2__) || defined(_M_X64)
     out->simd = 1;
 #endif
@@ -1283,10 +1287,10 @@ static ibm_real ibm__dem_wrap(ibm_real x, ibm_real L)
 
 static int ibm__dem_ci(ibm_real x, ibm_real o, ibm_real inv, int n)
 {
-    double c = floor((x - o) * inv);
+    double c = (x - o) * inv;
     if (!(c >= 0)) return 0;
     if (c >= n) return n - 1;
-    return (int)c;
+    return (int)c;   /* c >= 0: the truncation is the floor */
 }
 
 /* Largest pair range: contacts R (1 + slack), EPS bonds 2 R. */
@@ -1428,64 +1432,34 @@ static ibm_result ibm__dem_sort(ibm_dem *dem, ibm_pool *pool)
     return IBM_OK;
 }
 
-/* The candidates q..qe (one cell, contiguous slots) of agent i without EPS:
-   the entries in range, appended at e with branch-free compaction (written
-   always, advanced when in range). With SSE2 two candidates at a time, each
-   lane doing the scalar operations in the same order, so the same list. */
-IBM__DEM_INLINE size_t ibm__dem_scan(const ibm_real *P, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi, ibm_real zi,
-                                     ibm_real ri, ibm_real shx, ibm_real shy, ibm_real cslack, ibm_real skin,
+/* The list build's copy of the candidates' data, one array per quantity
+   (slot order, in P2 during the scan): x, y, z, the outer radius, and the
+   range factor f = 2 for an EPS carrier, else 1 + link_slack. Contiguous
+   candidates load without shuffles, 40 bytes each instead of a 64-byte line
+   of P and half a line of G (the candidates of a cell then stay in L1). */
+typedef struct ibm__dem_cand { const ibm_real *x, *y, *z, *r, *f; } ibm__dem_cand;
+
+/* The candidates q..qe (contiguous slots) of agent i: the entries in range,
+   appended at e with branch-free compaction (written always, advanced when
+   in range). The range is 2 R when i (ei) or the candidate carries EPS, else
+   R (1 + slack): fac = ei ? 2 : f_j, the value of the test
+   (e_i || e_j ? 2 : 1 + slack) the list was first built with. With SSE2 two
+   candidates at a time, each lane doing the scalar operations in the same
+   order, so the same list. */
+IBM__DEM_INLINE size_t ibm__dem_scan(const ibm__dem_cand *C, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi, ibm_real zi,
+                                     ibm_real ri, bool ei, ibm_real shx, ibm_real shy, ibm_real skin,
                                      uint32_t tag, uint32_t *nb, size_t e)
 {
 #if defined(__SSE2__) || defined(_M_X64)
     const __m128d X = _mm_set1_pd(xi), Y = _mm_set1_pd(yi), Z = _mm_set1_pd(zi), RI = _mm_set1_pd(ri);
-    const __m128d SX = _mm_set1_pd(shx), SY = _mm_set1_pd(shy), CS = _mm_set1_pd(cslack), SK = _mm_set1_pd(skin);
+    const __m128d SX = _mm_set1_pd(shx), SY = _mm_set1_pd(shy), SK = _mm_set1_pd(skin);
+    const __m128d EI = ei ? _mm_castsi128_pd(_mm_set1_epi32(-1)) : _mm_setzero_pd(), TWO = _mm_set1_pd(2.0);
     for (; q + 1 < qe; q += 2) {
-        const ibm_real *A = P + 8 * (size_t)q;   /* q and q + 1: consecutive lines */
-        const __m128d a0 = _mm_load_pd(A), a1 = _mm_load_pd(A + 8), b0 = _mm_load_pd(A + 2), b1 = _mm_load_pd(A + 10);
-        const __m128d ddx = _mm_add_pd(_mm_sub_pd(X, _mm_unpacklo_pd(a0, a1)), SX);
-        const __m128d ddy = _mm_add_pd(_mm_sub_pd(Y, _mm_unpackhi_pd(a0, a1)), SY);
-        const __m128d ddz = _mm_sub_pd(Z, _mm_unpacklo_pd(b0, b1));
-        const __m128d rng = _mm_add_pd(_mm_mul_pd(CS, _mm_add_pd(RI, _mm_unpackhi_pd(b0, b1))), SK);
-        const __m128d d2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(ddx, ddx), _mm_mul_pd(ddy, ddy)), _mm_mul_pd(ddz, ddz));
-        const int m = _mm_movemask_pd(_mm_cmplt_pd(d2, _mm_mul_pd(rng, rng)));
-        nb[e] = q | tag;
-        e += (size_t)(m & 1);
-        nb[e] = (q + 1) | tag;
-        e += (size_t)(m >> 1);
-    }
-#endif
-    for (; q < qe; q++) {
-        const ibm_real *Pj = P + 8 * (size_t)q;
-        ibm_real ddx = xi - Pj[0] + shx, ddy = yi - Pj[1] + shy, ddz = zi - Pj[2];
-        ibm_real rng = cslack * (ri + Pj[3]) + skin;
-        nb[e] = q | tag;
-        e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
-    }
-    return e;
-}
-
-/* As ibm__dem_scan with EPS in the scene: the range is 2 R when i (ei) or
-   the candidate carries EPS (G[4 q] > 0), else R (1 + slack); the same
-   operations per candidate as the scalar loop, so the same list. */
-IBM__DEM_INLINE size_t ibm__dem_scan_eps(const ibm_real *P, const ibm_real *G, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi,
-                                         ibm_real zi, ibm_real ri, bool ei, ibm_real shx, ibm_real shy, ibm_real cslack,
-                                         ibm_real skin, uint32_t tag, uint32_t *nb, size_t e)
-{
-#if defined(__SSE2__) || defined(_M_X64)
-    const __m128d X = _mm_set1_pd(xi), Y = _mm_set1_pd(yi), Z = _mm_set1_pd(zi), RI = _mm_set1_pd(ri);
-    const __m128d SX = _mm_set1_pd(shx), SY = _mm_set1_pd(shy), CS = _mm_set1_pd(cslack), SK = _mm_set1_pd(skin);
-    const __m128d TWO = _mm_set1_pd(2.0), ZERO = _mm_setzero_pd();
-    const __m128d EI = ei ? _mm_castsi128_pd(_mm_set1_epi32(-1)) : _mm_setzero_pd();
-    for (; q + 1 < qe; q += 2) {
-        const ibm_real *A = P + 8 * (size_t)q;
-        const __m128d a0 = _mm_load_pd(A), a1 = _mm_load_pd(A + 8), b0 = _mm_load_pd(A + 2), b1 = _mm_load_pd(A + 10);
-        const __m128d g = _mm_set_pd(G[4 * (size_t)q + 4], G[4 * (size_t)q]);
-        const __m128d ddx = _mm_add_pd(_mm_sub_pd(X, _mm_unpacklo_pd(a0, a1)), SX);
-        const __m128d ddy = _mm_add_pd(_mm_sub_pd(Y, _mm_unpackhi_pd(a0, a1)), SY);
-        const __m128d ddz = _mm_sub_pd(Z, _mm_unpacklo_pd(b0, b1));
-        const __m128d R = _mm_add_pd(RI, _mm_unpackhi_pd(b0, b1));
-        const __m128d eq = _mm_or_pd(EI, _mm_cmpgt_pd(g, ZERO));
-        const __m128d fac = _mm_or_pd(_mm_and_pd(eq, TWO), _mm_andnot_pd(eq, CS));
+        const __m128d ddx = _mm_add_pd(_mm_sub_pd(X, _mm_loadu_pd(C->x + q)), SX);
+        const __m128d ddy = _mm_add_pd(_mm_sub_pd(Y, _mm_loadu_pd(C->y + q)), SY);
+        const __m128d ddz = _mm_sub_pd(Z, _mm_loadu_pd(C->z + q));
+        const __m128d R = _mm_add_pd(RI, _mm_loadu_pd(C->r + q));
+        const __m128d fac = _mm_or_pd(_mm_and_pd(EI, TWO), _mm_andnot_pd(EI, _mm_loadu_pd(C->f + q)));
         const __m128d rng = _mm_add_pd(_mm_mul_pd(fac, R), SK);
         const __m128d d2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(ddx, ddx), _mm_mul_pd(ddy, ddy)), _mm_mul_pd(ddz, ddz));
         const int m = _mm_movemask_pd(_mm_cmplt_pd(d2, _mm_mul_pd(rng, rng)));
@@ -1496,10 +1470,9 @@ IBM__DEM_INLINE size_t ibm__dem_scan_eps(const ibm_real *P, const ibm_real *G, u
     }
 #endif
     for (; q < qe; q++) {
-        const ibm_real *Pj = P + 8 * (size_t)q;
-        ibm_real ddx = xi - Pj[0] + shx, ddy = yi - Pj[1] + shy, ddz = zi - Pj[2];
-        ibm_real R = ri + Pj[3];
-        ibm_real rng = (ei || G[4 * (size_t)q] > 0 ? 2 * R : cslack * R) + skin;
+        ibm_real ddx = xi - C->x[q] + shx, ddy = yi - C->y[q] + shy, ddz = zi - C->z[q];
+        ibm_real R = ri + C->r[q];
+        ibm_real rng = (ei ? 2 : C->f[q]) * R + skin;
         nb[e] = q | tag;
         e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
     }
@@ -1522,7 +1495,8 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     int cx, cy, cz, m;
     size_t zahead = 0, zreach = 0;
     bool any_eps = false;
-    ibm_real cut;
+    ibm_real cut, wx, wy, izc, fmax_all, rmax_all = 0;
+    ibm__dem_cand cand;
     if (!dem->packed) { dem->list_valid = false; ibm__dem_pack(dem, pool); }
     for (k = 0; k < n && !any_eps; k++) any_eps = dem->meps[k] > 0;
     if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k] = ibm__dem_wrap(dem->P[8 * k], dem->lx);
@@ -1564,12 +1538,27 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
         }
     }
     P = dem->P;
+    /* for the trimmed columns of dense cells: the binning's cell widths, and
+       the largest pair range factor and radius (rb below) */
+    wx = dem->bx == IBM_DEM_PERIODIC ? dem->lx / dem->ncx : dem->cell_size;
+    wy = dem->by == IBM_DEM_PERIODIC ? dem->ly / dem->ncy : dem->cell_size;
+    izc = 1 / dem->cell_size;
+    fmax_all = any_eps && cslack < 2 ? 2 : cslack;
+    for (k = 0; k < n; k++) if (P[8 * k + 3] > rmax_all) rmax_all = P[8 * k + 3];
+    {
+        ibm_real *c = dem->P2;
+        for (k = 0; k < n; k++) {
+            c[k] = P[8 * k]; c[n + k] = P[8 * k + 1]; c[2 * n + k] = P[8 * k + 2]; c[3 * n + k] = P[8 * k + 3];
+            c[4 * n + k] = dem->G[4 * k] > 0 ? 2 : cslack;
+        }
+        cand.x = c; cand.y = c + n; cand.z = c + 2 * n; cand.r = c + 3 * n; cand.f = c + 4 * n;
+    }
     for (cy = 0; cy < dem->ncy; cy++)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
-        uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0, hi0 = 0;
-        ibm_real shx[14], shy[14];
-        int ns = 0, a, t;
+        uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0, hi0 = 0, col[14], tq[14], tqe[14];
+        ibm_real shx[14], shy[14], bxl[14], bxr[14], byl[14], byr[14];
+        int ns = 0, a, t, zlo = 0, zhi = 0;
         uint32_t p;
         qs[0] = qe[0] = 0;   /* always set below (the own cell is stencil cell 0); for the compiler */
         if (m == 1) {
@@ -1600,13 +1589,15 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
                ranges as for cell_m 1: the own column from the own cell up
                (a == 0), then the half (dy, dx) > 0 in lexicographic order:
                dx = 1, 2 at dy = 0, all dx at dy = 1, 2. */
-            const int zlo = cz - m < 0 ? 0 : cz - m, zhi = cz + m >= dem->ncz ? dem->ncz - 1 : cz + m;
             const uint32_t own = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy));
             int ddx, ddy;
+            zlo = cz - m < 0 ? 0 : cz - m; zhi = cz + m >= dem->ncz ? dem->ncz - 1 : cz + m;
             qs[0] = dem->cell_start[own];
             own_end = dem->cell_start[own + 1];
             qe[0] = dem->cell_start[own + (uint32_t)(zhi - cz) + 1];
             code[0] = IBM__DEM_NOSHIFT;
+            col[0] = own - (uint32_t)cz;
+            bxl[0] = byl[0] = -HUGE_VAL; bxr[0] = byr[0] = HUGE_VAL;   /* the own column: no horizontal distance */
             ns = 1;
             for (ddy = 0; ddy <= m; ddy++)
             for (ddx = ddy == 0 ? 1 : -m; ddx <= m; ddx++) {
@@ -1624,6 +1615,13 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
                 qs[ns] = dem->cell_start[c0 + (uint32_t)zlo]; qe[ns] = dem->cell_start[c0 + (uint32_t)zhi + 1];
                 if (qs[ns] == qe[ns]) continue;
                 code[ns] = (uint32_t)((sx + 1) + 3 * (sy + 1));
+                col[ns] = c0;
+                /* the column's x and y extent as the images its agents are
+                   seen at (x_j - shift), widened by 1e-6 of a cell for the
+                   rounding of the binning's cell index (a few ulps of the
+                   index, below 1e-8 of a cell for any grid that fits in memory) */
+                bxl[ns] = dem->ox + nx * wx - sx * dem->lx - 1e-6 * wx; bxr[ns] = dem->ox + (nx + 1) * wx - sx * dem->lx + 1e-6 * wx;
+                byl[ns] = dem->oy + ny * wy - sy * dem->ly - 1e-6 * wy; byr[ns] = dem->oy + (ny + 1) * wy - sy * dem->ly + 1e-6 * wy;
                 ns++;
             }
         }
@@ -1643,7 +1641,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             /* slot p is agent ord[p]: i and the candidates j are slots */
             const ibm_real *Pi = P + 8 * (size_t)p;
             ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], ri = Pi[3];
-            bool ei = dem->G[4 * (size_t)p] > 0;
+            const bool ei = dem->G[4 * (size_t)p] > 0;
             dem->nb_start[p] = (uint32_t)e;
             if (e + fwd + (qe[0] - p - 1) > dem->max_neighbors) {
                 ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list may need more than max_neighbors = %zu entries (%zu agents); raise max_neighbors",
@@ -1651,14 +1649,34 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
                 dem->list_valid = false;
                 return IBM_ERR_CAPACITY;
             }
-            for (a = 0; a < ns; a++) {
-                uint32_t q = a == 0 ? p + 1 : qs[a];
-                if (any_eps) {
-                    e = ibm__dem_scan_eps(P, dem->G, q, qe[a], xi, yi, zi, ri, ei, shx[a], shy[a], cslack, skin, tag[a], dem->nb, e);
-                } else {
-                    e = ibm__dem_scan(P, q, qe[a], xi, yi, zi, ri, shx[a], shy[a], cslack, skin, tag[a], dem->nb, e);
+            /* Dense cells: each column trimmed to where agent i can reach
+               (rb: its range to the largest agent). A column out of rb
+               horizontally is left out, and of the others only the z cells
+               within sqrt(rb^2 - dh^2) of z_i are scanned (the binning's cell
+               index is monotone in z, so no candidate in range is left out).
+               The same entries in the same order, from 155 instead of 364
+               candidates per agent in Fig. 4(b) (docs/dem.md, "Trimmed
+               columns"). The ranges first, without branches, then the scans. */
+            if (m == 2 && dem->trim) {
+                const ibm_real rb = (fmax_all * (ri + rmax_all) + skin) * (1 + 1e-9), rb2 = rb * rb;
+                for (a = 0; a < ns; a++) {
+                    const ibm_real dxl = bxl[a] - xi, dxr = xi - bxr[a], dyl = byl[a] - yi, dyr = yi - byr[a];
+                    const ibm_real dxm = dxl > 0 ? dxl : dxr > 0 ? dxr : 0, dym = dyl > 0 ? dyl : dyr > 0 ? dyr : 0;
+                    const ibm_real h2 = rb2 - (dxm * dxm + dym * dym);
+                    const ibm_real h = sqrt(h2 > 0 ? h2 : 0);
+                    int zl = ibm__dem_ci(zi - h, dem->oz, izc, dem->ncz), zh = ibm__dem_ci(zi + h, dem->oz, izc, dem->ncz);
+                    uint32_t lo, up;
+                    zl = zl < zlo ? zlo : zl;
+                    zh = zh > zhi ? zhi : zh;
+                    lo = a == 0 ? p + 1 : dem->cell_start[col[a] + (uint32_t)zl];
+                    up = dem->cell_start[col[a] + (uint32_t)zh + 1];
+                    tq[a] = lo;
+                    tqe[a] = h2 > 0 && up > lo ? up : lo;
                 }
+            } else {
+                for (a = 0; a < ns; a++) { tq[a] = a == 0 ? p + 1 : qs[a]; tqe[a] = qe[a]; }
             }
+            for (a = 0; a < ns; a++) e = ibm__dem_scan(&cand, tq[a], tqe[a], xi, yi, zi, ri, ei, shx[a], shy[a], skin, tag[a], dem->nb, e);
         }
     }
     dem->nb_start[n] = (uint32_t)e;
@@ -2172,8 +2190,41 @@ static void ibm__dem_od_bound(ibm_dem *dem)
     for (k = 0; k < n; k++) K[k] = 0;
     for (k = 0; k < n; k++) {
         const ibm_real *Pi = P + 8 * k;
-        uint32_t e;
-        for (e = dem->nb_start[k]; e < dem->nb_start[k + 1]; e++) {
+        uint32_t e = dem->nb_start[k];
+#if defined(__SSE2__) || defined(_M_X64)
+        if (!hertz) {
+            /* Hookean: two entries at a time, each lane the operations of the
+               scalar loop below in the same order (the shift added to every
+               entry: + 0 changes no d), the sums in the list's order: the
+               same bits. A coincident pair (d = 0) goes to the scalar loop. */
+            const __m128d XI = _mm_set1_pd(Pi[0]), YI = _mm_set1_pd(Pi[1]), ZI = _mm_set1_pd(Pi[2]), RI = _mm_set1_pd(Pi[3]);
+            const __m128d KN = _mm_set1_pd(kn), ONE = _mm_set1_pd(1.0), SKIN = _mm_set1_pd(skin), ZERO = _mm_setzero_pd();
+            const __m128d KE2 = _mm_set1_pd(2 * ke), GI = _mm_set1_pd(G[4 * k]), TWO = _mm_set1_pd(2.0);
+            for (; e + 1 < dem->nb_start[k + 1]; e += 2) {
+                const uint32_t w0 = dem->nb[e], w1 = dem->nb[e + 1];
+                const uint32_t j0 = w0 & IBM__DEM_JMASK, j1 = w1 & IBM__DEM_JMASK;
+                const ibm_real *P0 = P + 8 * (size_t)j0, *P1 = P + 8 * (size_t)j1;
+                const __m128d dx = _mm_add_pd(_mm_sub_pd(XI, _mm_set_pd(P1[0], P0[0])), _mm_set_pd(shx[w1 >> 28], shx[w0 >> 28]));
+                const __m128d dy = _mm_add_pd(_mm_sub_pd(YI, _mm_set_pd(P1[1], P0[1])), _mm_set_pd(shy[w1 >> 28], shy[w0 >> 28]));
+                const __m128d dz = _mm_sub_pd(ZI, _mm_set_pd(P1[2], P0[2]));
+                const __m128d d = _mm_sqrt_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(dx, dx), _mm_mul_pd(dy, dy)), _mm_mul_pd(dz, dz)));
+                const __m128d R = _mm_add_pd(RI, _mm_set_pd(P1[3], P0[3]));
+                const __m128d dplus = _mm_add_pd(_mm_sub_pd(R, d), SKIN);
+                __m128d kij = _mm_mul_pd(_mm_mul_pd(KN, _mm_add_pd(ONE, _mm_div_pd(dplus, d))), _mm_and_pd(_mm_cmplt_pd(ZERO, dplus), ONE));
+                double kk[2];
+                if (_mm_movemask_pd(_mm_cmpeq_pd(d, ZERO))) break;
+                if (ke > 0) {
+                    const __m128d gsum = _mm_add_pd(GI, _mm_set_pd(G[4 * (size_t)j1], G[4 * (size_t)j0]));
+                    const __m128d in = _mm_and_pd(_mm_cmplt_pd(d, _mm_add_pd(_mm_mul_pd(TWO, R), SKIN)), ONE);
+                    kij = _mm_add_pd(kij, _mm_mul_pd(_mm_mul_pd(KE2, gsum), in));
+                }
+                _mm_storeu_pd(kk, kij);
+                K[k] += kk[0]; K[j0] += kk[0];
+                K[k] += kk[1]; K[j1] += kk[1];
+            }
+        }
+#endif
+        for (; e < dem->nb_start[k + 1]; e++) {
             const uint32_t w = dem->nb[e], j = w & IBM__DEM_JMASK, code = w >> 28;
             const ibm_real *Pj = P + 8 * (size_t)j;
             ibm_real dx = Pi[0] - Pj[0], dy = Pi[1] - Pj[1], dz = Pi[2] - Pj[2], d, R, dplus, kij = 0;

@@ -8,6 +8,8 @@
                                     for bench/vs_lammps.sh
           bench_dem --cpu ...       times with the process's CPU clock instead
                                     of the wall clock (a loaded shared machine)
+          bench_dem --film          the list build of a dense EPS film (Fig.
+                                    4(b)'s), columns trimmed and not
 
    The scene (../shared/bench-lammps/README.md): NX x NY x 10 spheres of
    diameter 1 on a simple cubic lattice of spacing 0.85 with splitmix64
@@ -137,6 +139,88 @@ static int scene(int nx, int ny, int prefetch, run *out)
     return 0;
 }
 
+/* --film: the list build of a dense EPS film like Fig. 4(b)'s at 9 days
+   (scenes/fig4_delta_low_kappa_low.ini: 82k agents, of which 84 % EPS
+   particles of radius 0.29-0.58 um, 13 % bacteria of 0.40-0.85 um with an
+   EPS shell, 3 % inert of 0.4 um; one agent per um^3). Here n agents at
+   random in a periodic 100 x 40 um box, 1 per um^3 (splitmix64, seed 777).
+   Timed: ibm_dem_forces (a list build, its overdamped step bound, and one
+   force evaluation), best of reps, with the trimmed columns on or off. */
+typedef struct film_run { double seconds, pairs; int cell_m; uint64_t hash; } film_run;
+
+static int film(size_t n, int reps, int trim, film_run *out)
+{
+    const double lx = 100e-6, ly = 40e-6, h = (double)n / (lx * ly * 1e12) * 1e-6, rho = 1000;
+    size_t bytes = ibm_pool_mem_size(n, 0), i;
+    void *mem = malloc(bytes);
+    ibm_pool pool;
+    ibm_dem_desc d = ibm_dem_default_desc();
+    ibm_dem *dem = NULL;
+    uint64_t s = 777;
+    int k;
+    if (!mem || ibm_pool_init(&pool, n, 0, mem, bytes) != IBM_OK) { free(mem); return 1; }
+    for (i = 0; i < n; i++) {
+        ibm_agent a;
+        double u = uni(&s), r;
+        memset(&a, 0, sizeof a);
+        a.group = u < 0.84 ? IBM_EPS : u < 0.97 ? IBM_HET : IBM_INERT;
+        r = a.group == IBM_EPS ? 0.29e-6 + 0.29e-6 * uni(&s) : a.group == IBM_HET ? 0.40e-6 + 0.45e-6 * uni(&s) : 0.4e-6;
+        a.x = lx * uni(&s); a.y = ly * uni(&s); a.z = r + h * uni(&s);
+        a.radius = a.outer_radius = r;
+        a.mass = rho * 4.0 / 3.0 * 3.14159265358979323846 * r * r * r;
+        a.eps_mass = a.group == IBM_HET ? 0.2 * a.mass : 0;
+        ibm_pool_add(&pool, &a, NULL);
+    }
+    d.capacity = n;
+    d.lx = lx; d.ly = ly;
+    d.logger.fn = print_log;
+    d.params.overdamped = true;
+    d.params.sort_every = 0;
+    d.max_neighbors = 200 * n;
+    if (ibm_dem_create(&d, &dem) != IBM_OK) { free(mem); return 1; }
+    dem->trim = trim;
+    out->seconds = 1e30;
+    for (k = 0; k < reps; k++) {
+        double t0 = now(), t;
+        if (ibm_dem_forces(dem, &pool) != IBM_OK) return 1;
+        t = now() - t0;
+        if (t < out->seconds) out->seconds = t;
+    }
+    out->pairs = (double)dem->n_pairs / (double)n;
+    out->cell_m = dem->cell_m;
+    out->hash = state_hash(&pool);
+    ibm_dem_destroy(dem);
+    free(mem);
+    return 0;
+}
+
+static int film_table(int reps)
+{
+    static const size_t sizes[2] = { 20000, 82000 };
+    int k, i;
+    printf("ibm_dem %s: list build + force evaluation (ibm_dem_forces) of a dense EPS film, 1 core, %s time;\n"
+           "columns trimmed (A) and not (B), alternating, best of %d calls each, 3 rounds\n",
+           ibm_dem_version(), use_cpu_time ? "CPU" : "wall", reps);
+    printf("| N | cell_m | half-list neighbours/agent | A trimmed: ns/agent (rounds) | B untrimmed: ns/agent (rounds) | B / A (best) | forces |\n|---|---|---|---|---|---|---|\n");
+    for (k = 0; k < 2; k++) {
+        film_run A[3], B[3];
+        double ba = 1e30, bb = 1e30;
+        int same = 1;
+        for (i = 0; i < 3; i++) {
+            if (film(sizes[k], reps, 1, &A[i]) || film(sizes[k], reps, 0, &B[i])) { fprintf(stderr, "bench_dem: film failed\n"); return 1; }
+            if (A[i].seconds < ba) ba = A[i].seconds;
+            if (B[i].seconds < bb) bb = B[i].seconds;
+            same &= A[i].hash == B[i].hash;
+        }
+        printf("| %zu | %d | %.2f | %.0f, %.0f, %.0f | %.0f, %.0f, %.0f | %.2f | %s |\n", sizes[k], A[0].cell_m, A[0].pairs,
+               A[0].seconds / (double)sizes[k] * 1e9, A[1].seconds / (double)sizes[k] * 1e9, A[2].seconds / (double)sizes[k] * 1e9,
+               B[0].seconds / (double)sizes[k] * 1e9, B[1].seconds / (double)sizes[k] * 1e9, B[2].seconds / (double)sizes[k] * 1e9,
+               bb / ba, same ? "same bits" : "DIFFER");
+        fflush(stdout);
+    }
+    return 0;
+}
+
 /* the run's time per particle and step of its 1000 steps, in ns */
 static double ns_per_particle_step(const run *r, size_t n)
 {
@@ -154,7 +238,7 @@ int main(int argc, char **argv)
     const char *names[3] = { "10k", "100k", "1M" };
     const int dims[3][2] = { { 40, 25 }, { 100, 100 }, { 400, 250 } };
     const double lammps_ns[3] = { 159.9, 180.2, 262.6 };   /* the shared README's medians */
-    int want[3] = { 0, 0, 0 }, reps_set = 0, loop_time = 0, any = 0, a, k, simd = -1, ab = 0, prefetch = 1;
+    int want[3] = { 0, 0, 0 }, reps_set = 0, loop_time = 0, any = 0, a, k, simd = -1, ab = 0, prefetch = 1, film_only = 0;
     for (a = 1; a < argc; a++) {
         int matched = 0;
         if (!strcmp(argv[a], "-r") && a + 1 < argc) { reps_set = atoi(argv[++a]); continue; }
@@ -162,9 +246,11 @@ int main(int argc, char **argv)
         if (!strcmp(argv[a], "--cpu")) { use_cpu_time = 1; continue; }
         if (!strcmp(argv[a], "--no-prefetch")) { prefetch = 0; continue; }
         if (!strcmp(argv[a], "--ab")) { ab = 1; continue; }
+        if (!strcmp(argv[a], "--film")) { film_only = 1; continue; }
         for (k = 0; k < 3; k++) if (!strcmp(argv[a], names[k])) { want[k] = 1; any = 1; matched = 1; }
-        if (!matched) { fprintf(stderr, "usage: bench_dem [10k] [100k] [1M] [-r RUNS] [--loop-time] [--cpu] [--no-prefetch] [--ab]\n"); return 2; }
+        if (!matched) { fprintf(stderr, "usage: bench_dem [10k] [100k] [1M] [-r RUNS] [--loop-time] [--cpu] [--no-prefetch] [--ab] [--film]\n"); return 2; }
     }
+    if (film_only) return film_table(reps_set > 0 ? reps_set : 3);
     /* nothing: 10k and 100k; "1M" alone: all three */
     if (!any || (argc == 2 && want[2])) { want[0] = want[1] = 1; }
     if (!loop_time) {

@@ -469,6 +469,224 @@ static void expect_same_forces(ibm_dem *dem, ibm_pool *p, const double *f)
 
 /* ---- brute force --------------------------------------------------------------- */
 
+/* The list of the pool built again without the trimmed columns of dense
+   cells (every candidate of the +-2 stencil tested) equals the current one,
+   entry for entry: the trim only leaves out candidates out of reach. */
+static void expect_same_list_untrimmed(ibm_dem *dem, ibm_pool *p)
+{
+    const size_t n = p->count, pairs = dem->n_pairs;
+    uint32_t *start = (uint32_t *)malloc((n + 1) * sizeof(uint32_t)), *nb = (uint32_t *)malloc((pairs + 1) * sizeof(uint32_t));
+    assert_true(dem->trim && dem->cell_m == 2);
+    memcpy(start, dem->nb_start, (n + 1) * sizeof(uint32_t));
+    memcpy(nb, dem->nb, pairs * sizeof(uint32_t));
+    dem->trim = 0;
+    assert_int_equal(ibm_dem_forces(dem, p), IBM_OK);
+    dem->trim = 1;
+    assert_int_equal(dem->cell_m, 2);
+    assert_int_equal(dem->n_pairs, pairs);
+    assert_memory_equal(start, dem->nb_start, (n + 1) * sizeof(uint32_t));
+    assert_memory_equal(nb, dem->nb, pairs * sizeof(uint32_t));
+    free(start);
+    free(nb);
+}
+
+/* The pairs within range + skin, by brute force: periodic in y (length L)
+   and in x too unless open_x. */
+static size_t brute_pairs_in_range(const ibm_pool *p, const ibm_dem_params *q, double L, bool open_x)
+{
+    size_t i, j, n = p->count, cnt = 0;
+    for (i = 0; i < n; i++) for (j = i + 1; j < n; j++) {
+        double dx = p->x[i] - p->x[j], dy = p->y[i] - p->y[j], dz = p->z[i] - p->z[j], R, rng;
+        if (!open_x) dx -= L * floor(dx / L + 0.5);
+        dy -= L * floor(dy / L + 0.5);
+        R = p->outer_radius[i] + p->outer_radius[j];
+        rng = (p->eps_mass[i] + p->eps_mass[j] > 0 && q->k_eps > 0 ? 2 * R : R * (1 + q->link_slack)) + q->skin;
+        cnt += sqrt(dx * dx + dy * dy + dz * dz) < rng;
+    }
+    return cnt;
+}
+
+/* The overdamped step bound by brute force (the formula in ibm_dem.h's
+   ibm__dem_od_bound, from all pairs and the substratum): 1 / max_i K_i
+   mob_i, with the mobility 1 / viscous (mu = 0) and no EPS group agents. */
+static double brute_od_dt_bound(const ibm_pool *p, const ibm_dem_params *q, double L, bool open_x)
+{
+    size_t i, j, n = p->count;
+    double *K = (double *)calloc(n, sizeof(double)), worst = 0;
+    for (i = 0; i < n; i++) for (j = i + 1; j < n; j++) {
+        double dx = p->x[i] - p->x[j], dy = p->y[i] - p->y[j], dz = p->z[i] - p->z[j], d, R, dplus, kij = 0;
+        if (!open_x) dx -= L * floor(dx / L + 0.5);
+        dy -= L * floor(dy / L + 0.5);
+        d = sqrt(dx * dx + dy * dy + dz * dz);
+        R = p->outer_radius[i] + p->outer_radius[j];
+        dplus = R - d + q->skin;
+        if (dplus > 0) kij += q->kn * (1 + dplus / d);
+        if (q->k_eps > 0 && d < 2 * R + q->skin) kij += 2 * q->k_eps * (p->eps_mass[i] + p->eps_mass[j]);
+        K[i] += kij; K[j] += kij;
+    }
+    for (i = 0; i < n; i++) {
+        const double r = p->outer_radius[i];
+        if (r - p->z[i] + q->skin > 0) K[i] += q->kn;
+        if (q->wall_adhesion && q->k_eps > 0 && p->z[i] < 2 * r + q->skin) K[i] += q->k_eps * p->eps_mass[i];
+        if (K[i] / q->viscous > worst) worst = K[i] / q->viscous;
+    }
+    free(K);
+    return 1 / worst;
+}
+
+/* Pairs at 1 - 1e-7 of their range with one agent on the face of its cell
+   nearest the other, level along x or y, or straight above in z, or across
+   a corner (the half stencil's columns lie at dy >= 0, so a column's upper
+   y face never binds): where the trim of the columns is as tight as it gets (the
+   nearest point of the partner's column is the partner). All agents are EPS
+   carriers of radius 0.4, in a dense film (cell_m 2); x periodic or open.
+   The list holds the brute force's number of pairs in range and equals the
+   untrimmed list. */
+static void test_trimmed_columns_faces(void **state)
+{
+    uint64_t seed;
+    (void)state;
+    for (seed = 1; seed <= 6; seed++) {
+        uint64_t s = seed * 15485863;
+        const size_t nbg = 2000, npairs = 400, n = nbg + 2 * npairs;
+        const double L = 12, H = 5, r = 0.4;
+        const bool open_x = seed % 2 == 0;
+        tpool *t = tpool_new(n);
+        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem *dem = NULL;
+        double wx, wy, cs, rng, dd;
+        int ncx, ncy, ncz;
+        size_t i, cnt;
+        if (open_x) d.bx = IBM_DEM_OPEN;
+        d.params.k_eps = 1e3;
+        d.params.sort_every = 0;
+        d.max_neighbors = n * n / 2;   /* room for every candidate, as above */
+        rng = 2 * (2 * r) + d.params.skin;
+        dd = rng * (1 - 1e-7);
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        /* the background, with agents at the corners of the box so that the
+           open grid's origin and extent stay where the first build puts them */
+        add_sphere(&t->p, 0, 0, 0.3, r, 1, 0.05);
+        add_sphere(&t->p, L * (1 - 1e-12), L * (1 - 1e-12), 0.3 + H, r, 1, 0.05);
+        for (i = 2; i < nbg; i++) add_sphere(&t->p, L * uni(&s), L * uni(&s), 0.3 + H * uni(&s), r, 1, 0.05);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        assert_int_equal(dem->cell_m, 2);
+        ncx = dem->ncx; ncy = dem->ncy; ncz = dem->ncz; cs = dem->cell_size;
+        wx = open_x ? cs : L / ncx; wy = L / ncy;
+        for (i = 0; i < npairs; i++) {
+            /* the partner j on a face (1e-9 of a cell inside it), i at dd from
+               it on the face's far side: kind 0/1 along -x/+x, 2/3 along -y/+y,
+               4/5 below/above in z, 6/7 across a corner in x and y (j up
+               and right of i, or up and left: the column at dx < 0) */
+            const int kind = (int)(i % 8);
+            const int fx = 2 + (int)(sm64(&s) % (uint64_t)(ncx - 4)), fy = 2 + (int)(sm64(&s) % (uint64_t)(ncy - 4));
+            const int fz = 2 + (int)(sm64(&s) % (uint64_t)(ncz - 4));
+            double xj = dem->ox + (fx + 0.5) * wx, yj = dem->oy + (fy + 0.5) * wy, zj = dem->oz + (fz + 0.5) * cs, xi, yi, zi;
+            const double eps = 1e-9;
+            if (kind == 0) xj = dem->ox + (fx + eps) * wx;       /* i on the left, j on its cell's left face */
+            if (kind == 1) xj = dem->ox + (fx + 1 - eps) * wx;   /* i on the right */
+            if (kind == 2) yj = dem->oy + (fy + eps) * wy;
+            if (kind == 3) yj = dem->oy + (fy + 1 - eps) * wy;
+            if (kind == 4) zj = dem->oz + (fz + eps) * cs;        /* i below */
+            if (kind == 5) zj = dem->oz + (fz + 1 - eps) * cs;
+            if (kind == 6) { xj = dem->ox + (fx + eps) * wx; yj = dem->oy + (fy + eps) * wy; }
+            if (kind == 7) { xj = dem->ox + (fx + 1 - eps) * wx; yj = dem->oy + (fy + eps) * wy; }
+            xi = xj; yi = yj; zi = zj;
+            if (kind == 0) xi = xj - dd;
+            if (kind == 1) xi = xj + dd;
+            if (kind == 2) yi = yj - dd;
+            if (kind == 3) yi = yj + dd;
+            if (kind == 4) zi = zj - dd;
+            if (kind == 5) zi = zj + dd;
+            if (kind == 6) { xi = xj - dd / sqrt(2.0); yi = yj - dd / sqrt(2.0); }
+            if (kind == 7) { xi = xj + dd / sqrt(2.0); yi = yj - dd / sqrt(2.0); }
+            add_sphere(&t->p, xi, yi, zi, r, 1, 0.05);
+            add_sphere(&t->p, xj, yj, zj, r, 1, 0.05);
+        }
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        /* the same grid: the faces are still the cells' faces */
+        assert_true(dem->ncx == ncx && dem->ncy == ncy && dem->ncz == ncz && dem->cell_size == cs && dem->cell_m == 2);
+        cnt = brute_pairs_in_range(&t->p, &d.params, L, open_x);
+        assert_int_equal(dem->n_pairs, cnt);
+        expect_same_list_untrimmed(dem, &t->p);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+}
+
+/* A film as Fig. 4(b)'s at 9 days, in miniature: most agents small EPS
+   carriers, a few with a radius up to 2.6 times theirs (the largest sets the
+   cells, so the trim of the columns matters most) or all of one radius (the
+   trim then as tight as it gets), dense (cell_m 2), the
+   x boundary open on some seeds, agents on cell edges and on the box's
+   faces. The list holds the brute force's number of pairs in range and
+   equals the untrimmed list entry for entry. */
+static void test_trimmed_columns_film(void **state)
+{
+    uint64_t seed;
+    (void)state;
+    for (seed = 1; seed <= 12; seed++) {
+        uint64_t s = seed * 104729;
+        const size_t n = 2400;
+        const double L = 12 + 2 * uni(&s), H = 4 + 2 * uni(&s);
+        const bool open_x = seed % 2 == 0;
+        tpool *t = tpool_new(n);
+        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem *dem = NULL;
+        size_t i, cnt;
+        if (open_x) d.bx = IBM_DEM_OPEN;
+        d.params.k_eps = 1e3;
+        d.params.link_slack = 0.02;
+        d.params.sort_every = 0;
+        d.params.overdamped = seed % 4 == 1;   /* its list build also computes the step bound */
+        d.params.viscous = d.params.overdamped ? 1 : 0;
+        d.max_neighbors = n * n / 2;   /* room for every candidate, as above */
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        if (seed % 3 == 0) {
+            /* pairs at 1 - 1e-7 of their range (all EPS carriers of radius
+               0.4: the range 2 (0.8) + skin), half of them level (dz = 0),
+               so that some lie on a column's face nearest to their partner:
+               a trim that reached 1e-7 short anywhere would lose them */
+            const double rng = 2 * 0.8 + d.params.skin, dd = rng * (1 - 1e-7);
+            for (i = 0; i + 1 < 600; i += 2) {
+                const double th = 2 * PI * uni(&s), ct = i % 4 == 0 ? 0 : 2 * uni(&s) - 1, st = sqrt(1 - ct * ct);
+                double x = L * uni(&s), y = L * uni(&s), z = 0.3 + H * uni(&s), dx = dd * st * cos(th), xj;
+                const double dy = dd * st * sin(th), dz = dd * ct;
+                if (z + dz < 0.3) z -= 2 * dz;
+                xj = x + dx;
+                if (open_x && (xj < 0 || xj >= L)) xj = x - dx;
+                if (!open_x) xj -= L * floor(xj / L);
+                add_sphere(&t->p, x, y, z, 0.4, PI / 6 * 8 * 0.064, 0.05);
+                add_sphere(&t->p, xj, y + dy - L * floor((y + dy) / L), z + dz, 0.4, PI / 6 * 8 * 0.064, 0.05);
+            }
+        }
+        for (i = t->p.count; i < n; i++) {
+            const bool big = uni(&s) < 0.05;
+            /* a third of the seeds of one radius: the reach of each agent is
+               then exactly its pairs' range, so a trim that cut anything in
+               range would lose pairs */
+            const double r = seed % 3 == 0 ? 0.4 : big ? 0.25 + 0.4 * uni(&s) : 0.25 + 0.2 * uni(&s);
+            double x = L * uni(&s), y = L * uni(&s), z = 0.3 + H * uni(&s);
+            if (i % 50 == 0) { x = 0; y = L * (double)(i % 7) / 7.0; }   /* on the box's faces and the cells' edges */
+            if (open_x && i % 97 == 0) x = L * (1 - 1e-15);
+            add_sphere(&t->p, x, y, z, r, PI / 6 * 8 * r * r * r, seed % 3 == 0 || big || uni(&s) < 0.8 ? 0.05 : 0);
+        }
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        assert_int_equal(dem->cell_m, 2);
+        cnt = brute_pairs_in_range(&t->p, &d.params, L, open_x);
+        assert_int_equal(dem->n_pairs, cnt);
+        if (d.params.overdamped) {
+            /* the step bound the build computes (two lanes at a time), against
+               the brute force: sums of about 30 terms in another order, 1e-12 */
+            const double want = brute_od_dt_bound(&t->p, &d.params, L, open_x);
+            assert_true(fabs(dem->dt_bound - want) <= 1e-12 * want);
+        }
+        expect_same_list_untrimmed(dem, &t->p);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+}
+
 static void brute_forces(const ibm_pool *p, const ibm_dem_params *q, double L, bool substratum, double top,
                          double *fx, double *fy, double *fz, size_t *pairs_in_range)
 {
@@ -582,6 +800,7 @@ static void test_bruteforce_many_seeds(void **state)
         /* different formula order and summation order: each force is a sum
            of at most ~20 terms of size <= fscale, each rounded: 1e-12 fscale */
         assert_true(err <= 1e-12 * fscale);
+        if (dem->cell_m == 2) expect_same_list_untrimmed(dem, &t->p);
         if (!d.params.hertz && d.params.gamma_t == 0 && dem->simd > 0) {
             /* the SIMD kernel and the scalar one give the same bits */
             double *sx = (double *)malloc(3 * n * sizeof(double));
@@ -2394,6 +2613,8 @@ int main(void)
         cmocka_unit_test(test_implicit_bad_params),
         cmocka_unit_test(test_viscous_and_displacement_cap),
         cmocka_unit_test(test_bruteforce_many_seeds),
+        cmocka_unit_test(test_trimmed_columns_film),
+        cmocka_unit_test(test_trimmed_columns_faces),
         cmocka_unit_test(test_lammps_scene_10k),
         cmocka_unit_test(test_relax_overlapped_packing),
         cmocka_unit_test(test_clusters_constructed),
