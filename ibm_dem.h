@@ -1432,21 +1432,24 @@ static ibm_result ibm__dem_sort(ibm_dem *dem, ibm_pool *pool)
     return IBM_OK;
 }
 
-/* The list build's copy of the candidates' data, one array per quantity
-   (slot order, in P2 during the scan): x, y, z, the outer radius, and the
-   range factor f = 2 for an EPS carrier, else 1 + link_slack. Contiguous
-   candidates load without shuffles, 40 bytes each instead of a 64-byte line
-   of P and half a line of G (the candidates of a cell then stay in L1). */
+/* Dense cells (cell_m 2): the list build's copy of the candidates' data,
+   one array per quantity (slot order, in P2 during the scan): x, y, z, the
+   outer radius, and the range factor f = 2 for an EPS carrier, else
+   1 + link_slack. Contiguous candidates load without shuffles, 40 bytes
+   each instead of a 64-byte line of P and half a line of G (the columns of
+   a cell then stay in L1). Not for sparse cells (3 agents per cell in the
+   LAMMPS scene): there the five arrays cost five lines per cell where P
+   costs one per candidate, 3-5 % slower in all (measured). */
 typedef struct ibm__dem_cand { const ibm_real *x, *y, *z, *r, *f; } ibm__dem_cand;
 
-/* The candidates q..qe (contiguous slots) of agent i: the entries in range,
+/* As ibm__dem_scan_eps below, from the arrays: the entries in range,
    appended at e with branch-free compaction (written always, advanced when
    in range). The range is 2 R when i (ei) or the candidate carries EPS, else
    R (1 + slack): fac = ei ? 2 : f_j, the value of the test
    (e_i || e_j ? 2 : 1 + slack) the list was first built with. With SSE2 two
    candidates at a time, each lane doing the scalar operations in the same
    order, so the same list. */
-IBM__DEM_INLINE size_t ibm__dem_scan(const ibm__dem_cand *C, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi, ibm_real zi,
+IBM__DEM_INLINE size_t ibm__dem_scan_cols(const ibm__dem_cand *C, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi, ibm_real zi,
                                      ibm_real ri, bool ei, ibm_real shx, ibm_real shy, ibm_real skin,
                                      uint32_t tag, uint32_t *nb, size_t e)
 {
@@ -1473,6 +1476,84 @@ IBM__DEM_INLINE size_t ibm__dem_scan(const ibm__dem_cand *C, uint32_t q, uint32_
         ibm_real ddx = xi - C->x[q] + shx, ddy = yi - C->y[q] + shy, ddz = zi - C->z[q];
         ibm_real R = ri + C->r[q];
         ibm_real rng = (ei ? 2 : C->f[q]) * R + skin;
+        nb[e] = q | tag;
+        e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
+    }
+    return e;
+}
+
+/* The candidates q..qe (one cell, contiguous slots) of agent i without EPS:
+   the entries in range, appended at e with branch-free compaction (written
+   always, advanced when in range). With SSE2 two candidates at a time, each
+   lane doing the scalar operations in the same order, so the same list. */
+IBM__DEM_INLINE size_t ibm__dem_scan(const ibm_real *P, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi, ibm_real zi,
+                                     ibm_real ri, ibm_real shx, ibm_real shy, ibm_real cslack, ibm_real skin,
+                                     uint32_t tag, uint32_t *nb, size_t e)
+{
+#if defined(__SSE2__) || defined(_M_X64)
+    const __m128d X = _mm_set1_pd(xi), Y = _mm_set1_pd(yi), Z = _mm_set1_pd(zi), RI = _mm_set1_pd(ri);
+    const __m128d SX = _mm_set1_pd(shx), SY = _mm_set1_pd(shy), CS = _mm_set1_pd(cslack), SK = _mm_set1_pd(skin);
+    for (; q + 1 < qe; q += 2) {
+        const ibm_real *A = P + 8 * (size_t)q;   /* q and q + 1: consecutive lines */
+        const __m128d a0 = _mm_load_pd(A), a1 = _mm_load_pd(A + 8), b0 = _mm_load_pd(A + 2), b1 = _mm_load_pd(A + 10);
+        const __m128d ddx = _mm_add_pd(_mm_sub_pd(X, _mm_unpacklo_pd(a0, a1)), SX);
+        const __m128d ddy = _mm_add_pd(_mm_sub_pd(Y, _mm_unpackhi_pd(a0, a1)), SY);
+        const __m128d ddz = _mm_sub_pd(Z, _mm_unpacklo_pd(b0, b1));
+        const __m128d rng = _mm_add_pd(_mm_mul_pd(CS, _mm_add_pd(RI, _mm_unpackhi_pd(b0, b1))), SK);
+        const __m128d d2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(ddx, ddx), _mm_mul_pd(ddy, ddy)), _mm_mul_pd(ddz, ddz));
+        const int m = _mm_movemask_pd(_mm_cmplt_pd(d2, _mm_mul_pd(rng, rng)));
+        nb[e] = q | tag;
+        e += (size_t)(m & 1);
+        nb[e] = (q + 1) | tag;
+        e += (size_t)(m >> 1);
+    }
+#endif
+    for (; q < qe; q++) {
+        const ibm_real *Pj = P + 8 * (size_t)q;
+        ibm_real ddx = xi - Pj[0] + shx, ddy = yi - Pj[1] + shy, ddz = zi - Pj[2];
+        ibm_real rng = cslack * (ri + Pj[3]) + skin;
+        nb[e] = q | tag;
+        e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
+    }
+    return e;
+}
+
+/* As ibm__dem_scan with EPS in the scene: the range is 2 R when i (ei) or
+   the candidate carries EPS (G[4 q] > 0), else R (1 + slack); the same
+   operations per candidate as the scalar loop, so the same list. */
+IBM__DEM_INLINE size_t ibm__dem_scan_eps(const ibm_real *P, const ibm_real *G, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi,
+                                         ibm_real zi, ibm_real ri, bool ei, ibm_real shx, ibm_real shy, ibm_real cslack,
+                                         ibm_real skin, uint32_t tag, uint32_t *nb, size_t e)
+{
+#if defined(__SSE2__) || defined(_M_X64)
+    const __m128d X = _mm_set1_pd(xi), Y = _mm_set1_pd(yi), Z = _mm_set1_pd(zi), RI = _mm_set1_pd(ri);
+    const __m128d SX = _mm_set1_pd(shx), SY = _mm_set1_pd(shy), CS = _mm_set1_pd(cslack), SK = _mm_set1_pd(skin);
+    const __m128d TWO = _mm_set1_pd(2.0), ZERO = _mm_setzero_pd();
+    const __m128d EI = ei ? _mm_castsi128_pd(_mm_set1_epi32(-1)) : _mm_setzero_pd();
+    for (; q + 1 < qe; q += 2) {
+        const ibm_real *A = P + 8 * (size_t)q;
+        const __m128d a0 = _mm_load_pd(A), a1 = _mm_load_pd(A + 8), b0 = _mm_load_pd(A + 2), b1 = _mm_load_pd(A + 10);
+        const __m128d g = _mm_set_pd(G[4 * (size_t)q + 4], G[4 * (size_t)q]);
+        const __m128d ddx = _mm_add_pd(_mm_sub_pd(X, _mm_unpacklo_pd(a0, a1)), SX);
+        const __m128d ddy = _mm_add_pd(_mm_sub_pd(Y, _mm_unpackhi_pd(a0, a1)), SY);
+        const __m128d ddz = _mm_sub_pd(Z, _mm_unpacklo_pd(b0, b1));
+        const __m128d R = _mm_add_pd(RI, _mm_unpackhi_pd(b0, b1));
+        const __m128d eq = _mm_or_pd(EI, _mm_cmpgt_pd(g, ZERO));
+        const __m128d fac = _mm_or_pd(_mm_and_pd(eq, TWO), _mm_andnot_pd(eq, CS));
+        const __m128d rng = _mm_add_pd(_mm_mul_pd(fac, R), SK);
+        const __m128d d2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(ddx, ddx), _mm_mul_pd(ddy, ddy)), _mm_mul_pd(ddz, ddz));
+        const int m = _mm_movemask_pd(_mm_cmplt_pd(d2, _mm_mul_pd(rng, rng)));
+        nb[e] = q | tag;
+        e += (size_t)(m & 1);
+        nb[e] = (q + 1) | tag;
+        e += (size_t)(m >> 1);
+    }
+#endif
+    for (; q < qe; q++) {
+        const ibm_real *Pj = P + 8 * (size_t)q;
+        ibm_real ddx = xi - Pj[0] + shx, ddy = yi - Pj[1] + shy, ddz = zi - Pj[2];
+        ibm_real R = ri + Pj[3];
+        ibm_real rng = (ei || G[4 * (size_t)q] > 0 ? 2 * R : cslack * R) + skin;
         nb[e] = q | tag;
         e += (size_t)(ddx * ddx + ddy * ddy + ddz * ddz < rng * rng);
     }
@@ -1544,9 +1625,10 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     wy = dem->by == IBM_DEM_PERIODIC ? dem->ly / dem->ncy : dem->cell_size;
     izc = 1 / dem->cell_size;
     fmax_all = any_eps && cslack < 2 ? 2 : cslack;
-    for (k = 0; k < n; k++) if (P[8 * k + 3] > rmax_all) rmax_all = P[8 * k + 3];
-    {
+    memset(&cand, 0, sizeof cand);
+    if (m == 2) {
         ibm_real *c = dem->P2;
+        for (k = 0; k < n; k++) if (P[8 * k + 3] > rmax_all) rmax_all = P[8 * k + 3];
         for (k = 0; k < n; k++) {
             c[k] = P[8 * k]; c[n + k] = P[8 * k + 1]; c[2 * n + k] = P[8 * k + 2]; c[3 * n + k] = P[8 * k + 3];
             c[4 * n + k] = dem->G[4 * k] > 0 ? 2 : cslack;
@@ -1657,26 +1739,37 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
                The same entries in the same order, from 155 instead of 364
                candidates per agent in Fig. 4(b) (docs/dem.md, "Trimmed
                columns"). The ranges first, without branches, then the scans. */
-            if (m == 2 && dem->trim) {
-                const ibm_real rb = (fmax_all * (ri + rmax_all) + skin) * (1 + 1e-9), rb2 = rb * rb;
-                for (a = 0; a < ns; a++) {
-                    const ibm_real dxl = bxl[a] - xi, dxr = xi - bxr[a], dyl = byl[a] - yi, dyr = yi - byr[a];
-                    const ibm_real dxm = dxl > 0 ? dxl : dxr > 0 ? dxr : 0, dym = dyl > 0 ? dyl : dyr > 0 ? dyr : 0;
-                    const ibm_real h2 = rb2 - (dxm * dxm + dym * dym);
-                    const ibm_real h = sqrt(h2 > 0 ? h2 : 0);
-                    int zl = ibm__dem_ci(zi - h, dem->oz, izc, dem->ncz), zh = ibm__dem_ci(zi + h, dem->oz, izc, dem->ncz);
-                    uint32_t lo, up;
-                    zl = zl < zlo ? zlo : zl;
-                    zh = zh > zhi ? zhi : zh;
-                    lo = a == 0 ? p + 1 : dem->cell_start[col[a] + (uint32_t)zl];
-                    up = dem->cell_start[col[a] + (uint32_t)zh + 1];
-                    tq[a] = lo;
-                    tqe[a] = h2 > 0 && up > lo ? up : lo;
+            if (m == 2) {
+                if (dem->trim) {
+                    const ibm_real rb = (fmax_all * (ri + rmax_all) + skin) * (1 + 1e-9), rb2 = rb * rb;
+                    for (a = 0; a < ns; a++) {
+                        const ibm_real dxl = bxl[a] - xi, dxr = xi - bxr[a], dyl = byl[a] - yi, dyr = yi - byr[a];
+                        const ibm_real dxm = dxl > 0 ? dxl : dxr > 0 ? dxr : 0, dym = dyl > 0 ? dyl : dyr > 0 ? dyr : 0;
+                        const ibm_real h2 = rb2 - (dxm * dxm + dym * dym);
+                        const ibm_real h = sqrt(h2 > 0 ? h2 : 0);
+                        int zl = ibm__dem_ci(zi - h, dem->oz, izc, dem->ncz), zh = ibm__dem_ci(zi + h, dem->oz, izc, dem->ncz);
+                        uint32_t lo, up;
+                        zl = zl < zlo ? zlo : zl;
+                        zh = zh > zhi ? zhi : zh;
+                        lo = a == 0 ? p + 1 : dem->cell_start[col[a] + (uint32_t)zl];
+                        up = dem->cell_start[col[a] + (uint32_t)zh + 1];
+                        tq[a] = lo;
+                        tqe[a] = h2 > 0 && up > lo ? up : lo;
+                    }
+                } else {
+                    for (a = 0; a < ns; a++) { tq[a] = a == 0 ? p + 1 : qs[a]; tqe[a] = qe[a]; }
                 }
+                for (a = 0; a < ns; a++) e = ibm__dem_scan_cols(&cand, tq[a], tqe[a], xi, yi, zi, ri, ei, shx[a], shy[a], skin, tag[a], dem->nb, e);
             } else {
-                for (a = 0; a < ns; a++) { tq[a] = a == 0 ? p + 1 : qs[a]; tqe[a] = qe[a]; }
+                for (a = 0; a < ns; a++) {
+                    uint32_t q = a == 0 ? p + 1 : qs[a];
+                    if (any_eps) {
+                        e = ibm__dem_scan_eps(P, dem->G, q, qe[a], xi, yi, zi, ri, ei, shx[a], shy[a], cslack, skin, tag[a], dem->nb, e);
+                    } else {
+                        e = ibm__dem_scan(P, q, qe[a], xi, yi, zi, ri, shx[a], shy[a], cslack, skin, tag[a], dem->nb, e);
+                    }
+                }
             }
-            for (a = 0; a < ns; a++) e = ibm__dem_scan(&cand, tq[a], tqe[a], xi, yi, zi, ri, ei, shx[a], shy[a], skin, tag[a], dem->nb, e);
         }
     }
     dem->nb_start[n] = (uint32_t)e;
