@@ -455,7 +455,8 @@ typedef struct ibm_dem {
     int eps_group;
     int simd;                 /* pair kernel: 0 scalar, 1 SSE2, 2 SSE2 in AVX encoding (all give the same bits) */
     int prefetch;             /* 1: the pair kernels prefetch the slots ahead (a hint: the same bits) */
-    int trim;                 /* 1: the list build trims the columns of dense cells to each agent's reach (the same list) */
+    int trim;                 /* the list build trims the columns of dense cells to each agent's reach (the same list):
+                                 1 where the columns are long (default), 2 everywhere, 0 nowhere */
     size_t capacity, max_neighbors, max_cells;
     ibm_logger log;
     ibm_dem_detach_fn on_detach;
@@ -1564,6 +1565,12 @@ IBM__DEM_INLINE size_t ibm__dem_scan_eps(const ibm_real *P, const ibm_real *G, u
    R (1 + slack), or 2 R when one of the two carries EPS. */
 static void ibm__dem_od_bound(ibm_dem *dem);
 
+/* the candidates per agent of a cell's untrimmed stencil above which its
+   columns are trimmed (ibm__dem_build) */
+#ifndef IBM__DEM_TRIM_MIN
+#define IBM__DEM_TRIM_MIN 200
+#endif
+
 static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
 {
     size_t n = pool->count, k, e = 0;
@@ -1641,6 +1648,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
         uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0, hi0 = 0, col[14], tq[14], tqe[14];
         ibm_real shx[14], shy[14], bxl[14], bxr[14], byl[14], byr[14];
         int ns = 0, a, t, zlo = 0, zhi = 0;
+        bool trim_cell;
         uint32_t p;
         qs[0] = qe[0] = 0;   /* always set below (the own cell is stencil cell 0); for the compiler */
         if (m == 1) {
@@ -1717,6 +1725,14 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             if (a > 0) fwd += qe[a] - qs[a];
             if (qe[a] > qs[a] && qe[a] - 1 > hi) hi = qe[a] - 1;
         }
+        /* the trim below pays where the columns are long: it costs about as
+           much as 100 candidates per agent, and in a film a few cells thick
+           the reach spans the whole column anyway. So (trim 1) only cells
+           whose columns span 4 or 5 cells in z and whose stencil holds more
+           than IBM__DEM_TRIM_MIN candidates per agent: make run's thin film
+           (84-152 candidates per agent) ran 4 % slower with the trim in
+           every cell, Fig. 4(b)'s list build at 9 days (364) 1.5x faster */
+        trim_cell = m == 2 && (dem->trim == 2 || (dem->trim == 1 && zhi - zlo >= 2 * m - 1 && fwd + (qe[0] - qs[0]) / 2 > IBM__DEM_TRIM_MIN));
         if (qe[0] > qs[0] && hi > qs[0] && hi - qs[0] > zahead) zahead = hi - qs[0];
         if (qe[0] > qs[0] && hi0 > qs[0] && hi0 - qs[0] > zreach) zreach = hi0 - qs[0];
         for (p = qs[0]; p < own_end; p++) {
@@ -1740,7 +1756,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
                candidates per agent in Fig. 4(b) (docs/dem.md, "Trimmed
                columns"). The ranges first, without branches, then the scans. */
             if (m == 2) {
-                if (dem->trim) {
+                if (trim_cell) {
                     const ibm_real rb = (fmax_all * (ri + rmax_all) + skin) * (1 + 1e-9), rb2 = rb * rb;
                     for (a = 0; a < ns; a++) {
                         const ibm_real dxl = bxl[a] - xi, dxr = xi - bxr[a], dyl = byl[a] - yi, dyr = yi - byr[a];

@@ -145,7 +145,7 @@ static int scene(int nx, int ny, int prefetch, run *out)
    EPS shell, 3 % inert of 0.4 um; one agent per um^3). Here n agents at
    random in a periodic 100 x 40 um box, 1 per um^3 (splitmix64, seed 777).
    Timed: ibm_dem_forces (a list build, its overdamped step bound, and one
-   force evaluation), best of reps, with the trimmed columns on or off. */
+   force evaluation), best of reps, with each of ibm_dem.trim's modes. */
 typedef struct film_run { double seconds, pairs; int cell_m; uint64_t hash; } film_run;
 
 static int film(size_t n, int reps, int trim, film_run *out)
@@ -197,25 +197,25 @@ static int film(size_t n, int reps, int trim, film_run *out)
 static int film_table(int reps)
 {
     static const size_t sizes[2] = { 20000, 82000 };
-    int k, i;
+    static const int modes[3] = { 1, 2, 0 };   /* ibm_dem.trim: the default, every dense cell, none */
+    int k, i, m;
     printf("ibm_dem %s: list build + force evaluation (ibm_dem_forces) of a dense EPS film, 1 core, %s time;\n"
-           "columns trimmed (A) and not (B), alternating, best of %d calls each, 3 rounds\n",
-           ibm_dem_version(), use_cpu_time ? "CPU" : "wall", reps);
-    printf("| N | cell_m | half-list neighbours/agent | A trimmed: ns/agent (rounds) | B untrimmed: ns/agent (rounds) | B / A (best) | forces |\n|---|---|---|---|---|---|---|\n");
+           "columns trimmed where long (the default, A), in every dense cell (B) and nowhere (C), alternating,\n"
+           "best of %d calls each, 3 rounds\n", ibm_dem_version(), use_cpu_time ? "CPU" : "wall", reps);
+    printf("| N | cell_m | half-list neighbours/agent | A default: ns/agent | B trim everywhere | C no trim | C / A | C / B | forces |\n|---|---|---|---|---|---|---|---|---|\n");
     for (k = 0; k < 2; k++) {
-        film_run A[3], B[3];
-        double ba = 1e30, bb = 1e30;
+        film_run r[3][3];
+        double best[3] = { 1e30, 1e30, 1e30 };
         int same = 1;
-        for (i = 0; i < 3; i++) {
-            if (film(sizes[k], reps, 1, &A[i]) || film(sizes[k], reps, 0, &B[i])) { fprintf(stderr, "bench_dem: film failed\n"); return 1; }
-            if (A[i].seconds < ba) ba = A[i].seconds;
-            if (B[i].seconds < bb) bb = B[i].seconds;
-            same &= A[i].hash == B[i].hash;
-        }
-        printf("| %zu | %d | %.2f | %.0f, %.0f, %.0f | %.0f, %.0f, %.0f | %.2f | %s |\n", sizes[k], A[0].cell_m, A[0].pairs,
-               A[0].seconds / (double)sizes[k] * 1e9, A[1].seconds / (double)sizes[k] * 1e9, A[2].seconds / (double)sizes[k] * 1e9,
-               B[0].seconds / (double)sizes[k] * 1e9, B[1].seconds / (double)sizes[k] * 1e9, B[2].seconds / (double)sizes[k] * 1e9,
-               bb / ba, same ? "same bits" : "DIFFER");
+        for (i = 0; i < 3; i++)
+            for (m = 0; m < 3; m++) {
+                if (film(sizes[k], reps, modes[m], &r[m][i])) { fprintf(stderr, "bench_dem: film failed\n"); return 1; }
+                if (r[m][i].seconds < best[m]) best[m] = r[m][i].seconds;
+                same &= r[m][i].hash == r[0][0].hash;
+            }
+        printf("| %zu | %d | %.2f | %.0f | %.0f | %.0f | %.2f | %.2f | %s |\n", sizes[k], r[0][0].cell_m, r[0][0].pairs,
+               best[0] / (double)sizes[k] * 1e9, best[1] / (double)sizes[k] * 1e9, best[2] / (double)sizes[k] * 1e9,
+               best[2] / best[0], best[2] / best[1], same ? "same bits" : "DIFFER");
         fflush(stdout);
     }
     return 0;

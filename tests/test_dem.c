@@ -475,13 +475,14 @@ static void expect_same_forces(ibm_dem *dem, ibm_pool *p, const double *f)
 static void expect_same_list_untrimmed(ibm_dem *dem, ibm_pool *p)
 {
     const size_t n = p->count, pairs = dem->n_pairs;
+    const int trim = dem->trim;
     uint32_t *start = (uint32_t *)malloc((n + 1) * sizeof(uint32_t)), *nb = (uint32_t *)malloc((pairs + 1) * sizeof(uint32_t));
-    assert_true(dem->trim && dem->cell_m == 2);
+    assert_true(dem->trim > 0 && dem->cell_m == 2);
     memcpy(start, dem->nb_start, (n + 1) * sizeof(uint32_t));
     memcpy(nb, dem->nb, pairs * sizeof(uint32_t));
     dem->trim = 0;
     assert_int_equal(ibm_dem_forces(dem, p), IBM_OK);
-    dem->trim = 1;
+    dem->trim = trim;
     assert_int_equal(dem->cell_m, 2);
     assert_int_equal(dem->n_pairs, pairs);
     assert_memory_equal(start, dem->nb_start, (n + 1) * sizeof(uint32_t));
@@ -564,6 +565,7 @@ static void test_trimmed_columns_faces(void **state)
         rng = 2 * (2 * r) + d.params.skin;
         dd = rng * (1 - 1e-7);
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        dem->trim = 2;   /* the trim in every dense cell (the default only where the columns are long) */
         /* the background, with agents at the corners of the box so that the
            open grid's origin and extent stay where the first build puts them */
         add_sphere(&t->p, 0, 0, 0.3, r, 1, 0.05);
@@ -642,6 +644,7 @@ static void test_trimmed_columns_film(void **state)
         d.params.viscous = d.params.overdamped ? 1 : 0;
         d.max_neighbors = n * n / 2;   /* room for every candidate, as above */
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        dem->trim = 2;   /* the trim in every dense cell (the default only where the columns are long) */
         if (seed % 3 == 0) {
             /* pairs at 1 - 1e-7 of their range (all EPS carriers of radius
                0.4: the range 2 (0.8) + skin), half of them level (dz = 0),
@@ -681,6 +684,11 @@ static void test_trimmed_columns_film(void **state)
             const double want = brute_od_dt_bound(&t->p, &d.params, L, open_x);
             assert_true(fabs(dem->dt_bound - want) <= 1e-12 * want);
         }
+        expect_same_list_untrimmed(dem, &t->p);
+        /* and the default, which trims the cells with long columns only */
+        dem->trim = 1;
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        assert_int_equal(dem->n_pairs, cnt);
         expect_same_list_untrimmed(dem, &t->p);
         ibm_dem_destroy(dem);
         tpool_free(t);
@@ -766,6 +774,7 @@ static void test_bruteforce_many_seeds(void **state)
         d.params.sort_every = 0;
         d.max_neighbors = n * n / 2;   /* the build asks room for every candidate: all pairs at most */
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        dem->trim = 2;   /* the trim in every dense cell (the default only where the columns are long) */
         for (i = 0; i < n; i++) {
             double r = 0.25 + 0.25 * uni(&s);
             size_t k = add_sphere(&t->p, L * uni(&s), L * uni(&s), H * uni(&s), r, PI / 6 * 8 * r * r * r,
