@@ -514,9 +514,9 @@ typedef struct ibm_dem {
     bool packed;              /* P, F hold the state; the pool's positions, velocities, forces are stale */
     bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
     bool walls_due;           /* F lacks the wall forces (added by the next pass that reads F) */
-    size_t zreach;            /* largest slot distance from a row to a candidate after it without a periodic image (the prefetch distance) */
-    size_t zzero;             /* the same without a periodic image in y (the F zeroing's reach) */
-    size_t zimg;              /* the first slot of a candidate ahead of its row seen as an image in y (n: none) */
+    size_t zreach;            /* largest slot distance from a row to a candidate after it without a periodic image
+                                 (the F zeroing's reach and the prefetch distance) */
+    size_t zimg;              /* the first slot that a periodic image beyond zreach reaches (n: none) */
     void *owned;
     void *alloc_ctx;
 } ibm_dem;
@@ -1582,7 +1582,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     static const int sty[14] = { 0, -1, -1, -1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0 };
     static const int stz[14] = { 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0 };
     int cx, cy, cz, m;
-    size_t zreach = 0, zzero = 0, zimg = n;
+    size_t zreach = 0;
     bool any_eps = false;
     ibm_real cut, wx, wy, izc, fmax_all, rmax_all = 0;
     ibm__dem_cand cand;
@@ -1646,7 +1646,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     for (cy = 0; cy < dem->ncy; cy++)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
-        uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi0 = 0, hix = 0, col[14], tq[14], tqe[14];
+        uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi0 = 0, col[14], tq[14], tqe[14];
         ibm_real shx[14], shy[14], bxl[14], bxr[14], byl[14], byr[14];
         int ns = 0, a, t, zlo = 0, zhi = 0;
         bool trim_cell;
@@ -1720,8 +1720,6 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
            own cell's range starts after p, below) */
         for (a = 0; a < ns; a++) {
             if (code[a] == IBM__DEM_NOSHIFT && qe[a] > qs[a] && qe[a] - 1 > hi0) hi0 = qe[a] - 1;
-            if (code[a] / 3 == 1 && qe[a] > qs[a] && qe[a] - 1 > hix) hix = qe[a] - 1;
-            if (code[a] / 3 != 1 && qe[a] > qs[0] && qs[a] < zimg) zimg = qs[a];   /* an image in y ahead: the far end of the pool */
             tag[a] = code[a] << 28;
             shx[a] = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
             shy[a] = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
@@ -1736,7 +1734,6 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
            every cell, Fig. 4(b)'s list build at 9 days (364) 1.5x faster */
         trim_cell = m == 2 && (dem->trim == 2 || (dem->trim == 1 && zhi - zlo >= 2 * m - 1 && fwd + (qe[0] - qs[0]) / 2 > IBM__DEM_TRIM_MIN));
         if (qe[0] > qs[0] && hi0 > qs[0] && hi0 - qs[0] > zreach) zreach = hi0 - qs[0];
-        if (qe[0] > qs[0] && hix > qs[0] && hix - qs[0] > zzero) zzero = hix - qs[0];
         for (p = qs[0]; p < own_end; p++) {
             /* slot p is agent ord[p]: i and the candidates j are slots */
             const ibm_real *Pi = P + 8 * (size_t)p;
@@ -1793,8 +1790,19 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     dem->nb_start[n] = (uint32_t)e;
     dem->n_pairs = e;
     dem->zreach = zreach;
-    dem->zzero = zzero;
-    dem->zimg = zimg;
+    {
+        /* the images beyond zreach: the first y-row's pairs with the last
+           y-row's images (and x's alike); their targets are zeroed before a
+           pass (ibm__dem_zero_ahead) */
+        size_t zimg = n;
+        uint32_t q;
+        for (k = 0; k < n; k++)
+            for (q = dem->nb_start[k]; q < dem->nb_start[k + 1]; q++) {
+                const uint32_t j = dem->nb[q] & IBM__DEM_JMASK;
+                if ((dem->nb[q] >> 28) != IBM__DEM_NOSHIFT && j > k + zreach && j < zimg) zimg = j;
+            }
+        dem->zimg = zimg;
+    }
     dem->n = n;
     for (k = 0; k < n; k++) { dem->x0[k] = P[8 * k]; dem->y0[k] = P[8 * k + 1]; dem->z0[k] = P[8 * k + 2]; }
     dem->list_valid = true;
@@ -1812,16 +1820,17 @@ enum { IBM__DEM_F_HERTZ = 1, IBM__DEM_F_CLAMP = 2, IBM__DEM_F_TANG = 4, IBM__DEM
 typedef struct ibm__dem_sums { double virial; size_t contacts; } ibm__dem_sums;
 
 /* The kernels zero F as they go instead of in a pass of their own: before
-   row k, the slots up to k + zzero, below zimg (a row's candidates without a
-   periodic image in y lie at most zzero slots after it). The slots from zimg
-   on, which images in y reach from the first y-rows (the last y-rows' slots),
-   are zeroed at the start (ibm__dem_zero_images). So each F[j] is zeroed
-   once before its first write, as by a memset beforehand, but where it is
-   about to be used: with the images' reach (nearly the whole pool) the
-   zeroing had been a memset of F at the first row, a pass over F of its own. */
+   row k, the slots up to k + zreach, below zimg (a row's candidates without
+   a periodic image lie at most zreach slots after it). The slots from zimg
+   on, which periodic images reach from rows more than zreach before them
+   (the first y-row's pairs with the last y-row's images), are zeroed at the
+   start (ibm__dem_zero_images). So each F[j] is zeroed once before its first
+   write, as by a memset beforehand, but where it is about to be used: with
+   the images' reach (nearly the whole pool) the zeroing had been a memset
+   of F at the first row, a pass over F of its own. */
 IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size_t k, size_t n, size_t zf)
 {
-    size_t lim = k + dem->zzero < n ? k + dem->zzero + 1 : n;
+    size_t lim = k + dem->zreach < n ? k + dem->zreach + 1 : n;
     if (lim > dem->zimg) lim = dem->zimg;
     for (; zf < lim; zf++) { F[4 * zf] = 0; F[4 * zf + 1] = 0; F[4 * zf + 2] = 0; }
     return zf;
