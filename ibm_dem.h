@@ -514,9 +514,8 @@ typedef struct ibm_dem {
     bool packed;              /* P, F hold the state; the pool's positions, velocities, forces are stale */
     bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
     bool walls_due;           /* F lacks the wall forces (added by the next pass that reads F) */
-    size_t zreach;            /* largest slot distance from a row to a candidate after it without a periodic image
-                                 (the F zeroing's reach and the prefetch distance) */
-    size_t zimg;              /* the first slot that a periodic image beyond zreach reaches (n: none) */
+    size_t zahead;            /* largest slot distance from a row to a candidate after it */
+    size_t zreach;            /* the same without periodic images (the prefetch distance) */
     void *owned;
     void *alloc_ctx;
 } ibm_dem;
@@ -1582,7 +1581,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     static const int sty[14] = { 0, -1, -1, -1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0 };
     static const int stz[14] = { 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0 };
     int cx, cy, cz, m;
-    size_t zreach = 0;
+    size_t zahead = 0, zreach = 0;
     bool any_eps = false;
     ibm_real cut, wx, wy, izc, fmax_all, rmax_all = 0;
     ibm__dem_cand cand;
@@ -1646,7 +1645,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     for (cy = 0; cy < dem->ncy; cy++)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
-        uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi0 = 0, col[14], tq[14], tqe[14];
+        uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0, hi0 = 0, col[14], tq[14], tqe[14];
         ibm_real shx[14], shy[14], bxl[14], bxr[14], byl[14], byr[14];
         int ns = 0, a, t, zlo = 0, zhi = 0;
         bool trim_cell;
@@ -1724,6 +1723,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             shx[a] = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
             shy[a] = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;
             if (a > 0) fwd += qe[a] - qs[a];
+            if (qe[a] > qs[a] && qe[a] - 1 > hi) hi = qe[a] - 1;
         }
         /* the trim below pays where the columns are long: it costs about as
            much as 100 candidates per agent, and in a film a few cells thick
@@ -1733,6 +1733,7 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
            (84-152 candidates per agent) ran 4 % slower with the trim in
            every cell, Fig. 4(b)'s list build at 9 days (364) 1.5x faster */
         trim_cell = m == 2 && (dem->trim == 2 || (dem->trim == 1 && zhi - zlo >= 2 * m - 1 && fwd + (qe[0] - qs[0]) / 2 > IBM__DEM_TRIM_MIN));
+        if (qe[0] > qs[0] && hi > qs[0] && hi - qs[0] > zahead) zahead = hi - qs[0];
         if (qe[0] > qs[0] && hi0 > qs[0] && hi0 - qs[0] > zreach) zreach = hi0 - qs[0];
         for (p = qs[0]; p < own_end; p++) {
             /* slot p is agent ord[p]: i and the candidates j are slots */
@@ -1789,20 +1790,8 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     }
     dem->nb_start[n] = (uint32_t)e;
     dem->n_pairs = e;
+    dem->zahead = zahead;
     dem->zreach = zreach;
-    {
-        /* the images beyond zreach: the first y-row's pairs with the last
-           y-row's images (and x's alike); their targets are zeroed before a
-           pass (ibm__dem_zero_ahead) */
-        size_t zimg = n;
-        uint32_t q;
-        for (k = 0; k < n; k++)
-            for (q = dem->nb_start[k]; q < dem->nb_start[k + 1]; q++) {
-                const uint32_t j = dem->nb[q] & IBM__DEM_JMASK;
-                if ((dem->nb[q] >> 28) != IBM__DEM_NOSHIFT && j > k + zreach && j < zimg) zimg = j;
-            }
-        dem->zimg = zimg;
-    }
     dem->n = n;
     for (k = 0; k < n; k++) { dem->x0[k] = P[8 * k]; dem->y0[k] = P[8 * k + 1]; dem->z0[k] = P[8 * k + 2]; }
     dem->list_valid = true;
@@ -1820,28 +1809,15 @@ enum { IBM__DEM_F_HERTZ = 1, IBM__DEM_F_CLAMP = 2, IBM__DEM_F_TANG = 4, IBM__DEM
 typedef struct ibm__dem_sums { double virial; size_t contacts; } ibm__dem_sums;
 
 /* The kernels zero F as they go instead of in a pass of their own: before
-   row k, the slots up to k + zreach, below zimg (a row's candidates without
-   a periodic image lie at most zreach slots after it). The slots from zimg
-   on, which periodic images reach from rows more than zreach before them
-   (the first y-row's pairs with the last y-row's images), are zeroed at the
-   start (ibm__dem_zero_images). So each F[j] is zeroed once before its first
-   write, as by a memset beforehand, but where it is about to be used: with
-   the images' reach (nearly the whole pool) the zeroing had been a memset
-   of F at the first row, a pass over F of its own. */
+   row k, the slots up to k + zahead (the furthest candidate of any row lies
+   at most zahead slots after it, periodic images included). Every write to
+   F[j] comes from a row at most zahead slots before j, so each F[j] is
+   zeroed once before its first write, as by a memset beforehand. */
 IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size_t k, size_t n, size_t zf)
 {
-    size_t lim = k + dem->zreach < n ? k + dem->zreach + 1 : n;
-    if (lim > dem->zimg) lim = dem->zimg;
+    const size_t lim = k + dem->zahead < n ? k + dem->zahead + 1 : n;
     for (; zf < lim; zf++) { F[4 * zf] = 0; F[4 * zf + 1] = 0; F[4 * zf + 2] = 0; }
     return zf;
-}
-
-/* the slots from zimg on zeroed; the start of the zeroing ahead (0) */
-IBM__DEM_INLINE size_t ibm__dem_zero_images(const ibm_dem *dem, ibm_real *F, size_t n)
-{
-    size_t j;
-    for (j = dem->zimg; j < n; j++) { F[4 * j] = 0; F[4 * j + 1] = 0; F[4 * j + 2] = 0; }
-    return 0;
 }
 
 /* Software prefetch, per row k, of slot k + zreach + IBM__DEM_PREFETCH_AHEAD
@@ -1882,7 +1858,7 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
     /* row k is slot k (packed state): i = k, j a slot; F zeroed ahead of the rows */
-    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, ibm__dem_zero_images(dem, F, n)); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
+    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], vxi = Pi[4], vyi = Pi[5], vzi = Pi[6];
@@ -1965,7 +1941,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
     /* F zeroed ahead of the rows (ibm__dem_zero_ahead) */
-    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, ibm__dem_zero_images(dem, F, n)); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
+    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const __m128d xi = _mm_set1_pd(Pi[0]), yi = _mm_set1_pd(Pi[1]), zi = _mm_set1_pd(Pi[2]);
