@@ -1433,6 +1433,22 @@ static ibm_result ibm__dem_sort(ibm_dem *dem, ibm_pool *pool)
     return IBM_OK;
 }
 
+#if defined(__SSE2__) || defined(_M_X64)
+/* The list scans' two-lane step: candidates q and q + 1 (lanes 0, 1) at
+   (ddx, ddy, ddz) appended where d^2 < rng^2, branch-free (written always,
+   advanced when in range), lane 0 first: the scalar loop's test and order. */
+IBM__DEM_INLINE size_t ibm__dem_append2(uint32_t *nb, size_t e, uint32_t q, uint32_t tag, __m128d ddx, __m128d ddy, __m128d ddz, __m128d rng)
+{
+    const __m128d d2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(ddx, ddx), _mm_mul_pd(ddy, ddy)), _mm_mul_pd(ddz, ddz));
+    const int m = _mm_movemask_pd(_mm_cmplt_pd(d2, _mm_mul_pd(rng, rng)));
+    nb[e] = q | tag;
+    e += (size_t)(m & 1);
+    nb[e] = (q + 1) | tag;
+    e += (size_t)(m >> 1);
+    return e;
+}
+#endif
+
 /* Dense cells (cell_m 2): the list build's copy of the candidates' data,
    one array per quantity (slot order, in P2 during the scan): x, y, z, the
    outer radius, and the range factor f = 2 for an EPS carrier, else
@@ -1465,12 +1481,7 @@ IBM__DEM_INLINE size_t ibm__dem_scan_cols(const ibm__dem_cand *C, uint32_t q, ui
         const __m128d R = _mm_add_pd(RI, _mm_loadu_pd(C->r + q));
         const __m128d fac = _mm_or_pd(_mm_and_pd(EI, TWO), _mm_andnot_pd(EI, _mm_loadu_pd(C->f + q)));
         const __m128d rng = _mm_add_pd(_mm_mul_pd(fac, R), SK);
-        const __m128d d2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(ddx, ddx), _mm_mul_pd(ddy, ddy)), _mm_mul_pd(ddz, ddz));
-        const int m = _mm_movemask_pd(_mm_cmplt_pd(d2, _mm_mul_pd(rng, rng)));
-        nb[e] = q | tag;
-        e += (size_t)(m & 1);
-        nb[e] = (q + 1) | tag;
-        e += (size_t)(m >> 1);
+        e = ibm__dem_append2(nb, e, q, tag, ddx, ddy, ddz, rng);
     }
 #endif
     for (; q < qe; q++) {
@@ -1501,12 +1512,7 @@ IBM__DEM_INLINE size_t ibm__dem_scan(const ibm_real *P, uint32_t q, uint32_t qe,
         const __m128d ddy = _mm_add_pd(_mm_sub_pd(Y, _mm_unpackhi_pd(a0, a1)), SY);
         const __m128d ddz = _mm_sub_pd(Z, _mm_unpacklo_pd(b0, b1));
         const __m128d rng = _mm_add_pd(_mm_mul_pd(CS, _mm_add_pd(RI, _mm_unpackhi_pd(b0, b1))), SK);
-        const __m128d d2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(ddx, ddx), _mm_mul_pd(ddy, ddy)), _mm_mul_pd(ddz, ddz));
-        const int m = _mm_movemask_pd(_mm_cmplt_pd(d2, _mm_mul_pd(rng, rng)));
-        nb[e] = q | tag;
-        e += (size_t)(m & 1);
-        nb[e] = (q + 1) | tag;
-        e += (size_t)(m >> 1);
+        e = ibm__dem_append2(nb, e, q, tag, ddx, ddy, ddz, rng);
     }
 #endif
     for (; q < qe; q++) {
@@ -1542,12 +1548,7 @@ IBM__DEM_INLINE size_t ibm__dem_scan_eps(const ibm_real *P, const ibm_real *G, u
         const __m128d eq = _mm_or_pd(EI, _mm_cmpgt_pd(g, ZERO));
         const __m128d fac = _mm_or_pd(_mm_and_pd(eq, TWO), _mm_andnot_pd(eq, CS));
         const __m128d rng = _mm_add_pd(_mm_mul_pd(fac, R), SK);
-        const __m128d d2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(ddx, ddx), _mm_mul_pd(ddy, ddy)), _mm_mul_pd(ddz, ddz));
-        const int m = _mm_movemask_pd(_mm_cmplt_pd(d2, _mm_mul_pd(rng, rng)));
-        nb[e] = q | tag;
-        e += (size_t)(m & 1);
-        nb[e] = (q + 1) | tag;
-        e += (size_t)(m >> 1);
+        e = ibm__dem_append2(nb, e, q, tag, ddx, ddy, ddz, rng);
     }
 #endif
     for (; q < qe; q++) {
