@@ -9,7 +9,7 @@
           bench_dem --cpu ...       times with the process's CPU clock instead
                                     of the wall clock (a loaded shared machine)
           bench_dem --film          the list build of a dense EPS film (Fig.
-                                    4(b)'s), columns trimmed and not
+                                    4(b)'s) in ibm_dem.trim's three modes
 
    The scene (../shared/bench-lammps/README.md): NX x NY x 10 spheres of
    diameter 1 on a simple cubic lattice of spacing 0.85 with splitmix64
