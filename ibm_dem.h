@@ -254,7 +254,9 @@
        cells are sized for the bonds of the largest agent), cells of half
        that width and a stencil of +-2 cells, scanned as 13 columns of
        contiguous slots (about 40 % fewer candidates; a different list order, so
-       not the same bits as the coarse grid would give), and a
+       not the same bits as the coarse grid would give); where those columns
+       are long (a thick film), each agent's are cut to the cells it can
+       reach (ibm_dem.trim; the same list from fewer candidates), and a
        Verlet list rebuilt only when some agent has moved more than skin / 2
        since the last build. Every sort_every builds (and at the first build
        of each call) the pool is re-ordered by cell with ibm_pool_permute, so
