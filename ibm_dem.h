@@ -1296,8 +1296,10 @@ static int ibm__dem_ci(ibm_real x, ibm_real o, ibm_real inv, int n)
     return (int)c;   /* c >= 0: the truncation is the floor */
 }
 
-/* Largest pair range: contacts R (1 + slack), EPS bonds 2 R. */
-static ibm_real ibm__dem_range(const ibm_dem *dem, const ibm_pool *pool)
+/* Largest pair range: contacts R (1 + slack), EPS bonds 2 R; the largest
+   radius, and whether some agent carries EPS (the factor is then 2: the
+   slack is below 1). */
+static ibm_real ibm__dem_range(const ibm_dem *dem, const ibm_pool *pool, ibm_real *rmax_out, bool *eps_out)
 {
     size_t i;
     ibm_real rmax = 0;
@@ -1306,7 +1308,17 @@ static ibm_real ibm__dem_range(const ibm_dem *dem, const ibm_pool *pool)
         if (pool->outer_radius[i] > rmax) rmax = pool->outer_radius[i];
         if (dem->meps[i] > 0) eps = true;
     }
+    *rmax_out = rmax;
+    *eps_out = eps;
     return 2 * rmax * (eps ? 2.0 : 1.0 + dem->p.link_slack);
+}
+
+/* The binning's cell widths in x and y: the periodic length over the cells,
+   else the cell size (ibm__dem_bin; the trimmed columns' extents) */
+static void ibm__dem_cell_widths(const ibm_dem *dem, ibm_real *wx, ibm_real *wy)
+{
+    *wx = dem->bx == IBM_DEM_PERIODIC ? dem->lx / dem->ncx : dem->cell_size;
+    *wy = dem->by == IBM_DEM_PERIODIC ? dem->ly / dem->ncy : dem->cell_size;
 }
 
 /* Chooses the cell grid; false if a periodic length is too short. */
@@ -1379,10 +1391,10 @@ static ibm_result ibm__dem_grid(ibm_dem *dem, const ibm_pool *pool, ibm_real cut
 static void ibm__dem_bin(ibm_dem *dem, const ibm_pool *pool)
 {
     size_t i, n = pool->count, nc = (size_t)dem->ncx * (size_t)dem->ncy * (size_t)dem->ncz, c;
-    ibm_real wx = dem->bx == IBM_DEM_PERIODIC ? dem->lx / dem->ncx : dem->cell_size;
-    ibm_real wy = dem->by == IBM_DEM_PERIODIC ? dem->ly / dem->ncy : dem->cell_size;
-    ibm_real ix = 1 / wx, iy = 1 / wy, iz = 1 / dem->cell_size;
+    ibm_real wx, wy, ix, iy, iz = 1 / dem->cell_size;
     uint32_t *start = dem->cell_start, sum = 0;
+    ibm__dem_cell_widths(dem, &wx, &wy);
+    ix = 1 / wx; iy = 1 / wy;
     for (c = 0; c <= nc; c++) start[c] = 0;
     for (i = 0; i < n; i++) {
         /* pool order: within a cell the agents stay in pool order.
@@ -1585,14 +1597,13 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     static const int stz[14] = { 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0 };
     int cx, cy, cz, m;
     size_t zahead = 0, zreach = 0;
-    bool any_eps = false;
-    ibm_real cut, wx, wy, izc, fmax_all, rmax_all = 0;
+    bool any_eps;
+    ibm_real cut, wx, wy, izc, fmax_all, rmax_all;
     ibm__dem_cand cand;
     if (!dem->packed) { dem->list_valid = false; ibm__dem_pack(dem, pool); }
-    for (k = 0; k < n && !any_eps; k++) any_eps = dem->meps[k] > 0;
     if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k] = ibm__dem_wrap(dem->P[8 * k], dem->lx);
     if (dem->by == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k + 1] = ibm__dem_wrap(dem->P[8 * k + 1], dem->ly);
-    cut = ibm__dem_range(dem, pool) + skin;
+    cut = ibm__dem_range(dem, pool, &rmax_all, &any_eps) + skin;
     {
         ibm_result rg = ibm__dem_grid(dem, pool, cut);
         if (rg != IBM_OK) { dem->list_valid = false; return rg; }
@@ -1630,15 +1641,13 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     }
     P = dem->P;
     /* for the trimmed columns of dense cells: the binning's cell widths, and
-       the largest pair range factor and radius (rb below) */
-    wx = dem->bx == IBM_DEM_PERIODIC ? dem->lx / dem->ncx : dem->cell_size;
-    wy = dem->by == IBM_DEM_PERIODIC ? dem->ly / dem->ncy : dem->cell_size;
+       the largest pair range factor (rb below) */
+    ibm__dem_cell_widths(dem, &wx, &wy);
     izc = 1 / dem->cell_size;
-    fmax_all = any_eps && cslack < 2 ? 2 : cslack;
+    fmax_all = any_eps ? 2 : cslack;
     memset(&cand, 0, sizeof cand);
     if (m == 2) {
         ibm_real *c = dem->P2;
-        for (k = 0; k < n; k++) if (P[8 * k + 3] > rmax_all) rmax_all = P[8 * k + 3];
         for (k = 0; k < n; k++) {
             c[k] = P[8 * k]; c[n + k] = P[8 * k + 1]; c[2 * n + k] = P[8 * k + 2]; c[3 * n + k] = P[8 * k + 3];
             c[4 * n + k] = dem->G[4 * k] > 0 ? 2 : cslack;
@@ -1728,13 +1737,13 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
             if (a > 0) fwd += qe[a] - qs[a];
             if (qe[a] > qs[a] && qe[a] - 1 > hi) hi = qe[a] - 1;
         }
-        /* the trim below pays where the columns are long: it costs about as
-           much as 100 candidates per agent, and in a film a few cells thick
-           the reach spans the whole column anyway. So (trim 1) only cells
-           whose columns span 4 or 5 cells in z and whose stencil holds more
-           than IBM__DEM_TRIM_MIN candidates per agent: make run's thin film
-           (84-152 candidates per agent) ran 4 % slower with the trim in
-           every cell, Fig. 4(b)'s list build at 9 days (364) 1.5x faster */
+        /* the trim below pays where the columns are long; in a film a few
+           cells thick the reach spans the whole column anyway. make run's
+           thin film (84-152 candidates per agent, of which the trim left
+           out 32-71) ran 4 % slower with the trim in every cell, Fig.
+           4(b)'s list build at 9 days (364 -> 155) 1.45x faster. So (trim 1)
+           only cells whose columns span 4 or 5 cells in z and whose stencil
+           holds more than IBM__DEM_TRIM_MIN candidates per agent */
         trim_cell = m == 2 && (dem->trim == 2 || (dem->trim == 1 && zhi - zlo >= 2 * m - 1 && fwd + (qe[0] - qs[0]) / 2 > IBM__DEM_TRIM_MIN));
         if (qe[0] > qs[0] && hi > qs[0] && hi - qs[0] > zahead) zahead = hi - qs[0];
         if (qe[0] > qs[0] && hi0 > qs[0] && hi0 - qs[0] > zreach) zreach = hi0 - qs[0];
