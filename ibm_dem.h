@@ -2046,7 +2046,18 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
 #define IBM__DEM_SSE2_FLAGS (IBM__DEM_F_CLAMP | IBM__DEM_F_VIR | IBM__DEM_F_EPS)
 IBM__DEM_INLINE void ibm__dem_pairs_sse2_flags(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
-    ibm__dem_pairs_sse2(dem, s, (flags & IBM__DEM_F_CLAMP) != 0, (flags & IBM__DEM_F_VIR) != 0, (flags & IBM__DEM_F_EPS) != 0);
+    /* constant flags in each case, so that each variant is a loop without the
+       terms it does not need and without the flags' registers */
+    switch (flags & IBM__DEM_SSE2_FLAGS) {
+    case 0: ibm__dem_pairs_sse2(dem, s, 0, 0, 0); break;
+    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0, 0); break;
+    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1, 0); break;
+    case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 1, 1, 0); break;
+    case IBM__DEM_F_EPS: ibm__dem_pairs_sse2(dem, s, 0, 0, 1); break;
+    case IBM__DEM_F_CLAMP | IBM__DEM_F_EPS: ibm__dem_pairs_sse2(dem, s, 1, 0, 1); break;
+    case IBM__DEM_F_VIR | IBM__DEM_F_EPS: ibm__dem_pairs_sse2(dem, s, 0, 1, 1); break;
+    default: ibm__dem_pairs_sse2(dem, s, 1, 1, 1); break;
+    }
 }
 
 #ifdef IBM__DEM_HAVE_AVX
