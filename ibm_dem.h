@@ -1586,7 +1586,7 @@ static void ibm__dem_od_bound(ibm_dem *dem);
 #define IBM__DEM_TRIM_MIN 200
 #endif
 
-static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
+IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, bool sort)
 {
     size_t n = pool->count, k, e = 0;
     const ibm_real *P;
@@ -1812,6 +1812,29 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
     dem->builds_since_sort++;
     if (dem->p.overdamped || dem->fire_on) ibm__dem_od_bound(dem);
     return IBM_OK;
+}
+
+/* The list build, like the pair kernels, compiled a second time in AVX
+   encoding and chosen at run time (simd >= 2): its SSE2 scans are the same
+   128-bit operations, and its scalar code the same IEEE operations (no FMA
+   under target "avx"), so the list and the bits are the same; the
+   three-operand forms drop the register copies of the two-lane scans. */
+static ibm_result ibm__dem_build_plain(ibm_dem *dem, ibm_pool *pool, bool sort)
+{
+    return ibm__dem_build_body(dem, pool, sort);
+}
+#ifdef IBM__DEM_HAVE_AVX
+__attribute__((target("avx"))) static ibm_result ibm__dem_build_avx(ibm_dem *dem, ibm_pool *pool, bool sort)
+{
+    return ibm__dem_build_body(dem, pool, sort);
+}
+#endif
+static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
+{
+#ifdef IBM__DEM_HAVE_AVX
+    if (dem->simd > 1) return ibm__dem_build_avx(dem, pool, sort);
+#endif
+    return ibm__dem_build_plain(dem, pool, sort);
 }
 
 /* ---- 6. Forces ------------------------------------------------------------- */
@@ -2302,8 +2325,9 @@ IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, 
        Hertz:   kn sqrt(delta+ R_eff) (3/2 + delta+ / d)
        EPS bond (Eq. 5): 2 k_eps (m_eps_i + m_eps_j)   (normal and transverse)
        walls:   kn (Hertz: 3/2 kn sqrt(delta+ r)), adhesion k_eps m_eps_i
-   with delta+ = R - d + skin. The step is min(dt, that): dt is the cap. */
-static void ibm__dem_od_bound(ibm_dem *dem)
+   with delta+ = R - d + skin. The step is min(dt, that): dt is the cap.
+   Compiled twice, as the list build is (ibm__dem_od_bound below). */
+IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
 {
     const size_t n = dem->n;
     const ibm_real *P = dem->P, *G = dem->G;
@@ -2401,6 +2425,18 @@ static void ibm__dem_od_bound(ibm_dem *dem)
     dem->dt_bound = worst > 0 ? 1.0 / worst : 0.0;
     dem->dt_step = worst > 0 && dem->p.od_safety / worst < dem->p.dt ? dem->p.od_safety / worst : dem->p.dt;
     if (dem->p.od_fixed_step) dem->dt_step = dem->p.dt;   /* the cap, not the bound, keeps each step bounded */
+}
+
+static void ibm__dem_od_bound_plain(ibm_dem *dem) { ibm__dem_od_bound_body(dem); }
+#ifdef IBM__DEM_HAVE_AVX
+__attribute__((target("avx"))) static void ibm__dem_od_bound_avx(ibm_dem *dem) { ibm__dem_od_bound_body(dem); }
+#endif
+static void ibm__dem_od_bound(ibm_dem *dem)
+{
+#ifdef IBM__DEM_HAVE_AVX
+    if (dem->simd > 1) { ibm__dem_od_bound_avx(dem); return; }
+#endif
+    ibm__dem_od_bound_plain(dem);
 }
 
 /* v = u weight x u(z) + F / zeta: the overdamped velocity of one agent */

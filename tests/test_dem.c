@@ -491,6 +491,41 @@ static void expect_same_list_untrimmed(ibm_dem *dem, ibm_pool *p)
     free(nb);
 }
 
+/* Where the CPU has AVX (simd 2), the list build and the step bound run in
+   AVX encoding; built again in plain SSE2 encoding (simd 1), the list, the
+   bound and the forces are the same bits. */
+static void expect_same_build_plain(ibm_dem *dem, ibm_pool *p)
+{
+    const size_t n = p->count, pairs = dem->n_pairs;
+    const int simd = dem->simd;
+    const double dt_bound = dem->dt_bound, k_bound = dem->k_bound;
+    uint32_t *start, *nb;
+    double *f;
+    if (simd < 2) return;   /* no AVX here: one build, nothing to compare */
+    start = (uint32_t *)malloc((n + 1) * sizeof(uint32_t));
+    nb = (uint32_t *)malloc((pairs + 1) * sizeof(uint32_t));
+    f = (double *)malloc(3 * n * sizeof(double));
+    memcpy(start, dem->nb_start, (n + 1) * sizeof(uint32_t));
+    memcpy(nb, dem->nb, pairs * sizeof(uint32_t));
+    memcpy(f, p->fx, n * sizeof(double));
+    memcpy(f + n, p->fy, n * sizeof(double));
+    memcpy(f + 2 * n, p->fz, n * sizeof(double));
+    dem->simd = 1;
+    assert_int_equal(ibm_dem_forces(dem, p), IBM_OK);
+    dem->simd = simd;
+    assert_int_equal(dem->n_pairs, pairs);
+    assert_memory_equal(start, dem->nb_start, (n + 1) * sizeof(uint32_t));
+    assert_memory_equal(nb, dem->nb, pairs * sizeof(uint32_t));
+    assert_memory_equal(&dt_bound, &dem->dt_bound, sizeof dt_bound);
+    assert_memory_equal(&k_bound, &dem->k_bound, sizeof k_bound);
+    assert_memory_equal(f, p->fx, n * sizeof(double));
+    assert_memory_equal(f + n, p->fy, n * sizeof(double));
+    assert_memory_equal(f + 2 * n, p->fz, n * sizeof(double));
+    free(start);
+    free(nb);
+    free(f);
+}
+
 /* The pairs within range + skin, by brute force: periodic in y (length L)
    and in x too unless open_x. */
 static size_t brute_pairs_in_range(const ibm_pool *p, const ibm_dem_params *q, double L, bool open_x)
@@ -685,6 +720,7 @@ static void test_trimmed_columns_film(void **state)
             assert_true(fabs(dem->dt_bound - want) <= 1e-12 * want);
         }
         expect_same_list_untrimmed(dem, &t->p);
+        expect_same_build_plain(dem, &t->p);
         /* and the default, which trims the cells with long columns only */
         dem->trim = 1;
         assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
@@ -810,6 +846,7 @@ static void test_bruteforce_many_seeds(void **state)
            of at most ~20 terms of size <= fscale, each rounded: 1e-12 fscale */
         assert_true(err <= 1e-12 * fscale);
         if (dem->cell_m == 2) expect_same_list_untrimmed(dem, &t->p);
+        expect_same_build_plain(dem, &t->p);
         if (!d.params.hertz && d.params.gamma_t == 0 && dem->simd > 0) {
             /* the SIMD kernel and the scalar one give the same bits */
             double *sx = (double *)malloc(3 * n * sizeof(double));
