@@ -2824,8 +2824,10 @@ typedef struct ibm__dem_call {
     size_t det0;
 } ibm__dem_call;
 
-static ibm_result ibm__dem_detect(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call);
-static ibm_result ibm__dem_restore_detached(ibm_dem *dem, ibm_pool *pool);
+static ibm_result ibm__dem_detect(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, bool uf_ready);
+static ibm_result ibm__dem_restore_detached(ibm_dem *dem, ibm_pool *pool, bool uf_ready);
+static void ibm__dem_components_packed(ibm_dem *dem);
+static bool ibm__dem_moved_packed(const ibm_dem *dem);
 static void ibm__dem_save_detached(ibm_dem *dem, const ibm_pool *pool);
 
 static bool ibm__dem_detecting(const ibm_dem *dem)
@@ -2855,8 +2857,9 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
     if (r != IBM_OK) return r;
     ibm__dem_eval(dem, pool, true);
     if (ibm__dem_detecting(dem)) {
+        ibm__dem_components_packed(dem);   /* the fresh list, in slots */
         ibm__dem_unpack(dem, pool);
-        r = ibm__dem_restore_detached(dem, pool);
+        r = ibm__dem_restore_detached(dem, pool, true);
         if (r != IBM_OK) return r;
     }
     return IBM_OK;
@@ -2875,9 +2878,15 @@ static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_
         }
     }
     call->pending = false;
-    ibm__dem_unpack(dem, pool);
-    if (ibm__dem_detecting(dem)) {
-        ibm__dem_detect(dem, pool, call);
+    if (!ibm__dem_detecting(dem)) {
+        ibm__dem_unpack(dem, pool);
+    } else {
+        /* the components from the packed state when its list is fresh, as
+           ibm__dem_detect's ibm__dem_fresh_list would find it after the unpack */
+        const bool fresh = dem->packed && dem->nb_slot && dem->list_valid && dem->n == pool->count && !ibm__dem_moved_packed(dem);
+        if (fresh) ibm__dem_components_packed(dem);
+        ibm__dem_unpack(dem, pool);
+        ibm__dem_detect(dem, pool, call, fresh);
         ibm__dem_unpack(dem, pool);
         ibm__dem_save_detached(dem, pool);
     }
@@ -2922,7 +2931,7 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
     call->rep.steps++;
     if (dem->p.cluster_every > 0 && ibm__dem_detecting(dem) && call->rep.steps % dem->p.cluster_every == 0) {
         ibm__dem_unpack(dem, pool);
-        return ibm__dem_detect(dem, pool, call);
+        return ibm__dem_detect(dem, pool, call, false);
     }
     return IBM_OK;
 }
@@ -3182,7 +3191,7 @@ IBM_API ibm_result ibm_dem_implicit_steps(ibm_dem *dem, ibm_pool *pool, uint64_t
             dem->time += dem->p.implicit_dt;   /* events of this step carry its end time */
             if (ibm__dem_detecting(dem)) {
                 ibm__dem_unpack(dem, pool);
-                r = ibm__dem_detect(dem, pool, &call);
+                r = ibm__dem_detect(dem, pool, &call, false);
             }
         }
         call.rep.pressure = ibm_dem_pressure(dem);
@@ -3290,6 +3299,82 @@ static void ibm__dem_components(ibm_dem *dem, const ibm_pool *pool)
     }
 }
 
+/* ibm__dem_components from the packed state (a valid list in slots): the
+   same links (ibm__dem_link_range and ibm__dem_wall_range on the P and G
+   lines, which hold the pool's outer radii and EPS masses) and the same
+   roots, each component's smallest pool index (the wall is node n), with uf
+   flat in pool indices. The pairs are read in slot order, one P line and
+   one G line per j, instead of five pool arrays at random j. agg_count holds
+   the slots' forest (scratch: its users set it after the components). */
+static void ibm__dem_components_packed(ibm_dem *dem)
+{
+    const size_t n = dem->n;
+    const ibm_real *P = dem->P, *G = dem->G;
+    const ibm_real cs = 1 + dem->p.link_slack;
+    const uint32_t label = 0x80000000u;   /* a root's entry once labelled (slots < 2^28) */
+    uint32_t *us = dem->agg_count, *uf = dem->uf;
+    size_t k, i;
+    IBM_ASSERT(dem->packed && dem->nb_slot && dem->list_valid);
+    const uint32_t *nb = dem->nb, *st = dem->nb_start;
+    ibm_real shx[9], shy[9];
+    int c;
+    for (c = 0; c < 9; c++) {
+        /* the shifts of ibm__dem_components: -lx, 0, +lx by code % 3 (subtracting lx is adding -lx, exactly) */
+        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
+        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
+    }
+    const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
+    for (k = 0; k <= n; k++) us[k] = (uint32_t)k;
+    for (k = 0; k < n; k++) {
+        const ibm_real *Pi = P + 8 * k;
+        const ibm_real mei = G[4 * k];
+        const uint32_t ee = st[k + 1];
+#if defined(__GNUC__) || defined(__clang__)
+        /* the P and G lines the rows first read about here (as the pair kernels' IBM__DEM_PREFETCH_ROW) */
+        if (k + pf_reach < n) { __builtin_prefetch(P + 8 * (k + pf_reach), 0, 3); __builtin_prefetch(G + 4 * (k + pf_reach), 0, 3); }
+#endif
+        uint32_t e;
+        for (e = st[k]; e < ee; e++) {
+            const uint32_t w = nb[e], j = w & IBM__DEM_JMASK, code = w >> 28;
+            const ibm_real *Pj = P + 8 * (size_t)j;
+            ibm_real dx = Pi[0] - Pj[0], dy = Pi[1] - Pj[1], dz = Pi[2] - Pj[2];
+            const ibm_real rng = (mei + G[4 * (size_t)j] > 0 ? 2 : cs) * (Pi[3] + Pj[3]);   /* ibm__dem_link_range */
+            if (code != IBM__DEM_NOSHIFT) { dx += shx[code]; dy += shy[code]; }
+            /* linked, and not yet known to be in one component (us[k] == us[j]: the same parent) */
+            if (dx * dx + dy * dy + dz * dz < rng * rng && us[k] != us[j]) ibm__dem_union(us, (uint32_t)k, j);
+        }
+    }
+    if (dem->substratum) {
+        for (k = 0; k < n; k++) {
+            const ibm_real r = P[8 * k + 3];
+            const ibm_real rng = dem->p.wall_adhesion && G[4 * k] > 0 ? 2 * r : r * cs;
+            if (P[8 * k + 2] < rng || G[4 * k + 3] != 0) ibm__dem_union(us, (uint32_t)k, (uint32_t)n);   /* G[3]: held */
+        }
+    }
+    for (k = 0; k <= n; k++) us[k] = ibm__dem_find(us, (uint32_t)k);   /* flat: each slot's root */
+    /* visited in pool order, a component's first agent is its smallest pool index */
+    for (i = 0; i <= n; i++) {
+        const uint32_t p = i < n ? dem->inv[i] : (uint32_t)n, v = us[p];
+        uint32_t lab;
+        if (v & label) lab = v & ~label;                 /* p: a root already labelled */
+        else if (us[v] & label) lab = us[v] & ~label;    /* its root: labelled */
+        else { us[v] = label | (uint32_t)i; lab = (uint32_t)i; }
+        uf[i] = lab;
+    }
+}
+
+static bool ibm__dem_moved_packed(const ibm_dem *dem)
+{
+    size_t p;
+    const ibm_real lim = 0.25 * dem->p.skin * dem->p.skin;
+    for (p = 0; p < dem->n; p++) {
+        const ibm_real *P = dem->P + 8 * p;
+        ibm_real dx = P[0] - dem->x0[p], dy = P[1] - dem->y0[p], dz = P[2] - dem->z0[p];
+        if (dx * dx + dy * dy + dz * dz > lim) return true;
+    }
+    return false;
+}
+
 static ibm_result ibm__dem_fresh_list(ibm_dem *dem, ibm_pool *pool)
 {
     ibm_result r;
@@ -3342,11 +3427,11 @@ static bool ibm__dem_has_id(const ibm_dem *dem, uint64_t id)
 
 /* The attachment baseline of a call: as now, except agents remembered as
    detached (or whose parent was). */
-static ibm_result ibm__dem_restore_detached(ibm_dem *dem, ibm_pool *pool)
+static ibm_result ibm__dem_restore_detached(ibm_dem *dem, ibm_pool *pool, bool uf_ready)
 {
     size_t i, n = pool->count;
     uint32_t wall;
-    ibm__dem_components(dem, pool);
+    if (!uf_ready) ibm__dem_components(dem, pool);
     wall = ibm__dem_find(dem->uf, (uint32_t)n);
     for (i = 0; i < n; i++) {
         bool att = dem->substratum && ibm__dem_find(dem->uf, (uint32_t)i) == wall;
@@ -3381,13 +3466,18 @@ static void ibm__dem_save_detached(ibm_dem *dem, const ibm_pool *pool)
 
 /* Finds components that lost their link to the substratum since the last
    check, reports them (and removes them if asked). */
-static ibm_result ibm__dem_detect(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call)
+/* uf_ready: the caller has computed the components of the current, fresh
+   list (ibm__dem_components_packed before the unpack). */
+static ibm_result ibm__dem_detect(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, bool uf_ready)
 {
     size_t i, k, n = pool->count, events = 0;
     uint32_t wall;
-    ibm_result r = ibm__dem_fresh_list(dem, pool);
-    if (r != IBM_OK) return r;
-    ibm__dem_components(dem, pool);
+    ibm_result r;
+    if (!uf_ready) {
+        r = ibm__dem_fresh_list(dem, pool);
+        if (r != IBM_OK) return r;
+        ibm__dem_components(dem, pool);
+    }
     wall = ibm__dem_find(dem->uf, (uint32_t)n);
     /* a root is "new" when its component is unattached and held an attached agent */
     for (i = 0; i <= n; i++) { dem->agg_count[i] = 0; dem->agg_kind[i] = 0; }

@@ -2123,6 +2123,58 @@ static void test_clusters_constructed(void **state)
     tpool_free(t);
 }
 
+/* The components a call computes at its end from the packed state (slots,
+   ibm__dem_components_packed) against those of the pool's arrays
+   (ibm__dem_components, the code of ibm_dem_clusters), on sparse random
+   packings: contacts, EPS bonds (2 d0), periodic images, the substratum with
+   and without wall adhesion. Both must give every agent the same root (its
+   component's smallest pool index) and the wall node the same root. */
+static void test_components_packed(void **state)
+{
+    const size_t n = 400;
+    int seed;
+    (void)state;
+    for (seed = 0; seed < 12; seed++) {
+        tpool *t = tpool_new(n);
+        ibm_dem_desc d = reduced_desc(n, 16, 16);
+        ibm_dem *dem = NULL;
+        events ev;
+        uint64_t s = 4242 + (uint64_t)seed;
+        uint32_t *packed = (uint32_t *)malloc((n + 1) * sizeof(uint32_t));
+        size_t i, roots = 0, attached = 0;
+        memset(&ev, 0, sizeof ev);
+        d.params.kn = 0;   /* nothing moves: both see the same state */
+        d.params.gamma_n = 0;
+        d.params.k_eps = 1.0;
+        d.params.link_slack = 0.01;
+        d.params.wall_adhesion = seed % 2 == 0;
+        d.on_detach = on_detach;   /* detecting: the call computes components */
+        d.user = &ev;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        for (i = 0; i < n; i++) {
+            /* about one agent per 10 um^3 at radii 0.3-0.5: many small clusters */
+            const double r = 0.3 + 0.2 * uni(&s);
+            double x = 16 * uni(&s), y = 16 * uni(&s), z = r + 15 * uni(&s) * uni(&s);
+            if (i % 40 == 0) x = 16 * (1 - 1e-12);   /* on the periodic face */
+            add_sphere(&t->p, x, y, z, r, PI / 6 * 8 * r * r * r, uni(&s) < 0.5 ? 0.05 : 0);
+        }
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+        memcpy(packed, dem->uf, (n + 1) * sizeof(uint32_t));
+        ibm__dem_components(dem, &t->p);   /* the pool's arrays and the list in pool indices */
+        for (i = 0; i <= n; i++) {
+            const uint32_t want = ibm__dem_find(dem->uf, (uint32_t)i);
+            assert_int_equal(ibm__dem_find(packed, (uint32_t)i), want);
+            roots += i < n && want == i;
+            attached += i < n && want == ibm__dem_find(dem->uf, (uint32_t)n);
+        }
+        /* the comparison saw many components and an attached set */
+        assert_true(roots > 20 && attached > 10 && attached < n);
+        free(packed);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+}
+
 static void test_detachment_and_open_boundary(void **state)
 {
     /* A on the wall, B on A, C on B. B and C fly off upwards together: one
@@ -2664,6 +2716,7 @@ int main(void)
         cmocka_unit_test(test_lammps_scene_10k),
         cmocka_unit_test(test_relax_overlapped_packing),
         cmocka_unit_test(test_clusters_constructed),
+        cmocka_unit_test(test_components_packed),
         cmocka_unit_test(test_detachment_and_open_boundary),
         cmocka_unit_test(test_dt_guard_and_bad_params),
         cmocka_unit_test(test_not_finite_input_named),
