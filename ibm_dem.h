@@ -455,7 +455,8 @@ typedef struct ibm_dem {
     ibm_real lx, ly, top_wall;
     bool substratum;
     int eps_group;
-    int simd;                 /* pair kernel: 0 scalar, 1 SSE2, 2 SSE2 in AVX encoding (all give the same bits) */
+    int simd;                 /* 0 scalar pair kernel, 1 SSE2, 2 SSE2 in AVX encoding (and the list build), 3 as 2 with
+                                 the dense cells' list scan in AVX-512; chosen at create by the CPU (all give the same bits) */
     int prefetch;             /* 1: the pair kernels prefetch the slots ahead (a hint: the same bits) */
     int trim;                 /* the list build trims the columns of dense cells to each agent's reach (the same list):
                                  1 where the columns are long (default), 2 everywhere, 0 nowhere */
@@ -623,7 +624,15 @@ IBM_API ibm_result ibm_dem_snapshot(void *dem, ibm_snapshot *s);
    AVX-encoded copy chosen at run time (section 6); IBM_DEM_NO_AVX disables it */
 #if (defined(__GNUC__) || defined(__clang__)) && defined(__x86_64__) && !defined(__AVX__) && !defined(IBM_DEM_NO_AVX)
 #define IBM__DEM_HAVE_AVX 1
+/* and an eight-lane AVX-512 copy of the dense cells' candidate scan
+   (section 5); IBM_DEM_NO_AVX512 disables it */
+#ifndef IBM_DEM_NO_AVX512
+#define IBM__DEM_HAVE_AVX512 1
+#include <immintrin.h>
 #endif
+#endif
+/* list entries past the last one that the scans may write (and drop) */
+#define IBM__DEM_NB_SLACK 8
 /* 1.0 if a < b else 0.0, without a branch (cmpltsd + andpd): the contact
    test of the pair loop is unpredictable, and compilers do not if-convert
    a floating-point select on their own. */
@@ -760,7 +769,7 @@ static void ibm__dem_layout(ibm_dem *m, ibm__dem_arena *a, size_t cap, size_t nb
     m->ord = (uint32_t *)ibm__dem_take(a, U);
     m->nb_start = (uint32_t *)ibm__dem_take(a, U + sizeof(uint32_t));
     m->uf = (uint32_t *)ibm__dem_take(a, U + sizeof(uint32_t));
-    m->nb = (uint32_t *)ibm__dem_take(a, nbmax * sizeof(uint32_t));
+    m->nb = (uint32_t *)ibm__dem_take(a, (nbmax + IBM__DEM_NB_SLACK) * sizeof(uint32_t));
     m->cell_start = (uint32_t *)ibm__dem_take(a, (cells + 1) * sizeof(uint32_t));
     m->order = (size_t *)ibm__dem_take(a, cap * sizeof(size_t));
     m->detached_ids = (uint64_t *)ibm__dem_take(a, Q);
@@ -878,6 +887,9 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
 #ifdef IBM__DEM_HAVE_AVX
     __builtin_cpu_init();
     if (__builtin_cpu_supports("avx")) out->simd = 2;
+#endif
+#ifdef IBM__DEM_HAVE_AVX512
+    if (out->simd == 2 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("popcnt")) out->simd = 3;
 #endif
     return IBM_OK;
 }
@@ -1508,6 +1520,56 @@ IBM__DEM_INLINE size_t ibm__dem_scan_cols(const ibm__dem_cand *C, uint32_t q, ui
     return e;
 }
 
+/* Agent i's columns a = 0..ns-1 (candidates tq[a]..tqe[a]) scanned as by
+   ibm__dem_scan_cols. */
+IBM__DEM_INLINE size_t ibm__dem_scan_agent(const ibm__dem_cand *C, const uint32_t *tq, const uint32_t *tqe, int ns, ibm_real xi, ibm_real yi,
+                                           ibm_real zi, ibm_real ri, bool ei, const ibm_real *shx, const ibm_real *shy, ibm_real skin,
+                                           const uint32_t *tag, uint32_t *nb, size_t e)
+{
+    int a;
+    for (a = 0; a < ns; a++) e = ibm__dem_scan_cols(C, tq[a], tqe[a], xi, yi, zi, ri, ei, shx[a], shy[a], skin, tag[a], nb, e);
+    return e;
+}
+
+#ifdef IBM__DEM_HAVE_AVX512
+/* ibm__dem_scan_agent eight candidates at a time with AVX-512 (simd 3):
+   each lane does the two-lane scan's operations in the same order, and the
+   entries in range are compressed in slot order and stored eight at a time
+   (the unused ones beyond e are overwritten later or dropped: the list has
+   IBM__DEM_NB_SLACK entries to spare), so the same list. */
+__attribute__((target("avx512f,avx512vl,popcnt"))) static size_t
+ibm__dem_scan_agent512(const ibm__dem_cand *C, const uint32_t *tq, const uint32_t *tqe, int ns, ibm_real xi, ibm_real yi,
+                       ibm_real zi, ibm_real ri, bool ei, const ibm_real *shx, const ibm_real *shy, ibm_real skin,
+                       const uint32_t *tag, uint32_t *nb, size_t e)
+{
+    const __m512d X = _mm512_set1_pd(xi), Y = _mm512_set1_pd(yi), Z = _mm512_set1_pd(zi), RI = _mm512_set1_pd(ri);
+    const __m512d SK = _mm512_set1_pd(skin), TWO = _mm512_set1_pd(2.0);
+    const __m256i iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    int a;
+    for (a = 0; a < ns; a++) {
+        const __m512d SX = _mm512_set1_pd(shx[a]), SY = _mm512_set1_pd(shy[a]);
+        const __m256i TAG = _mm256_set1_epi32((int)tag[a]);
+        uint32_t q = tq[a];
+        const uint32_t qe = tqe[a];
+        for (; q < qe; q += 8) {
+            const __mmask8 live = (__mmask8)(qe - q >= 8 ? 0xFF : (1u << (qe - q)) - 1);
+            const __m512d ddx = _mm512_add_pd(_mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, C->x + q)), SX);
+            const __m512d ddy = _mm512_add_pd(_mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, C->y + q)), SY);
+            const __m512d ddz = _mm512_sub_pd(Z, _mm512_maskz_loadu_pd(live, C->z + q));
+            const __m512d R = _mm512_add_pd(RI, _mm512_maskz_loadu_pd(live, C->r + q));
+            const __m512d fac = ei ? TWO : _mm512_maskz_loadu_pd(live, C->f + q);
+            const __m512d rng = _mm512_add_pd(_mm512_mul_pd(fac, R), SK);
+            const __m512d d2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy)), _mm512_mul_pd(ddz, ddz));
+            const __mmask8 in = _mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(rng, rng), _CMP_LT_OS);
+            const __m256i qs = _mm256_or_si256(_mm256_add_epi32(_mm256_set1_epi32((int)q), iota), TAG);
+            _mm256_storeu_si256((__m256i *)(nb + e), _mm256_maskz_compress_epi32(in, qs));
+            e += (size_t)__builtin_popcount((unsigned)in);
+        }
+    }
+    return e;
+}
+#endif
+
 /* The candidates q..qe (one cell, contiguous slots) of agent i without EPS:
    the entries in range, appended at e with branch-free compaction (written
    always, advanced when in range). With SSE2 two candidates at a time, each
@@ -1787,7 +1849,11 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
                 } else {
                     for (a = 0; a < ns; a++) { tq[a] = a == 0 ? p + 1 : qs[a]; tqe[a] = qe[a]; }
                 }
-                for (a = 0; a < ns; a++) e = ibm__dem_scan_cols(&cand, tq[a], tqe[a], xi, yi, zi, ri, ei, shx[a], shy[a], skin, tag[a], dem->nb, e);
+#ifdef IBM__DEM_HAVE_AVX512
+                if (dem->simd > 2) e = ibm__dem_scan_agent512(&cand, tq, tqe, ns, xi, yi, zi, ri, ei, shx, shy, skin, tag, dem->nb, e);
+                else
+#endif
+                e = ibm__dem_scan_agent(&cand, tq, tqe, ns, xi, yi, zi, ri, ei, shx, shy, skin, tag, dem->nb, e);
             } else {
                 for (a = 0; a < ns; a++) {
                     uint32_t q = a == 0 ? p + 1 : qs[a];

@@ -52,7 +52,7 @@ typedef struct run {
     double seconds, ke100, ke1000, cpp, neigh;
     uint64_t builds;
     double bytes_dem, bytes_pool;
-    int simd;                 /* pair kernel: 0 scalar, 1 SSE2, 2 SSE2 in AVX encoding */
+    int simd;                 /* 0 scalar pair kernel, 1 SSE2, 2 SSE2 in AVX encoding, 3 and the dense cells' list scan in AVX-512 */
     uint64_t hash;            /* FNV-1a of the final state (ids, x, v, f in pool order) */
 } run;
 
@@ -320,7 +320,8 @@ int main(int argc, char **argv)
         fflush(stdout);
     }
     if (!loop_time && simd >= 0)
-        printf("pair kernel used: %s\n", simd == 2 ? "SSE2 in AVX encoding (chosen at run time, same bits)" : simd == 1 ? "SSE2" : "scalar");
+        printf("pair kernel used: %s\n", simd == 3 ? "SSE2 in AVX encoding, with the dense cells' list scan in AVX-512 (chosen at run time, same bits)"
+                                          : simd == 2 ? "SSE2 in AVX encoding (chosen at run time, same bits)" : simd == 1 ? "SSE2" : "scalar");
     if (!loop_time)
         printf("LAMMPS (README): KE/particle at step 100 6.3120604 / 6.3083303 / 6.3218116, at 1000 0.15498901 / 0.14597778 / 0.15035145;\n"
                "contacts/particle 9.43; 48 / 60 / 68 list builds. Builds here include one extra at step 100 (the KE check).\n");
