@@ -2784,10 +2784,10 @@ static void ibm__dem_fire_start(ibm_dem *dem, ibm_pool *pool, ibm__dem_fire *f)
     f->mf = n ? msum / (double)n : 1.0;
     f->alpha = dem->p.fire_alpha_start;
     f->positive = 0;
+    f->inv_dt = 0; f->k_teth = 0; f->scale2 = 0;   /* before the step bound, which reads k_teth */
     f->dt = dem->p.fire_dt_start * ibm__dem_fire_dt_max(dem, f);
     f->last = f->dt;
     f->c_load = ibm__dem_quasi_static(dem) ? 6.0 * IBM__DEM_PI * dem->p.mu * dem->p.shear_rate : 0.0;
-    f->inv_dt = 0; f->k_teth = 0; f->scale2 = 0;
     for (i = 0; i < n; i++) { ibm_real *P = dem->P + 8 * i; P[4] = 0; P[5] = 0; P[6] = 0; }
 }
 
