@@ -55,7 +55,9 @@
        IBM_NO_STDIO). This header adds:
        IBM_DEM_IMPL         compile this header's implementation (implied by
                             IBM_IMPLEMENTATION).
-       IBM_DEM_NO_AVX       no AVX-encoded copy of the SSE2 pair kernel.
+       IBM_DEM_NO_AVX       no AVX-encoded copy of the SSE2 pair kernel and
+                            list build (and so no AVX-512 scan either).
+       IBM_DEM_NO_AVX512    no AVX-512 copy of the dense cells' list scan.
 
    THE BOX
        x and y are each IBM_DEM_PERIODIC (default, lengths lx, ly),
@@ -301,10 +303,13 @@
    THREADS AND DETERMINISM
        Serial. A dem object must not be used by two threads at once; separate
        dem objects on separate pools may run in parallel. The two-lane SSE2
-       pair kernel (plain Hookean, the LAMMPS case) is also compiled in AVX
-       encoding and chosen at run time where the CPU has AVX (GCC/clang on
-       x86-64; IBM_DEM_NO_AVX turns it off); scalar, SSE2 and AVX give the
-       same bits (tested), and so do the kernels with and without their
+       pair kernel (Hookean, with or without EPS) and the list build are
+       also compiled in AVX encoding and chosen at run time where the CPU has
+       AVX (GCC/clang on x86-64; IBM_DEM_NO_AVX turns it off), and where it
+       has AVX-512 the dense cells' list scan runs eight candidates at a
+       time (IBM_DEM_NO_AVX512 turns it off; ibm_dem.simd shows the choice);
+       scalar, SSE2, AVX and AVX-512 give the same lists and bits (tested),
+       and so do the kernels with and without their
        software prefetch (ibm_dem.prefetch), and the list builds with and
        without the trimmed columns of dense cells (ibm_dem.trim: the same
        list, from fewer candidates). Forces are summed in a fixed
