@@ -1575,6 +1575,53 @@ ibm__dem_scan_agent512(const ibm__dem_cand *C, const uint32_t *tq, const uint32_
 }
 #endif
 
+#ifdef IBM__DEM_HAVE_AVX512
+/* The trimmed columns' ranges of ibm__dem_build (its loop "Dense cells:
+   each column trimmed") for columns a = 0..ns-1 (ns <= 16), eight at a
+   time: each lane the scalar loop's operations in order (the nearest
+   horizontal distance by the same selects, the z window by
+   ibm__dem_ci's range checks and truncation, the cell starts gathered), so
+   the same tq, tqe. Column 0 is the own column from slot p + 1. */
+__attribute__((target("avx512f,avx512vl"))) static void
+ibm__dem_trim_ranges512(const ibm_real *bxl, const ibm_real *bxr, const ibm_real *byl, const ibm_real *byr, const uint32_t *col, int ns,
+                        ibm_real xi, ibm_real yi, ibm_real zi, ibm_real rb2, uint32_t p, int zlo, int zhi,
+                        ibm_real oz, ibm_real izc, int ncz, const uint32_t *cell_start, uint32_t *tq, uint32_t *tqe)
+{
+    const __m512d X = _mm512_set1_pd(xi), Y = _mm512_set1_pd(yi), Z = _mm512_set1_pd(zi), RB2 = _mm512_set1_pd(rb2);
+    const __m512d OZ = _mm512_set1_pd(oz), IZC = _mm512_set1_pd(izc), NCZ = _mm512_set1_pd((double)ncz), ZERO = _mm512_setzero_pd();
+    const __m256i ZLO = _mm256_set1_epi32(zlo), ZHI = _mm256_set1_epi32(zhi), TOP = _mm256_set1_epi32(ncz - 1), ONE = _mm256_set1_epi32(1);
+    int a0;
+    for (a0 = 0; a0 < ns; a0 += 8) {
+        const __mmask8 live = (__mmask8)(ns - a0 >= 8 ? 0xFF : (1u << (ns - a0)) - 1);
+        const __m512d dxl = _mm512_sub_pd(_mm512_maskz_loadu_pd(live, bxl + a0), X), dxr = _mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, bxr + a0));
+        const __m512d dyl = _mm512_sub_pd(_mm512_maskz_loadu_pd(live, byl + a0), Y), dyr = _mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, byr + a0));
+        /* dl > 0 ? dl : dr > 0 ? dr : 0 */
+        const __m512d dxm = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(dxl, ZERO, _CMP_GT_OQ),
+                                                 _mm512_maskz_mov_pd(_mm512_cmp_pd_mask(dxr, ZERO, _CMP_GT_OQ), dxr), dxl);
+        const __m512d dym = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(dyl, ZERO, _CMP_GT_OQ),
+                                                 _mm512_maskz_mov_pd(_mm512_cmp_pd_mask(dyr, ZERO, _CMP_GT_OQ), dyr), dyl);
+        const __m512d h2 = _mm512_sub_pd(RB2, _mm512_add_pd(_mm512_mul_pd(dxm, dxm), _mm512_mul_pd(dym, dym)));
+        const __mmask8 pos = _mm512_cmp_pd_mask(h2, ZERO, _CMP_GT_OQ);
+        const __m512d h = _mm512_sqrt_pd(_mm512_maskz_mov_pd(pos, h2));
+        /* ibm__dem_ci: c = (x - o) inv; 0 unless c >= 0, ncz - 1 if c >= ncz, else c truncated */
+        const __m512d cl = _mm512_mul_pd(_mm512_sub_pd(_mm512_sub_pd(Z, h), OZ), IZC), ch = _mm512_mul_pd(_mm512_sub_pd(_mm512_add_pd(Z, h), OZ), IZC);
+        __m256i zl = _mm256_maskz_mov_epi32(_mm512_cmp_pd_mask(cl, ZERO, _CMP_GE_OQ),
+                                            _mm256_mask_blend_epi32(_mm512_cmp_pd_mask(cl, NCZ, _CMP_GE_OQ), _mm512_cvttpd_epi32(cl), TOP));
+        __m256i zh = _mm256_maskz_mov_epi32(_mm512_cmp_pd_mask(ch, ZERO, _CMP_GE_OQ),
+                                            _mm256_mask_blend_epi32(_mm512_cmp_pd_mask(ch, NCZ, _CMP_GE_OQ), _mm512_cvttpd_epi32(ch), TOP));
+        const __m256i c = _mm256_maskz_loadu_epi32(live, col + a0);
+        __m256i lo, up;
+        zl = _mm256_max_epi32(zl, ZLO);
+        zh = _mm256_min_epi32(zh, ZHI);
+        lo = _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), live, _mm256_add_epi32(c, zl), (const int *)cell_start, 4);
+        up = _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), live, _mm256_add_epi32(_mm256_add_epi32(c, zh), ONE), (const int *)cell_start, 4);
+        if (a0 == 0) lo = _mm256_mask_blend_epi32(1, lo, _mm256_set1_epi32((int)(p + 1)));
+        _mm256_mask_storeu_epi32(tq + a0, live, lo);
+        _mm256_mask_storeu_epi32(tqe + a0, live, _mm256_mask_blend_epi32(pos & _mm256_cmpgt_epu32_mask(up, lo), lo, up));
+    }
+}
+#endif
+
 /* The candidates q..qe (one cell, contiguous slots) of agent i without EPS:
    the entries in range, appended at e with branch-free compaction (written
    always, advanced when in range). With SSE2 two candidates at a time, each
@@ -1837,6 +1884,10 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
             if (m == 2) {
                 if (trim_cell) {
                     const ibm_real rb = (fmax_all * (ri + rmax_all) + skin) * (1 + 1e-9), rb2 = rb * rb;
+#ifdef IBM__DEM_HAVE_AVX512
+                    if (dem->simd > 2) ibm__dem_trim_ranges512(bxl, bxr, byl, byr, col, ns, xi, yi, zi, rb2, (uint32_t)p, zlo, zhi, dem->oz, izc, dem->ncz, dem->cell_start, tq, tqe);
+                    else
+#endif
                     for (a = 0; a < ns; a++) {
                         const ibm_real dxl = bxl[a] - xi, dxr = xi - bxr[a], dyl = byl[a] - yi, dyr = yi - byr[a];
                         const ibm_real dxm = dxl > 0 ? dxl : dxr > 0 ? dxr : 0, dym = dyl > 0 ? dyl : dyr > 0 ? dyr : 0;
