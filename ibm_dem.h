@@ -136,6 +136,10 @@
                / (3 V),   V = sum 4/3 pi r_outer^3 (the biomass volume),
        checked every check_every steps, satisfies |P| < pressure_tol (Pa), or
        max_steps steps are done; the report says which and how many steps.
+       check_every is 1 by default: the relaxation ends at the first step
+       after which the criterion holds (NUFEB's run_style nufeb tests its
+       pairtol after every step too); the virial costs a few operations per
+       listed pair. A state that already satisfies it takes no step.
        relax_fire: without flow (shear_rate == 0) the steps are those of the
        FIRE minimiser (Bitzek et al., PRL 97, 170201, 2006; LAMMPS's
        min_style fire) instead of the integrator's: only the equilibrium
@@ -189,7 +193,7 @@
        max_i |F_i + load_i| <= qs_force_tol max_i |load_i| (instead of the
        pressure criterion) or max_steps. A cluster that loses its link to
        the substratum has no equilibrium: clusters are checked every
-       cluster_every steps (0: every check_every) and detached ones are
+       cluster_every steps (0: every 10) and detached ones are
        reported and removed at once (remove_detached is on for the call).
        No equilibrium exists without a fixed bed: contacts, bonds and walls
        exert central or normal forces, so nothing balances the total drag
@@ -359,7 +363,7 @@ typedef struct ibm_dem_params {
     ibm_real link_slack;      /* contacts up to R (1 + slack) count as links; 0.01 */
     ibm_real pressure_tol;    /* relaxation target |P|, Pa; 1 */
     uint64_t max_steps;       /* relaxation step cap; 100000 */
-    uint32_t check_every;     /* pressure check period, steps; 10 */
+    uint32_t check_every;     /* pressure check period, steps; 1 */
     uint32_t cluster_every;   /* detachment check period, steps; 0: end of call only */
     uint32_t sort_every;      /* re-sort the pool every this many list builds; 20; 0 never */
     bool remove_detached;     /* remove detached clusters at once; false */
@@ -682,7 +686,7 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.link_slack = 0.01;
     p.pressure_tol = 1.0;
     p.max_steps = 100000;
-    p.check_every = 10;
+    p.check_every = 1;
     p.cluster_every = 0;
     p.sort_every = 20;
     p.overdamped = false;
@@ -3189,9 +3193,10 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
     dem->p.gamma_n = 0; dem->p.gamma_t = 0;
     if (ibm__dem_quasi_static(dem)) {
         /* a detached cluster has no equilibrium under the load: removed at
-           once, checked every cluster_every steps (0: every check_every) */
+           once, checked every cluster_every steps (0: every 10; a component
+           search costs about a list build) */
         dem->p.remove_detached = true;
-        if (dem->p.cluster_every == 0) dem->p.cluster_every = dem->p.check_every;
+        if (dem->p.cluster_every == 0) dem->p.cluster_every = 10;
     }
     dem->fire_on = true;
     r = ibm__dem_relax_run(dem, pool, report, &fire);

@@ -967,6 +967,61 @@ static void test_relax_overlapped_packing(void **state)
     tpool_free(t);
 }
 
+/* The stopping rule: with check_every = 1 (the default) ibm_dem_relax ends
+   after the first step whose pressure is below the tolerance, as NUFEB's
+   run_style nufeb does; with check_every = 10 at the first multiple of 10
+   at or after it. The independent expectation is the same packing advanced
+   one ibm_dem_steps call at a time, reading the pressure after each. Each
+   call starts afresh (its own list build), so its sums may differ from the
+   relaxation's in the last bits; the tolerance sits between two steps'
+   pressures, which differ by percents, so the first step below it is the
+   same. */
+static void test_relax_stops_at_first_step_below(void **state)
+{
+    const size_t n = 150;
+    const double L = 6.0;
+    tpool *t[3];
+    ibm_dem_desc d = reduced_desc(n, L, L);
+    ibm_dem *dem[3];
+    ibm_dem_report rep;
+    uint64_t s = 99;
+    size_t i, k, first = 0;
+    double P[400], tol;
+    (void)state;
+    for (k = 0; k < 3; k++) t[k] = tpool_new(n);
+    for (i = 0; i < n; i++) {
+        double x = L * uni(&s), y = L * uni(&s), z = 0.5 + 3.0 * uni(&s);
+        for (k = 0; k < 3; k++) add_sphere(&t[k]->p, x, y, z, 0.5, PI / 6, 0);
+    }
+    d.params.viscous = 5.0;
+    d.params.max_steps = 400;
+    assert_int_equal(d.params.check_every, 1);   /* the default */
+    for (k = 0; k < 3; k++) assert_int_equal(ibm_dem_create(&d, &dem[k]), IBM_OK);
+    for (k = 0; k < 400; k++) {
+        assert_int_equal(ibm_dem_steps(dem[0], &t[0]->p, 1, NULL), IBM_OK);
+        P[k] = fabs(ibm_dem_pressure(dem[0]));
+    }
+    /* a tolerance halfway (geometrically) between the pressures after steps 37 and 38
+       (they differ by 1.6 %; the pressure falls by 0.3-4 % a step here) */
+    assert_true(P[37] < P[36]);
+    tol = sqrt(P[36] * P[37]);
+    for (k = 0; k < 400; k++) if (P[k] < tol) { first = k + 1; break; }
+    assert_true(first > 0);   /* steps counted from 1 */
+    d.params.pressure_tol = tol;
+    assert_int_equal(ibm_dem_set_params(dem[1], &d.params), IBM_OK);
+    assert_int_equal(ibm_dem_relax(dem[1], &t[1]->p, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    assert_int_equal(rep.steps, first);
+    assert_true(fabs(rep.pressure) < tol);
+    d.params.check_every = 10;
+    assert_int_equal(ibm_dem_set_params(dem[2], &d.params), IBM_OK);
+    assert_int_equal(ibm_dem_relax(dem[2], &t[2]->p, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    for (k = first; k % 10 != 0 || P[k - 1] >= tol; k++) {}
+    assert_int_equal(rep.steps, k);
+    for (k = 0; k < 3; k++) { ibm_dem_destroy(dem[k]); tpool_free(t[k]); }
+}
+
 
 /* ---- overdamped (first-order) dynamics ----------------------------------------------- */
 
@@ -2715,6 +2770,7 @@ int main(void)
         cmocka_unit_test(test_trimmed_columns_faces),
         cmocka_unit_test(test_lammps_scene_10k),
         cmocka_unit_test(test_relax_overlapped_packing),
+        cmocka_unit_test(test_relax_stops_at_first_step_below),
         cmocka_unit_test(test_clusters_constructed),
         cmocka_unit_test(test_components_packed),
         cmocka_unit_test(test_detachment_and_open_boundary),
