@@ -136,10 +136,12 @@
                / (3 V),   V = sum 4/3 pi r_outer^3 (the biomass volume),
        checked every check_every steps, satisfies |P| < pressure_tol (Pa), or
        max_steps steps are done; the report says which and how many steps.
-       check_every is 1 by default: the relaxation ends at the first step
-       after which the criterion holds (NUFEB's run_style nufeb tests its
-       pairtol after every step too); the virial costs a few operations per
-       listed pair. A state that already satisfies it takes no step.
+       check_every is 10 by default; with 1 the relaxation ends at the
+       first step after which the criterion holds, as NUFEB's run_style
+       nufeb tests its pairtol. In Fig. 4(b) that takes 11 % fewer steps
+       but no less time (docs/dem.md): a call's list builds and cluster
+       searches do not shrink with its steps. A state that already
+       satisfies the criterion takes no step.
        relax_fire: without flow (shear_rate == 0) the steps are those of the
        FIRE minimiser (Bitzek et al., PRL 97, 170201, 2006; LAMMPS's
        min_style fire) instead of the integrator's: only the equilibrium
@@ -363,7 +365,7 @@ typedef struct ibm_dem_params {
     ibm_real link_slack;      /* contacts up to R (1 + slack) count as links; 0.01 */
     ibm_real pressure_tol;    /* relaxation target |P|, Pa; 1 */
     uint64_t max_steps;       /* relaxation step cap; 100000 */
-    uint32_t check_every;     /* pressure check period, steps; 1 */
+    uint32_t check_every;     /* pressure check period, steps; 10 */
     uint32_t cluster_every;   /* detachment check period, steps; 0: end of call only */
     uint32_t sort_every;      /* re-sort the pool every this many list builds; 20; 0 never */
     bool remove_detached;     /* remove detached clusters at once; false */
@@ -686,7 +688,7 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.link_slack = 0.01;
     p.pressure_tol = 1.0;
     p.max_steps = 100000;
-    p.check_every = 1;
+    p.check_every = 10;
     p.cluster_every = 0;
     p.sort_every = 20;
     p.overdamped = false;

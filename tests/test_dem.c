@@ -967,10 +967,10 @@ static void test_relax_overlapped_packing(void **state)
     tpool_free(t);
 }
 
-/* The stopping rule: with check_every = 1 (the default) ibm_dem_relax ends
-   after the first step whose pressure is below the tolerance, as NUFEB's
-   run_style nufeb does; with check_every = 10 at the first multiple of 10
-   at or after it. The independent expectation is the same packing advanced
+/* The stopping rule: with check_every = 1 ibm_dem_relax ends after the
+   first step whose pressure is below the tolerance, as NUFEB's run_style
+   nufeb does; with check_every = 10 (the default) at the first multiple of
+   10 at or after it. The independent expectation is the same packing advanced
    one ibm_dem_steps call at a time, reading the pressure after each. Each
    call starts afresh (its own list build), so its sums may differ from the
    relaxation's in the last bits; the tolerance sits between two steps'
@@ -995,7 +995,8 @@ static void test_relax_stops_at_first_step_below(void **state)
     }
     d.params.viscous = 5.0;
     d.params.max_steps = 400;
-    assert_int_equal(d.params.check_every, 1);   /* the default */
+    assert_int_equal(d.params.check_every, 10);   /* the default */
+    d.params.check_every = 1;
     for (k = 0; k < 3; k++) assert_int_equal(ibm_dem_create(&d, &dem[k]), IBM_OK);
     for (k = 0; k < 400; k++) {
         assert_int_equal(ibm_dem_steps(dem[0], &t[0]->p, 1, NULL), IBM_OK);

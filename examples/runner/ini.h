@@ -191,7 +191,7 @@ static const rn_key rn_keys[] = {
     RN_R("mechanics", "dt", 0, 0, 1, 0, "s", mech_dt, "DEM time step (verlet) or its cap (overdamped); 0: verlet 1e-7 s, overdamped no cap"),
     RN_R("mechanics", "pressure_tolerance", 0, 0, 1e6, 0, "Pa", pressure_tol, "relaxation ends when the growth-induced pressure is below this; 0: the module's default"),
     RN_I("mechanics", "max_steps", 0, 0, 100000000, mech_max_steps, "cap on DEM steps per relaxation; 0: the module's default"),
-    RN_I("mechanics", "check_every", 0, 0, 1000000, mech_check_every, "the pressure is checked every this many DEM steps, and the relaxation ends at the first check that finds it below the tolerance; 0: the module's default (1, as NUFEB)"),
+    RN_I("mechanics", "check_every", 0, 0, 1000000, mech_check_every, "the pressure is checked every this many DEM steps, and the relaxation ends at the first check that finds it below the tolerance; 0: the module's default (10); 1 checks after every step, as NUFEB"),
 
     RN_R("flow", "shear_rate", 0, 0, 1e4, 0, "1/s", shear, "linear shear flow u_x = shear_rate * (z - rest_height) (Eq. 6); 0: no flow"),
     RN_R("flow", "rest_height", 0, 0, 1e-2, 0, "m", rest_height, "the height where the flow is at rest: 0 the substratum; a floc's centre (lz/2) shears it about itself"),
