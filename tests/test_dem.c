@@ -1002,8 +1002,9 @@ static void test_relax_stops_at_first_step_below(void **state)
         assert_int_equal(ibm_dem_steps(dem[0], &t[0]->p, 1, NULL), IBM_OK);
         P[k] = fabs(ibm_dem_pressure(dem[0]));
     }
-    /* a tolerance halfway (geometrically) between the pressures after steps 37 and 38
-       (they differ by 1.6 %; the pressure falls by 0.3-4 % a step here) */
+    /* a tolerance halfway (geometrically) between the pressures after steps 37 and 38,
+       which differ by 1.6 % (the pressure falls by up to 4 % a step here, and
+       sometimes rises: the first step below is searched, not assumed) */
     assert_true(P[37] < P[36]);
     tol = sqrt(P[36] * P[37]);
     for (k = 0; k < 400; k++) if (P[k] < tol) { first = k + 1; break; }
@@ -1018,7 +1019,7 @@ static void test_relax_stops_at_first_step_below(void **state)
     assert_int_equal(ibm_dem_set_params(dem[2], &d.params), IBM_OK);
     assert_int_equal(ibm_dem_relax(dem[2], &t[2]->p, &rep), IBM_OK);
     assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
-    for (k = first; k % 10 != 0 || P[k - 1] >= tol; k++) {}
+    for (k = first; k < 400 && (k % 10 != 0 || P[k - 1] >= tol); k++) {}
     assert_int_equal(rep.steps, k);
     for (k = 0; k < 3; k++) { ibm_dem_destroy(dem[k]); tpool_free(t[k]); }
 }
