@@ -50,6 +50,7 @@ $(BUILD)/test_%: tests/test_%.c $(HEADERS) $(wildcard tests/*.h) | $(BUILD) cmoc
 
 # the scene runner is examples/ibm.c plus its parts in examples/runner/
 $(BUILD)/ibm: $(wildcard examples/runner/*.h)
+$(BUILD)/test_runner: $(wildcard examples/runner/*.h)
 
 run: $(BUILD)/ibm
 	./$(BUILD)/ibm run scenes/default.ini --out out/default

@@ -22,6 +22,7 @@
 
 #include "ibm.h"                     /* only for IBM_VERSION_STRING and the group numbers */
 #include "examples/runner/ini.h"     /* rn_keys: the key table */
+#include "examples/runner/fmt.h"     /* rn_g9, rn_u64: the output files' numbers */
 
 static char g_ibm[1024];             /* the runner */
 static char g_tmp[256];              /* a scratch directory for this test run */
@@ -1567,9 +1568,120 @@ static int remove_tmp(void **state)
     return system(cmd) == 0 ? 0 : -1;
 }
 
+/* ---- the output files' number formatting --------------------------------- */
+
+static uint64_t fmt_rng(uint64_t *s)
+{
+    uint64_t z = (*s += 0x9E3779B97F4A7C15ull);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+    return z ^ (z >> 31);
+}
+
+static int fmt_check(double x)
+{
+    char a[64], b[64];
+    int na = rn_g9(a, x), nb = snprintf(b, sizeof b, "%.9g", x);
+    if (na != nb || strcmp(a, b) != 0) { fprintf(stderr, "rn_g9(%a) = \"%s\", printf \"%s\"\n", x, a, b); return 1; }
+    return 0;
+}
+
+/* rn_g9 against the C library's "%.9g" (the independent reference, exact by
+   C99 7.19.6.1), on the kinds of value where a shortcut would go wrong:
+   every bit pattern at random (all exponents, subnormals, NaNs); the
+   runner's magnitudes (1e-20 to 1e6) at random; ties and near-ties at the
+   ninth digit ((D + 1/2) 10^k exactly representable, and one ulp either
+   side); the edges of every decade (10^k and the doubles next to it,
+   999999999.5 10^k); signs, zeros, infinities. rn_u64 against "%llu". */
+static void test_number_format_matches_printf(void **state)
+{
+    uint64_t s = 12345, i, bad = 0;
+    int k, j;
+    (void)state;
+    for (i = 0; i < 1000000; i++) {
+        uint64_t bits = fmt_rng(&s);
+        double x;
+        memcpy(&x, &bits, sizeof x);
+        bad += (uint64_t)fmt_check(x);
+    }
+    for (i = 0; i < 1000000; i++) {
+        double m = (double)(fmt_rng(&s) >> 11) * 0x1p-53, e = -20.0 + 26.0 * (double)(fmt_rng(&s) >> 11) * 0x1p-53;
+        double x = m * pow(10.0, e);
+        bad += (uint64_t)fmt_check(i & 1 ? -x : x);
+    }
+    for (k = -12; k <= 12; k++) {
+        /* D + 1/2 at the ninth digit, times 2^k: exact while it needs few bits */
+        for (i = 0; i < 20000; i++) {
+            double D = (double)(100000000 + fmt_rng(&s) % 900000000), x = ldexp(D + 0.5, k);
+            bad += (uint64_t)fmt_check(x);
+            bad += (uint64_t)fmt_check(nextafter(x, 0));
+            bad += (uint64_t)fmt_check(nextafter(x, INFINITY));
+        }
+    }
+    for (k = -40; k <= 40; k++) {
+        double p = pow(10.0, k), q = 999999999.5 * pow(10.0, k - 9);
+        for (j = -3; j <= 3; j++) {
+            double x = p, y = q;
+            int t;
+            for (t = 0; t < (j < 0 ? -j : j); t++) { x = nextafter(x, j < 0 ? 0 : INFINITY); y = nextafter(y, j < 0 ? 0 : INFINITY); }
+            bad += (uint64_t)fmt_check(x) + (uint64_t)fmt_check(-x) + (uint64_t)fmt_check(y);
+        }
+    }
+    {
+        const double special[] = { 0.0, -0.0, 1.0, -1.0, 0.5, 0.1, 1e-4, 1e-5, 123456789.0, 1234567890.0, 1e9, 1e-300,
+                                   4.9406564584124654e-324, 1.7976931348623157e308, 5e-7, 1e-6, 2.5e-16 };
+        for (j = 0; j < (int)(sizeof special / sizeof special[0]); j++) bad += (uint64_t)fmt_check(special[j]);
+        bad += (uint64_t)fmt_check(INFINITY) + (uint64_t)fmt_check(-INFINITY) + (uint64_t)fmt_check(NAN);
+    }
+    assert_int_equal(bad, 0);
+    for (i = 0; i < 100000; i++) {
+        uint64_t v = i < 50000 ? fmt_rng(&s) >> (i % 64) : i;
+        char a[32], b[32];
+        int na = rn_u64(a, v);
+        snprintf(b, sizeof b, "%llu", (unsigned long long)v);
+        assert_int_equal(na, (int)strlen(b));
+        assert_string_equal(a, b);
+    }
+    {
+        char a[32];
+        rn_u64(a, UINT64_MAX);
+        assert_string_equal(a, "18446744073709551615");
+    }
+    {
+        /* the buffered writer: the same bytes as fprintf, across its block flushes */
+        char pa[512], pb[512], *fa, *fb;
+        FILE *f = NULL, *g = NULL;
+        rn_out *o = (rn_out *)malloc(sizeof *o);
+        size_t la = 0, lb = 0;
+        assert_non_null(o);
+        snprintf(pa, sizeof pa, "%s/fmt_a.txt", g_tmp);
+        snprintf(pb, sizeof pb, "%s/fmt_b.txt", g_tmp);
+        f = fopen(pa, "w"); g = fopen(pb, "w");
+        assert_non_null(f); assert_non_null(g);
+        o->f = f; o->n = 0; o->fail = 0;
+        for (i = 0; i < 20000; i++) {
+            uint64_t v = fmt_rng(&s);
+            double x = (double)(v >> 11) * 0x1p-53 * 1e-5;
+            long long gi = (long long)(v % 7) - 3;
+            rn_out_u64(o, v, ' '); rn_out_i(o, gi, ' '); rn_out_g9(o, x, '\n');
+            fprintf(g, "%llu %lld %.9g\n", (unsigned long long)v, gi, x);
+        }
+        rn_out_flush(o);
+        assert_int_equal(o->fail, 0);
+        fclose(f); fclose(g); free(o);
+        fa = slurp(pa, &la); fb = slurp(pb, &lb);
+        assert_non_null(fa); assert_non_null(fb);
+        assert_true(la > sizeof o->buf);   /* several blocks */
+        assert_int_equal(la, lb);
+        assert_memory_equal(fa, fb, la);
+        free(fa); free(fb);
+    }
+}
+
 int main(int argc, char **argv)
 {
     const struct CMUnitTest tests[] = {
+        cmocka_unit_test(test_number_format_matches_printf),
         cmocka_unit_test(test_help_lists_every_command),
         cmocka_unit_test(test_valid_scene_checks),
         cmocka_unit_test(test_check_prints_the_papers_groups),

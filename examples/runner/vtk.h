@@ -12,35 +12,48 @@
 #include <stdlib.h>
 #include <string.h>
 #include <stdint.h>
+#include "fmt.h"
 
 /* Agents: points with radius, group, id, biomass and EPS mass. */
 static int rn_write_vtp(const char *path, const ibm_pool *p)
 {
     FILE *f = fopen(path, "w");
+    rn_out *o = (rn_out *)malloc(sizeof *o);
     size_t i;
     int ok;
-    if (!f) return -1;
+    if (!f || !o) { if (f) fclose(f); free(o); return -1; }
     fprintf(f, "<?xml version=\"1.0\"?>\n<VTKFile type=\"PolyData\" version=\"0.1\" byte_order=\"LittleEndian\">\n"
                "<PolyData>\n<Piece NumberOfPoints=\"%zu\" NumberOfVerts=\"%zu\" NumberOfLines=\"0\" NumberOfStrips=\"0\" NumberOfPolys=\"0\">\n",
             p->count, p->count);
     fprintf(f, "<PointData Scalars=\"radius\">\n<DataArray type=\"Float64\" Name=\"radius\" format=\"ascii\">\n");
-    for (i = 0; i < p->count; i++) fprintf(f, "%.9g\n", p->radius[i]);
+    /* the arrays through rn_out: the same characters as fprintf's %.9g, %d, %llu and %zu */
+    o->f = f; o->n = 0; o->fail = 0;
+    for (i = 0; i < p->count; i++) rn_out_g9(o, p->radius[i], '\n');
+    rn_out_flush(o);
     fprintf(f, "</DataArray>\n<DataArray type=\"Int32\" Name=\"group\" format=\"ascii\">\n");
-    for (i = 0; i < p->count; i++) fprintf(f, "%d\n", (int)p->group[i]);
+    for (i = 0; i < p->count; i++) rn_out_i(o, (long long)p->group[i], '\n');
+    rn_out_flush(o);
     fprintf(f, "</DataArray>\n<DataArray type=\"UInt64\" Name=\"id\" format=\"ascii\">\n");
-    for (i = 0; i < p->count; i++) fprintf(f, "%llu\n", (unsigned long long)p->id[i]);
+    for (i = 0; i < p->count; i++) rn_out_u64(o, (uint64_t)p->id[i], '\n');
+    rn_out_flush(o);
     fprintf(f, "</DataArray>\n<DataArray type=\"Float64\" Name=\"biomass\" format=\"ascii\">\n");
-    for (i = 0; i < p->count; i++) fprintf(f, "%.9g\n", p->mass[i]);
+    for (i = 0; i < p->count; i++) rn_out_g9(o, p->mass[i], '\n');
+    rn_out_flush(o);
     fprintf(f, "</DataArray>\n<DataArray type=\"Float64\" Name=\"eps_mass\" format=\"ascii\">\n");
-    for (i = 0; i < p->count; i++) fprintf(f, "%.9g\n", p->eps_mass[i]);
+    for (i = 0; i < p->count; i++) rn_out_g9(o, p->eps_mass[i], '\n');
+    rn_out_flush(o);
     fprintf(f, "</DataArray>\n</PointData>\n<Points>\n<DataArray type=\"Float64\" NumberOfComponents=\"3\" format=\"ascii\">\n");
-    for (i = 0; i < p->count; i++) fprintf(f, "%.9g %.9g %.9g\n", p->x[i], p->y[i], p->z[i]);
+    for (i = 0; i < p->count; i++) { rn_out_g9(o, p->x[i], ' '); rn_out_g9(o, p->y[i], ' '); rn_out_g9(o, p->z[i], '\n'); }
+    rn_out_flush(o);
     fprintf(f, "</DataArray>\n</Points>\n<Verts>\n<DataArray type=\"Int64\" Name=\"connectivity\" format=\"ascii\">\n");
-    for (i = 0; i < p->count; i++) fprintf(f, "%zu\n", i);
+    for (i = 0; i < p->count; i++) rn_out_u64(o, (uint64_t)i, '\n');
+    rn_out_flush(o);
     fprintf(f, "</DataArray>\n<DataArray type=\"Int64\" Name=\"offsets\" format=\"ascii\">\n");
-    for (i = 0; i < p->count; i++) fprintf(f, "%zu\n", i + 1);
+    for (i = 0; i < p->count; i++) rn_out_u64(o, (uint64_t)i + 1, '\n');
+    rn_out_flush(o);
     fprintf(f, "</DataArray>\n</Verts>\n</Piece>\n</PolyData>\n</VTKFile>\n");
-    ok = !ferror(f);
+    ok = !ferror(f) && !o->fail;
+    free(o);
     if (fclose(f) != 0) ok = 0;
     return ok ? 0 : -1;
 }
@@ -51,19 +64,23 @@ static int rn_write_vti(const char *path, int nx, int ny, int nz, double h, int 
                         const char *const *names, const double *const *field)
 {
     FILE *f = fopen(path, "w");
+    rn_out *o = (rn_out *)malloc(sizeof *o);
     size_t n = (size_t)nx * (size_t)ny * (size_t)nz, i;
     int k, ok;
-    if (!f) return -1;
+    if (!f || !o) { if (f) fclose(f); free(o); return -1; }
+    o->f = f; o->n = 0; o->fail = 0;
     fprintf(f, "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"0.1\" byte_order=\"LittleEndian\">\n"
                "<ImageData WholeExtent=\"0 %d 0 %d 0 %d\" Origin=\"0 0 0\" Spacing=\"%.9g %.9g %.9g\">\n"
                "<Piece Extent=\"0 %d 0 %d 0 %d\">\n<CellData>\n", nx, ny, nz, h, h, h, nx, ny, nz);
     for (k = 0; k < nfields; k++) {
         fprintf(f, "<DataArray type=\"Float64\" Name=\"%s\" format=\"ascii\">\n", names[k]);
-        for (i = 0; i < n; i++) fprintf(f, "%.9g%c", field[k][i], (i % 8 == 7 || i + 1 == n) ? '\n' : ' ');
+        for (i = 0; i < n; i++) rn_out_g9(o, field[k][i], (i % 8 == 7 || i + 1 == n) ? '\n' : ' ');
+        rn_out_flush(o);
         fprintf(f, "</DataArray>\n");
     }
     fprintf(f, "</CellData>\n</Piece>\n</ImageData>\n</VTKFile>\n");
-    ok = !ferror(f);
+    ok = !ferror(f) && !o->fail;
+    free(o);
     if (fclose(f) != 0) ok = 0;
     return ok ? 0 : -1;
 }
@@ -93,15 +110,22 @@ static int rn_write_pvd(const char *path, const rn_pvd_entry *e, size_t n)
 static int rn_write_dump(const char *path, const ibm_pool *p, uint64_t step, double lx, double ly, double lz, int open_x)
 {
     FILE *f = fopen(path, "a");
+    rn_out *o = (rn_out *)malloc(sizeof *o);
     size_t i;
     int ok;
-    if (!f) return -1;
+    if (!f || !o) { if (f) fclose(f); free(o); return -1; }
+    o->f = f; o->n = 0; o->fail = 0;
     fprintf(f, "ITEM: TIMESTEP\n%llu\nITEM: NUMBER OF ATOMS\n%zu\nITEM: BOX BOUNDS %s pp ff\n%.9g %.9g\n%.9g %.9g\n%.9g %.9g\n"
                "ITEM: ATOMS id type x y z radius\n", (unsigned long long)step, p->count, open_x ? "ff" : "pp", 0.0, lx, 0.0, ly, 0.0, lz);
-    for (i = 0; i < p->count; i++)
-        fprintf(f, "%llu %d %.9g %.9g %.9g %.9g\n", (unsigned long long)p->id[i], (int)p->group[i] + 1,
-                p->x[i], p->y[i], p->z[i], p->radius[i]);
-    ok = !ferror(f);
+    for (i = 0; i < p->count; i++) {
+        rn_out_u64(o, (uint64_t)p->id[i], ' ');
+        rn_out_i(o, (long long)p->group[i] + 1, ' ');
+        rn_out_g9(o, p->x[i], ' '); rn_out_g9(o, p->y[i], ' '); rn_out_g9(o, p->z[i], ' ');
+        rn_out_g9(o, p->radius[i], '\n');
+    }
+    rn_out_flush(o);
+    ok = !ferror(f) && !o->fail;
+    free(o);
     if (fclose(f) != 0) ok = 0;
     return ok ? 0 : -1;
 }
