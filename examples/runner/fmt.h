@@ -12,7 +12,8 @@
    then decides the rounding unless it is within 1e-9 of one half (a tie or
    too close to tell). Those values, zero, non-finite ones, the few beyond
    the exact powers (|x| outside about 1e-19 to 1e35) and platforms whose
-   long double is not the 64-bit-mantissa format go to snprintf. Part of
+   long double is not the 64-bit-mantissa format, or does not compute in it
+   (valgrind), go to snprintf. Part of
    examples/ibm.c (one translation unit); tests/test_runner.c compares it
    with snprintf. */
 #ifndef RN_FMT_H
@@ -23,6 +24,21 @@
 #include <stdint.h>
 #include <stdio.h>
 #include <string.h>
+
+#if LDBL_MANT_DIG >= 64
+/* Whether long double arithmetic keeps its 64-bit mantissa at run time:
+   valgrind runs x87 code in double precision, where the fast path's error
+   bound would not hold (checked once; volatile, so not folded). */
+static int rn_ld_exact(void)
+{
+    static int ok = -1;
+    if (ok < 0) {
+        volatile long double one = 1.0L, tiny = 0x1p-60L, sum = one + tiny;
+        ok = sum != one;
+    }
+    return ok;
+}
+#endif
 
 /* "%.9g" of x into out (at least 32 bytes); returns the length. */
 static int rn_g9(char *out, double x)
@@ -35,8 +51,17 @@ static int rn_g9(char *out, double x)
     int e, k, tries, n = 0, i, nd, point;
     uint32_t d;
     char dig[9];
-    if (!(a > 0) || !isfinite(a)) return snprintf(out, 32, "%.9g", x);   /* 0, inf, nan */
-    e = (int)floor(log10(a));
+    if (!(a > 0) || !isfinite(a) || !rn_ld_exact()) return snprintf(out, 32, "%.9g", x);   /* 0, inf, nan */
+    {
+        /* floor(log10 a) is e2 log10(2) rounded down, or one more (the loop below
+           settles which); no log10 call */
+        uint64_t bits;
+        double t;
+        memcpy(&bits, &a, sizeof bits);
+        t = (double)((int)((bits >> 52) & 0x7FF) - 1023) * 0.30102999566398120;
+        e = (int)t;
+        if ((double)e > t) e--;
+    }
     for (tries = 0; tries < 3; tries++) {
         k = 8 - e;
         if (k > 27 || k < -27) return snprintf(out, 32, "%.9g", x);
@@ -48,9 +73,16 @@ static int rn_g9(char *out, double x)
     /* too near a decade's edge to trust the scaling's last bits */
     if (tries == 3 || s < 1e8L + 1 || s > 1e9L - 1) return snprintf(out, 32, "%.9g", x);
     {
-        long double fl = floorl(s), fr = s - fl;
-        if (fabsl(fr - 0.5L) < 1e-9L) return snprintf(out, 32, "%.9g", x);
-        d = (uint32_t)fl + (fr > 0.5L);
+        /* s's integer part and fraction, exactly, through doubles: x87's floorl
+           and integer conversions change the control word (slow). hi is s to 53
+           bits, lo = s - hi exactly (a few bits below hi's last), and
+           hi - trunc(hi) + lo needs fewer than 53 bits: fr = s - fi exactly */
+        const double hi = (double)s, lo = (double)(s - (long double)hi);
+        int64_t fi = (int64_t)hi;   /* hi >= 1e8: truncation is the floor */
+        double fr = (hi - (double)fi) + lo;
+        if (fr < 0) { fi--; fr += 1; }
+        if (fabs(fr - 0.5) < 1e-9) return snprintf(out, 32, "%.9g", x);
+        d = (uint32_t)fi + (fr > 0.5);
     }
     /* s <= 1e9 - 1, so d has nine digits: no rounding into the next decade */
     for (i = 8; i >= 0; i--) { dig[i] = (char)('0' + d % 10); d /= 10; }
