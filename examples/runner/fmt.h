@@ -3,8 +3,8 @@
    binary value rounded to nine significant digits, to nearest), and
    unsigned integers; and a buffered writer for them. The files of a
    Fig. 4(b) run hold about 10 such numbers per agent per frame, and glibc's
-   exact conversion (multiple precision) made them a third of the output
-   phase.
+   exact conversion (multiple precision) takes about 170 ns a number here,
+   rn_g9 about 43 (the files of a frame at 83k agents 2.5-2.9x faster).
 
    Fast path: |x| scaled by a power of ten into [1e8, 1e9) in long double
    (the power exact: 10^k for |k| <= 27 has 5^k < 2^64), one rounding, so
@@ -13,9 +13,9 @@
    too close to tell). Those values, zero, non-finite ones, the few beyond
    the exact powers (|x| outside about 1e-19 to 1e35) and platforms whose
    long double is not the 64-bit-mantissa format, or does not compute in it
-   (valgrind), go to snprintf. Part of
-   examples/ibm.c (one translation unit); tests/test_runner.c compares it
-   with snprintf. */
+   (valgrind), go to snprintf; zero is "0" or "-0", as printf prints it.
+   Part of examples/ibm.c (one translation unit); tests/test_runner.c
+   compares it with snprintf. */
 #ifndef RN_FMT_H
 #define RN_FMT_H
 
@@ -51,7 +51,13 @@ static int rn_g9(char *out, double x)
     int e, k, tries, n = 0, i, nd, point;
     uint32_t d;
     char dig[9];
-    if (!(a > 0) || !isfinite(a) || !rn_ld_exact()) return snprintf(out, 32, "%.9g", x);   /* 0, inf, nan */
+    if (a == 0) {   /* many agents carry no EPS: printf's "0" and "-0" */
+        if (signbit(x)) out[n++] = '-';
+        out[n++] = '0';
+        out[n] = '\0';
+        return n;
+    }
+    if (!isfinite(a) || !rn_ld_exact()) return snprintf(out, 32, "%.9g", x);   /* inf, nan */
     {
         /* floor(log10 a) is e2 log10(2) rounded down, or one more (the loop below
            settles which); no log10 call */
