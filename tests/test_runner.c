@@ -1651,14 +1651,14 @@ static void test_number_format_matches_printf(void **state)
         /* the buffered writer: the same bytes as fprintf, across its block flushes */
         char pa[512], pb[512], *fa, *fb;
         FILE *f = NULL, *g = NULL;
-        rn_out *o = (rn_out *)malloc(sizeof *o);
+        rn_out *o;
         size_t la = 0, lb = 0;
-        assert_non_null(o);
         snprintf(pa, sizeof pa, "%s/fmt_a.txt", g_tmp);
         snprintf(pb, sizeof pb, "%s/fmt_b.txt", g_tmp);
         f = fopen(pa, "w"); g = fopen(pb, "w");
         assert_non_null(f); assert_non_null(g);
-        o->f = f; o->n = 0; o->fail = 0;
+        o = rn_out_new(f);
+        assert_non_null(o);
         for (i = 0; i < 20000; i++) {
             uint64_t v = fmt_rng(&s);
             double x = (double)(v >> 11) * 0x1p-53 * 1e-5;
@@ -1671,7 +1671,7 @@ static void test_number_format_matches_printf(void **state)
         fclose(f); fclose(g); free(o);
         fa = slurp(pa, &la); fb = slurp(pb, &lb);
         assert_non_null(fa); assert_non_null(fb);
-        assert_true(la > sizeof o->buf);   /* several blocks */
+        assert_true(la > sizeof ((rn_out *)0)->buf);   /* several blocks */
         assert_int_equal(la, lb);
         assert_memory_equal(fa, fb, la);
         free(fa); free(fb);

@@ -23,6 +23,7 @@
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #if LDBL_MANT_DIG >= 64
@@ -135,6 +136,14 @@ static int rn_u64(char *out, uint64_t v)
 
 /* A buffered writer: numbers and separators appended, written in blocks. */
 typedef struct rn_out { FILE *f; size_t n; int fail; char buf[1 << 16]; } rn_out;
+
+/* A writer on f (malloc'ed: the buffer is 64 KiB), or NULL. */
+static rn_out *rn_out_new(FILE *f)
+{
+    rn_out *o = (rn_out *)malloc(sizeof *o);
+    if (o) { o->f = f; o->n = 0; o->fail = 0; }
+    return o;
+}
 
 static void rn_out_flush(rn_out *o)
 {

@@ -18,7 +18,7 @@
 static int rn_write_vtp(const char *path, const ibm_pool *p)
 {
     FILE *f = fopen(path, "w");
-    rn_out *o = (rn_out *)malloc(sizeof *o);
+    rn_out *o = f ? rn_out_new(f) : NULL;
     size_t i;
     int ok;
     if (!f || !o) { if (f) fclose(f); free(o); return -1; }
@@ -27,7 +27,6 @@ static int rn_write_vtp(const char *path, const ibm_pool *p)
             p->count, p->count);
     fprintf(f, "<PointData Scalars=\"radius\">\n<DataArray type=\"Float64\" Name=\"radius\" format=\"ascii\">\n");
     /* the arrays through rn_out: the same characters as fprintf's %.9g, %d, %llu and %zu */
-    o->f = f; o->n = 0; o->fail = 0;
     for (i = 0; i < p->count; i++) rn_out_g9(o, p->radius[i], '\n');
     rn_out_flush(o);
     fprintf(f, "</DataArray>\n<DataArray type=\"Int32\" Name=\"group\" format=\"ascii\">\n");
@@ -64,11 +63,10 @@ static int rn_write_vti(const char *path, int nx, int ny, int nz, double h, int 
                         const char *const *names, const double *const *field)
 {
     FILE *f = fopen(path, "w");
-    rn_out *o = (rn_out *)malloc(sizeof *o);
+    rn_out *o = f ? rn_out_new(f) : NULL;
     size_t n = (size_t)nx * (size_t)ny * (size_t)nz, i;
     int k, ok;
     if (!f || !o) { if (f) fclose(f); free(o); return -1; }
-    o->f = f; o->n = 0; o->fail = 0;
     fprintf(f, "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"0.1\" byte_order=\"LittleEndian\">\n"
                "<ImageData WholeExtent=\"0 %d 0 %d 0 %d\" Origin=\"0 0 0\" Spacing=\"%.9g %.9g %.9g\">\n"
                "<Piece Extent=\"0 %d 0 %d 0 %d\">\n<CellData>\n", nx, ny, nz, h, h, h, nx, ny, nz);
@@ -110,11 +108,10 @@ static int rn_write_pvd(const char *path, const rn_pvd_entry *e, size_t n)
 static int rn_write_dump(const char *path, const ibm_pool *p, uint64_t step, double lx, double ly, double lz, int open_x)
 {
     FILE *f = fopen(path, "a");
-    rn_out *o = (rn_out *)malloc(sizeof *o);
+    rn_out *o = f ? rn_out_new(f) : NULL;
     size_t i;
     int ok;
     if (!f || !o) { if (f) fclose(f); free(o); return -1; }
-    o->f = f; o->n = 0; o->fail = 0;
     fprintf(f, "ITEM: TIMESTEP\n%llu\nITEM: NUMBER OF ATOMS\n%zu\nITEM: BOX BOUNDS %s pp ff\n%.9g %.9g\n%.9g %.9g\n%.9g %.9g\n"
                "ITEM: ATOMS id type x y z radius\n", (unsigned long long)step, p->count, open_x ? "ff" : "pp", 0.0, lx, 0.0, ly, 0.0, lz);
     for (i = 0; i < p->count; i++) {
