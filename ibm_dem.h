@@ -528,6 +528,8 @@ typedef struct ibm_dem {
     bool packed;              /* P, F hold the state; the pool's positions, velocities, forces are stale */
     bool nb_slot;             /* nb, x0, y0, z0 are in slots (else pool indices) */
     bool walls_due;           /* F lacks the wall forces (added by the next pass that reads F) */
+    bool bound_due;           /* the last build's step bound is still to compute: by the next
+                                 evaluation's SSE2 kernel (fused), or ibm__dem_bound_now */
     size_t zahead;            /* largest slot distance from a row to a candidate after it */
     size_t zreach;            /* the same without periodic images (the prefetch distance) */
     void *owned;
@@ -1706,6 +1708,19 @@ static void ibm__dem_od_bound(ibm_dem *dem);
 #define IBM__DEM_TRIM_MIN 200
 #endif
 
+static void ibm__dem_od_bound(ibm_dem *dem);
+/* Whether the evaluation after a build runs the SSE2 kernel (no Hertz, no
+   tangential damping, simd > 0), which then sums the step bound too. */
+static bool ibm__dem_bound_fusable(const ibm_dem *dem)
+{
+#if defined(__SSE2__) || defined(_M_X64)
+    return dem->simd > 0 && !dem->p.hertz && !(dem->p.gamma_t > 0);
+#else
+    (void)dem;
+    return false;
+#endif
+}
+
 IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, bool sort)
 {
     size_t n = pool->count, k, e = 0;
@@ -1938,7 +1953,13 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
     dem->nb_slot = true;
     dem->list_builds_total++;
     dem->builds_since_sort++;
-    if (dem->p.overdamped || dem->fire_on) ibm__dem_od_bound(dem);
+    /* the step bound: in the next evaluation's SSE2 kernel where it runs
+       (ibm__dem_pairs_sse2's BOUND; ibm__dem_bound_now before anything else
+       reads it), else now */
+    if (dem->p.overdamped || dem->fire_on) {
+        if (ibm__dem_bound_fusable(dem)) dem->bound_due = true;
+        else { dem->bound_due = false; ibm__dem_od_bound(dem); }
+    }
     return IBM_OK;
 }
 
@@ -1967,9 +1988,10 @@ static ibm_result ibm__dem_build(ibm_dem *dem, ibm_pool *pool, bool sort)
 
 /* ---- 6. Forces ------------------------------------------------------------- */
 
-enum { IBM__DEM_F_HERTZ = 1, IBM__DEM_F_CLAMP = 2, IBM__DEM_F_TANG = 4, IBM__DEM_F_EPS = 8, IBM__DEM_F_VIR = 16 };
+enum { IBM__DEM_F_HERTZ = 1, IBM__DEM_F_CLAMP = 2, IBM__DEM_F_TANG = 4, IBM__DEM_F_EPS = 8, IBM__DEM_F_VIR = 16,
+       IBM__DEM_F_BOUND = 32 /* the SSE2 kernel only: the step bound's pair sums too (bound_due) */ };
 
-typedef struct ibm__dem_sums { double virial; size_t contacts; } ibm__dem_sums;
+typedef struct ibm__dem_sums { double virial; size_t contacts; int bound_bad; } ibm__dem_sums;
 
 /* The kernels zero F as they go instead of in a pass of their own: before
    row k, the slots up to k + zahead (the furthest candidate of any row lies
@@ -1980,6 +2002,16 @@ IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size
 {
     const size_t lim = k + dem->zahead < n ? k + dem->zahead + 1 : n;
     for (; zf < lim; zf++) { F[4 * zf] = 0; F[4 * zf + 1] = 0; F[4 * zf + 2] = 0; }
+    return zf;
+}
+
+/* The same with the fourth slot, where the fused step bound sums K_i
+   (ibm__dem_pairs_sse2 with BOUND): every K[j] it adds to is zeroed first,
+   by the argument above. */
+IBM__DEM_INLINE size_t ibm__dem_zero_ahead4(const ibm_dem *dem, ibm_real *F, size_t k, size_t n, size_t zf)
+{
+    const size_t lim = k + dem->zahead < n ? k + dem->zahead + 1 : n;
+    for (; zf < lim; zf++) { F[4 * zf] = 0; F[4 * zf + 1] = 0; F[4 * zf + 2] = 0; F[4 * zf + 3] = 0; }
     return zf;
 }
 
@@ -2086,25 +2118,34 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
    benchmark, and with EPS adhesion the biofilm scenes) two list entries at
    a time with SSE2, which every x86-64 has. Each lane does the operations
    of the scalar kernel in the same order, and the sums are added in list
-   order, so the result has the same bits as the scalar kernel. */
-IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR, const int EPS)
+   order, so the result has the same bits as the scalar kernel.
+   BOUND (the evaluation right after an overdamped or FIRE list build): the
+   step bound's sums K_i over the list as well, in F's fourth slot, each lane
+   the operations of ibm__dem_od_bound_body's two-lane loop on the same d
+   and R and the additions in its order (K[k], K[j0], K[k], K[j1]), so the
+   same K and the same step as its separate pass, without a second pass over
+   the list. A coincident pair (d = 0, which that loop leaves to its scalar
+   code) sets bound_bad, and the separate pass runs instead. */
+IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR, const int EPS, const int BOUND)
 {
     const ibm_real *P = dem->P, *G = dem->G;
     ibm_real *F = dem->F;
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const __m128d kn = _mm_set1_pd(dem->p.kn), gn = _mm_set1_pd(dem->p.gamma_n), one = _mm_set1_pd(1.0);
     const __m128d mke = _mm_set1_pd(-dem->p.k_eps), four = _mm_set1_pd(4.0);
+    const __m128d skin = _mm_set1_pd(dem->p.skin), ke2 = _mm_set1_pd(2 * dem->p.k_eps), twov = _mm_set1_pd(2.0), zero = _mm_setzero_pd();
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n, zf = 0;
     const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
     double vir = 0, cnt = 0;
-    int c;
+    int c, bad = 0;
     for (c = 0; c < 9; c++) {
         shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
-    /* F zeroed ahead of the rows (ibm__dem_zero_ahead) */
-    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
+    /* F zeroed ahead of the rows (ibm__dem_zero_ahead; with BOUND its K slot too) */
+    for (k = 0, zf = BOUND ? ibm__dem_zero_ahead4(dem, F, 0, n, 0) : ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n;
+         k++, zf = BOUND ? ibm__dem_zero_ahead4(dem, F, k, n, zf) : ibm__dem_zero_ahead(dem, F, k, n, zf)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const __m128d xi = _mm_set1_pd(Pi[0]), yi = _mm_set1_pd(Pi[1]), zi = _mm_set1_pd(Pi[2]);
@@ -2137,6 +2178,22 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
             R = _mm_add_pd(ri, _mm_unpackhi_pd(b0, b1));
             in = _mm_and_pd(_mm_cmplt_pd(rsq, _mm_mul_pd(R, R)), one);
             rr = _mm_sqrt_pd(rsq);
+            if (BOUND) {
+                /* ibm__dem_od_bound_body's kij: kn (1 + delta+ / d) if delta+ > 0, plus
+                   2 k_eps (m_eps_i + m_eps_j) where a bond can form, delta+ = R - d + skin */
+                const __m128d dplus = _mm_add_pd(_mm_sub_pd(R, rr), skin);
+                __m128d kij = _mm_mul_pd(_mm_mul_pd(kn, _mm_add_pd(one, _mm_div_pd(dplus, rr))), _mm_and_pd(_mm_cmplt_pd(zero, dplus), one));
+                double kk[2];
+                if (EPS) {
+                    const __m128d gsum = _mm_add_pd(mei, _mm_setr_pd(G[4 * (size_t)(w0 & IBM__DEM_JMASK)], G[4 * (size_t)(w1 & IBM__DEM_JMASK)]));
+                    const __m128d inb = _mm_and_pd(_mm_cmplt_pd(rr, _mm_add_pd(_mm_mul_pd(twov, R), skin)), one);
+                    kij = _mm_add_pd(kij, _mm_mul_pd(_mm_mul_pd(ke2, gsum), inb));
+                }
+                bad |= _mm_movemask_pd(_mm_cmpeq_pd(rr, zero));
+                _mm_storeu_pd(kk, kij);
+                F[4 * k + 3] += kk[0]; F[4 * (size_t)(w0 & IBM__DEM_JMASK) + 3] += kk[0];
+                if (two) { F[4 * k + 3] += kk[1]; F[4 * (size_t)(w1 & IBM__DEM_JMASK) + 3] += kk[1]; }
+            }
             {
                 const __m128d c0 = _mm_load_pd(A + 4), c1 = _mm_load_pd(B + 4), d0 = _mm_load_pd(A + 6), d1 = _mm_load_pd(B + 6);
                 const __m128d vr1 = _mm_sub_pd(vxi, _mm_unpacklo_pd(c0, c1));
@@ -2189,27 +2246,28 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     }
     if (VIR) s->contacts = (size_t)cnt;
     s->virial += vir;
+    if (BOUND) s->bound_bad = bad;
 }
 #define IBM__DEM_HAVE_SSE2 1
 
 /* The SSE2 kernel's variants (CLAMP, VIR, EPS; no HERTZ, no TANG) by flags:
    one switch for both encodings (inlined into the AVX-encoded copy below). */
-#define IBM__DEM_SSE2_FLAGS (IBM__DEM_F_CLAMP | IBM__DEM_F_VIR | IBM__DEM_F_EPS)
+#define IBM__DEM_SSE2_FLAGS (IBM__DEM_F_CLAMP | IBM__DEM_F_VIR | IBM__DEM_F_EPS | IBM__DEM_F_BOUND)
+#define IBM__DEM_SSE2_CASE(m) case m: ibm__dem_pairs_sse2(dem, s, ((m) & IBM__DEM_F_CLAMP) != 0, ((m) & IBM__DEM_F_VIR) != 0, \
+                                                      ((m) & IBM__DEM_F_EPS) != 0, ((m) & IBM__DEM_F_BOUND) != 0); break;
 IBM__DEM_INLINE void ibm__dem_pairs_sse2_flags(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
     /* constant flags in each case, so that each variant is a loop without the
        terms it does not need and without the flags' registers */
     switch (flags & IBM__DEM_SSE2_FLAGS) {
-    case 0: ibm__dem_pairs_sse2(dem, s, 0, 0, 0); break;
-    case IBM__DEM_F_CLAMP: ibm__dem_pairs_sse2(dem, s, 1, 0, 0); break;
-    case IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 0, 1, 0); break;
-    case IBM__DEM_F_CLAMP | IBM__DEM_F_VIR: ibm__dem_pairs_sse2(dem, s, 1, 1, 0); break;
-    case IBM__DEM_F_EPS: ibm__dem_pairs_sse2(dem, s, 0, 0, 1); break;
-    case IBM__DEM_F_CLAMP | IBM__DEM_F_EPS: ibm__dem_pairs_sse2(dem, s, 1, 0, 1); break;
-    case IBM__DEM_F_VIR | IBM__DEM_F_EPS: ibm__dem_pairs_sse2(dem, s, 0, 1, 1); break;
-    default: ibm__dem_pairs_sse2(dem, s, 1, 1, 1); break;
+    IBM__DEM_SSE2_CASE(0) IBM__DEM_SSE2_CASE(2) IBM__DEM_SSE2_CASE(8) IBM__DEM_SSE2_CASE(10)
+    IBM__DEM_SSE2_CASE(16) IBM__DEM_SSE2_CASE(18) IBM__DEM_SSE2_CASE(24) IBM__DEM_SSE2_CASE(26)
+    IBM__DEM_SSE2_CASE(32) IBM__DEM_SSE2_CASE(34) IBM__DEM_SSE2_CASE(40) IBM__DEM_SSE2_CASE(42)
+    IBM__DEM_SSE2_CASE(48) IBM__DEM_SSE2_CASE(50) IBM__DEM_SSE2_CASE(56)
+    default: ibm__dem_pairs_sse2(dem, s, 1, 1, 1, 1); break;
     }
 }
+#undef IBM__DEM_SSE2_CASE
 
 #ifdef IBM__DEM_HAVE_AVX
 /* The same two-lane kernels compiled with the VEX (AVX) encoding: the
@@ -2308,6 +2366,9 @@ static void ibm__dem_walls_now(ibm_dem *dem, size_t n)
     }
 }
 
+static void ibm__dem_od_bound(ibm_dem *dem);
+static void ibm__dem_od_bound_fused(ibm_dem *dem);
+
 /* All forces of the current positions and velocities. */
 static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
 {
@@ -2321,7 +2382,14 @@ static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
     if (dem->p.gamma_t > 0) flags |= IBM__DEM_F_TANG;
     if (dem->p.k_eps > 0) flags |= IBM__DEM_F_EPS;
     if (virial) flags |= IBM__DEM_F_VIR;
+    if (dem->bound_due) flags |= IBM__DEM_F_BOUND;
+    s.bound_bad = 0;
     ibm__dem_pairs_dispatch(dem, &s, flags);
+    if (dem->bound_due) {
+        /* the kernel summed K_i in F's fourth slot; a coincident pair: the separate pass */
+        if (s.bound_bad) ibm__dem_od_bound(dem); else ibm__dem_od_bound_fused(dem);
+        dem->bound_due = false;
+    }
     /* without the virial, the walls are left to the next step's kick pass,
        which reads the same z, v and F lines anyway (one pass less) */
     if (virial) ibm__dem_walls(dem, n, &s, dem->inv);
@@ -2454,16 +2522,53 @@ IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, 
        EPS bond (Eq. 5): 2 k_eps (m_eps_i + m_eps_j)   (normal and transverse)
        walls:   kn (Hertz: 3/2 kn sqrt(delta+ r)), adhesion k_eps m_eps_i
    with delta+ = R - d + skin. The step is min(dt, that): dt is the cap.
-   Compiled twice, as the list build is (ibm__dem_od_bound below). */
-IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
+   Compiled twice, as the list build is (ibm__dem_od_bound below). Where the
+   evaluation after a build runs the SSE2 kernel, that kernel sums the pair
+   terms instead (its BOUND variant: the same operations on the same d, R,
+   in the same order) and this pass is not run: one pass over the list per
+   build less. Either way K_i ends in the packed F's fourth slot. */
+/* The rest of the step bound, from the pair sums K_i (K[stride k]): the
+   walls' terms, and the step. */
+IBM__DEM_INLINE void ibm__dem_od_bound_finish(ibm_dem *dem, ibm_real *K, const size_t stride)
 {
     const size_t n = dem->n;
     const ibm_real *P = dem->P, *G = dem->G;
     const ibm_real kn = dem->p.kn, ke = dem->p.k_eps, skin = dem->p.skin;
     const bool hertz = dem->p.hertz;
     const bool adh = dem->substratum && dem->p.wall_adhesion && ke > 0;
-    ibm_real *K = dem->P2, shx[9], shy[9];
     double worst = 0, kmax = 0;
+    size_t k;
+    for (k = 0; k < n; k++) {
+        const ibm_real *Pk = P + 8 * k;
+        const ibm_real r = Pk[3];
+        if (dem->substratum) {
+            const ibm_real dplus = r - Pk[2] + skin;
+            if (dplus > 0) K[stride * k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
+            if (adh && Pk[2] < 2 * r + skin) K[stride * k] += ke * G[4 * k];
+        }
+        if (dem->top_wall > 0) {
+            const ibm_real dplus = r - (dem->top_wall - Pk[2]) + skin;
+            if (dplus > 0) K[stride * k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
+        }
+        /* G[1] is the mobility 1 / zeta (overdamped) */
+        if (K[stride * k] * G[4 * k + 1] > worst) worst = K[stride * k] * G[4 * k + 1];
+        if (dem->descent_on) dem->hstep[k] = K[stride * k] > 0 ? dem->p.od_safety / K[stride * k] : 0;   /* no link: no force, no step */
+        if (K[stride * k] > kmax) kmax = K[stride * k];
+    }
+    dem->k_bound = kmax;   /* FIRE's step (equal fictitious masses) */
+    if (!dem->p.overdamped) return;
+    dem->dt_bound = worst > 0 ? 1.0 / worst : 0.0;
+    dem->dt_step = worst > 0 && dem->p.od_safety / worst < dem->p.dt ? dem->p.od_safety / worst : dem->p.dt;
+    if (dem->p.od_fixed_step) dem->dt_step = dem->p.dt;   /* the cap, not the bound, keeps each step bounded */
+}
+
+IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
+{
+    const size_t n = dem->n;
+    const ibm_real *P = dem->P, *G = dem->G;
+    const ibm_real kn = dem->p.kn, ke = dem->p.k_eps, skin = dem->p.skin;
+    const bool hertz = dem->p.hertz;
+    ibm_real *K = dem->F + 3, shx[9], shy[9];   /* K_i in F's fourth slot, as the fused kernel leaves it */
     size_t k;
     int c;
     IBM_ASSERT(dem->packed && dem->nb_slot && dem->list_valid);
@@ -2471,7 +2576,7 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
         shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
-    for (k = 0; k < n; k++) K[k] = 0;
+    for (k = 0; k < n; k++) K[4 * (size_t)k] = 0;
     for (k = 0; k < n; k++) {
         const ibm_real *Pi = P + 8 * k;
         uint32_t e = dem->nb_start[k];
@@ -2503,8 +2608,8 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
                     kij = _mm_add_pd(kij, _mm_mul_pd(_mm_mul_pd(KE2, gsum), in));
                 }
                 _mm_storeu_pd(kk, kij);
-                K[k] += kk[0]; K[j0] += kk[0];
-                K[k] += kk[1]; K[j1] += kk[1];
+                K[4 * (size_t)k] += kk[0]; K[4 * (size_t)j0] += kk[0];
+                K[4 * (size_t)k] += kk[1]; K[4 * (size_t)j1] += kk[1];
             }
         }
 #endif
@@ -2527,32 +2632,11 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
                 kij += kn * 1e300;   /* coincident centres: no finite bound (the step falls to 0 below) */
             }
             if (ke > 0) kij += 2 * ke * (G[4 * k] + G[4 * (size_t)j]) * ibm__dem_lt(d, 2 * R + skin);
-            K[k] += kij;
-            K[j] += kij;
+            K[4 * (size_t)k] += kij;
+            K[4 * (size_t)j] += kij;
         }
     }
-    for (k = 0; k < n; k++) {
-        const ibm_real *Pk = P + 8 * k;
-        const ibm_real r = Pk[3];
-        if (dem->substratum) {
-            const ibm_real dplus = r - Pk[2] + skin;
-            if (dplus > 0) K[k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
-            if (adh && Pk[2] < 2 * r + skin) K[k] += ke * G[4 * k];
-        }
-        if (dem->top_wall > 0) {
-            const ibm_real dplus = r - (dem->top_wall - Pk[2]) + skin;
-            if (dplus > 0) K[k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
-        }
-        /* G[1] is the mobility 1 / zeta (overdamped) */
-        if (K[k] * G[4 * k + 1] > worst) worst = K[k] * G[4 * k + 1];
-        if (dem->descent_on) dem->hstep[k] = K[k] > 0 ? dem->p.od_safety / K[k] : 0;   /* no link: no force, no step */
-        if (K[k] > kmax) kmax = K[k];
-    }
-    dem->k_bound = kmax;   /* FIRE's step (equal fictitious masses) */
-    if (!dem->p.overdamped) return;
-    dem->dt_bound = worst > 0 ? 1.0 / worst : 0.0;
-    dem->dt_step = worst > 0 && dem->p.od_safety / worst < dem->p.dt ? dem->p.od_safety / worst : dem->p.dt;
-    if (dem->p.od_fixed_step) dem->dt_step = dem->p.dt;   /* the cap, not the bound, keeps each step bounded */
+    ibm__dem_od_bound_finish(dem, K, 4);
 }
 
 static void ibm__dem_od_bound_plain(ibm_dem *dem) { ibm__dem_od_bound_body(dem); }
@@ -2565,6 +2649,16 @@ static void ibm__dem_od_bound(ibm_dem *dem)
     if (dem->simd > 1) { ibm__dem_od_bound_avx(dem); return; }
 #endif
     ibm__dem_od_bound_plain(dem);
+}
+
+/* The step bound from the sums K_i that the BOUND kernel left in F's fourth slot. */
+static void ibm__dem_od_bound_fused(ibm_dem *dem) { ibm__dem_od_bound_finish(dem, dem->F + 3, 4); }
+
+/* A build's step bound that no evaluation has computed yet (a build without
+   one after it: the clusters' fresh list), before anything reads it. */
+static void ibm__dem_bound_now(ibm_dem *dem)
+{
+    if (dem->bound_due) { ibm__dem_od_bound(dem); dem->bound_due = false; }
 }
 
 /* v = u weight x u(z) + F / zeta: the overdamped velocity of one agent */
@@ -3031,6 +3125,7 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
     size_t left = 0;
     bool moved;
     if (!dem->packed) ibm__dem_pack(dem, pool);
+    ibm__dem_bound_now(dem);
     moved = call->fire ? ibm__dem_fire_advance(dem, pool->count, call->fire) : ibm__dem_advance(dem, pool, call->pending);
     call->pending = false;
     if (ibm__dem_any_leaver(dem, pool->count)) {
@@ -3510,6 +3605,7 @@ static ibm_result ibm__dem_fresh_list(ibm_dem *dem, ibm_pool *pool)
     if (dem->list_valid && dem->n == pool->count && !ibm__dem_moved(dem, pool)) return IBM_OK;
     ibm__dem_agent_data(dem, pool);
     r = ibm__dem_build(dem, pool, false);
+    if (r == IBM_OK) ibm__dem_bound_now(dem);
     ibm__dem_unpack(dem, pool);
     return r;
 }
@@ -3525,6 +3621,7 @@ IBM_API ibm_result ibm_dem_clusters(ibm_dem *dem, ibm_pool *pool, uint32_t *comp
     if (r != IBM_OK) return r;
     ibm__dem_agent_data(dem, pool);
     r = ibm__dem_build(dem, pool, false);
+    if (r == IBM_OK) ibm__dem_bound_now(dem);
     ibm__dem_unpack(dem, pool);
     if (r != IBM_OK) return r;
     ibm__dem_components(dem, pool);

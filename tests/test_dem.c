@@ -493,7 +493,10 @@ static void expect_same_list_untrimmed(ibm_dem *dem, ibm_pool *p)
 
 /* Where the CPU has AVX (simd 2), the list build and the step bound run in
    AVX encoding; built again in plain SSE2 encoding (simd 1), the list, the
-   bound and the forces are the same bits. */
+   bound and the forces are the same bits. And with the scalar kernel (simd
+   0) the step bound comes from its own pass over the list
+   (ibm__dem_od_bound) instead of the SSE2 kernel's BOUND sums: the same
+   bound, and the same forces. */
 static void expect_same_build_plain(ibm_dem *dem, ibm_pool *p)
 {
     const size_t n = p->count, pairs = dem->n_pairs;
@@ -501,6 +504,30 @@ static void expect_same_build_plain(ibm_dem *dem, ibm_pool *p)
     const double dt_bound = dem->dt_bound, k_bound = dem->k_bound;
     uint32_t *start, *nb;
     double *f;
+    if (simd >= 1) {
+        double *g = (double *)malloc(3 * n * sizeof(double)), *K = (double *)malloc((n + 1) * sizeof(double));
+        size_t k;
+        memcpy(g, p->fx, n * sizeof(double));
+        memcpy(g + n, p->fy, n * sizeof(double));
+        memcpy(g + 2 * n, p->fz, n * sizeof(double));
+        /* each agent's K_i, not only the largest: both leave them in the
+           packed F's fourth slot (the same slots: both builds are unsorted
+           builds of one pool) */
+        for (k = 0; k < n; k++) K[k] = dem->F[4 * k + 3];
+        dem->simd = 0;
+        assert_int_equal(ibm_dem_forces(dem, p), IBM_OK);
+        dem->simd = simd;
+        assert_int_equal(dem->n_pairs, pairs);
+        if (dem->p.overdamped)
+            for (k = 0; k < n; k++) assert_memory_equal(&K[k], &dem->F[4 * k + 3], sizeof(double));
+        free(K);
+        assert_memory_equal(&dt_bound, &dem->dt_bound, sizeof dt_bound);
+        assert_memory_equal(&k_bound, &dem->k_bound, sizeof k_bound);
+        assert_memory_equal(g, p->fx, n * sizeof(double));
+        assert_memory_equal(g + n, p->fy, n * sizeof(double));
+        assert_memory_equal(g + 2 * n, p->fz, n * sizeof(double));
+        free(g);
+    }
     if (simd < 2) return;   /* no AVX here: one build, nothing to compare */
     start = (uint32_t *)malloc((n + 1) * sizeof(uint32_t));
     nb = (uint32_t *)malloc((pairs + 1) * sizeof(uint32_t));
@@ -1026,6 +1053,35 @@ static void test_relax_stops_at_first_step_below(void **state)
 
 
 /* ---- overdamped (first-order) dynamics ----------------------------------------------- */
+
+/* Two agents at one point: the step bound has no finite value (the
+   separate pass gives such a pair kn 1e300). The SSE2 kernel's fused sums
+   see d = 0 and hand the bound to that pass, so the bound is the one the
+   scalar kernel's path (simd 0) computes, bit for bit. */
+static void test_step_bound_coincident_pair(void **state)
+{
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    double dt1, k1;
+    (void)state;
+    d.params.overdamped = true;
+    d.params.viscous = 5.0;
+    add_sphere(&t->p, 3, 3, 2, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 3, 3, 2, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 3.8, 3, 2, 0.5, PI / 6, 0);
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    if (dem->simd == 0) { ibm_dem_destroy(dem); tpool_free(t); return; }   /* no SSE2: one path only */
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    dt1 = dem->dt_bound; k1 = dem->k_bound;
+    assert_true(k1 >= 2000 * 1e300);   /* the coincident pair's marker */
+    dem->simd = 0;
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    assert_memory_equal(&dt1, &dem->dt_bound, sizeof dt1);
+    assert_memory_equal(&k1, &dem->k_bound, sizeof k1);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
 
 /* A sphere pressed into the substratum, then two spheres pressed together,
    in zeta dx/dt = F: explicit Euler gives delta_n = delta_0 (1 - c dt)^n
@@ -2773,6 +2829,7 @@ int main(void)
         cmocka_unit_test(test_lammps_scene_10k),
         cmocka_unit_test(test_relax_overlapped_packing),
         cmocka_unit_test(test_relax_stops_at_first_step_below),
+        cmocka_unit_test(test_step_bound_coincident_pair),
         cmocka_unit_test(test_clusters_constructed),
         cmocka_unit_test(test_components_packed),
         cmocka_unit_test(test_detachment_and_open_boundary),
