@@ -491,25 +491,45 @@ static void expect_same_list_untrimmed(ibm_dem *dem, ibm_pool *p)
     free(nb);
 }
 
+/* The forces of p, copied (3 n: fx, fy, fz). */
+static double *forces_copy(const ibm_pool *p)
+{
+    const size_t n = p->count;
+    double *f = (double *)malloc(3 * n * sizeof(double) + 1);
+    assert_non_null(f);
+    memcpy(f, p->fx, n * sizeof(double));
+    memcpy(f + n, p->fy, n * sizeof(double));
+    memcpy(f + 2 * n, p->fz, n * sizeof(double));
+    return f;
+}
+
+/* The same step bound and forces, bit for bit, as recorded before. */
+static void expect_same_bound_and_forces(const ibm_dem *dem, const ibm_pool *p, double dt_bound, double k_bound, const double *f)
+{
+    const size_t n = p->count;
+    assert_memory_equal(&dt_bound, &dem->dt_bound, sizeof dt_bound);
+    assert_memory_equal(&k_bound, &dem->k_bound, sizeof k_bound);
+    assert_memory_equal(f, p->fx, n * sizeof(double));
+    assert_memory_equal(f + n, p->fy, n * sizeof(double));
+    assert_memory_equal(f + 2 * n, p->fz, n * sizeof(double));
+}
+
 /* Where the CPU has AVX (simd 2), the list build and the step bound run in
    AVX encoding; built again in plain SSE2 encoding (simd 1), the list, the
    bound and the forces are the same bits. And with the scalar kernel (simd
    0) the step bound comes from its own pass over the list
    (ibm__dem_od_bound) instead of the SSE2 kernel's BOUND sums: the same
-   bound, and the same forces. */
+   K_i of every agent, the same bound, and the same forces. */
 static void expect_same_build_plain(ibm_dem *dem, ibm_pool *p)
 {
     const size_t n = p->count, pairs = dem->n_pairs;
     const int simd = dem->simd;
     const double dt_bound = dem->dt_bound, k_bound = dem->k_bound;
     uint32_t *start, *nb;
-    double *f;
+    double *f = forces_copy(p);
     if (simd >= 1) {
-        double *g = (double *)malloc(3 * n * sizeof(double)), *K = (double *)malloc((n + 1) * sizeof(double));
+        double *K = (double *)malloc((n + 1) * sizeof(double));
         size_t k;
-        memcpy(g, p->fx, n * sizeof(double));
-        memcpy(g + n, p->fy, n * sizeof(double));
-        memcpy(g + 2 * n, p->fz, n * sizeof(double));
         /* each agent's K_i, not only the largest: both leave them in the
            packed F's fourth slot (the same slots: both builds are unsorted
            builds of one pool) */
@@ -521,33 +541,20 @@ static void expect_same_build_plain(ibm_dem *dem, ibm_pool *p)
         if (dem->p.overdamped)
             for (k = 0; k < n; k++) assert_memory_equal(&K[k], &dem->F[4 * k + 3], sizeof(double));
         free(K);
-        assert_memory_equal(&dt_bound, &dem->dt_bound, sizeof dt_bound);
-        assert_memory_equal(&k_bound, &dem->k_bound, sizeof k_bound);
-        assert_memory_equal(g, p->fx, n * sizeof(double));
-        assert_memory_equal(g + n, p->fy, n * sizeof(double));
-        assert_memory_equal(g + 2 * n, p->fz, n * sizeof(double));
-        free(g);
+        expect_same_bound_and_forces(dem, p, dt_bound, k_bound, f);
     }
-    if (simd < 2) return;   /* no AVX here: one build, nothing to compare */
+    if (simd < 2) { free(f); return; }   /* no AVX here: nothing more to compare */
     start = (uint32_t *)malloc((n + 1) * sizeof(uint32_t));
     nb = (uint32_t *)malloc((pairs + 1) * sizeof(uint32_t));
-    f = (double *)malloc(3 * n * sizeof(double));
     memcpy(start, dem->nb_start, (n + 1) * sizeof(uint32_t));
     memcpy(nb, dem->nb, pairs * sizeof(uint32_t));
-    memcpy(f, p->fx, n * sizeof(double));
-    memcpy(f + n, p->fy, n * sizeof(double));
-    memcpy(f + 2 * n, p->fz, n * sizeof(double));
     dem->simd = 1;
     assert_int_equal(ibm_dem_forces(dem, p), IBM_OK);
     dem->simd = simd;
     assert_int_equal(dem->n_pairs, pairs);
     assert_memory_equal(start, dem->nb_start, (n + 1) * sizeof(uint32_t));
     assert_memory_equal(nb, dem->nb, pairs * sizeof(uint32_t));
-    assert_memory_equal(&dt_bound, &dem->dt_bound, sizeof dt_bound);
-    assert_memory_equal(&k_bound, &dem->k_bound, sizeof k_bound);
-    assert_memory_equal(f, p->fx, n * sizeof(double));
-    assert_memory_equal(f + n, p->fy, n * sizeof(double));
-    assert_memory_equal(f + 2 * n, p->fz, n * sizeof(double));
+    expect_same_bound_and_forces(dem, p, dt_bound, k_bound, f);
     free(start);
     free(nb);
     free(f);
