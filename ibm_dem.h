@@ -1998,20 +1998,16 @@ typedef struct ibm__dem_sums { double virial; size_t contacts; int bound_bad; } 
    at most zahead slots after it, periodic images included). Every write to
    F[j] comes from a row at most zahead slots before j, so each F[j] is
    zeroed once before its first write, as by a memset beforehand. */
-IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size_t k, size_t n, size_t zf)
-{
-    const size_t lim = k + dem->zahead < n ? k + dem->zahead + 1 : n;
-    for (; zf < lim; zf++) { F[4 * zf] = 0; F[4 * zf + 1] = 0; F[4 * zf + 2] = 0; }
-    return zf;
-}
-
-/* The same with the fourth slot, where the fused step bound sums K_i
+/* K3: the fourth slot too, where the fused step bound sums K_i
    (ibm__dem_pairs_sse2 with BOUND): every K[j] it adds to is zeroed first,
-   by the argument above. */
-IBM__DEM_INLINE size_t ibm__dem_zero_ahead4(const ibm_dem *dem, ibm_real *F, size_t k, size_t n, size_t zf)
+   by the same argument. */
+IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size_t k, size_t n, size_t zf, const int K3)
 {
     const size_t lim = k + dem->zahead < n ? k + dem->zahead + 1 : n;
-    for (; zf < lim; zf++) { F[4 * zf] = 0; F[4 * zf + 1] = 0; F[4 * zf + 2] = 0; F[4 * zf + 3] = 0; }
+    for (; zf < lim; zf++) {
+        F[4 * zf] = 0; F[4 * zf + 1] = 0; F[4 * zf + 2] = 0;
+        if (K3) F[4 * zf + 3] = 0;
+    }
     return zf;
 }
 
@@ -2053,7 +2049,7 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
     /* row k is slot k (packed state): i = k, j a slot; F zeroed ahead of the rows */
-    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf)) {
+    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, 0)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], vxi = Pi[4], vyi = Pi[5], vzi = Pi[6];
@@ -2144,8 +2140,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
     /* F zeroed ahead of the rows (ibm__dem_zero_ahead; with BOUND its K slot too) */
-    for (k = 0, zf = BOUND ? ibm__dem_zero_ahead4(dem, F, 0, n, 0) : ibm__dem_zero_ahead(dem, F, 0, n, 0); k < n;
-         k++, zf = BOUND ? ibm__dem_zero_ahead4(dem, F, k, n, zf) : ibm__dem_zero_ahead(dem, F, k, n, zf)) {
+    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, BOUND); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, BOUND)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const __m128d xi = _mm_set1_pd(Pi[0]), yi = _mm_set1_pd(Pi[1]), zi = _mm_set1_pd(Pi[2]);
@@ -2499,6 +2494,43 @@ IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, 
     return moved != 0;
 }
 
+/* The rest of the step bound, from the pair sums K_i in the packed F's
+   fourth slot (left there by the pass below or the BOUND kernel): the walls'
+   terms, and the step. */
+IBM__DEM_INLINE void ibm__dem_od_bound_finish(ibm_dem *dem)
+{
+    ibm_real *K = dem->F + 3;
+    const size_t n = dem->n;
+    const ibm_real *P = dem->P, *G = dem->G;
+    const ibm_real kn = dem->p.kn, ke = dem->p.k_eps, skin = dem->p.skin;
+    const bool hertz = dem->p.hertz;
+    const bool adh = dem->substratum && dem->p.wall_adhesion && ke > 0;
+    double worst = 0, kmax = 0;
+    size_t k;
+    for (k = 0; k < n; k++) {
+        const ibm_real *Pk = P + 8 * k;
+        const ibm_real r = Pk[3];
+        if (dem->substratum) {
+            const ibm_real dplus = r - Pk[2] + skin;
+            if (dplus > 0) K[4 * k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
+            if (adh && Pk[2] < 2 * r + skin) K[4 * k] += ke * G[4 * k];
+        }
+        if (dem->top_wall > 0) {
+            const ibm_real dplus = r - (dem->top_wall - Pk[2]) + skin;
+            if (dplus > 0) K[4 * k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
+        }
+        /* G[1] is the mobility 1 / zeta (overdamped) */
+        if (K[4 * k] * G[4 * k + 1] > worst) worst = K[4 * k] * G[4 * k + 1];
+        if (dem->descent_on) dem->hstep[k] = K[4 * k] > 0 ? dem->p.od_safety / K[4 * k] : 0;   /* no link: no force, no step */
+        if (K[4 * k] > kmax) kmax = K[4 * k];
+    }
+    dem->k_bound = kmax;   /* FIRE's step (equal fictitious masses) */
+    if (!dem->p.overdamped) return;
+    dem->dt_bound = worst > 0 ? 1.0 / worst : 0.0;
+    dem->dt_step = worst > 0 && dem->p.od_safety / worst < dem->p.dt ? dem->p.od_safety / worst : dem->p.dt;
+    if (dem->p.od_fixed_step) dem->dt_step = dem->p.dt;   /* the cap, not the bound, keeps each step bounded */
+}
+
 /* ---- Overdamped (first-order) dynamics --------------------------------------
    With Stokes drag the velocity of a cell relaxes to its terminal value in
    tau = m / (6 pi mu r), about 8 ns for the paper's cells, far below every
@@ -2527,41 +2559,6 @@ IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, 
    terms instead (its BOUND variant: the same operations on the same d, R,
    in the same order) and this pass is not run: one pass over the list per
    build less. Either way K_i ends in the packed F's fourth slot. */
-/* The rest of the step bound, from the pair sums K_i (K[stride k]): the
-   walls' terms, and the step. */
-IBM__DEM_INLINE void ibm__dem_od_bound_finish(ibm_dem *dem, ibm_real *K, const size_t stride)
-{
-    const size_t n = dem->n;
-    const ibm_real *P = dem->P, *G = dem->G;
-    const ibm_real kn = dem->p.kn, ke = dem->p.k_eps, skin = dem->p.skin;
-    const bool hertz = dem->p.hertz;
-    const bool adh = dem->substratum && dem->p.wall_adhesion && ke > 0;
-    double worst = 0, kmax = 0;
-    size_t k;
-    for (k = 0; k < n; k++) {
-        const ibm_real *Pk = P + 8 * k;
-        const ibm_real r = Pk[3];
-        if (dem->substratum) {
-            const ibm_real dplus = r - Pk[2] + skin;
-            if (dplus > 0) K[stride * k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
-            if (adh && Pk[2] < 2 * r + skin) K[stride * k] += ke * G[4 * k];
-        }
-        if (dem->top_wall > 0) {
-            const ibm_real dplus = r - (dem->top_wall - Pk[2]) + skin;
-            if (dplus > 0) K[stride * k] += hertz ? 1.5 * kn * sqrt(dplus * r) : kn;
-        }
-        /* G[1] is the mobility 1 / zeta (overdamped) */
-        if (K[stride * k] * G[4 * k + 1] > worst) worst = K[stride * k] * G[4 * k + 1];
-        if (dem->descent_on) dem->hstep[k] = K[stride * k] > 0 ? dem->p.od_safety / K[stride * k] : 0;   /* no link: no force, no step */
-        if (K[stride * k] > kmax) kmax = K[stride * k];
-    }
-    dem->k_bound = kmax;   /* FIRE's step (equal fictitious masses) */
-    if (!dem->p.overdamped) return;
-    dem->dt_bound = worst > 0 ? 1.0 / worst : 0.0;
-    dem->dt_step = worst > 0 && dem->p.od_safety / worst < dem->p.dt ? dem->p.od_safety / worst : dem->p.dt;
-    if (dem->p.od_fixed_step) dem->dt_step = dem->p.dt;   /* the cap, not the bound, keeps each step bounded */
-}
-
 IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
 {
     const size_t n = dem->n;
@@ -2636,7 +2633,7 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
             K[4 * (size_t)j] += kij;
         }
     }
-    ibm__dem_od_bound_finish(dem, K, 4);
+    ibm__dem_od_bound_finish(dem);
 }
 
 static void ibm__dem_od_bound_plain(ibm_dem *dem) { ibm__dem_od_bound_body(dem); }
@@ -2652,7 +2649,7 @@ static void ibm__dem_od_bound(ibm_dem *dem)
 }
 
 /* The step bound from the sums K_i that the BOUND kernel left in F's fourth slot. */
-static void ibm__dem_od_bound_fused(ibm_dem *dem) { ibm__dem_od_bound_finish(dem, dem->F + 3, 4); }
+static void ibm__dem_od_bound_fused(ibm_dem *dem) { ibm__dem_od_bound_finish(dem); }
 
 /* A build's step bound that no evaluation has computed yet (a build without
    one after it: the clusters' fresh list), before anything reads it. */

@@ -677,6 +677,33 @@ static void check_mass_balance(const char *name, const char *extra)
     free(t.v);
 }
 
+/* [mechanics] check_every reaches the relaxation: it tests the pressure
+   only every check_every steps, so every relaxation of tiny.ini (no step
+   cap) ends after a multiple of them, 0 included (already relaxed); with
+   the module's default, of 10. */
+static void test_check_every_key(void **state)
+{
+    static const struct { const char *extra; int every; } cases[] = {
+        { "--set mechanics.check_every=7", 7 }, { NULL, 10 } };
+    int c, r;
+    (void)state;
+    for (c = 0; c < 2; c++) {
+        char dir[512], path[600];
+        table t;
+        double steps = 0;
+        run_tiny(c ? "check_default" : "check_7", cases[c].extra, dir, sizeof dir);
+        snprintf(path, sizeof path, "%s/stats.csv", dir);
+        read_csv(path, &t);
+        for (r = 0; r < t.rows; r++) {
+            const int k = (int)cell(&t, r, "relax_steps");
+            assert_int_equal(k % cases[c].every, 0);
+            steps += k;
+        }
+        assert_true(steps > 0);   /* the mechanics ran */
+        free(t.v);
+    }
+}
+
 /* The default relaxation, and the preconditioned descent. */
 static void test_run_mass_balance(void **state)
 {
@@ -1682,6 +1709,7 @@ int main(int argc, char **argv)
 {
     const struct CMUnitTest tests[] = {
         cmocka_unit_test(test_number_format_matches_printf),
+        cmocka_unit_test(test_check_every_key),
         cmocka_unit_test(test_help_lists_every_command),
         cmocka_unit_test(test_valid_scene_checks),
         cmocka_unit_test(test_check_prints_the_papers_groups),
