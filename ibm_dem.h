@@ -1583,6 +1583,82 @@ ibm__dem_scan_agent512(const ibm__dem_cand *C, const uint32_t *tq, const uint32_
 }
 #endif
 
+/* Sparse cells (cell_m 1) with AVX-512 (simd 3): a cell's candidates, the
+   own cell's and then those of its forward cells in stencil order, copied
+   once per cell into arrays (in P2): x, y, z, the outer radius, the range
+   factor f (as ibm__dem_cand's), the stencil cell's shift, and the list
+   entry (slot | tag). Each agent of the cell then scans them from the slot
+   after its own to the end, eight at a time, instead of 14 cells of about 3
+   candidates each (the LAMMPS scene) two at a time. */
+typedef struct ibm__dem_sbuf { ibm_real *x, *y, *z, *r, *f, *sx, *sy; uint32_t *ent; size_t cap; } ibm__dem_sbuf;
+
+#ifdef IBM__DEM_HAVE_AVX512
+/* Entries q..qe-1 of a cell's copy (ibm__dem_sbuf) scanned for agent i:
+   each lane the operations of ibm__dem_scan and ibm__dem_scan_eps (ddx =
+   (x_i - x_j) + shift, the range f R + skin with f = 2 when i carries EPS),
+   the entries in range compressed in order and stored eight at a time (as
+   ibm__dem_scan_agent512 does), so the same list. */
+__attribute__((target("avx512f,avx512vl,popcnt"))) static size_t
+ibm__dem_scan_sbuf512(const ibm__dem_sbuf *B, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi, ibm_real zi, ibm_real ri, bool ei,
+                      ibm_real skin, uint32_t *nb, size_t e)
+{
+    const __m512d X = _mm512_set1_pd(xi), Y = _mm512_set1_pd(yi), Z = _mm512_set1_pd(zi), RI = _mm512_set1_pd(ri);
+    const __m512d SK = _mm512_set1_pd(skin), TWO = _mm512_set1_pd(2.0);
+    for (; q < qe; q += 8) {
+        const __mmask8 live = (__mmask8)(qe - q >= 8 ? 0xFF : (1u << (qe - q)) - 1);
+        const __m512d ddx = _mm512_add_pd(_mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, B->x + q)), _mm512_maskz_loadu_pd(live, B->sx + q));
+        const __m512d ddy = _mm512_add_pd(_mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, B->y + q)), _mm512_maskz_loadu_pd(live, B->sy + q));
+        const __m512d ddz = _mm512_sub_pd(Z, _mm512_maskz_loadu_pd(live, B->z + q));
+        const __m512d R = _mm512_add_pd(RI, _mm512_maskz_loadu_pd(live, B->r + q));
+        const __m512d fac = ei ? TWO : _mm512_maskz_loadu_pd(live, B->f + q);
+        const __m512d rng = _mm512_add_pd(_mm512_mul_pd(fac, R), SK);
+        const __m512d d2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy)), _mm512_mul_pd(ddz, ddz));
+        const __mmask8 in = _mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(rng, rng), _CMP_LT_OS);
+        const __m256i ent = _mm256_maskz_loadu_epi32(live, B->ent + q);
+        _mm256_storeu_si256((__m256i *)(nb + e), _mm256_maskz_compress_epi32(in, ent));
+        e += (size_t)__builtin_popcount((unsigned)in);
+    }
+    return e;
+}
+#endif
+
+#ifdef IBM__DEM_HAVE_AVX512
+/* A cell's copy (ibm__dem_sbuf) from the candidate arrays C (ibm__dem_cand):
+   the ns stencil cells' ranges qs[a]..qe[a] in order, eight at a time; the
+   number of entries, or 0 if they do not fit (the cell then scans as
+   without the copy). */
+__attribute__((target("avx512f,avx512vl"))) static size_t
+ibm__dem_sbuf_fill512(const ibm__dem_sbuf *B, const ibm__dem_cand *C, const uint32_t *qs, const uint32_t *qe, const ibm_real *shx,
+                      const ibm_real *shy, const uint32_t *tag, int ns)
+{
+    const __m256i iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    size_t len = 0;
+    int a;
+    for (a = 0; a < ns; a++) len += qe[a] - qs[a];
+    if (len > B->cap) return 0;
+    len = 0;
+    for (a = 0; a < ns; a++) {
+        const __m512d SX = _mm512_set1_pd(shx[a]), SY = _mm512_set1_pd(shy[a]);
+        const __m256i TAG = _mm256_set1_epi32((int)tag[a]);
+        uint32_t q;
+        for (q = qs[a]; q < qe[a]; q += 8) {
+            const size_t o = len + (q - qs[a]);
+            const __mmask8 live = (__mmask8)(qe[a] - q >= 8 ? 0xFF : (1u << (qe[a] - q)) - 1);
+            _mm512_mask_storeu_pd(B->x + o, live, _mm512_maskz_loadu_pd(live, C->x + q));
+            _mm512_mask_storeu_pd(B->y + o, live, _mm512_maskz_loadu_pd(live, C->y + q));
+            _mm512_mask_storeu_pd(B->z + o, live, _mm512_maskz_loadu_pd(live, C->z + q));
+            _mm512_mask_storeu_pd(B->r + o, live, _mm512_maskz_loadu_pd(live, C->r + q));
+            _mm512_mask_storeu_pd(B->f + o, live, _mm512_maskz_loadu_pd(live, C->f + q));
+            _mm512_mask_storeu_pd(B->sx + o, live, SX);
+            _mm512_mask_storeu_pd(B->sy + o, live, SY);
+            _mm256_mask_storeu_epi32(B->ent + o, live, _mm256_or_si256(_mm256_add_epi32(_mm256_set1_epi32((int)q), iota), TAG));
+        }
+        len += qe[a] - qs[a];
+    }
+    return len;
+}
+#endif
+
 #ifdef IBM__DEM_HAVE_AVX512
 /* The trimmed columns' ranges of ibm__dem_build (its loop "Dense cells:
    each column trimmed") for columns a = 0..ns-1 (ns <= 16), eight at a
@@ -1735,6 +1811,7 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
     bool any_eps;
     ibm_real cut, wx, wy, izc, fmax_all, rmax_all;
     ibm__dem_cand cand;
+    ibm__dem_sbuf sb;
     if (!dem->packed) { dem->list_valid = false; ibm__dem_pack(dem, pool); }
     if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k] = ibm__dem_wrap(dem->P[8 * k], dem->lx);
     if (dem->by == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k + 1] = ibm__dem_wrap(dem->P[8 * k + 1], dem->ly);
@@ -1781,7 +1858,7 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
     izc = 1 / dem->cell_size;
     fmax_all = any_eps ? 2 : cslack;
     memset(&cand, 0, sizeof cand);
-    if (m == 2) {
+    if (m == 2 || (m == 1 && dem->simd > 2)) {
         ibm_real *c = dem->P2;
         for (k = 0; k < n; k++) {
             c[k] = P[8 * k]; c[n + k] = P[8 * k + 1]; c[2 * n + k] = P[8 * k + 2]; c[3 * n + k] = P[8 * k + 3];
@@ -1789,12 +1866,25 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         }
         cand.x = c; cand.y = c + n; cand.z = c + 2 * n; cand.r = c + 3 * n; cand.f = c + 4 * n;
     }
+    memset(&sb, 0, sizeof sb);
+#ifdef IBM__DEM_HAVE_AVX512
+    if (m == 1 && dem->simd > 2) {
+        /* P2 holds 8 n reals: the candidate arrays take 5 n, the copy's
+           seven arrays of cap and its entries the other 3 n */
+        ibm_real *c = dem->P2 + 5 * n;
+        sb.cap = 2 * n / 5;
+        sb.x = c; sb.y = c + sb.cap; sb.z = c + 2 * sb.cap; sb.r = c + 3 * sb.cap; sb.f = c + 4 * sb.cap;
+        sb.sx = c + 5 * sb.cap; sb.sy = c + 6 * sb.cap;
+        sb.ent = (uint32_t *)(c + 7 * sb.cap);
+    }
+#endif
     for (cy = 0; cy < dem->ncy; cy++)
     for (cx = 0; cx < dem->ncx; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
         uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0, hi0 = 0, col[14], tq[14], tqe[14];
         ibm_real shx[14], shy[14], bxl[14], bxr[14], byl[14], byr[14];
         int ns = 0, a, t, zlo = 0, zhi = 0;
+        size_t sb_len = 0;   /* the cell's candidates in sb (cell_m 1, AVX-512), else 0 */
         bool trim_cell;
         uint32_t p;
         qs[0] = qe[0] = 0;   /* always set below (the own cell is stencil cell 0); for the compiler */
@@ -1872,6 +1962,10 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
             if (a > 0) fwd += qe[a] - qs[a];
             if (qe[a] > qs[a] && qe[a] - 1 > hi) hi = qe[a] - 1;
         }
+#ifdef IBM__DEM_HAVE_AVX512
+        /* the cell's candidates into the copy (ibm__dem_sbuf), if they fit */
+        if (m == 1 && sb.cap && qe[0] > qs[0]) sb_len = ibm__dem_sbuf_fill512(&sb, &cand, qs, qe, shx, shy, tag, ns);
+#endif
         /* the trim below pays where the columns are long; in a film a few
            cells thick the reach spans the whole column anyway. make run's
            thin film (84-152 candidates per agent, of which the trim left
@@ -1932,6 +2026,10 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
 #endif
                 e = ibm__dem_scan_agent(&cand, tq, tqe, ns, xi, yi, zi, ri, ei, shx, shy, skin, tag, dem->nb, e);
             } else {
+#ifdef IBM__DEM_HAVE_AVX512
+                if (sb_len) e = ibm__dem_scan_sbuf512(&sb, p + 1 - qs[0], (uint32_t)sb_len, xi, yi, zi, ri, ei, skin, dem->nb, e);
+                else
+#endif
                 for (a = 0; a < ns; a++) {
                     uint32_t q = a == 0 ? p + 1 : qs[a];
                     if (any_eps) {
