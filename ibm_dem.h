@@ -2560,6 +2560,147 @@ IBM__DEM_INLINE void ibm__dem_kick1(ibm_real *P, const ibm_real *F, const int CA
     }
 }
 
+#ifdef IBM__DEM_HAVE_AVX512
+/* ---- Eight agents at a time (AVX-512, simd 3) -------------------------------
+   The integrators' passes read and write each agent's own lines only, so
+   eight agents go at once: their P lines (one 64-byte line each) transposed
+   8 x 8 into x, y, z, r, vx, vy, vz, m (and back), their F or G lines
+   4 x 8. Each lane does the scalar pass's operations in its order (no FMA),
+   so the same bits; the last n % 8 agents take the scalar pass. */
+
+/* out[c][l] = in[l][c] for the eight rows in[0..7]: its own inverse */
+__attribute__((target("avx512f"))) static inline void ibm__dem_t8x8(const __m512d in[8], __m512d out[8])
+{
+    __m512d t[8], u[8];
+    int k;
+    for (k = 0; k < 4; k++) {
+        t[2 * k] = _mm512_unpacklo_pd(in[2 * k], in[2 * k + 1]);       /* columns 0, 2, 4, 6 of rows 2k, 2k+1 */
+        t[2 * k + 1] = _mm512_unpackhi_pd(in[2 * k], in[2 * k + 1]);   /* columns 1, 3, 5, 7 */
+    }
+    for (k = 0; k < 2; k++) {
+        /* 128-bit lanes: rows 4k..4k+3, columns (0, 4) and (2, 6) (resp. (1, 5), (3, 7)) */
+        u[4 * k] = _mm512_shuffle_f64x2(t[4 * k], t[4 * k + 2], 0x88);
+        u[4 * k + 1] = _mm512_shuffle_f64x2(t[4 * k], t[4 * k + 2], 0xDD);
+        u[4 * k + 2] = _mm512_shuffle_f64x2(t[4 * k + 1], t[4 * k + 3], 0x88);
+        u[4 * k + 3] = _mm512_shuffle_f64x2(t[4 * k + 1], t[4 * k + 3], 0xDD);
+    }
+    out[0] = _mm512_shuffle_f64x2(u[0], u[4], 0x88); out[4] = _mm512_shuffle_f64x2(u[0], u[4], 0xDD);
+    out[2] = _mm512_shuffle_f64x2(u[1], u[5], 0x88); out[6] = _mm512_shuffle_f64x2(u[1], u[5], 0xDD);
+    out[1] = _mm512_shuffle_f64x2(u[2], u[6], 0x88); out[5] = _mm512_shuffle_f64x2(u[2], u[6], 0xDD);
+    out[3] = _mm512_shuffle_f64x2(u[3], u[7], 0x88); out[7] = _mm512_shuffle_f64x2(u[3], u[7], 0xDD);
+}
+
+/* The four quantities of eight 4-real lines (F or G) from L: out[c][l] = L[4 l + c] */
+__attribute__((target("avx512f"))) static inline void ibm__dem_t4x8(const ibm_real *L, __m512d out[4])
+{
+    const __m512d f01 = _mm512_loadu_pd(L), f23 = _mm512_loadu_pd(L + 8), f45 = _mm512_loadu_pd(L + 16), f67 = _mm512_loadu_pd(L + 24);
+    const __m512d a = _mm512_unpacklo_pd(f01, f23), b = _mm512_unpackhi_pd(f01, f23);
+    const __m512d c = _mm512_unpacklo_pd(f45, f67), d = _mm512_unpackhi_pd(f45, f67);
+    const __m512i lo = _mm512_setr_epi64(0, 4, 1, 5, 8, 12, 9, 13), hi = _mm512_setr_epi64(2, 6, 3, 7, 10, 14, 11, 15);
+    out[0] = _mm512_permutex2var_pd(a, lo, c);
+    out[1] = _mm512_permutex2var_pd(b, lo, d);
+    out[2] = _mm512_permutex2var_pd(a, hi, c);
+    out[3] = _mm512_permutex2var_pd(b, hi, d);
+}
+
+/* L[4 l + 2] = fz[l] for the eight lines at L (the walls' part of F) */
+__attribute__((target("avx512f"))) static inline void ibm__dem_put_z8(ibm_real *L, __m512d fz)
+{
+    int k;
+    for (k = 0; k < 4; k++) {
+        /* lanes 2 and 6 of line pair k take fz[2k], fz[2k+1] */
+        const __m512i idx = _mm512_set1_epi64(2 * k) + _mm512_setr_epi64(0, 0, 0, 0, 1, 1, 1, 1);
+        _mm512_mask_storeu_pd(L + 8 * k, 0x44, _mm512_permutexvar_pd(idx, fz));
+    }
+}
+
+/* ibm__dem_walls1 on eight agents (the substratum, then the top wall):
+   without Hertz or tangential damping (ibm__dem_vec_walls), with the
+   substratum's adhesion where ADH; fz takes the walls' forces, and the
+   lanes any wall touches are returned. */
+__attribute__((target("avx512f"))) static inline __mmask8 ibm__dem_walls8(const ibm_dem *dem, const __m512d *c, __m512d *fz, __m512d meps)
+{
+    const __m512d kn = _mm512_set1_pd(dem->p.kn), gn = _mm512_set1_pd(dem->p.gamma_n), zero = _mm512_setzero_pd();
+    const bool clamp = dem->p.wall_limit_damping;
+    __mmask8 any = 0;
+    int w;
+    for (w = 0; w < 2; w++) {
+        const ibm_real zwall = w == 0 ? 0 : dem->top_wall, sg = w == 0 ? 1 : -1;
+        const __m512d zw = _mm512_set1_pd(zwall), sgn = _mm512_set1_pd(sg);
+        __m512d h, F;
+        __mmask8 in;
+        if (w == 0 ? !dem->substratum : !(dem->top_wall > 0)) continue;
+        /* ibm__dem_wall1: h = sgn (z - zw); in contact if h < r: F = kn delta - m gamma_n vn */
+        h = _mm512_mul_pd(sgn, _mm512_sub_pd(c[2], zw));
+        in = _mm512_cmp_pd_mask(h, c[3], _CMP_LT_OQ);
+        F = _mm512_sub_pd(_mm512_mul_pd(kn, _mm512_sub_pd(c[3], h)), _mm512_mul_pd(_mm512_mul_pd(c[7], gn), _mm512_mul_pd(sgn, c[6])));
+        if (clamp) F = _mm512_mask_mov_pd(F, _mm512_cmp_pd_mask(F, zero, _CMP_LT_OQ), zero);
+        if (w == 0 && dem->p.wall_adhesion && dem->p.k_eps > 0) {
+            /* else if h < 2 r and m_eps > 0: F = -k_eps m_eps (h - r) */
+            const __mmask8 adh = _mm512_kandn(in, _mm512_cmp_pd_mask(h, _mm512_add_pd(c[3], c[3]), _CMP_LT_OQ) &
+                                                  _mm512_cmp_pd_mask(meps, zero, _CMP_GT_OQ));
+            const __m512d Fa = _mm512_mul_pd(_mm512_mul_pd(_mm512_set1_pd(-dem->p.k_eps), meps), _mm512_sub_pd(h, c[3]));
+            F = _mm512_mask_mov_pd(F, adh, Fa);
+            in |= adh;
+        }
+        *fz = _mm512_mask_add_pd(*fz, in, *fz, _mm512_mul_pd(sgn, F));
+        any |= in;
+    }
+    return any;
+}
+#endif
+
+/* Whether the eight-agent passes apply: the walls without Hertz or
+   tangential damping (the rest is the same in every scene). */
+static bool ibm__dem_vec_walls(const ibm_dem *dem)
+{
+    return dem->simd > 2 && !dem->p.hertz && !(dem->p.gamma_t > 0);
+}
+
+#ifdef IBM__DEM_HAVE_AVX512
+/* ibm__dem_advance_k without drag or the cap, agents 0..n8-1 (n8 a
+   multiple of 8), eight at a time: whether one moved beyond skin / 2. */
+__attribute__((target("avx512f"))) static bool ibm__dem_advance8(ibm_dem *dem, size_t n8, const int PEND, const int WALLS)
+{
+    const __m512d dt = _mm512_set1_pd(dem->p.dt), lim = _mm512_set1_pd(0.25 * dem->p.skin * dem->p.skin);
+    __mmask8 moved = 0;
+    size_t i;
+    for (i = 0; i < n8; i += 8) {
+        ibm_real *P = dem->P + 8 * i;
+        ibm_real *F = dem->F + 4 * i;
+        __m512d row[8], c[8], f[4], g[4], dx, dy, dz;
+        int k;
+        for (k = 0; k < 8; k++) row[k] = _mm512_load_pd(P + 8 * k);
+        ibm__dem_t8x8(row, c);
+        ibm__dem_t4x8(F, f);
+        if (PEND) {
+            if (WALLS) {
+                if (dem->p.wall_adhesion && dem->p.k_eps > 0) ibm__dem_t4x8(dem->G + 4 * i, g); else g[0] = _mm512_setzero_pd();
+                if (ibm__dem_walls8(dem, c, &f[2], g[0])) ibm__dem_put_z8(F, f[2]);
+            }
+            /* ibm__dem_kick1: v += dt/2 f/m (F[3] holds dt / 2m) */
+            c[4] = _mm512_add_pd(c[4], _mm512_mul_pd(f[3], f[0]));
+            c[5] = _mm512_add_pd(c[5], _mm512_mul_pd(f[3], f[1]));
+            c[6] = _mm512_add_pd(c[6], _mm512_mul_pd(f[3], f[2]));
+        }
+        c[4] = _mm512_add_pd(c[4], _mm512_mul_pd(f[3], f[0]));
+        c[5] = _mm512_add_pd(c[5], _mm512_mul_pd(f[3], f[1]));
+        c[6] = _mm512_add_pd(c[6], _mm512_mul_pd(f[3], f[2]));
+        c[0] = _mm512_add_pd(c[0], _mm512_mul_pd(dt, c[4]));
+        c[1] = _mm512_add_pd(c[1], _mm512_mul_pd(dt, c[5]));
+        c[2] = _mm512_add_pd(c[2], _mm512_mul_pd(dt, c[6]));
+        dx = _mm512_sub_pd(c[0], _mm512_loadu_pd(dem->x0 + i));
+        dy = _mm512_sub_pd(c[1], _mm512_loadu_pd(dem->y0 + i));
+        dz = _mm512_sub_pd(c[2], _mm512_loadu_pd(dem->z0 + i));
+        /* !(d^2 <= lim): NaN counts as moved */
+        moved |= _mm512_cmp_pd_mask(_mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)), _mm512_mul_pd(dz, dz)), lim, _CMP_NLE_UQ);
+        ibm__dem_t8x8(c, row);
+        for (k = 0; k < 8; k++) _mm512_store_pd(P + 8 * k, row[k]);
+    }
+    return moved != 0;
+}
+#endif
+
 /* One pass over the agents: the second half kick of the previous step
    (PEND), then the first half of this one and the drift, and whether some
    agent moved more than skin / 2 since the last build. The second half kick
@@ -2567,12 +2708,18 @@ IBM__DEM_INLINE void ibm__dem_kick1(ibm_real *P, const ibm_real *F, const int CA
    gives the same bits as two passes and reads the arrays once. */
 IBM__DEM_INLINE bool ibm__dem_advance_k(ibm_dem *dem, size_t n, const int PEND, const int DRAG, const int CAP, const int WALLS)
 {
-    size_t i;
+    size_t i = 0;
     const ibm_real dt = dem->p.dt, vmax = dem->p.max_disp / dem->p.dt, lim = 0.25 * dem->p.skin * dem->p.skin;
     const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
     int moved = 0;
     IBM_ASSERT(dem->packed);
-    for (i = 0; i < n; i++) {
+#ifdef IBM__DEM_HAVE_AVX512
+    if (!DRAG && !CAP && ibm__dem_vec_walls(dem)) {
+        i = n - n % 8;
+        moved = ibm__dem_advance8(dem, i, PEND, WALLS);
+    }
+#endif
+    for (; i < n; i++) {
         ibm_real *P = dem->P + 8 * i;
         const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
         ibm_real dx, dy, dz;

@@ -1562,6 +1562,86 @@ static uint64_t fire_run(int fire, double shear, int simd, ibm_dem_report *rep)
     return h;
 }
 
+/* A gas between the substratum and a top wall (both touched: the centres
+   fill 0..H), 133 agents (eight-agent passes and a tail of 5), stepped 300
+   times (several list builds) with the dem's simd level or the one given.
+   variant 0: velocity Verlet; 1: the same with the walls' limit_damping and
+   EPS (every third agent a carrier, wall adhesion on); 2: overdamped with
+   EPS, wall adhesion and shear flow; 3: overdamped with the displacement
+   cap; 4: variant 0 until a list build fails (the step undone). Returns
+   the hash of the state and the forces. */
+static uint64_t vec_run(int variant, int simd)
+{
+    const size_t n = 133;
+    const double L = 7.0, H = 5.0;   /* L: three cells of the EPS range (2.2) */
+    tpool *t = random_gas(11, n, L, H, 2.0);
+    ibm_dem_desc d = reduced_desc(n, L, L);
+    ibm_dem *dem = NULL;
+    uint64_t h;
+    size_t i;
+    d.bx = d.by = IBM_DEM_PERIODIC;
+    d.top_wall = H;
+    d.max_neighbors = n * n;
+    if (variant >= 1 && variant <= 3) {
+        d.params.wall_limit_damping = variant == 1;
+        d.params.wall_adhesion = true;
+        d.params.k_eps = 500;
+        for (i = 0; i < n; i += 3) t->p.eps_mass[i] = 0.2;
+    }
+    if (variant == 2 || variant == 3) {
+        d.params.overdamped = true;
+        d.params.gamma_n = 0;
+        d.params.mu = 1.0;
+        d.params.dt = 1.0;   /* the cap: the step comes from the bound */
+        d.params.shear_rate = variant == 2 ? 0.2 : 0;
+        d.params.max_disp = variant == 3 ? 1e-3 : 0;
+    }
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    if (simd >= 0) dem->simd = simd;
+    if (variant == 4) {
+        /* a list that outgrows max_neighbors at a build after some step's
+           advance: the step is undone from the velocities and F, walls
+           included (which the eight-agent pass wrote into F) */
+        size_t lo = 0, hi = n * n;
+        while (hi - lo > 1) {   /* the smallest max_neighbors the start's build fits */
+            const size_t mid = (lo + hi) / 2;
+            dem->max_neighbors = mid;
+            if (ibm_dem_forces(dem, &t->p) == IBM_OK) hi = mid; else lo = mid;
+        }
+        dem->max_neighbors = hi;
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 300, NULL), IBM_ERR_CAPACITY);
+        assert_true(dem->steps_total > 0);   /* it failed after some steps, not at the start */
+    } else {
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 300, NULL), IBM_OK);
+    }
+    h = pool_hash(&t->p);
+    for (i = 0; i < n; i++) {
+        double f[3];
+        size_t k;
+        unsigned char b[sizeof f];
+        f[0] = t->p.fx[i]; f[1] = t->p.fy[i]; f[2] = t->p.fz[i];
+        memcpy(b, f, sizeof f);
+        for (k = 0; k < sizeof b; k++) { h ^= b[k]; h *= 1099511628211ull; }
+    }
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+    return h;
+}
+
+/* Where the CPU has AVX-512 (simd 3), the integrators' passes run eight
+   agents at a time and sparse cells' list scans eight candidates at a
+   time: the same bits as the two-lane and scalar code (simd 2), in each
+   variant of vec_run. */
+static void test_eight_agent_passes_same_bits(void **state)
+{
+    int v;
+    (void)state;
+    for (v = 0; v < 5; v++) {
+        const uint64_t h3 = vec_run(v, -1), h2 = vec_run(v, 2);
+        assert_true(h3 == h2);
+    }
+}
+
 /* Determinism: the same input gives the same bits (twice, and with the
    scalar pair kernel instead of SSE2/AVX, which are bit-identical by
    design); with flow FIRE is not used and the result is the bits of the
@@ -2817,6 +2897,7 @@ int main(void)
         cmocka_unit_test(test_fire_pair_touches),
         cmocka_unit_test(test_fire_eps_chain),
         cmocka_unit_test(test_fire_determinism_and_flow_fallback),
+        cmocka_unit_test(test_eight_agent_passes_same_bits),
         cmocka_unit_test(test_fire_bad_params),
         cmocka_unit_test(test_quasi_static_pair_equilibrium),
         cmocka_unit_test(test_quasi_static_pair_breaks),
