@@ -2568,30 +2568,28 @@ IBM__DEM_INLINE void ibm__dem_kick1(ibm_real *P, const ibm_real *F, const int CA
    4 x 8. Each lane does the scalar pass's operations in its order (no FMA),
    so the same bits; the last n % 8 agents take the scalar pass. */
 
-/* out[c][l] = in[l][c] for the eight rows in[0..7]: its own inverse */
-__attribute__((target("avx512f"))) static inline void ibm__dem_t8x8(const __m512d in[8], __m512d out[8])
+/* out[c][l] = in[l][c] for the eight rows in[0..7]: its own inverse
+   (unrolled, so that the arrays stay in registers) */
+__attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m512d in[8], __m512d out[8])
 {
-    __m512d t[8], u[8];
-    int k;
-    for (k = 0; k < 4; k++) {
-        t[2 * k] = _mm512_unpacklo_pd(in[2 * k], in[2 * k + 1]);       /* columns 0, 2, 4, 6 of rows 2k, 2k+1 */
-        t[2 * k + 1] = _mm512_unpackhi_pd(in[2 * k], in[2 * k + 1]);   /* columns 1, 3, 5, 7 */
-    }
-    for (k = 0; k < 2; k++) {
-        /* 128-bit lanes: rows 4k..4k+3, columns (0, 4) and (2, 6) (resp. (1, 5), (3, 7)) */
-        u[4 * k] = _mm512_shuffle_f64x2(t[4 * k], t[4 * k + 2], 0x88);
-        u[4 * k + 1] = _mm512_shuffle_f64x2(t[4 * k], t[4 * k + 2], 0xDD);
-        u[4 * k + 2] = _mm512_shuffle_f64x2(t[4 * k + 1], t[4 * k + 3], 0x88);
-        u[4 * k + 3] = _mm512_shuffle_f64x2(t[4 * k + 1], t[4 * k + 3], 0xDD);
-    }
-    out[0] = _mm512_shuffle_f64x2(u[0], u[4], 0x88); out[4] = _mm512_shuffle_f64x2(u[0], u[4], 0xDD);
-    out[2] = _mm512_shuffle_f64x2(u[1], u[5], 0x88); out[6] = _mm512_shuffle_f64x2(u[1], u[5], 0xDD);
-    out[1] = _mm512_shuffle_f64x2(u[2], u[6], 0x88); out[5] = _mm512_shuffle_f64x2(u[2], u[6], 0xDD);
-    out[3] = _mm512_shuffle_f64x2(u[3], u[7], 0x88); out[7] = _mm512_shuffle_f64x2(u[3], u[7], 0xDD);
+    /* columns (0, 2, 4, 6) and (1, 3, 5, 7) of row pairs */
+    const __m512d t0 = _mm512_unpacklo_pd(in[0], in[1]), t1 = _mm512_unpackhi_pd(in[0], in[1]);
+    const __m512d t2 = _mm512_unpacklo_pd(in[2], in[3]), t3 = _mm512_unpackhi_pd(in[2], in[3]);
+    const __m512d t4 = _mm512_unpacklo_pd(in[4], in[5]), t5 = _mm512_unpackhi_pd(in[4], in[5]);
+    const __m512d t6 = _mm512_unpacklo_pd(in[6], in[7]), t7 = _mm512_unpackhi_pd(in[6], in[7]);
+    /* 128-bit lanes: rows 0..3 (4..7), columns (0, 4), (2, 6), (1, 5), (3, 7) */
+    const __m512d u0 = _mm512_shuffle_f64x2(t0, t2, 0x88), u1 = _mm512_shuffle_f64x2(t0, t2, 0xDD);
+    const __m512d u2 = _mm512_shuffle_f64x2(t1, t3, 0x88), u3 = _mm512_shuffle_f64x2(t1, t3, 0xDD);
+    const __m512d u4 = _mm512_shuffle_f64x2(t4, t6, 0x88), u5 = _mm512_shuffle_f64x2(t4, t6, 0xDD);
+    const __m512d u6 = _mm512_shuffle_f64x2(t5, t7, 0x88), u7 = _mm512_shuffle_f64x2(t5, t7, 0xDD);
+    out[0] = _mm512_shuffle_f64x2(u0, u4, 0x88); out[4] = _mm512_shuffle_f64x2(u0, u4, 0xDD);
+    out[2] = _mm512_shuffle_f64x2(u1, u5, 0x88); out[6] = _mm512_shuffle_f64x2(u1, u5, 0xDD);
+    out[1] = _mm512_shuffle_f64x2(u2, u6, 0x88); out[5] = _mm512_shuffle_f64x2(u2, u6, 0xDD);
+    out[3] = _mm512_shuffle_f64x2(u3, u7, 0x88); out[7] = _mm512_shuffle_f64x2(u3, u7, 0xDD);
 }
 
 /* The four quantities of eight 4-real lines (F or G) from L: out[c][l] = L[4 l + c] */
-__attribute__((target("avx512f"))) static inline void ibm__dem_t4x8(const ibm_real *L, __m512d out[4])
+__attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t4x8(const ibm_real *L, __m512d out[4])
 {
     const __m512d f01 = _mm512_loadu_pd(L), f23 = _mm512_loadu_pd(L + 8), f45 = _mm512_loadu_pd(L + 16), f67 = _mm512_loadu_pd(L + 24);
     const __m512d a = _mm512_unpacklo_pd(f01, f23), b = _mm512_unpackhi_pd(f01, f23);
@@ -2604,12 +2602,12 @@ __attribute__((target("avx512f"))) static inline void ibm__dem_t4x8(const ibm_re
 }
 
 /* L[4 l + 2] = fz[l] for the eight lines at L (the walls' part of F) */
-__attribute__((target("avx512f"))) static inline void ibm__dem_put_z8(ibm_real *L, __m512d fz)
+__attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_put_z8(ibm_real *L, __m512d fz)
 {
     int k;
     for (k = 0; k < 4; k++) {
         /* lanes 2 and 6 of line pair k take fz[2k], fz[2k+1] */
-        const __m512i idx = _mm512_set1_epi64(2 * k) + _mm512_setr_epi64(0, 0, 0, 0, 1, 1, 1, 1);
+        const __m512i idx = _mm512_add_epi64(_mm512_set1_epi64(2 * k), _mm512_setr_epi64(0, 0, 0, 0, 1, 1, 1, 1));
         _mm512_mask_storeu_pd(L + 8 * k, 0x44, _mm512_permutexvar_pd(idx, fz));
     }
 }
@@ -2618,7 +2616,7 @@ __attribute__((target("avx512f"))) static inline void ibm__dem_put_z8(ibm_real *
    without Hertz or tangential damping (ibm__dem_vec_walls), with the
    substratum's adhesion where ADH; fz takes the walls' forces, and the
    lanes any wall touches are returned. */
-__attribute__((target("avx512f"))) static inline __mmask8 ibm__dem_walls8(const ibm_dem *dem, const __m512d *c, __m512d *fz, __m512d meps)
+__attribute__((target("avx512f"))) IBM__DEM_INLINE __mmask8 ibm__dem_walls8(const ibm_dem *dem, const __m512d *c, __m512d *fz, __m512d meps)
 {
     const __m512d kn = _mm512_set1_pd(dem->p.kn), gn = _mm512_set1_pd(dem->p.gamma_n), zero = _mm512_setzero_pd();
     const bool clamp = dem->p.wall_limit_damping;
@@ -2669,8 +2667,8 @@ __attribute__((target("avx512f"))) static bool ibm__dem_advance8(ibm_dem *dem, s
         ibm_real *P = dem->P + 8 * i;
         ibm_real *F = dem->F + 4 * i;
         __m512d row[8], c[8], f[4], g[4], dx, dy, dz;
-        int k;
-        for (k = 0; k < 8; k++) row[k] = _mm512_load_pd(P + 8 * k);
+        row[0] = _mm512_load_pd(P); row[1] = _mm512_load_pd(P + 8); row[2] = _mm512_load_pd(P + 16); row[3] = _mm512_load_pd(P + 24);
+        row[4] = _mm512_load_pd(P + 32); row[5] = _mm512_load_pd(P + 40); row[6] = _mm512_load_pd(P + 48); row[7] = _mm512_load_pd(P + 56);
         ibm__dem_t8x8(row, c);
         ibm__dem_t4x8(F, f);
         if (PEND) {
@@ -2695,7 +2693,8 @@ __attribute__((target("avx512f"))) static bool ibm__dem_advance8(ibm_dem *dem, s
         /* !(d^2 <= lim): NaN counts as moved */
         moved |= _mm512_cmp_pd_mask(_mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)), _mm512_mul_pd(dz, dz)), lim, _CMP_NLE_UQ);
         ibm__dem_t8x8(c, row);
-        for (k = 0; k < 8; k++) _mm512_store_pd(P + 8 * k, row[k]);
+        _mm512_store_pd(P, row[0]); _mm512_store_pd(P + 8, row[1]); _mm512_store_pd(P + 16, row[2]); _mm512_store_pd(P + 24, row[3]);
+        _mm512_store_pd(P + 32, row[4]); _mm512_store_pd(P + 40, row[5]); _mm512_store_pd(P + 48, row[6]); _mm512_store_pd(P + 56, row[7]);
     }
     return moved != 0;
 }

@@ -1628,10 +1628,10 @@ static uint64_t vec_run(int variant, int simd)
     return h;
 }
 
-/* Where the CPU has AVX-512 (simd 3), the integrators' passes run eight
+/* Where the CPU has AVX-512 (simd 3), the velocity-Verlet pass runs eight
    agents at a time and sparse cells' list scans eight candidates at a
    time: the same bits as the two-lane and scalar code (simd 2), in each
-   variant of vec_run. */
+   variant of vec_run (the overdamped ones check the scans). */
 static void test_eight_agent_passes_same_bits(void **state)
 {
     int v;
