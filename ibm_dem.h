@@ -2343,6 +2343,133 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
 }
 #define IBM__DEM_HAVE_SSE2 1
 
+#ifdef IBM__DEM_HAVE_AVX512
+/* out[c][l] = in[l][c] for the eight rows in[0..7]: its own inverse
+   (unrolled, so that the arrays stay in registers) */
+__attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m512d in[8], __m512d out[8])
+{
+    /* columns (0, 2, 4, 6) and (1, 3, 5, 7) of row pairs */
+    const __m512d t0 = _mm512_unpacklo_pd(in[0], in[1]), t1 = _mm512_unpackhi_pd(in[0], in[1]);
+    const __m512d t2 = _mm512_unpacklo_pd(in[2], in[3]), t3 = _mm512_unpackhi_pd(in[2], in[3]);
+    const __m512d t4 = _mm512_unpacklo_pd(in[4], in[5]), t5 = _mm512_unpackhi_pd(in[4], in[5]);
+    const __m512d t6 = _mm512_unpacklo_pd(in[6], in[7]), t7 = _mm512_unpackhi_pd(in[6], in[7]);
+    /* 128-bit lanes: rows 0..3 (4..7), columns (0, 4), (2, 6), (1, 5), (3, 7) */
+    const __m512d u0 = _mm512_shuffle_f64x2(t0, t2, 0x88), u1 = _mm512_shuffle_f64x2(t0, t2, 0xDD);
+    const __m512d u2 = _mm512_shuffle_f64x2(t1, t3, 0x88), u3 = _mm512_shuffle_f64x2(t1, t3, 0xDD);
+    const __m512d u4 = _mm512_shuffle_f64x2(t4, t6, 0x88), u5 = _mm512_shuffle_f64x2(t4, t6, 0xDD);
+    const __m512d u6 = _mm512_shuffle_f64x2(t5, t7, 0x88), u7 = _mm512_shuffle_f64x2(t5, t7, 0xDD);
+    out[0] = _mm512_shuffle_f64x2(u0, u4, 0x88); out[4] = _mm512_shuffle_f64x2(u0, u4, 0xDD);
+    out[2] = _mm512_shuffle_f64x2(u1, u5, 0x88); out[6] = _mm512_shuffle_f64x2(u1, u5, 0xDD);
+    out[1] = _mm512_shuffle_f64x2(u2, u6, 0x88); out[5] = _mm512_shuffle_f64x2(u2, u6, 0xDD);
+    out[3] = _mm512_shuffle_f64x2(u3, u7, 0x88); out[7] = _mm512_shuffle_f64x2(u3, u7, 0xDD);
+}
+
+/* The SSE2 kernel without EPS or BOUND (the LAMMPS scene's Hookean
+   contacts) eight list entries at a time with AVX-512 (simd 3): their P
+   lines transposed 8 x 8 (ibm__dem_t8x8), each lane the two-lane kernel's
+   operations in its order (a shift where any lane has one, 0.0 in the
+   others, as there), the pair forces transposed back to (fx, fy, fz, 0)
+   lines and, lane by lane in list order, added to i's sum and subtracted
+   from F_j; the virial's sums lane by lane too. So the same bits. A row's
+   last entries beyond its end run as copies of its first, and their
+   forces go to a dump line. */
+__attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR)
+{
+    const ibm_real *P = dem->P;
+    ibm_real *F = dem->F;
+    const uint32_t *nb = dem->nb, *st = dem->nb_start;
+    const __m512d kn = _mm512_set1_pd(dem->p.kn), gn = _mm512_set1_pd(dem->p.gamma_n), one = _mm512_set1_pd(1.0), zero = _mm512_setzero_pd();
+    const __m512i lo02 = _mm512_setr_epi64(0, 1, 8, 9, 2, 3, 10, 11), hi46 = _mm512_setr_epi64(4, 5, 12, 13, 6, 7, 14, 15);
+    const __m256i jmask = _mm256_set1_epi32((int)IBM__DEM_JMASK), noshift = _mm256_set1_epi32((int)IBM__DEM_NOSHIFT);
+    ibm_real shx[9], shy[9];
+    __m256d dumpv[2];   /* the dead lanes' F line */
+    ibm_real *const dump = (ibm_real *)dumpv;
+    size_t k, n = dem->n, zf = 0;
+    const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
+    double vir = 0, cnt = 0;
+    int c;
+    for (c = 0; c < 9; c++) {
+        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
+        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
+    }
+    dumpv[0] = dumpv[1] = _mm256_setzero_pd();
+    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, 0)) {
+        IBM__DEM_PREFETCH_ROW(k);
+        const ibm_real *Pi = P + 8 * k;
+        const __m512d xi = _mm512_set1_pd(Pi[0]), yi = _mm512_set1_pd(Pi[1]), zi = _mm512_set1_pd(Pi[2]);
+        const __m512d vxi = _mm512_set1_pd(Pi[4]), vyi = _mm512_set1_pd(Pi[5]), vzi = _mm512_set1_pd(Pi[6]);
+        const __m512d ri = _mm512_set1_pd(Pi[3]), mi = _mm512_set1_pd(Pi[7]);
+        __m256d acc = _mm256_setzero_pd();   /* (fx_i, fy_i, fz_i, 0): the two-lane sums, component by component */
+        uint32_t e, ee = st[k + 1];
+        for (e = st[k]; e < ee; e += 8) {
+            const unsigned live = ee - e >= 8 ? 0xFFu : (1u << (ee - e)) - 1;
+            /* dead lanes: copies of the first entry */
+            const __m256i w = _mm256_mask_loadu_epi32(_mm256_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
+            const __m256i jv = _mm256_and_si256(w, jmask), code = _mm256_srli_epi32(w, 28);
+            uint32_t j[8];
+            __m512d row[8], cj[8], delx, dely, delz, rsq, R, in, rr, vnnr, msum, inv, delta, ccel, fxx, fyy, fzz;
+            int l;
+            _mm256_storeu_si256((__m256i *)j, jv);
+            row[0] = _mm512_load_pd(P + 8 * (size_t)j[0]); row[1] = _mm512_load_pd(P + 8 * (size_t)j[1]);
+            row[2] = _mm512_load_pd(P + 8 * (size_t)j[2]); row[3] = _mm512_load_pd(P + 8 * (size_t)j[3]);
+            row[4] = _mm512_load_pd(P + 8 * (size_t)j[4]); row[5] = _mm512_load_pd(P + 8 * (size_t)j[5]);
+            row[6] = _mm512_load_pd(P + 8 * (size_t)j[6]); row[7] = _mm512_load_pd(P + 8 * (size_t)j[7]);
+            ibm__dem_t8x8(row, cj);
+            delx = _mm512_sub_pd(xi, cj[0]);
+            dely = _mm512_sub_pd(yi, cj[1]);
+            delz = _mm512_sub_pd(zi, cj[2]);
+            if (_mm256_cmpneq_epi32_mask(code, noshift) & live) {
+                delx = _mm512_add_pd(delx, _mm512_i32gather_pd(code, shx, 8));
+                dely = _mm512_add_pd(dely, _mm512_i32gather_pd(code, shy, 8));
+            }
+            rsq = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(delx, delx), _mm512_mul_pd(dely, dely)), _mm512_mul_pd(delz, delz));
+            R = _mm512_add_pd(ri, cj[3]);
+            in = _mm512_maskz_mov_pd(_mm512_cmp_pd_mask(rsq, _mm512_mul_pd(R, R), _CMP_LT_OS), one);
+            rr = _mm512_sqrt_pd(rsq);
+            {
+                const __m512d vr1 = _mm512_sub_pd(vxi, cj[4]), vr2 = _mm512_sub_pd(vyi, cj[5]), vr3 = _mm512_sub_pd(vzi, cj[6]);
+                vnnr = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(vr1, delx), _mm512_mul_pd(vr2, dely)), _mm512_mul_pd(vr3, delz));
+            }
+            msum = _mm512_add_pd(mi, cj[7]);
+            inv = _mm512_div_pd(one, _mm512_mul_pd(rsq, msum));
+            delta = _mm512_mul_pd(_mm512_sub_pd(R, rr), in);
+            ccel = _mm512_mul_pd(_mm512_sub_pd(_mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(kn, delta), rr), msum),
+                                               _mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(in, mi), cj[7]), gn), vnnr)), inv);
+            if (CLAMP) ccel = _mm512_max_pd(ccel, zero);
+            fxx = _mm512_mul_pd(delx, ccel); fyy = _mm512_mul_pd(dely, ccel); fzz = _mm512_mul_pd(delz, ccel);
+            {
+                /* lane l's (fx, fy, fz, 0) */
+                const __m512d t0 = _mm512_unpacklo_pd(fxx, fyy), t1 = _mm512_unpackhi_pd(fxx, fyy);
+                const __m512d t2 = _mm512_unpacklo_pd(fzz, zero), t3 = _mm512_unpackhi_pd(fzz, zero);
+                const __m512d v02 = _mm512_permutex2var_pd(t0, lo02, t2), v46 = _mm512_permutex2var_pd(t0, hi46, t2);
+                const __m512d v13 = _mm512_permutex2var_pd(t1, lo02, t3), v57 = _mm512_permutex2var_pd(t1, hi46, t3);
+                /* a dead lane adds +0.0 to the sums (never -0.0: they start at +0.0) and writes to the dump */
+#define IBM__DEM_LANE8(l, V) do { \
+                    const __m256d vl = _mm256_maskz_mov_pd((__mmask8)(live >> (l) & 1 ? 0xF : 0), (V)); \
+                    ibm_real *const Fl = live >> (l) & 1 ? F + 4 * (size_t)j[l] : dump; \
+                    acc = _mm256_add_pd(acc, vl); \
+                    _mm256_store_pd(Fl, _mm256_sub_pd(_mm256_load_pd(Fl), vl)); \
+                } while (0)
+                IBM__DEM_LANE8(0, _mm512_castpd512_pd256(v02)); IBM__DEM_LANE8(1, _mm512_castpd512_pd256(v13));
+                IBM__DEM_LANE8(2, _mm512_extractf64x4_pd(v02, 1)); IBM__DEM_LANE8(3, _mm512_extractf64x4_pd(v13, 1));
+                IBM__DEM_LANE8(4, _mm512_castpd512_pd256(v46)); IBM__DEM_LANE8(5, _mm512_castpd512_pd256(v57));
+                IBM__DEM_LANE8(6, _mm512_extractf64x4_pd(v46, 1)); IBM__DEM_LANE8(7, _mm512_extractf64x4_pd(v57, 1));
+#undef IBM__DEM_LANE8
+            }
+            if (VIR) {
+                double t[8], c8[8];
+                _mm512_storeu_pd(t, _mm512_mul_pd(ccel, rsq));
+                _mm512_storeu_pd(c8, in);
+                for (l = 0; l < 8; l++) if (live >> l & 1) { vir += t[l]; cnt += c8[l]; }
+            }
+        }
+        _mm256_mask_storeu_pd(F + 4 * k, 0x7, _mm256_add_pd(_mm256_load_pd(F + 4 * k), acc));
+    }
+    if (VIR) s->contacts = (size_t)cnt;
+    s->virial += vir;
+}
+#endif
+
 /* The SSE2 kernel's variants (CLAMP, VIR, EPS; no HERTZ, no TANG) by flags:
    one switch for both encodings (inlined into the AVX-encoded copy below). */
 #define IBM__DEM_SSE2_FLAGS (IBM__DEM_F_CLAMP | IBM__DEM_F_VIR | IBM__DEM_F_EPS | IBM__DEM_F_BOUND)
@@ -2373,6 +2500,16 @@ __attribute__((target("avx"))) static void ibm__dem_pairs_avx(ibm_dem *dem, ibm_
     ibm__dem_pairs_sse2_flags(dem, s, flags);
 }
 #endif
+#ifdef IBM__DEM_HAVE_AVX512
+__attribute__((target("avx512f,avx512vl"))) static void ibm__dem_pairs512(ibm_dem *dem, ibm__dem_sums *s, int flags)
+{
+    const int clamp = (flags & IBM__DEM_F_CLAMP) != 0, vir = (flags & IBM__DEM_F_VIR) != 0;
+    if (clamp && vir) ibm__dem_pairs8(dem, s, 1, 1);
+    else if (clamp) ibm__dem_pairs8(dem, s, 1, 0);
+    else if (vir) ibm__dem_pairs8(dem, s, 0, 1);
+    else ibm__dem_pairs8(dem, s, 0, 0);
+}
+#endif
 #endif
 
 #define IBM__DEM_CASE(m) case m: ibm__dem_pairs(dem, s, (m) & 1, ((m) >> 1) & 1, ((m) >> 2) & 1, ((m) >> 3) & 1, ((m) >> 4) & 1); break;
@@ -2380,6 +2517,9 @@ static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
 #ifdef IBM__DEM_HAVE_SSE2
     if (dem->simd > 0 && (flags & ~IBM__DEM_SSE2_FLAGS) == 0) {
+#ifdef IBM__DEM_HAVE_AVX512
+        if (dem->simd > 2 && (flags & (IBM__DEM_F_EPS | IBM__DEM_F_BOUND)) == 0) { ibm__dem_pairs512(dem, s, flags); return; }
+#endif
 #ifdef IBM__DEM_HAVE_AVX
         if (dem->simd > 1) { ibm__dem_pairs_avx(dem, s, flags); return; }
 #endif
@@ -2567,26 +2707,6 @@ IBM__DEM_INLINE void ibm__dem_kick1(ibm_real *P, const ibm_real *F, const int CA
    8 x 8 into x, y, z, r, vx, vy, vz, m (and back), their F or G lines
    4 x 8. Each lane does the scalar pass's operations in its order (no FMA),
    so the same bits; the last n % 8 agents take the scalar pass. */
-
-/* out[c][l] = in[l][c] for the eight rows in[0..7]: its own inverse
-   (unrolled, so that the arrays stay in registers) */
-__attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m512d in[8], __m512d out[8])
-{
-    /* columns (0, 2, 4, 6) and (1, 3, 5, 7) of row pairs */
-    const __m512d t0 = _mm512_unpacklo_pd(in[0], in[1]), t1 = _mm512_unpackhi_pd(in[0], in[1]);
-    const __m512d t2 = _mm512_unpacklo_pd(in[2], in[3]), t3 = _mm512_unpackhi_pd(in[2], in[3]);
-    const __m512d t4 = _mm512_unpacklo_pd(in[4], in[5]), t5 = _mm512_unpackhi_pd(in[4], in[5]);
-    const __m512d t6 = _mm512_unpacklo_pd(in[6], in[7]), t7 = _mm512_unpackhi_pd(in[6], in[7]);
-    /* 128-bit lanes: rows 0..3 (4..7), columns (0, 4), (2, 6), (1, 5), (3, 7) */
-    const __m512d u0 = _mm512_shuffle_f64x2(t0, t2, 0x88), u1 = _mm512_shuffle_f64x2(t0, t2, 0xDD);
-    const __m512d u2 = _mm512_shuffle_f64x2(t1, t3, 0x88), u3 = _mm512_shuffle_f64x2(t1, t3, 0xDD);
-    const __m512d u4 = _mm512_shuffle_f64x2(t4, t6, 0x88), u5 = _mm512_shuffle_f64x2(t4, t6, 0xDD);
-    const __m512d u6 = _mm512_shuffle_f64x2(t5, t7, 0x88), u7 = _mm512_shuffle_f64x2(t5, t7, 0xDD);
-    out[0] = _mm512_shuffle_f64x2(u0, u4, 0x88); out[4] = _mm512_shuffle_f64x2(u0, u4, 0xDD);
-    out[2] = _mm512_shuffle_f64x2(u1, u5, 0x88); out[6] = _mm512_shuffle_f64x2(u1, u5, 0xDD);
-    out[1] = _mm512_shuffle_f64x2(u2, u6, 0x88); out[5] = _mm512_shuffle_f64x2(u2, u6, 0xDD);
-    out[3] = _mm512_shuffle_f64x2(u3, u7, 0x88); out[7] = _mm512_shuffle_f64x2(u3, u7, 0xDD);
-}
 
 /* The four quantities of eight 4-real lines (F or G) from L: out[c][l] = L[4 l + c] */
 __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t4x8(const ibm_real *L, __m512d out[4])

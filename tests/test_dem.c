@@ -1569,7 +1569,7 @@ static uint64_t fire_run(int fire, double shear, int simd, ibm_dem_report *rep)
    EPS (every third agent a carrier, wall adhesion on); 2: overdamped with
    EPS, wall adhesion and shear flow; 3: overdamped with the displacement
    cap; 4: variant 0 until a list build fails (the step undone). Returns
-   the hash of the state and the forces. */
+   the hash of the state, the forces and the last virial's sums. */
 static uint64_t vec_run(int variant, int simd)
 {
     const size_t n = 133;
@@ -1582,6 +1582,7 @@ static uint64_t vec_run(int variant, int simd)
     d.bx = d.by = IBM_DEM_PERIODIC;
     d.top_wall = H;
     d.max_neighbors = n * n;
+    d.params.limit_damping = variant == 0;   /* the pair kernels' CLAMP variant, and the other */
     if (variant >= 1 && variant <= 3) {
         d.params.wall_limit_damping = variant == 1;
         d.params.wall_adhesion = true;
@@ -1621,6 +1622,15 @@ static uint64_t vec_run(int variant, int simd)
         unsigned char b[sizeof f];
         f[0] = t->p.fx[i]; f[1] = t->p.fy[i]; f[2] = t->p.fz[i];
         memcpy(b, f, sizeof f);
+        for (k = 0; k < sizeof b; k++) { h ^= b[k]; h *= 1099511628211ull; }
+    }
+    {
+        /* the last step's virial sums: the pressure and the contacts */
+        double v[2];
+        unsigned char b[sizeof v];
+        size_t k;
+        v[0] = ibm_dem_pressure(dem); v[1] = ibm_dem_contacts_per_agent(dem);
+        memcpy(b, v, sizeof v);
         for (k = 0; k < sizeof b; k++) { h ^= b[k]; h *= 1099511628211ull; }
     }
     ibm_dem_destroy(dem);
