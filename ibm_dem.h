@@ -2768,6 +2768,11 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE __mmask8 ibm__dem_walls8(cons
 }
 #endif
 
+/* The eight-agent Verlet pass's software prefetch, in blocks of eight
+   agents ahead: at 1M agents (beyond the caches) its five streams (P, F,
+   x0, y0, z0) ran 35.2-35.4 -> 32.4-32.7 ns per particle-step with 8
+   (4 and 16 about the same); a hint only, the same bits. */
+#define IBM__DEM_ADV_AHEAD 8
 /* Whether the eight-agent passes apply: the walls without Hertz or
    tangential damping (the rest is the same in every scene). */
 static bool ibm__dem_vec_walls(const ibm_dem *dem)
@@ -2787,6 +2792,15 @@ __attribute__((target("avx512f"))) static bool ibm__dem_advance8(ibm_dem *dem, s
         ibm_real *P = dem->P + 8 * i;
         ibm_real *F = dem->F + 4 * i;
         __m512d row[8], c[8], f[4], g[4], dx, dy, dz;
+        if (i + 8 * IBM__DEM_ADV_AHEAD < n8) {
+            /* the streams' lines IBM__DEM_ADV_AHEAD blocks ahead */
+            const size_t a = i + 8 * IBM__DEM_ADV_AHEAD;
+            int q;
+            for (q = 0; q < 8; q++) __builtin_prefetch(dem->P + 8 * (a + (size_t)q), 1, 3);
+            __builtin_prefetch(dem->F + 4 * a, 1, 3); __builtin_prefetch(dem->F + 4 * a + 8, 1, 3);
+            __builtin_prefetch(dem->F + 4 * a + 16, 1, 3); __builtin_prefetch(dem->F + 4 * a + 24, 1, 3);
+            __builtin_prefetch(dem->x0 + a, 0, 3); __builtin_prefetch(dem->y0 + a, 0, 3); __builtin_prefetch(dem->z0 + a, 0, 3);
+        }
         row[0] = _mm512_load_pd(P); row[1] = _mm512_load_pd(P + 8); row[2] = _mm512_load_pd(P + 16); row[3] = _mm512_load_pd(P + 24);
         row[4] = _mm512_load_pd(P + 32); row[5] = _mm512_load_pd(P + 40); row[6] = _mm512_load_pd(P + 48); row[7] = _mm512_load_pd(P + 56);
         ibm__dem_t8x8(row, c);
