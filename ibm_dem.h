@@ -2364,21 +2364,25 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
     out[3] = _mm512_shuffle_f64x2(u3, u7, 0x88); out[7] = _mm512_shuffle_f64x2(u3, u7, 0xDD);
 }
 
-/* The SSE2 kernel without EPS or BOUND (the LAMMPS scene's Hookean
-   contacts) eight list entries at a time with AVX-512 (simd 3): their P
-   lines transposed 8 x 8 (ibm__dem_t8x8), each lane the two-lane kernel's
-   operations in its order (a shift where any lane has one, 0.0 in the
-   others, as there), the pair forces transposed back to (fx, fy, fz, 0)
-   lines and, lane by lane in list order, added to i's sum and subtracted
-   from F_j; the virial's sums lane by lane too. So the same bits. A row's
-   last entries beyond its end run as copies of its first, and their
-   forces go to a dump line. */
-__attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR)
+/* The SSE2 kernel eight list entries at a time with AVX-512 (simd 3):
+   the P lines transposed 8 x 8 (ibm__dem_t8x8), each lane the two-lane
+   kernel's operations in its order (a shift where any lane has one, 0.0 in
+   the others, as there), the pair forces transposed back to (fx, fy, fz,
+   -K_ij) lines and, lane by lane in list order, added to i's sums and
+   subtracted from F_j (F_j's fourth slot: + K_ij exactly, the BOUND sums);
+   i's K and the virial's sums lane by lane too. So the same bits. A row's
+   last entries beyond its end run as copies of its first: they add +0.0
+   to i's sums (which start at +0.0, so they are never -0.0) and write to a
+   dump line. */
+__attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR,
+                                                                              const int EPS, const int BOUND)
 {
-    const ibm_real *P = dem->P;
+    const ibm_real *P = dem->P, *G = dem->G;
     ibm_real *F = dem->F;
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const __m512d kn = _mm512_set1_pd(dem->p.kn), gn = _mm512_set1_pd(dem->p.gamma_n), one = _mm512_set1_pd(1.0), zero = _mm512_setzero_pd();
+    const __m512d mke = _mm512_set1_pd(-dem->p.k_eps), four = _mm512_set1_pd(4.0);
+    const __m512d skin = _mm512_set1_pd(dem->p.skin), ke2 = _mm512_set1_pd(2 * dem->p.k_eps), twov = _mm512_set1_pd(2.0);
     const __m512i lo02 = _mm512_setr_epi64(0, 1, 8, 9, 2, 3, 10, 11), hi46 = _mm512_setr_epi64(4, 5, 12, 13, 6, 7, 14, 15);
     const __m256i jmask = _mm256_set1_epi32((int)IBM__DEM_JMASK), noshift = _mm256_set1_epi32((int)IBM__DEM_NOSHIFT);
     ibm_real shx[9], shy[9];
@@ -2387,19 +2391,21 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
     size_t k, n = dem->n, zf = 0;
     const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
     double vir = 0, cnt = 0;
-    int c;
+    int c, bad = 0;
     for (c = 0; c < 9; c++) {
         shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
         shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
     }
     dumpv[0] = dumpv[1] = _mm256_setzero_pd();
-    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, 0)) {
+    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, BOUND); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, BOUND)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const __m512d xi = _mm512_set1_pd(Pi[0]), yi = _mm512_set1_pd(Pi[1]), zi = _mm512_set1_pd(Pi[2]);
         const __m512d vxi = _mm512_set1_pd(Pi[4]), vyi = _mm512_set1_pd(Pi[5]), vzi = _mm512_set1_pd(Pi[6]);
         const __m512d ri = _mm512_set1_pd(Pi[3]), mi = _mm512_set1_pd(Pi[7]);
+        const __m512d mei = _mm512_set1_pd(EPS ? G[4 * k] : 0);
         __m256d acc = _mm256_setzero_pd();   /* (fx_i, fy_i, fz_i, 0): the two-lane sums, component by component */
+        ibm_real Ki = F[4 * k + 3];          /* BOUND: K_i, added to in list order as the two-lane kernel does */
         uint32_t e, ee = st[k + 1];
         for (e = st[k]; e < ee; e += 8) {
             const unsigned live = ee - e >= 8 ? 0xFFu : (1u << (ee - e)) - 1;
@@ -2407,7 +2413,7 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
             const __m256i w = _mm256_mask_loadu_epi32(_mm256_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
             const __m256i jv = _mm256_and_si256(w, jmask), code = _mm256_srli_epi32(w, 28);
             uint32_t j[8];
-            __m512d row[8], cj[8], delx, dely, delz, rsq, R, in, rr, vnnr, msum, inv, delta, ccel, fxx, fyy, fzz;
+            __m512d row[8], cj[8], delx, dely, delz, rsq, R, in, rr, vnnr, msum, inv, delta, ccel, fxx, fyy, fzz, mej = zero, nkk = zero;
             int l;
             _mm256_storeu_si256((__m256i *)j, jv);
             row[0] = _mm512_load_pd(P + 8 * (size_t)j[0]); row[1] = _mm512_load_pd(P + 8 * (size_t)j[1]);
@@ -2415,6 +2421,7 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
             row[4] = _mm512_load_pd(P + 8 * (size_t)j[4]); row[5] = _mm512_load_pd(P + 8 * (size_t)j[5]);
             row[6] = _mm512_load_pd(P + 8 * (size_t)j[6]); row[7] = _mm512_load_pd(P + 8 * (size_t)j[7]);
             ibm__dem_t8x8(row, cj);
+            if (EPS) mej = _mm512_i32gather_pd(_mm256_slli_epi32(jv, 2), G, 8);   /* G[4 j]: m_eps_j */
             delx = _mm512_sub_pd(xi, cj[0]);
             dely = _mm512_sub_pd(yi, cj[1]);
             delz = _mm512_sub_pd(zi, cj[2]);
@@ -2426,6 +2433,22 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
             R = _mm512_add_pd(ri, cj[3]);
             in = _mm512_maskz_mov_pd(_mm512_cmp_pd_mask(rsq, _mm512_mul_pd(R, R), _CMP_LT_OS), one);
             rr = _mm512_sqrt_pd(rsq);
+            if (BOUND) {
+                /* ibm__dem_od_bound_body's kij: kn (1 + delta+ / d) if delta+ > 0, plus
+                   2 k_eps (m_eps_i + m_eps_j) where a bond can form, delta+ = R - d + skin */
+                const __m512d dplus = _mm512_add_pd(_mm512_sub_pd(R, rr), skin);
+                __m512d kij = _mm512_mul_pd(_mm512_mul_pd(kn, _mm512_add_pd(one, _mm512_div_pd(dplus, rr))),
+                                            _mm512_maskz_mov_pd(_mm512_cmp_pd_mask(zero, dplus, _CMP_LT_OS), one));
+                double kk[8];
+                if (EPS) {
+                    const __m512d inb = _mm512_maskz_mov_pd(_mm512_cmp_pd_mask(rr, _mm512_add_pd(_mm512_mul_pd(twov, R), skin), _CMP_LT_OS), one);
+                    kij = _mm512_add_pd(kij, _mm512_mul_pd(_mm512_mul_pd(ke2, _mm512_add_pd(mei, mej)), inb));
+                }
+                bad |= (int)(_mm512_cmp_pd_mask(rr, zero, _CMP_EQ_OQ) & live);
+                _mm512_storeu_pd(kk, kij);
+                for (l = 0; l < 8; l++) if (live >> l & 1) Ki += kk[l];
+                nkk = _mm512_sub_pd(zero, kij);   /* -K_ij: F_j - (-K_ij) = F_j + K_ij */
+            }
             {
                 const __m512d vr1 = _mm512_sub_pd(vxi, cj[4]), vr2 = _mm512_sub_pd(vyi, cj[5]), vr3 = _mm512_sub_pd(vzi, cj[6]);
                 vnnr = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(vr1, delx), _mm512_mul_pd(vr2, dely)), _mm512_mul_pd(vr3, delz));
@@ -2437,17 +2460,25 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
                                                _mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(in, mi), cj[7]), gn), vnnr)), inv);
             if (CLAMP) ccel = _mm512_max_pd(ccel, zero);
             fxx = _mm512_mul_pd(delx, ccel); fyy = _mm512_mul_pd(dely, ccel); fzz = _mm512_mul_pd(delz, ccel);
+            if (EPS) {
+                /* Eq. 5: ce = -k_eps (m_eps_i + m_eps_j) (d - R) ine / d, left to right */
+                const __m512d ine = _mm512_sub_pd(_mm512_maskz_mov_pd(_mm512_cmp_pd_mask(rsq, _mm512_mul_pd(_mm512_mul_pd(four, R), R), _CMP_LT_OS), one), in);
+                const __m512d ce = _mm512_div_pd(_mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(mke, _mm512_add_pd(mei, mej)), _mm512_sub_pd(rr, R)), ine), rr);
+                fxx = _mm512_add_pd(fxx, _mm512_mul_pd(delx, ce));
+                fyy = _mm512_add_pd(fyy, _mm512_mul_pd(dely, ce));
+                fzz = _mm512_add_pd(fzz, _mm512_mul_pd(delz, ce));
+                ccel = _mm512_add_pd(ccel, ce);
+            }
             {
-                /* lane l's (fx, fy, fz, 0) */
+                /* lane l's (fx, fy, fz, -K_ij) (0 in the fourth without BOUND: F_j's stays as it is) */
                 const __m512d t0 = _mm512_unpacklo_pd(fxx, fyy), t1 = _mm512_unpackhi_pd(fxx, fyy);
-                const __m512d t2 = _mm512_unpacklo_pd(fzz, zero), t3 = _mm512_unpackhi_pd(fzz, zero);
+                const __m512d t2 = _mm512_unpacklo_pd(fzz, nkk), t3 = _mm512_unpackhi_pd(fzz, nkk);
                 const __m512d v02 = _mm512_permutex2var_pd(t0, lo02, t2), v46 = _mm512_permutex2var_pd(t0, hi46, t2);
                 const __m512d v13 = _mm512_permutex2var_pd(t1, lo02, t3), v57 = _mm512_permutex2var_pd(t1, hi46, t3);
-                /* a dead lane adds +0.0 to the sums (never -0.0: they start at +0.0) and writes to the dump */
 #define IBM__DEM_LANE8(l, V) do { \
-                    const __m256d vl = _mm256_maskz_mov_pd((__mmask8)(live >> (l) & 1 ? 0xF : 0), (V)); \
+                    const __m256d vl = (V); \
                     ibm_real *const Fl = live >> (l) & 1 ? F + 4 * (size_t)j[l] : dump; \
-                    acc = _mm256_add_pd(acc, vl); \
+                    acc = _mm256_add_pd(acc, _mm256_maskz_mov_pd((__mmask8)(live >> (l) & 1 ? 0x7 : 0), vl)); \
                     _mm256_store_pd(Fl, _mm256_sub_pd(_mm256_load_pd(Fl), vl)); \
                 } while (0)
                 IBM__DEM_LANE8(0, _mm512_castpd512_pd256(v02)); IBM__DEM_LANE8(1, _mm512_castpd512_pd256(v13));
@@ -2464,9 +2495,11 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
             }
         }
         _mm256_mask_storeu_pd(F + 4 * k, 0x7, _mm256_add_pd(_mm256_load_pd(F + 4 * k), acc));
+        if (BOUND) F[4 * k + 3] = Ki;
     }
     if (VIR) s->contacts = (size_t)cnt;
     s->virial += vir;
+    if (BOUND) s->bound_bad = bad;
 }
 #endif
 
@@ -2501,14 +2534,20 @@ __attribute__((target("avx"))) static void ibm__dem_pairs_avx(ibm_dem *dem, ibm_
 }
 #endif
 #ifdef IBM__DEM_HAVE_AVX512
+#define IBM__DEM_P8_CASE(m) case m: ibm__dem_pairs8(dem, s, ((m) & IBM__DEM_F_CLAMP) != 0, ((m) & IBM__DEM_F_VIR) != 0, \
+                                                ((m) & IBM__DEM_F_EPS) != 0, ((m) & IBM__DEM_F_BOUND) != 0); break;
 __attribute__((target("avx512f,avx512vl"))) static void ibm__dem_pairs512(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
-    const int clamp = (flags & IBM__DEM_F_CLAMP) != 0, vir = (flags & IBM__DEM_F_VIR) != 0;
-    if (clamp && vir) ibm__dem_pairs8(dem, s, 1, 1);
-    else if (clamp) ibm__dem_pairs8(dem, s, 1, 0);
-    else if (vir) ibm__dem_pairs8(dem, s, 0, 1);
-    else ibm__dem_pairs8(dem, s, 0, 0);
+    /* constant flags in each case, as for the two-lane kernel */
+    switch (flags & IBM__DEM_SSE2_FLAGS) {
+    IBM__DEM_P8_CASE(0) IBM__DEM_P8_CASE(2) IBM__DEM_P8_CASE(8) IBM__DEM_P8_CASE(10)
+    IBM__DEM_P8_CASE(16) IBM__DEM_P8_CASE(18) IBM__DEM_P8_CASE(24) IBM__DEM_P8_CASE(26)
+    IBM__DEM_P8_CASE(32) IBM__DEM_P8_CASE(34) IBM__DEM_P8_CASE(40) IBM__DEM_P8_CASE(42)
+    IBM__DEM_P8_CASE(48) IBM__DEM_P8_CASE(50) IBM__DEM_P8_CASE(56)
+    default: ibm__dem_pairs8(dem, s, 1, 1, 1, 1); break;
+    }
 }
+#undef IBM__DEM_P8_CASE
 #endif
 #endif
 
@@ -2518,7 +2557,7 @@ static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm__dem_sums *s, int flags)
 #ifdef IBM__DEM_HAVE_SSE2
     if (dem->simd > 0 && (flags & ~IBM__DEM_SSE2_FLAGS) == 0) {
 #ifdef IBM__DEM_HAVE_AVX512
-        if (dem->simd > 2 && (flags & (IBM__DEM_F_EPS | IBM__DEM_F_BOUND)) == 0) { ibm__dem_pairs512(dem, s, flags); return; }
+        if (dem->simd > 2) { ibm__dem_pairs512(dem, s, flags); return; }
 #endif
 #ifdef IBM__DEM_HAVE_AVX
         if (dem->simd > 1) { ibm__dem_pairs_avx(dem, s, flags); return; }
