@@ -2091,6 +2091,16 @@ enum { IBM__DEM_F_HERTZ = 1, IBM__DEM_F_CLAMP = 2, IBM__DEM_F_TANG = 4, IBM__DEM
 
 typedef struct ibm__dem_sums { double virial; size_t contacts; int bound_bad; } ibm__dem_sums;
 
+/* The periodic images' shifts by image code (sx + 1) + 3 (sy + 1): x - shift is the image's x */
+static void ibm__dem_shifts(const ibm_dem *dem, ibm_real shx[9], ibm_real shy[9])
+{
+    int c;
+    for (c = 0; c < 9; c++) {
+        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
+        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
+    }
+}
+
 /* The kernels zero F as they go instead of in a pass of their own: before
    row k, the slots up to k + zahead (the furthest candidate of any row lies
    at most zahead slots after it, periodic images included). Every write to
@@ -2141,11 +2151,7 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
     size_t k, n = dem->n, contacts = 0, zf = 0;
     const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
     double vir = 0;
-    int c;
-    for (c = 0; c < 9; c++) {
-        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
-        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
-    }
+    ibm__dem_shifts(dem, shx, shy);
     /* row k is slot k (packed state): i = k, j a slot; F zeroed ahead of the rows */
     for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, 0)) {
         IBM__DEM_PREFETCH_ROW(k);
@@ -2232,11 +2238,8 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     size_t k, n = dem->n, zf = 0;
     const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
     double vir = 0, cnt = 0;
-    int c, bad = 0;
-    for (c = 0; c < 9; c++) {
-        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
-        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
-    }
+    int bad = 0;
+    ibm__dem_shifts(dem, shx, shy);
     /* F zeroed ahead of the rows (ibm__dem_zero_ahead; with BOUND its K slot too) */
     for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, BOUND); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, BOUND)) {
         IBM__DEM_PREFETCH_ROW(k);
@@ -2391,11 +2394,8 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
     size_t k, n = dem->n, zf = 0;
     const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
     double vir = 0, cnt = 0;
-    int c, bad = 0;
-    for (c = 0; c < 9; c++) {
-        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
-        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
-    }
+    int bad = 0;
+    ibm__dem_shifts(dem, shx, shy);
     dumpv[0] = dumpv[1] = _mm256_setzero_pd();
     for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, BOUND); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, BOUND)) {
         IBM__DEM_PREFETCH_ROW(k);
@@ -2504,23 +2504,24 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
 #endif
 
 /* The SSE2 kernel's variants (CLAMP, VIR, EPS; no HERTZ, no TANG) by flags:
-   one switch for both encodings (inlined into the AVX-encoded copy below). */
+   one switch for both encodings (inlined into the AVX-encoded copy below)
+   and for the eight-lane kernel. */
 #define IBM__DEM_SSE2_FLAGS (IBM__DEM_F_CLAMP | IBM__DEM_F_VIR | IBM__DEM_F_EPS | IBM__DEM_F_BOUND)
-#define IBM__DEM_SSE2_CASE(m) case m: ibm__dem_pairs_sse2(dem, s, ((m) & IBM__DEM_F_CLAMP) != 0, ((m) & IBM__DEM_F_VIR) != 0, \
-                                                      ((m) & IBM__DEM_F_EPS) != 0, ((m) & IBM__DEM_F_BOUND) != 0); break;
+/* a switch over the variants, each case a call of the kernel K with constant flags */
+#define IBM__DEM_VCASE(K, m) case m: K(dem, s, ((m) & IBM__DEM_F_CLAMP) != 0, ((m) & IBM__DEM_F_VIR) != 0, \
+                                       ((m) & IBM__DEM_F_EPS) != 0, ((m) & IBM__DEM_F_BOUND) != 0); break;
+#define IBM__DEM_VARIANTS(K) switch (flags & IBM__DEM_SSE2_FLAGS) { \
+    IBM__DEM_VCASE(K, 0) IBM__DEM_VCASE(K, 2) IBM__DEM_VCASE(K, 8) IBM__DEM_VCASE(K, 10) \
+    IBM__DEM_VCASE(K, 16) IBM__DEM_VCASE(K, 18) IBM__DEM_VCASE(K, 24) IBM__DEM_VCASE(K, 26) \
+    IBM__DEM_VCASE(K, 32) IBM__DEM_VCASE(K, 34) IBM__DEM_VCASE(K, 40) IBM__DEM_VCASE(K, 42) \
+    IBM__DEM_VCASE(K, 48) IBM__DEM_VCASE(K, 50) IBM__DEM_VCASE(K, 56) \
+    default: K(dem, s, 1, 1, 1, 1); break; }
 IBM__DEM_INLINE void ibm__dem_pairs_sse2_flags(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
     /* constant flags in each case, so that each variant is a loop without the
        terms it does not need and without the flags' registers */
-    switch (flags & IBM__DEM_SSE2_FLAGS) {
-    IBM__DEM_SSE2_CASE(0) IBM__DEM_SSE2_CASE(2) IBM__DEM_SSE2_CASE(8) IBM__DEM_SSE2_CASE(10)
-    IBM__DEM_SSE2_CASE(16) IBM__DEM_SSE2_CASE(18) IBM__DEM_SSE2_CASE(24) IBM__DEM_SSE2_CASE(26)
-    IBM__DEM_SSE2_CASE(32) IBM__DEM_SSE2_CASE(34) IBM__DEM_SSE2_CASE(40) IBM__DEM_SSE2_CASE(42)
-    IBM__DEM_SSE2_CASE(48) IBM__DEM_SSE2_CASE(50) IBM__DEM_SSE2_CASE(56)
-    default: ibm__dem_pairs_sse2(dem, s, 1, 1, 1, 1); break;
-    }
+    IBM__DEM_VARIANTS(ibm__dem_pairs_sse2)
 }
-#undef IBM__DEM_SSE2_CASE
 
 #ifdef IBM__DEM_HAVE_AVX
 /* The same two-lane kernels compiled with the VEX (AVX) encoding: the
@@ -2534,21 +2535,13 @@ __attribute__((target("avx"))) static void ibm__dem_pairs_avx(ibm_dem *dem, ibm_
 }
 #endif
 #ifdef IBM__DEM_HAVE_AVX512
-#define IBM__DEM_P8_CASE(m) case m: ibm__dem_pairs8(dem, s, ((m) & IBM__DEM_F_CLAMP) != 0, ((m) & IBM__DEM_F_VIR) != 0, \
-                                                ((m) & IBM__DEM_F_EPS) != 0, ((m) & IBM__DEM_F_BOUND) != 0); break;
 __attribute__((target("avx512f,avx512vl"))) static void ibm__dem_pairs512(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
-    /* constant flags in each case, as for the two-lane kernel */
-    switch (flags & IBM__DEM_SSE2_FLAGS) {
-    IBM__DEM_P8_CASE(0) IBM__DEM_P8_CASE(2) IBM__DEM_P8_CASE(8) IBM__DEM_P8_CASE(10)
-    IBM__DEM_P8_CASE(16) IBM__DEM_P8_CASE(18) IBM__DEM_P8_CASE(24) IBM__DEM_P8_CASE(26)
-    IBM__DEM_P8_CASE(32) IBM__DEM_P8_CASE(34) IBM__DEM_P8_CASE(40) IBM__DEM_P8_CASE(42)
-    IBM__DEM_P8_CASE(48) IBM__DEM_P8_CASE(50) IBM__DEM_P8_CASE(56)
-    default: ibm__dem_pairs8(dem, s, 1, 1, 1, 1); break;
-    }
+    IBM__DEM_VARIANTS(ibm__dem_pairs8)   /* as for the two-lane kernel */
 }
-#undef IBM__DEM_P8_CASE
 #endif
+#undef IBM__DEM_VARIANTS
+#undef IBM__DEM_VCASE
 #endif
 
 #define IBM__DEM_CASE(m) case m: ibm__dem_pairs(dem, s, (m) & 1, ((m) >> 1) & 1, ((m) >> 2) & 1, ((m) >> 3) & 1, ((m) >> 4) & 1); break;
@@ -2984,12 +2977,8 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
     const bool hertz = dem->p.hertz;
     ibm_real *K = dem->F + 3, shx[9], shy[9];   /* K_i in F's fourth slot, as the fused kernel leaves it */
     size_t k;
-    int c;
     IBM_ASSERT(dem->packed && dem->nb_slot && dem->list_valid);
-    for (c = 0; c < 9; c++) {
-        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
-        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
-    }
+    ibm__dem_shifts(dem, shx, shy);
     for (k = 0; k < n; k++) K[4 * (size_t)k] = 0;
     for (k = 0; k < n; k++) {
         const ibm_real *Pi = P + 8 * k;
@@ -3955,12 +3944,8 @@ static void ibm__dem_components_packed(ibm_dem *dem)
     IBM_ASSERT(dem->packed && dem->nb_slot && dem->list_valid);
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     ibm_real shx[9], shy[9];
-    int c;
-    for (c = 0; c < 9; c++) {
-        /* the shifts of ibm__dem_components: -lx, 0, +lx by code % 3 (subtracting lx is adding -lx, exactly) */
-        shx[c] = c % 3 == 0 ? -dem->lx : c % 3 == 2 ? dem->lx : 0;
-        shy[c] = c / 3 == 0 ? -dem->ly : c / 3 == 2 ? dem->ly : 0;
-    }
+    /* the shifts of ibm__dem_components: -lx, 0, +lx by code % 3 (subtracting lx is adding -lx, exactly) */
+    ibm__dem_shifts(dem, shx, shy);
     const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
     for (k = 0; k <= n; k++) us[k] = (uint32_t)k;
     for (k = 0; k < n; k++) {
