@@ -2475,10 +2475,11 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
                 const __m512d t2 = _mm512_unpacklo_pd(fzz, nkk), t3 = _mm512_unpackhi_pd(fzz, nkk);
                 const __m512d v02 = _mm512_permutex2var_pd(t0, lo02, t2), v46 = _mm512_permutex2var_pd(t0, hi46, t2);
                 const __m512d v13 = _mm512_permutex2var_pd(t1, lo02, t3), v57 = _mm512_permutex2var_pd(t1, hi46, t3);
+                /* (acc's fourth slot, -sum K_ij, is never stored) */
 #define IBM__DEM_LANE8(l, V) do { \
-                    const __m256d vl = (V); \
+                    const __m256d vl = _mm256_maskz_mov_pd((__mmask8)(live >> (l) & 1 ? 0xF : 0), (V)); \
                     ibm_real *const Fl = live >> (l) & 1 ? F + 4 * (size_t)j[l] : dump; \
-                    acc = _mm256_add_pd(acc, _mm256_maskz_mov_pd((__mmask8)(live >> (l) & 1 ? 0x7 : 0), vl)); \
+                    acc = _mm256_add_pd(acc, vl); \
                     _mm256_store_pd(Fl, _mm256_sub_pd(_mm256_load_pd(Fl), vl)); \
                 } while (0)
                 IBM__DEM_LANE8(0, _mm512_castpd512_pd256(v02)); IBM__DEM_LANE8(1, _mm512_castpd512_pd256(v13));
@@ -2537,6 +2538,16 @@ __attribute__((target("avx"))) static void ibm__dem_pairs_avx(ibm_dem *dem, ibm_
 #ifdef IBM__DEM_HAVE_AVX512
 __attribute__((target("avx512f,avx512vl"))) static void ibm__dem_pairs512(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
+    const int clamp = (flags & IBM__DEM_F_CLAMP) != 0, vir = (flags & IBM__DEM_F_VIR) != 0;
+    /* the LAMMPS scene's variants by ifs: in the switch below they ran 1.08x
+       slower (the same instructions, as far as we could see; gcc 12) */
+    if ((flags & (IBM__DEM_F_EPS | IBM__DEM_F_BOUND)) == 0) {
+        if (clamp && vir) ibm__dem_pairs8(dem, s, 1, 1, 0, 0);
+        else if (clamp) ibm__dem_pairs8(dem, s, 1, 0, 0, 0);
+        else if (vir) ibm__dem_pairs8(dem, s, 0, 1, 0, 0);
+        else ibm__dem_pairs8(dem, s, 0, 0, 0, 0);
+        return;
+    }
     IBM__DEM_VARIANTS(ibm__dem_pairs8)   /* as for the two-lane kernel */
 }
 #endif
