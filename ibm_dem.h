@@ -56,8 +56,9 @@
        IBM_DEM_IMPL         compile this header's implementation (implied by
                             IBM_IMPLEMENTATION).
        IBM_DEM_NO_AVX       no AVX-encoded copy of the SSE2 pair kernel and
-                            list build (and so no AVX-512 scan either).
-       IBM_DEM_NO_AVX512    no AVX-512 copy of the dense cells' list scan.
+                            list build (and so no AVX-512 kernels either).
+       IBM_DEM_NO_AVX512    no AVX-512 kernels (the eight-lane pair kernel,
+                            Verlet pass and list scans).
 
    THE BOX
        x and y are each IBM_DEM_PERIODIC (default, lengths lx, ly),
@@ -312,8 +313,9 @@
        pair kernel (Hookean, with or without EPS) and the list build are
        also compiled in AVX encoding and chosen at run time where the CPU has
        AVX (GCC/clang on x86-64; IBM_DEM_NO_AVX turns it off), and where it
-       has AVX-512 the dense cells' list scan runs eight candidates at a
-       time (IBM_DEM_NO_AVX512 turns it off; ibm_dem.simd shows the choice);
+       has AVX-512 the pair kernel runs eight list entries at a time, the
+       Verlet pass eight agents and the list scans eight candidates
+       (IBM_DEM_NO_AVX512 turns them off; ibm_dem.simd shows the choice);
        scalar, SSE2, AVX and AVX-512 give the same lists and bits (tested),
        and so do the kernels with and without their
        software prefetch (ibm_dem.prefetch), and the list builds with and
@@ -467,7 +469,8 @@ typedef struct ibm_dem {
     bool substratum;
     int eps_group;
     int simd;                 /* 0 scalar pair kernel, 1 SSE2, 2 SSE2 in AVX encoding (and the list build), 3 as 2 with
-                                 the dense cells' list scan in AVX-512; chosen at create by the CPU (all give the same bits) */
+                                 the AVX-512 kernels (pair kernel, Verlet pass, list scans); chosen at create by the CPU
+                                 (all give the same bits) */
     int prefetch;             /* 1: the pair kernels prefetch the slots ahead (a hint: the same bits) */
     int trim;                 /* the list build trims the columns of dense cells to each agent's reach (the same list):
                                  1 where the columns are long (default), 2 everywhere, 0 nowhere */
@@ -637,12 +640,14 @@ IBM_API ibm_result ibm_dem_snapshot(void *dem, ibm_snapshot *s);
    AVX-encoded copy chosen at run time (section 6); IBM_DEM_NO_AVX disables it */
 #if (defined(__GNUC__) || defined(__clang__)) && defined(__x86_64__) && !defined(__AVX__) && !defined(IBM_DEM_NO_AVX)
 #define IBM__DEM_HAVE_AVX 1
-/* and an eight-lane AVX-512 copy of the dense cells' candidate scan
-   (section 5); IBM_DEM_NO_AVX512 disables it */
-#ifndef IBM_DEM_NO_AVX512
+#endif
+/* and, chosen at run time too where the CPU has AVX-512 (also when the
+   rest is compiled for AVX, -march=native), the eight-lane kernels: the
+   pair kernel, the Verlet pass and the list scans (sections 5-7);
+   IBM_DEM_NO_AVX512 disables them */
+#if (defined(__GNUC__) || defined(__clang__)) && defined(__x86_64__) && !defined(IBM_DEM_NO_AVX) && !defined(IBM_DEM_NO_AVX512)
 #define IBM__DEM_HAVE_AVX512 1
 #include <immintrin.h>
-#endif
 #endif
 /* list entries past the last one that the scans may write (and drop) */
 #define IBM__DEM_NB_SLACK 8
@@ -897,7 +902,7 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
 #if defined(__SSE2__) || defined(_M_X64)
     out->simd = 1;
 #endif
-#ifdef IBM__DEM_HAVE_AVX
+#if defined(IBM__DEM_HAVE_AVX) || defined(IBM__DEM_HAVE_AVX512)
     __builtin_cpu_init();
     if (__builtin_cpu_supports("avx")) out->simd = 2;
 #endif

@@ -320,7 +320,7 @@ int main(int argc, char **argv)
         fflush(stdout);
     }
     if (!loop_time && simd >= 0)
-        printf("pair kernel used: %s\n", simd == 3 ? "SSE2 in AVX encoding, with the dense cells' list scan in AVX-512 (chosen at run time, same bits)"
+        printf("pair kernel used: %s\n", simd == 3 ? "eight-lane AVX-512, with the Verlet pass and the list scans eight at a time (chosen at run time, same bits)"
                                           : simd == 2 ? "SSE2 in AVX encoding (chosen at run time, same bits)" : simd == 1 ? "SSE2" : "scalar");
     if (!loop_time)
         printf("LAMMPS (README): KE/particle at step 100 6.3120604 / 6.3083303 / 6.3218116, at 1000 0.15498901 / 0.14597778 / 0.15035145;\n"
