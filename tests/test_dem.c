@@ -1568,7 +1568,8 @@ static uint64_t fire_run(int fire, double shear, int simd, ibm_dem_report *rep)
    variant 0: velocity Verlet; 1: the same with the walls' limit_damping and
    EPS (every third agent a carrier, wall adhesion on); 2: overdamped with
    EPS, wall adhesion and shear flow; 3: overdamped with the displacement
-   cap; 4: variant 0 until a list build fails (the step undone). Returns
+   cap; 4: variant 0 until a list build fails (the step undone); 5:
+   variant 0 with x open (the leavers removed, the stencil cut). Returns
    the hash of the state, the forces and the last virial's sums. */
 static uint64_t vec_run(int variant, int simd)
 {
@@ -1580,6 +1581,7 @@ static uint64_t vec_run(int variant, int simd)
     uint64_t h;
     size_t i;
     d.bx = d.by = IBM_DEM_PERIODIC;
+    if (variant == 5) d.bx = IBM_DEM_OPEN;   /* agents leave through x and are removed */
     d.top_wall = H;
     d.max_neighbors = n * n;
     d.params.limit_damping = variant == 0;   /* the pair kernels' CLAMP variant, and the other */
@@ -1615,8 +1617,9 @@ static uint64_t vec_run(int variant, int simd)
     } else {
         assert_int_equal(ibm_dem_steps(dem, &t->p, 300, NULL), IBM_OK);
     }
+    if (variant == 5) assert_true(t->p.count < n);   /* some left */
     h = pool_hash(&t->p);
-    for (i = 0; i < n; i++) {
+    for (i = 0; i < t->p.count; i++) {
         double f[3];
         size_t k;
         unsigned char b[sizeof f];
@@ -1646,7 +1649,7 @@ static void test_eight_agent_passes_same_bits(void **state)
 {
     int v;
     (void)state;
-    for (v = 0; v < 5; v++) {
+    for (v = 0; v < 6; v++) {
         const uint64_t h3 = vec_run(v, -1), h2 = vec_run(v, 2);
         assert_true(h3 == h2);
     }
