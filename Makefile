@@ -125,6 +125,8 @@ check:
 	@set -e; mkdir -p $(BUILD)/check; for cc in $(CHECK_CCS); do \
 	  echo "check: $$cc all headers in one unit"; \
 	  $$cc $(BASE) -Werror -O1 tests/check/all.c -o $(BUILD)/check/all_$$cc $(LDLIBS); ./$(BUILD)/check/all_$$cc; \
+	  for simd in IBM_DEM_NO_AVX512 IBM_DEM_NO_AVX; do echo "check: $$cc all headers with -D$$simd"; \
+	    $$cc $(BASE) -Werror -O1 -D$$simd tests/check/all.c -o $(BUILD)/check/all_$${cc}_$$simd $(LDLIBS); ./$(BUILD)/check/all_$${cc}_$$simd; done; \
 	  echo "check: $$cc declarations and implementation in two units"; \
 	  $$cc $(BASE) -Werror -O1 tests/check/decl.c tests/check/impl.c -o $(BUILD)/check/split_$$cc $(LDLIBS); ./$(BUILD)/check/split_$$cc; \
 	  echo "check: $$cc IBM_STATIC in two units of one program"; \

@@ -1595,9 +1595,9 @@ ibm__dem_scan_agent512(const ibm__dem_cand *C, const uint32_t *tq, const uint32_
    entry (slot | tag). Each agent of the cell then scans them from the slot
    after its own to the end, eight at a time, instead of 14 cells of about 3
    candidates each (the LAMMPS scene) two at a time. */
+#ifdef IBM__DEM_HAVE_AVX512
 typedef struct ibm__dem_sbuf { ibm_real *x, *y, *z, *r, *f, *sx, *sy; uint32_t *ent; size_t cap; } ibm__dem_sbuf;
 
-#ifdef IBM__DEM_HAVE_AVX512
 /* Entries q..qe-1 of a cell's copy (ibm__dem_sbuf) scanned for agent i:
    each lane the operations of ibm__dem_scan and ibm__dem_scan_eps (ddx =
    (x_i - x_j) + shift, the range f R + skin with f = 2 when i carries EPS),
@@ -1625,9 +1625,7 @@ ibm__dem_scan_sbuf512(const ibm__dem_sbuf *B, uint32_t q, uint32_t qe, ibm_real 
     }
     return e;
 }
-#endif
 
-#ifdef IBM__DEM_HAVE_AVX512
 /* A cell's copy (ibm__dem_sbuf) from the candidate arrays C (ibm__dem_cand):
    the ns stencil cells' ranges qs[a]..qe[a] in order, eight at a time; the
    number of entries, or 0 if they do not fit (the cell then scans as
@@ -1816,7 +1814,9 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
     bool any_eps;
     ibm_real cut, wx, wy, izc, fmax_all, rmax_all;
     ibm__dem_cand cand;
+#ifdef IBM__DEM_HAVE_AVX512
     ibm__dem_sbuf sb;
+#endif
     if (!dem->packed) { dem->list_valid = false; ibm__dem_pack(dem, pool); }
     if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k] = ibm__dem_wrap(dem->P[8 * k], dem->lx);
     if (dem->by == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k + 1] = ibm__dem_wrap(dem->P[8 * k + 1], dem->ly);
@@ -1871,8 +1871,8 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         }
         cand.x = c; cand.y = c + n; cand.z = c + 2 * n; cand.r = c + 3 * n; cand.f = c + 4 * n;
     }
-    memset(&sb, 0, sizeof sb);
 #ifdef IBM__DEM_HAVE_AVX512
+    memset(&sb, 0, sizeof sb);
     if (m == 1 && dem->simd > 2) {
         /* P2 holds 8 n reals: the candidate arrays take 5 n, the copy's
            seven arrays of cap and its entries the other 3 n */
@@ -1889,7 +1889,9 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0, hi0 = 0, col[14], tq[14], tqe[14];
         ibm_real shx[14], shy[14], bxl[14], bxr[14], byl[14], byr[14];
         int ns = 0, a, t, zlo = 0, zhi = 0;
+#ifdef IBM__DEM_HAVE_AVX512
         size_t sb_len = 0;   /* the cell's candidates in sb (cell_m 1, AVX-512), else 0 */
+#endif
         bool trim_cell;
         uint32_t p;
         qs[0] = qe[0] = 0;   /* always set below (the own cell is stencil cell 0); for the compiler */
@@ -2394,14 +2396,13 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
     const __m512i lo02 = _mm512_setr_epi64(0, 1, 8, 9, 2, 3, 10, 11), hi46 = _mm512_setr_epi64(4, 5, 12, 13, 6, 7, 14, 15);
     const __m256i jmask = _mm256_set1_epi32((int)IBM__DEM_JMASK), noshift = _mm256_set1_epi32((int)IBM__DEM_NOSHIFT);
     ibm_real shx[9], shy[9];
-    __m256d dumpv[2];   /* the dead lanes' F line */
-    ibm_real *const dump = (ibm_real *)dumpv;
+    __m256d dumpv = _mm256_setzero_pd();   /* the dead lanes' F line */
+    ibm_real *const dump = (ibm_real *)&dumpv;
     size_t k, n = dem->n, zf = 0;
     const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
     double vir = 0, cnt = 0;
     int bad = 0;
     ibm__dem_shifts(dem, shx, shy);
-    dumpv[0] = dumpv[1] = _mm256_setzero_pd();
     for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, BOUND); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, BOUND)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
@@ -2410,7 +2411,7 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
         const __m512d ri = _mm512_set1_pd(Pi[3]), mi = _mm512_set1_pd(Pi[7]);
         const __m512d mei = _mm512_set1_pd(EPS ? G[4 * k] : 0);
         __m256d acc = _mm256_setzero_pd();   /* (fx_i, fy_i, fz_i, 0): the two-lane sums, component by component */
-        ibm_real Ki = F[4 * k + 3];          /* BOUND: K_i, added to in list order as the two-lane kernel does */
+        ibm_real Ki = BOUND ? F[4 * k + 3] : 0;   /* K_i, added to in list order as the two-lane kernel does */
         uint32_t e, ee = st[k + 1];
         for (e = st[k]; e < ee; e += 8) {
             const unsigned live = ee - e >= 8 ? 0xFFu : (1u << (ee - e)) - 1;
@@ -2821,14 +2822,15 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE __mmask8 ibm__dem_walls8(cons
    x0, y0, z0) ran 35.2-35.4 -> 32.4-32.7 ns per particle-step with 8
    (4 and 16 about the same); a hint only, the same bits. */
 #define IBM__DEM_ADV_AHEAD 8
-/* Whether the eight-agent passes apply: the walls without Hertz or
+
+#ifdef IBM__DEM_HAVE_AVX512
+/* Whether the eight-agent pass applies: the walls without Hertz or
    tangential damping (the rest is the same in every scene). */
 static bool ibm__dem_vec_walls(const ibm_dem *dem)
 {
     return dem->simd > 2 && !dem->p.hertz && !(dem->p.gamma_t > 0);
 }
 
-#ifdef IBM__DEM_HAVE_AVX512
 /* ibm__dem_advance_k without drag or the cap, agents 0..n8-1 (n8 a
    multiple of 8), eight at a time: whether one moved beyond skin / 2. */
 __attribute__((target("avx512f"))) static bool ibm__dem_advance8(ibm_dem *dem, size_t n8, const int PEND, const int WALLS)

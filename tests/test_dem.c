@@ -1644,7 +1644,8 @@ static uint64_t vec_run(int variant, int simd)
 /* Where the CPU has AVX-512 (simd 3), the velocity-Verlet pass runs eight
    agents at a time and sparse cells' list scans eight candidates at a
    time: the same bits as the two-lane and scalar code (simd 2), in each
-   variant of vec_run (the overdamped ones check the scans). */
+   variant of vec_run (the overdamped ones check the scans). On a CPU
+   without AVX-512 both runs take the same path, and this compares nothing. */
 static void test_eight_agent_passes_same_bits(void **state)
 {
     int v;
