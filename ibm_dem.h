@@ -474,6 +474,8 @@ typedef struct ibm_dem {
     int prefetch;             /* 1: the pair kernels prefetch the slots ahead (a hint: the same bits) */
     int trim;                 /* the list build trims the columns of dense cells to each agent's reach (the same list):
                                  1 where the columns are long (default), 2 everywhere, 0 nowhere */
+    size_t strip_agents;      /* the cell order's strips (ibm__dem_col): a strip's y-row of cells holds about this many
+                                 agents at most (IBM__DEM_STRIP_AGENTS; sparse cells only) */
     size_t capacity, max_neighbors, max_cells;
     ibm_logger log;
     ibm_dem_detach_fn on_detach;
@@ -493,6 +495,7 @@ typedef struct ibm_dem {
     size_t n_pairs;           /* entries in the list */
     ibm_real cell_size;       /* the cut / cell_m (the cells' width where not periodic) */
     int ncx, ncy, ncz;
+    int strip_w;              /* cells in x per strip of the cell order (ncx: one strip; ibm__dem_col) */
     int cell_m;               /* cells per interaction range plus skin: 1, or 2 (stencil +-2) for dense cells */
     ibm_real ox, oy, oz;      /* origin of the cell grid */
     bool list_valid;
@@ -752,6 +755,10 @@ static size_t ibm__dem_neighbors_of(const ibm_dem_desc *d)
     return d->max_neighbors ? d->max_neighbors : 16u * d->capacity;
 }
 
+/* The most agents a y-row of a strip of the cell order holds (about), the
+   strips' window of P and F lines 1024 x 96 bytes: ibm__dem_strip_width */
+#define IBM__DEM_STRIP_AGENTS 1024
+
 static size_t ibm__dem_cells_of(const ibm_dem_desc *d)
 {
     return d->max_cells ? d->max_cells : 2u * d->capacity + 4096u;
@@ -899,6 +906,7 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
     out->alloc_ctx = d->alloc_ctx;
     out->prefetch = 1;
     out->trim = 1;
+    out->strip_agents = IBM__DEM_STRIP_AGENTS;
 #if defined(__SSE2__) || defined(_M_X64)
     out->simd = 1;
 #endif
@@ -1326,6 +1334,37 @@ static int ibm__dem_ci(ibm_real x, ibm_real o, ibm_real inv, int n)
     return (int)c;   /* c >= 0: the truncation is the floor */
 }
 
+/* The column (cx, cy)'s place in the cell order: x cut into strips of
+   strip_w cells, each strip's columns y-row by y-row (x fastest); the cell
+   (cx, cy, cz) is cz + ncz col (z fastest). With one strip this is
+   cx + ncx cy. */
+static uint32_t ibm__dem_col(const ibm_dem *dem, int cx, int cy)
+{
+    const int x0 = cx - cx % dem->strip_w, ws = dem->ncx - x0 < dem->strip_w ? dem->ncx - x0 : dem->strip_w;
+    return (uint32_t)x0 * (uint32_t)dem->ncy + (uint32_t)cy * (uint32_t)ws + (uint32_t)(cx - x0);
+}
+
+/* The cell order in strips of x (ibm__dem_col). The pair kernel reads, for
+   the rows of a y-row of cells, the P and F lines of the next y-row (the
+   dy = +1 neighbours): a window of a whole y-row, which in the 1M LAMMPS
+   scene (283 x 177 x 7 cells, 5,650 agents a y-row) is 540 kB of P and F
+   lines, half the L2, and the pass's other streams evict some of it before
+   the rows after reach it. In strips of W cells in x, taken one after the
+   other, the window is a strip's y-row. Strips as wide as they can be with
+   at most strip_agents agents in a y-row (on average): the LAMMPS scene's
+   10k box (588 agents a y-row) keeps one strip (and its bits), 100k has two
+   of 35 cells, 1M six of 48 (the last 43), a window of about 100 kB. The
+   price: the agents of a strip's first and last columns also pair with the
+   neighbouring strip's, whose lines are then far from the window (2 / W of
+   the agents). Dense cells (cell_m 2: the biofilms) keep one strip. */
+static int ibm__dem_strip_width(const ibm_dem *dem, size_t n)
+{
+    const double per_row = (double)n / dem->ncy;
+    const double strips = ceil(per_row / (double)(dem->strip_agents > 0 ? dem->strip_agents : 1));
+    const double w = ceil(dem->ncx / (strips > 1 ? strips : 1));
+    return w < 1 ? 1 : (int)w;
+}
+
 /* Largest pair range: contacts R (1 + slack), EPS bonds 2 R; the largest
    radius, and whether some agent carries EPS (the factor is then 2: the
    slack is below 1). */
@@ -1389,6 +1428,7 @@ static ibm_result ibm__dem_grid(ibm_dem *dem, const ibm_pool *pool, ibm_real cut
             dem->ncx = (int)nx; dem->ncy = (int)ny; dem->ncz = (int)nz;
             dem->cell_size = cs;
             dem->cell_m = 1;
+            dem->strip_w = ibm__dem_strip_width(dem, n);
             /* Dense cells (8 agents or more on average, as in an EPS-rich
                biofilm, whose cells are 2 x 2 r_max + skin for the bonds
                while most pairs reach much less): cells of half the width
@@ -1408,6 +1448,7 @@ static ibm_result ibm__dem_grid(ibm_dem *dem, const ibm_pool *pool, ibm_real cut
                     dem->ncx = (int)fx; dem->ncy = (int)fy; dem->ncz = (int)fz;
                     dem->cell_size = cs / 2;
                     dem->cell_m = 2;
+                    dem->strip_w = dem->ncx;
                 }
             }
             return IBM_OK;
@@ -1433,7 +1474,7 @@ static void ibm__dem_bin(ibm_dem *dem, const ibm_pool *pool)
         int cx = ibm__dem_ci(q[0], dem->ox, ix, dem->ncx);
         int cy = ibm__dem_ci(q[1], dem->oy, iy, dem->ncy);
         int cz = ibm__dem_ci(q[2], dem->oz, iz, dem->ncz);
-        uint32_t cc = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy));
+        uint32_t cc = (uint32_t)cz + (uint32_t)dem->ncz * ibm__dem_col(dem, cx, cy);
         dem->cell[i] = cc;
         start[cc]++;
     }
@@ -1809,7 +1850,7 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
     static const int stx[14] = { 0, -1, 0, 1, -1, 0, 1, -1, 0, 1, -1, 0, 1, 1 };
     static const int sty[14] = { 0, -1, -1, -1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0 };
     static const int stz[14] = { 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0 };
-    int cx, cy, cz, m;
+    int cx, cy, cz, m, sx0;
     size_t zahead = 0, zreach = 0;
     bool any_eps;
     ibm_real cut, wx, wy, izc, fmax_all, rmax_all;
@@ -1883,9 +1924,11 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         sb.ent = (uint32_t *)(c + 7 * sb.cap);
     }
 #endif
+    for (sx0 = 0; sx0 < dem->ncx; sx0 += dem->strip_w)
     for (cy = 0; cy < dem->ncy; cy++)
-    for (cx = 0; cx < dem->ncx; cx++)
+    for (cx = sx0; cx < dem->ncx && cx < sx0 + dem->strip_w; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
+        bool near[14];
         uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0, hi0 = 0, col[14], tq[14], tqe[14];
         ibm_real shx[14], shy[14], bxl[14], bxr[14], byl[14], byr[14];
         int ns = 0, a, t, zlo = 0, zhi = 0;
@@ -1909,11 +1952,12 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
                     if (dem->by != IBM_DEM_PERIODIC) continue;
                     if (ny < 0) { ny += dem->ncy; sy = 1; } else { ny -= dem->ncy; sy = -1; }
                 }
-                sc = (uint32_t)(nz + dem->ncz * (nx + dem->ncx * ny));
+                sc = (uint32_t)nz + (uint32_t)dem->ncz * ibm__dem_col(dem, nx, ny);
                 qs[ns] = dem->cell_start[sc]; qe[ns] = dem->cell_start[sc + 1];
                 /* empty neighbour cells are left out (the own cell stays first) */
                 if (t > 0 && qs[ns] == qe[ns]) continue;
                 code[ns] = (uint32_t)((sx + 1) + 3 * (sy + 1));
+                near[ns] = nx / dem->strip_w == cx / dem->strip_w;
                 ns++;
             }
             own_end = qe[0];
@@ -1923,13 +1967,14 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
                ranges as for cell_m 1: the own column from the own cell up
                (a == 0), then the half (dy, dx) > 0 in lexicographic order:
                dx = 1, 2 at dy = 0, all dx at dy = 1, 2. */
-            const uint32_t own = (uint32_t)(cz + dem->ncz * (cx + dem->ncx * cy));
+            const uint32_t own = (uint32_t)cz + (uint32_t)dem->ncz * ibm__dem_col(dem, cx, cy);
             int ddx, ddy;
             zlo = cz - m < 0 ? 0 : cz - m; zhi = cz + m >= dem->ncz ? dem->ncz - 1 : cz + m;
             qs[0] = dem->cell_start[own];
             own_end = dem->cell_start[own + 1];
             qe[0] = dem->cell_start[own + (uint32_t)(zhi - cz) + 1];
             code[0] = IBM__DEM_NOSHIFT;
+            near[0] = true;
             col[0] = own - (uint32_t)cz;
             bxl[0] = byl[0] = -HUGE_VAL; bxr[0] = byr[0] = HUGE_VAL;   /* the own column: no horizontal distance */
             ns = 1;
@@ -1945,11 +1990,12 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
                     if (dem->by != IBM_DEM_PERIODIC) continue;
                     ny -= dem->ncy; sy = -1;
                 }
-                c0 = (uint32_t)(dem->ncz * (nx + dem->ncx * ny));
+                c0 = (uint32_t)dem->ncz * ibm__dem_col(dem, nx, ny);
                 qs[ns] = dem->cell_start[c0 + (uint32_t)zlo]; qe[ns] = dem->cell_start[c0 + (uint32_t)zhi + 1];
                 if (qs[ns] == qe[ns]) continue;
                 code[ns] = (uint32_t)((sx + 1) + 3 * (sy + 1));
                 col[ns] = c0;
+                near[ns] = true;
                 /* the column's x and y extent as the images its agents are
                    seen at (x_j - shift), widened by 1e-6 of a cell for the
                    rounding of the binning's cell index (a few ulps of the
@@ -1962,7 +2008,7 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         /* per stencil cell: the candidate range, the tag and the shift (the
            own cell's range starts after p, below) */
         for (a = 0; a < ns; a++) {
-            if (code[a] == IBM__DEM_NOSHIFT && qe[a] > qs[a] && qe[a] - 1 > hi0) hi0 = qe[a] - 1;
+            if (code[a] == IBM__DEM_NOSHIFT && near[a] && qe[a] > qs[a] && qe[a] - 1 > hi0) hi0 = qe[a] - 1;
             tag[a] = code[a] << 28;
             shx[a] = code[a] % 3 == 0 ? -dem->lx : code[a] % 3 == 2 ? dem->lx : 0;
             shy[a] = code[a] / 3 == 0 ? -dem->ly : code[a] / 3 == 2 ? dem->ly : 0;

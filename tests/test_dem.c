@@ -819,7 +819,7 @@ static void brute_forces(const ibm_pool *p, const ibm_dem_params *q, double L, b
 static void test_bruteforce_many_seeds(void **state)
 {
     uint64_t seed;
-    int dense_grids = 0, coarse_grids = 0;
+    int dense_grids = 0, coarse_grids = 0, stripped_grids = 0;
     (void)state;
     /* seeds 61..90 are dense (400..800 agents, 8 or more per cell of the
        range): the grid of half cells with the +-2 stencil (cell_m 2) */
@@ -845,6 +845,9 @@ static void test_bruteforce_many_seeds(void **state)
         d.max_neighbors = n * n / 2;   /* the build asks room for every candidate: all pairs at most */
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
         dem->trim = 2;   /* the trim in every dense cell (the default only where the columns are long) */
+        /* the cell order in strips (sparse cells): of one column (every
+           x neighbour across a strip's edge) or of about a third of the box */
+        dem->strip_agents = seed % 4 == 1 ? 1 : seed % 4 == 2 ? n / 12 + 1 : IBM__DEM_STRIP_AGENTS;
         for (i = 0; i < n; i++) {
             double r = 0.25 + 0.25 * uni(&s);
             size_t k = add_sphere(&t->p, L * uni(&s), L * uni(&s), H * uni(&s), r, PI / 6 * 8 * r * r * r,
@@ -853,6 +856,7 @@ static void test_bruteforce_many_seeds(void **state)
         }
         assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
         if (dem->cell_m == 2) dense_grids++; else coarse_grids++;
+        if (dem->strip_w < dem->ncx) stripped_grids++;
         brute_forces(&t->p, &d.params, L, true, d.top_wall, bx, by, bz, &cnt);
         /* the list holds exactly the pairs within range + skin (the same
            criterion): the same number, and each listed pair is within it */
@@ -904,13 +908,16 @@ static void test_bruteforce_many_seeds(void **state)
         ibm_dem_destroy(dem);
         tpool_free(t);
     }
-    /* both grids were checked against the brute force */
-    assert_true(dense_grids >= 10 && coarse_grids >= 10);
+    /* both grids, and the strips, were checked against the brute force */
+    assert_true(dense_grids >= 10 && coarse_grids >= 10 && stripped_grids >= 10);
 }
 
 /* ---- the LAMMPS scene ---------------------------------------------------------- */
 
-static void test_lammps_scene_10k(void **state)
+/* The LAMMPS scene's kinetic energy per particle at step 100, with the cell
+   order's strips of ibm__dem_strip_width at strip_agents agents a y-row;
+   *w and *ncx: the strips' width and the cells in x of the last build */
+static double lammps_scene_10k_ke(size_t strip_agents, int *w, int *ncx)
 {
     /* ../shared/bench-lammps/README.md: 40 x 25 x 10 sites, A = 0.85, jitter
        0.05 from splitmix64(12345), confined between z = 0 and z = 8.65,
@@ -924,7 +931,6 @@ static void test_lammps_scene_10k(void **state)
     uint64_t s = 12345;
     int ix, iy, iz;
     double ke;
-    (void)state;
     for (iz = 0; iz < NZ; iz++) for (iy = 0; iy < NY; iy++) for (ix = 0; ix < NX; ix++) {
         double jx = J * (2.0 * uni(&s) - 1.0), jy = J * (2.0 * uni(&s) - 1.0), jz = J * (2.0 * uni(&s) - 1.0);
         add_sphere(&t->p, (ix + 0.5) * A + jx, (iy + 0.5) * A + jy, 0.5 + iz * A + jz, 0.5,
@@ -933,6 +939,7 @@ static void test_lammps_scene_10k(void **state)
     d.top_wall = 8.65;
     d.params.limit_damping = true;
     assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    dem->strip_agents = strip_agents;
     assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
     /* LAMMPS: 58000 contacts at step 0 (5.8 per particle) */
     assert_true(fabs(ibm_dem_contacts_per_agent(dem) - 5.8) < 1e-12);
@@ -950,12 +957,33 @@ static void test_lammps_scene_10k(void **state)
         assert_true(moved > N / 2);
         free(seen);
     }
-    /* LAMMPS prints 6.3120604 (8 digits, so +-5e-8 relative of printing);
-       the two codes sum forces in different orders, and 100 steps of this
-       dense packing do not amplify rounding to anywhere near 1e-6. */
-    assert_true(fabs(ke / 6.3120604 - 1) < 1e-6);
+    *w = dem->strip_w;
+    *ncx = dem->ncx;
     ibm_dem_destroy(dem);
     tpool_free(t);
+    return ke;
+}
+
+static void test_lammps_scene_10k(void **state)
+{
+    /* the default (588 agents a y-row of 28 x 17 x 7 cells: one strip), then
+       strips of 10, 10 and 8 cells and of 2 cells (all pairs of two columns
+       out of three cross a strip's edge) */
+    const size_t strip_agents[3] = { IBM__DEM_STRIP_AGENTS, 200, 40 };
+    const int want_w[3] = { 28, 10, 2 };
+    int k;
+    (void)state;
+    for (k = 0; k < 3; k++) {
+        int w = 0, ncx = 0;
+        const double ke = lammps_scene_10k_ke(strip_agents[k], &w, &ncx);
+        assert_int_equal(ncx, 28);
+        assert_int_equal(w, want_w[k]);
+        /* LAMMPS prints 6.3120604 (8 digits, so +-5e-8 relative of printing);
+           the two codes sum forces in different orders (and the strips
+           change ours), and 100 steps of this dense packing do not amplify
+           rounding to anywhere near 1e-6. */
+        assert_true(fabs(ke / 6.3120604 - 1) < 1e-6);
+    }
 }
 
 /* ---- relaxation ------------------------------------------------------------------ */
@@ -1601,6 +1629,9 @@ static uint64_t vec_run(int variant, int simd)
     }
     assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
     if (simd >= 0) dem->simd = simd;
+    /* the cell order in strips of one column (44 agents a y-row of 3 x 3 x 2
+       cells: three strips), with EPS and with the open x */
+    if (variant == 1 || variant == 5) dem->strip_agents = 20;
     if (variant == 4) {
         /* a list that outgrows max_neighbors at a build after some step's
            advance: the step is undone from the velocities and F, walls
