@@ -1340,8 +1340,19 @@ static int ibm__dem_ci(ibm_real x, ibm_real o, ibm_real inv, int n)
    cx + ncx cy. */
 static uint32_t ibm__dem_col(const ibm_dem *dem, int cx, int cy)
 {
-    const int x0 = cx - cx % dem->strip_w, ws = dem->ncx - x0 < dem->strip_w ? dem->ncx - x0 : dem->strip_w;
+    int x0, ws;
+    if (dem->strip_w >= dem->ncx) return (uint32_t)cx + (uint32_t)dem->ncx * (uint32_t)cy;   /* one strip: no division */
+    x0 = cx - cx % dem->strip_w;
+    ws = dem->ncx - x0 < dem->strip_w ? dem->ncx - x0 : dem->strip_w;
     return (uint32_t)x0 * (uint32_t)dem->ncy + (uint32_t)cy * (uint32_t)ws + (uint32_t)(cx - x0);
+}
+
+/* The same for a stencil neighbour of a cell of the strip that starts at
+   sx0 and is ws cells wide: no division where it lies in that strip */
+static uint32_t ibm__dem_col_near(const ibm_dem *dem, int nx, int ny, int sx0, int ws)
+{
+    if (nx >= sx0 && nx < sx0 + ws) return (uint32_t)sx0 * (uint32_t)dem->ncy + (uint32_t)ny * (uint32_t)ws + (uint32_t)(nx - sx0);
+    return ibm__dem_col(dem, nx, ny);
 }
 
 /* The cell order in strips of x (ibm__dem_col). The pair kernel reads, for
@@ -1850,7 +1861,7 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
     static const int stx[14] = { 0, -1, 0, 1, -1, 0, 1, -1, 0, 1, -1, 0, 1, 1 };
     static const int sty[14] = { 0, -1, -1, -1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0 };
     static const int stz[14] = { 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0 };
-    int cx, cy, cz, m, sx0;
+    int cx, cy, cz, m, sx0, sw;
     size_t zahead = 0, zreach = 0;
     bool any_eps;
     ibm_real cut, wx, wy, izc, fmax_all, rmax_all;
@@ -1924,9 +1935,10 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         sb.ent = (uint32_t *)(c + 7 * sb.cap);
     }
 #endif
-    for (sx0 = 0; sx0 < dem->ncx; sx0 += dem->strip_w)
+    for (sx0 = 0, sw = dem->ncx < dem->strip_w ? dem->ncx : dem->strip_w; sx0 < dem->ncx;
+         sx0 += dem->strip_w, sw = dem->ncx - sx0 < dem->strip_w ? dem->ncx - sx0 : dem->strip_w)
     for (cy = 0; cy < dem->ncy; cy++)
-    for (cx = sx0; cx < dem->ncx && cx < sx0 + dem->strip_w; cx++)
+    for (cx = sx0; cx < sx0 + sw; cx++)
     for (cz = 0; cz < dem->ncz; cz++) {
         bool near[14];
         uint32_t code[14], qs[14], qe[14], tag[14], own_end, fwd = 0, hi = 0, hi0 = 0, col[14], tq[14], tqe[14];
@@ -1952,12 +1964,12 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
                     if (dem->by != IBM_DEM_PERIODIC) continue;
                     if (ny < 0) { ny += dem->ncy; sy = 1; } else { ny -= dem->ncy; sy = -1; }
                 }
-                sc = (uint32_t)nz + (uint32_t)dem->ncz * ibm__dem_col(dem, nx, ny);
+                sc = (uint32_t)nz + (uint32_t)dem->ncz * ibm__dem_col_near(dem, nx, ny, sx0, sw);
                 qs[ns] = dem->cell_start[sc]; qe[ns] = dem->cell_start[sc + 1];
                 /* empty neighbour cells are left out (the own cell stays first) */
                 if (t > 0 && qs[ns] == qe[ns]) continue;
                 code[ns] = (uint32_t)((sx + 1) + 3 * (sy + 1));
-                near[ns] = nx / dem->strip_w == cx / dem->strip_w;
+                near[ns] = nx >= sx0 && nx < sx0 + sw;
                 ns++;
             }
             own_end = qe[0];

@@ -916,8 +916,9 @@ static void test_bruteforce_many_seeds(void **state)
 
 /* The LAMMPS scene's kinetic energy per particle at step 100, with the cell
    order's strips of ibm__dem_strip_width at strip_agents agents a y-row;
-   *w and *ncx: the strips' width and the cells in x of the last build */
-static double lammps_scene_10k_ke(size_t strip_agents, int *w, int *ncx)
+   *w, *ncx and *ncy: the strips' width and the cells in x and y of the last
+   build, *zreach its prefetch distance */
+static double lammps_scene_10k_ke(size_t strip_agents, int *w, int *ncx, int *ncy, size_t *zreach)
 {
     /* ../shared/bench-lammps/README.md: 40 x 25 x 10 sites, A = 0.85, jitter
        0.05 from splitmix64(12345), confined between z = 0 and z = 8.65,
@@ -959,6 +960,8 @@ static double lammps_scene_10k_ke(size_t strip_agents, int *w, int *ncx)
     }
     *w = dem->strip_w;
     *ncx = dem->ncx;
+    *ncy = dem->ncy;
+    *zreach = dem->zreach;
     ibm_dem_destroy(dem);
     tpool_free(t);
     return ke;
@@ -974,10 +977,16 @@ static void test_lammps_scene_10k(void **state)
     int k;
     (void)state;
     for (k = 0; k < 3; k++) {
-        int w = 0, ncx = 0;
-        const double ke = lammps_scene_10k_ke(strip_agents[k], &w, &ncx);
+        int w = 0, ncx = 0, ncy = 0;
+        size_t zreach = 0;
+        const double ke = lammps_scene_10k_ke(strip_agents[k], &w, &ncx, &ncy, &zreach);
         assert_int_equal(ncx, 28);
         assert_int_equal(w, want_w[k]);
+        /* the prefetch distance: the furthest candidate in the row's own
+           strip, about one of the strip's y-rows (10,000 w / (28 ncy)
+           agents, 588 w / 28 here; 2x for the density's spread), not the
+           next strip's cells at its edge (a whole strip ahead) */
+        assert_true((double)zreach < 2.0 * 10000.0 * w / (28.0 * ncy));
         /* LAMMPS prints 6.3120604 (8 digits, so +-5e-8 relative of printing);
            the two codes sum forces in different orders (and the strips
            change ours), and 100 steps of this dense packing do not amplify
