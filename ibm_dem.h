@@ -756,8 +756,8 @@ static size_t ibm__dem_neighbors_of(const ibm_dem_desc *d)
 }
 
 /* The most agents a y-row of a strip of the cell order holds (about), the
-   strips' window of P and F lines 1024 x 96 bytes: ibm__dem_strip_width */
-#define IBM__DEM_STRIP_AGENTS 1024
+   strips' window of P and F lines 1536 x 96 bytes: ibm__dem_strip_width */
+#define IBM__DEM_STRIP_AGENTS 1536
 
 static size_t ibm__dem_cells_of(const ibm_dem_desc *d)
 {
@@ -1363,11 +1363,14 @@ static uint32_t ibm__dem_col_near(const ibm_dem *dem, int nx, int ny, int sx0, i
    the rows after reach it. In strips of W cells in x, taken one after the
    other, the window is a strip's y-row. Strips as wide as they can be with
    at most strip_agents agents in a y-row (on average): the LAMMPS scene's
-   10k box (588 agents a y-row) keeps one strip (and its bits), 100k has two
-   of 35 cells, 1M six of 48 (the last 43), a window of about 100 kB. The
-   price: the agents of a strip's first and last columns also pair with the
-   neighbouring strip's, whose lines are then far from the window (2 / W of
-   the agents). Dense cells (cell_m 2: the biofilms) keep one strip. */
+   10k and 100k boxes (588 and 1,428 agents a y-row) keep one strip (and
+   their bits), 1M has four of 71 cells (the last 70), a window of 136 kB.
+   The price: the agents of a strip's first and last columns also pair with
+   the neighbouring strip's, whose lines are then far from the window (2 / W
+   of the agents). Measured at 1M (alternating runs): strips of 48 and 71
+   cells 1.06x faster than none, as fast as each other; at 100k two strips
+   of 35 no faster than one. Dense cells (cell_m 2: the biofilms) keep one
+   strip. */
 static int ibm__dem_strip_width(const ibm_dem *dem, size_t n)
 {
     const double per_row = (double)n / dem->ncy;
