@@ -4012,6 +4012,60 @@ static void ibm__dem_components(ibm_dem *dem, const ibm_pool *pool)
    flat in pool indices. The pairs are read in slot order, one P line and
    one G line per j, instead of five pool arrays at random j. agg_count holds
    the slots' forest (scratch: its users set it after the components). */
+#ifdef IBM__DEM_HAVE_AVX512
+/* ibm__dem_components_packed's row k, eight list entries at a time: the
+   same link test in the same operations (dx = x_i - x_j, then the shift;
+   (dx^2 + dy^2) + dz^2 < rng^2), then the unions lane by lane in list order,
+   so the same union-find state after every entry. The (x, y, z, r) halves
+   of the eight P lines transposed as ibm__dem_t4x8 does. */
+__attribute__((target("avx512f,avx512vl"))) static void ibm__dem_links512(const ibm_dem *dem, uint32_t *us, size_t k,
+                                                                        const ibm_real *shx, const ibm_real *shy, ibm_real cs)
+{
+    const ibm_real *P = dem->P, *G = dem->G, *Pi = P + 8 * k;
+    const uint32_t *nb = dem->nb;
+    const uint32_t ee = dem->nb_start[k + 1];
+    const __m512d xi = _mm512_set1_pd(Pi[0]), yi = _mm512_set1_pd(Pi[1]), zi = _mm512_set1_pd(Pi[2]), ri = _mm512_set1_pd(Pi[3]);
+    const __m512d mei = _mm512_set1_pd(G[4 * k]), csv = _mm512_set1_pd(cs), two = _mm512_set1_pd(2.0), zero = _mm512_setzero_pd();
+    const __m512i lo = _mm512_setr_epi64(0, 4, 1, 5, 8, 12, 9, 13), hi = _mm512_setr_epi64(2, 6, 3, 7, 10, 14, 11, 15);
+    const __m256i jmask = _mm256_set1_epi32((int)IBM__DEM_JMASK), noshift = _mm256_set1_epi32((int)IBM__DEM_NOSHIFT);
+    uint32_t e;
+    for (e = dem->nb_start[k]; e < ee; e += 8) {
+        const unsigned live = ee - e >= 8 ? 0xFFu : (1u << (ee - e)) - 1;
+        /* dead lanes: copies of the first entry, masked out of the unions */
+        const __m256i w = _mm256_mask_loadu_epi32(_mm256_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
+        const __m256i jv = _mm256_and_si256(w, jmask), code = _mm256_srli_epi32(w, 28);
+        uint32_t j[8];
+        __m512d l01, l23, l45, l67, a, b, c, d, dx, dy, dz, rng, mej;
+        unsigned linked;
+        _mm256_storeu_si256((__m256i *)j, jv);
+#define IBM__DEM_TWO_LINES(p, q) _mm512_insertf64x4(_mm512_castpd256_pd512(_mm256_loadu_pd(P + 8 * (size_t)(p))), _mm256_loadu_pd(P + 8 * (size_t)(q)), 1)
+        l01 = IBM__DEM_TWO_LINES(j[0], j[1]); l23 = IBM__DEM_TWO_LINES(j[2], j[3]);
+        l45 = IBM__DEM_TWO_LINES(j[4], j[5]); l67 = IBM__DEM_TWO_LINES(j[6], j[7]);
+#undef IBM__DEM_TWO_LINES
+        a = _mm512_unpacklo_pd(l01, l23); b = _mm512_unpackhi_pd(l01, l23);
+        c = _mm512_unpacklo_pd(l45, l67); d = _mm512_unpackhi_pd(l45, l67);
+        dx = _mm512_sub_pd(xi, _mm512_permutex2var_pd(a, lo, c));
+        dy = _mm512_sub_pd(yi, _mm512_permutex2var_pd(b, lo, d));
+        dz = _mm512_sub_pd(zi, _mm512_permutex2var_pd(a, hi, c));
+        if (_mm256_cmpneq_epi32_mask(code, noshift) & live) {
+            /* 0.0 where a lane has no shift: x + 0.0 is x, or +0.0 for a -0.0, whose square is the same */
+            dx = _mm512_add_pd(dx, _mm512_i32gather_pd(code, shx, 8));
+            dy = _mm512_add_pd(dy, _mm512_i32gather_pd(code, shy, 8));
+        }
+        mej = _mm512_i32gather_pd(_mm256_slli_epi32(jv, 2), G, 8);   /* G[4 j]: m_eps_j */
+        rng = _mm512_mul_pd(_mm512_mask_blend_pd(_mm512_cmp_pd_mask(_mm512_add_pd(mei, mej), zero, _CMP_GT_OQ), csv, two),
+                            _mm512_add_pd(ri, _mm512_permutex2var_pd(b, hi, d)));
+        linked = live & _mm512_cmp_pd_mask(_mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)), _mm512_mul_pd(dz, dz)),
+                                          _mm512_mul_pd(rng, rng), _CMP_LT_OQ);
+        while (linked) {
+            const int l = __builtin_ctz(linked);
+            linked &= linked - 1;
+            if (us[k] != us[j[l]]) ibm__dem_union(us, (uint32_t)k, j[l]);
+        }
+    }
+}
+#endif
+
 static void ibm__dem_components_packed(ibm_dem *dem)
 {
     const size_t n = dem->n;
@@ -4036,6 +4090,9 @@ static void ibm__dem_components_packed(ibm_dem *dem)
         if (k + pf_reach < n) { __builtin_prefetch(P + 8 * (k + pf_reach), 0, 3); __builtin_prefetch(G + 4 * (k + pf_reach), 0, 3); }
 #endif
         uint32_t e;
+#ifdef IBM__DEM_HAVE_AVX512
+        if (dem->simd > 2) { ibm__dem_links512(dem, us, k, shx, shy, cs); continue; }
+#endif
         for (e = st[k]; e < ee; e++) {
             const uint32_t w = nb[e], j = w & IBM__DEM_JMASK, code = w >> 28;
             const ibm_real *Pj = P + 8 * (size_t)j;

@@ -2388,12 +2388,14 @@ static void test_components_packed(void **state)
     const size_t n = 400;
     int seed;
     (void)state;
-    for (seed = 0; seed < 12; seed++) {
+    /* seeds 12..23 repeat 0..11 with the link test one entry at a time
+       (simd 2) where the CPU would take the eight-lane one (simd 3) */
+    for (seed = 0; seed < 24; seed++) {
         tpool *t = tpool_new(n);
         ibm_dem_desc d = reduced_desc(n, 16, 16);
         ibm_dem *dem = NULL;
         events ev;
-        uint64_t s = 4242 + (uint64_t)seed;
+        uint64_t s = 4242 + (uint64_t)(seed % 12);
         uint32_t *packed = (uint32_t *)malloc((n + 1) * sizeof(uint32_t));
         size_t i, roots = 0, attached = 0;
         memset(&ev, 0, sizeof ev);
@@ -2405,6 +2407,7 @@ static void test_components_packed(void **state)
         d.on_detach = on_detach;   /* detecting: the call computes components */
         d.user = &ev;
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        if (seed >= 12 && dem->simd > 2) dem->simd = 2;
         for (i = 0; i < n; i++) {
             /* about one agent per 10 um^3 at radii 0.3-0.5: many small clusters */
             const double r = 0.3 + 0.2 * uni(&s);
