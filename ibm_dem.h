@@ -1359,7 +1359,7 @@ static uint32_t ibm__dem_col_near(const ibm_dem *dem, int nx, int ny, int sx0, i
    the rows of a y-row of cells, the P and F lines of the next y-row (the
    dy = +1 neighbours): a window of a whole y-row, which in the 1M LAMMPS
    scene (283 x 177 x 7 cells, 5,650 agents a y-row) is 540 kB of P and F
-   lines, half the L2, and the pass's other streams evict some of it before
+   lines, half of a 1 MB L2, and the pass's other streams evict some of it before
    the rows after reach it. In strips of W cells in x, taken one after the
    other, the window is a strip's y-row. Strips as wide as they can be with
    at most strip_agents agents in a y-row (on average): the LAMMPS scene's
@@ -4005,13 +4005,6 @@ static void ibm__dem_components(ibm_dem *dem, const ibm_pool *pool)
     }
 }
 
-/* ibm__dem_components from the packed state (a valid list in slots): the
-   same links (ibm__dem_link_range and ibm__dem_wall_range on the P and G
-   lines, which hold the pool's outer radii and EPS masses) and the same
-   roots, each component's smallest pool index (the wall is node n), with uf
-   flat in pool indices. The pairs are read in slot order, one P line and
-   one G line per j, instead of five pool arrays at random j. agg_count holds
-   the slots' forest (scratch: its users set it after the components). */
 #ifdef IBM__DEM_HAVE_AVX512
 /* ibm__dem_components_packed's row k, eight list entries at a time: the
    same link test in the same operations (dx = x_i - x_j, then the shift;
@@ -4066,6 +4059,13 @@ __attribute__((target("avx512f,avx512vl"))) static void ibm__dem_links512(const 
 }
 #endif
 
+/* ibm__dem_components from the packed state (a valid list in slots): the
+   same links (ibm__dem_link_range and ibm__dem_wall_range on the P and G
+   lines, which hold the pool's outer radii and EPS masses) and the same
+   roots, each component's smallest pool index (the wall is node n), with uf
+   flat in pool indices. The pairs are read in slot order, one P line and
+   one G line per j, instead of five pool arrays at random j. agg_count holds
+   the slots' forest (scratch: its users set it after the components). */
 static void ibm__dem_components_packed(ibm_dem *dem)
 {
     const size_t n = dem->n;
