@@ -2444,7 +2444,9 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
    i's K and the virial's sums lane by lane too. So the same bits. A row's
    last entries beyond its end run as copies of its first: they add +0.0
    to i's sums (which start at +0.0, so they are never -0.0) and write to a
-   dump line. */
+   dump line. A chunk of four entries or fewer (a short row, or a row's
+   tail: 38 % of the chunks in the LAMMPS scene, whose rows hold 1 to 13
+   entries) runs the same operations on 256-bit vectors (10k about 1.03x). */
 __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR,
                                                                               const int EPS, const int BOUND)
 {
@@ -2464,6 +2466,14 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
     double vir = 0, cnt = 0;
     int bad = 0;
     ibm__dem_shifts(dem, shx, shy);
+    /* lane l's line V (fx, fy, fz, -K_ij): added to i's sums and subtracted
+       from F_j; a dead lane adds +0.0 and writes to the dump line */
+#define IBM__DEM_LANE8(l, V) do { \
+        const __m256d vl = _mm256_maskz_mov_pd((__mmask8)(live >> (l) & 1 ? 0xF : 0), (V)); \
+        ibm_real *const Fl = live >> (l) & 1 ? F + 4 * (size_t)j[l] : dump; \
+        acc = _mm256_add_pd(acc, vl); \
+        _mm256_store_pd(Fl, _mm256_sub_pd(_mm256_load_pd(Fl), vl)); \
+    } while (0)
     for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, BOUND); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, BOUND)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
@@ -2476,6 +2486,94 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
         uint32_t e, ee = st[k + 1];
         for (e = st[k]; e < ee; e += 8) {
             const unsigned live = ee - e >= 8 ? 0xFFu : (1u << (ee - e)) - 1;
+            if (ee - e <= 4) {
+                /* four entries or fewer (a row's tail, or a short row): the
+                   same lanes' operations at half the width (256 bits) */
+                const __m128i w4 = _mm_mask_loadu_epi32(_mm_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
+                const __m128i jv4 = _mm_and_si128(w4, _mm256_castsi256_si128(jmask)), code4 = _mm_srli_epi32(w4, 28);
+                const __m256d one4 = _mm512_castpd512_pd256(one), zero4 = _mm256_setzero_pd();
+                uint32_t j[4];
+                __m512d row0, row1, row2, row3;
+                __m256d c[8], delx, dely, delz, rsq, R, in, rr, vnnr, msum, inv, delta, ccel, fxx, fyy, fzz, mej = zero4, nkk = zero4;
+                int l;
+                _mm_storeu_si128((__m128i *)j, jv4);
+                row0 = _mm512_load_pd(P + 8 * (size_t)j[0]); row1 = _mm512_load_pd(P + 8 * (size_t)j[1]);
+                row2 = _mm512_load_pd(P + 8 * (size_t)j[2]); row3 = _mm512_load_pd(P + 8 * (size_t)j[3]);
+                {
+                    /* c[q] = (row0[q], row1[q], row2[q], row3[q]) */
+                    const __m512d t0 = _mm512_unpacklo_pd(row0, row1), t1 = _mm512_unpackhi_pd(row0, row1);
+                    const __m512d t2 = _mm512_unpacklo_pd(row2, row3), t3 = _mm512_unpackhi_pd(row2, row3);
+                    const __m512d u02 = _mm512_permutex2var_pd(t0, lo02, t2), u46 = _mm512_permutex2var_pd(t0, hi46, t2);
+                    const __m512d u13 = _mm512_permutex2var_pd(t1, lo02, t3), u57 = _mm512_permutex2var_pd(t1, hi46, t3);
+                    c[0] = _mm512_castpd512_pd256(u02); c[2] = _mm512_extractf64x4_pd(u02, 1);
+                    c[4] = _mm512_castpd512_pd256(u46); c[6] = _mm512_extractf64x4_pd(u46, 1);
+                    c[1] = _mm512_castpd512_pd256(u13); c[3] = _mm512_extractf64x4_pd(u13, 1);
+                    c[5] = _mm512_castpd512_pd256(u57); c[7] = _mm512_extractf64x4_pd(u57, 1);
+                }
+                if (EPS) mej = _mm256_i32gather_pd(G, _mm_slli_epi32(jv4, 2), 8);   /* G[4 j]: m_eps_j */
+                delx = _mm256_sub_pd(_mm512_castpd512_pd256(xi), c[0]);
+                dely = _mm256_sub_pd(_mm512_castpd512_pd256(yi), c[1]);
+                delz = _mm256_sub_pd(_mm512_castpd512_pd256(zi), c[2]);
+                if (_mm_cmpneq_epi32_mask(code4, _mm256_castsi256_si128(noshift)) & live) {
+                    delx = _mm256_add_pd(delx, _mm256_i32gather_pd(shx, code4, 8));
+                    dely = _mm256_add_pd(dely, _mm256_i32gather_pd(shy, code4, 8));
+                }
+                rsq = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(delx, delx), _mm256_mul_pd(dely, dely)), _mm256_mul_pd(delz, delz));
+                R = _mm256_add_pd(_mm512_castpd512_pd256(ri), c[3]);
+                in = _mm256_maskz_mov_pd(_mm256_cmp_pd_mask(rsq, _mm256_mul_pd(R, R), _CMP_LT_OS), one4);
+                rr = _mm256_sqrt_pd(rsq);
+                if (BOUND) {
+                    const __m256d dplus = _mm256_add_pd(_mm256_sub_pd(R, rr), _mm512_castpd512_pd256(skin));
+                    __m256d kij = _mm256_mul_pd(_mm256_mul_pd(_mm512_castpd512_pd256(kn), _mm256_add_pd(one4, _mm256_div_pd(dplus, rr))),
+                                                _mm256_maskz_mov_pd(_mm256_cmp_pd_mask(zero4, dplus, _CMP_LT_OS), one4));
+                    double kk[4];
+                    if (EPS) {
+                        const __m256d inb = _mm256_maskz_mov_pd(_mm256_cmp_pd_mask(rr, _mm256_add_pd(_mm256_mul_pd(_mm512_castpd512_pd256(twov), R), _mm512_castpd512_pd256(skin)), _CMP_LT_OS), one4);
+                        kij = _mm256_add_pd(kij, _mm256_mul_pd(_mm256_mul_pd(_mm512_castpd512_pd256(ke2), _mm256_add_pd(_mm512_castpd512_pd256(mei), mej)), inb));
+                    }
+                    bad |= (int)(_mm256_cmp_pd_mask(rr, zero4, _CMP_EQ_OQ) & live);
+                    _mm256_storeu_pd(kk, kij);
+                    for (l = 0; l < 4; l++) if (live >> l & 1) Ki += kk[l];
+                    nkk = _mm256_sub_pd(zero4, kij);
+                }
+                {
+                    const __m256d vr1 = _mm256_sub_pd(_mm512_castpd512_pd256(vxi), c[4]), vr2 = _mm256_sub_pd(_mm512_castpd512_pd256(vyi), c[5]);
+                    const __m256d vr3 = _mm256_sub_pd(_mm512_castpd512_pd256(vzi), c[6]);
+                    vnnr = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(vr1, delx), _mm256_mul_pd(vr2, dely)), _mm256_mul_pd(vr3, delz));
+                }
+                msum = _mm256_add_pd(_mm512_castpd512_pd256(mi), c[7]);
+                inv = _mm256_div_pd(one4, _mm256_mul_pd(rsq, msum));
+                delta = _mm256_mul_pd(_mm256_sub_pd(R, rr), in);
+                ccel = _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(_mm512_castpd512_pd256(kn), delta), rr), msum),
+                                                   _mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(in, _mm512_castpd512_pd256(mi)), c[7]),
+                                                                               _mm512_castpd512_pd256(gn)), vnnr)), inv);
+                if (CLAMP) ccel = _mm256_max_pd(ccel, zero4);
+                fxx = _mm256_mul_pd(delx, ccel); fyy = _mm256_mul_pd(dely, ccel); fzz = _mm256_mul_pd(delz, ccel);
+                if (EPS) {
+                    const __m256d ine = _mm256_sub_pd(_mm256_maskz_mov_pd(_mm256_cmp_pd_mask(rsq, _mm256_mul_pd(_mm256_mul_pd(_mm512_castpd512_pd256(four), R), R), _CMP_LT_OS), one4), in);
+                    const __m256d ce = _mm256_div_pd(_mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(_mm512_castpd512_pd256(mke), _mm256_add_pd(_mm512_castpd512_pd256(mei), mej)),
+                                                                                 _mm256_sub_pd(rr, R)), ine), rr);
+                    fxx = _mm256_add_pd(fxx, _mm256_mul_pd(delx, ce));
+                    fyy = _mm256_add_pd(fyy, _mm256_mul_pd(dely, ce));
+                    fzz = _mm256_add_pd(fzz, _mm256_mul_pd(delz, ce));
+                    ccel = _mm256_add_pd(ccel, ce);
+                }
+                {
+                    /* lane l's (fx, fy, fz, -K_ij) */
+                    const __m256d t0 = _mm256_unpacklo_pd(fxx, fyy), t1 = _mm256_unpackhi_pd(fxx, fyy);
+                    const __m256d t2 = _mm256_unpacklo_pd(fzz, nkk), t3 = _mm256_unpackhi_pd(fzz, nkk);
+                    IBM__DEM_LANE8(0, _mm256_permute2f128_pd(t0, t2, 0x20)); IBM__DEM_LANE8(1, _mm256_permute2f128_pd(t1, t3, 0x20));
+                    IBM__DEM_LANE8(2, _mm256_permute2f128_pd(t0, t2, 0x31)); IBM__DEM_LANE8(3, _mm256_permute2f128_pd(t1, t3, 0x31));
+                }
+                if (VIR) {
+                    double t[4], c4[4];
+                    _mm256_storeu_pd(t, _mm256_mul_pd(ccel, rsq));
+                    _mm256_storeu_pd(c4, in);
+                    for (l = 0; l < 4; l++) if (live >> l & 1) { vir += t[l]; cnt += c4[l]; }
+                }
+                continue;
+            }
+            {
             /* dead lanes: copies of the first entry */
             const __m256i w = _mm256_mask_loadu_epi32(_mm256_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
             const __m256i jv = _mm256_and_si256(w, jmask), code = _mm256_srli_epi32(w, 28);
@@ -2543,17 +2641,10 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
                 const __m512d v02 = _mm512_permutex2var_pd(t0, lo02, t2), v46 = _mm512_permutex2var_pd(t0, hi46, t2);
                 const __m512d v13 = _mm512_permutex2var_pd(t1, lo02, t3), v57 = _mm512_permutex2var_pd(t1, hi46, t3);
                 /* (acc's fourth slot, -sum K_ij, is never stored) */
-#define IBM__DEM_LANE8(l, V) do { \
-                    const __m256d vl = _mm256_maskz_mov_pd((__mmask8)(live >> (l) & 1 ? 0xF : 0), (V)); \
-                    ibm_real *const Fl = live >> (l) & 1 ? F + 4 * (size_t)j[l] : dump; \
-                    acc = _mm256_add_pd(acc, vl); \
-                    _mm256_store_pd(Fl, _mm256_sub_pd(_mm256_load_pd(Fl), vl)); \
-                } while (0)
                 IBM__DEM_LANE8(0, _mm512_castpd512_pd256(v02)); IBM__DEM_LANE8(1, _mm512_castpd512_pd256(v13));
                 IBM__DEM_LANE8(2, _mm512_extractf64x4_pd(v02, 1)); IBM__DEM_LANE8(3, _mm512_extractf64x4_pd(v13, 1));
                 IBM__DEM_LANE8(4, _mm512_castpd512_pd256(v46)); IBM__DEM_LANE8(5, _mm512_castpd512_pd256(v57));
                 IBM__DEM_LANE8(6, _mm512_extractf64x4_pd(v46, 1)); IBM__DEM_LANE8(7, _mm512_extractf64x4_pd(v57, 1));
-#undef IBM__DEM_LANE8
             }
             if (VIR) {
                 double t[8], c8[8];
@@ -2561,10 +2652,12 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
                 _mm512_storeu_pd(c8, in);
                 for (l = 0; l < 8; l++) if (live >> l & 1) { vir += t[l]; cnt += c8[l]; }
             }
+            }
         }
         _mm256_mask_storeu_pd(F + 4 * k, 0x7, _mm256_add_pd(_mm256_load_pd(F + 4 * k), acc));
         if (BOUND) F[4 * k + 3] = Ki;
     }
+#undef IBM__DEM_LANE8
     if (VIR) s->contacts = (size_t)cnt;
     s->virial += vir;
     if (BOUND) s->bound_bad = bad;
