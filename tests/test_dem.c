@@ -970,8 +970,8 @@ static double lammps_scene_10k_ke(size_t strip_agents, int *w, int *ncx, int *nc
 static void test_lammps_scene_10k(void **state)
 {
     /* the default (588 agents a y-row of 28 x 17 x 7 cells: one strip), then
-       strips of 10, 10 and 8 cells and of 2 cells (all pairs of two columns
-       out of three cross a strip's edge) */
+       strips of 10, 10 and 8 cells and of 2 cells (every column at a
+       strip's edge) */
     const size_t strip_agents[3] = { IBM__DEM_STRIP_AGENTS, 200, 40 };
     const int want_w[3] = { 28, 10, 2 };
     int k;
@@ -1638,8 +1638,8 @@ static uint64_t vec_run(int variant, int simd)
     }
     assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
     if (simd >= 0) dem->simd = simd;
-    /* the cell order in strips of one column (44 agents a y-row of 3 x 3 x 2
-       cells: three strips), with EPS and with the open x */
+    /* the cell order in strips of one column (3 cells in x and y, 44 agents
+       a y-row: three strips), with EPS and with the open x */
     if (variant == 1 || variant == 5) dem->strip_agents = 20;
     if (variant == 4) {
         /* a list that outgrows max_neighbors at a build after some step's
