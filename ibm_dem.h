@@ -1359,8 +1359,9 @@ static uint32_t ibm__dem_col_near(const ibm_dem *dem, int nx, int ny, int sx0, i
    the rows of a y-row of cells, the P and F lines of the next y-row (the
    dy = +1 neighbours): a window of a whole y-row, which in the 1M LAMMPS
    scene (283 x 177 x 7 cells, 5,650 agents a y-row) is 540 kB of P and F
-   lines, half of a 1 MB L2, and the pass's other streams evict some of it before
-   the rows after reach it. In strips of W cells in x, taken one after the
+   lines, about half of a 1 MB L2 (Zen 4 and 5; this guest does not report
+   its caches), and the pass's other streams evict some of it before the
+   rows after reach it. In strips of W cells in x, taken one after the
    other, the window is a strip's y-row. Strips as wide as they can be with
    at most strip_agents agents in a y-row (on average): the LAMMPS scene's
    10k and 100k boxes (588 and 1,428 agents a y-row) keep one strip (and
@@ -2435,6 +2436,63 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
     out[3] = _mm512_shuffle_f64x2(u3, u7, 0x88); out[7] = _mm512_shuffle_f64x2(u3, u7, 0xDD);
 }
 
+/* ibm__dem_pairs8's lanes from the distances on: rsq, the contact mask in,
+   the step bound's K_ij (BOUND: summed into Ki in lane order, nkk = -K_ij),
+   the force factor ccel and the forces fxx, fyy, fzz (EPS: Eq. 5's bond),
+   and the virial's sums in lane order; the same operations at either width
+   (V the intrinsics' prefix _mm512 or _mm256, T its vector type, N its
+   lanes, C the kernel's 512-bit constants at that width). */
+#define IBM__DEM_PAIR_LANES(V, C, T, N) do { \
+    rsq = V##_add_pd(V##_add_pd(V##_mul_pd(delx, delx), V##_mul_pd(dely, dely)), V##_mul_pd(delz, delz)); \
+    R = V##_add_pd(C(ri), cj[3]); \
+    in = V##_maskz_mov_pd(V##_cmp_pd_mask(rsq, V##_mul_pd(R, R), _CMP_LT_OS), C(one)); \
+    rr = V##_sqrt_pd(rsq); \
+    if (BOUND) { \
+        /* ibm__dem_od_bound_body's kij: kn (1 + delta+ / d) if delta+ > 0, plus \
+           2 k_eps (m_eps_i + m_eps_j) where a bond can form, delta+ = R - d + skin */ \
+        const T dplus = V##_add_pd(V##_sub_pd(R, rr), C(skin)); \
+        T kij = V##_mul_pd(V##_mul_pd(C(kn), V##_add_pd(C(one), V##_div_pd(dplus, rr))), \
+                                    V##_maskz_mov_pd(V##_cmp_pd_mask(C(zero), dplus, _CMP_LT_OS), C(one))); \
+        double kk[N]; \
+        if (EPS) { \
+            const T inb = V##_maskz_mov_pd(V##_cmp_pd_mask(rr, V##_add_pd(V##_mul_pd(C(twov), R), C(skin)), _CMP_LT_OS), C(one)); \
+            kij = V##_add_pd(kij, V##_mul_pd(V##_mul_pd(C(ke2), V##_add_pd(C(mei), mej)), inb)); \
+        } \
+        bad |= (int)(V##_cmp_pd_mask(rr, C(zero), _CMP_EQ_OQ) & live); \
+        V##_storeu_pd(kk, kij); \
+        for (l = 0; l < N; l++) if (live >> l & 1) Ki += kk[l]; \
+        nkk = V##_sub_pd(C(zero), kij);   /* -K_ij: F_j - (-K_ij) = F_j + K_ij */ \
+    } \
+    { \
+        const T vr1 = V##_sub_pd(C(vxi), cj[4]), vr2 = V##_sub_pd(C(vyi), cj[5]), vr3 = V##_sub_pd(C(vzi), cj[6]); \
+        vnnr = V##_add_pd(V##_add_pd(V##_mul_pd(vr1, delx), V##_mul_pd(vr2, dely)), V##_mul_pd(vr3, delz)); \
+    } \
+    msum = V##_add_pd(C(mi), cj[7]); \
+    inv = V##_div_pd(C(one), V##_mul_pd(rsq, msum)); \
+    delta = V##_mul_pd(V##_sub_pd(R, rr), in); \
+    ccel = V##_mul_pd(V##_sub_pd(V##_mul_pd(V##_mul_pd(V##_mul_pd(C(kn), delta), rr), msum), \
+                                       V##_mul_pd(V##_mul_pd(V##_mul_pd(V##_mul_pd(in, C(mi)), cj[7]), C(gn)), vnnr)), inv); \
+    if (CLAMP) ccel = V##_max_pd(ccel, C(zero)); \
+    fxx = V##_mul_pd(delx, ccel); fyy = V##_mul_pd(dely, ccel); fzz = V##_mul_pd(delz, ccel); \
+    if (EPS) { \
+        /* Eq. 5: ce = -k_eps (m_eps_i + m_eps_j) (d - R) ine / d, left to right */ \
+        const T ine = V##_sub_pd(V##_maskz_mov_pd(V##_cmp_pd_mask(rsq, V##_mul_pd(V##_mul_pd(C(four), R), R), _CMP_LT_OS), C(one)), in); \
+        const T ce = V##_div_pd(V##_mul_pd(V##_mul_pd(V##_mul_pd(C(mke), V##_add_pd(C(mei), mej)), V##_sub_pd(rr, R)), ine), rr); \
+        fxx = V##_add_pd(fxx, V##_mul_pd(delx, ce)); \
+        fyy = V##_add_pd(fyy, V##_mul_pd(dely, ce)); \
+        fzz = V##_add_pd(fzz, V##_mul_pd(delz, ce)); \
+        ccel = V##_add_pd(ccel, ce); \
+    } \
+    if (VIR) { \
+        double t[N], c8[N]; \
+        V##_storeu_pd(t, V##_mul_pd(ccel, rsq)); \
+        V##_storeu_pd(c8, in); \
+        for (l = 0; l < N; l++) if (live >> l & 1) { vir += t[l]; cnt += c8[l]; } \
+    } \
+} while (0)
+#define IBM__DEM_W512(x) (x)
+#define IBM__DEM_W256(x) _mm512_castpd512_pd256(x)
+
 /* The SSE2 kernel eight list entries at a time with AVX-512 (simd 3):
    the P lines transposed 8 x 8 (ibm__dem_t8x8), each lane the two-lane
    kernel's operations in its order (a shift where any lane has one, 0.0 in
@@ -2491,73 +2549,34 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
                    same lanes' operations at half the width (256 bits) */
                 const __m128i w4 = _mm_mask_loadu_epi32(_mm_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
                 const __m128i jv4 = _mm_and_si128(w4, _mm256_castsi256_si128(jmask)), code4 = _mm_srli_epi32(w4, 28);
-                const __m256d one4 = _mm512_castpd512_pd256(one), zero4 = _mm256_setzero_pd();
+                const __m256d zero4 = _mm256_setzero_pd();
                 uint32_t j[4];
                 __m512d row0, row1, row2, row3;
-                __m256d c[8], delx, dely, delz, rsq, R, in, rr, vnnr, msum, inv, delta, ccel, fxx, fyy, fzz, mej = zero4, nkk = zero4;
+                __m256d cj[8], delx, dely, delz, rsq, R, in, rr, vnnr, msum, inv, delta, ccel, fxx, fyy, fzz, mej = zero4, nkk = zero4;
                 int l;
                 _mm_storeu_si128((__m128i *)j, jv4);
                 row0 = _mm512_load_pd(P + 8 * (size_t)j[0]); row1 = _mm512_load_pd(P + 8 * (size_t)j[1]);
                 row2 = _mm512_load_pd(P + 8 * (size_t)j[2]); row3 = _mm512_load_pd(P + 8 * (size_t)j[3]);
                 {
-                    /* c[q] = (row0[q], row1[q], row2[q], row3[q]) */
+                    /* cj[q] = (row0[q], row1[q], row2[q], row3[q]) */
                     const __m512d t0 = _mm512_unpacklo_pd(row0, row1), t1 = _mm512_unpackhi_pd(row0, row1);
                     const __m512d t2 = _mm512_unpacklo_pd(row2, row3), t3 = _mm512_unpackhi_pd(row2, row3);
                     const __m512d u02 = _mm512_permutex2var_pd(t0, lo02, t2), u46 = _mm512_permutex2var_pd(t0, hi46, t2);
                     const __m512d u13 = _mm512_permutex2var_pd(t1, lo02, t3), u57 = _mm512_permutex2var_pd(t1, hi46, t3);
-                    c[0] = _mm512_castpd512_pd256(u02); c[2] = _mm512_extractf64x4_pd(u02, 1);
-                    c[4] = _mm512_castpd512_pd256(u46); c[6] = _mm512_extractf64x4_pd(u46, 1);
-                    c[1] = _mm512_castpd512_pd256(u13); c[3] = _mm512_extractf64x4_pd(u13, 1);
-                    c[5] = _mm512_castpd512_pd256(u57); c[7] = _mm512_extractf64x4_pd(u57, 1);
+                    cj[0] = _mm512_castpd512_pd256(u02); cj[2] = _mm512_extractf64x4_pd(u02, 1);
+                    cj[4] = _mm512_castpd512_pd256(u46); cj[6] = _mm512_extractf64x4_pd(u46, 1);
+                    cj[1] = _mm512_castpd512_pd256(u13); cj[3] = _mm512_extractf64x4_pd(u13, 1);
+                    cj[5] = _mm512_castpd512_pd256(u57); cj[7] = _mm512_extractf64x4_pd(u57, 1);
                 }
                 if (EPS) mej = _mm256_i32gather_pd(G, _mm_slli_epi32(jv4, 2), 8);   /* G[4 j]: m_eps_j */
-                delx = _mm256_sub_pd(_mm512_castpd512_pd256(xi), c[0]);
-                dely = _mm256_sub_pd(_mm512_castpd512_pd256(yi), c[1]);
-                delz = _mm256_sub_pd(_mm512_castpd512_pd256(zi), c[2]);
+                delx = _mm256_sub_pd(_mm512_castpd512_pd256(xi), cj[0]);
+                dely = _mm256_sub_pd(_mm512_castpd512_pd256(yi), cj[1]);
+                delz = _mm256_sub_pd(_mm512_castpd512_pd256(zi), cj[2]);
                 if (_mm_cmpneq_epi32_mask(code4, _mm256_castsi256_si128(noshift)) & live) {
                     delx = _mm256_add_pd(delx, _mm256_i32gather_pd(shx, code4, 8));
                     dely = _mm256_add_pd(dely, _mm256_i32gather_pd(shy, code4, 8));
                 }
-                rsq = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(delx, delx), _mm256_mul_pd(dely, dely)), _mm256_mul_pd(delz, delz));
-                R = _mm256_add_pd(_mm512_castpd512_pd256(ri), c[3]);
-                in = _mm256_maskz_mov_pd(_mm256_cmp_pd_mask(rsq, _mm256_mul_pd(R, R), _CMP_LT_OS), one4);
-                rr = _mm256_sqrt_pd(rsq);
-                if (BOUND) {
-                    const __m256d dplus = _mm256_add_pd(_mm256_sub_pd(R, rr), _mm512_castpd512_pd256(skin));
-                    __m256d kij = _mm256_mul_pd(_mm256_mul_pd(_mm512_castpd512_pd256(kn), _mm256_add_pd(one4, _mm256_div_pd(dplus, rr))),
-                                                _mm256_maskz_mov_pd(_mm256_cmp_pd_mask(zero4, dplus, _CMP_LT_OS), one4));
-                    double kk[4];
-                    if (EPS) {
-                        const __m256d inb = _mm256_maskz_mov_pd(_mm256_cmp_pd_mask(rr, _mm256_add_pd(_mm256_mul_pd(_mm512_castpd512_pd256(twov), R), _mm512_castpd512_pd256(skin)), _CMP_LT_OS), one4);
-                        kij = _mm256_add_pd(kij, _mm256_mul_pd(_mm256_mul_pd(_mm512_castpd512_pd256(ke2), _mm256_add_pd(_mm512_castpd512_pd256(mei), mej)), inb));
-                    }
-                    bad |= (int)(_mm256_cmp_pd_mask(rr, zero4, _CMP_EQ_OQ) & live);
-                    _mm256_storeu_pd(kk, kij);
-                    for (l = 0; l < 4; l++) if (live >> l & 1) Ki += kk[l];
-                    nkk = _mm256_sub_pd(zero4, kij);
-                }
-                {
-                    const __m256d vr1 = _mm256_sub_pd(_mm512_castpd512_pd256(vxi), c[4]), vr2 = _mm256_sub_pd(_mm512_castpd512_pd256(vyi), c[5]);
-                    const __m256d vr3 = _mm256_sub_pd(_mm512_castpd512_pd256(vzi), c[6]);
-                    vnnr = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(vr1, delx), _mm256_mul_pd(vr2, dely)), _mm256_mul_pd(vr3, delz));
-                }
-                msum = _mm256_add_pd(_mm512_castpd512_pd256(mi), c[7]);
-                inv = _mm256_div_pd(one4, _mm256_mul_pd(rsq, msum));
-                delta = _mm256_mul_pd(_mm256_sub_pd(R, rr), in);
-                ccel = _mm256_mul_pd(_mm256_sub_pd(_mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(_mm512_castpd512_pd256(kn), delta), rr), msum),
-                                                   _mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(in, _mm512_castpd512_pd256(mi)), c[7]),
-                                                                               _mm512_castpd512_pd256(gn)), vnnr)), inv);
-                if (CLAMP) ccel = _mm256_max_pd(ccel, zero4);
-                fxx = _mm256_mul_pd(delx, ccel); fyy = _mm256_mul_pd(dely, ccel); fzz = _mm256_mul_pd(delz, ccel);
-                if (EPS) {
-                    const __m256d ine = _mm256_sub_pd(_mm256_maskz_mov_pd(_mm256_cmp_pd_mask(rsq, _mm256_mul_pd(_mm256_mul_pd(_mm512_castpd512_pd256(four), R), R), _CMP_LT_OS), one4), in);
-                    const __m256d ce = _mm256_div_pd(_mm256_mul_pd(_mm256_mul_pd(_mm256_mul_pd(_mm512_castpd512_pd256(mke), _mm256_add_pd(_mm512_castpd512_pd256(mei), mej)),
-                                                                                 _mm256_sub_pd(rr, R)), ine), rr);
-                    fxx = _mm256_add_pd(fxx, _mm256_mul_pd(delx, ce));
-                    fyy = _mm256_add_pd(fyy, _mm256_mul_pd(dely, ce));
-                    fzz = _mm256_add_pd(fzz, _mm256_mul_pd(delz, ce));
-                    ccel = _mm256_add_pd(ccel, ce);
-                }
+                IBM__DEM_PAIR_LANES(_mm256, IBM__DEM_W256, __m256d, 4);
                 {
                     /* lane l's (fx, fy, fz, -K_ij) */
                     const __m256d t0 = _mm256_unpacklo_pd(fxx, fyy), t1 = _mm256_unpackhi_pd(fxx, fyy);
@@ -2565,93 +2584,40 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
                     IBM__DEM_LANE8(0, _mm256_permute2f128_pd(t0, t2, 0x20)); IBM__DEM_LANE8(1, _mm256_permute2f128_pd(t1, t3, 0x20));
                     IBM__DEM_LANE8(2, _mm256_permute2f128_pd(t0, t2, 0x31)); IBM__DEM_LANE8(3, _mm256_permute2f128_pd(t1, t3, 0x31));
                 }
-                if (VIR) {
-                    double t[4], c4[4];
-                    _mm256_storeu_pd(t, _mm256_mul_pd(ccel, rsq));
-                    _mm256_storeu_pd(c4, in);
-                    for (l = 0; l < 4; l++) if (live >> l & 1) { vir += t[l]; cnt += c4[l]; }
+            } else {
+                /* dead lanes: copies of the first entry */
+                const __m256i w = _mm256_mask_loadu_epi32(_mm256_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
+                const __m256i jv = _mm256_and_si256(w, jmask), code = _mm256_srli_epi32(w, 28);
+                uint32_t j[8];
+                __m512d row[8], cj[8], delx, dely, delz, rsq, R, in, rr, vnnr, msum, inv, delta, ccel, fxx, fyy, fzz, mej = zero, nkk = zero;
+                int l;
+                _mm256_storeu_si256((__m256i *)j, jv);
+                row[0] = _mm512_load_pd(P + 8 * (size_t)j[0]); row[1] = _mm512_load_pd(P + 8 * (size_t)j[1]);
+                row[2] = _mm512_load_pd(P + 8 * (size_t)j[2]); row[3] = _mm512_load_pd(P + 8 * (size_t)j[3]);
+                row[4] = _mm512_load_pd(P + 8 * (size_t)j[4]); row[5] = _mm512_load_pd(P + 8 * (size_t)j[5]);
+                row[6] = _mm512_load_pd(P + 8 * (size_t)j[6]); row[7] = _mm512_load_pd(P + 8 * (size_t)j[7]);
+                ibm__dem_t8x8(row, cj);
+                if (EPS) mej = _mm512_i32gather_pd(_mm256_slli_epi32(jv, 2), G, 8);   /* G[4 j]: m_eps_j */
+                delx = _mm512_sub_pd(xi, cj[0]);
+                dely = _mm512_sub_pd(yi, cj[1]);
+                delz = _mm512_sub_pd(zi, cj[2]);
+                if (_mm256_cmpneq_epi32_mask(code, noshift) & live) {
+                    delx = _mm512_add_pd(delx, _mm512_i32gather_pd(code, shx, 8));
+                    dely = _mm512_add_pd(dely, _mm512_i32gather_pd(code, shy, 8));
                 }
-                continue;
-            }
-            {
-            /* dead lanes: copies of the first entry */
-            const __m256i w = _mm256_mask_loadu_epi32(_mm256_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
-            const __m256i jv = _mm256_and_si256(w, jmask), code = _mm256_srli_epi32(w, 28);
-            uint32_t j[8];
-            __m512d row[8], cj[8], delx, dely, delz, rsq, R, in, rr, vnnr, msum, inv, delta, ccel, fxx, fyy, fzz, mej = zero, nkk = zero;
-            int l;
-            _mm256_storeu_si256((__m256i *)j, jv);
-            row[0] = _mm512_load_pd(P + 8 * (size_t)j[0]); row[1] = _mm512_load_pd(P + 8 * (size_t)j[1]);
-            row[2] = _mm512_load_pd(P + 8 * (size_t)j[2]); row[3] = _mm512_load_pd(P + 8 * (size_t)j[3]);
-            row[4] = _mm512_load_pd(P + 8 * (size_t)j[4]); row[5] = _mm512_load_pd(P + 8 * (size_t)j[5]);
-            row[6] = _mm512_load_pd(P + 8 * (size_t)j[6]); row[7] = _mm512_load_pd(P + 8 * (size_t)j[7]);
-            ibm__dem_t8x8(row, cj);
-            if (EPS) mej = _mm512_i32gather_pd(_mm256_slli_epi32(jv, 2), G, 8);   /* G[4 j]: m_eps_j */
-            delx = _mm512_sub_pd(xi, cj[0]);
-            dely = _mm512_sub_pd(yi, cj[1]);
-            delz = _mm512_sub_pd(zi, cj[2]);
-            if (_mm256_cmpneq_epi32_mask(code, noshift) & live) {
-                delx = _mm512_add_pd(delx, _mm512_i32gather_pd(code, shx, 8));
-                dely = _mm512_add_pd(dely, _mm512_i32gather_pd(code, shy, 8));
-            }
-            rsq = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(delx, delx), _mm512_mul_pd(dely, dely)), _mm512_mul_pd(delz, delz));
-            R = _mm512_add_pd(ri, cj[3]);
-            in = _mm512_maskz_mov_pd(_mm512_cmp_pd_mask(rsq, _mm512_mul_pd(R, R), _CMP_LT_OS), one);
-            rr = _mm512_sqrt_pd(rsq);
-            if (BOUND) {
-                /* ibm__dem_od_bound_body's kij: kn (1 + delta+ / d) if delta+ > 0, plus
-                   2 k_eps (m_eps_i + m_eps_j) where a bond can form, delta+ = R - d + skin */
-                const __m512d dplus = _mm512_add_pd(_mm512_sub_pd(R, rr), skin);
-                __m512d kij = _mm512_mul_pd(_mm512_mul_pd(kn, _mm512_add_pd(one, _mm512_div_pd(dplus, rr))),
-                                            _mm512_maskz_mov_pd(_mm512_cmp_pd_mask(zero, dplus, _CMP_LT_OS), one));
-                double kk[8];
-                if (EPS) {
-                    const __m512d inb = _mm512_maskz_mov_pd(_mm512_cmp_pd_mask(rr, _mm512_add_pd(_mm512_mul_pd(twov, R), skin), _CMP_LT_OS), one);
-                    kij = _mm512_add_pd(kij, _mm512_mul_pd(_mm512_mul_pd(ke2, _mm512_add_pd(mei, mej)), inb));
+                IBM__DEM_PAIR_LANES(_mm512, IBM__DEM_W512, __m512d, 8);
+                {
+                    /* lane l's (fx, fy, fz, -K_ij) (0 in the fourth without BOUND: F_j's stays as it is) */
+                    const __m512d t0 = _mm512_unpacklo_pd(fxx, fyy), t1 = _mm512_unpackhi_pd(fxx, fyy);
+                    const __m512d t2 = _mm512_unpacklo_pd(fzz, nkk), t3 = _mm512_unpackhi_pd(fzz, nkk);
+                    const __m512d v02 = _mm512_permutex2var_pd(t0, lo02, t2), v46 = _mm512_permutex2var_pd(t0, hi46, t2);
+                    const __m512d v13 = _mm512_permutex2var_pd(t1, lo02, t3), v57 = _mm512_permutex2var_pd(t1, hi46, t3);
+                    /* (acc's fourth slot, -sum K_ij, is never stored) */
+                    IBM__DEM_LANE8(0, _mm512_castpd512_pd256(v02)); IBM__DEM_LANE8(1, _mm512_castpd512_pd256(v13));
+                    IBM__DEM_LANE8(2, _mm512_extractf64x4_pd(v02, 1)); IBM__DEM_LANE8(3, _mm512_extractf64x4_pd(v13, 1));
+                    IBM__DEM_LANE8(4, _mm512_castpd512_pd256(v46)); IBM__DEM_LANE8(5, _mm512_castpd512_pd256(v57));
+                    IBM__DEM_LANE8(6, _mm512_extractf64x4_pd(v46, 1)); IBM__DEM_LANE8(7, _mm512_extractf64x4_pd(v57, 1));
                 }
-                bad |= (int)(_mm512_cmp_pd_mask(rr, zero, _CMP_EQ_OQ) & live);
-                _mm512_storeu_pd(kk, kij);
-                for (l = 0; l < 8; l++) if (live >> l & 1) Ki += kk[l];
-                nkk = _mm512_sub_pd(zero, kij);   /* -K_ij: F_j - (-K_ij) = F_j + K_ij */
-            }
-            {
-                const __m512d vr1 = _mm512_sub_pd(vxi, cj[4]), vr2 = _mm512_sub_pd(vyi, cj[5]), vr3 = _mm512_sub_pd(vzi, cj[6]);
-                vnnr = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(vr1, delx), _mm512_mul_pd(vr2, dely)), _mm512_mul_pd(vr3, delz));
-            }
-            msum = _mm512_add_pd(mi, cj[7]);
-            inv = _mm512_div_pd(one, _mm512_mul_pd(rsq, msum));
-            delta = _mm512_mul_pd(_mm512_sub_pd(R, rr), in);
-            ccel = _mm512_mul_pd(_mm512_sub_pd(_mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(kn, delta), rr), msum),
-                                               _mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(in, mi), cj[7]), gn), vnnr)), inv);
-            if (CLAMP) ccel = _mm512_max_pd(ccel, zero);
-            fxx = _mm512_mul_pd(delx, ccel); fyy = _mm512_mul_pd(dely, ccel); fzz = _mm512_mul_pd(delz, ccel);
-            if (EPS) {
-                /* Eq. 5: ce = -k_eps (m_eps_i + m_eps_j) (d - R) ine / d, left to right */
-                const __m512d ine = _mm512_sub_pd(_mm512_maskz_mov_pd(_mm512_cmp_pd_mask(rsq, _mm512_mul_pd(_mm512_mul_pd(four, R), R), _CMP_LT_OS), one), in);
-                const __m512d ce = _mm512_div_pd(_mm512_mul_pd(_mm512_mul_pd(_mm512_mul_pd(mke, _mm512_add_pd(mei, mej)), _mm512_sub_pd(rr, R)), ine), rr);
-                fxx = _mm512_add_pd(fxx, _mm512_mul_pd(delx, ce));
-                fyy = _mm512_add_pd(fyy, _mm512_mul_pd(dely, ce));
-                fzz = _mm512_add_pd(fzz, _mm512_mul_pd(delz, ce));
-                ccel = _mm512_add_pd(ccel, ce);
-            }
-            {
-                /* lane l's (fx, fy, fz, -K_ij) (0 in the fourth without BOUND: F_j's stays as it is) */
-                const __m512d t0 = _mm512_unpacklo_pd(fxx, fyy), t1 = _mm512_unpackhi_pd(fxx, fyy);
-                const __m512d t2 = _mm512_unpacklo_pd(fzz, nkk), t3 = _mm512_unpackhi_pd(fzz, nkk);
-                const __m512d v02 = _mm512_permutex2var_pd(t0, lo02, t2), v46 = _mm512_permutex2var_pd(t0, hi46, t2);
-                const __m512d v13 = _mm512_permutex2var_pd(t1, lo02, t3), v57 = _mm512_permutex2var_pd(t1, hi46, t3);
-                /* (acc's fourth slot, -sum K_ij, is never stored) */
-                IBM__DEM_LANE8(0, _mm512_castpd512_pd256(v02)); IBM__DEM_LANE8(1, _mm512_castpd512_pd256(v13));
-                IBM__DEM_LANE8(2, _mm512_extractf64x4_pd(v02, 1)); IBM__DEM_LANE8(3, _mm512_extractf64x4_pd(v13, 1));
-                IBM__DEM_LANE8(4, _mm512_castpd512_pd256(v46)); IBM__DEM_LANE8(5, _mm512_castpd512_pd256(v57));
-                IBM__DEM_LANE8(6, _mm512_extractf64x4_pd(v46, 1)); IBM__DEM_LANE8(7, _mm512_extractf64x4_pd(v57, 1));
-            }
-            if (VIR) {
-                double t[8], c8[8];
-                _mm512_storeu_pd(t, _mm512_mul_pd(ccel, rsq));
-                _mm512_storeu_pd(c8, in);
-                for (l = 0; l < 8; l++) if (live >> l & 1) { vir += t[l]; cnt += c8[l]; }
-            }
             }
         }
         _mm256_mask_storeu_pd(F + 4 * k, 0x7, _mm256_add_pd(_mm256_load_pd(F + 4 * k), acc));
