@@ -2500,9 +2500,12 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
    -K_ij) lines and, lane by lane in list order, added to i's sums and
    subtracted from F_j (F_j's fourth slot: + K_ij exactly, the BOUND sums);
    i's K and the virial's sums lane by lane too. So the same bits. A row's
-   last entries beyond its end run as copies of its first: they add +0.0
-   to i's sums (which start at +0.0, so they are never -0.0) and write to a
-   dump line. A chunk of four entries or fewer (a short row, or a row's
+   last entries beyond its end run as copies of its first, their lines
+   zeroed before the transpose back: they add +0.0 to i's sums (which start
+   at +0.0, so they are never -0.0, and s + 0.0 = s) and subtract +0.0 from
+   the first entry's F_j (f - (+0.0) = f for every f, -0.0 included), so
+   every lane runs the same instructions and the scatter has no branch
+   (the branches on the dead lanes cost 10k 1.03x, 100k 1.05x). A chunk of four entries or fewer (a short row, or a row's
    tail: 38 % of the chunks in the LAMMPS scene, whose rows hold 1 to 13
    entries) runs the same operations on 256-bit vectors (10k about 1.03x). */
 __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR,
@@ -2517,18 +2520,16 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
     const __m512i lo02 = _mm512_setr_epi64(0, 1, 8, 9, 2, 3, 10, 11), hi46 = _mm512_setr_epi64(4, 5, 12, 13, 6, 7, 14, 15);
     const __m256i jmask = _mm256_set1_epi32((int)IBM__DEM_JMASK), noshift = _mm256_set1_epi32((int)IBM__DEM_NOSHIFT);
     ibm_real shx[9], shy[9];
-    __m256d dumpv = _mm256_setzero_pd();   /* the dead lanes' F line */
-    ibm_real *const dump = (ibm_real *)&dumpv;
     size_t k, n = dem->n, zf = 0;
     const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
     double vir = 0, cnt = 0;
     int bad = 0;
     ibm__dem_shifts(dem, shx, shy);
     /* lane l's line V (fx, fy, fz, -K_ij): added to i's sums and subtracted
-       from F_j; a dead lane adds +0.0 and writes to the dump line */
+       from F_j; a dead lane's V is +0.0 (zeroed before the transpose back) */
 #define IBM__DEM_LANE8(l, V) do { \
-        const __m256d vl = _mm256_maskz_mov_pd((__mmask8)(live >> (l) & 1 ? 0xF : 0), (V)); \
-        ibm_real *const Fl = live >> (l) & 1 ? F + 4 * (size_t)j[l] : dump; \
+        const __m256d vl = (V); \
+        ibm_real *const Fl = F + 4 * (size_t)j[l]; \
         acc = _mm256_add_pd(acc, vl); \
         _mm256_store_pd(Fl, _mm256_sub_pd(_mm256_load_pd(Fl), vl)); \
     } while (0)
@@ -2578,9 +2579,11 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
                 }
                 IBM__DEM_PAIR_LANES(_mm256, IBM__DEM_W256, __m256d, 4);
                 {
-                    /* lane l's (fx, fy, fz, -K_ij) */
-                    const __m256d t0 = _mm256_unpacklo_pd(fxx, fyy), t1 = _mm256_unpackhi_pd(fxx, fyy);
-                    const __m256d t2 = _mm256_unpacklo_pd(fzz, nkk), t3 = _mm256_unpackhi_pd(fzz, nkk);
+                    /* lane l's (fx, fy, fz, -K_ij), +0.0 in the dead lanes */
+                    const __m256d mx = _mm256_maskz_mov_pd((__mmask8)live, fxx), my = _mm256_maskz_mov_pd((__mmask8)live, fyy);
+                    const __m256d mz = _mm256_maskz_mov_pd((__mmask8)live, fzz), mk = _mm256_maskz_mov_pd((__mmask8)live, nkk);
+                    const __m256d t0 = _mm256_unpacklo_pd(mx, my), t1 = _mm256_unpackhi_pd(mx, my);
+                    const __m256d t2 = _mm256_unpacklo_pd(mz, mk), t3 = _mm256_unpackhi_pd(mz, mk);
                     IBM__DEM_LANE8(0, _mm256_permute2f128_pd(t0, t2, 0x20)); IBM__DEM_LANE8(1, _mm256_permute2f128_pd(t1, t3, 0x20));
                     IBM__DEM_LANE8(2, _mm256_permute2f128_pd(t0, t2, 0x31)); IBM__DEM_LANE8(3, _mm256_permute2f128_pd(t1, t3, 0x31));
                 }
@@ -2607,9 +2610,12 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
                 }
                 IBM__DEM_PAIR_LANES(_mm512, IBM__DEM_W512, __m512d, 8);
                 {
-                    /* lane l's (fx, fy, fz, -K_ij) (0 in the fourth without BOUND: F_j's stays as it is) */
-                    const __m512d t0 = _mm512_unpacklo_pd(fxx, fyy), t1 = _mm512_unpackhi_pd(fxx, fyy);
-                    const __m512d t2 = _mm512_unpacklo_pd(fzz, nkk), t3 = _mm512_unpackhi_pd(fzz, nkk);
+                    /* lane l's (fx, fy, fz, -K_ij) (0 in the fourth without BOUND: F_j's stays as it is),
+                       +0.0 in the dead lanes */
+                    const __m512d mx = _mm512_maskz_mov_pd((__mmask8)live, fxx), my = _mm512_maskz_mov_pd((__mmask8)live, fyy);
+                    const __m512d mz = _mm512_maskz_mov_pd((__mmask8)live, fzz), mk = _mm512_maskz_mov_pd((__mmask8)live, nkk);
+                    const __m512d t0 = _mm512_unpacklo_pd(mx, my), t1 = _mm512_unpackhi_pd(mx, my);
+                    const __m512d t2 = _mm512_unpacklo_pd(mz, mk), t3 = _mm512_unpackhi_pd(mz, mk);
                     const __m512d v02 = _mm512_permutex2var_pd(t0, lo02, t2), v46 = _mm512_permutex2var_pd(t0, hi46, t2);
                     const __m512d v13 = _mm512_permutex2var_pd(t1, lo02, t3), v57 = _mm512_permutex2var_pd(t1, hi46, t3);
                     /* (acc's fourth slot, -sum K_ij, is never stored) */
