@@ -733,6 +733,8 @@ IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s);
    id and the quantity (the solute for a sensed concentration).
    The scheduler runs it after every phase unless desc.skip_finite_check. */
 IBM_API ibm_result ibm_world_check_finite(const ibm_world *w);
+/* Whether every a[0..n-1] is finite (neither NaN nor +-Inf). */
+IBM_API bool ibm_all_finite(const ibm_real *a, size_t n);
 
 /* ---- 10. Writers -------------------------------------------------------- */
 #ifndef IBM_NO_STDIO
@@ -2621,6 +2623,22 @@ IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s)
     return s->err;
 }
 
+/* x * 0 is +-0 for a finite x and NaN for NaN or +-Inf, so a sum of them
+   is 0 exactly when every x is finite. Four sums, so that the additions
+   overlap instead of waiting on each other (the scheduler's scan after
+   every phase was 1.2 % of the Fig. 4(b) fork with one): their order does
+   not matter, as a NaN makes its sum NaN and zeros sum to zero. */
+IBM_API bool ibm_all_finite(const ibm_real *a, size_t n)
+{
+    ibm_real s0 = 0, s1 = 0, s2 = 0, s3 = 0;
+    size_t i = 0;
+    for (; i + 4 <= n; i += 4) {
+        s0 += a[i] * 0; s1 += a[i + 1] * 0; s2 += a[i + 2] * 0; s3 += a[i + 3] * 0;
+    }
+    for (; i < n; i++) s0 += a[i] * 0;
+    return (s0 + s1) + (s2 + s3) == 0;
+}
+
 IBM_API ibm_result ibm_world_check_finite(const ibm_world *w)
 {
     const ibm_pool *p = &w->pool;
@@ -2630,15 +2648,12 @@ IBM_API ibm_result ibm_world_check_finite(const ibm_world *w)
     const size_t ns = (size_t)p->n_solutes;
     size_t i;
     int k;
-    ibm_real sum = 0;
     arr[0] = p->x; arr[1] = p->y; arr[2] = p->z; arr[3] = p->vx; arr[4] = p->vy; arr[5] = p->vz;
     arr[6] = p->fx; arr[7] = p->fy; arr[8] = p->fz; arr[9] = p->mass; arr[10] = p->radius;
     arr[11] = p->outer_radius; arr[12] = p->eps_mass;
     for (k = 0; k < 13; k++) {
         const ibm_real *a = arr[k];
-        sum = 0;
-        for (i = 0; i < p->count; i++) sum += a[i] * 0;   /* NaN or Inf anywhere makes it NaN */
-        if (sum == 0) continue;
+        if (ibm_all_finite(a, p->count)) continue;
         for (i = 0; i < p->count; i++)
             if (!isfinite(a[i])) {
                 ibm_log(&w->log, IBM_LOG_ERROR, "agent id %llu (index %zu): %s = %g is not finite",
@@ -2647,9 +2662,7 @@ IBM_API ibm_result ibm_world_check_finite(const ibm_world *w)
             }
     }
     /* the sensed concentrations, agent-major: conc[i * n_solutes + s] */
-    sum = 0;
-    for (i = 0; i < p->count * ns; i++) sum += p->conc[i] * 0;
-    if (sum != 0)
+    if (!ibm_all_finite(p->conc, p->count * ns))
         for (i = 0; i < p->count * ns; i++)
             if (!isfinite(p->conc[i])) {
                 const size_t a = i / ns, sol = i % ns;

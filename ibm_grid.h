@@ -2003,14 +2003,11 @@ IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g)
     int s, i, j, k;
     for (s = 0; s < g->n_solutes; s++) {
         const ibm_real *f = g->conc + (size_t)s * g->n;
-        ibm_real sum = 0;
-        size_t v;
         if (!isfinite(g->p.bulk[s])) {
             ibm_log(&g->log, IBM_LOG_ERROR, "grid: the bulk value of solute %s = %g is not finite", g->kin.solute[s].name, g->p.bulk[s]);
             return IBM_ERR_NOT_FINITE;
         }
-        for (v = 0; v < g->n; v++) sum += f[v] * 0;   /* NaN or Inf anywhere makes it NaN */
-        if (sum == 0) continue;
+        if (ibm_all_finite(f, g->n)) continue;
         for (k = 0; k < g->nz; k++)
             for (j = 0; j < g->ny; j++)
                 for (i = 0; i < g->nx; i++) {

@@ -1377,6 +1377,35 @@ static void test_floc_match_random_vs_brute_force(void **state)
     free(scr);
 }
 
+/* ibm_all_finite against isfinite element by element: one NaN, +Inf or
+   -Inf at every position of arrays of 0-19 and of 1001 entries (so that it
+   lands in each of the four sums and in the tail), among finite values at
+   the extremes (+-DBL_MAX, whose product with 0 is 0, the smallest
+   subnormal, -0.0); the expectation is the plain loop, not the sums. */
+static void test_all_finite_every_position(void **state)
+{
+    const double bad[3] = { NAN, INFINITY, -INFINITY };
+    const double good[6] = { 1.0, -2.5e-7, 1.7976931348623157e308, -1.7976931348623157e308, 4.9406564584124654e-324, -0.0 };
+    static double a[1001];
+    size_t n, i, p;
+    int b;
+    (void)state;
+    for (n = 0; n <= 1001; n = n < 19 ? n + 1 : 1001) {
+        for (i = 0; i < n; i++) a[i] = good[i % 6];
+        assert_true(ibm_all_finite(a, n));
+        for (p = 0; p < n; p++)
+            for (b = 0; b < 3; b++) {
+                bool expect = true;
+                a[p] = bad[b];
+                for (i = 0; i < n; i++) expect = expect && isfinite(a[i]);
+                assert_false(expect);
+                assert_int_equal(ibm_all_finite(a, n), expect);
+                a[p] = good[p % 6];
+            }
+        if (n == 1001) break;
+    }
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -1416,6 +1445,7 @@ int main(void)
         cmocka_unit_test(test_floc_split_and_merge_at_once),
         cmocka_unit_test(test_floc_match_bad_input),
         cmocka_unit_test(test_floc_match_random_vs_brute_force),
+        cmocka_unit_test(test_all_finite_every_position),
     };
     return cmocka_run_group_tests_name("ibm.h", tests, NULL, NULL);
 }
