@@ -193,6 +193,10 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
                 double dx = (x + 0.5 - u) * iR, dy = (y + 0.5 - v) * iR, q = dx * dx + dy * dy, nz, pd;
                 size_t p = (size_t)y * (size_t)W + (size_t)x;
                 float n[3], dif, spec, fog, c;
+                /* the sphere's nearest point already behind this pixel's: so
+                   is pd below (nz <= 1, so pd >= d - r in floating point
+                   too), without its square root */
+                if (d - a->r[i] >= depth[p]) continue;
                 if (q > 1) continue;
                 nz = sqrt(1 - q);
                 pd = d - a->r[i] * nz;
