@@ -126,7 +126,43 @@ static double rn_side_height(const rn_agents *a, double lz)
     return h;
 }
 
-/* Renders one view to path. label: the first line of text (time etc.). */
+/* The spheres' drawing order, nearest first: a counting sort of the key
+   d - r (the depth of the sphere's nearest point) into RN_DRAW_BUCKETS
+   buckets over its range, the index order within a bucket. O(n) and fixed
+   by the state (no comparison sort's ties to break). */
+#define RN_DRAW_BUCKETS 1024
+static double rn_draw_key(const rn_agents *a, int view, size_t i)
+{
+    return (view == RN_VIEW_SIDE ? a->y[i] : -a->z[i]) - a->r[i];
+}
+static int rn_draw_order(const rn_agents *a, int view, size_t *ord)
+{
+    size_t *start = (size_t *)calloc(RN_DRAW_BUCKETS + 1, sizeof(size_t)), i;
+    double lo = DBL_MAX, hi = -DBL_MAX, f;
+    int b;
+    if (!start) return -1;
+    for (i = 0; i < a->n; i++) {
+        const double k = rn_draw_key(a, view, i);
+        if (k < lo) lo = k;
+        if (k > hi) hi = k;
+    }
+    f = hi > lo ? (RN_DRAW_BUCKETS - 1) / (hi - lo) : 0;
+#define RN_DRAW_BUCKET(i) ((int)((rn_draw_key(a, view, i) - lo) * f))
+    for (i = 0; i < a->n; i++) start[RN_DRAW_BUCKET(i) + 1]++;
+    for (b = 0; b < RN_DRAW_BUCKETS; b++) start[b + 1] += start[b];
+    for (i = 0; i < a->n; i++) ord[start[RN_DRAW_BUCKET(i)]++] = i;
+#undef RN_DRAW_BUCKET
+    free(start);
+    return 0;
+}
+
+/* Renders one view to path. label: the first line of text (time etc.).
+   The spheres are drawn nearest first (rn_draw_order), so that most hidden
+   pixels are rejected by one comparison (the sphere's nearest point,
+   d - r, already behind the pixel's depth) before the square root. A pixel
+   shows the nearest sphere; where two surfaces meet there within the
+   z-buffer's single precision, the one drawn first, so the order is part
+   of the picture (fixed by the state, as the positions are). */
 static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, double lz, int width, const char *label, const char *path)
 {
     const int ss = 2, free_view = (view_flags & RN_VIEW_FREE) != 0, view = view_flags & ~RN_VIEW_FREE;
@@ -137,13 +173,14 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
     float *depth = (float *)malloc(sizeof(float) * (size_t)W * (size_t)H);
     float *col = (float *)malloc(sizeof(float) * 3 * (size_t)W * (size_t)H);
     float *shade = (float *)malloc(sizeof(float) * (size_t)W * (size_t)H);
+    size_t *ord = (size_t *)malloc(sizeof(size_t) * (a->n ? a->n : 1));
     rn_canvas cv;
-    size_t i;
+    size_t i, o;
     int rc, fs, hb, img;
     const float L[3] = { -0.42f, 0.62f, 0.66f };
     float Hv[3], hn;
     double ztop = 1e-30, zlow = free_view ? DBL_MAX : 0;
-    if (!depth || !col || !shade) { free(depth); free(col); free(shade); return -1; }
+    if (!depth || !col || !shade || !ord || rn_draw_order(a, view, ord) < 0) { free(depth); free(col); free(shade); free(ord); return -1; }
     hn = sqrtf(L[0] * L[0] + L[1] * L[1] + (L[2] + 1) * (L[2] + 1));
     Hv[0] = L[0] / hn; Hv[1] = L[1] / hn; Hv[2] = (L[2] + 1) / hn;
 
@@ -170,7 +207,7 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
     if (!(ztop > zlow)) zlow = ztop - 1e-30;
     /* x (and, seen from the top, y) are periodic: a sphere across an edge
        shows on both sides */
-    for (i = 0; i < a->n; i++) for (img = 0; img < 9; img++) {
+    for (o = 0; o < a->n; o++) for (i = ord[o], img = 0; img < 9; img++) {
         double xs = a->x[i] + (img % 3 - 1) * lx, ys = a->y[i] + (img / 3 - 1) * ly;
         double u = xs * scale, v, d, R = a->r[i] * scale, iR = 1 / R;
         float base[3];
@@ -246,6 +283,7 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
     cv.w = width;
     cv.h = hb + H / ss;
     cv.rgb = (unsigned char *)malloc((size_t)cv.w * (size_t)cv.h * 3);
+    free(ord);
     if (!cv.rgb) { free(depth); free(col); free(shade); return -1; }
     memset(cv.rgb, 255, (size_t)cv.w * (size_t)hb * 3);
     for (y = 0; y < H / ss; y++)
