@@ -2505,9 +2505,10 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
    at +0.0, so they are never -0.0, and s + 0.0 = s) and subtract +0.0 from
    the first entry's F_j (f - (+0.0) = f for every f, -0.0 included), so
    every lane runs the same instructions and the scatter has no branch
-   (the branches on the dead lanes cost 10k 1.03x, 100k 1.05x). A chunk of four entries or fewer (a short row, or a row's
-   tail: 38 % of the chunks in the LAMMPS scene, whose rows hold 1 to 13
-   entries) runs the same operations on 256-bit vectors (10k about 1.03x). */
+   (the branches on the dead lanes cost 10k 1.03x, 100k 1.05x). A chunk of
+   four entries or fewer (a short row, or a row's tail: 38 % of the chunks
+   in the LAMMPS scene, whose rows hold 1 to 13 entries) runs the same
+   operations on 256-bit vectors (10k about 1.03x). */
 __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8(ibm_dem *dem, ibm__dem_sums *s, const int CLAMP, const int VIR,
                                                                               const int EPS, const int BOUND)
 {
