@@ -436,7 +436,12 @@ static int cmd_render(const cli *c)
         if (strncmp(name, "agents_", 7) != 0) continue;
         step = strtoull(name + 7, NULL, 10);
         snprintf(path, sizeof path, "%s/%s", c->scene, name);
-        if (rn_read_vtp(path, &l) < 0) { fprintf(stderr, "ibm: error: %s does not parse\n", path); free(doc); return RN_EXIT_FAILED; }
+        {
+            char why[160];
+            const int rv = rn_read_vtp(path, &l, why, sizeof why);
+            if (rv == -1) { fprintf(stderr, "ibm: error: %s does not parse as an agents .vtp file\n", path); free(doc); return RN_EXIT_INPUT; }
+            if (rv < 0) { fprintf(stderr, "ibm: error: %s: %s\n", path, why); free(doc); return RN_EXIT_INPUT; }
+        }
         a.n = l.n; a.x = l.x; a.y = l.y; a.z = l.z; a.r = l.r; a.g = l.g;
         snprintf(label, sizeof label, "t = %.2f d   N = %zu", t / 86400.0, l.n);
         snprintf(side, sizeof side, "%s/png/side_%06llu.png", c->scene, step);

@@ -1431,6 +1431,54 @@ static void test_png_decodes(void **state)
     }
 }
 
+/* `ibm render` of a .vtp that does not parse, or whose values cannot be
+   drawn (a NaN or negative radius, an infinite x, a group 1.5): exit 2,
+   with the file, the point, the quantity and the value named. */
+static void write_file(const char *path, const char *text)
+{
+    FILE *f = fopen(path, "wb");
+    assert_non_null(f);
+    assert_int_equal(fputs(text, f) >= 0, 1);
+    fclose(f);
+}
+
+static void test_render_bad_vtp(void **state)
+{
+    static const struct { const char *array, *bad, *msg; } cases[] = {
+        { "Name=\"radius\"", "nan", "point 0: radius = nan; allowed: finite and > 0" },
+        { "Name=\"radius\"", "-1e-7", "point 0: radius = -1e-07; allowed: finite and > 0" },
+        { "Name=\"group\"", "1.5", "point 0: group = 1.5; allowed: an integer" },
+        { "<Points>", "inf", "point 0: x = inf is not finite" },
+    };
+    char dir[512], path[700], *good, *out = NULL;
+    size_t len, c;
+    (void)state;
+    run_tiny("render_bad", NULL, dir, sizeof dir);
+    snprintf(path, sizeof path, "%s/agents_000000.vtp", dir);
+    good = slurp(path, &len);
+    assert_non_null(good);
+    for (c = 0; c < sizeof cases / sizeof cases[0]; c++) {
+        /* the first value of the array replaced */
+        char *doc = (char *)malloc(len + 64), *a = strstr(good, cases[c].array), *v, *e;
+        assert_non_null(a);
+        if (!strcmp(cases[c].array, "<Points>")) a = strstr(a, "<DataArray");   /* the positions' array */
+        v = strchr(a, '>') + 1;
+        while (*v == ' ' || *v == '\n') v++;
+        e = v + strcspn(v, " \n");
+        snprintf(doc, len + 64, "%.*s%s%s", (int)(v - good), good, cases[c].bad, e);
+        write_file(path, doc);
+        free(doc);
+        assert_int_equal(run_ibm(&out, "render %s --quiet", dir), 2);
+        if (!strstr(out, cases[c].msg) || !strstr(out, "agents_000000.vtp")) fail_msg("case %zu: %s", c, out);
+        free(out);
+    }
+    write_file(path, "<VTKFile>\n");
+    assert_int_equal(run_ibm(&out, "render %s --quiet", dir), 2);
+    assert_non_null(strstr(out, "agents_000000.vtp does not parse as an agents .vtp file"));
+    free(out);
+    free(good);
+}
+
 /* ---- the resolved scene, check, replicates, a failing run ---------------- */
 
 /* scene.resolved.ini names every key; running it again gives the same stats. */
@@ -1745,6 +1793,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_same_seed_same_files),
         cmocka_unit_test(test_vtk_and_dump_read_back),
         cmocka_unit_test(test_png_decodes),
+        cmocka_unit_test(test_render_bad_vtp),
         cmocka_unit_test(test_resolved_scene_repeats_run),
         cmocka_unit_test(test_replicates_summary),
         cmocka_unit_test(test_run_with_solver),

@@ -135,6 +135,14 @@ static double rn_draw_key(const rn_agents *a, int view, size_t i)
 {
     return (view == RN_VIEW_SIDE ? a->y[i] : -a->z[i]) - a->r[i];
 }
+/* the bucket of key k, 0 .. RN_DRAW_BUCKETS - 1 (0 for a NaN or an
+   infinite key, which `ibm render` could read from an edited .vtp) */
+static int rn_draw_bucket(double k, double lo, double f)
+{
+    const double b = (k - lo) * f;
+    if (!(b >= 0)) return 0;
+    return b < RN_DRAW_BUCKETS - 1 ? (int)b : RN_DRAW_BUCKETS - 1;
+}
 static int rn_draw_order(const rn_agents *a, int view, size_t *ord)
 {
     size_t *start = (size_t *)calloc(RN_DRAW_BUCKETS + 1, sizeof(size_t)), i;
@@ -146,12 +154,10 @@ static int rn_draw_order(const rn_agents *a, int view, size_t *ord)
         if (k < lo) lo = k;
         if (k > hi) hi = k;
     }
-    f = hi > lo ? (RN_DRAW_BUCKETS - 1) / (hi - lo) : 0;
-#define RN_DRAW_BUCKET(i) ((int)((rn_draw_key(a, view, i) - lo) * f))
-    for (i = 0; i < a->n; i++) start[RN_DRAW_BUCKET(i) + 1]++;
+    f = hi > lo && hi - lo < DBL_MAX ? (RN_DRAW_BUCKETS - 1) / (hi - lo) : 0;
+    for (i = 0; i < a->n; i++) start[rn_draw_bucket(rn_draw_key(a, view, i), lo, f) + 1]++;
     for (b = 0; b < RN_DRAW_BUCKETS; b++) start[b + 1] += start[b];
-    for (i = 0; i < a->n; i++) ord[start[RN_DRAW_BUCKET(i)]++] = i;
-#undef RN_DRAW_BUCKET
+    for (i = 0; i < a->n; i++) ord[start[rn_draw_bucket(rn_draw_key(a, view, i), lo, f)]++] = i;
     free(start);
     return 0;
 }

@@ -12,6 +12,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <stdint.h>
+#include <math.h>
 #include "fmt.h"
 
 /* Agents: points with radius, group, id, biomass and EPS mass. */
@@ -183,7 +184,11 @@ static void rn_loaded_free(rn_loaded *l)
     memset(l, 0, sizeof *l);
 }
 
-static int rn_read_vtp(const char *path, rn_loaded *out)
+/* An agents .vtp written by rn_write_vtp, for `ibm render`. -1 if it does
+   not parse; -2 if a value cannot be drawn (why: the point, the quantity
+   and the value): a position or radius that is not finite, a radius not
+   above 0, a group that is not an integer. */
+static int rn_read_vtp(const char *path, rn_loaded *out, char *why, size_t whylen)
 {
     size_t len, i;
     char *doc = rn_slurp(path, &len);
@@ -207,6 +212,24 @@ static int rn_read_vtp(const char *path, rn_loaded *out)
         return -1;
     }
     for (i = 0; i < out->n; i++) {
+        static const char *const axis[3] = { "x", "y", "z" };
+        int c;
+        for (c = 0; c < 3; c++)
+            if (!isfinite(pts[3 * i + (size_t)c])) {
+                snprintf(why, whylen, "point %zu: %s = %g is not finite", i, axis[c], pts[3 * i + (size_t)c]);
+                free(pts); free(g); rn_loaded_free(out);
+                return -2;
+            }
+        if (!(out->r[i] > 0) || !isfinite(out->r[i])) {
+            snprintf(why, whylen, "point %zu: radius = %g; allowed: finite and > 0", i, out->r[i]);
+            free(pts); free(g); rn_loaded_free(out);
+            return -2;
+        }
+        if (!(g[i] == floor(g[i]) && fabs(g[i]) <= 2147483647.0)) {
+            snprintf(why, whylen, "point %zu: group = %g; allowed: an integer", i, g[i]);
+            free(pts); free(g); rn_loaded_free(out);
+            return -2;
+        }
         out->x[i] = pts[3 * i]; out->y[i] = pts[3 * i + 1]; out->z[i] = pts[3 * i + 2];
         out->g[i] = (int32_t)g[i];
     }
