@@ -2439,7 +2439,10 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
 /* ibm__dem_pairs8's lanes from the distances on: rsq, the contact mask in,
    the step bound's K_ij (BOUND: summed into Ki in lane order, nkk = -K_ij),
    the force factor ccel and the forces fxx, fyy, fzz (EPS: Eq. 5's bond),
-   and the virial's sums in lane order; the same operations at either width
+   and the virial's sums in lane order. The dead lanes add +0.0 to Ki and to
+   the virial's sums instead of being branched around: those sums start at
+   +0.0 (Ki from F's fourth slot, zeroed and then only added to), so they
+   are never -0.0 and s + 0.0 = s. The same operations at either width
    (V the intrinsics' prefix _mm512 or _mm256, T its vector type, N its
    lanes, C the kernel's 512-bit constants at that width). */
 #define IBM__DEM_PAIR_LANES(V, C, T, N) do { \
@@ -2459,8 +2462,8 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
             kij = V##_add_pd(kij, V##_mul_pd(V##_mul_pd(C(ke2), V##_add_pd(C(mei), mej)), inb)); \
         } \
         bad |= (int)(V##_cmp_pd_mask(rr, C(zero), _CMP_EQ_OQ) & live); \
-        V##_storeu_pd(kk, kij); \
-        for (l = 0; l < N; l++) if (live >> l & 1) Ki += kk[l]; \
+        V##_storeu_pd(kk, V##_maskz_mov_pd((__mmask8)live, kij));   /* +0.0 in the dead lanes: Ki + 0.0 = Ki */ \
+        for (l = 0; l < N; l++) Ki += kk[l]; \
         nkk = V##_sub_pd(C(zero), kij);   /* -K_ij: F_j - (-K_ij) = F_j + K_ij */ \
     } \
     { \
@@ -2485,9 +2488,9 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
     } \
     if (VIR) { \
         double t[N], c8[N]; \
-        V##_storeu_pd(t, V##_mul_pd(ccel, rsq)); \
-        V##_storeu_pd(c8, in); \
-        for (l = 0; l < N; l++) if (live >> l & 1) { vir += t[l]; cnt += c8[l]; } \
+        V##_storeu_pd(t, V##_maskz_mov_pd((__mmask8)live, V##_mul_pd(ccel, rsq)));   /* +0.0 in the dead lanes, as for Ki */ \
+        V##_storeu_pd(c8, V##_maskz_mov_pd((__mmask8)live, in)); \
+        for (l = 0; l < N; l++) { vir += t[l]; cnt += c8[l]; } \
     } \
 } while (0)
 #define IBM__DEM_W512(x) (x)
