@@ -1387,10 +1387,11 @@ static void test_all_finite_every_position(void **state)
     const double bad[3] = { NAN, INFINITY, -INFINITY };
     const double good[6] = { 1.0, -2.5e-7, 1.7976931348623157e308, -1.7976931348623157e308, 4.9406564584124654e-324, -0.0 };
     static double a[1001];
-    size_t n, i, p;
+    size_t t, n, i, p;
     int b;
     (void)state;
-    for (n = 0; n <= 1001; n = n < 19 ? n + 1 : 1001) {
+    for (t = 0; t <= 20; t++) {
+        n = t < 20 ? t : 1001;   /* 0-19 entries, then 1001 */
         for (i = 0; i < n; i++) a[i] = good[i % 6];
         assert_true(ibm_all_finite(a, n));
         for (p = 0; p < n; p++)
@@ -1402,7 +1403,6 @@ static void test_all_finite_every_position(void **state)
                 assert_int_equal(ibm_all_finite(a, n), expect);
                 a[p] = good[p % 6];
             }
-        if (n == 1001) break;
     }
 }
 

@@ -1434,14 +1434,6 @@ static void test_png_decodes(void **state)
 /* `ibm render` of a .vtp that does not parse, or whose values cannot be
    drawn (a NaN or negative radius, an infinite x, a group 1.5): exit 2,
    with the file, the point, the quantity and the value named. */
-static void write_file(const char *path, const char *text)
-{
-    FILE *f = fopen(path, "wb");
-    assert_non_null(f);
-    assert_int_equal(fputs(text, f) >= 0, 1);
-    fclose(f);
-}
-
 static void test_render_bad_vtp(void **state)
 {
     static const struct { const char *array, *bad, *msg; } cases[] = {
@@ -1466,13 +1458,13 @@ static void test_render_bad_vtp(void **state)
         while (*v == ' ' || *v == '\n') v++;
         e = v + strcspn(v, " \n");
         snprintf(doc, len + 64, "%.*s%s%s", (int)(v - good), good, cases[c].bad, e);
-        write_file(path, doc);
+        spit(path, doc);
         free(doc);
         assert_int_equal(run_ibm(&out, "render %s --quiet", dir), 2);
         if (!strstr(out, cases[c].msg) || !strstr(out, "agents_000000.vtp")) fail_msg("case %zu: %s", c, out);
         free(out);
     }
-    write_file(path, "<VTKFile>\n");
+    spit(path, "<VTKFile>\n");
     assert_int_equal(run_ibm(&out, "render %s --quiet", dir), 2);
     assert_non_null(strstr(out, "agents_000000.vtp does not parse as an agents .vtp file"));
     free(out);

@@ -217,24 +217,24 @@ static int rn_read_vtp(const char *path, rn_loaded *out, char *why, size_t whyle
         for (c = 0; c < 3; c++)
             if (!isfinite(pts[3 * i + (size_t)c])) {
                 snprintf(why, whylen, "point %zu: %s = %g is not finite", i, axis[c], pts[3 * i + (size_t)c]);
-                free(pts); free(g); rn_loaded_free(out);
-                return -2;
+                goto bad;
             }
         if (!(out->r[i] > 0) || !isfinite(out->r[i])) {
             snprintf(why, whylen, "point %zu: radius = %g; allowed: finite and > 0", i, out->r[i]);
-            free(pts); free(g); rn_loaded_free(out);
-            return -2;
+            goto bad;
         }
         if (!(g[i] == floor(g[i]) && fabs(g[i]) <= 2147483647.0)) {
             snprintf(why, whylen, "point %zu: group = %g; allowed: an integer", i, g[i]);
-            free(pts); free(g); rn_loaded_free(out);
-            return -2;
+            goto bad;
         }
         out->x[i] = pts[3 * i]; out->y[i] = pts[3 * i + 1]; out->z[i] = pts[3 * i + 2];
         out->g[i] = (int32_t)g[i];
     }
     free(pts); free(g);
     return 0;
+bad:
+    free(pts); free(g); rn_loaded_free(out);
+    return -2;
 }
 
 #endif /* RN_VTK_H */
