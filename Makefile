@@ -70,8 +70,16 @@ $(BUILD)/readme_example: README.md $(HEADERS) | $(BUILD)
 	@awk '/^```c$$/{on=1;next} /^```$$/{if(on){exit}} on' README.md > $(BUILD)/readme_example.c
 	$(CC) $(BASE) $(CFLAGS) $(BUILD)/readme_example.c -o $@ $(LDFLAGS) $(LDLIBS)
 
-readme-example: $(BUILD)/readme_example
+# The complete examples of the headers' manuals, likewise:
+# the lines from the example's #define IBM_IMPLEMENTATION to its closing brace.
+$(BUILD)/manual_%: %.h $(HEADERS) | $(BUILD)
+	@awk '/A COMPLETE EXAMPLE/{arm=1} arm && /^       #define IBM_IMPLEMENTATION/{on=1} on{print} on && /^       }$$/{exit}' $< | sed 's/^       //' > $@.c
+	$(CC) $(BASE) $(CFLAGS) $@.c -o $@ $(LDFLAGS) $(LDLIBS)
+
+readme-example: $(BUILD)/readme_example $(BUILD)/manual_ibm $(BUILD)/manual_ibm_grid $(BUILD)/manual_ibm_dem
 	@./$(BUILD)/readme_example > $(BUILD)/readme_example.out && echo "README example: ran"
+	@for m in ibm ibm_grid ibm_dem; do ./$(BUILD)/manual_$$m > $(BUILD)/manual_$$m.out || { echo "the example of $$m.h failed"; exit 1; }; done; \
+	echo "the examples of ibm.h, ibm_grid.h and ibm_dem.h: ran"
 
 test: $(BUILD)/ibm $(TESTS) readme-example
 	@fail=0; for t in $(TESTS); do ./$$t || fail=1; done; \

@@ -15,25 +15,28 @@
        IBM_IMPLEMENTATION also switches on ibm_grid.h and ibm_dem.h when they
        are included after it in the same file. Link with -lm.
 
-   A COMPLETE EXAMPLE (a colony at fixed substrate, no grid, no mechanics)
+   A COMPLETE EXAMPLE (a colony at fixed substrate, no grid, no mechanics;
+   make test compiles and runs it)
 
        #define IBM_IMPLEMENTATION
        #include "ibm.h"
        #include <stdio.h>
        int main(void) {
            ibm_world_desc d = ibm_world_default_desc();    // Table 1 preset
-           d.capacity = 1000;
            ibm_world *w = NULL;
+           ibm_real s[1] = { 1e-4 };                       // S_S, kg/m^3
+           ibm_stop stop = { 0 };
+           ibm_result r;
+           d.capacity = 5000;
            if (ibm_world_create(&d, &w) != IBM_OK) return 1;
            ibm_world_add_agent(w, IBM_HET, 50e-6, 20e-6, 0.5e-6, 0, NULL);
-           ibm_real s[1] = { 1e-4 };                       // S_S, kg/m^3
            ibm_pool_fill_conc(&w->pool, s);
            ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0);
-           ibm_stop stop = { 0 };  stop.time = 86400.0;    // one day
-           ibm_run(w, &stop, NULL);
+           stop.time = 10 * 3600.0;                        // ten hours (36 steps)
+           r = ibm_run(w, &stop, NULL);    // an error (a full pool, say) is logged to stderr
            printf("%zu agents after %g s\n", w->pool.count, w->time);
            ibm_world_destroy(w);
-           return 0;
+           return r == IBM_OK ? 0 : 1;
        }
 
    CONTENTS (the file follows this order)
@@ -664,7 +667,10 @@ typedef enum ibm_stop_reason {
    phases do not run, time does not advance); IBM_STOP from a phase finishes
    the step and is returned. */
 IBM_API ibm_result ibm_world_step(ibm_world *w);
-/* Steps until a stop condition holds. Returns IBM_OK or the error. */
+/* Steps until a stop condition holds; they are checked before each step, so
+   a run ends at the first whole step at or after stop->time (a stop time
+   within a millionth of a step of a step's end counts as that step). Returns
+   IBM_OK or the error. */
 IBM_API ibm_result ibm_run(ibm_world *w, const ibm_stop *stop, ibm_stop_reason *why);
 
 /* ---- 9. Snapshots ------------------------------------------------------ */

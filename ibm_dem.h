@@ -17,17 +17,20 @@
            #include "ibm_dem.h"
        Everywhere else include both without the define. Link with -lm.
 
-   A COMPLETE EXAMPLE (mechanics after every biological step)
+   A COMPLETE EXAMPLE (mechanics after every biological step; make test
+   compiles and runs it)
 
        #define IBM_IMPLEMENTATION
        #include "ibm.h"
        #include "ibm_dem.h"
+       #include <stdio.h>
        int main(void) {
            ibm_world_desc wd = ibm_world_default_desc();
            ibm_world *w = NULL;
            ibm_dem *dem = NULL;
            ibm_real s[1] = { 1e-4 };
            ibm_stop stop = { 0 };
+           ibm_result r;
            wd.capacity = 10000;
            if (ibm_world_create(&wd, &w) != IBM_OK) return 1;
            ibm_world_add_agent(w, IBM_HET, 50e-6, 20e-6, 0.5e-6, 0, NULL);
@@ -36,11 +39,12 @@
            if (ibm_dem_create(&dd, &dem) != IBM_OK) return 1;
            ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0);
            ibm_world_add_phase(w, "mechanics", ibm_dem_phase, dem, 1, 20);
-           stop.time = 86400.0;
-           ibm_run(w, &stop, NULL);
+           stop.time = 10 * 3600.0;                      // ten hours
+           r = ibm_run(w, &stop, NULL);                  // errors are logged to stderr
+           printf("%zu agents after %g s\n", w->pool.count, w->time);
            ibm_dem_destroy(dem);
            ibm_world_destroy(w);
-           return 0;
+           return r == IBM_OK ? 0 : 1;
        }
 
    CONTENTS (the file follows this order)
@@ -289,7 +293,7 @@
 
    MEMORY
        All capacities are fixed at init: agents (capacity, at most 2^28),
-       neighbour-list entries (max_neighbors, default 16 per agent), cells
+       neighbour-list entries (max_neighbors, default 32 per agent), cells
        (max_cells, default 2 per agent + 4096; cells grow beyond the range
        when the box would need more). ibm_dem_mem_size() then ibm_dem_init()
        on one block, or ibm_dem_create()/ibm_dem_destroy() with IBM_MALLOC.
@@ -420,7 +424,7 @@ typedef void (*ibm_dem_leave_fn)(void *user, const ibm_agent *a);
 
 typedef struct ibm_dem_desc {
     size_t capacity;          /* maximum agents (required) */
-    size_t max_neighbors;     /* list entries; 0: 16 per agent */
+    size_t max_neighbors;     /* list entries; 0: 32 per agent (a dense EPS film lists about 22) */
     size_t max_cells;         /* 0: 2 per agent + 4096 */
     ibm_dem_boundary bx, by;  /* default periodic */
     ibm_real lx, ly;          /* box lengths (periodic or open), m */
@@ -752,7 +756,7 @@ static void *ibm__dem_take(ibm__dem_arena *a, size_t bytes)
 
 static size_t ibm__dem_neighbors_of(const ibm_dem_desc *d)
 {
-    return d->max_neighbors ? d->max_neighbors : 16u * d->capacity;
+    return d->max_neighbors ? d->max_neighbors : 32u * d->capacity;
 }
 
 /* The most agents a y-row of a strip of the cell order holds (about), the
@@ -2052,8 +2056,9 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
             const bool ei = dem->G[4 * (size_t)p] > 0;
             dem->nb_start[p] = (uint32_t)e;
             if (e + fwd + (qe[0] - p - 1) > dem->max_neighbors) {
-                ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list may need more than max_neighbors = %zu entries (%zu agents); raise max_neighbors",
-                        dem->max_neighbors, n);
+                ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list may need more than max_neighbors = %zu entries (%zu agents: %zu entries "
+                        "for the first %zu, and the next may add up to %zu); raise max_neighbors",
+                        dem->max_neighbors, n, e, (size_t)p, (size_t)(fwd + (qe[0] - p - 1)));
                 dem->list_valid = false;
                 return IBM_ERR_CAPACITY;
             }

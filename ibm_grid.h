@@ -15,17 +15,20 @@
            #include "ibm_grid.h"
        Link with -lm.
 
-   A COMPLETE EXAMPLE (the paper's scene: biology, then chemistry, every step)
+   A COMPLETE EXAMPLE (the paper's scene: biology, then chemistry, every
+   step; make test compiles and runs it)
 
        #define IBM_IMPLEMENTATION
        #include "ibm.h"
        #include "ibm_grid.h"
+       #include <stdio.h>
        int main(void) {
            ibm_world_desc d = ibm_world_default_desc();     // Table 1
            ibm_world *w = NULL;
            ibm_grid *g = NULL;
            ibm_grid_desc gd;
            ibm_stop stop = { 0 };
+           ibm_result r;
            d.capacity = 100000;
            if (ibm_world_create(&d, &w) != IBM_OK) return 1;
            ibm_world_add_agent(w, IBM_HET, 50e-6, 20e-6, 0.5e-6, 0, NULL);
@@ -35,11 +38,12 @@
            ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0);
            ibm_world_add_phase(w, "chemistry", ibm_grid_phase, g, 1, 10);
            ibm_grid_phase(w, g);              // fields and sensed values before step 0
-           stop.time = 86400.0;
-           ibm_run(w, &stop, NULL);
+           stop.time = 86400.0;               // one day: ends at the step after, 87000 s
+           r = ibm_run(w, &stop, NULL);       // errors are logged to stderr
+           printf("%zu agents after %g s\n", w->pool.count, w->time);
            ibm_grid_destroy(g);
            ibm_world_destroy(w);
-           return 0;
+           return r == IBM_OK ? 0 : 1;
        }
 
    CONTENTS (the file follows this order)

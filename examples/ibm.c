@@ -32,6 +32,8 @@
 #define RN_EXIT_OK 0
 #define RN_EXIT_FAILED 1
 #define RN_EXIT_INPUT 2
+#define RN_STR_(x) #x
+#define RN_STR(x) RN_STR_(x)
 
 static void usage(FILE *f)
 {
@@ -85,7 +87,7 @@ static int bad_usage(const char *fmt, const char *arg)
 {
     fprintf(stderr, "ibm: error: ");
     fprintf(stderr, fmt, arg);
-    fprintf(stderr, "\n(see ibm --help)\n");
+    fprintf(stderr, "\n(see %s --help)\n", rn_prog);
     return RN_EXIT_INPUT;
 }
 
@@ -108,10 +110,52 @@ typedef struct cli {
     const char *seed;
     int seed_argi;
     long long replicates, jobs, width, ckpt_every;
+    int replicates_given;         /* --replicates on the command line: DIR/rep-K even for N = 1 */
+    unsigned given;               /* the options given, as bits of rn_opt_names */
+    int help;                     /* --help after the command */
     int quiet;
     int restricted;               /* resume: only --checkpoint-every and --quiet */
     const char *forbidden;        /* the first option resume does not take */
 } cli;
+
+/* The options that take a value, and --quiet: a bit each in cli.given. */
+static const char *const rn_opt_names[] = { "--set", "--out", "--seed", "--replicates", "--jobs", "--width", "--checkpoint-every",
+                                            "--from", "--quiet" };
+#define RN_NOPTS 9
+/* Paths (scene, --out, --from, DIR) longer than this are refused rather than
+   cut: the runner's path buffers add file names of up to 40 characters. */
+#define RN_PATH_LIMIT 400
+
+static int opt_bit(const char *a)
+{
+    int k;
+    for (k = 0; k < RN_NOPTS; k++) if (!strcmp(a, rn_opt_names[k])) return k;
+    return -1;
+}
+
+/* Whether the command takes each option it was given; 0 or the exit code. */
+static int check_options(const cli *c)
+{
+    static const struct { const char *cmd; unsigned ok; const char *why; } table[] = {
+        { "run", ~(1u << 5), " (--width is render's; a run's renders take [output] png_width)" },
+        /* (check's --from and resume's options have their own messages, in cmd_check and cmd_resume) */
+        { "check", (1u << 0) | (1u << 2) | (1u << 7) | (1u << 8), " (check validates the scene and writes nothing)" },
+        { "render", (1u << 5) | (1u << 8), " (render reads DIR's .vtp files)" },
+    };
+    size_t t;
+    int k;
+    for (t = 0; t < sizeof table / sizeof table[0]; t++) {
+        if (strcmp(c->cmd, table[t].cmd)) continue;
+        for (k = 0; k < RN_NOPTS; k++) {
+            if ((c->given >> k & 1u) && !(table[t].ok >> k & 1u)) {
+                fprintf(stderr, "ibm: error: %s does not take %s%s\n(see %s --help)\n", c->cmd, rn_opt_names[k], table[t].why, rn_prog);
+                return RN_EXIT_INPUT;
+            }
+        }
+    }
+    if ((c->given >> 4 & 1u) && !c->replicates_given) return bad_usage("--jobs runs replicates at once: it needs --replicates N%s", "");
+    return 0;
+}
 
 static int parse_cli(int argc, char **argv, cli *c)
 {
@@ -124,7 +168,8 @@ static int parse_cli(int argc, char **argv, cli *c)
     for (i = 2; i < argc; i++) {
         const char *a = argv[i];
         const char *val = NULL;
-        if (!strcmp(a, "--quiet") || !strcmp(a, "-q")) { c->quiet = 1; continue; }
+        if (!strcmp(a, "--quiet") || !strcmp(a, "-q")) { c->quiet = 1; c->given |= 1u << 8; continue; }
+        if (!strcmp(a, "--help") || !strcmp(a, "-h")) { c->help = 1; continue; }
         if (!strcmp(a, "--set") || !strcmp(a, "--out") || !strcmp(a, "--seed") || !strcmp(a, "--replicates") ||
             !strcmp(a, "--jobs") || !strcmp(a, "--width") || !strcmp(a, "--checkpoint-every") || !strcmp(a, "--from")) {
             if (i + 1 >= argc) return bad_usage("%s needs a value", a);
@@ -141,19 +186,23 @@ static int parse_cli(int argc, char **argv, cli *c)
             if (!val) return bad_usage("unknown option %s", a);
         }
         if (val) {
+            c->given |= 1u << opt_bit(a);
             if (strcmp(a, "--checkpoint-every") && !c->forbidden) c->forbidden = a;
             if (!strcmp(a, "--checkpoint-every")) {
                 if (parse_count(val, 1, 100000000, &c->ckpt_every) < 0)
                     return bad_usage("--checkpoint-every %s: allowed: integer in [1, 100000000] (biological steps)", val);
             } else if (!strcmp(a, "--set")) {
                 if (c->nsets >= 256) return bad_usage("too many --set options (%s)", val);
+                if (strlen(val) > 500) return bad_usage("--set %.60s...: longer than 500 characters", val);
                 c->set_argi[c->nsets] = i;
                 c->sets[c->nsets++] = val;
             } else if (!strcmp(a, "--out")) {
                 if (!*val) return bad_usage("--out needs a directory%s", "");
+                if (strlen(val) > RN_PATH_LIMIT) return bad_usage("--out %.60s...: the path is longer than " RN_STR(RN_PATH_LIMIT) " characters", val);
                 c->out = val;
             } else if (!strcmp(a, "--from")) {
                 if (!*val) return bad_usage("--from needs the output directory of a run%s", "");
+                if (strlen(val) > RN_PATH_LIMIT) return bad_usage("--from %.60s...: the path is longer than " RN_STR(RN_PATH_LIMIT) " characters", val);
                 c->from = val;
             } else if (!strcmp(a, "--seed")) {
                 long long v;
@@ -162,6 +211,7 @@ static int parse_cli(int argc, char **argv, cli *c)
                 c->seed_argi = i;
             } else if (!strcmp(a, "--replicates")) {
                 if (parse_count(val, 1, 1000, &c->replicates) < 0) return bad_usage("--replicates %s: allowed: integer in [1, 1000]", val);
+                c->replicates_given = 1;
             } else if (!strcmp(a, "--jobs")) {
                 if (parse_count(val, 1, 256, &c->jobs) < 0) return bad_usage("--jobs %s: allowed: integer in [1, 256]", val);
             } else {
@@ -170,6 +220,7 @@ static int parse_cli(int argc, char **argv, cli *c)
             continue;
         }
         if (c->scene) return bad_usage("unexpected argument %s (one scene or directory per command)", a);
+        if (strlen(a) > RN_PATH_LIMIT) return bad_usage("%.60s...: the path is longer than " RN_STR(RN_PATH_LIMIT) " characters", a);
         c->scene = a;
     }
     return 0;
@@ -213,6 +264,11 @@ static int cmd_check(const cli *c)
     if (!c->scene) return bad_usage("check needs a scene file%s", "");
     if (c->from) return bad_usage("--from is an option of run, not of check (%s)", c->from);
     if (load_scene(c, &s, &o) < 0) return RN_EXIT_INPUT;
+    {
+        /* what the modules check when the run builds them (check refuses what run would) */
+        const int rc = rn_try_build(&s, &o);
+        if (rc) return rc;
+    }
     printf("# %s: valid. The resolved scene (every key, the value used, where it came from):\n\n", c->scene);
     rn_scene_write(stdout, &s, &o);
     h = s.lx / (double)s.nx;
@@ -315,20 +371,34 @@ static int cmd_run(const cli *c)
     if (c->from && c->replicates > 1)
         return bad_usage("--from %s continues one run: not with --replicates (every replicate would continue the same state)", c->from);
     if (load_scene(c, &s, &o) < 0) return RN_EXIT_INPUT;
+    if (c->replicates_given && (double)s.seed + (double)(c->replicates - 1) > 4294967295.0) {
+        fprintf(stderr, "ibm: error: --replicates %lld from seed %lld: the last replicate's seed, %.0f, is above the limit 4294967295 "
+                "of [run] seed; start from seed %.0f at most\n", c->replicates, (long long)s.seed,
+                (double)s.seed + (double)(c->replicates - 1), 4294967295.0 - (double)(c->replicates - 1));
+        return RN_EXIT_INPUT;
+    }
     if (c->out) snprintf(dir, sizeof dir, "%s", c->out);
     else default_out(c->scene, dir, sizeof dir);
-    if (c->replicates == 1) {
+    if (!c->replicates_given) {
         int rc = rn_run_scene(&s, &o, dir, c->quiet, "ibm: ", (uint64_t)c->ckpt_every, c->from);
         if (rc == 0 && !c->quiet) {
+            /* the files this run wrote, and the commands that open or repeat them */
             printf("ibm: output in %s/\n"
                    "  stats.csv            one row per biological step (time, agents, height, roughness, ...)\n"
-                   "  png/side_*.png, png/top_*.png   renders (`ibm render %s` redraws them)\n"
-                   "  run.pvd              open in ParaView (agents_*.vtp: points, fields_*.vti: voxels)\n"
-                   "  agents.lammpstrj     open in OVITO\n"
-                   "  scene.resolved.ini   the scene as run: `ibm run %s/scene.resolved.ini%s%s` repeats it\n",
-                   dir, dir, dir, c->from ? " --from " : "", c->from ? c->from : "");
+                   "  detachment.csv       one row per detachment event\n", dir);
+            if (s.png) printf("  png/side_*.png, png/top_*.png   renders (`%s render %s` redraws them)\n", rn_prog, dir);
+            if (s.vtk) printf("  run.pvd              open in ParaView (agents_*.vtp: points, fields_*.vti: voxels)\n");
+            if (s.dump) printf("  agents.lammpstrj     open in OVITO\n");
+            if (rn_flocs_wanted(&s)) printf("  flocs.csv            the flocs' split and merge events\n");
+            printf("  scene.resolved.ini   the scene as run: `%s run %s/scene.resolved.ini%s%s` repeats it\n",
+                   rn_prog, dir, c->from ? " --from " : "", c->from ? c->from : "");
         }
         return rc;
+    }
+    {
+        /* the replicates' scene as each will build it, before DIR is made */
+        const int rc = rn_try_build(&s, &o);
+        if (rc) return rc;
     }
     if (rn_mkdirs(dir) < 0 || access(dir, W_OK) != 0) {
         fprintf(stderr, "ibm: error: cannot create or write the output directory %s: %s\n", dir, strerror(errno));
@@ -465,11 +535,15 @@ int main(int argc, char **argv)
 {
     cli c;
     int rc;
+    rn_prog = argv[0] && argv[0][0] ? argv[0] : "ibm";   /* as the user invoked it, for the commands the messages suggest */
     if (argc < 2) { usage(stderr); return RN_EXIT_INPUT; }
     if (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h") || !strcmp(argv[1], "help")) { usage(stdout); return RN_EXIT_OK; }
     if (!strcmp(argv[1], "--version")) { printf("ibm %s\n", IBM_VERSION_STRING); return RN_EXIT_OK; }
     if (!strcmp(argv[1], "keys")) { rn_keys_markdown(stdout); return RN_EXIT_OK; }
     rc = parse_cli(argc, argv, &c);
+    if (rc) return rc;
+    if (c.help) { usage(stdout); return RN_EXIT_OK; }
+    rc = check_options(&c);
     if (rc) return rc;
     if (!strcmp(c.cmd, "run")) return cmd_run(&c);
     if (!strcmp(c.cmd, "check")) return cmd_check(&c);

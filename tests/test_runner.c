@@ -1509,6 +1509,37 @@ static void test_resolved_scene_repeats_run(void **state)
     free(s2);
 }
 
+/* A run into a directory that holds an earlier run's output: the earlier
+   frames and the outputs this run does not write are gone, the other files
+   stay (the expectation is the set of names, from the scene: 16 steps, a
+   frame every 5 and the last). */
+static void test_rerun_replaces_old_frames(void **state)
+{
+    static const char *const gone[] = { "agents_000005.vtp", "fields_000010.vti", "png/side_000015.png", "png/top_000016.png",
+                                        "agents_999999.vtp", "run.pvd", "agents.lammpstrj" };
+    static const char *const kept[] = { "notes.txt", "agents_final.vtp", "png/side_x.png", "stats.csv", "scene.resolved.ini" };
+    char dir[512], path[700];
+    size_t k;
+    (void)state;
+    run_tiny("rerun", NULL, dir, sizeof dir);
+    snprintf(path, sizeof path, "%s/png/top_000016.png", dir);
+    assert_true(exists(path));   /* the first run's last frame */
+    snprintf(path, sizeof path, "%s/agents_999999.vtp", dir); spit(path, "stale");
+    snprintf(path, sizeof path, "%s/notes.txt", dir); spit(path, "mine");
+    snprintf(path, sizeof path, "%s/agents_final.vtp", dir); spit(path, "mine");
+    snprintf(path, sizeof path, "%s/png/side_x.png", dir); spit(path, "mine");
+    run_tiny("rerun", "--set output.vtk=false --set output.dump=false --set output.png=false", dir, sizeof dir);
+    for (k = 0; k < sizeof gone / sizeof gone[0]; k++) {
+        snprintf(path, sizeof path, "%s/%s", dir, gone[k]);
+        if (exists(path)) fprintf(stderr, "still there: %s\n", path);
+        assert_false(exists(path));
+    }
+    for (k = 0; k < sizeof kept / sizeof kept[0]; k++) {
+        snprintf(path, sizeof path, "%s/%s", dir, kept[k]);
+        assert_true(exists(path));
+    }
+}
+
 static void test_replicates_summary(void **state)
 {
     char dir[512], path[700], *out = NULL;
@@ -1787,6 +1818,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_png_decodes),
         cmocka_unit_test(test_render_bad_vtp),
         cmocka_unit_test(test_resolved_scene_repeats_run),
+        cmocka_unit_test(test_rerun_replaces_old_frames),
         cmocka_unit_test(test_replicates_summary),
         cmocka_unit_test(test_run_with_solver),
         cmocka_unit_test(test_failed_run_exit_1),

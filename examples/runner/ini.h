@@ -556,6 +556,45 @@ RN_API void rn_key_error(const rn_origin *o, const char *sec, const char *name, 
     else rn_error(NULL, 0, "[%s] %s (default): %s", sec, name, msg);
 }
 
+/* Error of a rule that joins keys: keys holds (section, name) pairs, the
+   rule's own key first, then NULL. The error is located where the user last
+   acted on the rule: the last --set among its keys, else its own key if the
+   file sets it, else the key the file sets last, else its own key (default);
+   and it names where each of the other keys was set. */
+RN_API void rn_rule_error(const rn_origin *o, const char *const *keys, const char *fmt, ...)
+{
+    char msg[512], where[640];
+    size_t len = 0;
+    int k, at = 0, best = -1;
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    for (k = 0; keys[2 * k]; k++) {
+        int ki = rn_find_key(keys[2 * k], keys[2 * k + 1]), rank;
+        if (ki < 0 || o->line[ki] <= 0) continue;
+        /* --set (by position) over the file; in the file the rule's own key, then the later line */
+        rank = !strcmp(o->src[ki], "--set") ? 3000000 + o->line[ki] : k == 0 ? 2000000 : o->line[ki];
+        if (rank > best) { best = rank; at = k; }
+    }
+    where[0] = '\0';
+    for (k = 0; keys[2 * k]; k++) {
+        int ki = rn_find_key(keys[2 * k], keys[2 * k + 1]);
+        if (k == at || ki < 0 || len >= sizeof where) continue;
+        if (o->line[ki] > 0)
+            len += (size_t)snprintf(where + len, sizeof where - len, "%s[%s] %s at %s:%d", len ? ", " : "", keys[2 * k],
+                                    keys[2 * k + 1], o->src[ki], o->line[ki]);
+        else
+            len += (size_t)snprintf(where + len, sizeof where - len, "%s[%s] %s default", len ? ", " : "", keys[2 * k], keys[2 * k + 1]);
+    }
+    {
+        int ki = rn_find_key(keys[2 * at], keys[2 * at + 1]);
+        const char *sep = where[0] ? " (the rule's other keys: " : "", *end = where[0] ? ")" : "";
+        if (ki >= 0 && o->line[ki] > 0) rn_error(o->src[ki], o->line[ki], "[%s] %s: %s%s%s%s", keys[2 * at], keys[2 * at + 1], msg, sep, where, end);
+        else rn_error(NULL, 0, "[%s] %s (default): %s%s%s%s", keys[2 * at], keys[2 * at + 1], msg, sep, where, end);
+    }
+}
+
 /* Set, and to a value other than its default (scene.resolved.ini lists every
    key, so a key of the other kinetics preset appears there at its default). */
 RN_API int rn_is_set(const rn_scene *s, const rn_origin *o, const char *sec, const char *name)
@@ -585,17 +624,20 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
     }
     h = s->lx / (double)s->nx;
     if (fabs(s->ly / (double)s->ny - h) > 1e-9 * h || fabs(s->lz / (double)s->nz - h) > 1e-9 * h) {
-        rn_key_error(o, "grid", "nx", "voxels must be cubes: lx/nx = %g m, ly/ny = %g m, lz/nz = %g m differ "
+        static const char *const k[] = { "grid", "nx", "grid", "ny", "grid", "nz", "domain", "lx", "domain", "ly", "domain", "lz", NULL };
+        rn_rule_error(o, k, "voxels must be cubes: lx/nx = %g m, ly/ny = %g m, lz/nz = %g m differ "
                      "(lx %g, ly %g, lz %g m with %lld x %lld x %lld voxels)", h, s->ly / (double)s->ny, s->lz / (double)s->nz,
                      s->lx, s->ly, s->lz, s->nx, s->ny, s->nz);
         return -1;
     }
     if (s->nx * s->ny * s->nz > 64LL * 1024 * 1024) {
-        rn_key_error(o, "grid", "nx", "%lld voxels is above the limit of 67108864", s->nx * s->ny * s->nz);
+        static const char *const k[] = { "grid", "nx", "grid", "ny", "grid", "nz", NULL };
+        rn_rule_error(o, k, "%lld voxels is above the limit of 67108864", s->nx * s->ny * s->nz);
         return -1;
     }
     if (s->death_d >= s->div_d) {
-        rn_key_error(o, "groups", "death_diameter", "%g m must be below division_diameter = %g m", s->death_d, s->div_d);
+        static const char *const k[] = { "groups", "death_diameter", "groups", "division_diameter", NULL };
+        rn_rule_error(o, k, "death_diameter = %g m must be below division_diameter = %g m", s->death_d, s->div_d);
         return -1;
     }
     if (s->eps_ratio != 0 && !(s->eps_ratio > 1)) {
@@ -603,7 +645,8 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
         return -1;
     }
     if (s->removal_d >= s->inoc_d) {
-        rn_key_error(o, "groups", "removal_diameter", "%g m must be below the inoculum diameter %g m", s->removal_d, s->inoc_d);
+        static const char *const k[] = { "groups", "removal_diameter", "inoculum", "diameter", NULL };
+        rn_rule_error(o, k, "removal_diameter = %g m must be below the inoculum diameter %g m", s->removal_d, s->inoc_d);
         return -1;
     }
     if (s->kinetics == RN_KIN_NITRIFIER) {
@@ -615,6 +658,19 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
             }
         }
     } else {
+        /* forward Euler (Eq. 1) keeps a mass >= 0 only while its loss rate times dt < 1
+           (ibm.h refuses it at the world's creation; here with the scene's keys) */
+        static const char *const loss[3] = { "decay", "eps_decay", "inert_decay" };
+        const double rate[3] = { s->decay, s->eps_decay, s->inert_decay };
+        for (i = 0; i < 3 && s->integrator == 0; i++) {
+            if (rate[i] * s->dt >= 1) {
+                const char *const k[] = { "groups", loss[i], "run", "dt", "run", "integrator", NULL };
+                rn_rule_error(o, k, "%s = %g 1/s with dt = %g s: forward Euler (integrator = euler) would make the mass negative "
+                              "(it needs %s x dt < 1, dt < %g s); use a smaller [run] dt or integrator = exact",
+                              loss[i], rate[i], s->dt, loss[i], 1 / rate[i]);
+                return -1;
+            }
+        }
         static const char *const only[] = { "bulk_O2", "bulk_NH4", "bulk_NO2", "bulk_NO3", "diffusivity_O2",
                                             "diffusivity_NH4", "diffusivity_NO2", "diffusivity_NO3" };
         for (i = 0; i < 8; i++) {
@@ -633,20 +689,26 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
         return -1;
     }
     if (s->n_het + s->n_aob + s->n_nob > s->capacity) {
-        rn_key_error(o, "run", "capacity", "%lld is below the %lld inoculated cells", s->capacity, s->n_het + s->n_aob + s->n_nob);
+        static const char *const k[] = { "run", "capacity", "inoculum", "het", "inoculum", "aob", "inoculum", "nob", NULL };
+        rn_rule_error(o, k, "capacity = %lld is below the %lld inoculated cells", s->capacity, s->n_het + s->n_aob + s->n_nob);
         return -1;
     }
     if (s->inoc_d > s->lx || s->inoc_d > s->ly || s->inoc_d > s->lz) {
-        rn_key_error(o, "inoculum", "diameter", "cells of %g m do not fit in the %g x %g x %g m box", s->inoc_d, s->lx, s->ly, s->lz);
+        static const char *const k[] = { "inoculum", "diameter", "domain", "lx", "domain", "ly", "domain", "lz", NULL };
+        rn_rule_error(o, k, "cells of %g m do not fit in the %g x %g x %g m box", s->inoc_d, s->lx, s->ly, s->lz);
         return -1;
     }
     if ((double)(s->n_het + s->n_aob + s->n_nob) * s->inoc_d * s->inoc_d > s->lx * s->ly) {
-        rn_key_error(o, "inoculum", "het", "%lld cells of %g m do not fit side by side on the %g x %g m substratum",
+        static const char *const k[] = { "inoculum", "het", "inoculum", "aob", "inoculum", "nob", "inoculum", "diameter",
+                                         "domain", "lx", "domain", "ly", NULL };
+        rn_rule_error(o, k, "%lld cells of %g m do not fit side by side on the %g x %g m substratum",
                      s->n_het + s->n_aob + s->n_nob, s->inoc_d, s->lx, s->ly);
         return -1;
     }
     if (s->layout == RN_LAYOUT_CENTER && (double)(s->n_het + s->n_aob + s->n_nob) * s->inoc_d > s->lx) {
-        rn_key_error(o, "inoculum", "layout", "center puts the cells in a row along x; %lld cells of %g m exceed lx = %g m",
+        static const char *const k[] = { "inoculum", "layout", "inoculum", "het", "inoculum", "aob", "inoculum", "nob",
+                                         "inoculum", "diameter", "domain", "lx", NULL };
+        rn_rule_error(o, k, "center puts the cells in a row along x; %lld cells of %g m exceed lx = %g m",
                      s->n_het + s->n_aob + s->n_nob, s->inoc_d, s->lx);
         return -1;
     }
@@ -667,7 +729,9 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
         long long n = s->n_het + s->n_aob + s->n_nob, m = 1;
         while (m * m * m < n) m++;
         if ((double)m * s->inoc_d > fmin(s->lx, fmin(s->ly, s->lz))) {
-            rn_key_error(o, "inoculum", "layout", "cluster puts the cells on a %lld x %lld x %lld lattice of %g m; it exceeds the "
+            static const char *const k[] = { "inoculum", "layout", "inoculum", "het", "inoculum", "aob", "inoculum", "nob",
+                                             "inoculum", "diameter", "domain", "lx", "domain", "ly", "domain", "lz", NULL };
+            rn_rule_error(o, k, "cluster puts the cells on a %lld x %lld x %lld lattice of %g m; it exceeds the "
                          "box (%g x %g x %g m)", m, m, m, s->inoc_d, s->lx, s->ly, s->lz);
             return -1;
         }

@@ -15,6 +15,7 @@
 #include <sys/stat.h>
 #include <sys/types.h>
 #include <unistd.h>
+#include <dirent.h>
 #include "ini.h"
 #include "vtk.h"
 #include "render.h"
@@ -22,6 +23,10 @@
 #include "checkpoint.h"
 
 #define RN_NOUT 4                 /* output files that grow by appending */
+
+/* the runner's path as invoked (argv[0], set by main), for the commands its
+   messages suggest (build/ibm render DIR) */
+static const char *rn_prog = "ibm";
 
 static double rn_now(void)
 {
@@ -249,7 +254,10 @@ static int rn_setup_chemistry(rn_run *r)
     }
     d = ibm_grid_desc_of_world(r->w);
     d.params = rn_grid_params(s, r->n_solutes, 0);
-    if (ibm_grid_create(&d, &r->grid) != IBM_OK) return -1;
+    {
+        const ibm_result rg = ibm_grid_create(&d, &r->grid);
+        if (rg != IBM_OK) return rg == IBM_ERR_NO_MEMORY ? -2 : -1;
+    }
     for (k = 0; k < r->n_solutes; k++) ibm_grid_fill(r->grid, k, r->bulk[k]);
     /* the fields of the inoculum, and what the cells sense, before step 0 */
     if (rn_grid_phase(r->w, r) != IBM_OK) return -1;
@@ -401,7 +409,10 @@ static int rn_setup_mechanics(rn_run *r)
     d.on_detach = rn_on_detach;
     d.on_leave = rn_on_leave;
     d.user = r;
-    if (ibm_dem_create(&d, &r->dem) != IBM_OK) return -1;
+    {
+        const ibm_result rd = ibm_dem_create(&d, &r->dem);
+        if (rd != IBM_OK) return rd == IBM_ERR_NO_MEMORY ? -2 : -1;
+    }
     ibm_world_add_phase(r->w, "mechanics", rn_mech_phase, r, 1, 20);
     return 0;
 }
@@ -462,7 +473,9 @@ static int rn_scene_check_mechanics(const rn_scene *s, const rn_origin *o)
     need = 3 * cell;
     if (s->ly < need || (s->boundary_x == RN_PERIODIC && s->lx < need)) {
         const char *key = s->ly < need ? "ly" : "lx";
-        rn_key_error(o, "domain", key, "the periodic length %s = %g m is shorter than 3 cells of the mechanics' cell list, %g m "
+        const char *const k[] = { "domain", key, "groups", "division_diameter", "groups", "eps_ratio", "groups", "mu_max",
+                                  "run", "dt", "run", "integrator", "inoculum", "diameter", "mechanics", "k_eps", NULL };
+        rn_rule_error(o, k, "the periodic length %s = %g m is shorter than 3 cells of the mechanics' cell list, %g m "
                      "(a cell is the interaction range of the largest agent, %g m in radius with its EPS shell, plus the skin %g m); "
                      "make the box at least %g m long", key, s->ly < need ? s->ly : s->lx, need, rmax, p.skin, need);
         return -1;
@@ -892,29 +905,40 @@ static int rn_checkpoint(rn_run *r)
 /* ---- a whole run --------------------------------------------------------- */
 
 /* The world, its phases and modules from the scene (no files). 0 or -1. */
+/* The world, the grid and the mechanics of the scene, inoculated: 0, -1 if a
+   module refused the scene (its message is printed), -2 if memory ran out. */
 static int rn_build(rn_run *R)
 {
     const rn_scene *s = R->sc;
     ibm_world_desc d = rn_world_desc(s);
+    ibm_result r;
     int k;
     d.logger.fn = rn_logger;
     d.logger.user = R;
     d.clock = rn_clock;
-    if (ibm_world_create(&d, &R->w) != IBM_OK) return -1;
+    r = ibm_world_create(&d, &R->w);
+    if (r != IBM_OK) return r == IBM_ERR_NO_MEMORY ? -2 : -1;
     R->n_solutes = R->w->kin.n_solutes;
     for (k = 0; k < R->n_solutes && k < RN_NSOL; k++) R->bulk[k] = s->bulk[k];
     R->field_buf = (double *)malloc(sizeof(double) * (size_t)(s->nx * s->ny * s->nz) * (size_t)R->w->kin.n_groups);
-    if (!R->field_buf) return -1;
+    if (!R->field_buf) {
+        fprintf(stderr, "%serror: no memory for the output's field buffer (%lld voxels)\n", R->tag, s->nx * s->ny * s->nz);
+        return -2;
+    }
     if (rn_inoculate(s, R->w) != IBM_OK) return -1;
     ibm_world_add_phase(R->w, "biology", ibm_bio_phase, NULL, 1, 0);
-    if (rn_setup_chemistry(R) < 0 || rn_setup_mechanics(R) < 0) return -1;
+    {
+        int b = rn_setup_chemistry(R);
+        if (b == 0) b = rn_setup_mechanics(R);
+        if (b < 0) return b;
+    }
     if (rn_flocs_wanted(s)) {
         ibm_real period[3] = { 0, 0, 0 };
         if (s->boundary_x == RN_PERIODIC) period[0] = s->lx;
         period[1] = s->ly;
         if (rn_flocs_init(&R->flocs, (size_t)s->capacity, period) < 0) {
             fprintf(stderr, "%serror: no memory for the floc tracking of %lld agents\n", R->tag, s->capacity);
-            return -1;
+            return -2;
         }
     }
     ibm_world_add_phase(R->w, "output", rn_output_phase, R, 1, 30);
@@ -931,6 +955,25 @@ static void rn_free(rn_run *R)
     if (R->dem) ibm_dem_destroy(R->dem);
     if (R->grid) ibm_grid_destroy(R->grid);
     if (R->w) ibm_world_destroy(R->w);
+}
+
+/* The exit code of a failed rn_build: 2 when a module refused the scene (bad
+   input), 1 when memory ran out (the scene is valid; the machine is short). */
+static int rn_build_exit(int b) { return b == -2 ? 1 : 2; }
+
+/* The scene built (every module's checks of its parameters, every
+   allocation) and freed, writing nothing: run and check do it first, so that
+   what a module refuses is refused before anything is written. Returns 0 or
+   the exit code. */
+static int rn_try_build(const rn_scene *s, const rn_origin *o)
+{
+    rn_run R;
+    int b;
+    memset(&R, 0, sizeof R);
+    R.sc = s; R.org = o; R.quiet = 1; R.tag = "ibm: ";
+    b = rn_build(&R);
+    rn_free(&R);
+    return b < 0 ? rn_build_exit(b) : 0;
 }
 
 /* CRC-32 of DIR/scene.resolved.ini: ties a checkpoint to its scene. */
@@ -1105,6 +1148,59 @@ static int rn_fork_load(rn_run *R, const char *src, char *buf, size_t len)
     return R->flow_on ? rn_set_flow_params(R) : 0;   /* this scene's flow, as rn_flow_check sets it */
 }
 
+/* Whether name is prefix, then one or more digits, then ext: a frame file's
+   name as rn_snapshot writes it (agents_000012.vtp). */
+static int rn_is_frame(const char *name, const char *prefix, const char *ext)
+{
+    size_t lp = strlen(prefix), d = 0;
+    if (strncmp(name, prefix, lp) != 0) return 0;
+    name += lp;
+    while (name[d] >= '0' && name[d] <= '9') d++;
+    return d > 0 && strcmp(name + d, ext) == 0;
+}
+
+/* Removes from sub (dir or dir/png) the files whose names match one of the
+   frame patterns; -1 with errno set if one cannot be removed. */
+static int rn_clear_frames_in(const char *sub, const char *const *prefix, const char *const *ext, int np)
+{
+    DIR *d = opendir(sub);
+    struct dirent *de;
+    char path[1024];
+    int k, rc = 0;
+    if (!d) return errno == ENOENT ? 0 : -1;
+    while ((de = readdir(d)) != NULL) {
+        for (k = 0; k < np; k++) {
+            if (!rn_is_frame(de->d_name, prefix[k], ext[k])) continue;
+            snprintf(path, sizeof path, "%s/%s", sub, de->d_name);
+            if (unlink(path) != 0 && errno != ENOENT) rc = -1;
+            break;
+        }
+    }
+    closedir(d);
+    return rc;
+}
+
+/* An earlier run's output in dir, before a new run writes its own: its
+   frames (agents_N.vtp, fields_N.vti, png/side_N.png, png/top_N.png) and the
+   outputs this run may not write (run.pvd, agents.lammpstrj, flocs.csv), so
+   that every output file in dir is this run's. Other files are left alone. */
+static int rn_clear_old_outputs(const char *dir)
+{
+    static const char *const fp[2] = { "agents_", "fields_" }, *const fe[2] = { ".vtp", ".vti" };
+    static const char *const pp[2] = { "side_", "top_" }, *const pe[2] = { ".png", ".png" };
+    static const char *const single[3] = { "run.pvd", "agents.lammpstrj", "flocs.csv" };
+    char path[1024];
+    int k;
+    if (rn_clear_frames_in(dir, fp, fe, 2) < 0) return -1;
+    snprintf(path, sizeof path, "%s/png", dir);
+    if (rn_clear_frames_in(path, pp, pe, 2) < 0) return -1;
+    for (k = 0; k < 3; k++) {
+        snprintf(path, sizeof path, "%s/%s", dir, single[k]);
+        if (unlink(path) != 0 && errno != ENOENT) return -1;
+    }
+    return 0;
+}
+
 /* Runs the scene into dir, a checkpoint every ckpt_every steps (0: none).
    Returns the exit code: 0 done, 1 failed, 2 bad input (the directory
    cannot be written). */
@@ -1134,13 +1230,21 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
         }
         buf = rn_fork_source(from, s, o, &len, &R.scene_crc);
         if (!buf) return 2;
-        if (rn_build(&R) < 0) { free(buf); rn_free(&R); return 1; }
+        {
+            const int built = rn_build(&R);
+            if (built < 0) { free(buf); rn_free(&R); return rn_build_exit(built); }
+        }
         rc = rn_fork_load(&R, from, buf, len);
         free(buf);
         if (rc < 0) { rn_free(&R); return 2; }
         rc = 1;
         step0 = R.w->step;
         t0 = R.w->time;
+    }
+    if (!from) {
+        /* built before anything is written: a module's refusal writes nothing */
+        const int built = rn_build(&R);
+        if (built < 0) { rn_free(&R); return rn_build_exit(built); }
     }
     if (rn_mkdirs(dir) < 0 || access(dir, W_OK) != 0 || (s->png && (snprintf(path, sizeof path, "%s/png", dir), rn_mkdirs(path) < 0))) {
         fprintf(stderr, "%serror: cannot create or write the output directory %s: %s\n", R.tag, dir, strerror(errno));
@@ -1159,7 +1263,12 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
         rn_free(&R);
         return 2;
     }
-    if (!from && rn_build(&R) < 0) goto done;
+    /* and an earlier run's frames, which would otherwise lie among this run's */
+    if (rn_clear_old_outputs(dir) < 0) {
+        fprintf(stderr, "%serror: cannot remove an earlier run's output files in %s: %s\n", R.tag, dir, strerror(errno));
+        rn_free(&R);
+        return 2;
+    }
     if (from && !quiet)
         fprintf(stderr, "%sstarting from %s at step %llu (t = %.2f d)\n", R.tag, from, (unsigned long long)step0, t0 / 86400.0);
     snprintf(path, sizeof path, "%s/stats.csv", dir);
@@ -1209,7 +1318,7 @@ static int rn_resume_scene(const char *dir, int quiet, uint64_t ckpt_every)
     R.sc = &s; R.org = &o; R.quiet = quiet; R.tag = "ibm: ";
     R.tty = isatty(2);
     snprintf(R.dir, sizeof R.dir, "%s", dir);
-    snprintf(lead, sizeof lead, "resume each of them (ibm resume %s/rep-K)", dir);
+    snprintf(lead, sizeof lead, "resume each of them (%s resume %s/rep-K)", rn_prog, dir);
     if (rn_check_run_dir(dir, dir, lead) < 0) return 2;
     snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
     snprintf(ckpt, sizeof ckpt, "%s/%s", dir, RN_CKPT_FILE);
