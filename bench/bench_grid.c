@@ -309,7 +309,7 @@ static void weak_sink(int nx, int ny, int nz, int cap)
 }
 
 /* The explicit baseline at NUFEB's own pseudo-time step (1e-4 s, the
-   diffusion step of PARAMETERS.md) rather than at the largest stable step
+   diffusion step of the paper's parameters) rather than at the largest stable step
    the table uses, to 1e-6 from S = 0, against multigrid. */
 static void nufeb_step(int with_biomass)
 {

@@ -1,6 +1,7 @@
 /* colony: a few HET cells on the substratum grow at a fixed bulk substrate
-   concentration (no grid, no mechanics) and the program prints what they did.
-   This is `make run` until the scene runner exists. */
+   concentration (no grid, no mechanics) and the program prints what they did:
+   the smallest program on the core header alone (`make run` runs the scene
+   runner, examples/ibm.c). */
 #define IBM_IMPLEMENTATION
 #include "ibm.h"
 #include <stdio.h>

@@ -302,6 +302,12 @@ static void test_error_command_line(void **state)
         { "run", "run needs a scene file" },
         { "check", "check needs a scene file" },
         { "render", "render needs the output directory of a run" },
+        { "check %s --out X", "check does not take --out" },
+        { "check %s --replicates 3", "check does not take --replicates" },
+        { "render %s --seed 5", "render does not take --seed" },
+        { "run %s --width 100", "run does not take --width" },
+        { "run %s --jobs 2", "--jobs runs replicates at once: it needs --replicates N" },
+        { "run %s --seed 4294967295 --replicates 2", "the last replicate's seed, 4294967296, is above the limit 4294967295" },
     };
     size_t k;
     (void)state;
@@ -315,6 +321,24 @@ static void test_error_command_line(void **state)
         free(out);
     }
     assert_int_equal(run_ibm(NULL, ""), 2);
+    {
+        /* COMMAND --help is the usage; a path or an override too long for the runner's buffers is refused, not cut */
+        char *out = NULL, longarg[700];
+        assert_int_equal(run_ibm(&out, "run --help"), 0);
+        assert_non_null(strstr(out, "usage:"));
+        free(out);
+        memset(longarg, 'd', 401);
+        longarg[401] = 0;
+        assert_int_equal(run_ibm(&out, "run %s --out %s/%s", scene, g_tmp, longarg), 2);
+        assert_non_null(strstr(out, "the path is longer than 400 characters"));
+        free(out);
+        memcpy(longarg, "run.dt=500", 10);
+        memset(longarg + 10, ' ', 520);
+        memcpy(longarg + 530, "x", 2);
+        assert_int_equal(run_ibm(&out, "check %s --set '%s'", scene, longarg), 2);
+        assert_non_null(strstr(out, "longer than 500 characters"));
+        free(out);
+    }
 }
 
 /* The rules that join keys, and the scene against the mechanics: one entry
@@ -344,6 +368,15 @@ static void test_error_rules(void **state)
         { "inoculum row longer than the box", "--set inoculum.layout=center --set inoculum.het=40",
           { "[inoculum] layout", "40 cells of 1e-06 m exceed lx = 3.2e-05 m", NULL } },
         { "a run without an end", "--set run.stop_time=0 --set run.stop_volume_fraction=0", { "[run] stop_time", "the run has no end", NULL } },
+        { "stop height above the box", "--set run.stop_height=1e-3",
+          { "[run] stop_height", "stop_height = 0.001 m is above the box's height lz = 3.2e-05 m", NULL } },
+        { "flow start height above the box", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.start_height=1e-3",
+          { "[flow] start_height", "start_height = 0.001 m is above the box's height lz = 3.2e-05 m", NULL } },
+        /* 1e-3 1/s x 1000 s = 1: forward Euler's m (1 - b dt) reaches 0 */
+        { "forward Euler losing all the mass in a step", "--set groups.decay=1e-3",
+          { "[groups] decay", "forward Euler (integrator = euler) would make the mass negative", "dt < 1000 s", NULL } },
+        { "a rule's error at the key set last", "--set groups.division_diameter=7e-7",
+          { "--set:", "[groups] division_diameter:", "death_diameter = 8e-07 m must be below division_diameter = 7e-07 m", NULL } },
         { "open boundary without mechanics", "--set domain.boundary_x=open",
           { "[domain] boundary_x", "open needs [mechanics] enabled = true", NULL } },
         { "shear flow without mechanics", "--set flow.shear_rate=1", { "[flow] shear_rate", "1 1/s needs [mechanics] enabled = true", NULL } },
@@ -404,6 +437,55 @@ static void test_error_scene_syntax_more(void **state)
     free(text);
     expect_error("[domain]\n= 1e-5\n", NULL, want_nokey);
     expect_error(valid_scene, "--set grod.nx=3", want_sec);
+    {
+        static const char *const want_cr[] = { "bad.ini:1", "a carriage return inside the line", NULL };
+        static const char *const want_nul[] = { "bad.ini:1", "a NUL byte in the line", NULL };
+        char scene[512], *out = NULL;
+        size_t k, n = strlen(valid_scene);
+        char *cr = (char *)malloc(n + 1), *crlf = (char *)malloc(2 * n + 8);
+        FILE *f;
+        /* old Mac line ends (\r alone) are refused; \r\n and a UTF-8 byte order mark are read as the scene */
+        for (k = 0; k <= n; k++) cr[k] = valid_scene[k] == '\n' ? '\r' : valid_scene[k];
+        expect_error(cr, NULL, want_cr);
+        free(cr);
+        tmp_path(scene, sizeof scene, "nul.ini");
+        f = fopen(scene, "wb");
+        assert_non_null(f);
+        fwrite("[domain]\0\n", 1, 10, f);
+        fclose(f);
+        assert_int_equal(run_ibm(&out, "check %s", scene), 2);
+        assert_non_null(strstr(out, want_nul[1]));
+        free(out);
+        for (k = 0, n = 0; valid_scene[k]; k++) {
+            if (valid_scene[k] == '\n') crlf[n++] = '\r';
+            crlf[n++] = valid_scene[k];
+        }
+        crlf[n] = 0;
+        tmp_path(scene, sizeof scene, "crlf.ini");
+        spit(scene, crlf);
+        free(crlf);
+        assert_int_equal(run_ibm(NULL, "check %s", scene), 0);
+        tmp_path(scene, sizeof scene, "bom.ini");
+        f = fopen(scene, "wb");
+        assert_non_null(f);
+        fputs("\xEF\xBB\xBF", f);
+        fputs(valid_scene, f);
+        fclose(f);
+        assert_int_equal(run_ibm(NULL, "check %s", scene), 0);
+        /* a directory as the scene: it cannot be read */
+        assert_int_equal(run_ibm(&out, "check %s", g_tmp), 2);
+        assert_non_null(strstr(out, "cannot read the scene file: Is a directory"));
+        free(out);
+        /* an underflow reads as the tiny number it is (1e-310 is subnormal, not an error), -0 as 0 */
+        tmp_path(scene, sizeof scene, "valid.ini");
+        spit(scene, valid_scene);
+        assert_int_equal(run_ibm(&out, "check %s --set groups.removal_diameter=1e-310", scene), 0);
+        assert_non_null(strstr(out, "removal_diameter = 1e-310 "));
+        free(out);
+        assert_int_equal(run_ibm(&out, "check %s --set groups.removal_diameter=-0", scene), 0);
+        assert_non_null(strstr(out, "removal_diameter = 0 "));
+        free(out);
+    }
 }
 
 /* An output directory that cannot be made: exit 2, and the file in its way is untouched. */
@@ -428,6 +510,27 @@ static void test_error_output_dir(void **state)
     assert_string_equal(before, after);
     free(before);
     free(after);
+    {
+        /* a failure below new directories removes them again; a file named png in DIR: exit 2 before any output */
+        char dir[1000], parent[600], path[1100], name[301];
+        memset(name, 'n', 300);
+        name[300] = 0;
+        tmp_path(parent, sizeof parent, "newA");
+        snprintf(dir, sizeof dir, "%s/newB/%s/x", parent, name);
+        assert_int_equal(run_ibm(&out, "run %s --out %s", scene, dir), 2);
+        assert_non_null(strstr(out, "File name too long"));
+        free(out);
+        assert_false(exists(parent));
+        tmp_path(dir, sizeof dir, "png_is_a_file");
+        mkdir(dir, 0777);
+        snprintf(path, sizeof path, "%s/png", dir);
+        spit(path, "mine\n");
+        assert_int_equal(run_ibm(&out, "run %s --out %s", scene, dir), 2);
+        assert_non_null(strstr(out, "png): Not a directory"));
+        free(out);
+        snprintf(path, sizeof path, "%s/scene.resolved.ini", dir);
+        assert_false(exists(path));
+    }
 }
 
 /* ---- help, version, docs --------------------------------------------------- */

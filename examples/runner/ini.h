@@ -111,7 +111,7 @@ static const char *const rn_sections[] = {
 #define RN_NSECTIONS ((int)(sizeof rn_sections / sizeof rn_sections[0]))
 
 
-/* THE key table. Defaults are the paper's Table 1 (../shared/PARAMETERS.md). */
+/* THE key table. Defaults are the paper's Table 1 (Jayathilake et al. 2017). */
 static const rn_key rn_keys[] = {
     RN_RREQ("domain", "lx", 0, 1e-2, RN_LO_OPEN, "m", lx, "box length in x (Table 1: 100e-6; 200e-6 for detachment)"),
     RN_RREQ("domain", "ly", 0, 1e-2, RN_LO_OPEN, "m", ly, "box length in y (Table 1: 40e-6)"),
@@ -382,7 +382,8 @@ RN_API int rn_set_value(rn_scene *s, int ki, const char *value, const char *src,
         errno = 0;
         if (k->type == RN_REAL) {
             v = strtod(value, &end);
-            if (*end || end == value || errno == ERANGE || !isfinite(v)) {
+            /* ERANGE with a finite result is an underflow (1e-310: a subnormal or 0), which reads fine */
+            if (*end || end == value || (errno == ERANGE && !(fabs(v) < 1)) || !isfinite(v)) {
                 rn_error(src, line, "[%s] %s = \"%s\" is not a finite number; allowed: %s (%s)", k->section, k->name, value, allowed, k->unit);
                 return -1;
             }
@@ -394,6 +395,7 @@ RN_API int rn_set_value(rn_scene *s, int ki, const char *value, const char *src,
             }
             v = (double)iv;
         }
+        if (v == 0) v = 0;   /* -0 is 0 (and is written back as 0) */
         if (v < k->lo || v > k->hi || ((k->open & RN_LO_OPEN) && v == k->lo) || ((k->open & RN_HI_OPEN) && v == k->hi)) {
             rn_error(src, line, "[%s] %s = \"%s\" is out of range; allowed: %s%s%s", k->section, k->name, value, allowed,
                      k->type == RN_REAL ? " " : "", k->type == RN_REAL ? k->unit : "");
@@ -428,21 +430,46 @@ RN_API int rn_set_value(rn_scene *s, int ki, const char *value, const char *src,
 /* Reads a scene file into s (which holds the defaults). Returns 0 or -1. */
 RN_API int rn_parse_file(const char *path, rn_scene *s, rn_origin *o)
 {
-    FILE *f = fopen(path, "r");
+    FILE *f = fopen(path, "rb");
     char raw[1024], section[64] = "";
-    int line = 0;
+    int line = 0, ch;
     if (!f) {
         rn_error(path, 0, "cannot open the scene file: %s", strerror(errno));
         return -1;
     }
-    while (fgets(raw, sizeof raw, f)) {
+    for (;;) {
         char *p, *eq, *key, *val, *c;
-        line++;
-        if (!strchr(raw, '\n') && !feof(f)) {
-            rn_error(path, line, "line longer than %d characters", (int)sizeof raw - 2);
+        size_t n = 0;
+        /* one line, read byte by byte so that a NUL or a lone carriage return is seen */
+        while ((ch = fgetc(f)) != EOF && ch != '\n') {
+            if (ch == '\r') {
+                const int next = fgetc(f);
+                if (next == '\n' || next == EOF) { ch = next; break; }   /* \r\n, or a \r that ends the file */
+                rn_error(path, line + 1, "a carriage return inside the line (old Mac line endings?); save the file with \\n line ends");
+                fclose(f);
+                return -1;
+            }
+            if (ch == '\0') {
+                rn_error(path, line + 1, "a NUL byte in the line (a binary file?)");
+                fclose(f);
+                return -1;
+            }
+            if (n + 1 >= sizeof raw) {
+                rn_error(path, line + 1, "line longer than %d characters", (int)sizeof raw - 2);
+                fclose(f);
+                return -1;
+            }
+            raw[n++] = (char)ch;
+        }
+        if (ch == EOF && ferror(f)) {
+            rn_error(path, 0, "cannot read the scene file: %s", strerror(errno));
             fclose(f);
             return -1;
         }
+        if (ch == EOF && n == 0) break;
+        raw[n] = '\0';
+        line++;
+        if (line == 1 && n >= 3 && !memcmp(raw, "\xEF\xBB\xBF", 3)) memmove(raw, raw + 3, n - 2);   /* a UTF-8 byte order mark */   /* a UTF-8 byte order mark */
         if ((c = strpbrk(raw, "#;")) != NULL) *c = '\0';   /* comments: # or ; to the end of the line */
         p = rn_trim(raw);
         if (!*p) continue;
@@ -560,7 +587,8 @@ RN_API void rn_key_error(const rn_origin *o, const char *sec, const char *name, 
    rule's own key first, then NULL. The error is located where the user last
    acted on the rule: the last --set among its keys, else its own key if the
    file sets it, else the key the file sets last, else its own key (default);
-   and it names where each of the other keys was set. */
+   and it names where each of the other keys was set (those not at their
+   defaults). */
 RN_API void rn_rule_error(const rn_origin *o, const char *const *keys, const char *fmt, ...)
 {
     char msg[512], where[640];
@@ -581,15 +609,13 @@ RN_API void rn_rule_error(const rn_origin *o, const char *const *keys, const cha
     for (k = 0; keys[2 * k]; k++) {
         int ki = rn_find_key(keys[2 * k], keys[2 * k + 1]);
         if (k == at || ki < 0 || len >= sizeof where) continue;
-        if (o->line[ki] > 0)
+        if (o->line[ki] > 0)   /* (the keys at their defaults are not listed) */
             len += (size_t)snprintf(where + len, sizeof where - len, "%s[%s] %s at %s:%d", len ? ", " : "", keys[2 * k],
                                     keys[2 * k + 1], o->src[ki], o->line[ki]);
-        else
-            len += (size_t)snprintf(where + len, sizeof where - len, "%s[%s] %s default", len ? ", " : "", keys[2 * k], keys[2 * k + 1]);
     }
     {
         int ki = rn_find_key(keys[2 * at], keys[2 * at + 1]);
-        const char *sep = where[0] ? " (the rule's other keys: " : "", *end = where[0] ? ")" : "";
+        const char *sep = where[0] ? " (the rule's other keys set: " : "", *end = where[0] ? ")" : "";
         if (ki >= 0 && o->line[ki] > 0) rn_error(o->src[ki], o->line[ki], "[%s] %s: %s%s%s%s", keys[2 * at], keys[2 * at + 1], msg, sep, where, end);
         else rn_error(NULL, 0, "[%s] %s (default): %s%s%s%s", keys[2 * at], keys[2 * at + 1], msg, sep, where, end);
     }
@@ -716,6 +742,20 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
         rn_key_error(o, "run", "stop_time", "the run has no end: set one of [run] stop_time, stop_volume_fraction, "
                      "max_steps, stop_height or [flow] duration above 0");
         return -1;
+    }
+    {
+        /* heights in the box: the biofilm's h_max (Eq. 8, over the box's voxels) never exceeds lz,
+           so a stop or a start above it would never come */
+        static const char *const hk[3][2] = { { "run", "stop_height" }, { "flow", "start_height" }, { "flow", "rest_height" } };
+        const double hv[3] = { s->stop_height, s->flow_start_height, s->rest_height };
+        for (i = 0; i < 3; i++) {
+            if (hv[i] > s->lz) {
+                const char *const k[] = { hk[i][0], hk[i][1], "domain", "lz", NULL };
+                rn_rule_error(o, k, "%s = %g m is above the box's height lz = %g m (%s); allowed: [0, lz]", hk[i][1], hv[i], s->lz,
+                              i == 2 ? "the flow's rest height must lie in the box" : "the biofilm's height never exceeds lz, so it would never come");
+                return -1;
+            }
+        }
     }
     if (s->boundary_x == RN_OPEN && !s->mech_on) {
         rn_key_error(o, "domain", "boundary_x", "open needs [mechanics] enabled = true (agents leave only by moving)");

@@ -37,18 +37,30 @@ static double rn_now(void)
 
 static double rn_clock(void *user) { (void)user; return rn_now(); }
 
-/* mkdir -p */
+/* mkdir -p: -1 with errno set if a component cannot be made or is not a
+   directory; the directories this call made are then removed again, so a
+   failure leaves the disk as it was. */
 static int rn_mkdirs(const char *path)
 {
     char buf[1024];
-    size_t i, n = strlen(path);
-    if (n == 0 || n >= sizeof buf) return -1;
+    size_t i, n = strlen(path), made[128];
+    int nmade = 0, k, e;
+    struct stat st;
+    if (n == 0 || n >= sizeof buf) { errno = ENAMETOOLONG; return -1; }
     memcpy(buf, path, n + 1);
     for (i = 1; i <= n; i++) {
         if (buf[i] == '/' || buf[i] == '\0') {
             char c = buf[i];
             buf[i] = '\0';
-            if (mkdir(buf, 0777) != 0 && errno != EEXIST) return -1;
+            if (mkdir(buf, 0777) == 0) {
+                if (nmade < 128) made[nmade++] = i;
+            } else if (errno != EEXIST || stat(buf, &st) != 0 || !S_ISDIR(st.st_mode)) {
+                if (errno == EEXIST) errno = ENOTDIR;   /* a file of that name */
+                e = errno;
+                for (k = nmade; k-- > 0;) { buf[made[k]] = '\0'; rmdir(buf); }
+                errno = e;
+                return -1;
+            }
             buf[i] = c;
         }
     }
@@ -1246,8 +1258,10 @@ static int rn_run_scene(const rn_scene *s, const rn_origin *o, const char *dir, 
         const int built = rn_build(&R);
         if (built < 0) { rn_free(&R); return rn_build_exit(built); }
     }
-    if (rn_mkdirs(dir) < 0 || access(dir, W_OK) != 0 || (s->png && (snprintf(path, sizeof path, "%s/png", dir), rn_mkdirs(path) < 0))) {
-        fprintf(stderr, "%serror: cannot create or write the output directory %s: %s\n", R.tag, dir, strerror(errno));
+    /* DIR and DIR/png in one call, so that a failure removes what it made */
+    if (s->png) snprintf(path, sizeof path, "%s/png", dir); else snprintf(path, sizeof path, "%s", dir);
+    if (rn_mkdirs(path) < 0 || access(dir, W_OK) != 0) {
+        fprintf(stderr, "%serror: cannot create or write the output directory %s (at %s): %s\n", R.tag, dir, path, strerror(errno));
         rn_free(&R);
         return 2;
     }
