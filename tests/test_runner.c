@@ -388,6 +388,7 @@ static void test_error_rules(void **state)
         { "implicit steps with Verlet", "--set mechanics.enabled=true --set mechanics.integrator=verlet --set flow.shear_rate=1 "
           "--set flow.mechanics_time=0.01 --set flow.implicit_dt=0.001",
           { "[flow] implicit_dt", "0.001 s needs [mechanics] integrator = overdamped", NULL } },
+        /* the flow at the box's top, shear_rate 1 1/s x lz 32 um = 3.2e-5 m/s, carries an agent 0.00032 m in a step of 10 s */
         { "implicit step too long for the periodic box", "--set mechanics.enabled=true --set flow.shear_rate=1 "
           "--set flow.mechanics_time=10 --set flow.implicit_dt=10",
           { "[flow] implicit_dt", "0.00032 m in one step, more than a quarter of the periodic length lx = 3.2e-05 m", NULL } },
@@ -407,7 +408,8 @@ static void test_error_rules(void **state)
            = 1.73862e-16 kg/s, so m gamma_n / zeta = 2.83587 for gamma_n = 1 */
         { "overdamped dashpot gain at or above 1/2", "--set mechanics.enabled=true --set mechanics.gamma_n=1 --set flow.viscosity=1e-11",
           { "[mechanics] gamma_n", "needs m gamma_n / zeta < 0.5", "has 2.83587", NULL } },
-        /* a cell: 2 x 2 x r_max + skin, r_max = 0.5 x 1.36 um x (1 + 1000/3600)^(1/3) x 1.25 = 0.922368 um: 3 cells 11.6684 um */
+        /* a cell: 2 x 2 x r_max + skin (the runner's 0.2 um), r_max = 0.5 x division_diameter 1.36 um x (1 + mu_max dt =
+           1 + 1000/3600)^(1/3) x eps_ratio 1.25 (the defaults) = 0.922368 um: 3 cells 11.6684 um */
         { "periodic length shorter than 3 DEM cells", "--set mechanics.enabled=true --set domain.ly=8e-6 --set grid.ny=2",
           { "[domain] ly", "the periodic length ly = 8e-06 m is shorter than 3 cells", "1.16684e-05 m", NULL } },
     };
@@ -552,10 +554,15 @@ static void md_unescape(char *s)
 
 static void test_errors_doc(void **state)
 {
-    char *doc = slurp("docs/errors.md", NULL), *line, *save = NULL;
-    int rows = 0, checked = 0;
+    char *doc = slurp("docs/errors.md", NULL), *line, *save = NULL, *p0;
+    int rows = 0, checked = 0, exit_only = 0, table_lines = 0;
     (void)state;
     assert_non_null(doc);
+    /* an independent count of the class rows: the lines that start "| ", but
+       the tables' headers and the exit-code table's three rows (0, 1, 2) */
+    for (p0 = doc; p0 && *p0; p0 = strchr(p0, '\n') ? strchr(p0, '\n') + 1 : NULL)
+        if (!strncmp(p0, "| ", 2) && strncmp(p0, "| class ", 8) && strncmp(p0, "| code ", 7)) table_lines++;
+    table_lines -= 3;
     for (line = strtok_r(doc, "\n", &save); line; line = strtok_r(NULL, "\n", &save)) {
         char *cell[8], *p = line + 1, *frag, *end, *src, *colon, want_fn[200], esc[600];
         int n = 0;
@@ -596,13 +603,19 @@ static void test_errors_doc(void **state)
             esc[e] = 0;
             if (!strstr(src, esc)) fail_msg("errors.md: row \"%s\": %s does not look for \"%s\"", cell[0], cell[5], esc);
             checked++;
+        } else if (strstr(cell[4], "(exit code only)")) {
+            exit_only++;
+        } else {
+            fail_msg("errors.md: row \"%s\" has neither a checked part in backticks nor \"(exit code only)\"", cell[0]);
         }
         free(src);
     }
     free(doc);
-    /* one row per class; the count guards against the parser silently skipping the tables */
-    assert_true(rows >= 60);
-    assert_true(checked >= rows - 1);
+    /* every class row was read (a row with a cell too many or too few would be
+       skipped by the split above), and each is checked by its message or says
+       it is checked by the exit code only */
+    assert_int_equal(rows, table_lines);
+    assert_int_equal(checked + exit_only, rows);
 }
 
 
@@ -1507,8 +1520,14 @@ static void test_png_decodes(void **state)
     snprintf(path, sizeof path, "%s/png/side_000016.png", dir);
     png_decode(path, &w, &h, &rgb);
     assert_int_equal(w, 160);
-    assert_true(h > 40 && h < 200);
-    assert_true(blue_pixels(rgb, w, h) > 20);              /* the HET cells are drawn in blue */
+    /* the side view's height (render.h): a 13-pixel header band, the box's
+       height cropped to k lz/8 (k = 2..8) at 160 px / 32 um = 5 px/um, that
+       is 20 k pixels, and the 6-pixel substratum band: 19 + 20 k */
+    assert_true((h - 19) % 20 == 0 && h >= 19 + 40 && h <= 19 + 160);
+    /* the HET cells are drawn in blue: the nearest cell is never hidden, and a
+       cell at step 16 is at least a new daughter, 1.36 um / 2^(1/3) = 1.08 um
+       across, a disk of pi (2.7 px)^2 = 23 px at 5 px/um */
+    assert_true(blue_pixels(rgb, w, h) > 20);
     assert_int_equal(rgb[0], 255);                          /* the header band is white */
     free(rgb);
     snprintf(path, sizeof path, "%s/png/top_000016.png", dir);
@@ -1706,13 +1725,19 @@ static void test_run_with_solver(void **state)
         assert_true(ledger_gap(&t, r, m0) <= 1e-12 * cell(&t, r, "total_mass"));
         if (cell(&t, r, "sweeps_S") > 0) assert_true(cell(&t, r, "residual_S") <= 1e-8);
         /* The biology of step r consumed at the field solved after step r-1,
-           on the biomass of then: at steady state what it took is what came
-           in through the top, dt times the flux (sign: uptake < 0 < flux).
-           The solve stops at a residual of 1e-8 of one diffusion term per
-           voxel; the flux through the top is the net of many such terms and
-           agrees to about 1e-6 (measured), so 1e-5 leaves room. */
-        assert_true(cell(&t, r - 1, "flux_S") > 0);
-        assert_true(fabs(cell(&t, r, "uptake_S") + 1000.0 * cell(&t, r - 1, "flux_S")) <= 1e-5 * 1000.0 * cell(&t, r - 1, "flux_S"));
+           on the biomass of then: dt times the reaction integral of that
+           field (the same rates on the same biomass, summed by agent instead
+           of by voxel: round-off, 1e-12 relative). The solve stops at a
+           relative residual rel <= tol = 1e-8 (THE RESIDUAL in ibm_grid.h),
+           so, as test_grid.c's test_flux_equals_reaction derives, |flux +
+           integral R| <= h n tol d_max S_ref: n = 256 voxels of h = 4 um,
+           d_max <= 7 D (five faces of D and the Dirichlet top's 2 D, with D =
+           1.6e-9 m^2/s, the diffusivity in water, the larger one), S_ref the
+           bulk 1e-4 kg/m^3. Sign: uptake < 0 < flux. */
+        const double dt = 1000.0, flux = cell(&t, r - 1, "flux_S");
+        const double bound = dt * 4e-6 * 256 * 1e-8 * 7 * 1.6e-9 * 1e-4 + 1e-12 * dt * flux;
+        assert_true(flux > 0);
+        assert_true(fabs(cell(&t, r, "uptake_S") + dt * flux) <= bound);
     }
     assert_true(cell(&t, 1, "sweeps_S") > 0);
     snprintf(path, sizeof path, "%s/fields_000016.vti", dir);
