@@ -284,7 +284,11 @@ typedef struct ibm_agent {
     uint64_t id, parent;
 } ibm_agent;
 
+/* The bytes of a pool; SIZE_MAX when they would overflow a size_t. */
 IBM_API size_t ibm_pool_mem_size(size_t capacity, int n_solutes);
+/* IBM_ERR_INVALID for capacity 0, one whose bytes overflow a size_t, or
+   n_solutes outside 0..IBM_MAX_SOLUTES; IBM_ERR_NO_MEMORY for bytes below
+   ibm_pool_mem_size(). *p is untouched then (a pool has no logger). */
 IBM_API ibm_result ibm_pool_init(ibm_pool *p, size_t capacity, int n_solutes, void *mem, size_t bytes);
 /* Adds an agent with a new id (a->id is ignored); conc starts at 0. */
 IBM_API ibm_result ibm_pool_add(ibm_pool *p, const ibm_agent *a, size_t *index_out);
@@ -378,8 +382,17 @@ IBM_API void ibm_kinetics_preset_table1(ibm_kinetics *k);
 /* Five solutes (S_S, O2, NH4, NO2, NO3) and HET (aerobic, anoxic on NO3 and
    NO2), AOB, NOB, EPS, inert, with NUFEB's nitrifying-biofilm values. */
 IBM_API void ibm_kinetics_preset_nitrifier(ibm_kinetics *k);
-/* Checks ranges and indices; logs the first problem. */
+/* Checks ranges (every number finite) and indices; logs the first problem. */
 IBM_API ibm_result ibm_kinetics_validate(const ibm_kinetics *k, const ibm_logger *log);
+/* Append a group or a process. They take no logger: IBM_ERR_CAPACITY when
+   the table is full, IBM_ERR_INVALID for an entry that no table can make
+   valid (a density that is not finite and > 0, diameters or eps_ratio out
+   of range, a group, dead_group or solute index beyond IBM_MAX_GROUPS or
+   IBM_MAX_SOLUTES, n_factors outside 0..IBM_MAX_FACTORS, an unknown kind,
+   a rate or yield not finite and >= 0, a NaN or Inf stoichiometry); the
+   table is unchanged then. Indices to groups or solutes not added yet are
+   accepted; ibm_kinetics_validate (which ibm_world_init runs) checks them
+   against the final table and names any problem. */
 IBM_API ibm_result ibm_kinetics_add_group(ibm_kinetics *k, const ibm_group *g, int *index_out);
 IBM_API ibm_result ibm_kinetics_add_process(ibm_kinetics *k, const ibm_process *p);
 
@@ -492,6 +505,8 @@ struct ibm_world {
 /* Table 1 kinetics and parameters, the paper's box, capacity 0 (set it). */
 IBM_API ibm_world_desc ibm_world_default_desc(void);
 IBM_API ibm_bio_params ibm_bio_default_params(void);
+/* SIZE_MAX when the size overflows a size_t (init and create refuse such a
+   desc, naming the capacity that fits). */
 IBM_API size_t ibm_world_mem_size(const ibm_world_desc *d);
 IBM_API ibm_result ibm_world_init(const ibm_world_desc *d, void *mem, size_t bytes, ibm_world *w);
 IBM_API ibm_result ibm_world_create(const ibm_world_desc *d, ibm_world **out);
@@ -513,7 +528,9 @@ IBM_API void ibm_world_update_radii(ibm_world *w);
    loss from each agent's sensed concentrations, EPS-shell growth and
    excretion, division, death, removal. Fills w->ledger and adds it to
    w->total. Does not advance w->step or w->time (the scheduler does).
-   IBM_ERR_POOL_FULL when the new agents would not fit: nothing changed. */
+   IBM_ERR_POOL_FULL when the new agents would not fit, IBM_ERR_NOT_FINITE
+   when a sensed concentration is NaN or Inf (the agent id and the solute
+   logged): nothing changed. */
 IBM_API ibm_result ibm_bio_step(ibm_world *w);
 /* ibm_bio_step as a scheduler phase. */
 IBM_API ibm_result ibm_bio_phase(ibm_world *w, void *user);
@@ -546,9 +563,11 @@ typedef struct ibm_stats {
 
 /* The structure (heights, roughness, porosity) over voxels vx. filled needs
    vx.nx*vx.ny*vx.nz bytes and column vx.nx*vx.ny ints of scratch. Agents
-   outside the voxels' x-y extent are clamped in, outside z ignored. */
-IBM_API void ibm_diag_structure(const ibm_pool *p, ibm_voxels vx, unsigned char *filled,
-                                int *column, ibm_stats *out);
+   outside the voxels' x-y extent are clamped in, outside z ignored.
+   IBM_ERR_INVALID, with nothing written, unless nx, ny, nz > 0 and h is
+   finite and > 0 (and the voxels' bytes fit a size_t). */
+IBM_API ibm_result ibm_diag_structure(const ibm_pool *p, ibm_voxels vx, unsigned char *filled,
+                                      int *column, ibm_stats *out);
 /* Everything in ibm_stats for the world now. */
 IBM_API void ibm_world_stats(ibm_world *w, ibm_stats *out);
 /* Total agent volume (cells and shells) over the box volume. */
@@ -598,15 +617,16 @@ IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, con
    A component can split and merge in one interval (a fragment breaks off
    and joins a neighbour): both are reported. A part's sizes are those of
    the whole component it is (after for a split, before for a merge).
-   Labels of a frame are 0 .. n_components - 1; ids are unique in a frame.
-   scratch needs ibm_floc_match_mem_size() bytes, aligned for uint64_t (as
-   malloc's); nothing is allocated.
+   Labels of a frame are 0 .. n_components - 1, n_components <= n (a
+   component holds an agent); ids are unique in a frame.
+   scratch needs ibm_floc_match_mem_size() bytes (SIZE_MAX: more than a
+   size_t counts), aligned for uint64_t (as malloc's); nothing is allocated.
    Events go to fn (may be NULL) in order: splits by the before label, then
    merges by the after label; parts are ordered by label. The event and its
    parts are valid during the call only. Errors (the message to log, which
    may be NULL; no event is reported then): IBM_ERR_NO_MEMORY for scratch
-   below the size, IBM_ERR_INVALID for a label out of range or an id that
-   appears twice in a frame. O((n_before + n_after) log n). */
+   below the size, IBM_ERR_INVALID for n_components above n, a label out of
+   range or an id that appears twice in a frame. O((n_before + n_after) log n). */
 typedef enum ibm_floc_kind { IBM_FLOC_SPLIT = 1, IBM_FLOC_MERGE = 2 } ibm_floc_kind;
 
 typedef struct ibm_floc_frame {
@@ -646,11 +666,16 @@ typedef ibm_result (*ibm_phase_fn)(ibm_world *w, void *user);
 /* Registers a phase that runs every `period` steps (0 means 1), ordered by
    `order` (ties: registration order). The standard pipeline is biology (0),
    chemistry (10), mechanics (20), observers (30); phases not registered cost
-   nothing. */
+   nothing. The name (NULL: "") has at most 15 characters and is not another
+   phase's (IBM_ERR_INVALID otherwise): snapshots restore the phases'
+   counters by name. */
 IBM_API ibm_result ibm_world_add_phase(ibm_world *w, const char *name, ibm_phase_fn fn,
                                        void *user, uint64_t period, int order);
 
-typedef struct ibm_stop {          /* 0 means "no limit" for every field */
+/* 0 means "no limit" for every field; time and volume_fraction must be
+   >= 0 (NaN or negative: IBM_ERR_INVALID). With every field 0 a run ends
+   only at a phase's IBM_STOP or an error (a NULL stop is one step). */
+typedef struct ibm_stop {
     double time;                   /* s */
     double volume_fraction;        /* biofilm volume / box volume */
     size_t agents;
@@ -669,8 +694,9 @@ typedef enum ibm_stop_reason {
 IBM_API ibm_result ibm_world_step(ibm_world *w);
 /* Steps until a stop condition holds; they are checked before each step, so
    a run ends at the first whole step at or after stop->time (a stop time
-   within a millionth of a step of a step's end counts as that step). Returns
-   IBM_OK or the error. */
+   within a millionth of a step of a step's end counts as that step). NULL
+   stop: one step. Returns IBM_OK or the error (IBM_ERR_INVALID, no step
+   run, for a NaN or negative stop time or volume fraction). */
 IBM_API ibm_result ibm_run(ibm_world *w, const ibm_stop *stop, ibm_stop_reason *why);
 
 /* ---- 9. Snapshots ------------------------------------------------------ */
@@ -682,9 +708,11 @@ IBM_API ibm_result ibm_run(ibm_world *w, const ibm_stop *stop, ibm_stop_reason *
    of it. It holds the state (agents, clocks, ledgers, and the modules'
    fields); the configuration (kinetics, parameters, phases) is made again
    from the same scene before loading, and the counts that must agree are
-   checked. Loading another version, a truncated buffer or one with a bad
-   checksum is an error with a message and changes nothing: every section is
-   checked before any is applied.
+   checked, and so is every agent (ibm_world_snapshot: a group of the world,
+   finite numbers, masses >= 0, an id below next_id; the clock finite and
+   >= 0). Loading another version, a truncated buffer, one with a bad
+   checksum or with such an agent is an error with a message and changes
+   nothing: every section is checked before any is applied.
 
    A module provides one function of type ibm_snap_fn that writes, checks or
    loads its sections according to s->mode; ibm_world_snapshot is the core's.
@@ -731,7 +759,9 @@ IBM_API void ibm_snap_get(ibm_snapshot *s, void *p, size_t n);           /* CHEC
 IBM_API void ibm_snap_array(ibm_snapshot *s, void *live, size_t n);
 IBM_API void ibm_snap_error(ibm_snapshot *s, ibm_result r, const char *what);
 IBM_API bool ibm_snap_writing(const ibm_snapshot *s);
-/* The core's state: clocks, ledgers, the pool. */
+/* The core's state: clocks, ledgers, the pool. In CHECK and LOAD mode the
+   whole section is checked before anything is applied, so a direct LOAD
+   call that fails also leaves the world as it was. */
 IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s);
 
 /* NaN or Inf in any agent's position, velocity, force, masses, radii or
@@ -768,6 +798,7 @@ IBM_API ibm_result ibm_write_stats_csv(const ibm_world *w, const ibm_stats *s, c
 #include <math.h>
 #include <string.h>
 #include <stdarg.h>
+#include <limits.h>
 #ifndef IBM_ASSERT
 #include <assert.h>
 #define IBM_ASSERT(c) assert(c)
@@ -825,8 +856,21 @@ static void ibm__putu(ibm__out *o, unsigned long long v, unsigned base)
     while (n) ibm__putc(o, tmp[--n]);
 }
 
+/* v 10^p for a finite v > 0 and the p of ibm__putd (-308 .. 340). 10^p
+   overflows a double above p = 308 (v below 1e-292: the smallest normals
+   and the subnormals), so a larger p is applied in two factors, 10^300
+   first: v 10^300 is at least 4.9e-24, a normal number, and the second
+   factor is below 1e41. Up to p = 300 the product is the one it always was. */
+static double ibm__scale10(double v, int p)
+{
+    if (p > 300) return (v * 1e300) * pow(10.0, p - 300);
+    return v * pow(10.0, p);
+}
+
 /* %g (conv 'g') or %e (conv 'e') with prec digits, without stdio. Rounds to
-   the nearest representable digit string; enough for messages. */
+   the nearest representable digit string; enough for messages. Every
+   finite double, subnormals included, gets its digits; the scaled value is
+   below 10^18 (sig <= 17 and e at most one off), so it fits the integer. */
 static void ibm__putd(ibm__out *o, double v, int prec, char conv)
 {
     int sig = conv == 'e' ? prec + 1 : (prec == 0 ? 1 : prec);
@@ -842,9 +886,9 @@ static void ibm__putd(ibm__out *o, double v, int prec, char conv)
     if (v == 0) { digits = 0; e = 0; }
     else {
         e = (int)floor(log10(v));
-        digits = (unsigned long long)floor(v * pow(10.0, sig - 1 - e) + 0.5);
+        digits = (unsigned long long)floor(ibm__scale10(v, sig - 1 - e) + 0.5);
         if (digits >= lim) { digits = (digits + 5) / 10; e++; }
-        if (digits < lim / 10) { digits = (unsigned long long)floor(v * pow(10.0, sig - e) + 0.5); e--; }
+        if (digits < lim / 10) { digits = (unsigned long long)floor(ibm__scale10(v, sig - e) + 0.5); e--; }
     }
     for (i = sig - 1; i >= 0; i--) { d[i] = (char)('0' + digits % 10); digits /= 10; }
     nd = sig;
@@ -1011,39 +1055,56 @@ IBM_API void ibm_rng_direction(ibm_rng *r, ibm_real out[3])
 
 /* ---- 4. The agent pool -------------------------------------------------- */
 
-typedef struct ibm__arena { char *base; size_t off; } ibm__arena;
+/* Offsets of the arrays of one memory block. Every size is computed with
+   overflow checks: a capacity whose bytes do not fit a size_t sets
+   overflow, and the size asked of it is then SIZE_MAX (no block can be that
+   large), instead of a small wrapped-around size that would be accepted
+   and overrun. */
+typedef struct ibm__arena { char *base; size_t off; bool overflow; } ibm__arena;
 
-static void *ibm__take(ibm__arena *a, size_t bytes)
+/* n items of size bytes, at the next multiple of 64 bytes. The end stays
+   below SIZE_MAX - 64, so that the block's size (64 more) is below the
+   SIZE_MAX that means overflow. */
+static void *ibm__take(ibm__arena *a, size_t n, size_t size)
 {
-    size_t o = (a->off + 63u) & ~(size_t)63u;
-    a->off = o + bytes;
+    size_t o;
+    if (a->overflow || (size != 0 && n > SIZE_MAX / size) || a->off > SIZE_MAX - 128u) { a->overflow = true; return NULL; }
+    o = (a->off + 63u) & ~(size_t)63u;                  /* <= SIZE_MAX - 65 */
+    if (n * size >= SIZE_MAX - 64u - o) { a->overflow = true; return NULL; }
+    a->off = o + n * size;
     return a->base ? (void *)(a->base + o) : NULL;
+}
+
+/* The block's size: its arrays and 64 bytes to align its start; SIZE_MAX on overflow. */
+static size_t ibm__arena_size(const ibm__arena *a)
+{
+    return a->overflow ? SIZE_MAX : a->off + 64u;
 }
 
 static void ibm__pool_layout(ibm_pool *p, ibm__arena *a, size_t cap, int ns)
 {
-    size_t R = cap * sizeof(ibm_real);
-    p->x = (ibm_real *)ibm__take(a, R);  p->y = (ibm_real *)ibm__take(a, R);  p->z = (ibm_real *)ibm__take(a, R);
-    p->vx = (ibm_real *)ibm__take(a, R); p->vy = (ibm_real *)ibm__take(a, R); p->vz = (ibm_real *)ibm__take(a, R);
-    p->fx = (ibm_real *)ibm__take(a, R); p->fy = (ibm_real *)ibm__take(a, R); p->fz = (ibm_real *)ibm__take(a, R);
-    p->mass = (ibm_real *)ibm__take(a, R);
-    p->radius = (ibm_real *)ibm__take(a, R);
-    p->outer_radius = (ibm_real *)ibm__take(a, R);
-    p->eps_mass = (ibm_real *)ibm__take(a, R);
-    p->group = (int32_t *)ibm__take(a, cap * sizeof(int32_t));
-    p->id = (uint64_t *)ibm__take(a, cap * sizeof(uint64_t));
-    p->parent = (uint64_t *)ibm__take(a, cap * sizeof(uint64_t));
-    p->conc = (ibm_real *)ibm__take(a, R * (size_t)(ns > 0 ? ns : 1));
-    p->scratch = (uint64_t *)ibm__take(a, cap * sizeof(uint64_t));
+    const size_t R = sizeof(ibm_real);
+    p->x = (ibm_real *)ibm__take(a, cap, R);  p->y = (ibm_real *)ibm__take(a, cap, R);  p->z = (ibm_real *)ibm__take(a, cap, R);
+    p->vx = (ibm_real *)ibm__take(a, cap, R); p->vy = (ibm_real *)ibm__take(a, cap, R); p->vz = (ibm_real *)ibm__take(a, cap, R);
+    p->fx = (ibm_real *)ibm__take(a, cap, R); p->fy = (ibm_real *)ibm__take(a, cap, R); p->fz = (ibm_real *)ibm__take(a, cap, R);
+    p->mass = (ibm_real *)ibm__take(a, cap, R);
+    p->radius = (ibm_real *)ibm__take(a, cap, R);
+    p->outer_radius = (ibm_real *)ibm__take(a, cap, R);
+    p->eps_mass = (ibm_real *)ibm__take(a, cap, R);
+    p->group = (int32_t *)ibm__take(a, cap, sizeof(int32_t));
+    p->id = (uint64_t *)ibm__take(a, cap, sizeof(uint64_t));
+    p->parent = (uint64_t *)ibm__take(a, cap, sizeof(uint64_t));
+    p->conc = (ibm_real *)ibm__take(a, cap, R * (size_t)(ns > 0 ? ns : 1));
+    p->scratch = (uint64_t *)ibm__take(a, cap, sizeof(uint64_t));
 }
 
 IBM_API size_t ibm_pool_mem_size(size_t capacity, int n_solutes)
 {
     ibm_pool p;
     ibm__arena a;
-    a.base = NULL; a.off = 0;
+    a.base = NULL; a.off = 0; a.overflow = false;
     ibm__pool_layout(&p, &a, capacity, n_solutes);
-    return a.off + 64u;
+    return ibm__arena_size(&a);
 }
 
 IBM_API ibm_result ibm_pool_init(ibm_pool *p, size_t capacity, int n_solutes, void *mem, size_t bytes)
@@ -1052,11 +1113,12 @@ IBM_API ibm_result ibm_pool_init(ibm_pool *p, size_t capacity, int n_solutes, vo
     size_t pad;
     IBM_ASSERT(p && mem);
     if (capacity == 0 || n_solutes < 0 || n_solutes > IBM_MAX_SOLUTES) return IBM_ERR_INVALID;
+    if (ibm_pool_mem_size(capacity, n_solutes) == SIZE_MAX) return IBM_ERR_INVALID;   /* its bytes overflow a size_t */
     if (bytes < ibm_pool_mem_size(capacity, n_solutes)) return IBM_ERR_NO_MEMORY;
     memset(p, 0, sizeof *p);
     pad = (64u - (size_t)((uintptr_t)mem & 63u)) & 63u;
     a.base = (char *)mem + pad;
-    a.off = 0;
+    a.off = 0; a.overflow = false;
     ibm__pool_layout(p, &a, capacity, n_solutes);
     p->capacity = capacity;
     p->n_solutes = n_solutes;
@@ -1133,11 +1195,14 @@ static void ibm__gather_u64(uint64_t *a, const size_t *order, size_t n, uint64_t
 
 IBM_API ibm_result ibm_pool_permute(ibm_pool *p, const size_t *order)
 {
-    size_t i, n = p->count, s, ns = (size_t)p->n_solutes;
-    ibm_real *tmp = (ibm_real *)(void *)p->scratch;
+    size_t i, n, s, ns;
+    ibm_real *tmp;
     ibm_real *reals[13];
     int k;
-    IBM_ASSERT(p && (order || n == 0));
+    IBM_ASSERT(p != NULL);
+    n = p->count; ns = (size_t)p->n_solutes;
+    tmp = (ibm_real *)(void *)p->scratch;
+    IBM_ASSERT(order || n == 0);
     /* Check that order is a permutation before anything moves. */
     for (i = 0; i < n; i++) p->scratch[i] = 0;
     for (i = 0; i < n; i++) {
@@ -1160,13 +1225,16 @@ IBM_API ibm_result ibm_pool_permute(ibm_pool *p, const size_t *order)
 IBM_API size_t ibm_pool_find(const ibm_pool *p, uint64_t id)
 {
     size_t i;
+    IBM_ASSERT(p != NULL);
     for (i = 0; i < p->count; i++) if (p->id[i] == id) return i;
     return (size_t)-1;
 }
 
 IBM_API void ibm_pool_fill_conc(ibm_pool *p, const ibm_real *conc)
 {
-    size_t i, ns = (size_t)p->n_solutes;
+    size_t i, ns;
+    IBM_ASSERT(p && (conc || p->n_solutes == 0 || p->count == 0));
+    ns = (size_t)p->n_solutes;
     for (i = 0; i < p->count; i++) memcpy(p->conc + i * ns, conc, ns * sizeof(ibm_real));
 }
 
@@ -1374,9 +1442,87 @@ IBM_API void ibm_kinetics_preset_nitrifier(ibm_kinetics *k)
     p->stoich[IBM_SUB] = 1.0;
 }
 
+/* x is a finite number >= 0 (false for NaN and +-Inf). */
+static bool ibm__finite_nonneg(double x) { return x >= 0 && isfinite(x); }
+
+/* One group g of a table of n_groups groups: what it needs by itself (the
+   kinetics' eps_group is checked by ibm_kinetics_validate). */
+static ibm_result ibm__check_group(const ibm_group *gr, int g, int n_groups, const ibm_logger *log)
+{
+    if (!(gr->density > 0) || !isfinite(gr->density) || !ibm__finite_nonneg(gr->div_diameter) ||
+        !ibm__finite_nonneg(gr->death_diameter)) {
+        ibm_log(log, IBM_LOG_ERROR, "group %s: density %g kg/m^3 must be finite and > 0, diameters %g and %g m finite and >= 0",
+                gr->name, gr->density, gr->div_diameter, gr->death_diameter);
+        return IBM_ERR_INVALID;
+    }
+    if (gr->div_diameter > 0 && gr->death_diameter >= gr->div_diameter) {
+        ibm_log(log, IBM_LOG_ERROR, "group %s: death diameter %g m must be below the division diameter %g m",
+                gr->name, gr->death_diameter, gr->div_diameter);
+        return IBM_ERR_INVALID;
+    }
+    if (gr->dead_group < -1 || gr->dead_group >= n_groups || gr->dead_group == g) {
+        ibm_log(log, IBM_LOG_ERROR, "group %s: dead_group = %d is not another group or -1", gr->name, gr->dead_group);
+        return IBM_ERR_INVALID;
+    }
+    if (gr->death_diameter > 0 && gr->dead_group < 0) {
+        ibm_log(log, IBM_LOG_ERROR, "group %s: has a death diameter but no dead_group", gr->name);
+        return IBM_ERR_INVALID;
+    }
+    if (gr->eps_ratio != 0 && (!(gr->eps_ratio > 1) || !isfinite(gr->eps_ratio))) {
+        ibm_log(log, IBM_LOG_ERROR, "group %s: eps_ratio = %g must be finite and > 1 (or 0: no excretion)", gr->name, gr->eps_ratio);
+        return IBM_ERR_INVALID;
+    }
+    return IBM_OK;
+}
+
+/* One process of a table of n_groups groups and n_solutes solutes (their
+   names in solute[], for the messages). */
+static ibm_result ibm__check_process(const ibm_process *pr, int n_groups, int n_solutes, const ibm_solute *solute,
+                                     const ibm_logger *log)
+{
+    int j, s;
+    if (pr->group < 0 || pr->group >= n_groups) {
+        ibm_log(log, IBM_LOG_ERROR, "process %s: group = %d is outside 0..%d", pr->name, pr->group, n_groups - 1);
+        return IBM_ERR_INVALID;
+    }
+    if (pr->kind != IBM_GROWTH && pr->kind != IBM_LOSS) {
+        ibm_log(log, IBM_LOG_ERROR, "process %s: kind = %d is neither IBM_GROWTH (%d) nor IBM_LOSS (%d)",
+                pr->name, (int)pr->kind, (int)IBM_GROWTH, (int)IBM_LOSS);
+        return IBM_ERR_INVALID;
+    }
+    if (!ibm__finite_nonneg(pr->rate_max) || !ibm__finite_nonneg(pr->eps_yield)) {
+        ibm_log(log, IBM_LOG_ERROR, "process %s: rate_max = %g 1/s and eps_yield = %g must be finite and >= 0",
+                pr->name, pr->rate_max, pr->eps_yield);
+        return IBM_ERR_INVALID;
+    }
+    if (pr->n_factors < 0 || pr->n_factors > IBM_MAX_FACTORS) {
+        ibm_log(log, IBM_LOG_ERROR, "process %s: n_factors = %d is outside 0..%d", pr->name, pr->n_factors, IBM_MAX_FACTORS);
+        return IBM_ERR_INVALID;
+    }
+    for (j = 0; j < pr->n_factors; j++) {
+        const ibm_factor *f = &pr->factor[j];
+        if (f->solute < 0 || f->solute >= n_solutes || !ibm__finite_nonneg(f->K) ||
+            (f->kind != IBM_MONOD && f->kind != IBM_INHIBITION)) {
+            ibm_log(log, IBM_LOG_ERROR, "process %s: factor %d on solute %d with K = %g and kind %d: solute must be "
+                    "0..%d, K finite and >= 0, the kind IBM_MONOD or IBM_INHIBITION",
+                    pr->name, j, f->solute, f->K, (int)f->kind, n_solutes - 1);
+            return IBM_ERR_INVALID;
+        }
+    }
+    for (s = 0; s < n_solutes; s++) {
+        if (!isfinite(pr->stoich[s])) {
+            ibm_log(log, IBM_LOG_ERROR, "process %s: stoichiometry of %s is not finite", pr->name, solute[s].name);
+            return IBM_ERR_INVALID;
+        }
+    }
+    return IBM_OK;
+}
+
 IBM_API ibm_result ibm_kinetics_validate(const ibm_kinetics *k, const ibm_logger *log)
 {
-    int g, p, j, s;
+    int g, p;
+    ibm_result r;
+    IBM_ASSERT(k != NULL);
     if (k->n_solutes < 0 || k->n_solutes > IBM_MAX_SOLUTES) {
         ibm_log(log, IBM_LOG_ERROR, "kinetics: n_solutes = %d is outside 0..%d (IBM_MAX_SOLUTES)", k->n_solutes, IBM_MAX_SOLUTES);
         return IBM_ERR_INVALID;
@@ -1393,75 +1539,33 @@ IBM_API ibm_result ibm_kinetics_validate(const ibm_kinetics *k, const ibm_logger
         ibm_log(log, IBM_LOG_ERROR, "kinetics: eps_group = %d is not a group (0..%d) or -1", k->eps_group, k->n_groups - 1);
         return IBM_ERR_INVALID;
     }
-    if (!(k->eps_density > 0)) {
-        ibm_log(log, IBM_LOG_ERROR, "kinetics: eps_density = %g kg/m^3 must be > 0", k->eps_density);
+    if (!(k->eps_density > 0) || !isfinite(k->eps_density)) {
+        ibm_log(log, IBM_LOG_ERROR, "kinetics: eps_density = %g kg/m^3 must be finite and > 0", k->eps_density);
         return IBM_ERR_INVALID;
     }
     for (g = 0; g < k->n_groups; g++) {
         const ibm_group *gr = &k->group[g];
-        if (!(gr->density > 0) || !(gr->div_diameter >= 0) || !(gr->death_diameter >= 0)) {
-            ibm_log(log, IBM_LOG_ERROR, "group %s: density %g kg/m^3 must be > 0, diameters %g and %g m >= 0",
-                    gr->name, gr->density, gr->div_diameter, gr->death_diameter);
-            return IBM_ERR_INVALID;
-        }
-        if (gr->div_diameter > 0 && gr->death_diameter >= gr->div_diameter) {
-            ibm_log(log, IBM_LOG_ERROR, "group %s: death diameter %g m must be below the division diameter %g m",
-                    gr->name, gr->death_diameter, gr->div_diameter);
-            return IBM_ERR_INVALID;
-        }
-        if (gr->dead_group < -1 || gr->dead_group >= k->n_groups || gr->dead_group == g) {
-            ibm_log(log, IBM_LOG_ERROR, "group %s: dead_group = %d is not another group or -1", gr->name, gr->dead_group);
-            return IBM_ERR_INVALID;
-        }
-        if (gr->death_diameter > 0 && gr->dead_group < 0) {
-            ibm_log(log, IBM_LOG_ERROR, "group %s: has a death diameter but no dead_group", gr->name);
-            return IBM_ERR_INVALID;
-        }
-        if (gr->eps_ratio != 0 && !(gr->eps_ratio > 1)) {
-            ibm_log(log, IBM_LOG_ERROR, "group %s: eps_ratio = %g must be > 1 (or 0: no excretion)", gr->name, gr->eps_ratio);
-            return IBM_ERR_INVALID;
-        }
+        if ((r = ibm__check_group(gr, g, k->n_groups, log)) != IBM_OK) return r;
         if (gr->eps_ratio > 0 && k->eps_group < 0) {
             ibm_log(log, IBM_LOG_ERROR, "group %s: excretes EPS but the kinetics have no eps_group", gr->name);
             return IBM_ERR_INVALID;
         }
     }
-    for (p = 0; p < k->n_processes; p++) {
-        const ibm_process *pr = &k->process[p];
-        if (pr->group < 0 || pr->group >= k->n_groups) {
-            ibm_log(log, IBM_LOG_ERROR, "process %s: group = %d is outside 0..%d", pr->name, pr->group, k->n_groups - 1);
-            return IBM_ERR_INVALID;
-        }
-        if (!(pr->rate_max >= 0) || !(pr->eps_yield >= 0) || (pr->kind != IBM_GROWTH && pr->kind != IBM_LOSS)) {
-            ibm_log(log, IBM_LOG_ERROR, "process %s: rate_max = %g 1/s and eps_yield = %g must be >= 0", pr->name, pr->rate_max, pr->eps_yield);
-            return IBM_ERR_INVALID;
-        }
-        if (pr->n_factors < 0 || pr->n_factors > IBM_MAX_FACTORS) {
-            ibm_log(log, IBM_LOG_ERROR, "process %s: n_factors = %d is outside 0..%d", pr->name, pr->n_factors, IBM_MAX_FACTORS);
-            return IBM_ERR_INVALID;
-        }
-        for (j = 0; j < pr->n_factors; j++) {
-            const ibm_factor *f = &pr->factor[j];
-            if (f->solute < 0 || f->solute >= k->n_solutes || !(f->K >= 0) ||
-                (f->kind != IBM_MONOD && f->kind != IBM_INHIBITION)) {
-                ibm_log(log, IBM_LOG_ERROR, "process %s: factor %d on solute %d with K = %g: solute must be 0..%d and K >= 0",
-                        pr->name, j, f->solute, f->K, k->n_solutes - 1);
-                return IBM_ERR_INVALID;
-            }
-        }
-        for (s = 0; s < k->n_solutes; s++) {
-            if (!isfinite(pr->stoich[s])) {
-                ibm_log(log, IBM_LOG_ERROR, "process %s: stoichiometry of %s is not finite", pr->name, k->solute[s].name);
-                return IBM_ERR_INVALID;
-            }
-        }
-    }
+    for (p = 0; p < k->n_processes; p++)
+        if ((r = ibm__check_process(&k->process[p], k->n_groups, k->n_solutes, k->solute, log)) != IBM_OK) return r;
     return IBM_OK;
 }
 
+/* The add functions have no logger: they refuse (IBM_ERR_INVALID, nothing
+   added) what no later table can make valid, against the table's fixed
+   sizes, since groups and solutes may still be added after; the rest is
+   ibm_kinetics_validate's, which names it. */
 IBM_API ibm_result ibm_kinetics_add_group(ibm_kinetics *k, const ibm_group *g, int *index_out)
 {
-    if (k->n_groups >= IBM_MAX_GROUPS) return IBM_ERR_CAPACITY;
+    IBM_ASSERT(k && g);
+    if (k->n_groups < 0 || k->n_groups > IBM_MAX_GROUPS) return IBM_ERR_INVALID;
+    if (k->n_groups == IBM_MAX_GROUPS) return IBM_ERR_CAPACITY;
+    if (ibm__check_group(g, k->n_groups, IBM_MAX_GROUPS, NULL) != IBM_OK) return IBM_ERR_INVALID;
     k->group[k->n_groups] = *g;
     if (index_out) *index_out = k->n_groups;
     k->n_groups++;
@@ -1470,7 +1574,10 @@ IBM_API ibm_result ibm_kinetics_add_group(ibm_kinetics *k, const ibm_group *g, i
 
 IBM_API ibm_result ibm_kinetics_add_process(ibm_kinetics *k, const ibm_process *p)
 {
-    if (k->n_processes >= IBM_MAX_PROCESSES) return IBM_ERR_CAPACITY;
+    IBM_ASSERT(k && p);
+    if (k->n_processes < 0 || k->n_processes > IBM_MAX_PROCESSES) return IBM_ERR_INVALID;
+    if (k->n_processes == IBM_MAX_PROCESSES) return IBM_ERR_CAPACITY;
+    if (ibm__check_process(p, IBM_MAX_GROUPS, IBM_MAX_SOLUTES, k->solute, NULL) != IBM_OK) return IBM_ERR_INVALID;
     k->process[k->n_processes++] = *p;
     return IBM_OK;
 }
@@ -1499,16 +1606,31 @@ IBM_API ibm_world_desc ibm_world_default_desc(void)
     return d;
 }
 
+/* Voxels of side h along a box side of length len, rounded; 0 when that is
+   no int (an infinite or NaN box, or a side of more than INT_MAX voxels):
+   the conversion of such a double to int is undefined, and
+   ibm__check_desc refuses the box before it uses the count. */
+static int ibm__voxel_count(double len, double h)
+{
+    double n = floor(len / h + 0.5);
+    return n >= 0 && n <= (double)INT_MAX ? (int)n : 0;
+}
+
+static bool ibm__default_voxels(const ibm_world_desc *d)
+{
+    return d->voxels.nx == 0 && d->voxels.ny == 0 && d->voxels.nz == 0 && d->voxels.h == 0;
+}
+
 static ibm_voxels ibm__voxels_of(const ibm_world_desc *d)
 {
     /* default: the paper's voxel (Lz / 30, 3.33 um in every paper box),
        as many as tile the box */
     ibm_voxels v = d->voxels;
-    if (v.nx == 0 && v.ny == 0 && v.nz == 0 && v.h == 0 && d->box.lz > 0) {
+    if (ibm__default_voxels(d) && d->box.lz > 0) {
         v.nz = 30;
         v.h = d->box.lz / 30.0;
-        v.nx = (int)floor(d->box.lx / v.h + 0.5);
-        v.ny = (int)floor(d->box.ly / v.h + 0.5);
+        v.nx = ibm__voxel_count(d->box.lx, v.h);
+        v.ny = ibm__voxel_count(d->box.ly, v.h);
     }
     return v;
 }
@@ -1517,22 +1639,62 @@ typedef struct ibm__world_mem {
     size_t pool_off, events_off, filled_off, column_off, mass_off, eps_off, total;
 } ibm__world_mem;
 
+/* The offset of the next array of n items of size bytes, which it takes. */
+static size_t ibm__take_at(ibm__arena *a, size_t n, size_t size)
+{
+    size_t at;
+    ibm__take(a, 0, 1);          /* aligns a->off */
+    at = a->off;
+    ibm__take(a, n, size);
+    return at;
+}
+
+/* The world's block; total is SIZE_MAX when its size overflows a size_t. */
 static ibm__world_mem ibm__world_layout(const ibm_world_desc *d)
 {
     ibm__world_mem m;
     ibm__arena a;
     ibm_voxels v = ibm__voxels_of(d);
-    size_t cells = (size_t)(v.nx > 0 ? v.nx : 1) * (size_t)(v.ny > 0 ? v.ny : 1) * (size_t)(v.nz > 0 ? v.nz : 1);
-    a.base = NULL; a.off = 0;
-    ibm__take(&a, 0); m.pool_off = a.off;
-    a.off += ibm_pool_mem_size(d->capacity, d->kinetics.n_solutes);
-    ibm__take(&a, 0); m.events_off = a.off; a.off += d->capacity * sizeof(size_t);
-    ibm__take(&a, 0); m.mass_off = a.off; a.off += d->capacity * sizeof(ibm_real);
-    ibm__take(&a, 0); m.eps_off = a.off; a.off += d->capacity * sizeof(ibm_real);
-    ibm__take(&a, 0); m.filled_off = a.off; a.off += cells;
-    ibm__take(&a, 0); m.column_off = a.off; a.off += cells / (size_t)(v.nz > 0 ? v.nz : 1) * sizeof(int);
-    m.total = a.off + 64u;
+    size_t nx = (size_t)(v.nx > 0 ? v.nx : 1), ny = (size_t)(v.ny > 0 ? v.ny : 1), nz = (size_t)(v.nz > 0 ? v.nz : 1);
+    size_t columns = nx <= SIZE_MAX / ny ? nx * ny : SIZE_MAX;   /* SIZE_MAX columns overflow below */
+    a.base = NULL; a.off = 0; a.overflow = false;
+    m.pool_off = ibm__take_at(&a, 1, ibm_pool_mem_size(d->capacity, d->kinetics.n_solutes));
+    m.events_off = ibm__take_at(&a, d->capacity, sizeof(size_t));
+    m.mass_off = ibm__take_at(&a, d->capacity, sizeof(ibm_real));
+    m.eps_off = ibm__take_at(&a, d->capacity, sizeof(ibm_real));
+    m.filled_off = ibm__take_at(&a, columns, nz);
+    m.column_off = ibm__take_at(&a, columns, sizeof(int));
+    m.total = ibm__arena_size(&a);
     return m;
+}
+
+/* What ibm_world_create allocates before the world's block: the struct. */
+static size_t ibm__world_head(void)
+{
+    return (sizeof(ibm_world) + 63u) & ~(size_t)63u;
+}
+
+/* Whether the world of d, and ibm_world_create's head before it, fit a size_t. */
+static bool ibm__world_fits(const ibm_world_desc *d)
+{
+    size_t total = ibm__world_layout(d).total;
+    return total != SIZE_MAX && total <= SIZE_MAX - ibm__world_head();
+}
+
+/* The most agents of a world like d that fit (d does not); 0: none, the
+   voxels alone are too many. Bisection: on the error path only. */
+static size_t ibm__world_max_capacity(const ibm_world_desc *d)
+{
+    ibm_world_desc t = *d;
+    size_t lo = 0, hi = d->capacity;
+    t.capacity = 1;
+    if (!ibm__world_fits(&t)) return 0;
+    lo = 1;
+    while (hi - lo > 1) {
+        t.capacity = lo + (hi - lo) / 2;
+        if (ibm__world_fits(&t)) lo = t.capacity; else hi = t.capacity;
+    }
+    return lo;
 }
 
 IBM_API size_t ibm_world_mem_size(const ibm_world_desc *d)
@@ -1565,16 +1727,29 @@ static ibm_result ibm__check_desc(const ibm_world_desc *d, const ibm_logger *log
         ibm_log(log, IBM_LOG_ERROR, "biology: EPS kept at excretion [%g, %g] must satisfy 0 <= min <= max < 1", b->eps_keep_min, b->eps_keep_max);
         return IBM_ERR_INVALID;
     }
-    if (!(b->removal_diameter >= 0)) {
-        ibm_log(log, IBM_LOG_ERROR, "biology: removal_diameter = %g m must be >= 0", b->removal_diameter);
+    if (!(b->removal_diameter >= 0) || !isfinite(b->removal_diameter)) {
+        ibm_log(log, IBM_LOG_ERROR, "biology: removal_diameter = %g m must be finite and >= 0", b->removal_diameter);
         return IBM_ERR_INVALID;
     }
+    /* the box before the voxels: the default voxels are counted from it */
     if (!(d->box.lx > 0) || !(d->box.ly > 0) || !(d->box.lz > 0)) {
         ibm_log(log, IBM_LOG_ERROR, "world: box %g x %g x %g m must be > 0 in every direction", d->box.lx, d->box.ly, d->box.lz);
         return IBM_ERR_INVALID;
     }
-    if (v.nx <= 0 || v.ny <= 0 || v.nz <= 0 || !(v.h > 0)) {
-        ibm_log(log, IBM_LOG_ERROR, "world: diagnostic voxels %d x %d x %d of side %g m must all be > 0", v.nx, v.ny, v.nz, v.h);
+    if (!isfinite(d->box.lx) || !isfinite(d->box.ly) || !isfinite(d->box.lz)) {
+        ibm_log(log, IBM_LOG_ERROR, "world: box %g x %g x %g m must be finite in every direction", d->box.lx, d->box.ly, d->box.lz);
+        return IBM_ERR_INVALID;
+    }
+    if (ibm__default_voxels(d) && (v.nx < 1 || v.ny < 1)) {
+        double h = d->box.lz / 30.0;
+        ibm_log(log, IBM_LOG_ERROR, "world: box %g x %g x %g m: the default voxels, cubes of lz / 30 = %g m, would be "
+                "%g x %g x 30, and each count must be 1..%d; set desc.voxels or another box",
+                d->box.lx, d->box.ly, d->box.lz, h, floor(d->box.lx / h + 0.5), floor(d->box.ly / h + 0.5), INT_MAX);
+        return IBM_ERR_INVALID;
+    }
+    if (v.nx <= 0 || v.ny <= 0 || v.nz <= 0 || !(v.h > 0) || !isfinite(v.h)) {
+        ibm_log(log, IBM_LOG_ERROR, "world: diagnostic voxels %d x %d x %d of side %g m must all be > 0 (and the side finite)",
+                v.nx, v.ny, v.nz, v.h);
         return IBM_ERR_INVALID;
     }
     if (fabs(v.nx * v.h - d->box.lx) > 1e-9 * d->box.lx || fabs(v.ny * v.h - d->box.ly) > 1e-9 * d->box.ly ||
@@ -1600,6 +1775,18 @@ static ibm_result ibm__check_desc(const ibm_world_desc *d, const ibm_logger *log
                 return IBM_ERR_UNSTABLE;
             }
         }
+    }
+    /* last: the sizes need the voxels and the solutes checked */
+    if (!ibm__world_fits(d)) {
+        size_t max = ibm__world_max_capacity(d);
+        if (max == 0)
+            ibm_log(log, IBM_LOG_ERROR, "world: %d x %d x %d diagnostic voxels need more bytes than a size_t holds (%zu)",
+                    v.nx, v.ny, v.nz, (size_t)SIZE_MAX);
+        else
+            ibm_log(log, IBM_LOG_ERROR, "world: capacity = %zu agents needs more bytes than a size_t holds (%zu); with %d "
+                    "solutes and these voxels at most %zu agents fit", d->capacity, (size_t)SIZE_MAX,
+                    d->kinetics.n_solutes, max);
+        return IBM_ERR_INVALID;
     }
     return IBM_OK;
 }
@@ -1643,7 +1830,7 @@ IBM_API ibm_result ibm_world_init(const ibm_world_desc *d, void *mem, size_t byt
 
 IBM_API ibm_result ibm_world_create(const ibm_world_desc *d, ibm_world **out)
 {
-    size_t bytes, head = (sizeof(ibm_world) + 63u) & ~(size_t)63u;
+    size_t bytes, head = ibm__world_head();
     char *mem;
     ibm_result r;
     IBM_ASSERT(d && out);
@@ -1672,31 +1859,54 @@ IBM_API void ibm_world_destroy(ibm_world *w)
     }
 }
 
-IBM_API ibm_real ibm_world_radius(const ibm_world *w, int group, ibm_real mass)
+/* The sizes of a group's cells, unchecked: the steps call them per agent
+   with groups that are valid (checked on entry, on load and by the kinetics),
+   so the public functions below check the group once, at the API. */
+static ibm_real ibm__radius(const ibm_world *w, int group, ibm_real mass)
 {
     return cbrt(3.0 * mass / (4.0 * IBM__PI * w->kin.group[group].density));
 }
 
-IBM_API ibm_real ibm_world_outer_radius(const ibm_world *w, int group, ibm_real mass, ibm_real eps_mass)
+static ibm_real ibm__outer_radius(const ibm_world *w, int group, ibm_real mass, ibm_real eps_mass)
 {
     ibm_real v = mass / w->kin.group[group].density + eps_mass / w->kin.eps_density;
     return cbrt(3.0 * v / (4.0 * IBM__PI));
 }
 
-IBM_API ibm_real ibm_world_mass_of_diameter(const ibm_world *w, int group, ibm_real diameter)
+static ibm_real ibm__mass_of_diameter(const ibm_world *w, int group, ibm_real diameter)
 {
     return w->kin.group[group].density * IBM__PI / 6.0 * diameter * diameter * diameter;
+}
+
+/* A group outside 0..n_groups-1 is a programmer error (the functions return a value, no code). */
+IBM_API ibm_real ibm_world_radius(const ibm_world *w, int group, ibm_real mass)
+{
+    IBM_ASSERT(w && group >= 0 && group < w->kin.n_groups);
+    return ibm__radius(w, group, mass);
+}
+
+IBM_API ibm_real ibm_world_outer_radius(const ibm_world *w, int group, ibm_real mass, ibm_real eps_mass)
+{
+    IBM_ASSERT(w && group >= 0 && group < w->kin.n_groups);
+    return ibm__outer_radius(w, group, mass, eps_mass);
+}
+
+IBM_API ibm_real ibm_world_mass_of_diameter(const ibm_world *w, int group, ibm_real diameter)
+{
+    IBM_ASSERT(w && group >= 0 && group < w->kin.n_groups);
+    return ibm__mass_of_diameter(w, group, diameter);
 }
 
 IBM_API ibm_result ibm_world_add_agent(ibm_world *w, int group, ibm_real x, ibm_real y,
                                        ibm_real z, ibm_real mass, size_t *index_out)
 {
     ibm_agent a;
+    IBM_ASSERT(w != NULL);
     if (group < 0 || group >= w->kin.n_groups) {
         ibm_log(&w->log, IBM_LOG_ERROR, "agent: group %d is outside 0..%d", group, w->kin.n_groups - 1);
         return IBM_ERR_INVALID;
     }
-    if (mass == 0) mass = ibm_world_mass_of_diameter(w, group, 1e-6);
+    if (mass == 0) mass = ibm__mass_of_diameter(w, group, 1e-6);
     if (!(mass > 0) || !isfinite(mass)) {
         ibm_log(&w->log, IBM_LOG_ERROR, "agent: mass %g kg must be > 0", mass);
         return IBM_ERR_INVALID;
@@ -1714,18 +1924,20 @@ IBM_API ibm_result ibm_world_add_agent(ibm_world *w, int group, ibm_real x, ibm_
     a.x = x; a.y = y; a.z = z;
     a.mass = mass;
     a.group = group;
-    a.radius = a.outer_radius = ibm_world_radius(w, group, mass);
+    a.radius = a.outer_radius = ibm__radius(w, group, mass);
     return ibm_pool_add(&w->pool, &a, index_out);
 }
 
 IBM_API void ibm_world_update_radii(ibm_world *w)
 {
     size_t i;
-    ibm_pool *p = &w->pool;
+    ibm_pool *p;
+    IBM_ASSERT(w != NULL);
+    p = &w->pool;
     for (i = 0; i < p->count; i++) {
-        p->radius[i] = ibm_world_radius(w, p->group[i], p->mass[i]);
+        p->radius[i] = ibm__radius(w, p->group[i], p->mass[i]);
         p->outer_radius[i] = p->eps_mass[i] > 0
-            ? ibm_world_outer_radius(w, p->group[i], p->mass[i], p->eps_mass[i]) : p->radius[i];
+            ? ibm__outer_radius(w, p->group[i], p->mass[i], p->eps_mass[i]) : p->radius[i];
     }
 }
 
@@ -1757,7 +1969,7 @@ enum { IBM__EXCRETE = 1, IBM__DIVIDE = 2, IBM__REMOVE = 4 };
 
 static ibm_real ibm__diameter(const ibm_world *w, int group, ibm_real mass)
 {
-    return 2.0 * ibm_world_radius(w, group, mass);
+    return 2.0 * ibm__radius(w, group, mass);
 }
 
 /* The group an agent of group g with biomass m belongs to after the death check. */
@@ -1775,7 +1987,7 @@ static int ibm__events_of(const ibm_world *w, int g, ibm_real m, ibm_real e)
     ibm_real d = ibm__diameter(w, g, m);
     int ev = 0;
     if (d < w->bio.removal_diameter || !(m > 0)) return IBM__REMOVE;
-    if (gr->eps_ratio > 0 && e > 0 && 2.0 * ibm_world_outer_radius(w, g, m, e) >= gr->eps_ratio * d) ev |= IBM__EXCRETE;
+    if (gr->eps_ratio > 0 && e > 0 && 2.0 * ibm__outer_radius(w, g, m, e) >= gr->eps_ratio * d) ev |= IBM__EXCRETE;
     if (gr->div_diameter > 0 && d >= gr->div_diameter) ev |= IBM__DIVIDE;
     return ev;
 }
@@ -1816,8 +2028,8 @@ static size_t ibm__spawn(ibm_world *w, size_t from, int group, ibm_real mass, ib
     a.x = x; a.y = y; a.z = z;
     a.vx = p->vx[from]; a.vy = p->vy[from]; a.vz = p->vz[from];
     a.mass = mass; a.eps_mass = eps; a.group = group;
-    a.radius = ibm_world_radius(w, group, mass);
-    a.outer_radius = eps > 0 ? ibm_world_outer_radius(w, group, mass, eps) : a.radius;
+    a.radius = ibm__radius(w, group, mass);
+    a.outer_radius = eps > 0 ? ibm__outer_radius(w, group, mass, eps) : a.radius;
     a.parent = p->id[from];
     ibm_pool_add(p, &a, &j);
     if (ns) memcpy(p->conc + j * ns, p->conc + from * ns, ns * sizeof(ibm_real));
@@ -1827,9 +2039,9 @@ static size_t ibm__spawn(ibm_world *w, size_t from, int group, ibm_real mass, ib
 static void ibm__set_size(ibm_world *w, size_t i)
 {
     ibm_pool *p = &w->pool;
-    p->radius[i] = ibm_world_radius(w, p->group[i], p->mass[i]);
+    p->radius[i] = ibm__radius(w, p->group[i], p->mass[i]);
     p->outer_radius[i] = p->eps_mass[i] > 0
-        ? ibm_world_outer_radius(w, p->group[i], p->mass[i], p->eps_mass[i]) : p->radius[i];
+        ? ibm__outer_radius(w, p->group[i], p->mass[i], p->eps_mass[i]) : p->radius[i];
 }
 
 /* EPS excretion: the shell keeps a random fraction in [eps_keep_min,
@@ -1845,7 +2057,7 @@ static void ibm__excrete(ibm_world *w, size_t i)
     ibm_rng_direction(&r, dir);
     p->eps_mass[i] -= e_out;
     ibm__set_size(w, i);
-    dist = p->outer_radius[i] + ibm_world_radius(w, ge, e_out);
+    dist = p->outer_radius[i] + ibm__radius(w, ge, e_out);
     ibm__spawn(w, i, ge, e_out, 0, p->x[i] + dist * dir[0], p->y[i] + dist * dir[1], p->z[i] + dist * dir[2]);
     w->ledger.excretions++;
 }
@@ -1883,11 +2095,43 @@ static void ibm__ledger_add(ibm_ledger *to, const ibm_ledger *a)
     to->deaths += a->deaths; to->removals += a->removals;
 }
 
+/* The sensed concentrations, agent-major (conc[i * n_solutes + s]): the
+   first that is NaN or +-Inf is logged, after the prefix, with its agent
+   and solute. One branch-free pass (ibm_all_finite) when all are finite. */
+static ibm_result ibm__check_conc(const ibm_world *w, const char *prefix)
+{
+    const ibm_pool *p = &w->pool;
+    const size_t ns = (size_t)p->n_solutes;
+    size_t i;
+    if (ibm_all_finite(p->conc, p->count * ns)) return IBM_OK;
+    for (i = 0; i < p->count * ns; i++)
+        if (!isfinite(p->conc[i])) {
+            const size_t a = i / ns, sol = i % ns;
+            ibm_log(&w->log, IBM_LOG_ERROR, "%sagent id %llu (index %zu): sensed %s = %g is not finite", prefix,
+                    (unsigned long long)p->id[a], a, w->kin.solute[sol].name, p->conc[i]);
+            break;
+        }
+    return IBM_ERR_NOT_FINITE;
+}
+
 IBM_API ibm_result ibm_bio_step(ibm_world *w)
 {
-    ibm_pool *p = &w->pool;
-    size_t n0 = p->count, i, k, births = 0, nev = 0, keep;
+    ibm_pool *p;
+    size_t n0, i, k, births = 0, nev = 0, keep;
     ibm_ledger L;
+    IBM_ASSERT(w != NULL);
+    p = &w->pool;
+    n0 = p->count;
+    /* A NaN or Inf concentration makes the agent's rates and next mass NaN,
+       the removal test (!(m > 0)) then removes it and the ledger turns NaN,
+       and the scheduler's finite check after the phase finds nothing left to
+       blame: refuse the step before anything changes. (Negative values are
+       read as 0 by ibm_kinetics_eval, as documented.) */
+    if (!ibm_all_finite(p->conc, n0 * (size_t)p->n_solutes)) {
+        char prefix[96];
+        ibm_format(prefix, sizeof prefix, "biology: step %llu refused, nothing was changed: ", (unsigned long long)w->step);
+        return ibm__check_conc(w, prefix);
+    }
     memset(&L, 0, sizeof L);
 
     /* Pass 1: the step's results into scratch, so that nothing changes if
@@ -1948,15 +2192,30 @@ IBM_API ibm_result ibm_bio_phase(ibm_world *w, void *user)
 
 /* ---- 7. Diagnostics (Eq. 8) --------------------------------------------- */
 
-static int ibm__clampi(int v, int lo, int hi) { return v < lo ? lo : v > hi ? hi : v; }
-
-IBM_API void ibm_diag_structure(const ibm_pool *p, ibm_voxels vx, unsigned char *filled,
-                                int *column, ibm_stats *out)
+/* The voxel index floor(f) clamped to 0..n-1, in double before the
+   conversion: a coordinate far outside (or NaN) would not fit an int, and
+   converting it is undefined (x86 gives INT_MIN: the far +x side went to
+   column 0). NaN goes to 0. */
+static int ibm__clamp_cell(double f, int n)
 {
-    size_t i, ncol = (size_t)vx.nx * (size_t)vx.ny, nfill = 0;
+    f = floor(f);
+    return !(f > 0) ? 0 : f < (double)(n - 1) ? (int)f : n - 1;
+}
+
+IBM_API ibm_result ibm_diag_structure(const ibm_pool *p, ibm_voxels vx, unsigned char *filled,
+                                      int *column, ibm_stats *out)
+{
+    size_t i, ncol, nfill = 0;
     double sum2 = 0, mean;
     int64_t cells = 0;   /* sum of the column heights, in voxels */
     int kmax = 0;
+    IBM_ASSERT(p && out);
+    /* nx = 0 would clamp a column index to -1, h = 0 or NaN divides */
+    if (vx.nx <= 0 || vx.ny <= 0 || vx.nz <= 0 || !(vx.h > 0) || !isfinite(vx.h) ||
+        (size_t)vx.nx > SIZE_MAX / (size_t)vx.ny || (size_t)vx.nx * (size_t)vx.ny > SIZE_MAX / (size_t)vx.nz)
+        return IBM_ERR_INVALID;
+    IBM_ASSERT(filled && column);
+    ncol = (size_t)vx.nx * (size_t)vx.ny;
     memset(filled, 0, ncol * (size_t)vx.nz);
     for (i = 0; i < ncol; i++) column[i] = 0;
     for (i = 0; i < p->count; i++) {
@@ -1964,8 +2223,8 @@ IBM_API void ibm_diag_structure(const ibm_pool *p, ibm_voxels vx, unsigned char 
         int a, b, c;
         size_t v;
         if (!(fk < vx.nz)) continue;             /* above the voxels (or NaN) */
-        a = ibm__clampi((int)floor(p->x[i] / vx.h), 0, vx.nx - 1);
-        b = ibm__clampi((int)floor(p->y[i] / vx.h), 0, vx.ny - 1);
+        a = ibm__clamp_cell(p->x[i] / vx.h, vx.nx);
+        b = ibm__clamp_cell(p->y[i] / vx.h, vx.ny);
         c = fk < 0 ? 0 : (int)fk;
         v = ((size_t)c * (size_t)vx.ny + (size_t)b) * (size_t)vx.nx + (size_t)a;
         if (!filled[v]) { filled[v] = 1; nfill++; }
@@ -1990,13 +2249,16 @@ IBM_API void ibm_diag_structure(const ibm_pool *p, ibm_voxels vx, unsigned char 
     out->roughness_rel = mean > 0 ? out->roughness / mean : 0;
     out->porosity = kmax > 0 ? 1.0 - (double)nfill / ((double)ncol * kmax) : 0;
     out->filled_voxels = nfill;
+    return IBM_OK;
 }
 
 IBM_API double ibm_world_volume_fraction(const ibm_world *w)
 {
-    const ibm_pool *p = &w->pool;
+    const ibm_pool *p;
     double v = 0;
     size_t i;
+    IBM_ASSERT(w != NULL);
+    p = &w->pool;
     for (i = 0; i < p->count; i++)
         v += p->mass[i] / w->kin.group[p->group[i]].density + p->eps_mass[i] / w->kin.eps_density;
     return v / (w->box.lx * w->box.ly * w->box.lz);
@@ -2004,9 +2266,12 @@ IBM_API double ibm_world_volume_fraction(const ibm_world *w)
 
 IBM_API void ibm_world_stats(ibm_world *w, ibm_stats *out)
 {
-    const ibm_pool *p = &w->pool;
+    const ibm_pool *p;
     size_t i;
-    int g, ge = w->kin.eps_group;
+    int g, ge;
+    IBM_ASSERT(w && out);
+    p = &w->pool;
+    ge = w->kin.eps_group;
     memset(out, 0, sizeof *out);
     out->step = w->step;
     out->time = w->time;
@@ -2023,7 +2288,7 @@ IBM_API void ibm_world_stats(ibm_world *w, ibm_stats *out)
     for (g = 0; g < w->kin.n_groups; g++)
         out->volume_fraction[g] = out->biofilm_volume > 0 ? out->volume_group[g] / out->biofilm_volume : 0;
     out->biofilm_volume_fraction = out->biofilm_volume / (w->box.lx * w->box.ly * w->box.lz);
-    ibm_diag_structure(p, w->voxels, w->filled, w->column, out);
+    (void)ibm_diag_structure(p, w->voxels, w->filled, w->column, out);   /* the world's voxels were checked at init */
 }
 
 /* Heap sort of n (key, value) pairs stored as kv[2 i], kv[2 i + 1], by key,
@@ -2140,14 +2405,43 @@ static size_t ibm__find_u64_pair(const uint64_t *kv, size_t n, uint64_t key)
     return lo < n && kv[2 * lo] == key ? lo : n;
 }
 
+/* *sum += n * size; false (and *sum SIZE_MAX) when that overflows a size_t. */
+static bool ibm__add_product(size_t *sum, size_t n, size_t size)
+{
+    if (*sum == SIZE_MAX || (size != 0 && n > SIZE_MAX / size) || n * size > SIZE_MAX - 1u - *sum) {
+        *sum = SIZE_MAX;
+        return false;
+    }
+    *sum += n * size;
+    return true;
+}
+
 IBM_API size_t ibm_floc_match_mem_size(size_t n_before, size_t n_after, size_t nc_before, size_t nc_after)
 {
-    size_t ncmax = nc_before > nc_after ? nc_before : nc_after;
+    size_t ncmax = nc_before > nc_after ? nc_before : nc_after, bytes = 0;
     /* before by id, after by id, ancestor label per after agent, edges (all
        64-bit words); agents and mass per component of each frame; the parts
-       of one event; slack to align the parts */
-    return sizeof(uint64_t) * (2 * n_before + 2 * n_after + n_after + 2 * n_after) +
-           (sizeof(uint64_t) + sizeof(double)) * (nc_before + nc_after) + sizeof(ibm_floc_part) * (ncmax + 1);
+       of one event; slack to align the parts. Each term checked: a sum that
+       wrapped around would accept a scratch far too small. */
+    ibm__add_product(&bytes, n_before, 2 * sizeof(uint64_t));
+    ibm__add_product(&bytes, n_after, 5 * sizeof(uint64_t));
+    ibm__add_product(&bytes, nc_before, sizeof(uint64_t) + sizeof(double));
+    ibm__add_product(&bytes, nc_after, sizeof(uint64_t) + sizeof(double));
+    ibm__add_product(&bytes, ncmax, sizeof(ibm_floc_part));
+    ibm__add_product(&bytes, 1, sizeof(ibm_floc_part));
+    return bytes;
+}
+
+/* The frame's component count, before any size is computed from it. */
+static ibm_result ibm__floc_check_count(const ibm_floc_frame *f, const char *name, const ibm_logger *log)
+{
+    IBM_ASSERT(f->n == 0 || (f->id && f->label));
+    if (f->n_components > f->n) {
+        ibm_log(log, IBM_LOG_ERROR, "floc match: the %s frame has n_components = %zu, above its %zu agents (each "
+                "component holds at least one agent)", name, f->n_components, f->n);
+        return IBM_ERR_INVALID;
+    }
+    return IBM_OK;
 }
 
 static ibm_result ibm__floc_check(const ibm_floc_frame *f, const char *name, const ibm_logger *log)
@@ -2211,15 +2505,25 @@ IBM_API ibm_result ibm_floc_match(const ibm_floc_frame *before, const ibm_floc_f
                                   size_t bytes, const ibm_logger *log, ibm_floc_event_fn fn, void *user,
                                   size_t *splits, size_t *merges)
 {
-    const size_t nb = before->n, na = after->n, none = (size_t)-1;
-    size_t need = ibm_floc_match_mem_size(nb, na, before->n_components, after->n_components), i, m = 0, u;
+    const size_t none = (size_t)-1;
+    size_t nb, na, need, i, m = 0, u;
     uint64_t *B, *A, *anc, *E, *agents_b, *agents_a;
     double *mass_b, *mass_a;
     ibm_floc_part *parts;
     ibm_result r;
-    IBM_ASSERT(before && after && (scratch || need == 0) && ((uintptr_t)scratch & 7) == 0);
+    IBM_ASSERT(before && after);
+    nb = before->n;
+    na = after->n;
     if (splits) *splits = 0;
     if (merges) *merges = 0;
+    if ((r = ibm__floc_check_count(before, "before", log)) != IBM_OK || (r = ibm__floc_check_count(after, "after", log)) != IBM_OK)
+        return r;
+    need = ibm_floc_match_mem_size(nb, na, before->n_components, after->n_components);
+    if (need == SIZE_MAX) {
+        ibm_log(log, IBM_LOG_ERROR, "floc match: frames of %zu and %zu agents need more scratch than a size_t holds", nb, na);
+        return IBM_ERR_NO_MEMORY;
+    }
+    IBM_ASSERT((scratch || need == 0) && ((uintptr_t)scratch & 7) == 0);
     if (bytes < need) {
         ibm_log(log, IBM_LOG_ERROR, "floc match: scratch of %zu bytes is below the %zu needed", bytes, need);
         return IBM_ERR_NO_MEMORY;
@@ -2289,13 +2593,27 @@ IBM_API ibm_result ibm_world_add_phase(ibm_world *w, const char *name, ibm_phase
     int k;
     ibm_phase ph;
     IBM_ASSERT(w && fn);
+    if (!name) name = "";
+    /* a snapshot restores the phases' counters by name: a name cut to fit,
+       or one used twice, would give them to the wrong phase */
+    if (strlen(name) >= sizeof ph.name) {
+        ibm_log(&w->log, IBM_LOG_ERROR, "scheduler: phase name \"%s\" has %zu characters, above the %zu a phase name holds",
+                name, strlen(name), sizeof ph.name - 1);
+        return IBM_ERR_INVALID;
+    }
+    for (k = 0; k < w->n_phases; k++)
+        if (strcmp(w->phase[k].name, name) == 0) {
+            ibm_log(&w->log, IBM_LOG_ERROR, "scheduler: a phase named \"%s\" is registered already; phase names must be unique",
+                    name);
+            return IBM_ERR_INVALID;
+        }
     if (w->n_phases >= IBM_MAX_PHASES) {
         ibm_log(&w->log, IBM_LOG_ERROR, "scheduler: phase %s does not fit: %d phases is the maximum (IBM_MAX_PHASES)",
-                name ? name : "?", IBM_MAX_PHASES);
+                name, IBM_MAX_PHASES);
         return IBM_ERR_CAPACITY;
     }
     memset(&ph, 0, sizeof ph);
-    ibm__name(ph.name, sizeof ph.name, name ? name : "");
+    ibm__name(ph.name, sizeof ph.name, name);
     ph.fn = fn; ph.user = user; ph.period = period ? period : 1; ph.order = order;
     for (k = w->n_phases; k > 0 && w->phase[k - 1].order > order; k--) w->phase[k] = w->phase[k - 1];
     w->phase[k] = ph;
@@ -2307,6 +2625,7 @@ IBM_API ibm_result ibm_world_step(ibm_world *w)
 {
     int k;
     ibm_result verdict = IBM_OK;
+    IBM_ASSERT(w != NULL);
     for (k = 0; k < w->n_phases; k++) {
         ibm_phase *ph = &w->phase[k];
         double t0 = 0;
@@ -2343,7 +2662,16 @@ IBM_API ibm_result ibm_run(ibm_world *w, const ibm_stop *stop, ibm_stop_reason *
     uint64_t done = 0;
     ibm_stop_reason reason = IBM_STOPPED_STEPS;
     ibm_stop none;
+    IBM_ASSERT(w != NULL);
     if (!stop) { memset(&none, 0, sizeof none); none.steps = 1; stop = &none; }
+    /* a NaN or negative limit is never reached (the comparisons with NaN
+       are false, and > 0 skips a negative one): the run would not end */
+    if (!(stop->time >= 0) || !(stop->volume_fraction >= 0)) {
+        ibm_log(&w->log, IBM_LOG_ERROR, "run: stop.time = %g s and stop.volume_fraction = %g must be >= 0 "
+                "(0: no limit); no step was run", stop->time, stop->volume_fraction);
+        if (why) *why = IBM_STOPPED_ERROR;
+        return IBM_ERR_INVALID;
+    }
     while (!ibm__stop_due(w, stop, done, &reason)) {
         ibm_result r = ibm_world_step(w);
         done++;
@@ -2490,6 +2818,7 @@ static ibm_result ibm__snap_run(ibm_snap_fn const *fns, void *const *objs, int n
 IBM_API size_t ibm_snapshot_size(ibm_snap_fn const *fns, void *const *objs, int n)
 {
     ibm_snapshot s;
+    IBM_ASSERT(n >= 0 && (n == 0 || (fns && objs)));
     memset(&s, 0, sizeof s);
     s.mode = IBM_SNAP_SIZE;
     s.pos = sizeof(ibm__snap_header);
@@ -2503,6 +2832,7 @@ IBM_API ibm_result ibm_snapshot_save(ibm_snap_fn const *fns, void *const *objs, 
     ibm_snapshot s;
     ibm__snap_header h;
     uint32_t crc;
+    IBM_ASSERT(n >= 0 && (n == 0 || (fns && objs)));
     memset(&s, 0, sizeof s);
     s.mode = IBM_SNAP_WRITE;
     s.buf = (unsigned char *)buf;
@@ -2526,6 +2856,7 @@ IBM_API ibm_result ibm_snapshot_load(ibm_snap_fn const *fns, void *const *objs, 
     ibm_snapshot s;
     ibm__snap_header h, want;
     uint32_t crc;
+    IBM_ASSERT(n >= 0 && (n == 0 || (fns && objs)));
     memset(&s, 0, sizeof s);
     s.buf = (unsigned char *)(uintptr_t)buf;   /* only read in CHECK and LOAD */
     s.log = log;
@@ -2563,15 +2894,82 @@ IBM_API ibm_result ibm_snapshot_load(ibm_snap_fn const *fns, void *const *objs, 
     return ibm__snap_run(fns, objs, n, &s);
 }
 
+/* The bytes of a WRLD section's phase records (name, calls, seconds). */
+#define IBM__SNAP_PHASE_BYTES 32u
+
+/* The agents' arrays of a WRLD section, read where they lie in the buffer
+   (at agents, count agents, in the order ibm_world_snapshot writes them)
+   and checked for what the pool keeps true of every agent: finite
+   positions, velocities, forces, masses, radii and sensed concentrations
+   (as ibm_world_check_finite), masses >= 0, a group of this world, an id
+   in 1 .. next_id - 1 (ids are handed out from next_id). A group out of
+   range would index past the kinetics' tables at the next step or stats. */
+static ibm_result ibm__snap_check_agents(ibm_snapshot *s, const ibm_world *w, const unsigned char *agents,
+                                         size_t count, uint64_t next_id)
+{
+    static const char *names[13] = { "x", "y", "z", "vx", "vy", "vz", "fx", "fy", "fz",
+                                     "mass", "radius", "outer_radius", "eps_mass" };
+    const size_t R = count * sizeof(ibm_real), ns = (size_t)w->pool.n_solutes;
+    const unsigned char *group = agents + 13 * R, *id = group + count * sizeof(int32_t);
+    const unsigned char *conc = id + 2 * count * sizeof(uint64_t);
+    char msg[192];
+    size_t i, k;
+    for (i = 0; i < count; i++) {
+        uint64_t idi;
+        int32_t g;
+        memcpy(&idi, id + i * sizeof(uint64_t), sizeof idi);
+        memcpy(&g, group + i * sizeof(int32_t), sizeof g);
+        if (idi == 0 || idi >= next_id) {
+            ibm_format(msg, sizeof msg, "agent index %zu has id %llu, not in 1..%llu (below the snapshot's next_id %llu)",
+                       i, (unsigned long long)idi, (unsigned long long)(next_id - 1), (unsigned long long)next_id);
+            ibm_snap_error(s, IBM_ERR_FORMAT, msg);
+            return s->err;
+        }
+        if (g < 0 || g >= w->kin.n_groups) {
+            ibm_format(msg, sizeof msg, "agent id %llu (index %zu) has group %d, not a group of this world (0..%d)",
+                       (unsigned long long)idi, i, (int)g, w->kin.n_groups - 1);
+            ibm_snap_error(s, IBM_ERR_FORMAT, msg);
+            return s->err;
+        }
+        for (k = 0; k < 13; k++) {
+            ibm_real v;
+            memcpy(&v, agents + k * R + i * sizeof(ibm_real), sizeof v);
+            if (!isfinite(v) || ((k == 9 || k == 12) && v < 0)) {
+                ibm_format(msg, sizeof msg, "agent id %llu (index %zu): %s = %g %s", (unsigned long long)idi, i, names[k], v,
+                           isfinite(v) ? "kg must be >= 0" : "is not finite");
+                ibm_snap_error(s, IBM_ERR_FORMAT, msg);
+                return s->err;
+            }
+        }
+        for (k = 0; k < ns; k++) {
+            ibm_real v;
+            memcpy(&v, conc + (i * ns + k) * sizeof(ibm_real), sizeof v);
+            if (!isfinite(v)) {
+                ibm_format(msg, sizeof msg, "agent id %llu (index %zu): sensed %s = %g is not finite",
+                           (unsigned long long)idi, i, w->kin.solute[k].name, v);
+                ibm_snap_error(s, IBM_ERR_FORMAT, msg);
+                return s->err;
+            }
+        }
+    }
+    return IBM_OK;
+}
+
 IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s)
 {
     ibm_world *w = (ibm_world *)world;
-    ibm_pool *p = &w->pool;
-    uint64_t seed = w->seed, step = w->step, count = p->count, next_id = p->next_id;
-    double time = w->time;
-    uint32_t ns = (uint32_t)p->n_solutes, ng = (uint32_t)w->kin.n_groups, nph = (uint32_t)w->n_phases, k;
-    ibm_ledger last = w->ledger, total = w->total;
+    ibm_pool *p;
+    uint64_t seed, step, count, next_id;
+    double time;
+    uint32_t ns, ng, nph, k;
+    ibm_ledger last, total;
     size_t R;
+    IBM_ASSERT(w && s);
+    p = &w->pool;
+    seed = w->seed; step = w->step; count = p->count; next_id = p->next_id;
+    time = w->time;
+    ns = (uint32_t)p->n_solutes; ng = (uint32_t)w->kin.n_groups; nph = (uint32_t)w->n_phases;
+    last = w->ledger; total = w->total;
     ibm_snap_begin_section(s, "WRLD", 1);
     if (ibm_snap_writing(s)) {
         ibm_snap_put(s, &seed, 8); ibm_snap_put(s, &step, 8); ibm_snap_put(s, &time, 8);
@@ -2599,13 +2997,39 @@ IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s)
             return s->err;
         }
         if (nph > 1000) { ibm_snap_error(s, IBM_ERR_FORMAT, "implausible phase count"); return s->err; }
+        if (!(time >= 0) || !isfinite(time) || next_id == 0) {
+            char msg[160];
+            ibm_format(msg, sizeof msg, "the snapshot's clock time = %g s must be finite and >= 0 and its next_id = %llu must be >= 1",
+                       time, (unsigned long long)next_id);
+            ibm_snap_error(s, IBM_ERR_FORMAT, msg);
+            return s->err;
+        }
+        /* Everything, up to the section's end, is checked before anything is
+           applied: in LOAD as in CHECK, since a module may call this in LOAD
+           mode directly, without ibm_snapshot_load's CHECK pass first. The
+           sizes fit: count <= capacity, whose arrays are in memory. */
+        {
+            const size_t ph_bytes = (size_t)nph * IBM__SNAP_PHASE_BYTES, nc = (size_t)count;
+            const size_t agent_bytes = (13 + (size_t)ns) * nc * sizeof(ibm_real) + nc * (sizeof(int32_t) + 2 * sizeof(uint64_t));
+            uint64_t len;
+            if (ph_bytes > s->cap - s->pos || agent_bytes > s->cap - s->pos - ph_bytes) {
+                ibm_snap_error(s, IBM_ERR_FORMAT, "truncated");
+                return s->err;
+            }
+            memcpy(&len, s->buf + s->section_at + 8, 8);
+            if (len != (uint64_t)(s->pos + ph_bytes + agent_bytes - s->section_at - 16)) {
+                ibm_snap_error(s, IBM_ERR_FORMAT, "section length does not match its contents");
+                return s->err;
+            }
+            if (ibm__snap_check_agents(s, w, s->buf + s->pos + ph_bytes, nc, next_id) != IBM_OK) return s->err;
+        }
         for (k = 0; k < nph; k++) {
             char name[16];
-            uint64_t calls;
-            double secs;
+            uint64_t calls = 0;
+            double secs = 0;
             int j;
             ibm_snap_get(s, name, sizeof name); ibm_snap_get(s, &calls, 8); ibm_snap_get(s, &secs, 8);
-            if (s->mode != IBM_SNAP_LOAD) continue;
+            if (s->mode != IBM_SNAP_LOAD || s->err != IBM_OK) continue;
             for (j = 0; j < w->n_phases; j++)
                 if (memcmp(w->phase[j].name, name, sizeof name) == 0) { w->phase[j].calls = calls; w->phase[j].seconds = secs; }
         }
@@ -2647,13 +3071,14 @@ IBM_API bool ibm_all_finite(const ibm_real *a, size_t n)
 
 IBM_API ibm_result ibm_world_check_finite(const ibm_world *w)
 {
-    const ibm_pool *p = &w->pool;
+    const ibm_pool *p;
     const ibm_real *arr[13];
     static const char *names[13] = { "x", "y", "z", "vx", "vy", "vz", "fx", "fy", "fz",
                                      "mass", "radius", "outer_radius", "eps_mass" };
-    const size_t ns = (size_t)p->n_solutes;
     size_t i;
     int k;
+    IBM_ASSERT(w != NULL);
+    p = &w->pool;
     arr[0] = p->x; arr[1] = p->y; arr[2] = p->z; arr[3] = p->vx; arr[4] = p->vy; arr[5] = p->vz;
     arr[6] = p->fx; arr[7] = p->fy; arr[8] = p->fz; arr[9] = p->mass; arr[10] = p->radius;
     arr[11] = p->outer_radius; arr[12] = p->eps_mass;
@@ -2667,16 +3092,7 @@ IBM_API ibm_result ibm_world_check_finite(const ibm_world *w)
                 return IBM_ERR_NOT_FINITE;
             }
     }
-    /* the sensed concentrations, agent-major: conc[i * n_solutes + s] */
-    if (!ibm_all_finite(p->conc, p->count * ns))
-        for (i = 0; i < p->count * ns; i++)
-            if (!isfinite(p->conc[i])) {
-                const size_t a = i / ns, sol = i % ns;
-                ibm_log(&w->log, IBM_LOG_ERROR, "agent id %llu (index %zu): sensed %s = %g is not finite",
-                        (unsigned long long)p->id[a], a, w->kin.solute[sol].name, p->conc[i]);
-                return IBM_ERR_NOT_FINITE;
-            }
-    return IBM_OK;
+    return ibm__check_conc(w, "");
 }
 
 /* ---- 10. Writers -------------------------------------------------------- */

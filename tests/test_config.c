@@ -75,6 +75,46 @@ static void test_custom_assert_catches_programmer_errors(void **state)
     ibm_world_destroy(w);
 }
 
+/* NULL where the API takes an object, and a group outside the world's, are
+   programmer errors: IBM_ASSERT trips before any dereference (these
+   segfaulted, or read past the kinetics' group table, before). */
+static void test_null_and_bad_group_trip_the_assert(void **state)
+{
+    ibm_world_desc d = ibm_world_default_desc();
+    ibm_world *w = NULL;
+    ibm_stats st;
+    alloc_count c;
+    size_t order[1] = { 0 };
+    unsigned char buf[64];
+    ibm_snap_fn fns[1] = { ibm_world_snapshot };
+    volatile int below = -1, above = 100;   /* volatile: not folded into a constant out-of-bounds index */
+    (void)state;
+    memset(&c, 0, sizeof c);
+    memset(buf, 0, sizeof buf);
+    d.capacity = 4;
+    d.alloc_ctx = &c;
+    assert_int_equal(ibm_world_create(&d, &w), IBM_OK);
+    assert_int_equal(ibm_world_add_agent(w, IBM_HET, 1e-6, 1e-6, 1e-6, 0, NULL), IBM_OK);
+    expect_assert_failure(ibm_pool_permute(NULL, order));
+    expect_assert_failure(ibm_pool_fill_conc(&w->pool, NULL));   /* one agent, one solute */
+    expect_assert_failure(ibm_floc_match(NULL, NULL, NULL, 0, NULL, NULL, NULL, NULL, NULL));
+    expect_assert_failure(ibm_world_add_agent(NULL, IBM_HET, 1e-6, 1e-6, 1e-6, 0, NULL));
+    expect_assert_failure(ibm_world_step(NULL));
+    expect_assert_failure(ibm_run(NULL, NULL, NULL));
+    expect_assert_failure(ibm_world_stats(NULL, &st));
+    expect_assert_failure(ibm_world_stats(w, NULL));
+    expect_assert_failure(ibm_kinetics_validate(NULL, NULL));
+    expect_assert_failure(ibm_snapshot_load(NULL, NULL, 1, buf, sizeof buf, NULL));
+    expect_assert_failure(ibm_snapshot_size(fns, NULL, 1));
+    expect_assert_failure(ibm_world_radius(w, below, 1e-15));
+    expect_assert_failure(ibm_world_radius(w, w->kin.n_groups, 1e-15));
+    expect_assert_failure(ibm_world_outer_radius(w, below, 1e-15, 1e-16));
+    expect_assert_failure(ibm_world_mass_of_diameter(w, above, 1e-6));
+    /* and the valid calls still go through */
+    assert_true(ibm_world_radius(w, w->kin.n_groups - 1, 1e-15) > 0);
+    ibm_world_destroy(w);
+}
+
 static char last_msg[256];
 static void keep(void *user, ibm_log_level level, const char *msg)
 {
@@ -103,6 +143,7 @@ int main(void)
     const struct CMUnitTest tests[] = {
         cmocka_unit_test(test_malloc_free_with_context),
         cmocka_unit_test(test_custom_assert_catches_programmer_errors),
+        cmocka_unit_test(test_null_and_bad_group_trip_the_assert),
         cmocka_unit_test(test_no_stdio_still_logs_numbers),
     };
     return cmocka_run_group_tests_name("config macros", tests, NULL, NULL);

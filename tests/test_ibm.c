@@ -1406,6 +1406,655 @@ static void test_all_finite_every_position(void **state)
     }
 }
 
+/* ---- refusals that change nothing ---------------------------------------------------- */
+
+/* A world in a block of its own, so that a test can compare every byte of
+   its state (the struct and the block) before and after a refused call. */
+typedef struct { ibm_world w; char *mem; size_t bytes; } own_world;
+typedef struct { unsigned char w[sizeof(ibm_world)]; char *mem; } own_copy;
+
+static void own_init(own_world *o, const ibm_world_desc *d)
+{
+    o->bytes = ibm_world_mem_size(d);
+    o->mem = (char *)calloc(1, o->bytes);
+    assert_non_null(o->mem);
+    assert_int_equal(ibm_world_init(d, o->mem, o->bytes, &o->w), IBM_OK);
+}
+
+static void own_save(const own_world *o, own_copy *c)
+{
+    memcpy(c->w, &o->w, sizeof o->w);
+    c->mem = (char *)malloc(o->bytes);
+    memcpy(c->mem, o->mem, o->bytes);
+}
+
+static void assert_own_unchanged(const own_world *o, const own_copy *c)
+{
+    assert_memory_equal(c->w, &o->w, sizeof o->w);
+    assert_memory_equal(c->mem, o->mem, o->bytes);
+}
+
+static ibm_world_desc logged_desc(size_t capacity, log_box *box)
+{
+    ibm_world_desc d = ibm_world_default_desc();
+    memset(box, 0, sizeof *box);
+    d.capacity = capacity;
+    d.logger.fn = capture;
+    d.logger.user = box;
+    return d;
+}
+
+static void test_capacity_overflow_is_refused(void **state)
+{
+    /* Capacities whose bytes overflow a size_t. The sizes wrapped around
+       (64 bytes for a pool of 2^62 agents, 12384 for the world), were
+       accepted, and the first agents were written past the block. */
+    static unsigned char buf[4096];
+    const size_t huge[4] = { (size_t)1 << 62, SIZE_MAX / 8 + 2, SIZE_MAX, SIZE_MAX / 140 + 1 };
+    ibm_pool p, before;
+    ibm_world_desc d;
+    ibm_world w;
+    unsigned char wbefore[sizeof(ibm_world)];
+    log_box box;
+    size_t i, cap, sz, max = 0;
+    const char *at;
+    char want[96];
+    (void)state;
+    memset(&p, 0x5a, sizeof p);
+    memcpy(&before, &p, sizeof p);
+    /* A pool agent with one solute holds 13 reals, a sensed concentration and
+       a scratch word (8 bytes each), an id and a parent (8 each) and a group
+       (4): 140 bytes, so no capacity above SIZE_MAX / 140 has a size. */
+    for (i = 0; i < 4; i++) {
+        assert_true(ibm_pool_mem_size(huge[i], 1) == SIZE_MAX);
+        assert_int_equal(ibm_pool_init(&p, huge[i], 1, buf, sizeof buf), IBM_ERR_INVALID);
+        assert_memory_equal(&p, &before, sizeof p);             /* untouched */
+    }
+    /* below the bound the size is the 140 bytes per agent plus at most 63
+       bytes of alignment for each of the 18 arrays and 64 for the block */
+    cap = SIZE_MAX / 200;
+    sz = ibm_pool_mem_size(cap, 1);
+    assert_true(sz != SIZE_MAX && sz >= 140 * cap && sz - 140 * cap <= 18 * 63 + 64);
+
+    d = logged_desc((size_t)1 << 62, &box);
+    assert_true(ibm_world_mem_size(&d) == SIZE_MAX);
+    {
+        ibm_world *wp = NULL;
+        assert_int_equal(ibm_world_create(&d, &wp), IBM_ERR_INVALID);
+        assert_null(wp);
+    }
+    assert_non_null(strstr(box.last, "capacity = 4611686018427387904 agents needs more bytes than a size_t holds"));
+    at = strstr(box.last, "at most ");
+    assert_non_null(at);
+    assert_int_equal(sscanf(at, "at most %zu agents fit", &max), 1);
+    /* the limit named is one: it has a size, one more has none (or no room
+       for create's struct before it) */
+    d.capacity = max;
+    assert_true(ibm_world_mem_size(&d) != SIZE_MAX);
+    d.capacity = max + 1;
+    memset(&w, 0x33, sizeof w);
+    memcpy(wbefore, &w, sizeof w);
+    box.last[0] = '\0';
+    assert_int_equal(ibm_world_init(&d, buf, sizeof buf, &w), IBM_ERR_INVALID);
+    assert_memory_equal(wbefore, &w, sizeof w);
+    ibm_format(want, sizeof want, "capacity = %zu agents", max + 1);
+    assert_non_null(strstr(box.last, want));
+}
+
+static void floc_never(void *user, const ibm_floc_event *e)
+{
+    (void)user; (void)e;
+    fail_msg("no event may be reported for refused frames");
+}
+
+static void test_floc_match_component_count_refused(void **state)
+{
+    /* n_components = 2^62 for one agent: the scratch size wrapped around to
+       about 40 bytes, 512 were accepted, and the component sums were written
+       far past them. A component holds an agent, so n_components <= n. */
+    const uint64_t id[1] = { 1 };
+    const uint32_t lab[1] = { 0 };
+    ibm_floc_frame b = { 1, (size_t)1 << 62, id, NULL, lab, NULL }, a = { 1, 1, id, NULL, lab, NULL };
+    uint64_t scr[64], copy[64];
+    size_t ns = 9, nm = 9;
+    log_box box;
+    ibm_logger log;
+    (void)state;
+    memset(&box, 0, sizeof box);
+    log.fn = capture; log.user = &box;
+    memset(scr, 0xa5, sizeof scr);
+    memcpy(copy, scr, sizeof scr);
+    assert_true(ibm_floc_match_mem_size(1, 1, (size_t)1 << 62, (size_t)1 << 62) == SIZE_MAX);
+    assert_true(ibm_floc_match_mem_size(SIZE_MAX / 16 + 1, 0, 0, 0) == SIZE_MAX);   /* 16 bytes per before agent */
+    assert_true(ibm_floc_match_mem_size(0, SIZE_MAX / 40 + 1, 0, 0) == SIZE_MAX);   /* 40 per after agent */
+    assert_int_equal(ibm_floc_match(&b, &a, scr, sizeof scr, &log, floc_never, NULL, &ns, &nm), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "before frame has n_components = 4611686018427387904, above its 1 agents"));
+    assert_int_equal(ns + nm, 0);
+    assert_memory_equal(scr, copy, sizeof scr);
+    b.n_components = 1;
+    a.n_components = 2;
+    assert_int_equal(ibm_floc_match(&b, &a, scr, sizeof scr, &log, floc_never, NULL, &ns, &nm), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "after frame has n_components = 2, above its 1 agents"));
+    assert_memory_equal(scr, copy, sizeof scr);
+    /* empty frames are fine */
+    b.n = a.n = 0;
+    b.n_components = a.n_components = 0;
+    assert_int_equal(ibm_floc_match(&b, &a, scr, sizeof scr, &log, floc_never, NULL, &ns, &nm), IBM_OK);
+}
+
+static void test_diag_structure_refuses_bad_voxels(void **state)
+{
+    /* Voxels with a count <= 0 or a side that is not finite and > 0: nx = 0
+       clamped a column index to -1 and wrote before the buffer. Refused with
+       nothing written; and agents far outside the x-y extent are clamped
+       into the edge columns (the conversion of 1e300 / h to int was
+       undefined: x86 gave INT_MIN, column 0 instead of the last). */
+    const ibm_voxels bad[7] = { { 0, 4, 4, 1e-6 }, { 4, 0, 4, 1.0 }, { 4, 4, 0, 1.0 }, { -1, 4, 4, 1.0 },
+                                { 4, 4, 4, 0.0 }, { 4, 4, 4, NAN }, { 4, 4, 4, INFINITY } };
+    ibm_pool p;
+    size_t bytes = ibm_pool_mem_size(16, 0);
+    void *mem = malloc(bytes);
+    unsigned char filled[64], fcopy[64];
+    int column[16], ccopy[16], k;
+    ibm_stats s, scopy;
+    ibm_voxels vx;
+    (void)state;
+    ibm_pool_init(&p, 16, 0, mem, bytes);
+    put(&p, 0.5, 0.5, 0.5);
+    memset(filled, 0xa5, sizeof filled); memcpy(fcopy, filled, sizeof filled);
+    for (k = 0; k < 16; k++) column[k] = ccopy[k] = -7;
+    memset(&s, 0x5a, sizeof s); memcpy(&scopy, &s, sizeof s);
+    for (k = 0; k < 7; k++) {
+        assert_int_equal(ibm_diag_structure(&p, bad[k], filled, column, &s), IBM_ERR_INVALID);
+        assert_memory_equal(filled, fcopy, sizeof filled);
+        assert_memory_equal(column, ccopy, sizeof column);
+        assert_memory_equal(&s, &scopy, sizeof s);
+    }
+    /* 4 x 2 columns of unit voxels, 5 high: an agent at x = 1e300 in the
+       third voxel up of row 0 makes column (3, 0) 3 high; one at
+       y = -1e300, x = 3.5, in the lowest voxel, column (3, 0) still 3
+       (clamped into row 0); one at x = -1e300, y = 1.5, column (0, 1) 1 high */
+    p.count = 0;
+    put(&p, 1e300, 0.5, 2.5);
+    put(&p, 3.5, -1e300, 0.5);
+    put(&p, -1e300, 1.5, 0.5);
+    vx.nx = 4; vx.ny = 2; vx.nz = 5; vx.h = 1.0;
+    assert_int_equal(ibm_diag_structure(&p, vx, filled, column, &s), IBM_OK);
+    assert_int_equal(column[3], 3);
+    assert_int_equal(column[4], 1);
+    for (k = 0; k < 8; k++) if (k != 3 && k != 4) assert_int_equal(column[k], 0);
+    assert_int_equal(s.filled_voxels, 3);
+    free(mem);
+}
+
+/* The byte offsets in a snapshot of one world (ibm_snapshot_save with
+   ibm_world_snapshot alone): the 32-byte header and the 16-byte section
+   header, then seed, step, time (8 each), solutes and groups (4 each),
+   count and next_id (8 each), the two ledgers, the phase count (4), a record
+   of 32 bytes per phase, and the agents' arrays: 13 of reals, the groups,
+   ids, parents and the sensed concentrations. */
+typedef struct { size_t time, next_id, nph, agents; } snap_at;
+static snap_at snap_offsets(const unsigned char *buf)
+{
+    snap_at o;
+    uint32_t nph;
+    o.time = 32 + 16 + 16;
+    o.next_id = o.time + 8 + 8 + 8;
+    o.nph = o.next_id + 8 + 2 * sizeof(ibm_ledger);
+    memcpy(&nph, buf + o.nph, 4);
+    o.agents = o.nph + 4 + 32 * (size_t)nph;
+    return o;
+}
+
+static void reseal(unsigned char *buf, size_t n)
+{
+    uint32_t crc = ibm_crc32(0, buf, n - 4);
+    memcpy(buf + n - 4, &crc, 4);
+}
+
+static unsigned char *snap_world(ibm_world *w, size_t *n)
+{
+    ibm_snap_fn fns[1] = { ibm_world_snapshot };
+    void *objs[1];
+    unsigned char *buf;
+    objs[0] = w;
+    *n = ibm_snapshot_size(fns, objs, 1);
+    buf = (unsigned char *)malloc(*n);
+    assert_int_equal(ibm_snapshot_save(fns, objs, 1, buf, *n, NULL, NULL), IBM_OK);
+    return buf;
+}
+
+static void test_snapshot_refuses_bad_agents(void **state)
+{
+    /* A snapshot with a sound checksum but an agent no world can hold: a
+       group of 1000000 loaded and crashed the next ibm_world_stats; next_id
+       0 (ids reused) and a NaN clock loaded too. Each is refused with the
+       agent or the field named, and the world keeps every byte. The
+       offsets are checked against the values saved before each is changed. */
+    enum { N = 3 };
+    ibm_world *src = make_world(NULL, 16, 3), *dst = grown_colony(5, 3, 0, 0);
+    ibm_snap_fn fns[1] = { ibm_world_snapshot };
+    void *objs[1];
+    size_t n, n0, m, R = N * sizeof(double), k;
+    unsigned char *good, *bad, *dst0, *dst1;
+    snap_at o;
+    log_box box;
+    ibm_logger log;
+    ibm_stats st;
+    double S = 1e-4;
+    (void)state;
+    memset(&box, 0, sizeof box);
+    log.fn = capture; log.user = &box;
+    ibm_world_add_agent(src, IBM_HET, 10e-6, 10e-6, 1e-6, 0, NULL);
+    ibm_world_add_agent(src, IBM_EPS, 20e-6, 10e-6, 1e-6, 0, NULL);
+    ibm_world_add_agent(src, IBM_INERT, 30e-6, 10e-6, 1e-6, 0, NULL);
+    ibm_pool_fill_conc(&src->pool, &S);
+    ibm_world_add_phase(src, "bio", ibm_bio_phase, NULL, 1, 0);
+    good = snap_world(src, &n);
+    bad = (unsigned char *)malloc(n);
+    o = snap_offsets(good);
+    assert_int_equal(o.agents + (13 + 1) * R + N * (4 + 8 + 8) + 4, n);   /* the layout: the arrays, then the CRC */
+    dst0 = snap_world(dst, &n0);
+    objs[0] = dst;
+    for (k = 0; k < 9; k++) {
+        const char *want[9] = { "agent id 1 (index 0) has group 1000000, not a group of this world (0..4)",
+                                "agent id 3 (index 2) has group -1", "next_id = 0 must be >= 1", "time = nan s must be finite",
+                                "time = -1000 s must be finite and >= 0", "agent id 2 (index 1): mass = -1e-15 kg must be >= 0",
+                                "agent id 1 (index 0): x = inf is not finite", "agent index 1 has id 4, not in 1..3",
+                                "agent id 3 (index 2): sensed S = nan is not finite" };
+        int32_t g;
+        uint64_t u;
+        double v;
+        memcpy(bad, good, n);
+        switch (k) {
+        case 0: memcpy(&g, bad + o.agents + 13 * R, 4); assert_int_equal(g, IBM_HET);
+                g = 1000000; memcpy(bad + o.agents + 13 * R, &g, 4); break;
+        case 1: memcpy(&g, bad + o.agents + 13 * R + 8, 4); assert_int_equal(g, IBM_INERT);
+                g = -1; memcpy(bad + o.agents + 13 * R + 8, &g, 4); break;
+        case 2: memcpy(&u, bad + o.next_id, 8); assert_int_equal(u, 4);
+                u = 0; memcpy(bad + o.next_id, &u, 8); break;
+        case 3: memcpy(&v, bad + o.time, 8); assert_true(v == 0);
+                v = NAN; memcpy(bad + o.time, &v, 8); break;
+        case 4: v = -1000; memcpy(bad + o.time, &v, 8); break;
+        case 5: memcpy(&v, bad + o.agents + 9 * R + 8, 8); assert_true(v == src->pool.mass[1]);
+                v = -1e-15; memcpy(bad + o.agents + 9 * R + 8, &v, 8); break;
+        case 6: memcpy(&v, bad + o.agents, 8); assert_true(v == 10e-6);
+                v = INFINITY; memcpy(bad + o.agents, &v, 8); break;
+        case 7: memcpy(&u, bad + o.agents + 13 * R + N * 4 + 8, 8); assert_int_equal(u, 2);
+                u = 4; memcpy(bad + o.agents + 13 * R + N * 4 + 8, &u, 8); break;
+        default: memcpy(&v, bad + o.agents + 13 * R + N * 20 + 16, 8); assert_true(v == S);
+                v = NAN; memcpy(bad + o.agents + 13 * R + N * 20 + 16, &v, 8); break;
+        }
+        reseal(bad, n);
+        box.last[0] = '\0';
+        assert_int_equal(ibm_snapshot_load(fns, objs, 1, bad, n, &log), IBM_ERR_FORMAT);
+        if (!strstr(box.last, want[k])) fail_msg("case %d: want \"%s\" in:\n%s", (int)k, want[k], box.last);
+        dst1 = snap_world(dst, &m);
+        assert_int_equal(m, n0);
+        assert_memory_equal(dst1, dst0, n0);
+        free(dst1);
+    }
+    ibm_world_stats(dst, &st);                         /* the world is whole */
+    assert_int_equal(st.agents, dst->pool.count);
+    /* the untouched snapshot loads */
+    assert_int_equal(ibm_snapshot_load(fns, objs, 1, good, n, &log), IBM_OK);
+    assert_int_equal(dst->pool.count, N);
+    free(good); free(bad); free(dst0);
+    ibm_world_destroy(src); ibm_world_destroy(dst);
+}
+
+static void test_snapshot_direct_load_failure_changes_nothing(void **state)
+{
+    /* A module may call ibm_world_snapshot in LOAD mode without the CHECK
+       pass of ibm_snapshot_load. A section whose length field is 8 bytes
+       short was found only at its end, after the phase counters, clocks and
+       agents had been applied; and a bad group was not checked at all. */
+    ibm_world *w = grown_colony(6, 4, 0, 0);
+    size_t n, n0;
+    unsigned char *buf, *before, *after;
+    ibm_snapshot s;
+    uint64_t len;
+    int32_t g = 99;
+    snap_at o;
+    int round;
+    (void)state;
+    w->phase[0].calls = 5;
+    buf = snap_world(w, &n);
+    o = snap_offsets(buf);
+    w->phase[0].calls = 77;
+    w->step = 123;
+    before = snap_world(w, &n0);
+    for (round = 0; round < 2; round++) {
+        unsigned char *b = (unsigned char *)malloc(n);
+        memcpy(b, buf, n);
+        if (round == 0) { memcpy(&len, b + 32 + 8, 8); len -= 8; memcpy(b + 32 + 8, &len, 8); }
+        else memcpy(b + o.agents + 13 * w->pool.count * sizeof(double), &g, 4);
+        memset(&s, 0, sizeof s);
+        s.mode = IBM_SNAP_LOAD; s.buf = b; s.cap = n - 4; s.pos = 32;
+        assert_int_equal(ibm_world_snapshot(w, &s), IBM_ERR_FORMAT);
+        assert_int_equal(w->phase[0].calls, 77);
+        after = snap_world(w, &n0);
+        assert_memory_equal(after, before, n0);
+        free(after);
+        free(b);
+    }
+    free(buf); free(before);
+    ibm_world_destroy(w);
+}
+
+static void test_box_must_be_finite_and_voxels_fit(void **state)
+{
+    /* An infinite box made the default voxel count a conversion of inf to
+       int (undefined), and the message blamed "diagnostic voxels
+       -2147483648 x 12 x 30"; a box 1e-3 m long and 1e-12 m high asks for
+       3e10 voxels along x. Both are refused naming the box. */
+    log_box box;
+    ibm_world_desc d = logged_desc(8, &box);
+    ibm_world *w = NULL;
+    (void)state;
+    d.box.lx = INFINITY;
+    assert_true(ibm_world_mem_size(&d) > 0);           /* defined, whatever it is */
+    assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+    assert_null(w);
+    assert_non_null(strstr(box.last, "box inf x 4e-05 x 0.0001 m must be finite"));
+    assert_null(strstr(box.last, "voxels -"));
+    d.box.lx = 1e-4; d.box.lz = INFINITY;
+    assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "box 0.0001 x 4e-05 x inf m must be finite"));
+    d.box.lx = 1e-3; d.box.lz = 1e-12;
+    assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "box 0.001 x 4e-05 x 1e-12 m: the default voxels"));
+    assert_non_null(strstr(box.last, "2147483647"));
+    /* voxels of an infinite side, given by hand */
+    d.box.lx = 100e-6; d.box.lz = 100e-6;
+    d.voxels.nx = 30; d.voxels.ny = 12; d.voxels.nz = 30; d.voxels.h = INFINITY;
+    assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "of side inf m must all be > 0 (and the side finite)"));
+    /* voxels so many that their flags overflow a size_t: 2^31 - 1 on every side */
+    d.box.lx = d.box.ly = d.box.lz = 1.0;
+    d.voxels.nx = d.voxels.ny = d.voxels.nz = INT32_MAX; d.voxels.h = 1.0 / INT32_MAX;
+    assert_true(ibm_world_mem_size(&d) == SIZE_MAX);
+    assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "2147483647 x 2147483647 x 2147483647 diagnostic voxels need more bytes"));
+}
+
+/* Whether the exact decimal expansion of v (glibc prints it in full) is
+   within 1e-7 of a unit of its sig-th significant digit of a rounding tie:
+   the digits after the sig-th start 5000000 or 4999999. */
+static int near_tie(double v, int sig)
+{
+    char e[64];
+    const char *d;
+    snprintf(e, sizeof e, "%.*e", sig + 12, fabs(v));
+    d = e + sig + 1;   /* past the leading digit, the point and the next sig - 1 digits */
+    return strncmp(d, "5000000", 7) == 0 || strncmp(d, "4999999", 7) == 0;
+}
+
+static void test_format_tiny_and_subnormal_match_printf(void **state)
+{
+    /* Below about 1e-303 the scaling by 10^(digits - exponent) overflowed to
+       inf (a float-to-integer conversion of inf, undefined) and DBL_MIN
+       printed as "0e-309". The formatter against the C library: exactly at
+       the named values; over every binary exponent of the doubles (the
+       subnormals included) except where v lies within 1e-12 relative of a
+       decimal tie, where the formatter's scaled value (a few roundings of
+       1.1e-16 each) may land on the other side of libc's exact rounding. */
+    const double named[] = { 2.2250738585072014e-308, 4.9406564584124654e-324, 3e-310, 1e-300, 1e-303, 1e-305,
+                             1e-308, 1e-320, 9.8813129168249309e-324, 2.2250738585072009e-308, 1.7976931348623157e308,
+                             1e308, 1e-292, 1.2468e-301 };
+    const char *fmts[4] = { "%g", "%e", "%.3e", "%.0e" };
+    const int sig[4] = { 6, 7, 4, 1 };
+    char mine[64], ref[64];
+    size_t i;
+    int f, e, sgn, j, loose = 0;
+    ibm_rng r = ibm_rng_make(3, 1, 1, IBM_RNG_USER);
+    (void)state;
+    for (i = 0; i < sizeof named / sizeof named[0]; i++)
+        for (sgn = 0; sgn < 2; sgn++)
+            for (f = 0; f < 4; f++) {
+                double v = sgn ? -named[i] : named[i];
+                ibm_format(mine, sizeof mine, fmts[f], v);
+                snprintf(ref, sizeof ref, fmts[f], v);
+                if (strcmp(mine, ref)) fail_msg("%s of %.17g: \"%s\", the C library \"%s\"", fmts[f], v, mine, ref);
+            }
+    {
+        const double odd[3] = { INFINITY, -INFINITY, NAN };   /* NAN: glibc prints "nan" for the positive NaN */
+        for (i = 0; i < 3; i++)
+            for (f = 0; f < 4; f++) {
+                ibm_format(mine, sizeof mine, fmts[f], odd[i]);
+                snprintf(ref, sizeof ref, fmts[f], odd[i]);
+                assert_string_equal(mine, ref);
+            }
+    }
+    for (e = -1074; e <= 1023; e++)
+        for (j = 0; j < 4; j++) {
+            /* a power of two, and three random mantissas (a subnormal keeps the bits above 2^-1074) */
+            double v = ldexp(j == 0 ? 1.0 : 1.0 + ibm_rng_uniform(&r), e);
+            if (v == 0 || isinf(v)) continue;
+            for (f = 0; f < 4; f++) {
+                ibm_format(mine, sizeof mine, fmts[f], j == 3 ? -v : v);
+                snprintf(ref, sizeof ref, fmts[f], j == 3 ? -v : v);
+                if (strcmp(mine, ref) == 0) continue;
+                if (!near_tie(v, sig[f])) fail_msg("%s of %.17g: \"%s\", the C library \"%s\"", fmts[f], v, mine, ref);
+                loose++;
+            }
+        }
+    /* The mismatches are the six exact ties among the powers of two, 2^-2 =
+       0.25 at one digit, 2^-6 and 2^-7 at four, 2^-9 and 2^-10 at six, 2^-11
+       at seven, which libc rounds half to even and the formatter half up;
+       the random mantissas (a fixed seed) come near no tie. */
+    assert_int_equal(loose, 6);
+}
+
+static void test_kinetics_refuse_infinities(void **state)
+{
+    /* Infinite rates, yields, constants, densities, ratios and diameters were
+       accepted; an infinite growth rate let create succeed and the first
+       step return NOT_FINITE only after the state was lost. A process of
+       kind 7 was blamed on its rates. */
+    log_box box;
+    ibm_logger log;
+    ibm_kinetics k;
+    int c;
+    (void)state;
+    memset(&box, 0, sizeof box);
+    log.fn = capture; log.user = &box;
+    for (c = 0; c < 10; c++) {
+        const char *want[10] = { "rate_max = inf 1/s", "eps_yield = inf must be finite", "K = inf and kind 0",
+                                 "density inf kg/m^3 must be finite", "eps_density = inf kg/m^3 must be finite",
+                                 "eps_ratio = inf must be finite", "diameters inf and 8e-07 m finite",
+                                 "diameters 1.36e-06 and inf m finite", "kind = 7 is neither IBM_GROWTH (0) nor IBM_LOSS (1)",
+                                 "rate_max = -inf 1/s" };
+        ibm_kinetics_preset_table1(&k);
+        switch (c) {
+        case 0: k.process[0].rate_max = INFINITY; break;
+        case 1: k.process[0].eps_yield = INFINITY; break;
+        case 2: k.process[0].factor[0].K = INFINITY; break;
+        case 3: k.group[IBM_HET].density = INFINITY; break;
+        case 4: k.eps_density = INFINITY; break;
+        case 5: k.group[IBM_HET].eps_ratio = INFINITY; break;
+        case 6: k.group[IBM_HET].div_diameter = INFINITY; break;
+        case 7: k.group[IBM_HET].death_diameter = INFINITY; break;
+        case 8: k.process[0].kind = (ibm_process_kind)7; break;
+        default: k.process[1].rate_max = -INFINITY; break;
+        }
+        box.last[0] = '\0';
+        assert_int_equal(ibm_kinetics_validate(&k, &log), IBM_ERR_INVALID);
+        if (!strstr(box.last, want[c])) fail_msg("case %d: want \"%s\" in:\n%s", c, want[c], box.last);
+    }
+    /* through the world: refused at create, nothing to lose */
+    {
+        ibm_world_desc d = logged_desc(8, &box);
+        ibm_world *w = NULL;
+        d.kinetics.process[0].rate_max = INFINITY;
+        assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+        assert_null(w);
+        d = logged_desc(8, &box);
+        d.bio.removal_diameter = INFINITY;
+        assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
+        assert_non_null(strstr(box.last, "removal_diameter = inf m must be finite and >= 0"));
+    }
+}
+
+static void test_kinetics_add_refuses_never_valid(void **state)
+{
+    /* The add functions validated nothing: n_factors = 100 made every later
+       evaluation read past factor[4]. What no table can make valid is
+       refused, the table unchanged; indices to groups or solutes that may
+       still be added are accepted and left to ibm_kinetics_validate. */
+    ibm_kinetics k, copy;
+    ibm_group g, good;
+    ibm_process p, goodp;
+    int idx = -5, c;
+    (void)state;
+    ibm_kinetics_preset_table1(&k);
+    good = k.group[IBM_HET];
+    goodp = k.process[0];
+    memcpy(&copy, &k, sizeof k);
+    for (c = 0; c < 7; c++) {
+        g = good;
+        switch (c) {
+        case 0: g.density = -5; break;
+        case 1: g.dead_group = 42; break;
+        case 2: g.eps_ratio = NAN; break;
+        case 3: g.density = INFINITY; break;
+        case 4: g.death_diameter = 2e-6; break;                 /* above the division diameter */
+        case 5: g.dead_group = k.n_groups; break;               /* itself */
+        default: g.death_diameter = 0.5e-6; g.dead_group = -1; break;   /* dies into nothing */
+        }
+        assert_int_equal(ibm_kinetics_add_group(&k, &g, &idx), IBM_ERR_INVALID);
+        assert_int_equal(idx, -5);
+        assert_memory_equal(&k, &copy, sizeof k);
+    }
+    for (c = 0; c < 8; c++) {
+        p = goodp;
+        switch (c) {
+        case 0: p.group = 99; break;
+        case 1: p.n_factors = 100; break;
+        case 2: p.n_factors = -1; break;
+        case 3: p.rate_max = -1; break;
+        case 4: p.kind = (ibm_process_kind)7; break;
+        case 5: p.factor[0].solute = IBM_MAX_SOLUTES; break;
+        case 6: p.factor[0].K = NAN; break;
+        default: p.stoich[0] = INFINITY; break;
+        }
+        assert_int_equal(ibm_kinetics_add_process(&k, &p), IBM_ERR_INVALID);
+        assert_memory_equal(&k, &copy, sizeof k);
+    }
+    /* a group that dies into group 6, not there yet, is accepted; validate
+       names it until group 6 exists */
+    g = good;
+    g.dead_group = 6;
+    assert_int_equal(ibm_kinetics_add_group(&k, &g, &idx), IBM_OK);
+    assert_int_equal(idx, 5);
+    assert_int_equal(ibm_kinetics_validate(&k, NULL), IBM_ERR_INVALID);
+    g.dead_group = -1; g.death_diameter = 0;
+    assert_int_equal(ibm_kinetics_add_group(&k, &g, &idx), IBM_OK);
+    assert_int_equal(ibm_kinetics_validate(&k, NULL), IBM_OK);
+    /* full tables: CAPACITY, unchanged */
+    while (k.n_groups < IBM_MAX_GROUPS) assert_int_equal(ibm_kinetics_add_group(&k, &g, NULL), IBM_OK);
+    while (k.n_processes < IBM_MAX_PROCESSES) assert_int_equal(ibm_kinetics_add_process(&k, &goodp), IBM_OK);
+    memcpy(&copy, &k, sizeof k);
+    assert_int_equal(ibm_kinetics_add_group(&k, &g, NULL), IBM_ERR_CAPACITY);
+    assert_int_equal(ibm_kinetics_add_process(&k, &goodp), IBM_ERR_CAPACITY);
+    assert_memory_equal(&k, &copy, sizeof k);
+}
+
+static void test_bio_step_refuses_non_finite_conc(void **state)
+{
+    /* A NaN sensed concentration made the agent's mass NaN; the removal test
+       then removed every agent, the ledger turned NaN, and the step (even
+       with the scheduler's finite check) returned OK. Refused before
+       anything changes, the agent and the solute named. */
+    const double bad[2] = { NAN, INFINITY };
+    int b;
+    (void)state;
+    for (b = 0; b < 2; b++) {
+        log_box box;
+        ibm_world_desc d = logged_desc(8, &box);
+        own_world o;
+        own_copy c;
+        double S = 1e-4;
+        own_init(&o, &d);
+        ibm_world_add_agent(&o.w, IBM_HET, 50e-6, 20e-6, 1e-6, 0, NULL);
+        ibm_world_add_agent(&o.w, IBM_HET, 60e-6, 20e-6, 1e-6, 0, NULL);
+        ibm_pool_fill_conc(&o.w.pool, &S);
+        o.w.pool.conc[1] = bad[b];
+        ibm_world_add_phase(&o.w, "bio", ibm_bio_phase, NULL, 1, 0);
+        own_save(&o, &c);
+        assert_int_equal(ibm_bio_step(&o.w), IBM_ERR_NOT_FINITE);
+        assert_own_unchanged(&o, &c);
+        assert_non_null(strstr(box.last, b ? "agent id 2 (index 1): sensed S = inf is not finite"
+                                           : "agent id 2 (index 1): sensed S = nan is not finite"));
+        assert_non_null(strstr(box.last, "biology: step 0 refused, nothing was changed"));
+        assert_int_equal(ibm_world_step(&o.w), IBM_ERR_NOT_FINITE);   /* through the scheduler: the step not counted */
+        assert_int_equal(o.w.step, 0);
+        assert_int_equal(o.w.pool.count, 2);
+        assert_true(o.w.total.grown[IBM_HET] == 0 && o.w.total.removed == 0);
+        free(o.mem); free(c.mem);
+    }
+}
+
+static void test_run_refuses_bad_stop(void **state)
+{
+    /* A NaN or negative stop time or volume fraction is never reached: the
+       run did not end. Refused, no step run. */
+    log_box box;
+    ibm_world_desc d = logged_desc(8, &box);
+    ibm_world *w = NULL;
+    ibm_stop stop;
+    ibm_stop_reason why = IBM_STOPPED_TIME;
+    int c;
+    (void)state;
+    assert_int_equal(ibm_world_create(&d, &w), IBM_OK);
+    ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0);
+    for (c = 0; c < 4; c++) {
+        const char *want[4] = { "stop.time = nan s", "stop.time = -5 s", "stop.volume_fraction = -1 must",
+                                "stop.volume_fraction = nan must" };
+        memset(&stop, 0, sizeof stop);
+        stop.steps = 1000;                                 /* would end it, were the others checked */
+        if (c == 0) stop.time = NAN;
+        if (c == 1) stop.time = -5;
+        if (c == 2) stop.volume_fraction = -1;
+        if (c == 3) stop.volume_fraction = NAN;
+        assert_int_equal(ibm_run(w, &stop, &why), IBM_ERR_INVALID);
+        assert_int_equal(why, IBM_STOPPED_ERROR);
+        assert_int_equal(w->step, 0);
+        if (!strstr(box.last, want[c])) fail_msg("case %d: want \"%s\" in:\n%s", c, want[c], box.last);
+    }
+    /* NULL is one step, and an infinite time is no limit, like 0 */
+    assert_int_equal(ibm_run(w, NULL, &why), IBM_OK);
+    assert_int_equal(w->step, 1);
+    memset(&stop, 0, sizeof stop);
+    stop.time = INFINITY; stop.steps = 2;
+    assert_int_equal(ibm_run(w, &stop, &why), IBM_OK);
+    assert_int_equal(why, IBM_STOPPED_STEPS);
+    assert_int_equal(w->step, 3);
+    ibm_world_destroy(w);
+}
+
+static void test_phase_names_fit_and_are_unique(void **state)
+{
+    /* Names were cut to 15 characters: "observer_stats_A" and
+       "observer_stats_B" became one, and the snapshot restores the phases'
+       counters by name. Too long and duplicate names are refused. */
+    log_box box;
+    ibm_world_desc d = logged_desc(8, &box);
+    own_world o;
+    own_copy c;
+    (void)state;
+    own_init(&o, &d);
+    assert_int_equal(ibm_world_add_phase(&o.w, "observer_stats_", ibm_bio_phase, NULL, 1, 0), IBM_OK);  /* 15: fits */
+    assert_string_equal(o.w.phase[0].name, "observer_stats_");
+    own_save(&o, &c);
+    assert_int_equal(ibm_world_add_phase(&o.w, "observer_stats_A", ibm_bio_phase, NULL, 1, 1), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "phase name \"observer_stats_A\" has 16 characters, above the 15 a phase name holds"));
+    assert_int_equal(ibm_world_add_phase(&o.w, "observer_stats_", ibm_bio_phase, NULL, 1, 1), IBM_ERR_INVALID);
+    assert_non_null(strstr(box.last, "a phase named \"observer_stats_\" is registered already"));
+    assert_own_unchanged(&o, &c);
+    free(o.mem); free(c.mem);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -1446,6 +2095,18 @@ int main(void)
         cmocka_unit_test(test_floc_match_bad_input),
         cmocka_unit_test(test_floc_match_random_vs_brute_force),
         cmocka_unit_test(test_all_finite_every_position),
+        cmocka_unit_test(test_capacity_overflow_is_refused),
+        cmocka_unit_test(test_floc_match_component_count_refused),
+        cmocka_unit_test(test_diag_structure_refuses_bad_voxels),
+        cmocka_unit_test(test_snapshot_refuses_bad_agents),
+        cmocka_unit_test(test_snapshot_direct_load_failure_changes_nothing),
+        cmocka_unit_test(test_box_must_be_finite_and_voxels_fit),
+        cmocka_unit_test(test_format_tiny_and_subnormal_match_printf),
+        cmocka_unit_test(test_kinetics_refuse_infinities),
+        cmocka_unit_test(test_kinetics_add_refuses_never_valid),
+        cmocka_unit_test(test_bio_step_refuses_non_finite_conc),
+        cmocka_unit_test(test_run_refuses_bad_stop),
+        cmocka_unit_test(test_phase_names_fit_and_are_unique),
     };
     return cmocka_run_group_tests_name("ibm.h", tests, NULL, NULL);
 }
