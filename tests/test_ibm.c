@@ -306,6 +306,13 @@ static void test_table1_rates_by_hand(void **state)
     assert_true(r.growth[IBM_AOB] == 0 && r.growth[IBM_NOB] == 0);
 }
 
+/* The nitrifier preset's rates by hand. The constants are those of NUFEB's
+   nitrifying-biofilm example as it gives them, in 1/s and kg/m^3 (mu 6.9e-5,
+   2.3727e-5, 1.6782e-5; decay 9.17e-7, 1.27314e-6; maintenance 3.694e-6,
+   1.505e-6, 6.94e-7; EPS decay 1.96759e-6; the affinities and yields), typed
+   here from that source, not from ibm.h; the Monod factors and the
+   stoichiometry are the paper's. Each rate is a few products and one sum,
+   so 1e-14 relative (about 50 ulps) bounds the rounding of either order. */
 static void test_nitrifier_rates_by_hand(void **state)
 {
     ibm_kinetics k;
