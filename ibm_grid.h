@@ -183,7 +183,9 @@
        completely mixed reactor: ibm_grid_update_bulk(g, dt) does
        S_b += dt (Q/V (S_in - S_b) - A/V J), J the flux into the domain per
        Dirichlet-face area, A params.reactor_area (0: that face area);
-       S_b is kept >= 0. ibm_grid_phase calls it with the biological dt.
+       S_b is kept >= 0; a result that is not finite is refused
+       (IBM_ERR_NOT_FINITE, the bulk unchanged). ibm_grid_phase calls it
+       with the biological dt.
 
    COUPLING TO AGENTS
        ibm_grid_deposit adds each agent's cell biomass (pool.mass, not the
@@ -205,7 +207,11 @@
        Bad settings (h <= 0, a grid that does not tile the box, a periodic face
        without its partner, D <= 0, omega outside (0, 2), ...) return
        IBM_ERR_INVALID with a logged message naming the value and the limit,
-       and change nothing. A diverging solve returns IBM_ERR_DIVERGED with
+       and change nothing. So do bad values at run time: a fill that is
+       negative or not finite, an agent's mass that is negative or not
+       finite (ibm_grid_deposit, and so ibm_grid_phase, which then keeps
+       the grid's kinetics too), a reactor step dt that is negative or not
+       finite. A diverging solve returns IBM_ERR_DIVERGED with
        the field as before the solve.
 
    THREADS AND DETERMINISM
@@ -393,7 +399,9 @@ IBM_API const char *ibm_grid_stop_string(ibm_grid_stop s);
 IBM_API size_t ibm_grid_index(const ibm_grid *g, int i, int j, int k);
 IBM_API ibm_real *ibm_grid_field(ibm_grid *g, int solute);
 IBM_API ibm_real *ibm_grid_density(ibm_grid *g, int group);
-IBM_API void ibm_grid_fill(ibm_grid *g, int solute, ibm_real value);
+/* Every voxel of the field to value (kg/m^3, >= 0 and finite, else
+   IBM_ERR_INVALID and the field unchanged). */
+IBM_API ibm_result ibm_grid_fill(ibm_grid *g, int solute, ibm_real value);
 /* Call after writing densities by hand: voxels with any density become
    active and get the biofilm diffusivity. */
 IBM_API void ibm_grid_biomass_changed(ibm_grid *g);
@@ -429,10 +437,14 @@ IBM_API ibm_result ibm_grid_solve(ibm_grid *g, int solute, ibm_grid_report *repo
 /* Every solute, skipping those whose sources did not change (see SKIPPING);
    reports[n_solutes] may be NULL. force: solve all. */
 IBM_API ibm_result ibm_grid_solve_all(ibm_grid *g, bool force, ibm_grid_report *reports);
-/* The reactor balance over dt (no-op unless params.reactor). */
-IBM_API void ibm_grid_update_bulk(ibm_grid *g, ibm_real dt);
-/* NaN or Inf in a field or a bulk value: IBM_ERR_NOT_FINITE, logged with
-   the solute, the voxel (i, j, k) and the value. */
+/* The reactor balance over dt (no-op unless params.reactor). dt must be
+   >= 0 and finite (else IBM_ERR_INVALID); a balance that is not finite (a
+   NaN field's flux): IBM_ERR_NOT_FINITE. Either way the bulk is unchanged. */
+IBM_API ibm_result ibm_grid_update_bulk(ibm_grid *g, ibm_real dt);
+/* NaN or Inf in a field, a bulk value or a density (the densities of the
+   agents and those of the last full solve, which decide the skipping):
+   IBM_ERR_NOT_FINITE, logged with the solute or group, the voxel (i, j, k)
+   and the value. */
 IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g);
 /* Scheduler phase, user = the grid: takes the world's kinetics, deposits,
    solves every solute (skipping), updates the reactor bulk by w->bio.dt,
@@ -602,8 +614,8 @@ static ibm_result ibm__g_check_params(const ibm_grid_params *p, int n_solutes, c
             ibm_log(log, IBM_LOG_ERROR, "grid: bulk value of solute %d is %g: must be >= 0 and finite", s, p->bulk[s]);
             return IBM_ERR_INVALID;
         }
-        if (p->reactor && !(p->inflow[s] >= 0)) {
-            ibm_log(log, IBM_LOG_ERROR, "grid: reactor inflow of solute %d is %g: must be >= 0", s, p->inflow[s]);
+        if (p->reactor && (!(p->inflow[s] >= 0) || !isfinite(p->inflow[s]))) {
+            ibm_log(log, IBM_LOG_ERROR, "grid: reactor inflow of solute %d is %g: must be >= 0 and finite", s, p->inflow[s]);
             return IBM_ERR_INVALID;
         }
     }
@@ -636,13 +648,22 @@ static ibm_result ibm__g_check_params(const ibm_grid_params *p, int n_solutes, c
         ibm_log(log, IBM_LOG_ERROR, "grid: fmg_above %g is not finite (0: the default 1e-2, < 0: never)", p->fmg_above);
         return IBM_ERR_INVALID;
     }
-    if (!(p->skip_tol >= 0)) {
-        ibm_log(log, IBM_LOG_ERROR, "grid: skip tolerance %g: must be >= 0", p->skip_tol);
+    /* infinite: a change of the sources would never be solved */
+    if (!(p->skip_tol >= 0) || !isfinite(p->skip_tol)) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: skip tolerance %g: must be >= 0 and finite", p->skip_tol);
         return IBM_ERR_INVALID;
     }
-    if (p->reactor && (!(p->reactor_volume > 0) || !(p->reactor_flow >= 0) || !(p->reactor_area >= 0))) {
-        ibm_log(log, IBM_LOG_ERROR, "grid: reactor volume %g (must be > 0), flow %g and area %g (must be >= 0)",
-                p->reactor_volume, p->reactor_flow, p->reactor_area);
+    /* an infinite V, Q or A makes the balance's terms inf / inf (NaN) or pins the bulk */
+    if (p->reactor && (!(p->reactor_volume > 0) || !isfinite(p->reactor_volume))) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: reactor volume %g m^3: must be > 0 and finite", p->reactor_volume);
+        return IBM_ERR_INVALID;
+    }
+    if (p->reactor && (!(p->reactor_flow >= 0) || !isfinite(p->reactor_flow))) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: reactor flow %g m^3/s: must be >= 0 and finite", p->reactor_flow);
+        return IBM_ERR_INVALID;
+    }
+    if (p->reactor && (!(p->reactor_area >= 0) || !isfinite(p->reactor_area))) {
+        ibm_log(log, IBM_LOG_ERROR, "grid: reactor area %g m^2: must be >= 0 and finite (0: the Dirichlet faces' area)", p->reactor_area);
         return IBM_ERR_INVALID;
     }
     return IBM_OK;
@@ -862,7 +883,7 @@ IBM_API ibm_result ibm_grid_init(const ibm_grid_desc *d, void *mem, size_t bytes
     g->log = d->logger;
     g->alloc_ctx = d->alloc_ctx;
     g->built_solute = -1;
-    for (s = 0; s < g->n_solutes; s++) ibm_grid_fill(g, s, 0);
+    for (s = 0; s < g->n_solutes; s++) (void)ibm_grid_fill(g, s, 0);   /* 0 is always accepted */
     memset(g->density, 0, g->n * (size_t)(g->n_groups > 0 ? g->n_groups : 1) * sizeof(ibm_real));
     memset(g->snap, 0, g->n * (size_t)(g->n_groups > 0 ? g->n_groups : 1) * sizeof(ibm_real));
     memset(g->filled, 0, g->n);
@@ -916,7 +937,7 @@ IBM_API ibm_result ibm_grid_set_params(ibm_grid *g, const ibm_grid_params *p)
 
 IBM_API size_t ibm_grid_index(const ibm_grid *g, int i, int j, int k)
 {
-    IBM_ASSERT(i >= 0 && i < g->nx && j >= 0 && j < g->ny && k >= 0 && k < g->nz);
+    IBM_ASSERT(g && i >= 0 && i < g->nx && j >= 0 && j < g->ny && k >= 0 && k < g->nz);
     return (size_t)i + (size_t)g->nx * ((size_t)j + (size_t)g->ny * (size_t)k);
 }
 
@@ -932,18 +953,27 @@ IBM_API ibm_real *ibm_grid_density(ibm_grid *g, int group)
     return g->density + (size_t)group * g->n;
 }
 
-IBM_API void ibm_grid_fill(ibm_grid *g, int solute, ibm_real value)
+IBM_API ibm_result ibm_grid_fill(ibm_grid *g, int solute, ibm_real value)
 {
     ibm_real *S = ibm_grid_field(g, solute);
     size_t v;
+    /* concentrations start >= 0 (POSITIVITY): a negative or NaN start
+       would reach the solvers' limiter and the agents' kinetics */
+    if (!(value >= 0) || !isfinite(value)) {
+        ibm_log(&g->log, IBM_LOG_ERROR, "grid: fill of solute %d (%s) with %g kg/m^3: a concentration must be >= 0 and finite; field unchanged",
+                solute, g->kin.solute[solute].name, value);
+        return IBM_ERR_INVALID;
+    }
     for (v = 0; v < g->n; v++) S[v] = value;
     g->solved[solute] = false;
+    return IBM_OK;
 }
 
 IBM_API void ibm_grid_biomass_changed(ibm_grid *g)
 {
     size_t v;
     int gr;
+    IBM_ASSERT(g);
     for (gr = 0; gr < IBM_MAX_GROUPS; gr++) g->present[gr] = false;
     for (v = 0; v < g->n; v++) {
         unsigned char a = 0;
@@ -995,14 +1025,26 @@ static void ibm__g_cic(ibm_real x, ibm_real h, int n, bool periodic, int *i0, in
 
 IBM_API ibm_result ibm_grid_deposit(ibm_grid *g, const ibm_pool *p)
 {
-    size_t a, ng = (size_t)(g->n_groups > 0 ? g->n_groups : 1);
-    ibm_real inv = 1.0 / (g->h * g->h * g->h);
-    bool px = g->p.bc[0] == IBM_BC_PERIODIC, py = g->p.bc[2] == IBM_BC_PERIODIC, pz = g->p.bc[4] == IBM_BC_PERIODIC;
+    size_t a, ng;
+    ibm_real inv;
+    bool px, py, pz;
     IBM_ASSERT(g && p);
+    ng = (size_t)(g->n_groups > 0 ? g->n_groups : 1);
+    inv = 1.0 / (g->h * g->h * g->h);
+    px = g->p.bc[0] == IBM_BC_PERIODIC; py = g->p.bc[2] == IBM_BC_PERIODIC; pz = g->p.bc[4] == IBM_BC_PERIODIC;
+    /* Everything checked before the densities are touched, so that a
+       refusal leaves them as they were: a NaN or negative mass would make
+       a density that the solve cannot recover from (it diverges) */
     for (a = 0; a < p->count; a++) {
+        const ibm_real m = p->mass[a];
         if (p->group[a] < 0 || p->group[a] >= g->n_groups) {
             ibm_log(&g->log, IBM_LOG_ERROR, "grid: agent %zu has group %d: the grid knows groups 0..%d",
                     a, (int)p->group[a], g->n_groups - 1);
+            return IBM_ERR_INVALID;
+        }
+        if (!(m >= 0 && m * inv < HUGE_VAL)) {
+            ibm_log(&g->log, IBM_LOG_ERROR, "grid: agent %zu (id %llu) has mass %g kg: the deposit needs masses >= 0 "
+                    "and finite (and mass / h^3 finite); densities unchanged", a, (unsigned long long)p->id[a], m);
             return IBM_ERR_INVALID;
         }
     }
@@ -1046,9 +1088,11 @@ IBM_API ibm_result ibm_grid_deposit(ibm_grid *g, const ibm_pool *p)
 IBM_API ibm_result ibm_grid_sense(const ibm_grid *g, ibm_pool *p)
 {
     size_t a;
-    int s, ns = g->n_solutes;
-    bool px = g->p.bc[0] == IBM_BC_PERIODIC, py = g->p.bc[2] == IBM_BC_PERIODIC, pz = g->p.bc[4] == IBM_BC_PERIODIC;
+    int s, ns;
+    bool px, py, pz;
     IBM_ASSERT(g && p);
+    ns = g->n_solutes;
+    px = g->p.bc[0] == IBM_BC_PERIODIC; py = g->p.bc[2] == IBM_BC_PERIODIC; pz = g->p.bc[4] == IBM_BC_PERIODIC;
     if (p->n_solutes != ns) {
         ibm_log(&g->log, IBM_LOG_ERROR, "grid: the pool senses %d solutes, the grid holds %d: they must be equal", p->n_solutes, ns);
         return IBM_ERR_INVALID;
@@ -1450,6 +1494,7 @@ IBM_API double ibm_grid_jacobi_rho(const ibm_grid *g)
 {
     int n[3], d, active = 0;
     double sum = 0;
+    IBM_ASSERT(g);
     n[0] = g->nx; n[1] = g->ny; n[2] = g->nz;
     for (d = 0; d < 3; d++) {
         int dir = (g->p.bc[2 * d] == IBM_BC_DIRICHLET) + (g->p.bc[2 * d + 1] == IBM_BC_DIRICHLET);
@@ -1462,7 +1507,7 @@ IBM_API double ibm_grid_jacobi_rho(const ibm_grid *g)
 
 IBM_API double ibm_grid_sor_omega(const ibm_grid *g)
 {
-    double rho = ibm_grid_jacobi_rho(g);
+    double rho = ibm_grid_jacobi_rho(g);   /* asserts g */
     if (g->p.omega > 0) return g->p.omega;
     if (rho >= 1) rho = 1 - 1e-12;
     return 2.0 / (1.0 + sqrt(1.0 - rho * rho));
@@ -1956,11 +2001,13 @@ IBM_API ibm_result ibm_grid_solve(ibm_grid *g, int s, ibm_grid_report *report)
 
 IBM_API ibm_result ibm_grid_solve_all(ibm_grid *g, bool force, ibm_grid_report *reports)
 {
-    size_t v, m = g->n * (size_t)g->n_groups;
+    size_t v, m;
     ibm_real dmax = 0, smax = 0, change;
     bool sources_changed;
     int s;
     ibm_result res = IBM_OK;
+    IBM_ASSERT(g);
+    m = g->n * (size_t)g->n_groups;
     for (v = 0; v < m; v++) {
         ibm_real d = fabs(g->density[v] - g->snap[v]);
         if (d > dmax) dmax = d;
@@ -1985,26 +2032,42 @@ IBM_API ibm_result ibm_grid_solve_all(ibm_grid *g, bool force, ibm_grid_report *
     return res;
 }
 
-IBM_API void ibm_grid_update_bulk(ibm_grid *g, ibm_real dt)
+IBM_API ibm_result ibm_grid_update_bulk(ibm_grid *g, ibm_real dt)
 {
     int s, f;
-    ibm_real area = 0, A[3];
-    if (!g->p.reactor) return;
+    ibm_real area = 0, A[3], Snew[IBM_MAX_SOLUTES];
+    IBM_ASSERT(g);
+    /* a NaN or negative dt went through the clamp below as 0, an infinite one as inf */
+    if (!(dt >= 0) || !isfinite(dt)) {
+        ibm_log(&g->log, IBM_LOG_ERROR, "grid: reactor bulk update over dt = %g s: dt must be >= 0 and finite; bulk unchanged", dt);
+        return IBM_ERR_INVALID;
+    }
+    if (!g->p.reactor) return IBM_OK;
     A[0] = g->ny * g->nz * g->h * g->h; A[1] = g->nx * g->nz * g->h * g->h; A[2] = g->nx * g->ny * g->h * g->h;
     for (f = 0; f < 6; f++) if (g->p.bc[f] == IBM_BC_DIRICHLET) area += A[f / 2];
-    if (area == 0) return;
+    if (area == 0) return IBM_OK;
+    /* every solute's new value first, applied only if all are finite (the
+       clamp to >= 0 would turn a NaN into 0 without a word) */
     for (s = 0; s < g->n_solutes; s++) {
         ibm_real J = ibm_grid_flux(g, s) / area;   /* kg / (m^2 s) into the biofilm */
         ibm_real Ar = g->p.reactor_area > 0 ? g->p.reactor_area : area, V = g->p.reactor_volume;
         ibm_real Sb = g->p.bulk[s] + dt * (g->p.reactor_flow / V * (g->p.inflow[s] - g->p.bulk[s]) - Ar / V * J);
-        g->p.bulk[s] = Sb > 0 ? Sb : 0;
+        if (!isfinite(Sb)) {
+            ibm_log(&g->log, IBM_LOG_ERROR, "grid: the reactor balance of solute %s over dt = %g s gives %g (flux %g kg/(m^2 s), "
+                    "bulk %g kg/m^3): not finite; bulk unchanged", g->kin.solute[s].name, dt, Sb, J, g->p.bulk[s]);
+            return IBM_ERR_NOT_FINITE;
+        }
+        Snew[s] = Sb > 0 ? Sb : 0;
     }
+    for (s = 0; s < g->n_solutes; s++) g->p.bulk[s] = Snew[s];
     g->built_solute = -1;
+    return IBM_OK;
 }
 
 IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g)
 {
-    int s, i, j, k;
+    int s, i, j, k, a, gr;
+    IBM_ASSERT(g);
     for (s = 0; s < g->n_solutes; s++) {
         const ibm_real *f = g->conc + (size_t)s * g->n;
         if (!isfinite(g->p.bulk[s])) {
@@ -2023,6 +2086,26 @@ IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g)
                     }
                 }
     }
+    /* The densities: a NaN there (written by hand) makes every solve
+       diverge while the fields stay as they were, and solve_all copies it
+       into the densities of the last full solve (snap), where it hides
+       every later change from the skipping (a comparison with NaN is false). */
+    for (a = 0; a < 2; a++)
+        for (gr = 0; gr < g->n_groups; gr++) {
+            const ibm_real *rho = (a == 0 ? g->density : g->snap) + (size_t)gr * g->n;
+            if (ibm_all_finite(rho, g->n)) continue;
+            for (k = 0; k < g->nz; k++)
+                for (j = 0; j < g->ny; j++)
+                    for (i = 0; i < g->nx; i++) {
+                        const ibm_real c = rho[ibm_grid_index(g, i, j, k)];
+                        if (!isfinite(c)) {
+                            ibm_log(&g->log, IBM_LOG_ERROR, "grid: %s of group %s at voxel (%d, %d, %d) = %g is not finite",
+                                    a == 0 ? "the density" : "the density of the last full solve",
+                                    g->kin.group[gr].name, i, j, k, c);
+                            return IBM_ERR_NOT_FINITE;
+                        }
+                    }
+        }
     return IBM_OK;
 }
 
@@ -2036,12 +2119,15 @@ IBM_API ibm_result ibm_grid_phase(ibm_world *w, void *user)
                 w->kin.n_solutes, w->kin.n_groups, g->n_solutes, g->n_groups);
         return IBM_ERR_INVALID;
     }
-    g->kin = w->kin;
+    /* the deposit first: it validates the pool and changes nothing when it
+       refuses, so a refused phase leaves the grid's kinetics as they were too */
     r = ibm_grid_deposit(g, &w->pool);
     if (r != IBM_OK) return r;
+    g->kin = w->kin;
     r = ibm_grid_solve_all(g, false, NULL);
     if (r != IBM_OK) return r;
-    ibm_grid_update_bulk(g, w->bio.dt);
+    r = ibm_grid_update_bulk(g, w->bio.dt);
+    if (r != IBM_OK) return r;
     r = ibm_grid_check_finite(g);
     if (r != IBM_OK) return r;
     return ibm_grid_sense(g, &w->pool);
@@ -2054,6 +2140,7 @@ IBM_API ibm_result ibm_grid_snapshot(void *grid, ibm_snapshot *s)
     unsigned char solved[IBM_MAX_SOLUTES];
     size_t ns, ng;
     int k;
+    IBM_ASSERT(g && s);
     want[0] = (uint32_t)g->nx; want[1] = (uint32_t)g->ny; want[2] = (uint32_t)g->nz;
     want[3] = (uint32_t)g->n_solutes; want[4] = (uint32_t)g->n_groups;
     ns = (size_t)g->n_solutes;

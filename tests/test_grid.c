@@ -8,6 +8,10 @@
 #include <stdint.h>
 #include <cmocka.h>
 
+/* cmocka's assert, so that a NULL the API must refuse can be tested
+   (expect_assert_failure); an assertion that fails unexpectedly still fails
+   its test */
+#define IBM_ASSERT(c) mock_assert(!!(c), #c, __FILE__, __LINE__)
 #define IBM_IMPLEMENTATION
 #include "ibm.h"
 #include "ibm_grid.h"
@@ -1124,6 +1128,266 @@ static void test_snapshot_round_trip(void **state)
     ibm_world_destroy(a.w); ibm_world_destroy(b.w); ibm_world_destroy(c.w);
 }
 
+
+/* ---- refusals: bad values change nothing ---------------------------------- */
+
+/* The whole state of a grid made by ibm_grid_create (one block: the struct,
+   then its arrays), copied, so that a refusal can be checked to change no
+   byte of it. */
+typedef struct { unsigned char *bytes; size_t n; } grid_copy;
+static grid_copy grid_save(const ibm_grid *g, const ibm_grid_desc *d)
+{
+    grid_copy c;
+    c.n = ((sizeof(ibm_grid) + 63u) & ~(size_t)63u) + ibm_grid_mem_size(d);
+    c.bytes = (unsigned char *)malloc(c.n);
+    assert_non_null(c.bytes);
+    assert_ptr_equal(g->owned, (const void *)g);   /* the block starts at the struct */
+    memcpy(c.bytes, g, c.n);
+    return c;
+}
+static void grid_unchanged(const ibm_grid *g, grid_copy *c)
+{
+    assert_memory_equal(c->bytes, (const void *)g, c->n);
+    free(c->bytes);
+    c->bytes = NULL;
+}
+
+/* Reactor inflow, volume, flow and area and the skip tolerance that are
+   not finite are refused at create and by set_params (which then changes
+   nothing), each named with its value. */
+static void test_params_refuse_infinite(void **state)
+{
+    static const char *const what[5] = { "reactor inflow", "reactor volume", "reactor flow", "reactor area", "skip tolerance" };
+    const double bad[2] = { INFINITY, NAN };
+    int k, b;
+    (void)state;
+    for (k = 0; k < 5; k++)
+        for (b = 0; b < 2; b++) {
+            ibm_grid_desc d = ibm_grid_default_desc(), ok;
+            ibm_grid *g = NULL;
+            grid_copy c;
+            d.logger.fn = keep_msg;
+            d.params.reactor = true;
+            d.params.reactor_volume = 1e-6; d.params.reactor_flow = 1e-9; d.params.inflow[0] = 1e-4;
+            ok = d;
+            if (k == 0) d.params.inflow[0] = bad[b];
+            if (k == 1) d.params.reactor_volume = bad[b];
+            if (k == 2) d.params.reactor_flow = bad[b];
+            if (k == 3) d.params.reactor_area = bad[b];
+            if (k == 4) d.params.skip_tol = bad[b];
+            last_msg[0] = 0;
+            assert_int_equal(ibm_grid_create(&d, &g), IBM_ERR_INVALID);
+            assert_null(g);
+            assert_non_null(strstr(last_msg, what[k]));
+            assert_non_null(strstr(last_msg, b == 0 ? "inf" : "nan"));
+            assert_int_equal(ibm_grid_create(&ok, &g), IBM_OK);
+            c = grid_save(g, &ok);
+            assert_int_equal(ibm_grid_set_params(g, &d.params), IBM_ERR_INVALID);
+            grid_unchanged(g, &c);
+            ibm_grid_destroy(g);
+        }
+}
+
+/* ibm_grid_fill with a NaN, infinite or negative value: IBM_ERR_INVALID,
+   named, and the grid (field and its solved flag) unchanged; 0 and a
+   positive value are accepted. */
+static void test_fill_refuses_bad_values(void **state)
+{
+    const double bad[4] = { NAN, -1.0, INFINITY, -INFINITY };
+    static const char *const shown[4] = { "nan", "-1", "inf", "-inf" };
+    ibm_grid_desc d = ibm_grid_default_desc();
+    ibm_grid *g = NULL;
+    int b;
+    (void)state;
+    d.logger.fn = keep_msg;
+    assert_int_equal(ibm_grid_create(&d, &g), IBM_OK);
+    assert_int_equal(ibm_grid_fill(g, 0, 2e-5), IBM_OK);
+    assert_int_equal(ibm_grid_solve(g, 0, NULL), IBM_OK);
+    assert_true(g->solved[0]);
+    for (b = 0; b < 4; b++) {
+        grid_copy c = grid_save(g, &d);
+        last_msg[0] = 0;
+        assert_int_equal(ibm_grid_fill(g, 0, bad[b]), IBM_ERR_INVALID);
+        grid_unchanged(g, &c);
+        assert_non_null(strstr(last_msg, "fill of solute 0 (S)"));
+        assert_non_null(strstr(last_msg, shown[b]));
+    }
+    assert_int_equal(ibm_grid_fill(g, 0, 0), IBM_OK);
+    assert_true(g->conc[7] == 0 && !g->solved[0]);
+    ibm_grid_destroy(g);
+}
+
+/* A world of a few agents and the grid over it. */
+static void small_world_grid(ibm_world **w, ibm_grid **g, ibm_grid_desc *gd)
+{
+    ibm_world_desc wd = ibm_world_default_desc();
+    int i;
+    wd.capacity = 64;
+    wd.logger.fn = keep_msg;
+    assert_int_equal(ibm_world_create(&wd, w), IBM_OK);
+    for (i = 0; i < 8; i++) assert_int_equal(ibm_world_add_agent(*w, IBM_HET, (6.0 + 12.5 * i) * 1e-6, 20e-6, 0.5e-6, 0, NULL), IBM_OK);
+    *gd = ibm_grid_desc_of_world(*w);
+    assert_int_equal(ibm_grid_create(gd, g), IBM_OK);
+}
+
+/* A NaN, infinite or negative agent mass is refused by the deposit before
+   anything is written (it used to be deposited: the next solve diverged on
+   the NaN density and check_finite saw nothing): IBM_ERR_INVALID, the agent
+   named, every byte of the grid as after the last good deposit. A mass of 0
+   is a valid (empty) agent. */
+static void test_deposit_refuses_bad_mass(void **state)
+{
+    const double bad[4] = { NAN, -1e-15, INFINITY, 1e300 };   /* 1e300 kg / h^3 overflows */
+    ibm_world *w = NULL;
+    ibm_grid *g = NULL;
+    ibm_grid_desc gd;
+    double m;
+    int b;
+    (void)state;
+    small_world_grid(&w, &g, &gd);
+    assert_int_equal(ibm_grid_deposit(g, &w->pool), IBM_OK);
+    m = w->pool.mass[5];
+    for (b = 0; b < 4; b++) {
+        grid_copy c = grid_save(g, &gd);
+        char id[32];
+        w->pool.mass[5] = bad[b];
+        last_msg[0] = 0;
+        assert_int_equal(ibm_grid_deposit(g, &w->pool), IBM_ERR_INVALID);
+        grid_unchanged(g, &c);
+        snprintf(id, sizeof id, "(id %llu)", (unsigned long long)w->pool.id[5]);
+        assert_non_null(strstr(last_msg, id));
+        assert_non_null(strstr(last_msg, "agent 5"));
+    }
+    w->pool.mass[5] = 0;
+    assert_int_equal(ibm_grid_deposit(g, &w->pool), IBM_OK);
+    w->pool.mass[5] = m;
+    ibm_grid_destroy(g);
+    ibm_world_destroy(w);
+}
+
+/* ibm_grid_check_finite covers the densities where a NaN would go (written
+   by hand; the deposit refuses it now): the density itself, and the copy of
+   the last full solve that solve_all takes even when the solve diverges on
+   it. Each is reported with the group and the voxel. */
+static void test_check_finite_covers_densities(void **state)
+{
+    ibm_grid_desc d = ibm_grid_default_desc();
+    ibm_grid *g = NULL;
+    size_t v;
+    (void)state;
+    d.logger.fn = keep_msg;
+    assert_int_equal(ibm_grid_create(&d, &g), IBM_OK);
+    assert_int_equal(ibm_grid_fill(g, 0, 1e-4), IBM_OK);
+    fill_density(g, IBM_HET, 1);
+    assert_int_equal(ibm_grid_check_finite(g), IBM_OK);
+    v = ibm_grid_index(g, 4, 3, 2);
+    ibm_grid_density(g, IBM_HET)[v] = NAN;
+    ibm_grid_biomass_changed(g);
+    last_msg[0] = 0;
+    assert_int_equal(ibm_grid_check_finite(g), IBM_ERR_NOT_FINITE);
+    assert_non_null(strstr(last_msg, "the density of group HET at voxel (4, 3, 2) = nan"));
+    /* the solve diverges on it (field restored) but the copy is taken */
+    assert_int_equal(ibm_grid_solve_all(g, true, NULL), IBM_ERR_DIVERGED);
+    ibm_grid_density(g, IBM_HET)[v] = 1;
+    last_msg[0] = 0;
+    assert_int_equal(ibm_grid_check_finite(g), IBM_ERR_NOT_FINITE);
+    assert_non_null(strstr(last_msg, "the density of the last full solve of group HET at voxel (4, 3, 2)"));
+    ibm_grid_destroy(g);
+}
+
+/* The reactor bulk: a NaN, negative or infinite dt is refused (it set the
+   bulk to 0, or to inf), and so is a balance that is not finite (a NaN
+   field's flux, which the clamp >= 0 turned into a bulk of 0); the bulk and
+   the whole grid unchanged. dt = 0 changes nothing and is accepted. */
+static void test_update_bulk_refuses_bad_dt(void **state)
+{
+    const double bad[4] = { NAN, -1.0, INFINITY, -INFINITY };
+    ibm_grid_desc d = ibm_grid_default_desc();
+    ibm_grid *g = NULL;
+    grid_copy c;
+    int b;
+    (void)state;
+    d.logger.fn = keep_msg;
+    d.params.reactor = true;
+    d.params.reactor_flow = 1e-9; d.params.reactor_volume = 1e-6; d.params.inflow[0] = 3e-4;
+    assert_int_equal(ibm_grid_create(&d, &g), IBM_OK);
+    assert_int_equal(ibm_grid_fill(g, 0, 1e-4), IBM_OK);
+    for (b = 0; b < 4; b++) {
+        c = grid_save(g, &d);
+        last_msg[0] = 0;
+        assert_int_equal(ibm_grid_update_bulk(g, bad[b]), IBM_ERR_INVALID);
+        grid_unchanged(g, &c);
+        assert_non_null(strstr(last_msg, "dt must be >= 0 and finite"));
+    }
+    assert_int_equal(ibm_grid_update_bulk(g, 0), IBM_OK);
+    assert_true(g->p.bulk[0] == d.params.bulk[0]);
+    /* a NaN at a Dirichlet face (the top, z+) makes the flux NaN. The flux
+       rebuilds the operator in the work arrays (a cache), so the params and
+       the field are compared here rather than every byte */
+    {
+        ibm_grid_params p0;
+        ibm_real *S0 = (ibm_real *)malloc(g->n * sizeof(ibm_real));
+        assert_non_null(S0);
+        g->conc[ibm_grid_index(g, 2, 2, g->nz - 1)] = NAN;
+        p0 = g->p;
+        memcpy(S0, g->conc, g->n * sizeof(ibm_real));
+        last_msg[0] = 0;
+        assert_int_equal(ibm_grid_update_bulk(g, 100), IBM_ERR_NOT_FINITE);
+        assert_memory_equal(&p0, &g->p, sizeof p0);
+        assert_memory_equal(S0, g->conc, g->n * sizeof(ibm_real));
+        assert_non_null(strstr(last_msg, "reactor balance of solute S"));
+        free(S0);
+    }
+    ibm_grid_destroy(g);
+}
+
+/* A phase whose deposit refuses the pool (a NaN mass) changes nothing in
+   the grid: not its densities and not its kinetics, which the phase used
+   to copy from the world first. */
+static void test_phase_refusal_changes_nothing(void **state)
+{
+    ibm_world *w = NULL;
+    ibm_grid *g = NULL;
+    ibm_grid_desc gd;
+    grid_copy c;
+    (void)state;
+    small_world_grid(&w, &g, &gd);
+    w->kin.process[0].rate_max *= 2;            /* the world's kinetics differ from the grid's */
+    assert_true(w->kin.process[0].rate_max != g->kin.process[0].rate_max);
+    w->pool.mass[3] = NAN;
+    c = grid_save(g, &gd);
+    assert_int_equal(ibm_grid_phase(w, g), IBM_ERR_INVALID);
+    grid_unchanged(g, &c);
+    w->pool.mass[3] = w->pool.mass[2];
+    assert_int_equal(ibm_grid_phase(w, g), IBM_OK);
+    assert_true(w->kin.process[0].rate_max == g->kin.process[0].rate_max);   /* taken once the deposit succeeds */
+    ibm_grid_destroy(g);
+    ibm_world_destroy(w);
+}
+
+/* NULL where a grid or a pool is needed trips IBM_ASSERT before any
+   dereference (these read the grid in their declarations, or had no assert). */
+static void test_null_trips_assert(void **state)
+{
+    ibm_world *w = NULL;
+    ibm_grid *g = NULL;
+    ibm_grid_desc gd;
+    (void)state;
+    small_world_grid(&w, &g, &gd);
+    expect_assert_failure(ibm_grid_deposit(NULL, &w->pool));
+    expect_assert_failure(ibm_grid_deposit(g, NULL));
+    expect_assert_failure(ibm_grid_sense(NULL, &w->pool));
+    expect_assert_failure(ibm_grid_sense(g, NULL));
+    expect_assert_failure(ibm_grid_solve_all(NULL, false, NULL));
+    expect_assert_failure(ibm_grid_update_bulk(NULL, 1));
+    expect_assert_failure(ibm_grid_check_finite(NULL));
+    expect_assert_failure(ibm_grid_fill(NULL, 0, 0));
+    expect_assert_failure(ibm_grid_biomass_changed(NULL));
+    expect_assert_failure(ibm_grid_jacobi_rho(NULL));
+    ibm_grid_destroy(g);
+    ibm_world_destroy(w);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -1150,6 +1414,13 @@ int main(void)
         cmocka_unit_test(test_bad_settings),
         cmocka_unit_test(test_divergence_restores),
         cmocka_unit_test(test_field_not_finite_stops_the_step),
+        cmocka_unit_test(test_params_refuse_infinite),
+        cmocka_unit_test(test_fill_refuses_bad_values),
+        cmocka_unit_test(test_deposit_refuses_bad_mass),
+        cmocka_unit_test(test_check_finite_covers_densities),
+        cmocka_unit_test(test_update_bulk_refuses_bad_dt),
+        cmocka_unit_test(test_phase_refusal_changes_nothing),
+        cmocka_unit_test(test_null_trips_assert),
     };
     return cmocka_run_group_tests(tests, NULL, NULL);
 }
