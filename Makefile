@@ -128,6 +128,8 @@ fuzz: $(FUZZERS)
 	done
 
 # ---- compile matrix ---------------------------------------------------------
+# The C++ unit at -O0 and -O2: some warnings (-Wmaybe-uninitialized) come
+# only from the optimiser
 CHECK_CCS ?= gcc clang
 check:
 	@set -e; mkdir -p $(BUILD)/check; for cc in $(CHECK_CCS); do \
@@ -142,9 +144,9 @@ check:
 	  echo "check: $$cc refuses IBM_MALLOC without IBM_FREE"; \
 	  if $$cc $(BASE) -DIBM_MALLOC=malloc -c tests/check/impl.c -o $(BUILD)/check/bad.o 2>/dev/null; then echo "IBM_MALLOC alone compiled"; exit 1; fi; \
 	done; \
-	for h in $(HEADERS); do echo "check: g++ -std=c++11 $$h"; \
-	  g++ -std=c++11 -Wall -Wextra -Werror -I. -DHEADER="\"$$h\"" -x c++ tests/check/cpp.cc -o $(BUILD)/check/cpp $(LDLIBS); ./$(BUILD)/check/cpp; \
-	done; echo "check: all passed"
+	for h in $(HEADERS); do for opt in -O0 -O2; do echo "check: g++ -std=c++11 $$opt $$h"; \
+	  g++ -std=c++11 $$opt -Wall -Wextra -Werror -I. -DHEADER="\"$$h\"" -x c++ tests/check/cpp.cc -o $(BUILD)/check/cpp $(LDLIBS); ./$(BUILD)/check/cpp; \
+	done; done; echo "check: all passed"
 
 install:
 	install -d $(DESTDIR)$(PREFIX)/include $(DESTDIR)$(PREFIX)/lib/pkgconfig

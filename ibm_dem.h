@@ -654,7 +654,21 @@ IBM_API ibm_result ibm_dem_snapshot(void *dem, ibm_snapshot *s);
    IBM_DEM_NO_AVX512 disables them */
 #if (defined(__GNUC__) || defined(__clang__)) && defined(__x86_64__) && !defined(IBM_DEM_NO_AVX) && !defined(IBM_DEM_NO_AVX512)
 #define IBM__DEM_HAVE_AVX512 1
+/* GCC before 13 defines _mm512_undefined_pd() and its kind, which many
+   AVX-512 intrinsics use for their unused merge operand, as "__m512d __Y =
+   __Y;": C takes the self-initialisation as "no warning wanted", C++ does
+   not, so g++ -O2 -Wall warned (-Wmaybe-uninitialized) at every intrinsic
+   inlined here (about 1500; GCC PR 105593). The warnings are located in
+   the intrinsics' header, so silencing them for its lines alone covers
+   them and nothing of this file's own code; it does not change the code. */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #include <immintrin.h>
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
 #endif
 /* list entries past the last one that the scans may write (and drop) */
 #define IBM__DEM_NB_SLACK 8
