@@ -26,7 +26,7 @@ all: $(EXAMPLES) $(BENCHES)
 help:
 	@echo "make run       build and run the main job"
 	@echo "make test      build and run every cmocka test (installs libcmocka-dev when root)"
-	@echo "make check     compile matrix: gcc, clang, split units, IBM_STATIC, C++"
+	@echo "make check     compile matrix: gcc, clang, split units, IBM_STATIC, C++ at -O0 and -O2, a link without libgcc"
 	@echo "make sanitize  the test suite under ASan + UBSan"
 	@echo "make valgrind  the test suite under valgrind memcheck"
 	@echo "make bench     build and run the benchmarks (print tables)"
@@ -141,6 +141,8 @@ check:
 	  $$cc $(BASE) -Werror -O1 tests/check/decl.c tests/check/impl.c -o $(BUILD)/check/split_$$cc $(LDLIBS); ./$(BUILD)/check/split_$$cc; \
 	  echo "check: $$cc IBM_STATIC in two units of one program"; \
 	  $$cc $(BASE) -Werror -O1 tests/check/static_a.c tests/check/static_b.c -o $(BUILD)/check/static_$$cc $(LDLIBS); ./$(BUILD)/check/static_$$cc; \
+	  echo "check: $$cc links with libc and libm alone (-nodefaultlibs -lc -lm: no libgcc)"; \
+	  $$cc $(BASE) -Werror -O1 tests/check/nolibgcc.c -o $(BUILD)/check/nolibgcc_$$cc -nodefaultlibs -lc -lm; ./$(BUILD)/check/nolibgcc_$$cc; \
 	  echo "check: $$cc refuses IBM_MALLOC without IBM_FREE"; \
 	  if $$cc $(BASE) -DIBM_MALLOC=malloc -c tests/check/impl.c -o $(BUILD)/check/bad.o 2>/dev/null; then echo "IBM_MALLOC alone compiled"; exit 1; fi; \
 	done; \

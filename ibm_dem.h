@@ -272,8 +272,9 @@
        reach (ibm_dem.trim; the same list from fewer candidates), and a
        Verlet list rebuilt only when some agent has moved more than skin / 2
        since the last build. Every sort_every builds (and at the first build
-       of each call) the pool is re-ordered by cell with ibm_pool_permute, so
-       INDICES CHANGE inside every call; ids do not.
+       of each call) the pool is re-ordered by cell with ibm_pool_permute
+       (once that build's list is complete: a build that fails leaves the
+       order), so INDICES CHANGE inside every call; ids do not.
 
    CLUSTERS AND DETACHMENT
        Agents are linked by contacts (d < R (1 + link_slack)), EPS bonds
@@ -292,7 +293,8 @@
        (an agent whose parent was detached counts as detached too).
 
    MEMORY
-       All capacities are fixed at init: agents (capacity, at most 2^28),
+       All capacities are fixed at init: agents (capacity, at most 2^28: a
+       list entry holds the slot in 28 bits),
        neighbour-list entries (max_neighbors, default 32 per agent), cells
        (max_cells, default 2 per agent + 4096; cells grow beyond the range
        when the box would need more). ibm_dem_mem_size() then ibm_dem_init()
@@ -307,16 +309,30 @@
        IBM_ERR_INVALID for a bad parameter (the message names the value and
        the limit; nothing changes), IBM_ERR_UNSTABLE for a dt above the guard,
        IBM_ERR_CAPACITY when the pool holds more agents than capacity or the
-       neighbour list needs more than max_neighbors entries (the step stops
-       after its drift, which is undone to round-off), IBM_ERR_NOT_FINITE
-       when a position becomes NaN/Inf.
+       neighbour list needs more than max_neighbors entries (a build sorts
+       the pool only once its list is built, so a call whose first build
+       fails leaves the pool as it was; a later step stops after its drift,
+       which is undone to round-off), IBM_ERR_NOT_FINITE when a position
+       becomes NaN/Inf: the call's state is dropped, never written to the
+       pool, which is then as before the call (every byte, and the dem clock)
+       unless the call wrote it back on its way (a sort, a cluster check, a
+       leaver: it keeps the last of those, a finite state). Two agents at one
+       centre (d = 0: their force has no direction) make ibm_dem_steps,
+       _relax and _implicit_steps return IBM_ERR_INVALID naming both, before
+       any step and with the pool as it was; ibm_dem_forces leaves the pair
+       out of the forces and warns. (Found from the first evaluation's
+       virial, which the NaN reaches, so at no cost in the kernels; with
+       limit_damping and neither EPS nor tangential damping the pair's force
+       comes out 0, not NaN, and such a pool is not refused.) A failed
+       ibm_dem_phase leaves the dem clock where it was.
 
    THREADS AND DETERMINISM
        Serial. A dem object must not be used by two threads at once; separate
        dem objects on separate pools may run in parallel. The two-lane SSE2
        pair kernel (Hookean, with or without EPS) and the list build are
        also compiled in AVX encoding and chosen at run time where the CPU has
-       AVX (GCC/clang on x86-64; IBM_DEM_NO_AVX turns it off), and where it
+       AVX (GCC/clang on x86-64, by cpuid and xgetbv in the header: no
+       library beyond libc and libm; IBM_DEM_NO_AVX turns it off), and where it
        has AVX-512 the pair kernel runs eight list entries at a time, the
        Verlet pass eight agents and the list scans eight candidates
        (IBM_DEM_NO_AVX512 turns them off; ibm_dem.simd shows the choice);
@@ -474,7 +490,7 @@ typedef struct ibm_dem {
     int eps_group;
     int simd;                 /* 0 scalar pair kernel, 1 SSE2, 2 SSE2 in AVX encoding (and the list build), 3 as 2 with
                                  the AVX-512 kernels (pair kernel, Verlet pass, list scans); chosen at create by the CPU
-                                 (all give the same bits) */
+                                 (cpuid and xgetbv); may be lowered after create (all give the same bits) */
     int prefetch;             /* 1: the pair kernels prefetch the slots ahead (a hint: the same bits) */
     int trim;                 /* the list build trims the columns of dense cells to each agent's reach (the same list):
                                  1 where the columns are long (default), 2 everywhere, 0 nowhere */
@@ -494,6 +510,10 @@ typedef struct ibm_dem {
     bool bed_on;              /* a call under flow with anchor_height > 0: the bed below it is held and attached */
     uint64_t steps_total, list_builds_total;
     size_t detachments_total;
+    uint64_t writebacks;      /* write-backs of the packed state into the pool: a call that fails on NaN/Inf with none
+                                 since its start restores the pool as it was (else the pool keeps the last one) */
+    double wb_time;           /* the dem clock and step count at the last write-back */
+    uint64_t wb_steps;
     /* state of the current list */
     size_t n;                 /* agents the list was built for */
     size_t n_pairs;           /* entries in the list */
@@ -568,8 +588,11 @@ IBM_API ibm_result ibm_dem_check_dt(const ibm_dem *dem, const ibm_pool *pool);
 
 /* ---- 5-7. Stepping ------------------------------------------------------------ */
 
-/* Forces of the current state into pool->fx.. (builds the list; may re-sort
-   the pool). Sets dem->virial and dem->contacts. */
+/* Forces of the current state into pool->fx.. (builds the list; does not
+   re-sort the pool). Sets dem->virial and dem->contacts. Two agents at one
+   centre: their pair is left out (it has no direction) and named in a
+   warning; forces that are not finite otherwise: IBM_ERR_NOT_FINITE, the
+   pool unchanged. */
 IBM_API ibm_result ibm_dem_forces(ibm_dem *dem, ibm_pool *pool);
 /* n velocity-Verlet steps. report may be NULL. */
 IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report);
@@ -581,7 +604,8 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
    max_steps iterations short of qs_force_tol. */
 IBM_API ibm_result ibm_dem_implicit_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report);
 /* Scheduler phase (user = the ibm_dem): sets the dem clock to the world's
-   time if it is behind, then ibm_dem_relax on w->pool. */
+   time if it is behind, then ibm_dem_relax on w->pool; if that fails the
+   clock is put back. */
 IBM_API ibm_result ibm_dem_phase(ibm_world *w, void *user);
 /* Growth-induced pressure of the last force evaluation (Pa). */
 IBM_API double ibm_dem_pressure(const ibm_dem *dem);
@@ -669,6 +693,9 @@ IBM_API ibm_result ibm_dem_snapshot(void *dem, ibm_snapshot *s);
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC diagnostic pop
 #endif
+#endif
+#if defined(IBM__DEM_HAVE_AVX) || defined(IBM__DEM_HAVE_AVX512)
+#include <cpuid.h>   /* GCC's and clang's: inline functions and macros, no library */
 #endif
 /* list entries past the last one that the scans may write (and drop) */
 #define IBM__DEM_NB_SLACK 8
@@ -857,8 +884,10 @@ static bool ibm__dem_finite_pos(double v) { return v == v && v - v == 0; }
 
 static ibm_result ibm__dem_check_desc(const ibm_dem_desc *d, const ibm_logger *log)
 {
-    if (d->capacity == 0 || d->capacity > (size_t)IBM__DEM_JMASK) {
-        ibm_log(log, IBM_LOG_ERROR, "dem: capacity %zu must be in 1..%zu", d->capacity, (size_t)IBM__DEM_JMASK);
+    /* a list entry holds the slot j < capacity in its low 28 bits (IBM__DEM_JMASK): slots 0..2^28 - 1 */
+    if (d->capacity == 0 || d->capacity > (size_t)IBM__DEM_JMASK + 1) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: capacity %zu must be in 1..%zu (2^28: a neighbour-list entry holds the agent's slot in 28 bits)",
+                d->capacity, (size_t)IBM__DEM_JMASK + 1);
         return IBM_ERR_INVALID;
     }
     if (ibm__dem_neighbors_of(d) > (size_t)0xFFFFFFF0u) {
@@ -888,6 +917,36 @@ static ibm_result ibm__dem_check_desc(const ibm_dem_desc *d, const ibm_logger *l
     }
     return ibm_dem_check_params(&d->params, log);
 }
+
+#if defined(IBM__DEM_HAVE_AVX) || defined(IBM__DEM_HAVE_AVX512)
+/* The SIMD level that the CPU and the OS allow, in the header alone:
+   __builtin_cpu_supports needs libgcc's __cpu_indicator_init, and the
+   library promises nothing beyond libc and libm. cpuid gives the features
+   (leaf 1 ecx: POPCNT bit 23, OSXSAVE 27, AVX 28; leaf 7 ebx: AVX512F 16,
+   AVX512VL 31), xgetbv(0) whether the OS saves their registers (XCR0 bits
+   1 and 2: SSE and AVX state; 5, 6 and 7 as well: AVX-512's opmask and
+   upper ZMM state), the tests libgcc makes. 1 SSE2 (x86-64 has it), 2 AVX,
+   3 AVX-512 F and VL with POPCNT. */
+static int ibm__dem_cpu_simd(void)
+{
+    unsigned int a, b, c, d, lo, hi, popcnt;
+    unsigned long long xcr0;
+    int level;
+    if (!__get_cpuid(1, &a, &b, &c, &d)) return 1;
+    popcnt = (c >> 23) & 1u;
+    if (!((c >> 27) & 1u) || !((c >> 28) & 1u)) return 1;   /* xgetbv needs OSXSAVE */
+    /* xgetbv with ecx = 0, as bytes: no -mxsave (the _xgetbv intrinsic's target) needed */
+    __asm__ __volatile__(".byte 0x0f, 0x01, 0xd0" : "=a"(lo), "=d"(hi) : "c"(0u));
+    xcr0 = ((unsigned long long)hi << 32) | lo;
+    if ((xcr0 & 0x6u) != 0x6u) return 1;
+    level = 2;
+    if (__get_cpuid_max(0, NULL) >= 7) {
+        __cpuid_count(7, 0, a, b, c, d);
+        if (((b >> 16) & 1u) && ((b >> 31) & 1u) && popcnt && (xcr0 & 0xE6u) == 0xE6u) level = 3;
+    }
+    return level;
+}
+#endif
 
 IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, ibm_dem *out)
 {
@@ -928,12 +987,16 @@ IBM_API ibm_result ibm_dem_init(const ibm_dem_desc *d, void *mem, size_t bytes, 
 #if defined(__SSE2__) || defined(_M_X64)
     out->simd = 1;
 #endif
+    /* the CPU's level (ibm__dem_cpu_simd), as far as this build has the kernels;
+       the caller may lower dem->simd after init (the same bits at every level) */
 #if defined(IBM__DEM_HAVE_AVX) || defined(IBM__DEM_HAVE_AVX512)
-    __builtin_cpu_init();
-    if (__builtin_cpu_supports("avx")) out->simd = 2;
-#endif
+    {
+        const int cpu = ibm__dem_cpu_simd();
+        if (cpu >= 2) out->simd = 2;
 #ifdef IBM__DEM_HAVE_AVX512
-    if (out->simd == 2 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("popcnt")) out->simd = 3;
+        if (cpu >= 3) out->simd = 3;
+#endif
+    }
 #endif
     return IBM_OK;
 }
@@ -1085,7 +1148,9 @@ IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logge
 
 IBM_API ibm_result ibm_dem_set_params(ibm_dem *dem, const ibm_dem_params *p)
 {
-    ibm_result r = ibm_dem_check_params(p, &dem->log);
+    ibm_result r;
+    IBM_ASSERT(dem && p);
+    r = ibm_dem_check_params(p, &dem->log);
     if (r != IBM_OK) return r;
     if (p->implicit_dt > 0 && dem->anchor_cap < dem->capacity) {
         ibm_log(&dem->log, IBM_LOG_ERROR, "dem: implicit_dt %g s set after create: the dem was created with implicit_dt 0, "
@@ -1115,6 +1180,15 @@ static bool ibm__dem_damped(const ibm_dem *dem)
     return dem->p.mu > 0 || dem->p.viscous > 0 || dem->p.max_disp > 0;
 }
 
+/* The guards need every dynamic mass m = mass + eps_mass > 0 and finite
+   (a NaN passed the minimum's comparisons unless it came first). */
+static ibm_result ibm__dem_bad_mass(const ibm_dem *dem, const ibm_pool *pool, size_t i)
+{
+    ibm_log(&dem->log, IBM_LOG_ERROR, "dem: agent %llu (index %zu) has mass %g kg + eps_mass %g kg = %g kg; the dynamic mass must be > 0 and finite",
+            (unsigned long long)pool->id[i], i, pool->mass[i], pool->eps_mass[i], pool->mass[i] + pool->eps_mass[i]);
+    return IBM_ERR_INVALID;
+}
+
 /* Overdamped: the dashpots act through the velocities of the last step,
    v = F / zeta, so each is a delayed feedback of gain m_eff gamma / zeta
    per step; below 1/2 it cannot amplify (for the paper's cells the gain is
@@ -1127,6 +1201,7 @@ static ibm_result ibm__dem_check_od(const ibm_dem *dem, const ibm_pool *pool)
         const double m = pool->mass[i] + pool->eps_mass[i];
         const double zeta = 6.0 * IBM__DEM_PI * dem->p.mu * pool->outer_radius[i] + dem->p.viscous;
         const double gain = m * (dem->p.gamma_n + dem->p.gamma_t) / zeta;
+        if (!(m > 0) || !ibm__dem_finite_pos(m)) return ibm__dem_bad_mass(dem, pool, i);
         if (!(gain < 0.5)) {
             ibm_log(&dem->log, IBM_LOG_ERROR,
                     "dem: overdamped dynamics needs m (gamma_n + gamma_t) / zeta < 0.5, but agent %llu has %g "
@@ -1144,17 +1219,15 @@ IBM_API ibm_result ibm_dem_check_dt(const ibm_dem *dem, const ibm_pool *pool)
     double mmin = 0, tc;
     double qmax = 0;
     size_t iq = 0;
+    IBM_ASSERT(dem && pool);
     if (dem->p.overdamped) return ibm__dem_check_od(dem, pool);
     if (pool->count == 0) return IBM_OK;
     for (i = 0; i < pool->count; i++) {
         double m = pool->mass[i] + pool->eps_mass[i];
         double me = pool->eps_mass[i] + (pool->group[i] == dem->eps_group ? pool->mass[i] : 0);
+        if (!(m > 0) || !ibm__dem_finite_pos(m)) return ibm__dem_bad_mass(dem, pool, i);
         if (i == 0 || m < mmin) mmin = m;
-        if (m > 0 && me / m > qmax) { qmax = me / m; iq = i; }
-    }
-    if (!(mmin > 0)) {
-        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: an agent has mass %g kg; masses must be > 0", mmin);
-        return IBM_ERR_INVALID;
+        if (me / m > qmax) { qmax = me / m; iq = i; }
     }
     /* Drag and dashpots do not save velocity Verlet from a spring it cannot
        follow: a pair of frequency omega diverges for omega dt >= 2, whatever
@@ -1271,6 +1344,20 @@ static void ibm__dem_writeback(ibm_dem *dem, ibm_pool *pool)
         pool->vx[i] = P[4]; pool->vy[i] = P[5]; pool->vz[i] = P[6];
         pool->fx[i] = F[0]; pool->fy[i] = F[1]; pool->fz[i] = F[2];
     }
+    dem->writebacks++;
+    dem->wb_time = dem->time;
+    dem->wb_steps = dem->steps_total;
+}
+
+/* Drops the packed state without writing it back: the pool is the state
+   again (a failed call that must not leave NaN, or half a build, in it). */
+static void ibm__dem_discard(ibm_dem *dem)
+{
+    dem->packed = false;
+    dem->nb_slot = false;
+    dem->list_valid = false;
+    dem->walls_due = false;
+    dem->bound_due = false;
 }
 
 /* a[] from slot order to pool order (to != 0) or back, through P2 */
@@ -1549,6 +1636,15 @@ static ibm_result ibm__dem_sort(ibm_dem *dem, ibm_pool *pool)
     for (i = 0; i < n; i++) ta[i] = dem->held[dem->order[i]];
     memcpy(dem->held, ta, n);
     return IBM_OK;
+}
+
+/* Undoes the last sort (dem->order): the pool and the per-agent data back
+   in the order they had, through ord (free: the list is dropped first). */
+static void ibm__dem_unsort(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t i, n = pool->count;
+    for (i = 0; i < n; i++) dem->ord[dem->order[i]] = (uint32_t)i;
+    (void)ibm__dem_sort(dem, pool);   /* a permutation: cannot be refused */
 }
 
 #if defined(__SSE2__) || defined(_M_X64)
@@ -1891,6 +1987,8 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
 #ifdef IBM__DEM_HAVE_AVX512
     ibm__dem_sbuf sb;
 #endif
+    /* the pool holds the state (a call's first build): the sort below need not write it back */
+    const bool pool_current = !dem->packed;
     if (!dem->packed) { dem->list_valid = false; ibm__dem_pack(dem, pool); }
     if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k] = ibm__dem_wrap(dem->P[8 * k], dem->lx);
     if (dem->by == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k + 1] = ibm__dem_wrap(dem->P[8 * k + 1], dem->ly);
@@ -1901,17 +1999,6 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
     }
     m = dem->cell_m;
     ibm__dem_bin(dem, pool);
-    if (sort) {
-        ibm_result rs;
-        ibm__dem_writeback(dem, pool);
-        rs = ibm__dem_sort(dem, pool);
-        if (rs != IBM_OK) return rs;
-        dem->list_valid = false;
-        dem->nb_slot = false;
-        ibm__dem_pack(dem, pool);
-        ibm__dem_bin(dem, pool);
-        dem->builds_since_sort = 0;
-    }
     {
         /* the state into list order: slot p takes pool agent ord[p] (the F
            copy goes through P2 after the swap, which is free again) */
@@ -2134,6 +2221,23 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
     dem->zahead = zahead;
     dem->zreach = zreach;
     dem->n = n;
+    if (sort) {
+        /* The pool into the cell order, now that the list is built: a build
+           that fails (the list's capacity, above) leaves the pool in the
+           order it had. The slots are the same either way (slot p is the
+           p-th agent in cell order, and within a cell the agents keep their
+           pool order, so sorting first would give the same slots, list and
+           bits): only the pool indices change, to pidx[p] = p. At a call's
+           first build the pool holds the state (but wrapped positions), so
+           it is not written back here: a call refused after this build
+           finds the pool's values as they were (ibm__dem_unsort). */
+        ibm_result rs;
+        if (!pool_current) ibm__dem_writeback(dem, pool);
+        rs = ibm__dem_sort(dem, pool);   /* x0 is its scratch: filled below */
+        if (rs != IBM_OK) { dem->list_valid = false; return rs; }
+        for (k = 0; k < n; k++) { dem->pidx[k] = (uint32_t)k; dem->inv[k] = (uint32_t)k; dem->ord[k] = (uint32_t)k; }
+        dem->builds_since_sort = 0;
+    }
     for (k = 0; k < n; k++) { dem->x0[k] = P[8 * k]; dem->y0[k] = P[8 * k + 1]; dem->z0[k] = P[8 * k + 2]; }
     dem->list_valid = true;
     dem->nb_slot = true;
@@ -2228,8 +2332,12 @@ IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size
 /* The pair loop, specialised at compile time on the switched-on terms
    (called with constant flags from the dispatcher below, so each variant is
    a loop without the terms it does not need). */
+/* SAFE (only ibm__dem_eval_safe; 0 everywhere else, so compiled out):
+   pairs at one centre (d = 0, whose force has no direction: 0 / 0 in every
+   kernel) are left out. */
 IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
-                                    const int HERTZ, const int CLAMP, const int TANG, const int EPS, const int VIR)
+                                    const int HERTZ, const int CLAMP, const int TANG, const int EPS, const int VIR,
+                                    const int SAFE)
 {
     const ibm_real *P = dem->P, *G = dem->G;
     ibm_real *F = dem->F;
@@ -2256,6 +2364,7 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
             ibm_real delx = xi - Pj[0], dely = yi - Pj[1], delz = zi - Pj[2], rsq, R, ccel, fxx, fyy, fzz;
             if (code != IBM__DEM_NOSHIFT) { delx += shx[code]; dely += shy[code]; }
             rsq = delx * delx + dely * dely + delz * delz;
+            if (SAFE && rsq == 0) continue;
             R = ri + Pj[3];
             {
                 /* Branch-free over the list: a pair out of contact gets the
@@ -2710,7 +2819,7 @@ __attribute__((target("avx512f,avx512vl"))) static void ibm__dem_pairs512(ibm_de
 #undef IBM__DEM_VCASE
 #endif
 
-#define IBM__DEM_CASE(m) case m: ibm__dem_pairs(dem, s, (m) & 1, ((m) >> 1) & 1, ((m) >> 2) & 1, ((m) >> 3) & 1, ((m) >> 4) & 1); break;
+#define IBM__DEM_CASE(m) case m: ibm__dem_pairs(dem, s, (m) & 1, ((m) >> 1) & 1, ((m) >> 2) & 1, ((m) >> 3) & 1, ((m) >> 4) & 1, 0); break;
 static void ibm__dem_pairs_dispatch(ibm_dem *dem, ibm__dem_sums *s, int flags)
 {
 #ifdef IBM__DEM_HAVE_SSE2
@@ -2826,6 +2935,46 @@ static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
     if (virial) ibm__dem_walls(dem, n, &s, dem->inv);
     else dem->walls_due = dem->substratum || dem->top_wall > 0;
     if (virial) { dem->virial = s.virial; dem->contacts = s.contacts; }
+}
+
+/* Two agents at one centre: their contact force has no direction, and
+   every kernel computes it as 0 / 0 = NaN (the Hookean SSE2 kernel's step
+   bound flags it as bound_bad). No kernel tests for it (it would cost
+   every pair): an evaluation with the virial shows it for free, the NaN
+   reaching the virial sum, and the pair is then looked for here (packed
+   state, a fresh list in slots): the first such listed pair, as slots. */
+static bool ibm__dem_find_coincident(const ibm_dem *dem, size_t *ka, size_t *kb)
+{
+    ibm_real shx[9], shy[9];
+    size_t k;
+    IBM_ASSERT(dem->packed && dem->nb_slot && dem->list_valid);
+    ibm__dem_shifts(dem, shx, shy);
+    for (k = 0; k < dem->n; k++) {
+        const ibm_real *Pi = dem->P + 8 * k;
+        uint32_t e;
+        for (e = dem->nb_start[k]; e < dem->nb_start[k + 1]; e++) {
+            /* the kernels' d^2, the same operations */
+            const uint32_t w = dem->nb[e], j = w & IBM__DEM_JMASK, code = w >> 28;
+            const ibm_real *Pj = dem->P + 8 * (size_t)j;
+            ibm_real dx = Pi[0] - Pj[0], dy = Pi[1] - Pj[1], dz = Pi[2] - Pj[2];
+            if (code != IBM__DEM_NOSHIFT) { dx += shx[code]; dy += shy[code]; }
+            if (dx * dx + dy * dy + dz * dz == 0) { *ka = k; *kb = j; return true; }
+        }
+    }
+    return false;
+}
+
+/* The forces again without the pairs at one centre (the scalar kernel,
+   whose other pairs' bits are those of every kernel), the walls and the
+   virial; the step bound of the evaluation before stays. */
+static void ibm__dem_eval_safe(ibm_dem *dem, size_t n)
+{
+    ibm__dem_sums s;
+    s.virial = 0; s.contacts = 0; s.bound_bad = 0;
+    ibm__dem_pairs(dem, &s, dem->p.hertz, dem->p.limit_damping, dem->p.gamma_t > 0, dem->p.k_eps > 0, 1, 1);
+    ibm__dem_walls(dem, n, &s, dem->inv);
+    dem->virial = s.virial;
+    dem->contacts = s.contacts;
 }
 
 /* ---- 7. Integration, relaxation, the phase ----------------------------------- */
@@ -3614,7 +3763,42 @@ typedef struct ibm__dem_call {
     ibm__dem_fire *fire;     /* FIRE's state when relax minimises (else NULL) */
     uint64_t builds0;
     size_t det0;
+    /* to refuse a call with the pool as it was: */
+    uint64_t wb0;            /* dem->writebacks at the start */
+    double time0;            /* the clock and step count at the start */
+    uint64_t steps0;
+    bool sorted;             /* the first build sorted the pool (without writing it back) */
+    bool dropped;            /* the call failed on NaN/Inf: its packed state was dropped, not written back */
 } ibm__dem_call;
+
+/* A call that failed on NaN/Inf: the packed state is dropped, never written
+   back. With no write-back since the call's start the pool holds its state
+   at the start, in the first build's order, which is undone: the pool, the
+   clock and the step count are as before the call (the report's steps 0).
+   Otherwise (a cluster check, a leaver or a later sort wrote the pool
+   during the call) the pool keeps its last write-back, a finite state from
+   within the call, and the clock and count go back to theirs. Says which,
+   after what (a message naming NaN/Inf). */
+static void ibm__dem_drop(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, const char *what)
+{
+    ibm__dem_discard(dem);
+    call->pending = false;
+    call->dropped = true;
+    if (dem->writebacks == call->wb0) {
+        if (call->sorted) ibm__dem_unsort(dem, pool);
+        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: %s; the pool is as before the call (positions, velocities, forces, order), "
+                "and so is the dem clock", what);
+        dem->time = call->time0;
+        dem->steps_total = call->steps0;
+        call->rep.steps = 0;
+    } else {
+        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: %s; the pool keeps its last write-back of the call (after %llu of its steps), "
+                "and the dem clock its time then", what, (unsigned long long)(dem->wb_steps - call->steps0));
+        dem->time = dem->wb_time;
+        dem->steps_total = dem->wb_steps;
+        call->rep.steps = dem->wb_steps - call->steps0;
+    }
+}
 
 static ibm_result ibm__dem_detect(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, bool uf_ready);
 static ibm_result ibm__dem_restore_detached(ibm_dem *dem, ibm_pool *pool, bool uf_ready);
@@ -3632,22 +3816,53 @@ static bool ibm__dem_detecting(const ibm_dem *dem)
 static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call)
 {
     ibm_result r;
+    double vir0;
+    size_t con0;
     memset(call, 0, sizeof *call);
     call->builds0 = dem->list_builds_total;
     call->det0 = dem->detachments_total;
+    call->time0 = dem->time;
+    call->steps0 = dem->steps_total;
     r = ibm__dem_validate_pool(dem, pool);
     if (r != IBM_OK) return r;
     r = ibm_dem_check_dt(dem, pool);
     if (r != IBM_OK) return r;
+    ibm__dem_discard(dem);      /* between calls the pool is the state */
     ibm__dem_agent_data(dem, pool);
     /* under flow, the bed below anchor_height is held for the call (before the build packs it) */
     dem->bed_on = dem->substratum && dem->p.anchor_height > 0 && dem->p.shear_rate != 0;
     if (dem->bed_on) ibm__dem_hold_bed(dem, pool);
     dem->dt_step = dem->p.dt;   /* the overdamped step comes from each list build */
-    dem->list_valid = false;
+    call->wb0 = dem->writebacks;
     r = ibm__dem_build(dem, pool, dem->p.sort_every > 0);
-    if (r != IBM_OK) return r;
+    if (r != IBM_OK) {          /* the pool is untouched (a build sorts it only once the list is built) */
+        ibm__dem_discard(dem);
+        dem->bed_on = false;
+        return r;
+    }
+    call->sorted = dem->p.sort_every > 0;
+    vir0 = dem->virial; con0 = dem->contacts;
     ibm__dem_eval(dem, pool, true);
+    if (!ibm__dem_finite_pos(dem->virial)) {
+        /* refused before any step, the pool as it was */
+        size_t ka, kb;
+        if (ibm__dem_find_coincident(dem, &ka, &kb)) {
+            const ibm_real *P = dem->P + 8 * ka;
+            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: agents %llu and %llu have the same centre (%g, %g, %g) m: the force between "
+                    "them has no direction; move one of them (nothing was stepped, the pool is as it was)",
+                    (unsigned long long)pool->id[dem->pidx[ka]], (unsigned long long)pool->id[dem->pidx[kb]], P[0], P[1], P[2]);
+            r = IBM_ERR_INVALID;
+        } else {
+            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the forces of the pool are not finite (NaN/Inf; virial %g) before any step "
+                    "(nothing was stepped, the pool is as it was)", dem->virial);
+            r = IBM_ERR_NOT_FINITE;
+        }
+        ibm__dem_discard(dem);
+        if (call->sorted) ibm__dem_unsort(dem, pool);
+        dem->virial = vir0; dem->contacts = con0;
+        dem->bed_on = false;
+        return r;
+    }
     if (ibm__dem_detecting(dem)) {
         ibm__dem_components_packed(dem);   /* the fresh list, in slots */
         ibm__dem_unpack(dem, pool);
@@ -3659,6 +3874,13 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
 
 static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_dem_report *report)
 {
+    if (call->dropped) {        /* the pool is as ibm__dem_drop left it: nothing more is written */
+        call->rep.list_builds = dem->list_builds_total - call->builds0;
+        call->rep.detachments = dem->detachments_total - call->det0;
+        if (report) *report = call->rep;
+        dem->bed_on = false;
+        return;
+    }
     if (call->pending) {
         if (!dem->packed) ibm__dem_pack(dem, pool);
         if (call->fire && !dem->p.overdamped) {
@@ -3707,6 +3929,12 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
     call->rep.left += left;
     if (moved || !dem->list_valid || dem->n != pool->count)
         r = ibm__dem_build(dem, pool, dem->p.sort_every > 0 && dem->builds_since_sort >= dem->p.sort_every);
+    if (r == IBM_ERR_NOT_FINITE) {   /* the build's bounding box: a position is NaN/Inf, the drift cannot be undone */
+        char what[64];
+        ibm_format(what, sizeof what, "a position became NaN/Inf at step %llu", (unsigned long long)dem->steps_total);
+        ibm__dem_drop(dem, pool, call, what);
+        return r;
+    }
     if (r != IBM_OK) {
         if (call->fire) ibm__dem_fire_undo(dem, pool, call->fire); else ibm__dem_undo(dem, pool);
         return r;
@@ -3715,8 +3943,10 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
     call->pending = true;
     if (pool->count && !ibm__dem_finite_pos(dem->P[8 * (size_t)dem->inv[0]] + dem->P[8 * (size_t)dem->inv[pool->count - 1] + 1] +
                                             dem->P[8 * (size_t)dem->inv[pool->count / 2] + 2])) {
-        ibm_log(&dem->log, IBM_LOG_ERROR, "dem: positions became NaN/Inf at step %llu (dt %g s too large?)",
-                (unsigned long long)dem->steps_total, dem->dt_step);
+        char what[96];
+        ibm_format(what, sizeof what, "positions became NaN/Inf at step %llu (dt %g s too large?)",
+                   (unsigned long long)dem->steps_total, dem->dt_step);
+        ibm__dem_drop(dem, pool, call, what);
         return IBM_ERR_NOT_FINITE;
     }
     if (!call->fire && !dem->descent_on) dem->time += dem->dt_step;   /* FIRE's and the descent's time are fictitious */
@@ -3732,15 +3962,41 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
 IBM_API ibm_result ibm_dem_forces(ibm_dem *dem, ibm_pool *pool)
 {
     ibm_result r;
+    double vir0;
+    size_t con0;
     IBM_ASSERT(dem && pool);
     r = ibm__dem_validate_pool(dem, pool);
     if (r != IBM_OK) return r;
+    ibm__dem_discard(dem);      /* between calls the pool is the state */
     ibm__dem_agent_data(dem, pool);
-    dem->list_valid = false;
     r = ibm__dem_build(dem, pool, false);
-    if (r == IBM_OK) ibm__dem_eval(dem, pool, true);
+    if (r != IBM_OK) { ibm__dem_discard(dem); return r; }   /* the pool untouched */
+    vir0 = dem->virial; con0 = dem->contacts;
+    ibm__dem_eval(dem, pool, true);
+    if (!ibm__dem_finite_pos(dem->virial)) {
+        /* Two agents at one centre: their force has no direction. The
+           forces are those of every other pair (the pair left out; the
+           step bound keeps its "no finite bound" for it), and the pair is
+           named; the calls that step refuse such a pool. Anything else
+           that is not finite: refused, the pool as it was. */
+        size_t ka, kb;
+        if (ibm__dem_find_coincident(dem, &ka, &kb)) {
+            const ibm_real *P = dem->P + 8 * ka;
+            ibm_log(&dem->log, IBM_LOG_WARN, "dem: agents %llu and %llu have the same centre (%g, %g, %g) m: the force between "
+                    "them has no direction and is left out of their forces (ibm_dem_steps and ibm_dem_relax refuse this pool)",
+                    (unsigned long long)pool->id[dem->pidx[ka]], (unsigned long long)pool->id[dem->pidx[kb]], P[0], P[1], P[2]);
+            ibm__dem_eval_safe(dem, pool->count);
+        }
+        if (!ibm__dem_finite_pos(dem->virial)) {
+            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the forces of the pool are not finite (NaN/Inf; virial %g); the pool is as it was",
+                    dem->virial);
+            ibm__dem_discard(dem);
+            dem->virial = vir0; dem->contacts = con0;
+            return IBM_ERR_NOT_FINITE;
+        }
+    }
     ibm__dem_unpack(dem, pool);
-    return r;
+    return IBM_OK;
 }
 
 IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report)
@@ -4002,9 +4258,12 @@ IBM_API ibm_result ibm_dem_phase(ibm_world *w, void *user)
     ibm_dem *dem = (ibm_dem *)user;
     ibm_dem_report rep;
     ibm_result r;
+    double t0;
     IBM_ASSERT(w && dem);
+    t0 = dem->time;
     if (dem->time < w->time) dem->time = w->time;
     r = ibm_dem_relax(dem, &w->pool, &rep);
+    if (r != IBM_OK) dem->time = t0;   /* a failed phase does not move the clock */
     if (r == IBM_OK && rep.stop == IBM_DEM_STEP_CAP)
         ibm_log(&w->log, IBM_LOG_WARN, "mechanics: step cap %llu reached at pressure %g Pa (tolerance %g Pa)",
                 (unsigned long long)dem->p.max_steps, rep.pressure, dem->p.pressure_tol);

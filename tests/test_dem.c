@@ -12,6 +12,10 @@
 #include <string.h>
 #include <stdio.h>
 
+/* cmocka's assert, so that a NULL the API must refuse can be tested
+   (expect_assert_failure); an assertion that fails unexpectedly still fails
+   its test */
+#define IBM_ASSERT(c) mock_assert(!!(c), #c, __FILE__, __LINE__)
 #define IBM_IMPLEMENTATION
 #include "ibm.h"
 #include "ibm_dem.h"
@@ -2940,6 +2944,359 @@ static void test_snapshot_dem_too_small(void **state)
     ibm_world_destroy(w1); ibm_world_destroy(w2);
 }
 
+
+/* ---- refusals that change nothing ------------------------------------------------ */
+
+/* Every array of the pool's agents, in order, as bytes: a refused call must
+   change none of them (the order included: ids at the same indices). */
+static unsigned char *pool_state(const ibm_pool *p, size_t *len)
+{
+    const ibm_real *r[13];
+    const size_t n = p->count, ns = (size_t)p->n_solutes;
+    unsigned char *b;
+    size_t k, o = 0;
+    r[0] = p->x; r[1] = p->y; r[2] = p->z; r[3] = p->vx; r[4] = p->vy; r[5] = p->vz;
+    r[6] = p->fx; r[7] = p->fy; r[8] = p->fz; r[9] = p->mass; r[10] = p->radius; r[11] = p->outer_radius; r[12] = p->eps_mass;
+    *len = sizeof n + n * (13 * sizeof(ibm_real) + 2 * sizeof(uint64_t) + sizeof(int32_t) + ns * sizeof(ibm_real));
+    b = (unsigned char *)malloc(*len);
+    assert_non_null(b);
+    memcpy(b, &n, sizeof n); o += sizeof n;
+    for (k = 0; k < 13; k++) { memcpy(b + o, r[k], n * sizeof(ibm_real)); o += n * sizeof(ibm_real); }
+    memcpy(b + o, p->id, n * sizeof(uint64_t)); o += n * sizeof(uint64_t);
+    memcpy(b + o, p->parent, n * sizeof(uint64_t)); o += n * sizeof(uint64_t);
+    memcpy(b + o, p->group, n * sizeof(int32_t)); o += n * sizeof(int32_t);
+    if (ns) memcpy(b + o, p->conc, n * ns * sizeof(ibm_real));
+    return b;
+}
+
+static void assert_pool_state(const ibm_pool *p, unsigned char *before, size_t len)
+{
+    size_t l2;
+    unsigned char *now = pool_state(p, &l2);
+    assert_int_equal(len, l2);
+    assert_memory_equal(before, now, len);
+    free(now);
+    free(before);
+}
+
+static bool pool_all_finite(const ibm_pool *p)
+{
+    return ibm_all_finite(p->x, p->count) && ibm_all_finite(p->y, p->count) && ibm_all_finite(p->z, p->count) &&
+           ibm_all_finite(p->vx, p->count) && ibm_all_finite(p->vy, p->count) && ibm_all_finite(p->vz, p->count) &&
+           ibm_all_finite(p->fx, p->count) && ibm_all_finite(p->fy, p->count) && ibm_all_finite(p->fz, p->count);
+}
+
+/* The time-step guard checks every agent's dynamic mass: a NaN, infinite,
+   zero or negative one is refused and named wherever it is in the pool
+   (a NaN passed the minimum's comparisons unless it came first), for
+   Verlet and for overdamped dynamics (whose gain test let it through as
+   IBM_ERR_UNSTABLE). NULL trips IBM_ASSERT. */
+static void check_dt_bad_mass(bool overdamped)
+{
+    const double bad[4] = { NAN, INFINITY, 0.0, -1.0 };
+    tpool *t = tpool_new(8);
+    ibm_dem_desc d = reduced_desc(8, 10, 10);
+    ibm_dem *dem = NULL;
+    logbuf lb;
+    size_t at[2] = { 0, 2 }, a;
+    int b;
+    memset(&lb, 0, sizeof lb);
+    d.logger.fn = log_keep; d.logger.user = &lb;
+    d.params.overdamped = overdamped;
+    d.params.viscous = 100;     /* overdamped: m gamma_n / zeta = (pi / 6) 50 / 100 = 0.26 < 0.5 */
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    for (a = 0; a < 4; a++) add_sphere(&t->p, 2 + 1.5 * (double)a, 5, 2, 0.5, PI / 6, 0);
+    assert_int_equal(ibm_dem_check_dt(dem, &t->p), IBM_OK);
+    for (a = 0; a < 2; a++)
+        for (b = 0; b < 4; b++) {
+            const double keep = t->p.mass[at[a]];
+            char want[64];
+            t->p.mass[at[a]] = bad[b];
+            lb.last[0] = 0;
+            assert_int_equal(ibm_dem_check_dt(dem, &t->p), IBM_ERR_INVALID);
+            ibm_format(want, sizeof want, "agent %llu (index %zu) has mass", (unsigned long long)t->p.id[at[a]], at[a]);
+            if (!strstr(lb.last, want)) fail_msg("want \"%s\" in \"%s\"", want, lb.last);
+            t->p.mass[at[a]] = keep;
+        }
+    assert_int_equal(ibm_dem_check_dt(dem, &t->p), IBM_OK);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+static void test_check_dt_refuses_bad_mass(void **state)
+{
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    (void)state;
+    check_dt_bad_mass(false);
+    check_dt_bad_mass(true);
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    expect_assert_failure(ibm_dem_check_dt(NULL, &t->p));
+    expect_assert_failure(ibm_dem_check_dt(dem, NULL));
+    expect_assert_failure(ibm_dem_set_params(NULL, &d.params));
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* Capacity: a list entry holds the agent's slot in its low 28 bits
+   (IBM__DEM_JMASK), so slots 0 .. 2^28 - 1 fit and a capacity of 2^28, as
+   the docs say, is valid (it was refused): the desc passes and only the
+   memory is missing; 2^28 + 1 is refused, naming the limit. */
+static void test_capacity_up_to_2_28(void **state)
+{
+    ibm_dem_desc d = ibm_dem_default_desc();
+    ibm_dem dem;
+    logbuf lb;
+    (void)state;
+    assert_true((size_t)IBM__DEM_JMASK + 1 == (size_t)1 << 28);
+    memset(&lb, 0, sizeof lb);
+    d.logger.fn = log_keep; d.logger.user = &lb;
+    d.lx = d.ly = 1e-4;
+    d.capacity = (size_t)1 << 28;
+    d.max_neighbors = 0xFFFFFFF0u;     /* the default, 32 per agent, is above the list's own limit here */
+    assert_true(ibm_dem_mem_size(&d) > d.capacity);
+    assert_int_equal(ibm_dem_init(&d, NULL, 0, &dem), IBM_ERR_NO_MEMORY);
+    d.capacity++;
+    assert_int_equal(ibm_dem_init(&d, NULL, 0, &dem), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "capacity 268435457 must be in 1..268435456"));
+}
+
+/* Two agents at one centre, a third touching both: their force has no
+   direction (every kernel computed it as 0 / 0 and returned NaN forces
+   with IBM_OK; the steps then left NaN positions in the pool).
+   ibm_dem_forces: IBM_OK with the pair named and left out, so the forces
+   are exactly those of a pool without the twin (an agent's force is a sum
+   over its pairs): the twins' forces are the single one's, the third's is
+   twice its force from the single one (x + x = 2 x exactly). ibm_dem_steps
+   and ibm_dem_relax (Verlet and overdamped): IBM_ERR_INVALID naming both,
+   before any step, with every byte of the pool as it was, although the
+   call's first build sorts the pool (the refusal undoes it: a later call
+   without the twin shows that the sort does move these agents), and the
+   dem clock as it was. */
+static void test_coincident_pair(void **state)
+{
+    int od;
+    (void)state;
+    for (od = 0; od < 2; od++) {
+        tpool *t = tpool_new(16), *one = tpool_new(16);
+        ibm_dem_desc d = reduced_desc(16, 10, 10);
+        ibm_dem *dem = NULL;
+        logbuf lb;
+        unsigned char *before;
+        size_t len, i, moved = 0, a, b, c;
+        uint64_t ids[16];
+        char want[2][64];
+        double t0;
+        uint64_t s0;
+        memset(&lb, 0, sizeof lb);
+        d.logger.fn = log_keep; d.logger.user = &lb;
+        d.no_substratum = true;
+        d.params.overdamped = od != 0;
+        d.params.viscous = 100;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        /* a row in falling x, so that sorting by cell reverses it, then the three */
+        for (i = 0; i < 6; i++) add_sphere(&t->p, 9.0 - 1.2 * (double)i, 7, 2, 0.5, PI / 6, 0);
+        a = add_sphere(&t->p, 3, 3, 2, 0.5, PI / 6, 0);
+        b = add_sphere(&t->p, 3, 3, 2, 0.5, PI / 6, 0);
+        c = add_sphere(&t->p, 3.8, 3, 2, 0.5, PI / 6, 0);
+        for (i = 0; i < 6; i++) add_sphere(&one->p, 9.0 - 1.2 * (double)i, 7, 2, 0.5, PI / 6, 0);
+        add_sphere(&one->p, 3, 3, 2, 0.5, PI / 6, 0);
+        add_sphere(&one->p, 3.8, 3, 2, 0.5, PI / 6, 0);
+        ibm_format(want[0], sizeof want[0], "agents %llu and %llu have the same centre", (unsigned long long)t->p.id[a], (unsigned long long)t->p.id[b]);
+        ibm_format(want[1], sizeof want[1], "agents %llu and %llu have the same centre", (unsigned long long)t->p.id[b], (unsigned long long)t->p.id[a]);
+        /* forces: the twin's pair left out */
+        assert_int_equal(ibm_dem_forces(dem, &one->p), IBM_OK);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        if (!strstr(lb.last, want[0]) && !strstr(lb.last, want[1])) fail_msg("want \"%s\" in \"%s\"", want[0], lb.last);
+        assert_true(pool_all_finite(&t->p));
+        assert_true(t->p.fx[a] == one->p.fx[6] && t->p.fy[a] == one->p.fy[6] && t->p.fz[a] == one->p.fz[6]);
+        assert_true(t->p.fx[b] == one->p.fx[6] && t->p.fz[b] == one->p.fz[6]);
+        assert_true(t->p.fx[c] == 2 * one->p.fx[7] && t->p.fy[c] == 2 * one->p.fy[7] && t->p.fz[c] == 2 * one->p.fz[7]);
+        assert_true(one->p.fx[7] > 0);     /* they do push */
+        /* steps and relax: refused, nothing changed */
+        for (i = 0; i < 2; i++) {
+            before = pool_state(&t->p, &len);
+            t0 = dem->time; s0 = dem->steps_total;
+            lb.last[0] = 0;
+            if (i == 0) assert_int_equal(ibm_dem_steps(dem, &t->p, 5, NULL), IBM_ERR_INVALID);
+            else assert_int_equal(ibm_dem_relax(dem, &t->p, NULL), IBM_ERR_INVALID);
+            if (!strstr(lb.last, want[0]) && !strstr(lb.last, want[1])) fail_msg("want \"%s\" in \"%s\"", want[0], lb.last);
+            assert_pool_state(&t->p, before, len);
+            assert_true(dem->time == t0 && dem->steps_total == s0);
+        }
+        /* the twin moved away: the call runs, and its sort moves the agents */
+        for (i = 0; i < t->p.count; i++) ids[i] = t->p.id[i];
+        t->p.x[b] = 1.0; t->p.y[b] = 7.0;
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 5, NULL), IBM_OK);
+        for (i = 0; i < t->p.count; i++) moved += t->p.id[i] != ids[i];
+        assert_true(moved > 0);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+        tpool_free(one);
+    }
+}
+
+/* A run that blows up (Hertzian contacts at 20 tc between two walls, as in
+   test_dt_guard_and_bad_params) must not leave NaN/Inf in the pool (it was
+   written back). Without sorts or cluster checks nothing writes the pool
+   during a call, so the failing call restores it exactly: every byte as
+   before that call, the dem clock and step count too. With a sort at every
+   build the pool is written during the call: it then keeps its last write-
+   back, finite. */
+static void test_not_finite_during_call_restores(void **state)
+{
+    const double tc = ibm_dem_contact_time(2000, 50, PI / 12);
+    int sorting;
+    (void)state;
+    for (sorting = 0; sorting < 2; sorting++) {
+        tpool *t = tpool_new(4);
+        ibm_dem_desc d = reduced_desc(4, 10, 10);
+        ibm_dem *dem = NULL;
+        logbuf lb;
+        ibm_result r = IBM_OK;
+        size_t i, len = 0;
+        unsigned char *before = NULL;
+        double t0 = 0;
+        uint64_t s0 = 0;
+        int k;
+        memset(&lb, 0, sizeof lb);
+        d.logger.fn = log_keep; d.logger.user = &lb;
+        d.top_wall = 1.0;
+        d.params.viscous = 1e-12;
+        d.params.dt = 20 * tc;
+        d.params.hertz = true;
+        d.params.sort_every = sorting ? 1 : 0;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        i = add_sphere(&t->p, 5, 5, 0.3, 0.5, PI / 6, 0);
+        t->p.vz[i] = 1.0;
+        for (k = 0; k < 100 && r == IBM_OK; k++) {
+            free(before);
+            before = pool_state(&t->p, &len);
+            t0 = dem->time; s0 = dem->steps_total;
+            r = ibm_dem_steps(dem, &t->p, 10, NULL);
+        }
+        assert_int_equal(r, IBM_ERR_NOT_FINITE);
+        assert_non_null(strstr(lb.last, "NaN"));
+        assert_true(pool_all_finite(&t->p));
+        if (!sorting) {
+            assert_non_null(strstr(lb.last, "the pool is as before the call"));
+            assert_pool_state(&t->p, before, len);
+            assert_true(dem->time == t0 && dem->steps_total == s0);
+        } else {
+            assert_non_null(strstr(lb.last, "keeps its last write-back"));
+            free(before);
+        }
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+}
+
+/* 150 agents listed in reverse cell order and a neighbour list of 20
+   entries: the first build fails (IBM_ERR_CAPACITY). It used to sort the
+   pool first, so the failed call left all 150 agents at new indices; now
+   the pool is sorted only once the list is built, and every byte of it is
+   as before, for steps and for relax. With room in the list the same pool
+   is sorted (the refusal is not vacuous). */
+static void test_capacity_failure_keeps_pool_order(void **state)
+{
+    tpool *t = tpool_new(200);
+    ibm_dem_desc d = reduced_desc(200, 10, 10);
+    ibm_dem *dem = NULL, *roomy = NULL;
+    logbuf lb;
+    unsigned char *before;
+    uint64_t ids[150];
+    size_t len, i, moved = 0;
+    int k;
+    (void)state;
+    memset(&lb, 0, sizeof lb);
+    d.logger.fn = log_keep; d.logger.user = &lb;
+    d.params.viscous = 1.0;
+    for (i = 0; i < 150; i++) {
+        const size_t q = 149 - i;
+        add_sphere(&t->p, 1 + 0.9 * (double)(q % 6), 1 + 0.9 * (double)((q / 6) % 6), 0.6 + 0.9 * (double)(q / 36), 0.5, PI / 6, 0);
+    }
+    d.max_neighbors = 20;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    for (k = 0; k < 2; k++) {
+        before = pool_state(&t->p, &len);
+        lb.last[0] = 0;
+        if (k == 0) assert_int_equal(ibm_dem_steps(dem, &t->p, 3, NULL), IBM_ERR_CAPACITY);
+        else assert_int_equal(ibm_dem_relax(dem, &t->p, NULL), IBM_ERR_CAPACITY);
+        assert_non_null(strstr(lb.last, "max_neighbors = 20"));
+        assert_pool_state(&t->p, before, len);
+        assert_true(dem->time == 0 && dem->steps_total == 0);
+    }
+    d.max_neighbors = 0;
+    assert_int_equal(ibm_dem_create(&d, &roomy), IBM_OK);
+    for (i = 0; i < 150; i++) ids[i] = t->p.id[i];
+    assert_int_equal(ibm_dem_steps(roomy, &t->p, 3, NULL), IBM_OK);
+    for (i = 0; i < 150; i++) moved += t->p.id[i] != ids[i];
+    assert_true(moved > 100);
+    ibm_dem_destroy(dem);
+    ibm_dem_destroy(roomy);
+    tpool_free(t);
+}
+
+/* The mechanics phase moves the dem clock to the world's time before it
+   relaxes; a relaxation that fails (here: the neighbour list's capacity)
+   leaves the clock where it was. One that succeeds moves it. */
+static void test_phase_failure_keeps_clock(void **state)
+{
+    ibm_world_desc wd = ibm_world_default_desc();
+    ibm_world *w = NULL;
+    ibm_dem *dem = NULL;
+    ibm_dem_desc dd;
+    size_t i;
+    (void)state;
+    wd.capacity = 64;
+    assert_int_equal(ibm_world_create(&wd, &w), IBM_OK);
+    for (i = 0; i < 20; i++)
+        assert_int_equal(ibm_world_add_agent(w, IBM_HET, (40 + 0.7 * (double)(i % 5)) * 1e-6, (20 + 0.7 * (double)(i / 5)) * 1e-6, 0.5e-6, 0, NULL), IBM_OK);
+    dd = ibm_dem_desc_for_world(w);
+    dd.logger.fn = NULL;
+    dd.max_neighbors = 5;
+    assert_int_equal(ibm_dem_create(&dd, &dem), IBM_OK);
+    w->time = 5000;
+    assert_int_equal(ibm_dem_phase(w, dem), IBM_ERR_CAPACITY);
+    assert_true(dem->time == 0);
+    ibm_dem_destroy(dem);
+    dd.max_neighbors = 0;
+    assert_int_equal(ibm_dem_create(&dd, &dem), IBM_OK);
+    assert_int_equal(ibm_dem_phase(w, dem), IBM_OK);
+    assert_true(dem->time >= 5000);
+    ibm_dem_destroy(dem);
+    ibm_world_destroy(w);
+}
+
+/* The kernels are chosen by cpuid and xgetbv in the header (no libgcc; make
+   check links a program with -nodefaultlibs -lc -lm): the level must be
+   the one GCC's and clang's __builtin_cpu_supports give, which test the
+   same features and the OS's saving of their state (this machine: 3). */
+static void test_simd_level_from_cpuid(void **state)
+{
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    int want = 0;
+    (void)state;
+#if defined(__SSE2__) || defined(_M_X64)
+    want = 1;
+#endif
+#if defined(IBM__DEM_HAVE_AVX) || defined(IBM__DEM_HAVE_AVX512)
+    __builtin_cpu_init();
+    if (__builtin_cpu_supports("avx")) want = 2;
+#endif
+#ifdef IBM__DEM_HAVE_AVX512
+    if (want == 2 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("popcnt")) want = 3;
+#endif
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    print_message("dem->simd %d (__builtin_cpu_supports: %d)\n", dem->simd, want);
+    assert_int_equal(dem->simd, want);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -2985,6 +3342,13 @@ int main(void)
         cmocka_unit_test(test_snapshot_round_trip_overdamped),
         cmocka_unit_test(test_snapshot_keeps_detached_set),
         cmocka_unit_test(test_snapshot_dem_too_small),
+        cmocka_unit_test(test_check_dt_refuses_bad_mass),
+        cmocka_unit_test(test_capacity_up_to_2_28),
+        cmocka_unit_test(test_coincident_pair),
+        cmocka_unit_test(test_not_finite_during_call_restores),
+        cmocka_unit_test(test_capacity_failure_keeps_pool_order),
+        cmocka_unit_test(test_phase_failure_keeps_clock),
+        cmocka_unit_test(test_simd_level_from_cpuid),
     };
     /* IBM_TEST_SKIP=pattern skips the matching tests (make valgrind skips
        the largest scenes, too slow under memcheck); IBM_TEST_FILTER runs only those */

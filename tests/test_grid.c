@@ -1257,6 +1257,7 @@ static void test_deposit_refuses_bad_mass(void **state)
         snprintf(id, sizeof id, "(id %llu)", (unsigned long long)w->pool.id[5]);
         assert_non_null(strstr(last_msg, id));
         assert_non_null(strstr(last_msg, "agent 5"));
+        assert_non_null(strstr(last_msg, "the deposit needs masses >= 0"));
     }
     w->pool.mass[5] = 0;
     assert_int_equal(ibm_grid_deposit(g, &w->pool), IBM_OK);
