@@ -26,7 +26,7 @@ all: $(EXAMPLES) $(BENCHES)
 help:
 	@echo "make run       build and run the main job"
 	@echo "make test      build and run every cmocka test (installs libcmocka-dev when root)"
-	@echo "make check     compile matrix: gcc, clang, split units, IBM_STATIC, C++"
+	@echo "make check     compile matrix: gcc, clang, split units, IBM_STATIC, C++ at -O0 and -O2, a link without libgcc"
 	@echo "make sanitize  the test suite under ASan + UBSan"
 	@echo "make valgrind  the test suite under valgrind memcheck"
 	@echo "make bench     build and run the benchmarks (print tables)"
@@ -128,6 +128,8 @@ fuzz: $(FUZZERS)
 	done
 
 # ---- compile matrix ---------------------------------------------------------
+# The C++ unit at -O0 and -O2: some warnings (-Wmaybe-uninitialized) come
+# only from the optimiser
 CHECK_CCS ?= gcc clang
 check:
 	@set -e; mkdir -p $(BUILD)/check; for cc in $(CHECK_CCS); do \
@@ -139,12 +141,14 @@ check:
 	  $$cc $(BASE) -Werror -O1 tests/check/decl.c tests/check/impl.c -o $(BUILD)/check/split_$$cc $(LDLIBS); ./$(BUILD)/check/split_$$cc; \
 	  echo "check: $$cc IBM_STATIC in two units of one program"; \
 	  $$cc $(BASE) -Werror -O1 tests/check/static_a.c tests/check/static_b.c -o $(BUILD)/check/static_$$cc $(LDLIBS); ./$(BUILD)/check/static_$$cc; \
+	  echo "check: $$cc links with libc and libm alone (-nodefaultlibs -lc -lm: no libgcc)"; \
+	  $$cc $(BASE) -Werror -O1 tests/check/nolibgcc.c -o $(BUILD)/check/nolibgcc_$$cc -nodefaultlibs -lc -lm; ./$(BUILD)/check/nolibgcc_$$cc; \
 	  echo "check: $$cc refuses IBM_MALLOC without IBM_FREE"; \
 	  if $$cc $(BASE) -DIBM_MALLOC=malloc -c tests/check/impl.c -o $(BUILD)/check/bad.o 2>/dev/null; then echo "IBM_MALLOC alone compiled"; exit 1; fi; \
 	done; \
-	for h in $(HEADERS); do echo "check: g++ -std=c++11 $$h"; \
-	  g++ -std=c++11 -Wall -Wextra -Werror -I. -DHEADER="\"$$h\"" -x c++ tests/check/cpp.cc -o $(BUILD)/check/cpp $(LDLIBS); ./$(BUILD)/check/cpp; \
-	done; echo "check: all passed"
+	for h in $(HEADERS); do for opt in -O0 -O2; do echo "check: g++ -std=c++11 $$opt $$h"; \
+	  g++ -std=c++11 $$opt -Wall -Wextra -Werror -I. -DHEADER="\"$$h\"" -x c++ tests/check/cpp.cc -o $(BUILD)/check/cpp $(LDLIBS); ./$(BUILD)/check/cpp; \
+	done; done; echo "check: all passed"
 
 install:
 	install -d $(DESTDIR)$(PREFIX)/include $(DESTDIR)$(PREFIX)/lib/pkgconfig
