@@ -594,7 +594,14 @@ IBM_API ibm_result ibm_dem_check_dt(const ibm_dem *dem, const ibm_pool *pool);
    warning; forces that are not finite otherwise: IBM_ERR_NOT_FINITE, the
    pool unchanged. */
 IBM_API ibm_result ibm_dem_forces(ibm_dem *dem, ibm_pool *pool);
-/* n velocity-Verlet steps. report may be NULL. */
+/* n velocity-Verlet steps. report may be NULL. Every call starts from the
+   pool as it is (the caller may have changed it): its first force evaluation
+   sees the pool's full-step velocities, where inside a call the dashpots see
+   the half-step ones of velocity Verlet. So with velocity-dependent forces
+   (gamma_n, gamma_t > 0) k calls of one step are not one call of k steps
+   (about 5e-4 relative after 2 steps in test_relax_stops_at_first_step_below);
+   without them they are, bit for bit. A run is deterministic either way: the
+   same calls give the same bits, across a snapshot and restart too. */
 IBM_API ibm_result ibm_dem_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report);
 /* Steps until |P| < pressure_tol or max_steps. */
 IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *report);

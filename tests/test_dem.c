@@ -7,6 +7,7 @@
 #include <setjmp.h>
 #include <stdint.h>
 #include <cmocka.h>
+#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -366,7 +367,9 @@ static void test_eps_bond_breaks(void **state)
     assert_int_equal(ev.last.id, 2);
     assert_int_equal(ev.last.last_link, IBM_DEM_LINK_EPS);
     assert_true(ev.last.link_a == 2 && ev.last.link_b == 1);
-    assert_true(ev.last.link_ratio > 1 && ev.last.link_ratio < 1.01);
+    /* distance / range 2 R = 4 r at the event: the gap bound below (within
+       2e-9 beyond 4 r: at 1 nm a step the first check past the range) */
+    assert_true(ev.last.link_ratio > 1 && ev.last.link_ratio < 1 + 2e-9 / (4 * r));
     {   /* the gap at the event is 2 d0 to within one step's 1 nm */
         size_t i1 = ibm_pool_find(&t->p, 1), i2 = ibm_pool_find(&t->p, 2);
         double dist = t->p.z[i2] - t->p.z[i1];
@@ -876,7 +879,11 @@ static void test_bruteforce_many_seeds(void **state)
                     dx -= L * floor(dx / L + 0.5); dy -= L * floor(dy / L + 0.5);
                     R = t->p.outer_radius[ii] + t->p.outer_radius[j];
                     assert_true(j != ii);
-                    assert_true(sqrt(dx * dx + dy * dy + dz * dz) < (eps ? 2 * R : R * 1.02) + 0.2 + 1e-12);
+                    /* range (EPS bond 2 R, contact R (1 + link_slack)) plus
+                       the skin; 1e-12 absorbs the rounding of a distance ~ 2
+                       computed another way (a few ulps: 4.4e-16 each) */
+                    assert_true(sqrt(dx * dx + dy * dy + dz * dz)
+                                < (eps ? 2 * R : R * (1 + d.params.link_slack)) + d.params.skin + 1e-12);
                 }
             }
         }
@@ -946,8 +953,11 @@ static double lammps_scene_10k_ke(size_t strip_agents, int *w, int *ncx, int *nc
     assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
     dem->strip_agents = strip_agents;
     assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
-    /* LAMMPS: 58000 contacts at step 0 (5.8 per particle) */
-    assert_true(fabs(ibm_dem_contacts_per_agent(dem) - 5.8) < 1e-12);
+    /* LAMMPS: 58000 contacts at step 0 (5.8 per particle). 2 contacts / N is
+       one correctly rounded division of exact integers, as is the literal
+       5.8 = 58000 / 10000: equal exactly, and one contact more or less
+       changes it by 2e-4 */
+    assert_true(ibm_dem_contacts_per_agent(dem) == 5.8);
     assert_int_equal(ibm_dem_steps(dem, &t->p, 100, NULL), IBM_OK);
     ke = ibm_dem_kinetic_energy(&t->p) / (double)N;
     {   /* the pool was re-sorted by cell (ibm_pool_permute): the ids are
@@ -973,9 +983,17 @@ static double lammps_scene_10k_ke(size_t strip_agents, int *w, int *ncx, int *nc
 
 static void test_lammps_scene_10k(void **state)
 {
-    /* the default (588 agents a y-row of 28 x 17 x 7 cells: one strip), then
-       strips of 10, 10 and 8 cells and of 2 cells (every column at a
-       strip's edge) */
+    /* The cells (ibm__dem_grid): periodic x and y, cell = range + skin =
+       2 r (1 + link_slack 0) + 0.2 = 1.2 (total 28 x 17 x 7 = 3332 cells is
+       below max_cells = 2 N + 4096, N = 10,000 agents below 8 per cell: sparse,
+       cell_m 1), so ncx = floor(40 x 0.85 / 1.2) = floor(28.3) = 28 and
+       ncy = floor(25 x 0.85 / 1.2) = floor(17.7) = 17. The strips
+       (ibm__dem_strip_width): w = ceil(ncx / max(1, ceil((N / ncy) /
+       strip_agents))), N / ncy = 588.2 agents a y-row:
+         strip_agents 1536: ceil(588.2 / 1536) = 1 strip, w = 28 (one strip);
+         200: ceil(2.94) = 3 strips, w = ceil(28 / 3) = 10 (10, 10 and 8 cells);
+         40: ceil(14.7) = 15 strips, w = ceil(28 / 15) = 2 (every column at a
+         strip's edge). */
     const size_t strip_agents[3] = { IBM__DEM_STRIP_AGENTS, 200, 40 };
     const int want_w[3] = { 28, 10, 2 };
     int k;
@@ -985,6 +1003,7 @@ static void test_lammps_scene_10k(void **state)
         size_t zreach = 0;
         const double ke = lammps_scene_10k_ke(strip_agents[k], &w, &ncx, &ncy, &zreach);
         assert_int_equal(ncx, 28);
+        assert_int_equal(ncy, 17);
         assert_int_equal(w, want_w[k]);
         /* the prefetch distance: the furthest candidate in the row's own
            strip, about one of the strip's y-rows (10,000 w / (28 ncy)
@@ -1042,61 +1061,86 @@ static void test_relax_overlapped_packing(void **state)
     tpool_free(t);
 }
 
+/* The pressure after one ibm_dem_steps call of k steps of desc d from the
+   packing xyz (n unit spheres of mass pi / 6), on a fresh pool and dem. */
+static double pressure_after_steps(const ibm_dem_desc *d, const double *xyz, size_t n, uint64_t k)
+{
+    tpool *t = tpool_new(n);
+    ibm_dem *dem = NULL;
+    size_t i;
+    double P;
+    for (i = 0; i < n; i++) add_sphere(&t->p, xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2], 0.5, PI / 6, 0);
+    assert_int_equal(ibm_dem_create(d, &dem), IBM_OK);
+    assert_int_equal(ibm_dem_steps(dem, &t->p, k, NULL), IBM_OK);
+    P = fabs(ibm_dem_pressure(dem));
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+    return P;
+}
+
 /* The stopping rule: with check_every = 1 ibm_dem_relax ends after the
    first step whose pressure is below the tolerance, as NUFEB's run_style
    nufeb does; with check_every = 10 (the default) at the first multiple of
-   10 at or after it. The independent expectation is the same packing advanced
-   one ibm_dem_steps call at a time, reading the pressure after each. Each
-   call starts afresh (its own list build), so its sums may differ from the
-   relaxation's in the last bits; the tolerance sits between two steps'
-   pressures, which differ by percents, so the first step below it is the
-   same. */
+   10 at or after it. The independent expectation is the same packing
+   advanced by ONE ibm_dem_steps call of k steps (no stopping rule), for
+   each k, reading the pressure at its end. Not k calls of one step: a
+   call's first force evaluation takes the dashpot (gamma_n = 50 here)
+   through the velocities of the step's end, where within a call it takes
+   the half-step ones, so one-step calls follow another trajectory
+   (measured: 5e-4 relative after 2 steps, up to 1 % by step 50; bit for bit
+   the same with gamma_n = 0). The tolerance is searched, not picked: the
+   first step after the checks at 10, 20 and 30 whose pressure drops at
+   least 1 % below every earlier one and which is not itself a multiple of
+   10 (so the two rules stop at different steps), the tolerance halfway
+   (geometrically) between that pressure and the lowest before it, i.e.
+   >= 0.5 % from both: the first step below it is that step by
+   construction, and rounding differences could not move it. */
 static void test_relax_stops_at_first_step_below(void **state)
 {
+    enum { K = 60 };   /* reference pressures after 1..K steps */
     const size_t n = 150;
     const double L = 6.0;
-    tpool *t[3];
+    tpool *t[2];
     ibm_dem_desc d = reduced_desc(n, L, L);
-    ibm_dem *dem[3];
+    ibm_dem *dem[2];
     ibm_dem_report rep;
     uint64_t s = 99;
-    size_t i, k, first = 0;
-    double P[400], tol;
+    size_t i, k, first = 0, found = 0;
+    double xyz[3 * 150], P[K], tol = 0, lowest;
     (void)state;
-    for (k = 0; k < 3; k++) t[k] = tpool_new(n);
+    for (k = 0; k < 2; k++) t[k] = tpool_new(n);
     for (i = 0; i < n; i++) {
-        double x = L * uni(&s), y = L * uni(&s), z = 0.5 + 3.0 * uni(&s);
-        for (k = 0; k < 3; k++) add_sphere(&t[k]->p, x, y, z, 0.5, PI / 6, 0);
+        xyz[3 * i] = L * uni(&s); xyz[3 * i + 1] = L * uni(&s); xyz[3 * i + 2] = 0.5 + 3.0 * uni(&s);
+        for (k = 0; k < 2; k++) add_sphere(&t[k]->p, xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2], 0.5, PI / 6, 0);
     }
     d.params.viscous = 5.0;
     d.params.max_steps = 400;
     assert_int_equal(d.params.check_every, 10);   /* the default */
-    d.params.check_every = 1;
-    for (k = 0; k < 3; k++) assert_int_equal(ibm_dem_create(&d, &dem[k]), IBM_OK);
-    for (k = 0; k < 400; k++) {
-        assert_int_equal(ibm_dem_steps(dem[0], &t[0]->p, 1, NULL), IBM_OK);
-        P[k] = fabs(ibm_dem_pressure(dem[0]));
+    for (k = 0; k < K; k++) P[k] = pressure_after_steps(&d, xyz, n, k + 1);   /* P[k]: after step k + 1 */
+    lowest = P[0];
+    for (k = 1; k < K; k++) {
+        if (k >= 30 && (k + 1) % 10 != 0 && P[k] <= 0.99 * lowest) { found = k + 1; tol = sqrt(P[k] * lowest); break; }
+        if (P[k] < lowest) lowest = P[k];
     }
-    /* a tolerance halfway (geometrically) between the pressures after steps 37 and 38,
-       which differ by 1.6 % (the pressure falls by up to 4 % a step here, and
-       sometimes rises: the first step below is searched, not assumed) */
-    assert_true(P[37] < P[36]);
-    tol = sqrt(P[36] * P[37]);
-    for (k = 0; k < 400; k++) if (P[k] < tol) { first = k + 1; break; }
-    assert_true(first > 0);   /* steps counted from 1 */
+    assert_true(found > 30);   /* such a drop exists: the pressure falls by up to 4 % a step here */
+    for (k = 0; k < K; k++) if (P[k] < tol) { first = k + 1; break; }
+    assert_int_equal(first, found);   /* steps counted from 1 */
+    d.params.check_every = 1;
     d.params.pressure_tol = tol;
+    for (k = 0; k < 2; k++) assert_int_equal(ibm_dem_create(&d, &dem[k]), IBM_OK);
+    assert_int_equal(ibm_dem_relax(dem[0], &t[0]->p, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    assert_int_equal(rep.steps, first);
+    assert_true(fabs(rep.pressure) == P[first - 1]);   /* the same trajectory: the same bits */
+    d.params.check_every = 10;
     assert_int_equal(ibm_dem_set_params(dem[1], &d.params), IBM_OK);
     assert_int_equal(ibm_dem_relax(dem[1], &t[1]->p, &rep), IBM_OK);
     assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
-    assert_int_equal(rep.steps, first);
-    assert_true(fabs(rep.pressure) < tol);
-    d.params.check_every = 10;
-    assert_int_equal(ibm_dem_set_params(dem[2], &d.params), IBM_OK);
-    assert_int_equal(ibm_dem_relax(dem[2], &t[2]->p, &rep), IBM_OK);
-    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
-    for (k = first; k < 400 && (k % 10 != 0 || P[k - 1] >= tol); k++) {}
+    for (k = first; k < K && (k % 10 != 0 || P[k - 1] >= tol); k++) {}
+    assert_true(k < K);
     assert_int_equal(rep.steps, k);
-    for (k = 0; k < 3; k++) { ibm_dem_destroy(dem[k]); tpool_free(t[k]); }
+    assert_true(fabs(rep.pressure) == P[k - 1]);
+    for (k = 0; k < 2; k++) { ibm_dem_destroy(dem[k]); tpool_free(t[k]); }
 }
 
 
@@ -1163,6 +1207,8 @@ static void test_overdamped_wall_pair_and_flow(void **state)
     /* the wall alone: K = kn, so dt = 0.5 zeta / kn and delta halves each step */
     for (k = 1; k <= 12; k++) {
         assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+        /* od_safety / (K (1 / zeta)), K = kn, zeta = viscous (mu = 0): three
+           roundings, the expectation one: <= 4 u = 4.4e-16 relative apart */
         assert_true(fabs(dem->dt_step - 0.5 * zeta / kn) <= 1e-15 * zeta / kn);
         /* rounding: z ~ 0.5 carries 1e-16 absolute per step, delta_0 = 0.1 */
         assert_true(fabs((r - t->p.z[0]) - d0 * pow(0.5, k)) <= 1e-14);
@@ -1186,7 +1232,15 @@ static void test_overdamped_wall_pair_and_flow(void **state)
         assert_true(fabs(gap - d0 * pow(1 - c * dt, n)) <= 1e-11 * d0);
         /* Euler's error against exp(-c t): n (c dt)^2 / 2 = 1.5e-3 relative */
         assert_true(fabs(gap / (d0 * exp(-3.0)) - 1) < 2e-3);
-        assert_true(fabs(t->p.x[0] + t->p.x[1] - 10) < 1e-12);   /* the centre stays */
+        /* the centre stays: the pair force is applied +- once, so the two
+           displacements are exactly opposite, and both centres stay in
+           [4, 8), whose grid (ulp 8.9e-16) is symmetric about 5, so
+           round(x0 + dx) + round(x1 - dx) = x0 + x1 (ties to even alike):
+           the sum keeps its start 4.55 + 5.45 to the last bit. Asserted to 4
+           ulps of 10 rather than exactly, so that a reordering of the
+           update's terms does not fail it; a real drift (3000 steps) would
+           be far larger. */
+        assert_true(fabs(t->p.x[0] + t->p.x[1] - 10) <= 4 * DBL_EPSILON * 10);
     }
     /* a free sphere in shear (Stokes drag only, so it takes the flow's
        velocity): v = shear_rate (z - shear_z0), x moves dt v per step */
@@ -1199,8 +1253,13 @@ static void test_overdamped_wall_pair_and_flow(void **state)
     assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
     add_sphere(&t->p, 2, 5, 4, r, PI / 6, 0);
     assert_int_equal(ibm_dem_steps(dem, &t->p, 100, NULL), IBM_OK);
+    /* v = u(z) + F / zeta with F = 0: shear (z - z0), the expectation's two
+       roundings (exact here), 1e-15 = 9 ulps of 0.9 for another order */
     assert_true(fabs(t->p.vx[0] - 0.3 * 3.0) <= 1e-15);
-    assert_true(fabs(t->p.x[0] - (2 + 100 * 1e-3 * 0.9)) <= 1e-12);
+    /* 100 additions of dt v to x ~ 2, each rounded by <= ulp(2) / 2 =
+       2.2e-16: <= 2.2e-14, the product dt v and the expectation adding 1e-18
+       and 2.2e-16 (measured 1.2e-14) */
+    assert_true(fabs(t->p.x[0] - (2 + 100 * 1e-3 * 0.9)) <= 3e-14);
     assert_true(t->p.z[0] == 4 && t->p.vz[0] == 0);
     ibm_dem_destroy(dem);
     tpool_free(t);
@@ -1988,7 +2047,8 @@ static void test_overdamped_fixed_capped_steps(void **state)
         assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
         for (n = 0; n < 50; n++) assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
         assert_true(fabs(t->p.x[0] - (7 + 50 * c)) < 1e-12 && t->p.y[0] == 5 && t->p.z[0] == h);
-        assert_true(fabs(dem->time - (5 + 500)) < 1e-9);
+        /* the clock adds 5 steps of 1 and 50 of 10: integers, exact in doubles */
+        assert_true(dem->time == 5 + 500);
         /* without a cap: refused, named, nothing changed */
         d.params.max_disp = 0;
         assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_ERR_INVALID);
@@ -2086,7 +2146,9 @@ static void test_implicit_pair_recursion(void **state)
         assert_true(t->p.y[a] == 5 && t->p.z[a] == h && t->p.y[b] == 5 && t->p.z[b] == h);
     }
     /* the clock moved 8 steps */
-    assert_true(fabs(dem->time - 8 * d.params.implicit_dt) < 1e-12);
+    /* 8 additions of implicit_dt = 0.047 to the clock, each rounded by <=
+       ulp(0.38) / 2 = 2.8e-17 (8 implicit_dt is exact): <= 2.2e-16 */
+    assert_true(fabs(dem->time - 8 * d.params.implicit_dt) <= 3e-16);
     ibm_dem_destroy(dem);
     tpool_free(t);
 }
@@ -2466,11 +2528,18 @@ static void test_detachment_and_open_boundary(void **state)
     assert_int_equal(ev.last.id, 2);
     assert_int_equal(ev.last.last_link, IBM_DEM_LINK_CONTACT);
     assert_true(ev.last.link_a == 2 && ev.last.link_b == 1);
-    assert_true(fabs(ev.last.volume - 2 * 4.0 / 3.0 * PI * 0.125) < 1e-12);
-    assert_true(fabs(ev.last.biomass - 2 * PI / 6) < 1e-12);
+    /* the volume: 4/3 pi r r r per agent, r = 0.5 (its products exact): 2
+       roundings, the same as the expectation's (scaled by 2, exact), so equal
+       bits; 4 eps relative allows another order of the factors (<= 8 u) */
+    assert_true(fabs(ev.last.volume - 2 * 4.0 / 3.0 * PI * 0.125) <= 4 * DBL_EPSILON * (2 * 4.0 / 3.0 * PI * 0.125));
+    /* the biomass: PI / 6 + PI / 6 (eps_mass 0) = 2 (PI / 6), and doubling is
+       exact, as is 2 PI: equal to (2 PI) / 6 to the bit */
+    assert_true(ev.last.biomass == 2 * PI / 6);
     /* the event is at the first step after which B-A is beyond 1.01 d0:
        B moves up 7e-4 per step relative to A, so step ceil(0.01 / 7e-4) = 15 */
-    assert_true(fabs(ev.last.time - 15 * 7e-4) < 1e-12);
+    /* 15 additions of dt to the clock, each rounded by <= ulp(0.0105) / 2 =
+       8.7e-19, the expectation once more: <= 1.4e-17 */
+    assert_true(fabs(ev.last.time - 15 * 7e-4) <= 2e-17);
     /* now push the pair along x: 5 + 50 * 7e-4 per step leaves [0, 10) after 143 steps */
     t->p.vx[ibm_pool_find(&t->p, 2)] = t->p.vx[ibm_pool_find(&t->p, 3)] = 50.0;
     for (k = 0; k < 20 && t->p.count > 1; k++) assert_int_equal(ibm_dem_steps(dem, &t->p, 10, NULL), IBM_OK);
@@ -2511,8 +2580,20 @@ static void test_dt_guard_and_bad_params(void **state)
     memset(&lb, 0, sizeof lb);
     d.logger.fn = log_keep;
     d.logger.user = &lb;
-    /* tc of the LAMMPS scene: 0.0375106 (README) */
-    assert_true(fabs(tc - 0.0375106) < 1e-6);
+    /* tc of the LAMMPS scene (gran/hooke kn 2000, gamma_n 50, two spheres
+       of mass pi / 6: m_eff = pi / 12): the damped oscillator
+       m_eff delta'' = -kn delta - m_eff gamma_n delta' is in contact for half
+       a period, tc = pi / sqrt(kn / m_eff - gamma_n^2 / 4) = 0.03751055.
+       Round-off: each side is 6 roundings (u = 1.1e-16) with the
+       subtraction's condition 7639 / 7014 = 1.09, so under 8 u each and
+       1.8e-15 apart; asserted at 4e-15 relative. The value printed for the
+       bench (../shared/bench-lammps/README.md, 0.0375106) agrees to its 6
+       digits (half a unit of the last: 5e-8). */
+    {
+        const double tc_formula = PI / sqrt(2000 / (PI / 12) - 50.0 * 50.0 / 4);
+        assert_true(fabs(tc - tc_formula) <= 4e-15 * tc_formula);
+        assert_true(fabs(tc - 0.0375106) <= 5e-8);
+    }
     d.params.dt = 0.11 * tc;
     assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
     add_sphere(&t->p, 5, 5, 0.45, 0.5, PI / 6, 0);

@@ -16,6 +16,7 @@
 #include "ibm.h"
 #include "ibm_grid.h"
 
+#include <float.h>
 #include <math.h>
 #include <string.h>
 #include <stdio.h>
@@ -442,6 +443,10 @@ static void test_jacobi_sor_rates(void **state)
     d.params.max_sweeps = 8000;
     d.params.tol = 1e-14;
     assert_int_equal(ibm_grid_create(&d, &g), IBM_OK);
+    /* rho_J ~ 0.9995: the same cos and mean of 3 terms in another order, a few
+       ulps (1.1e-16 each) of 1; omega = 2 / (1 + sqrt(1 - rho^2)) amplifies an
+       error in rho by |d omega / d rho| = 2 rho / (s (1 + s)^2) ~ 58
+       (s = sqrt(1 - rho^2) = 0.032): ~6e-14 for 1e-15, inside 1e-12 */
     assert_true(fabs(ibm_grid_jacobi_rho(g) - rhoJ) < 1e-15);
     assert_true(fabs(ibm_grid_sor_omega(g) - omega) < 1e-12);
     g->trace = keep_trace;
@@ -563,6 +568,14 @@ static void test_full_multigrid_start(void **state)
         assert_int_equal(ibm_grid_solve(g, 0, &rep), IBM_OK);
         assert_int_equal(rep.stop, IBM_GRID_CONVERGED);
         assert_int_equal(rep.sweeps, 1);
+        /* rounding only (an estimate, not a strict bound): S = S_b leaves a
+           residual of a few ulps of d S_b (a sum of 7 terms), and each
+           pointwise update moves a value by r_v / d_v, a few ulps of S_b; the
+           start and its cycles make a few dozen such updates per voxel over
+           all levels, and the cycles contract what earlier ones injected
+           (0.1 per cycle): ~ 100 x 8 u ~ 1e-13 S_b (measured 1.4e-14). The
+           worst case ||A^-1|| ||r|| (N^2 / 2 = 512 for the 32 voxels to the
+           Dirichlet face, times 7 D x 8 u S_b / D) would allow 3e-12. */
         for (v = 0; v < g->n; v++) assert_true(fabs(g->conc[v] - Ss) <= 1e-12 * Ss);
         ibm_grid_destroy(g);
     }
@@ -570,12 +583,37 @@ static void test_full_multigrid_start(void **state)
 
 /* ---- boundary conditions, advection ---------------------------------------- */
 
+/* Conductance of a boundary face of kind b for a voxel of diffusivity at
+   most D (ibm_grid.h, THE DISCRETISATION): an upper bound. */
+static double bc_face(ibm_grid_bc b, double D)
+{
+    return b == IBM_BC_DIRICHLET ? 2 * D : b == IBM_BC_PERIODIC ? D : 0;
+}
+
 /* Every combination of BCs per axis (periodic pair, or each end no-flux or
    Dirichlet, the all-no-flux case excluded when nothing fixes the level),
    on an odd-sized grid with Monod kinetics and a biofilm-like slab: the
    multigrid and SOR solutions agree to the accuracy implied by their
    residuals, the field is within [0, S_b] (a maximum principle: pure sinks),
-   and the flux balance holds (bound as in test_flux_equals_reaction). */
+   and the flux balance holds (bound as in test_flux_equals_reaction:
+   |flux + integral R| <= h n rel d_max S_b, d_max the largest diagonal).
+   d_max here: every axis has n >= 2, so a voxel has on each axis one
+   interior face (conductance D, or the harmonic mean of D and 0.8 D <= D)
+   and at most one end face: periodic D, Dirichlet 2 D, no-flux 0. So
+   d_max <= sum over the axes of (D + the larger end face), at most
+   3 (D + 2 D) = 9 D for a corner with three Dirichlet faces, plus the
+   outflowing advection u h <= shear (nz - 1/2) h^2 on one x-face.
+   The field error e (of either solver against the exact discrete
+   solution) solves A e = r with A an M-matrix whose diagonal only grows
+   with the sink's -dR/dS >= 0, so ||e||_inf <= ||A_diff^-1||_inf ||r||_inf,
+   ||r||_inf <= ||r||_2 = rel ||d||_2 S_b <= rel sqrt(n) d_max S_b, and
+   ||A_diff^-1||_inf <= N^2 / (2 D_min): the column problem of one Dirichlet
+   end at the far end of the longest axis (N = 11) with unit sources (drop
+   m / D across the m-th face, N / (2 D) across the Dirichlet half-face),
+   more Dirichlet faces only lowering it; D_min = 0.8 D in the biomass.
+   (That column solution is a supersolution in 3D: the other axes' faces
+   add 0 or, Dirichlet, + 2 D phi >= 0; the x-advection flows toward the
+   Dirichlet end and only lowers each drop: (m - u h phi) / c.) */
 static void test_every_bc_combination(void **state)
 {
     static const ibm_grid_bc kinds[5][2] = {
@@ -591,9 +629,9 @@ static void test_every_bc_combination(void **state)
                 ibm_grid *g = NULL;
                 ibm_real *rho, *ref;
                 ibm_grid_report rep;
-                double worst = 0, bound, Sb = 1e-4, D;
+                double worst = 0, bound, Sb = 1e-4, D, dmax, amp, res_mg;
                 size_t v;
-                int i, j, k, any = 0, f;
+                int i, j, k, any = 0, f, nmax;
                 d.nx = 9; d.ny = 6; d.nz = 11;
                 d.h = 100e-6 / 30; memset(&d.box, 0, sizeof d.box);
                 d.params.bc[0] = kinds[ax][0]; d.params.bc[1] = kinds[ax][1];
@@ -612,8 +650,16 @@ static void test_every_bc_combination(void **state)
                 ibm_grid_biomass_changed(g);
                 assert_int_equal(ibm_grid_solve(g, 0, &rep), IBM_OK);
                 assert_int_equal(rep.stop, IBM_GRID_CONVERGED);
-                bound = g->h * (double)g->n * rep.residual * 8 * D * Sb;
+                /* d_max and the amplification ||e||_inf / (rel S_b) (see above) */
+                dmax = g->p.shear_rate * (g->nz - 0.5) * g->h * g->h;
+                for (f = 0; f < 6; f += 2)
+                    dmax += D + fmax(bc_face(g->p.bc[f], D), bc_face(g->p.bc[f + 1], D));
+                nmax = g->nx > g->ny ? g->nx : g->ny;
+                if (g->nz > nmax) nmax = g->nz;
+                amp = (double)nmax * nmax / (2 * 0.8 * D) * sqrt((double)g->n) * dmax;
+                bound = g->h * (double)g->n * rep.residual * dmax * Sb;
                 assert_true(fabs(ibm_grid_flux(g, 0) + ibm_grid_reaction_integral(g, 0)) <= bound);
+                res_mg = rep.residual;
                 ref = (ibm_real *)malloc(g->n * sizeof(ibm_real));
                 memcpy(ref, g->conc, g->n * sizeof(ibm_real));
                 g->p.solver = IBM_SOLVER_SOR;
@@ -625,17 +671,21 @@ static void test_every_bc_combination(void **state)
                 for (v = 0; v < g->n; v++) {
                     double e = fabs(g->conc[v] - ref[v]);
                     if (e > worst) worst = e;
-                    assert_true(g->conc[v] >= 0 && g->conc[v] <= Sb * (1 + 1e-9));
+                    /* the exact discrete solution is in [0, S_b]; this one is
+                       within amp rel S_b of it (see above), and >= 0 (the
+                       solvers' limiter never takes a value below 0) */
+                    assert_true(g->conc[v] >= 0 && g->conc[v] <= Sb * (1 + amp * rep.residual));
                 }
-                /* both at relative residual 1e-12: the fields differ by
-                   at most amplification (< 1e5 for 11 voxels per axis and
-                   this sink) times 1e-12 S_b */
-                assert_true(worst < 1e-7 * Sb);
+                /* both within amp rel S_b of the exact discrete solution
+                   (amp ~ 1.7e4 at d_max = 9 D), each rel <= 1e-12 */
+                assert_true(worst <= amp * (res_mg + rep.residual) * Sb);
                 free(ref);
                 ibm_grid_destroy(g);
                 combos++;
             }
-    assert_true(combos > 50);
+    /* 5 x-kinds x 3 y-kinds x 4 z-kinds = 60, less the 4 with no Dirichlet
+       face (x and y each periodic or no-flux/no-flux: 2 x 2; z no-flux/no-flux) */
+    assert_int_equal(combos, 5 * 3 * 4 - 2 * 2 * 1);
 }
 
 /* Advection u_x = shear z by first-order upwind: in a single layer the
@@ -728,9 +778,14 @@ static void test_deposit_and_sense(void **state)
             if (!gd.params.cic) {
                 double ex = 1 + (floor(x / g->h) + 0.5) * g->h / 100e-6 + 2 * (floor(y / g->h) + 0.5) * g->h / 40e-6
                             + 3 * (floor(z / g->h) + 0.5) * g->h / 100e-6;
+                /* the field's own expression: only rounding (values <= 7, ulp
+                   8.9e-16) can differ; a wrong voxel is off by >= h / Lx = 1/30 */
                 assert_true(fabs(got - ex) < 1e-12);
             } else if (x > g->h / 2 && x < 100e-6 - g->h / 2 && y > g->h / 2 && y < 40e-6 - g->h / 2 && z > g->h / 2) {
                 double ex = 1 + x / 100e-6 + 2 * y / 40e-6 + 3 * z / 100e-6;
+                /* trilinear weights of 8 values <= 7: ~30 roundings, each
+                   <= 8.9e-16, i.e. < 3e-14; an interpolation error of the
+                   scheme (not exact for linear) would be O(h / Lx) = 3e-2 */
                 assert_true(fabs(got - ex) < 1e-12);
             }
         }
@@ -826,7 +881,10 @@ static void test_reactor_bulk(void **state)
     assert_int_equal(ibm_grid_create(&d, &g), IBM_OK);
     ibm_grid_fill(g, 0, Sb0);
     ibm_grid_update_bulk(g, dt);
-    assert_true(fabs(g->p.bulk[0] - (Sb0 + dt * Q / V * (Sin - Sb0))) < 1e-15);
+    /* J = 0 exactly (S = S_b at every Dirichlet face); both sides round the
+       same 4 operations in another order: each within 5 u of S (u = eps / 2,
+       the increment 2e-4 < S = 3e-4), so 5 eps S apart at most */
+    assert_true(fabs(g->p.bulk[0] - (Sb0 + dt * Q / V * (Sin - Sb0))) <= 5 * DBL_EPSILON * (Sb0 + dt * Q / V * (Sin - Sb0)));
     g->p.bulk[0] = Sb0;
     fill_density(g, IBM_HET, 0);
     ibm_grid_density(g, IBM_HET)[ibm_grid_index(g, 5, 5, 0)] = 50;

@@ -10,6 +10,7 @@
 #include <stdint.h>
 #include <cmocka.h>
 
+#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -126,6 +127,7 @@ static void test_bad_desc_is_named(void **state)
     assert_int_equal(w->voxels.nx, 60);
     assert_int_equal(w->voxels.ny, 12);
     assert_int_equal(w->voxels.nz, 30);
+    /* h = lz / 30 with lz = 100e-6: the same one division (equal bits); 1e-15 = 9 u */
     assert_true(rel(w->voxels.h, 100e-6 / 30) < 1e-15);
     ibm_world_destroy(w);
     /* voxels that do not tile the box are refused */
@@ -221,7 +223,10 @@ static void test_rng_direction_uniform(void **state)
     (void)state;
     for (i = 0; i < n; i++) {
         ibm_rng_direction(&r, d + 3 * i);
-        assert_true(fabs(d[3 * i] * d[3 * i] + d[3 * i + 1] * d[3 * i + 1] + d[3 * i + 2] * d[3 * i + 2] - 1) < 1e-12);
+        /* s = sqrt(1 - z^2), (s cos, s sin, z): about 10 roundings of O(1)
+           values and cos, sin within an ulp (u = 1.1e-16): |d|^2 - 1 within
+           ~12 u = 1.3e-15 (measured 4.4e-16); asserted at 1e-14 */
+        assert_true(fabs(d[3 * i] * d[3 * i] + d[3 * i + 1] * d[3 * i + 1] + d[3 * i + 2] * d[3 * i + 2] - 1) < 1e-14);
     }
     assert_true(sphere_chi2(d, n) < CHI2_199_P999);
     /* The test has power: NUFEB's draw (polar angle uniform in [0, pi))
@@ -295,6 +300,14 @@ static void test_table1_rates_by_hand(void **state)
     (void)state;
     ibm_kinetics_preset_table1(&k);
     ibm_kinetics_eval(&k, &S, -1, &r);
+    /* Round-off (u = 1.1e-16): mu_m = 1 / 3600 and K + S are the same
+       operations here and in ibm.h; the rate mu_m (S / (K + S)) and the
+       test's (mu_m S) / (K + S) differ by their last 2 roundings each: <= 4 u.
+       The products with a shared constant (0.18 / 0.61, -1 / 0.61) add 1
+       rounding a side and the constant's own (1 / 0.61 vs / 0.61) 1-2: the
+       growth within 4 u, the EPS rate 6 u, q 7 u, all below 1e-15 = 9 u; b
+       is the same division on both sides, and q of EPS and inert is 1.0 b
+       (exact). The derivative: 4 roundings in ibm.h, 3 here, 7 u (< 1e-14). */
     assert_true(rel(r.growth[IBM_HET], mu) < 1e-15);
     assert_true(rel(r.loss[IBM_HET], b) < 1e-15);
     assert_true(rel(r.eps[IBM_HET], 0.18 / 0.61 * mu) < 1e-15);
@@ -386,9 +399,16 @@ static void test_reaction_is_density_weighted_eval(void **state)
     ibm_kinetics_reaction(&k, c, rho, R, dR);
     for (s = 0; s < 5; s++) {
         double sum = 0, dsum = 0;
-        for (g = 0; g < 5; g++) { sum += rho[g] * r.q[g][s]; dsum += rho[g] * r.dq[g][s]; }
-        assert_true(rel(R[s], sum) < 1e-14);
-        assert_true(dsum == 0 ? dR[s] == 0 : rel(dR[s], dsum) < 1e-14);
+        double asum = 0, adsum = 0;
+        for (g = 0; g < 5; g++) {
+            sum += rho[g] * r.q[g][s]; dsum += rho[g] * r.dq[g][s];
+            asum += fabs(rho[g] * r.q[g][s]); adsum += fabs(rho[g] * r.dq[g][s]);
+        }
+        /* a sum of 5 products, each way within 6 u sum |terms| (the standard
+           bound (n + 1) u for n = 5), whatever the order: 12 u = 6 eps apart
+           at most (the same order here: equal bits, measured) */
+        assert_true(fabs(R[s] - sum) <= 6 * DBL_EPSILON * asum);
+        assert_true(fabs(dR[s] - dsum) <= 6 * DBL_EPSILON * adsum);
     }
 }
 
@@ -468,14 +488,31 @@ static void test_division_conserves_and_is_isotropic(void **state)
         double dx = w->pool.x[i] - w->pool.x[j], dy = w->pool.y[i] - w->pool.y[j], dz = w->pool.z[i] - w->pool.z[j];
         double dist = sqrt(dx * dx + dy * dy + dz * dz);
         assert_int_equal(w->pool.parent[j], w->pool.id[i]);
+        /* Round-off (u = 1.1e-16). The grown mass: m0 + mu I - b I with
+           I = m0 dt in ibm.h, m0 + (mu - b) m0 dt here, within 4 u; the
+           split m_b = m - f m, m_a = m - m_b, m_a + m_b adds <= 2 u: < 10 u
+           = 1.1e-15 for the masses and the shells, asserted at 1e-14 */
         assert_true(rel(tot, m1) < 1e-14);                   /* biomass conserved */
         assert_true(rel(w->pool.eps_mass[i] + w->pool.eps_mass[j], e1) < 1e-14);
+        /* the drawn fraction is in [split_min, split_max] = [0.4, 0.6]; the
+           mass fraction m_a / (m_a + m_b) is within 5.1 u of it relative
+           (the roundings of f m, m - f m, m - m_b, the sum and the quotient,
+           that of m - f m weighted (1 - f) / f <= 1.5): 3.4e-16 at f = 0.6 */
         assert_true(f >= 0.4 - 1e-15 && f <= 0.6 + 1e-15);
-        assert_true(rel(w->pool.eps_mass[i] / (w->pool.eps_mass[i] + w->pool.eps_mass[j]), f) < 1e-12);
-        /* daughters touch (outer radii) and never coincide */
-        assert_true(rel(dist, w->pool.outer_radius[i] + w->pool.outer_radius[j]) < 1e-12);
-        /* centre of mass kept */
-        assert_true(fabs((w->pool.mass[i] * w->pool.x[i] + w->pool.mass[j] * w->pool.x[j]) / tot - 50e-6) < 1e-18);
+        /* the shell split the same way: two fractions each 5.1 u from the
+           draw, 10.2 u = 1.1e-15 apart at most */
+        assert_true(rel(w->pool.eps_mass[i] / (w->pool.eps_mass[i] + w->pool.eps_mass[j]), f) < 1e-14);
+        /* daughters touch (outer radii) and never coincide. The centres
+           x +- dir (1 - f or f) L near 50 um round to half an ulp (3.4e-21 in
+           x and z, 1.7e-21 in y); their differences are exact (Sterbenz), so
+           dist is off by <= 1.1e-20 m, 1e-14 of L ~ 1.1 um, plus ~20 u for the
+           products, |dir| - 1 and the sqrt: < 1.3e-14 (measured 6.7e-15) */
+        assert_true(rel(dist, w->pool.outer_radius[i] + w->pool.outer_radius[j]) < 1e-13);
+        /* centre of mass kept: the offsets weigh out to L |m_a / tot - f|,
+           ~ 1e-6 x 5 u = 5e-22 m; the stored centres add half an ulp of 50 um
+           (3.4e-21) and the weighted mean 4 roundings of 50 um (5.5e-21
+           each): < 3e-20 m (measured 6.8e-21, one ulp); asserted at 1e-19 */
+        assert_true(fabs((w->pool.mass[i] * w->pool.x[i] + w->pool.mass[j] * w->pool.x[j]) / tot - 50e-6) < 1e-19);
         dirs[3 * pairs] = dx / dist; dirs[3 * pairs + 1] = dy / dist; dirs[3 * pairs + 2] = dz / dist;
         pairs++;
     }
@@ -515,6 +552,8 @@ static void test_death_and_removal_thresholds(void **state)
     assert_int_equal(ibm_pool_find(&w->pool, 4), (size_t)-1);
     assert_int_equal(w->ledger.deaths, 1);
     assert_int_equal(w->ledger.removals, 1);
+    /* m0 - b (m0 dt) in ibm.h (the decrement 4e-3 of m0, so ~1 u) against
+       m0 (1 - b dt) here (~2 u): within 3 u = 3.3e-16 */
     assert_true(rel(w->ledger.removed, m_rm_below * shrink) < 1e-15);
     ibm_world_destroy(w);
 }
@@ -798,6 +837,12 @@ static void test_world_stats_volumes(void **state)
     vol = 2 * vH + vE + vshell;
     ibm_world_stats(w, &s);
     assert_int_equal(s.agents, 3);
+    /* Round-off (u = 1.1e-16): the HET biomass is a sum of one term (equal
+       bits). Each volume m / rho is 6 roundings from the 1 um cell's mass
+       rho pi / 6 d d d, the expectation pi / 6 x 1e-18 2; sums of positive
+       terms add 1 u each, the fractions 1-2: all within ~15 u = 1.7e-15, and
+       the two volume fractions sum the same positive terms in other orders
+       (<= 8 u apart); asserted at 1e-14 */
     assert_true(rel(s.biomass_group[IBM_HET], mH) < 1e-15);
     assert_true(rel(s.volume_group[IBM_EPS], vE + vshell) < 1e-14);
     assert_true(rel(s.biofilm_volume, vol) < 1e-14);
@@ -837,7 +882,8 @@ static void test_scheduler_order_period_stop(void **state)
     assert_int_equal(ibm_run(w, &stop, &why), IBM_OK);
     assert_int_equal(why, IBM_STOPPED_STEPS);
     assert_string_equal(t.trace, "abcababc");        /* c every 2nd step, after a and b */
-    assert_true(rel(w->time, 3000.0) < 1e-15);
+    /* 3 steps of dt = 1000 s: sums of integers, exact in doubles */
+    assert_true(w->time == 3000.0);
     /* a time limit */
     memset(&stop, 0, sizeof stop);
     stop.time = 7000;
@@ -1140,11 +1186,15 @@ static void test_aggregate_sphere_and_chain(void **state)
     }
     ibm_aggregate_measure(&p, &k, members, n, NULL, scratch, &ag);
     assert_int_equal(ag.agents, n);
-    assert_true(fabs(ag.centre[0] - 50) < 1e-9);
+    /* sum m x / sum m, m = 1 and x integers symmetric about 50: both sums
+       are exact integers (below 2^53) and 50 n / n is exactly 50 */
+    assert_true(ag.centre[0] == 50);
     assert_true(fabs(ag.fractal_dimension - 3) < 0.15);
     assert_true(fabs(ag.radius_gyration / (sqrt(0.6) * R) - 1) < 0.02);
-    assert_true(rel(ag.volume, (double)n) < 1e-12);               /* mass 1 at density 1 */
-    assert_true(rel(ag.eq_diameter, cbrt(6 * (double)n / PI)) < 1e-12);
+    assert_true(ag.volume == (double)n);   /* mass 1 at density 1, no shells: n terms of 1.0, exact */
+    /* the same operations (6 V exact, / pi, cbrt): equal bits expected;
+       1e-15 (9 u) allows cbrt's last ulp or another rounding of pi */
+    assert_true(rel(ag.eq_diameter, cbrt(6 * (double)n / PI)) < 1e-15);
     assert_true(ag.fit_rmin > 0 && ag.fit_rmax > ag.fit_rmin);
 
     /* the chain, laid across a periodic boundary in x (period 1000): the
@@ -1161,10 +1211,20 @@ static void test_aggregate_sphere_and_chain(void **state)
         if (i == 399) {
             ibm_aggregate_measure(&p, &k, members, n, period, scratch, &ag);
             /* the middle of 700 .. 1099 is 899.5 (the ends wrap to 0 .. 99) */
-            assert_true(fabs(ag.centre[0] - 899.5) < 1e-6);
+            /* round-off of the circular mean: the angles 2 pi x / 1000 carry
+               <= 1.4e-15, cos / sin 1 u, the 400-term sums <= 400 u sum |terms|
+               = 1.8e-11 each; over the resultant |sum e^(i th)| = sin(0.4 pi) /
+               sin(pi / 1000) = 303 that turns the mean angle by <= 9e-14 rad,
+               times 1000 / (2 pi): <= 1.4e-11 (measured 1.1e-13) */
+            assert_true(fabs(ag.centre[0] - 899.5) < 1e-10);
             assert_true(fabs(ag.fractal_dimension - 1) < 0.02);
             /* R_g^2 of a uniform rod of N unit spacings: (N^2 - 1)/12 + 3/5 a^2 */
-            assert_true(rel(ag.radius_gyration, sqrt((400.0 * 400 - 1) / 12 + 0.6 * 0.25)) < 1e-9);
+            /* the centre's 1.4e-11 changes mean d^2 only to second order
+               (2e-22; mean d = 0); each d = x - c (+ 1000) rounds by <= 1.1e-13,
+               2e-15 of R_g^2 = 13,333 at most; the 400-term positive sum is
+               within 400 u = 4.4e-14; the sqrt halves it all: < 2.5e-14
+               (measured 6e-16) */
+            assert_true(rel(ag.radius_gyration, sqrt((400.0 * 400 - 1) / 12 + 0.6 * 0.25)) < 1e-13);
         }
     }
     free(mem); free(scratch); free(members);
