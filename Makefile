@@ -19,13 +19,14 @@ TESTS    = $(patsubst tests/%.c,$(BUILD)/%,$(wildcard tests/test_*.c))
 BENCHES  = $(patsubst bench/%.c,$(BUILD)/%,$(wildcard bench/bench_*.c))
 EXAMPLES = $(patsubst examples/%.c,$(BUILD)/%,$(wildcard examples/*.c))
 
-.PHONY: all run test check sanitize valgrind bench stress fuzz install clean help cmocka-present readme-example reproduce
+.PHONY: vtk-check all run test check sanitize valgrind bench stress fuzz install clean help cmocka-present readme-example reproduce
 
 all: $(EXAMPLES) $(BENCHES)
 
 help:
 	@echo "make run       build and run the main job"
-	@echo "make test      build and run every cmocka test (installs libcmocka-dev when root)"
+	@echo "make test      build and run every cmocka test (installs libcmocka-dev when root), and vtk-check where VTK is"
+	@echo "make vtk-check the runner's VTK files read by the VTK library (python3-vtk9)"
 	@echo "make check     compile matrix: gcc, clang, split units, IBM_STATIC, C++ at -O0 and -O2, a link without libgcc"
 	@echo "make sanitize  the test suite under ASan + UBSan"
 	@echo "make valgrind  the test suite under valgrind memcheck"
@@ -84,6 +85,20 @@ readme-example: $(BUILD)/readme_example $(BUILD)/manual_ibm $(BUILD)/manual_ibm_
 test: $(BUILD)/ibm $(TESTS) readme-example
 	@fail=0; for t in $(TESTS); do ./$$t || fail=1; done; \
 	if [ $$fail -ne 0 ]; then echo "SOME TESTS FAILED"; exit 1; fi; echo "all test programs passed"
+	@if $(VTK_PYTHON) -c "import vtk" 2>/dev/null; then $(MAKE) -s vtk-check; \
+	else echo "vtk-check skipped: no VTK for $(VTK_PYTHON) (apt-get install python3-vtk9; CI installs it)"; fi
+
+# The runner's .vtp, .vti and .pvd files read by the VTK library itself
+# (Debian's python3-vtk9), against the LAMMPS dump and stats.csv: the tiny
+# scene with the solver, and the default scene's first 150 steps (at step 150 an
+# EPS particle lies 76 nm below the substratum: the fields must hold it too).
+VTK_PYTHON ?= /usr/bin/python3
+vtk-check: $(BUILD)/ibm
+	@rm -rf $(BUILD)/vtk_check && mkdir -p $(BUILD)/vtk_check
+	@./$(BUILD)/ibm run tests/scenes/tiny.ini --out $(BUILD)/vtk_check/tiny --quiet --set grid.mode=solve
+	@./$(BUILD)/ibm run scenes/default.ini --out $(BUILD)/vtk_check/default --quiet --set run.stop_time=150000 --set output.every=10
+	@$(VTK_PYTHON) tests/vtk_readback.py $(BUILD)/vtk_check/tiny
+	@$(VTK_PYTHON) tests/vtk_readback.py $(BUILD)/vtk_check/default
 
 sanitize:
 	$(MAKE) --no-print-directory test BUILD=build/sanitize CFLAGS="$(SANFLAGS)" LDFLAGS="$(SANFLAGS)"

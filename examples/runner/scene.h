@@ -594,7 +594,10 @@ static void rn_stats_row(rn_run *r, uint64_t step, double time)
     fflush(f);
 }
 
-/* Biomass density of each group per voxel (kg/m^3), by the voxel of the centre. */
+/* Biomass density of each group per voxel (kg/m^3), by the voxel of the
+   centre, clamped into the grid as the grid's deposit clamps it (an agent
+   pushed a little below the substratum, which a relaxation can leave for a
+   step, is in the bottom layer), so that the fields hold all the biomass. */
 static void rn_density_fields(rn_run *r)
 {
     const ibm_world *w = r->w;
@@ -609,7 +612,8 @@ static void rn_density_fields(rn_run *r)
         if (a >= v.nx) a = v.nx - 1;
         if (b < 0) b = 0;
         if (b >= v.ny) b = v.ny - 1;
-        if (c < 0 || c >= v.nz) continue;
+        if (c < 0) c = 0;
+        if (c >= v.nz) c = v.nz - 1;
         idx = ((size_t)c * (size_t)v.ny + (size_t)b) * (size_t)v.nx + (size_t)a;
         r->field_buf[(size_t)w->pool.group[i] * nv + idx] += w->pool.mass[i] / vol;
         if (w->pool.eps_mass[i] > 0 && w->kin.eps_group >= 0)
