@@ -377,7 +377,10 @@ typedef struct ibm_rates {
 } ibm_rates;
 
 /* Table 1 of the paper: one solute (S_S); HET (mu_m, b, Ks, Y, Y_EPS), EPS
-   and inert, with AOB and NOB present but without processes. */
+   and inert, with AOB and NOB present but without processes. EPS particles
+   and inert agents decay back to S_S at the HET's rate b (DESIGN.md); the
+   scene runner's table1 kinetics set these two rates by [groups] eps_decay
+   and inert_decay, 0 by default (the paper's Table 1 gives none). */
 IBM_API void ibm_kinetics_preset_table1(ibm_kinetics *k);
 /* Five solutes (S_S, O2, NH4, NO2, NO3) and HET (aerobic, anoxic on NO3 and
    NO2), AOB, NOB, EPS, inert, with NUFEB's nitrifying-biofilm values. */
@@ -563,7 +566,8 @@ typedef struct ibm_stats {
 
 /* The structure (heights, roughness, porosity) over voxels vx. filled needs
    vx.nx*vx.ny*vx.nz bytes and column vx.nx*vx.ny ints of scratch. Agents
-   outside the voxels' x-y extent are clamped in, outside z ignored.
+   outside the voxels' x-y extent are clamped in, as are agents below z = 0
+   (counted in the bottom layer); agents above the voxels are ignored.
    IBM_ERR_INVALID, with nothing written, unless nx, ny, nz > 0 and h is
    finite and > 0 (and the voxels' bytes fit a size_t). */
 IBM_API ibm_result ibm_diag_structure(const ibm_pool *p, ibm_voxels vx, unsigned char *filled,

@@ -367,7 +367,9 @@ typedef struct ibm_grid {
     bool aa_have;                   /* they hold a step of this solve */
     ibm_real bulk_solved[IBM_MAX_SOLUTES];
     bool solved[IBM_MAX_SOLUTES];
-    ibm_grid_report last[IBM_MAX_SOLUTES];
+    ibm_grid_report last[IBM_MAX_SOLUTES];    /* each solute's last solve (not a skip); in snapshots */
+    ibm_grid_report phase[IBM_MAX_SOLUTES];   /* the last ibm_grid_phase's reports: IBM_GRID_SKIPPED where it
+                                                 skipped the solve (not in snapshots) */
     ibm_grid_level lev[IBM_GRID_MAX_LEVELS];
     int built_solute;               /* solute whose operator is in lev[]; -1: none */
     void *owned;
@@ -2124,7 +2126,7 @@ IBM_API ibm_result ibm_grid_phase(ibm_world *w, void *user)
     r = ibm_grid_deposit(g, &w->pool);
     if (r != IBM_OK) return r;
     g->kin = w->kin;
-    r = ibm_grid_solve_all(g, false, NULL);
+    r = ibm_grid_solve_all(g, false, g->phase);
     if (r != IBM_OK) return r;
     r = ibm_grid_update_bulk(g, w->bio.dt);
     if (r != IBM_OK) return r;

@@ -1424,6 +1424,29 @@ static void test_phase_refusal_changes_nothing(void **state)
     ibm_world_destroy(w);
 }
 
+/* The phase's own reports (g->phase): a phase over the same biomass skips
+   the solve (no density changed, skip_tol 1e-6) and says so, 0 sweeps,
+   while g->last keeps the last real solve, which snapshots carry. */
+static void test_phase_reports_a_skip(void **state)
+{
+    ibm_world *w = NULL;
+    ibm_grid *g = NULL;
+    ibm_grid_desc gd;
+    ibm_grid_report solved;
+    (void)state;
+    small_world_grid(&w, &g, &gd);
+    assert_int_equal(ibm_grid_phase(w, g), IBM_OK);
+    assert_true(g->phase[IBM_SUB].stop != IBM_GRID_SKIPPED);
+    assert_true(g->phase[IBM_SUB].sweeps > 0);
+    solved = g->last[IBM_SUB];
+    assert_int_equal(ibm_grid_phase(w, g), IBM_OK);   /* the same pool: nothing to solve */
+    assert_int_equal(g->phase[IBM_SUB].stop, IBM_GRID_SKIPPED);
+    assert_int_equal(g->phase[IBM_SUB].sweeps, 0);
+    assert_memory_equal(&g->last[IBM_SUB], &solved, sizeof solved);
+    ibm_grid_destroy(g);
+    ibm_world_destroy(w);
+}
+
 /* NULL where a grid or a pool is needed trips IBM_ASSERT before any
    dereference (these read the grid in their declarations, or had no assert). */
 static void test_null_trips_assert(void **state)
@@ -1479,6 +1502,7 @@ int main(void)
         cmocka_unit_test(test_check_finite_covers_densities),
         cmocka_unit_test(test_update_bulk_refuses_bad_dt),
         cmocka_unit_test(test_phase_refusal_changes_nothing),
+        cmocka_unit_test(test_phase_reports_a_skip),
         cmocka_unit_test(test_null_trips_assert),
     };
     return cmocka_run_group_tests(tests, NULL, NULL);

@@ -394,6 +394,9 @@ static void test_error_rules(void **state)
           { "[flow] implicit_dt", "0.00032 m in one step, more than a quarter of the periodic length lx = 3.2e-05 m", NULL } },
         { "explicit flow steps for more than 10 s", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.mechanics_time=100",
           { "[flow] mechanics_time", "100 s of explicit steps", "at most 10 s, or set implicit_dt or capped_dt", NULL } },
+        { "a held bed with Verlet", "--set mechanics.enabled=true --set mechanics.integrator=verlet --set flow.shear_rate=0.1 "
+          "--set flow.mechanics_time=1e-4",
+          { "anchor_height = 2e-06 m holds a bed of agents under the flow's mechanics_time", "set [flow] anchor_height = 0", NULL } },
         { "capped steps without mechanics_time", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.capped_dt=10",
           { "[flow] capped_dt", "10 s needs mechanics_time > 0 (it is 0 s)", NULL } },
         { "quasi-static together with mechanics_time", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.quasi_static=true --set flow.mechanics_time=0.01",
@@ -938,6 +941,44 @@ static void assert_same_row(const table *t, int a, const table *u, int b)
      just been switched on in that step's output, as in the reference);
    - a run from that checkpoint without stop_height gives the reference's
      rows after it. */
+/* --from with the solver: the branch's first row is the state it starts
+   from, so its solver columns are those of the source's last solve (its last
+   row), not of a solve of the inoculum; and the branch's next rows are the
+   unbroken run's (the same scene to a later stop, from step 0). */
+static void test_fork_first_row_solver(void **state)
+{
+    char src[512], dst[512], whole[512], path[700];
+    table a, b, c;
+    int k, j, n;
+    (void)state;
+    run_tiny("fk_src", "--set grid.mode=solve --set run.stop_time=8000 --checkpoint-every 8", src, sizeof src);
+    run_tiny("fk_whole", "--set grid.mode=solve --set run.stop_time=12000", whole, sizeof whole);
+    tmp_path(dst, sizeof dst, "fk_dst");
+    assert_int_equal(run_ibm(NULL, "run tests/scenes/tiny.ini --out %s --quiet --set grid.mode=solve --set run.stop_time=12000 --from %s",
+                             dst, src), 0);
+    snprintf(path, sizeof path, "%s/stats.csv", src); read_csv(path, &a);
+    snprintf(path, sizeof path, "%s/stats.csv", dst); read_csv(path, &b);
+    snprintf(path, sizeof path, "%s/stats.csv", whole); read_csv(path, &c);
+    n = a.rows - 1;                                  /* the source's last row: step 8 */
+    assert_true(cell(&a, n, "step") == 8 && cell(&b, 0, "step") == 8);
+    assert_true(cell(&a, n, "sweeps_S") > 0);
+    assert_true(cell(&b, 0, "sweeps_S") == cell(&a, n, "sweeps_S"));
+    assert_true(cell(&b, 0, "residual_S") == cell(&a, n, "residual_S"));
+    assert_true(cell(&b, 0, "flux_S") == cell(&a, n, "flux_S"));
+    /* every column but the wall times, every row; the first row's relaxation
+       columns are 0, as in row 0 of a fresh run (docs/scenes.md: --from) */
+    for (k = 0; k < b.rows; k++)
+        for (j = 0; j < b.cols; j++) {
+            if (!strncmp(b.name[j], "wall_", 5)) continue;
+            if (k == 0 && (!strcmp(b.name[j], "relax_steps") || !strcmp(b.name[j], "pressure"))) {
+                assert_true(b.v[j] == 0);
+                continue;
+            }
+            assert_true(b.v[k * b.cols + j] == cell(&c, 8 + k, b.name[j]));
+        }
+    free(a.v); free(b.v); free(c.v);
+}
+
 static void test_stop_height_and_fork_chain(void **state)
 {
     char ref[512], stopped[512], branch[512], path[600], extra[1024];
@@ -1938,6 +1979,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_run_mass_balance),
         cmocka_unit_test(test_run_quasi_static),
         cmocka_unit_test(test_run_implicit),
+        cmocka_unit_test(test_fork_first_row_solver),
         cmocka_unit_test(test_stop_height_and_fork_chain),
         cmocka_unit_test(test_run_capped),
         cmocka_unit_test(test_floc_scene),

@@ -180,7 +180,7 @@ static const rn_key rn_keys[] = {
 
     RN_B("mechanics", "enabled", 1, mech_on, "relax to force equilibrium after every biological step (Eq. 3); false: agents never move"),
     RN_E("mechanics", "contact", RN_CONTACT_HOOKE, "hooke|hertz", contact, "contact law (Eq. 4)"),
-    RN_R("mechanics", "kn", 1e-4, 0, 1, RN_LO_OPEN, "N/m", kn, "normal contact spring k_n"),
+    RN_R("mechanics", "kn", 1e-4, 0, 1, RN_LO_OPEN, "N/m", kn, "normal contact spring k_n (N/m; with contact = hertz, N/m^2: the force is kn delta sqrt(delta R_eff))"),
     RN_R("mechanics", "gamma_n", 1e-5, 0, 1, 0, "1/s", gamma_n, "normal contact damping gamma_n"),
     RN_R("mechanics", "k_eps", 5e9, 0, 1e15, 0, "1/s^2", k_eps, "EPS adhesion stiffness per EPS mass (Eq. 5); 0: no adhesion"),
     RN_E("mechanics", "integrator", RN_OVERDAMPED, "overdamped|verlet", mech_integrator,
@@ -201,7 +201,7 @@ static const rn_key rn_keys[] = {
     RN_R("flow", "start_height", 0, 0, 1e-2, 0, "m", flow_start_height, "... at which the biofilm's maximum height has reached this"),
     RN_R("flow", "duration", 0, 0, 1e9, 0, "s", flow_duration, "the run stops this long after the flow started; 0: no such stop"),
     RN_R("flow", "mechanics_time", 0, 0, 1e5, 0, "s", flow_mech_time,
-         "under flow, each biological step's mechanics runs this long (a strain shear_rate * mechanics_time per step; verlet: mechanics_time / dt DEM steps) instead of relaxing to the pressure tolerance; 0: relax"),
+         "under flow, each biological step's mechanics runs this long (a strain shear_rate * mechanics_time per step; verlet: mechanics_time / dt DEM steps) instead of relaxing to the pressure tolerance; above 10 s only with implicit_dt or capped_dt; 0: relax"),
     RN_B("flow", "quasi_static", 0, flow_qs,
          "under flow, each biological step relaxes (FIRE) to the equilibrium with the drag on agents at rest as a load; clusters without one detach and are removed"),
     RN_R("flow", "qs_force_tol", 0.01, 0, 1, RN_LO_OPEN, "-", qs_force_tol,
@@ -803,6 +803,14 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
     if (s->flow_implicit_dt > 0 && s->mech_integrator != RN_OVERDAMPED) {
         rn_key_error(o, "flow", "implicit_dt", "%g s needs [mechanics] integrator = overdamped (the steps are backward Euler of the "
                      "overdamped model)", s->flow_implicit_dt);
+        return -1;
+    }
+    if (s->flow_mech_time > 0 && !s->flow_qs && s->mech_integrator == RN_VERLET && s->anchor_height > 0) {
+        /* ibm_dem.h holds a bed only in the overdamped dynamics (or quasi-static) */
+        static const char *const k[] = { "flow", "anchor_height", "mechanics", "integrator", "flow", "mechanics_time", NULL };
+        rn_rule_error(o, k, "anchor_height = %g m holds a bed of agents under the flow's mechanics_time, which only the "
+                      "overdamped integrator does; set [flow] anchor_height = 0 (no bed) or [mechanics] integrator = overdamped",
+                      s->anchor_height);
         return -1;
     }
     if (s->flow_implicit_dt > 0 && s->boundary_x == RN_PERIODIC) {

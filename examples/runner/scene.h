@@ -246,7 +246,9 @@ static ibm_result rn_grid_phase(ibm_world *w, void *user)
     ibm_result res = ibm_grid_phase(w, r->grid);
     int k;
     for (k = 0; k < r->n_solutes; k++) {
-        const ibm_grid_report *rep = &r->grid->last[k];
+        /* this phase's report: a skipped solve (the biomass changed by less
+           than skip_tol) has 0 sweeps and the residual of the last solve */
+        const ibm_grid_report *rep = &r->grid->phase[k];
         r->sweeps[k] = rep->stop == IBM_GRID_SKIPPED ? 0 : rep->sweeps;
         r->residual[k] = rep->residual;
         r->flux[k] = ibm_grid_flux(r->grid, k);
@@ -1161,6 +1163,16 @@ static int rn_fork_load(rn_run *R, const char *src, char *buf, size_t len)
     R->ckpt_every = every;
     R->finished = 0;
     R->npvd = 0;
+    if (R->grid) {
+        /* the first row's solver columns: the last solve of the fields loaded
+           (the reports come with them), not the build's solve of the inoculum */
+        int k;
+        for (k = 0; k < R->n_solutes; k++) {
+            R->sweeps[k] = R->grid->last[k].sweeps;
+            R->residual[k] = R->grid->last[k].residual;
+            R->flux[k] = ibm_grid_flux(R->grid, k);
+        }
+    }
     return R->flow_on ? rn_set_flow_params(R) : 0;   /* this scene's flow, as rn_flow_check sets it */
 }
 
