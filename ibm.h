@@ -31,9 +31,10 @@
            if (ibm_world_create(&d, &w) != IBM_OK) return 1;
            ibm_world_add_agent(w, IBM_HET, 50e-6, 20e-6, 0.5e-6, 0, NULL);
            ibm_pool_fill_conc(&w->pool, s);
-           ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0);
+           if (ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0) != IBM_OK) return 1;
            stop.time = 10 * 3600.0;                        // ten hours (36 steps)
-           r = ibm_run(w, &stop, NULL);    // an error (a full pool, say) is logged to stderr
+           r = ibm_run(w, &stop, NULL);    // d.logger, if set, gets the details
+           if (r != IBM_OK) fprintf(stderr, "ibm_run: %s\n", ibm_result_string(r));
            printf("%zu agents after %g s\n", w->pool.count, w->time);
            ibm_world_destroy(w);
            return r == IBM_OK ? 0 : 1;
@@ -2130,8 +2131,10 @@ IBM_API ibm_result ibm_bio_step(ibm_world *w)
        the removal test (!(m > 0)) then removes it and the ledger turns NaN,
        and the scheduler's finite check after the phase finds nothing left to
        blame: refuse the step before anything changes. (Negative values are
-       read as 0 by ibm_kinetics_eval, as documented.) */
-    if (!ibm_all_finite(p->conc, n0 * (size_t)p->n_solutes)) {
+       read as 0 by ibm_kinetics_eval, as documented.) A world made with
+       desc.skip_finite_check skips this pass too, as it skips the
+       scheduler's checks. */
+    if (w->check_finite && !ibm_all_finite(p->conc, n0 * (size_t)p->n_solutes)) {
         char prefix[96];
         ibm_format(prefix, sizeof prefix, "biology: step %llu refused, nothing was changed: ", (unsigned long long)w->step);
         return ibm__check_conc(w, prefix);
@@ -2607,8 +2610,8 @@ IBM_API ibm_result ibm_world_add_phase(ibm_world *w, const char *name, ibm_phase
     }
     for (k = 0; k < w->n_phases; k++)
         if (strcmp(w->phase[k].name, name) == 0) {
-            ibm_log(&w->log, IBM_LOG_ERROR, "scheduler: a phase named \"%s\" is registered already; phase names must be unique",
-                    name);
+            ibm_log(&w->log, IBM_LOG_ERROR, "scheduler: a phase named \"%s\"%s is registered already; phase names must be unique "
+                    "(snapshots restore the phases' counters by name)", name, *name ? "" : " (no name)");
             return IBM_ERR_INVALID;
         }
     if (w->n_phases >= IBM_MAX_PHASES) {
@@ -2901,6 +2904,11 @@ IBM_API ibm_result ibm_snapshot_load(ibm_snap_fn const *fns, void *const *objs, 
 /* The bytes of a WRLD section's phase records (name, calls, seconds). */
 #define IBM__SNAP_PHASE_BYTES 32u
 
+/* The pool's real arrays that must stay finite, in the order of
+   ibm_world_check_finite's and the snapshot's checks. */
+static const char *const ibm__finite_names[13] = { "x", "y", "z", "vx", "vy", "vz", "fx", "fy", "fz",
+                                                   "mass", "radius", "outer_radius", "eps_mass" };
+
 /* The agents' arrays of a WRLD section, read where they lie in the buffer
    (at agents, count agents, in the order ibm_world_snapshot writes them)
    and checked for what the pool keeps true of every agent: finite
@@ -2911,8 +2919,6 @@ IBM_API ibm_result ibm_snapshot_load(ibm_snap_fn const *fns, void *const *objs, 
 static ibm_result ibm__snap_check_agents(ibm_snapshot *s, const ibm_world *w, const unsigned char *agents,
                                          size_t count, uint64_t next_id)
 {
-    static const char *names[13] = { "x", "y", "z", "vx", "vy", "vz", "fx", "fy", "fz",
-                                     "mass", "radius", "outer_radius", "eps_mass" };
     const size_t R = count * sizeof(ibm_real), ns = (size_t)w->pool.n_solutes;
     const unsigned char *group = agents + 13 * R, *id = group + count * sizeof(int32_t);
     const unsigned char *conc = id + 2 * count * sizeof(uint64_t);
@@ -2939,7 +2945,7 @@ static ibm_result ibm__snap_check_agents(ibm_snapshot *s, const ibm_world *w, co
             ibm_real v;
             memcpy(&v, agents + k * R + i * sizeof(ibm_real), sizeof v);
             if (!isfinite(v) || ((k == 9 || k == 12) && v < 0)) {
-                ibm_format(msg, sizeof msg, "agent id %llu (index %zu): %s = %g %s", (unsigned long long)idi, i, names[k], v,
+                ibm_format(msg, sizeof msg, "agent id %llu (index %zu): %s = %g %s", (unsigned long long)idi, i, ibm__finite_names[k], v,
                            isfinite(v) ? "kg must be >= 0" : "is not finite");
                 ibm_snap_error(s, IBM_ERR_FORMAT, msg);
                 return s->err;
@@ -3077,8 +3083,6 @@ IBM_API ibm_result ibm_world_check_finite(const ibm_world *w)
 {
     const ibm_pool *p;
     const ibm_real *arr[13];
-    static const char *names[13] = { "x", "y", "z", "vx", "vy", "vz", "fx", "fy", "fz",
-                                     "mass", "radius", "outer_radius", "eps_mass" };
     size_t i;
     int k;
     IBM_ASSERT(w != NULL);
@@ -3092,7 +3096,7 @@ IBM_API ibm_result ibm_world_check_finite(const ibm_world *w)
         for (i = 0; i < p->count; i++)
             if (!isfinite(a[i])) {
                 ibm_log(&w->log, IBM_LOG_ERROR, "agent id %llu (index %zu): %s = %g is not finite",
-                        (unsigned long long)p->id[i], i, names[k], a[i]);
+                        (unsigned long long)p->id[i], i, ibm__finite_names[k], a[i]);
                 return IBM_ERR_NOT_FINITE;
             }
     }

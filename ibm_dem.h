@@ -37,10 +37,11 @@
            ibm_pool_fill_conc(&w->pool, s);
            ibm_dem_desc dd = ibm_dem_desc_for_world(w);  // box, capacity, logger
            if (ibm_dem_create(&dd, &dem) != IBM_OK) return 1;
-           ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0);
-           ibm_world_add_phase(w, "mechanics", ibm_dem_phase, dem, 1, 20);
+           if (ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0) != IBM_OK ||
+               ibm_world_add_phase(w, "mechanics", ibm_dem_phase, dem, 1, 20) != IBM_OK) return 1;
            stop.time = 10 * 3600.0;                      // ten hours
-           r = ibm_run(w, &stop, NULL);                  // errors are logged to stderr
+           r = ibm_run(w, &stop, NULL);                  // wd.logger, if set, gets the details
+           if (r != IBM_OK) fprintf(stderr, "ibm_run: %s\n", ibm_result_string(r));
            printf("%zu agents after %g s\n", w->pool.count, w->time);
            ibm_dem_destroy(dem);
            ibm_world_destroy(w);
@@ -898,7 +899,12 @@ static ibm_result ibm__dem_check_desc(const ibm_dem_desc *d, const ibm_logger *l
         return IBM_ERR_INVALID;
     }
     if (ibm__dem_neighbors_of(d) > (size_t)0xFFFFFFF0u) {
-        ibm_log(log, IBM_LOG_ERROR, "dem: max_neighbors %zu is above the limit %zu", ibm__dem_neighbors_of(d), (size_t)0xFFFFFFF0u);
+        if (d->max_neighbors)
+            ibm_log(log, IBM_LOG_ERROR, "dem: max_neighbors %zu is above the limit %zu", d->max_neighbors, (size_t)0xFFFFFFF0u);
+        else
+            ibm_log(log, IBM_LOG_ERROR, "dem: the default max_neighbors, 32 per agent of capacity %zu = %zu, is above the limit %zu "
+                    "list entries; set desc.max_neighbors (about 25 per agent the pool will hold)", d->capacity,
+                    ibm__dem_neighbors_of(d), (size_t)0xFFFFFFF0u);
         return IBM_ERR_INVALID;
     }
     if (ibm__dem_cells_of(d) > (size_t)0x7FFFFFFFu) {

@@ -34,12 +34,14 @@
            ibm_world_add_agent(w, IBM_HET, 50e-6, 20e-6, 0.5e-6, 0, NULL);
            gd = ibm_grid_desc_of_world(w);    // 30 x 12 x 30 over the box, paper BCs
            if (ibm_grid_create(&gd, &g) != IBM_OK) return 1;
-           ibm_grid_fill(g, IBM_SUB, gd.params.bulk[IBM_SUB]);
-           ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0);
-           ibm_world_add_phase(w, "chemistry", ibm_grid_phase, g, 1, 10);
-           ibm_grid_phase(w, g);              // fields and sensed values before step 0
+           if (ibm_grid_fill(g, IBM_SUB, gd.params.bulk[IBM_SUB]) != IBM_OK ||
+               ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0) != IBM_OK ||
+               ibm_world_add_phase(w, "chemistry", ibm_grid_phase, g, 1, 10) != IBM_OK ||
+               ibm_grid_phase(w, g) != IBM_OK)   // fields and sensed values before step 0
+               return 1;
            stop.time = 86400.0;               // one day: ends at the step after, 87000 s
-           r = ibm_run(w, &stop, NULL);       // errors are logged to stderr
+           r = ibm_run(w, &stop, NULL);       // d.logger, if set, gets the details
+           if (r != IBM_OK) fprintf(stderr, "ibm_run: %s\n", ibm_result_string(r));
            printf("%zu agents after %g s\n", w->pool.count, w->time);
            ibm_grid_destroy(g);
            ibm_world_destroy(w);
@@ -448,9 +450,11 @@ IBM_API ibm_result ibm_grid_update_bulk(ibm_grid *g, ibm_real dt);
    IBM_ERR_NOT_FINITE, logged with the solute or group, the voxel (i, j, k)
    and the value. */
 IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g);
-/* Scheduler phase, user = the grid: takes the world's kinetics, deposits,
-   solves every solute (skipping), updates the reactor bulk by w->bio.dt,
-   checks the fields are finite (ibm_grid_check_finite), senses. */
+/* Scheduler phase, user = the grid: deposits (a refused deposit changes
+   nothing), takes the world's kinetics, solves every solute (skipping; the
+   reports in g->phase), updates the reactor bulk by w->bio.dt, checks the
+   fields are finite (ibm_grid_check_finite), senses. A failure after the
+   deposit leaves the new densities and kinetics in the grid. */
 IBM_API ibm_result ibm_grid_phase(ibm_world *w, void *user);
 
 /* ---- 7. Snapshot -------------------------------------------------------- */

@@ -39,8 +39,8 @@ int main(void)
     for (i = 0; i < 4; i++)
         ibm_world_add_agent(w, IBM_HET, (12.5 + 25.0 * i) * 1e-6, 20e-6, 0.5e-6, 0, NULL);
     ibm_pool_fill_conc(&w->pool, bulk);
-    ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0);
-    ibm_world_add_phase(w, "report", report, NULL, 18, 30);   /* every 5 h */
+    if (ibm_world_add_phase(w, "biology", ibm_bio_phase, NULL, 1, 0) != IBM_OK ||
+        ibm_world_add_phase(w, "report", report, NULL, 18, 30) != IBM_OK) return 1;   /* report: every 5 h */
     memset(&stop, 0, sizeof stop);
     stop.time = 20 * 3600.0;
     stop.agents = 150000;

@@ -120,10 +120,11 @@ typedef struct cli {
     const char *forbidden;        /* the first option resume does not take */
 } cli;
 
-/* The options that take a value, and --quiet: a bit each in cli.given. */
-static const char *const rn_opt_names[] = { "--set", "--out", "--seed", "--replicates", "--jobs", "--width", "--checkpoint-every",
-                                            "--from", "--quiet" };
-#define RN_NOPTS 9
+/* The options: those that take a value, then --quiet; a bit each in cli.given. */
+enum { OPT_SET, OPT_OUT, OPT_SEED, OPT_REPLICATES, OPT_JOBS, OPT_WIDTH, OPT_CKPT, OPT_FROM, OPT_QUIET, RN_NOPTS };
+static const char *const rn_opt_names[RN_NOPTS] = { "--set", "--out", "--seed", "--replicates", "--jobs", "--width",
+                                                    "--checkpoint-every", "--from", "--quiet" };
+#define OPT(k) (1u << (k))
 /* Paths (scene, --out, --from, DIR) longer than this are refused rather than
    cut: the runner's path buffers add file names of up to 40 characters. */
 #define RN_PATH_LIMIT 400
@@ -139,23 +140,23 @@ static int opt_bit(const char *a)
 static int check_options(const cli *c)
 {
     static const struct { const char *cmd; unsigned ok; const char *why; } table[] = {
-        { "run", ~(1u << 5), " (--width is render's; a run's renders take [output] png_width)" },
+        { "run", ~OPT(OPT_WIDTH), " (--width is render's; a run's renders take [output] png_width)" },
         /* (check's --from and resume's options have their own messages, in cmd_check and cmd_resume) */
-        { "check", (1u << 0) | (1u << 2) | (1u << 7) | (1u << 8), " (check validates the scene and writes nothing)" },
-        { "render", (1u << 5) | (1u << 8), " (render reads DIR's .vtp files)" },
+        { "check", OPT(OPT_SET) | OPT(OPT_SEED) | OPT(OPT_FROM) | OPT(OPT_QUIET), " (check validates the scene and writes nothing)" },
+        { "render", OPT(OPT_WIDTH) | OPT(OPT_QUIET), " (render reads DIR's .vtp files)" },
     };
     size_t t;
     int k;
     for (t = 0; t < sizeof table / sizeof table[0]; t++) {
         if (strcmp(c->cmd, table[t].cmd)) continue;
         for (k = 0; k < RN_NOPTS; k++) {
-            if ((c->given >> k & 1u) && !(table[t].ok >> k & 1u)) {
+            if ((c->given & OPT(k)) && !(table[t].ok & OPT(k))) {
                 fprintf(stderr, "ibm: error: %s does not take %s%s\n(see %s --help)\n", c->cmd, rn_opt_names[k], table[t].why, rn_prog);
                 return RN_EXIT_INPUT;
             }
         }
     }
-    if ((c->given >> 4 & 1u) && !c->replicates_given) return bad_usage("--jobs runs replicates at once: it needs --replicates N%s", "");
+    if ((c->given & OPT(OPT_JOBS)) && !c->replicates_given) return bad_usage("--jobs runs replicates at once: it needs --replicates N%s", "");
     return 0;
 }
 
@@ -170,25 +171,26 @@ static int parse_cli(int argc, char **argv, cli *c)
     for (i = 2; i < argc; i++) {
         const char *a = argv[i];
         const char *val = NULL;
-        if (!strcmp(a, "--quiet") || !strcmp(a, "-q")) { c->quiet = 1; c->given |= 1u << 8; continue; }
+        const int ob = opt_bit(a);
+        if (!strcmp(a, "-q") || ob == OPT_QUIET) { c->quiet = 1; c->given |= OPT(OPT_QUIET); continue; }
         if (!strcmp(a, "--help") || !strcmp(a, "-h")) { c->help = 1; continue; }
-        if (!strcmp(a, "--set") || !strcmp(a, "--out") || !strcmp(a, "--seed") || !strcmp(a, "--replicates") ||
-            !strcmp(a, "--jobs") || !strcmp(a, "--width") || !strcmp(a, "--checkpoint-every") || !strcmp(a, "--from")) {
+        if (ob >= 0) {
             if (i + 1 >= argc) return bad_usage("%s needs a value", a);
             val = argv[++i];
         } else if (!strncmp(a, "--", 2)) {
             const char *eq = strchr(a, '=');
-            static const char *const opts[] = { "--set", "--out", "--seed", "--replicates", "--jobs", "--width", "--checkpoint-every", "--from" };
-            size_t k;
-            if (eq) {
-                for (k = 0; k < 8; k++)
-                    if ((size_t)(eq - a) == strlen(opts[k]) && !strncmp(a, opts[k], strlen(opts[k]))) break;
-                if (k < 8) { val = eq + 1; a = opts[k]; }
-            }
+            int k;
+            /* --option=value */
+            for (k = 0; eq && k < OPT_QUIET; k++)
+                if ((size_t)(eq - a) == strlen(rn_opt_names[k]) && !strncmp(a, rn_opt_names[k], strlen(rn_opt_names[k]))) {
+                    val = eq + 1;
+                    a = rn_opt_names[k];
+                    break;
+                }
             if (!val) return bad_usage("unknown option %s", a);
         }
         if (val) {
-            c->given |= 1u << opt_bit(a);
+            c->given |= OPT(opt_bit(a));
             if (strcmp(a, "--checkpoint-every") && !c->forbidden) c->forbidden = a;
             if (!strcmp(a, "--checkpoint-every")) {
                 if (parse_count(val, 1, 100000000, &c->ckpt_every) < 0)

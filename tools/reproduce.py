@@ -135,8 +135,8 @@ def run_forks(name, scene, sets, args, out):
     (`ibm run SCENE --from SRC`, the source's seed), --jobs at a time.
     Returns the worst exit code."""
     src = os.path.join(args.runs, FORKS[name])
-    pairs = [(src, out)] if args.replicates == 1 else \
-        [(os.path.join(src, "rep-%d" % k), os.path.join(out, "rep-%d" % k)) for k in range(1, args.replicates + 1)]
+    # (the runner writes DIR/rep-K for every --replicates N, N = 1 too)
+    pairs = [(os.path.join(src, "rep-%d" % k), os.path.join(out, "rep-%d" % k)) for k in range(1, args.replicates + 1)]
     todo, running, rc = list(pairs), [], 0
     while todo or running:
         while todo and len(running) < args.jobs:

@@ -469,7 +469,7 @@ RN_API int rn_parse_file(const char *path, rn_scene *s, rn_origin *o)
         if (ch == EOF && n == 0) break;
         raw[n] = '\0';
         line++;
-        if (line == 1 && n >= 3 && !memcmp(raw, "\xEF\xBB\xBF", 3)) memmove(raw, raw + 3, n - 2);   /* a UTF-8 byte order mark */   /* a UTF-8 byte order mark */
+        if (line == 1 && n >= 3 && !memcmp(raw, "\xEF\xBB\xBF", 3)) memmove(raw, raw + 3, n - 2);   /* a UTF-8 byte order mark */
         if ((c = strpbrk(raw, "#;")) != NULL) *c = '\0';   /* comments: # or ; to the end of the line */
         p = rn_trim(raw);
         if (!*p) continue;
@@ -613,12 +613,8 @@ RN_API void rn_rule_error(const rn_origin *o, const char *const *keys, const cha
             len += (size_t)snprintf(where + len, sizeof where - len, "%s[%s] %s at %s:%d", len ? ", " : "", keys[2 * k],
                                     keys[2 * k + 1], o->src[ki], o->line[ki]);
     }
-    {
-        int ki = rn_find_key(keys[2 * at], keys[2 * at + 1]);
-        const char *sep = where[0] ? " (the rule's other keys set: " : "", *end = where[0] ? ")" : "";
-        if (ki >= 0 && o->line[ki] > 0) rn_error(o->src[ki], o->line[ki], "[%s] %s: %s%s%s%s", keys[2 * at], keys[2 * at + 1], msg, sep, where, end);
-        else rn_error(NULL, 0, "[%s] %s (default): %s%s%s%s", keys[2 * at], keys[2 * at + 1], msg, sep, where, end);
-    }
+    rn_key_error(o, keys[2 * at], keys[2 * at + 1], "%s%s%s%s", msg, where[0] ? " (the rule's other keys set: " : "", where,
+                 where[0] ? ")" : "");
 }
 
 /* Set, and to a value other than its default (scene.resolved.ini lists every

@@ -39,12 +39,13 @@ static double rn_clock(void *user) { (void)user; return rn_now(); }
 
 /* mkdir -p: -1 with errno set if a component cannot be made or is not a
    directory; the directories this call made are then removed again, so a
-   failure leaves the disk as it was. */
+   failure leaves the disk as it was (once one is made, every deeper one is
+   new too: they are removed from the deepest back to the first made). */
 static int rn_mkdirs(const char *path)
 {
     char buf[1024];
-    size_t i, n = strlen(path), made[128];
-    int nmade = 0, k, e;
+    size_t i, j, n = strlen(path), first = 0;   /* first: the end of the first directory made, 0 none */
+    int e;
     struct stat st;
     if (n == 0 || n >= sizeof buf) { errno = ENAMETOOLONG; return -1; }
     memcpy(buf, path, n + 1);
@@ -53,11 +54,14 @@ static int rn_mkdirs(const char *path)
             char c = buf[i];
             buf[i] = '\0';
             if (mkdir(buf, 0777) == 0) {
-                if (nmade < 128) made[nmade++] = i;
+                if (!first) first = i;
             } else if (errno != EEXIST || stat(buf, &st) != 0 || !S_ISDIR(st.st_mode)) {
                 if (errno == EEXIST) errno = ENOTDIR;   /* a file of that name */
                 e = errno;
-                for (k = nmade; k-- > 0;) { buf[made[k]] = '\0'; rmdir(buf); }
+                /* the made directories end at the slashes from first to i - 1: deepest first */
+                if (first)
+                    for (j = i; j-- > first;)
+                        if (path[j] == '/') { buf[j] = '\0'; rmdir(buf); }
                 errno = e;
                 return -1;
             }
@@ -238,21 +242,26 @@ static ibm_grid_params rn_grid_params(const rn_scene *s, int n_solutes, double s
     return p;
 }
 
-/* Chemistry: ibm_grid_phase (deposit, solve every solute, sense), then the
-   solver reports into the stats of the step. */
+/* The solver columns of a stats row from each solute's report: a skipped
+   solve (the biomass changed by less than skip_tol) has 0 sweeps and the
+   residual of the last solve; the flux is the field's as it is. */
+static void rn_solver_columns(rn_run *r, const ibm_grid_report *reports)
+{
+    int k;
+    for (k = 0; k < r->n_solutes; k++) {
+        r->sweeps[k] = reports[k].stop == IBM_GRID_SKIPPED ? 0 : reports[k].sweeps;
+        r->residual[k] = reports[k].residual;
+        r->flux[k] = ibm_grid_flux(r->grid, k);
+    }
+}
+
+/* Chemistry: ibm_grid_phase (deposit, solve every solute, sense), then its
+   reports into the stats of the step. */
 static ibm_result rn_grid_phase(ibm_world *w, void *user)
 {
     rn_run *r = (rn_run *)user;
-    ibm_result res = ibm_grid_phase(w, r->grid);
-    int k;
-    for (k = 0; k < r->n_solutes; k++) {
-        /* this phase's report: a skipped solve (the biomass changed by less
-           than skip_tol) has 0 sweeps and the residual of the last solve */
-        const ibm_grid_report *rep = &r->grid->phase[k];
-        r->sweeps[k] = rep->stop == IBM_GRID_SKIPPED ? 0 : rep->sweeps;
-        r->residual[k] = rep->residual;
-        r->flux[k] = ibm_grid_flux(r->grid, k);
-    }
+    const ibm_result res = ibm_grid_phase(w, r->grid);
+    rn_solver_columns(r, r->grid->phase);
     return res;
 }
 
@@ -262,7 +271,7 @@ static int rn_setup_chemistry(rn_run *r)
     ibm_grid_desc d;
     int k;
     if (s->grid_mode == RN_GRID_BULK) {
-        ibm_world_add_phase(r->w, "chemistry", rn_bulk_phase, r, 1, 10);
+        if (ibm_world_add_phase(r->w, "chemistry", rn_bulk_phase, r, 1, 10) != IBM_OK) return -1;
         ibm_pool_fill_conc(&r->w->pool, r->bulk);
         return 0;
     }
@@ -272,10 +281,11 @@ static int rn_setup_chemistry(rn_run *r)
         const ibm_result rg = ibm_grid_create(&d, &r->grid);
         if (rg != IBM_OK) return rg == IBM_ERR_NO_MEMORY ? -2 : -1;
     }
-    for (k = 0; k < r->n_solutes; k++) ibm_grid_fill(r->grid, k, r->bulk[k]);
+    for (k = 0; k < r->n_solutes; k++)
+        if (ibm_grid_fill(r->grid, k, r->bulk[k]) != IBM_OK) return -1;
     /* the fields of the inoculum, and what the cells sense, before step 0 */
     if (rn_grid_phase(r->w, r) != IBM_OK) return -1;
-    ibm_world_add_phase(r->w, "chemistry", rn_grid_phase, r, 1, 10);
+    if (ibm_world_add_phase(r->w, "chemistry", rn_grid_phase, r, 1, 10) != IBM_OK) return -1;
     return 0;
 }
 
@@ -427,7 +437,7 @@ static int rn_setup_mechanics(rn_run *r)
         const ibm_result rd = ibm_dem_create(&d, &r->dem);
         if (rd != IBM_OK) return rd == IBM_ERR_NO_MEMORY ? -2 : -1;
     }
-    ibm_world_add_phase(r->w, "mechanics", rn_mech_phase, r, 1, 20);
+    if (ibm_world_add_phase(r->w, "mechanics", rn_mech_phase, r, 1, 20) != IBM_OK) return -1;
     return 0;
 }
 
@@ -600,6 +610,13 @@ static void rn_stats_row(rn_run *r, uint64_t step, double time)
    centre, clamped into the grid as the grid's deposit clamps it (an agent
    pushed a little below the substratum, which a relaxation can leave for a
    step, is in the bottom layer), so that the fields hold all the biomass. */
+static int rn_voxel_of(double x, double h, int n)
+{
+    const double t = floor(x / h);   /* clamped as a double: the int conversion of a far or NaN t is undefined */
+    if (!(t >= 0)) return 0;
+    return t > n - 1 ? n - 1 : (int)t;
+}
+
 static void rn_density_fields(rn_run *r)
 {
     const ibm_world *w = r->w;
@@ -608,15 +625,9 @@ static void rn_density_fields(rn_run *r)
     double vol = v.h * v.h * v.h;
     memset(r->field_buf, 0, sizeof(double) * nv * (size_t)w->kin.n_groups);
     for (i = 0; i < w->pool.count; i++) {
-        int a = (int)floor(w->pool.x[i] / v.h), b = (int)floor(w->pool.y[i] / v.h), c = (int)floor(w->pool.z[i] / v.h);
-        size_t idx;
-        if (a < 0) a = 0;
-        if (a >= v.nx) a = v.nx - 1;
-        if (b < 0) b = 0;
-        if (b >= v.ny) b = v.ny - 1;
-        if (c < 0) c = 0;
-        if (c >= v.nz) c = v.nz - 1;
-        idx = ((size_t)c * (size_t)v.ny + (size_t)b) * (size_t)v.nx + (size_t)a;
+        const int a = rn_voxel_of(w->pool.x[i], v.h, v.nx), b = rn_voxel_of(w->pool.y[i], v.h, v.ny);
+        const int c = rn_voxel_of(w->pool.z[i], v.h, v.nz);
+        const size_t idx = ((size_t)c * (size_t)v.ny + (size_t)b) * (size_t)v.nx + (size_t)a;
         r->field_buf[(size_t)w->pool.group[i] * nv + idx] += w->pool.mass[i] / vol;
         if (w->pool.eps_mass[i] > 0 && w->kin.eps_group >= 0)
             r->field_buf[(size_t)w->kin.eps_group * nv + idx] += w->pool.eps_mass[i] / vol;
@@ -944,7 +955,7 @@ static int rn_build(rn_run *R)
         return -2;
     }
     if (rn_inoculate(s, R->w) != IBM_OK) return -1;
-    ibm_world_add_phase(R->w, "biology", ibm_bio_phase, NULL, 1, 0);
+    if (ibm_world_add_phase(R->w, "biology", ibm_bio_phase, NULL, 1, 0) != IBM_OK) return -1;
     {
         int b = rn_setup_chemistry(R);
         if (b == 0) b = rn_setup_mechanics(R);
@@ -959,7 +970,7 @@ static int rn_build(rn_run *R)
             return -2;
         }
     }
-    ibm_world_add_phase(R->w, "output", rn_output_phase, R, 1, 30);
+    if (ibm_world_add_phase(R->w, "output", rn_output_phase, R, 1, 30) != IBM_OK) return -1;
     return 0;
 }
 
@@ -1163,16 +1174,9 @@ static int rn_fork_load(rn_run *R, const char *src, char *buf, size_t len)
     R->ckpt_every = every;
     R->finished = 0;
     R->npvd = 0;
-    if (R->grid) {
-        /* the first row's solver columns: the last solve of the fields loaded
-           (the reports come with them), not the build's solve of the inoculum */
-        int k;
-        for (k = 0; k < R->n_solutes; k++) {
-            R->sweeps[k] = R->grid->last[k].sweeps;
-            R->residual[k] = R->grid->last[k].residual;
-            R->flux[k] = ibm_grid_flux(R->grid, k);
-        }
-    }
+    /* the first row's solver columns: the last solve of the fields loaded
+       (its reports come with them), not the build's solve of the inoculum */
+    if (R->grid) rn_solver_columns(R, R->grid->last);
     return R->flow_on ? rn_set_flow_params(R) : 0;   /* this scene's flow, as rn_flow_check sets it */
 }
 
