@@ -1820,7 +1820,12 @@ IBM_API ibm_result ibm_world_init(const ibm_world_desc *d, void *mem, size_t byt
     w->kin = d->kinetics;
     w->bio = d->bio;
     w->box = d->box;
-    w->voxels = ibm__voxels_of(d);
+    {
+        /* field by field: a struct copy would bring the padding of the
+           caller's desc into the world (whose bytes are otherwise all set) */
+        const ibm_voxels v = ibm__voxels_of(d);
+        w->voxels.nx = v.nx; w->voxels.ny = v.ny; w->voxels.nz = v.nz; w->voxels.h = v.h;
+    }
     w->log = d->logger;
     w->seed = d->seed;
     w->clock = d->clock;

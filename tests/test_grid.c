@@ -12,6 +12,12 @@
    (expect_assert_failure); an assertion that fails unexpectedly still fails
    its test */
 #define IBM_ASSERT(c) mock_assert(!!(c), #c, __FILE__, __LINE__)
+/* zeroed blocks, so that the refusal tests' byte-for-byte comparisons of a
+   whole grid read no uninitialised scratch (valgrind would flag the memcmp;
+   the library initialises everything it reads) */
+#include <stdlib.h>
+#define IBM_MALLOC(sz, ctx) ((void)(ctx), calloc(1, (sz)))
+#define IBM_FREE(p, ctx) ((void)(ctx), free(p))
 #define IBM_IMPLEMENTATION
 #include "ibm.h"
 #include "ibm_grid.h"

@@ -1,6 +1,12 @@
 /* Tests of ibm.h, the core. Each test compares against an independent
    expectation: a closed form, a hand computation, a conservation law, or a
    published known-answer vector. */
+/* zeroed blocks, so that the refusal tests' byte-for-byte comparisons of a
+   whole world read no uninitialised scratch (valgrind would flag the memcmp;
+   the library initialises everything it reads) */
+#include <stdlib.h>
+#define IBM_MALLOC(sz, ctx) ((void)(ctx), calloc(1, (sz)))
+#define IBM_FREE(p, ctx) ((void)(ctx), free(p))
 #define IBM_IMPLEMENTATION
 #include "ibm.h"
 
@@ -1482,6 +1488,7 @@ typedef struct { unsigned char w[sizeof(ibm_world)]; char *mem; } own_copy;
 
 static void own_init(own_world *o, const ibm_world_desc *d)
 {
+    memset(o, 0, sizeof *o);   /* the struct's padding too: assert_own_unchanged compares its bytes */
     o->bytes = ibm_world_mem_size(d);
     o->mem = (char *)calloc(1, o->bytes);
     assert_non_null(o->mem);
