@@ -581,7 +581,9 @@ IBM_API double ibm_world_volume_fraction(const ibm_world *w);
 /* Aggregates (flocs, clusters): measures of a set of agents, members[0..n),
    as a floc is measured. period[a] > 0 makes axis a periodic with that
    length (the centre is the circular mean there, distances are minimum
-   images); NULL or 0: not periodic. scratch holds 2 n reals.
+   images); NULL or 0: not periodic. scratch holds 2 n reals. Each member
+   weighs its mass (cell and shell); members that are all massless weigh 1
+   each (the centre of their positions).
        eq_diameter        (6 V / pi)^(1/3), V the cells' and shells' volume;
        radius_gyration    sqrt(sum m_i (|r_i - c|^2 + 3/5 a_i^2) / sum m_i), each
                           agent a solid sphere of its outer radius a_i;
@@ -2340,17 +2342,19 @@ IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, con
                                    const ibm_real period[3], ibm_real *scratch, ibm_aggregate *out)
 {
     const ibm_real *pos[3];
-    double msum = 0, c[3] = { 0, 0, 0 }, sn[3] = { 0, 0, 0 }, cs[3] = { 0, 0, 0 }, rg2 = 0, asum = 0, dmax = 0;
+    double msum = 0, wsum = 0, c[3] = { 0, 0, 0 }, sn[3] = { 0, 0, 0 }, cs[3] = { 0, 0, 0 }, rg2 = 0, asum = 0, dmax = 0;
     size_t i;
-    int a;
+    int a, unit;
     memset(out, 0, sizeof *out);
     out->agents = n;
     if (n == 0) return;
     pos[0] = p->x; pos[1] = p->y; pos[2] = p->z;
+    for (i = 0; i < n; i++) msum += p->mass[members[i]] + p->eps_mass[members[i]];
+    unit = !(msum > 0);   /* massless members: each weighs 1 (the centre of their positions), not 0 / 0 */
     for (i = 0; i < n; i++) {
         size_t j = members[i];
-        double m = p->mass[j] + p->eps_mass[j];
-        msum += m;
+        double m = unit ? 1 : p->mass[j] + p->eps_mass[j];
+        wsum += m;
         out->volume += p->mass[j] / k->group[p->group[j]].density + p->eps_mass[j] / k->eps_density;
         asum += p->outer_radius[j];
         for (a = 0; a < 3; a++) {
@@ -2367,12 +2371,12 @@ IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, con
             double th = atan2(sn[a], cs[a]);
             if (th < 0) th += 2 * IBM__PI;
             c[a] = th / (2 * IBM__PI) * period[a];
-        } else c[a] /= msum;
+        } else c[a] /= wsum;
         out->centre[a] = c[a];
     }
     for (i = 0; i < n; i++) {
         size_t j = members[i];
-        double m = p->mass[j] + p->eps_mass[j], r2 = 0, ra = p->outer_radius[j];
+        double m = unit ? 1 : p->mass[j] + p->eps_mass[j], r2 = 0, ra = p->outer_radius[j];
         for (a = 0; a < 3; a++) {
             double d = pos[a][j] - c[a];
             if (period && period[a] > 0) d -= period[a] * floor(d / period[a] + 0.5);
@@ -2383,7 +2387,7 @@ IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, con
         scratch[2 * i + 1] = m;
         if (scratch[2 * i] > dmax) dmax = scratch[2 * i];
     }
-    out->radius_gyration = sqrt(rg2 / msum);
+    out->radius_gyration = sqrt(rg2 / wsum);
     {
         const int K = 12;
         double rlo = 3 * asum / (double)n, rhi = 0.8 * dmax, sx = 0, sy = 0, sxx = 0, sxy = 0, cum = 0;

@@ -1159,6 +1159,36 @@ static void test_every_agent_quantity_is_guarded(void **state)
 
 /* ---- aggregates (flocs) ------------------------------------------------------------- */
 
+/* Members that are all massless weigh 1 each: three at x = 1, 2 and 6 (y,
+   z = 0) have their centre at x = 3 exactly (9 / 3) and R_g^2 = (4 + 1 + 9)
+   / 3 + 3/5 a^2 with a = 0.5: the sums are of small integers and quarters,
+   exact, so only the division and the sqrt round (2e-16 relative covers
+   both, against an expectation rounded alike). Before, 0 / 0 made both NaN. */
+static void test_aggregate_massless_members(void **state)
+{
+    ibm_kinetics k;
+    ibm_pool p;
+    size_t cap = 4, bytes = ibm_pool_mem_size(cap, 0), members[3] = { 0, 1, 2 }, i;
+    void *mem = calloc(1, bytes);
+    ibm_real scratch[6];
+    ibm_aggregate ag;
+    const double xs[3] = { 1, 2, 6 };
+    (void)state;
+    ibm_kinetics_preset_table1(&k);
+    assert_int_equal(ibm_pool_init(&p, cap, 0, mem, bytes), IBM_OK);
+    for (i = 0; i < 3; i++) {
+        ibm_agent a0;
+        memset(&a0, 0, sizeof a0);
+        a0.x = xs[i]; a0.radius = a0.outer_radius = 0.5;
+        ibm_pool_add(&p, &a0, NULL);
+    }
+    ibm_aggregate_measure(&p, &k, members, 3, NULL, scratch, &ag);
+    assert_true(ag.mass == 0);
+    assert_true(ag.centre[0] == 3 && ag.centre[1] == 0 && ag.centre[2] == 0);
+    assert_true(fabs(ag.radius_gyration - sqrt(14.0 / 3 + 0.6 * 0.25)) <= 2e-16 * ag.radius_gyration);
+    free(mem);
+}
+
 static void test_aggregate_sphere_and_chain(void **state)
 {
     /* A dense sphere: agents of radius 0.5 on a unit cubic lattice inside
@@ -2163,6 +2193,7 @@ int main(void)
         cmocka_unit_test(test_crc32_check_value),
         cmocka_unit_test(test_nan_stops_the_step_and_names_the_agent),
         cmocka_unit_test(test_every_agent_quantity_is_guarded),
+        cmocka_unit_test(test_aggregate_massless_members),
         cmocka_unit_test(test_aggregate_sphere_and_chain),
         cmocka_unit_test(test_floc_split_merge_constructed),
         cmocka_unit_test(test_floc_split_and_merge_at_once),
