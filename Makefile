@@ -19,7 +19,7 @@ TESTS    = $(patsubst tests/%.c,$(BUILD)/%,$(wildcard tests/test_*.c))
 BENCHES  = $(patsubst bench/%.c,$(BUILD)/%,$(wildcard bench/bench_*.c))
 EXAMPLES = $(patsubst examples/%.c,$(BUILD)/%,$(wildcard examples/*.c))
 
-.PHONY: vtk-check all run test check sanitize valgrind bench stress fuzz install clean help cmocka-present readme-example reproduce
+.PHONY: vtk-check png-check all run test check sanitize valgrind bench stress fuzz install clean help cmocka-present readme-example reproduce
 
 all: $(EXAMPLES) $(BENCHES)
 
@@ -27,6 +27,7 @@ help:
 	@echo "make run       build and run the main job"
 	@echo "make test      build and run every cmocka test (installs libcmocka-dev when root), and vtk-check where VTK is"
 	@echo "make vtk-check the runner's VTK files read by the VTK library (python3-vtk9)"
+	@echo "make png-check the runner's PNG renders decoded by Pillow (python3-pil)"
 	@echo "make check     compile matrix: gcc, clang, split units, IBM_STATIC, C++ at -O0 and -O2, a link without libgcc"
 	@echo "make sanitize  the test suite under ASan + UBSan"
 	@echo "make valgrind  the test suite under valgrind memcheck"
@@ -87,6 +88,8 @@ test: $(BUILD)/ibm $(TESTS) readme-example
 	if [ $$fail -ne 0 ]; then echo "SOME TESTS FAILED"; exit 1; fi; echo "all test programs passed"
 	@if $(VTK_PYTHON) -c "import vtk" 2>/dev/null; then $(MAKE) -s vtk-check; \
 	else echo "vtk-check skipped: no VTK for $(VTK_PYTHON) (apt-get install python3-vtk9; CI installs it)"; fi
+	@if $(VTK_PYTHON) -c "import PIL" 2>/dev/null; then $(MAKE) -s png-check; \
+	else echo "png-check skipped: no Pillow for $(VTK_PYTHON) (apt-get install python3-pil; CI installs it)"; fi
 
 # The runner's .vtp, .vti and .pvd files read by the VTK library itself
 # (Debian's python3-vtk9), against the LAMMPS dump and stats.csv: the tiny
@@ -99,6 +102,16 @@ vtk-check: $(BUILD)/ibm
 	@./$(BUILD)/ibm run scenes/default.ini --out $(BUILD)/vtk_check/default --quiet --set run.stop_time=150000 --set output.every=10
 	@$(VTK_PYTHON) tests/vtk_readback.py $(BUILD)/vtk_check/tiny
 	@$(VTK_PYTHON) tests/vtk_readback.py $(BUILD)/vtk_check/default
+
+# The runner's PNG renders decoded by Pillow (Debian's python3-pil): CRCs,
+# the zlib stream, the size, the header band, each group's colour in the top
+# view; the default scene (blue HET, grey EPS) and Fig. 3's (red AOB, green NOB).
+png-check: $(BUILD)/ibm
+	@rm -rf $(BUILD)/png_check && mkdir -p $(BUILD)/png_check
+	@./$(BUILD)/ibm run scenes/default.ini --out $(BUILD)/png_check/default --quiet --set run.stop_time=150000 --set output.every=25
+	@./$(BUILD)/ibm run scenes/fig3.ini --out $(BUILD)/png_check/fig3 --quiet --set run.stop_time=150000 --set output.every=50
+	@$(VTK_PYTHON) tests/png_readback.py $(BUILD)/png_check/default
+	@$(VTK_PYTHON) tests/png_readback.py $(BUILD)/png_check/fig3
 
 sanitize:
 	$(MAKE) --no-print-directory test BUILD=build/sanitize CFLAGS="$(SANFLAGS)" LDFLAGS="$(SANFLAGS)"
