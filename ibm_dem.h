@@ -2977,6 +2977,20 @@ static bool ibm__dem_find_coincident(const ibm_dem *dem, size_t *ka, size_t *kb)
     return false;
 }
 
+/* ibm__dem_find_coincident, and the pair it finds named by id at level,
+   with what the caller does about it (consequence); whether there is one. */
+static bool ibm__dem_report_coincident(ibm_dem *dem, const ibm_pool *pool, ibm_log_level level, const char *consequence)
+{
+    size_t ka, kb;
+    const ibm_real *P;
+    if (!ibm__dem_find_coincident(dem, &ka, &kb)) return false;
+    P = dem->P + 8 * ka;
+    ibm_log(&dem->log, level, "dem: agents %llu and %llu have the same centre (%g, %g, %g) m: the force between them has no "
+            "direction; %s", (unsigned long long)pool->id[dem->pidx[ka]], (unsigned long long)pool->id[dem->pidx[kb]],
+            P[0], P[1], P[2], consequence);
+    return true;
+}
+
 /* The forces again without the pairs at one centre (the scalar kernel,
    whose other pairs' bits are those of every kernel), the walls and the
    virial; the step bound of the evaluation before stays. */
@@ -3858,12 +3872,7 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
     ibm__dem_eval(dem, pool, true);
     if (!ibm__dem_finite_pos(dem->virial)) {
         /* refused before any step, the pool as it was */
-        size_t ka, kb;
-        if (ibm__dem_find_coincident(dem, &ka, &kb)) {
-            const ibm_real *P = dem->P + 8 * ka;
-            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: agents %llu and %llu have the same centre (%g, %g, %g) m: the force between "
-                    "them has no direction; move one of them (nothing was stepped, the pool is as it was)",
-                    (unsigned long long)pool->id[dem->pidx[ka]], (unsigned long long)pool->id[dem->pidx[kb]], P[0], P[1], P[2]);
+        if (ibm__dem_report_coincident(dem, pool, IBM_LOG_ERROR, "move one of them (nothing was stepped, the pool is as it was)")) {
             r = IBM_ERR_INVALID;
         } else {
             ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the forces of the pool are not finite (NaN/Inf; virial %g) before any step "
@@ -3992,14 +4001,9 @@ IBM_API ibm_result ibm_dem_forces(ibm_dem *dem, ibm_pool *pool)
            step bound keeps its "no finite bound" for it), and the pair is
            named; the calls that step refuse such a pool. Anything else
            that is not finite: refused, the pool as it was. */
-        size_t ka, kb;
-        if (ibm__dem_find_coincident(dem, &ka, &kb)) {
-            const ibm_real *P = dem->P + 8 * ka;
-            ibm_log(&dem->log, IBM_LOG_WARN, "dem: agents %llu and %llu have the same centre (%g, %g, %g) m: the force between "
-                    "them has no direction and is left out of their forces (ibm_dem_steps and ibm_dem_relax refuse this pool)",
-                    (unsigned long long)pool->id[dem->pidx[ka]], (unsigned long long)pool->id[dem->pidx[kb]], P[0], P[1], P[2]);
+        if (ibm__dem_report_coincident(dem, pool, IBM_LOG_WARN, "it is left out of their forces (ibm_dem_steps and ibm_dem_relax "
+                                       "refuse this pool)"))
             ibm__dem_eval_safe(dem, pool->count);
-        }
         if (!ibm__dem_finite_pos(dem->virial)) {
             ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the forces of the pool are not finite (NaN/Inf; virial %g); the pool is as it was",
                     dem->virial);

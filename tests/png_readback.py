@@ -16,6 +16,8 @@ import sys
 
 from PIL import Image
 
+from runner_outputs import resolved
+
 # group number -> (name, test of a pixel's colour); the renderer shades each
 # group's base colour, so the tests are on the channels' order, not values
 COLOUR = {
@@ -30,18 +32,6 @@ COLOUR = {
 def fail(msg):
     print(f"png_readback: FAIL: {msg}")
     sys.exit(1)
-
-
-def png_width(d):
-    with open(os.path.join(d, "scene.resolved.ini")) as f:
-        section = ""
-        for line in f:
-            line = line.split("#")[0].strip()
-            if line.startswith("["):
-                section = line[1:-1]
-            elif section == "output" and line.replace(" ", "").startswith("png_width="):
-                return int(line.split("=")[1])
-    fail(f"{d}/scene.resolved.ini has no [output] png_width")
 
 
 def groups_in(vtp):
@@ -59,7 +49,7 @@ def main():
         print(__doc__)
         return 2
     d = sys.argv[1]
-    width = png_width(d)
+    width = int(resolved(os.path.join(d, "scene.resolved.ini"))["output.png_width"])
     pngs = sorted(f for f in os.listdir(os.path.join(d, "png")) if f.endswith(".png"))
     if not pngs:
         fail(f"{d}/png holds no PNG")

@@ -26,6 +26,8 @@ import xml.etree.ElementTree as ET
 
 import vtk
 
+from runner_outputs import resolved
+
 GROUPS = ["HET", "AOB", "NOB", "EPS", "inert"]  # the runner's group numbers 0..4
 
 
@@ -83,20 +85,6 @@ def dump_frames(path):
         else:
             i += 1
     return frames
-
-
-def resolved(path):
-    """scene.resolved.ini: {"section.key": "value"}."""
-    out, section = {}, ""
-    with open(path) as f:
-        for line in f:
-            line = line.split("#")[0].strip()
-            if line.startswith("["):
-                section = line[1:-1]
-            elif "=" in line:
-                k, v = line.split("=", 1)
-                out[f"{section}.{k.strip()}"] = v.strip()
-    return out
 
 
 def close(a, b, rel, scale=None):
