@@ -716,7 +716,7 @@ IBM_API ibm_result ibm_run(ibm_world *w, const ibm_stop *stop, ibm_stop_reason *
    fields); the configuration (kinetics, parameters, phases) is made again
    from the same scene before loading, and the counts that must agree are
    checked, and so is every agent (ibm_world_snapshot: a group of the world,
-   finite numbers, masses >= 0, an id below next_id; the clock finite and
+   finite numbers, masses >= 0, a unique id below next_id; the clock finite and
    >= 0). Loading another version, a truncated buffer, one with a bad
    checksum or with such an agent is an error with a message and changes
    nothing: every section is checked before any is applied.
@@ -2923,8 +2923,12 @@ static const char *const ibm__finite_names[13] = { "x", "y", "z", "vx", "vy", "v
    and checked for what the pool keeps true of every agent: finite
    positions, velocities, forces, masses, radii and sensed concentrations
    (as ibm_world_check_finite), masses >= 0, a group of this world, an id
-   in 1 .. next_id - 1 (ids are handed out from next_id). A group out of
-   range would index past the kinetics' tables at the next step or stats. */
+   in 1 .. next_id - 1 (ids are handed out from next_id), and no id twice.
+   A group out of range would index past the kinetics' tables at the next
+   step or stats; a repeated id would give two agents one random stream
+   (ibm_rng_make is keyed by the id) and one identity in the flocs'
+   matching. The ids are sorted in the pool's and the world's scratch
+   arrays (capacity words each, no state), so nothing is allocated. */
 static ibm_result ibm__snap_check_agents(ibm_snapshot *s, const ibm_world *w, const unsigned char *agents,
                                          size_t count, uint64_t next_id)
 {
@@ -2970,6 +2974,20 @@ static ibm_result ibm__snap_check_agents(ibm_snapshot *s, const ibm_world *w, co
                 return s->err;
             }
         }
+    }
+    {
+        uint64_t *ids = w->pool.scratch;
+        size_t *ord = w->events;
+        for (i = 0; i < count; i++) { memcpy(&ids[i], id + i * sizeof(uint64_t), sizeof ids[i]); ord[i] = i; }
+        ibm__sort_by_id(ord, count, ids);
+        for (i = 1; i < count; i++)
+            if (ids[ord[i]] == ids[ord[i - 1]]) {
+                const size_t a = ord[i] < ord[i - 1] ? ord[i] : ord[i - 1], b = ord[i] ^ ord[i - 1] ^ a;
+                ibm_format(msg, sizeof msg, "agents index %zu and %zu have the same id %llu (ids are unique)", a, b,
+                           (unsigned long long)ids[a]);
+                ibm_snap_error(s, IBM_ERR_FORMAT, msg);
+                return s->err;
+            }
     }
     return IBM_OK;
 }

@@ -1732,8 +1732,9 @@ static void test_snapshot_refuses_bad_agents(void **state)
 {
     /* A snapshot with a sound checksum but an agent no world can hold: a
        group of 1000000 loaded and crashed the next ibm_world_stats; next_id
-       0 (ids reused) and a NaN clock loaded too. Each is refused with the
-       agent or the field named, and the world keeps every byte. The
+       0 (ids reused), a NaN clock and two agents of one id loaded too.
+       Each is refused with the agent or the field named, and the world
+       keeps every byte. The
        offsets are checked against the values saved before each is changed. */
     enum { N = 3 };
     ibm_world *src = make_world(NULL, 16, 3), *dst = grown_colony(5, 3, 0, 0);
@@ -1760,12 +1761,13 @@ static void test_snapshot_refuses_bad_agents(void **state)
     assert_int_equal(o.agents + (13 + 1) * R + N * (4 + 8 + 8) + 4, n);   /* the layout: the arrays, then the CRC */
     dst0 = snap_world(dst, &n0);
     objs[0] = dst;
-    for (k = 0; k < 9; k++) {
-        const char *want[9] = { "agent id 1 (index 0) has group 1000000, not a group of this world (0..4)",
+    for (k = 0; k < 10; k++) {
+        const char *want[10] = { "agent id 1 (index 0) has group 1000000, not a group of this world (0..4)",
                                 "agent id 3 (index 2) has group -1", "next_id = 0 must be >= 1", "time = nan s must be finite",
                                 "time = -1000 s must be finite and >= 0", "agent id 2 (index 1): mass = -1e-15 kg must be >= 0",
                                 "agent id 1 (index 0): x = inf is not finite", "agent index 1 has id 4, not in 1..3",
-                                "agent id 3 (index 2): sensed S = nan is not finite" };
+                                "agent id 3 (index 2): sensed S = nan is not finite",
+                                "agents index 0 and 2 have the same id 1" };
         int32_t g;
         uint64_t u;
         double v;
@@ -1786,8 +1788,10 @@ static void test_snapshot_refuses_bad_agents(void **state)
                 v = INFINITY; memcpy(bad + o.agents, &v, 8); break;
         case 7: memcpy(&u, bad + o.agents + 13 * R + N * 4 + 8, 8); assert_int_equal(u, 2);
                 u = 4; memcpy(bad + o.agents + 13 * R + N * 4 + 8, &u, 8); break;
-        default: memcpy(&v, bad + o.agents + 13 * R + N * 20 + 16, 8); assert_true(v == S);
+        case 8: memcpy(&v, bad + o.agents + 13 * R + N * 20 + 16, 8); assert_true(v == S);
                 v = NAN; memcpy(bad + o.agents + 13 * R + N * 20 + 16, &v, 8); break;
+        default: memcpy(&u, bad + o.agents + 13 * R + N * 4 + 16, 8); assert_int_equal(u, 3);
+                u = 1; memcpy(bad + o.agents + 13 * R + N * 4 + 16, &u, 8); break;
         }
         reseal(bad, n);
         box.last[0] = '\0';
