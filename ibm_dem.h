@@ -1785,13 +1785,34 @@ typedef struct ibm__dem_sbuf { ibm_real *x, *y, *z, *r, *f, *sx, *sy; uint32_t *
    each lane the operations of ibm__dem_scan and ibm__dem_scan_eps (ddx =
    (x_i - x_j) + shift, the range f R + skin with f = 2 when i carries EPS),
    the entries in range compressed in order and stored eight at a time (as
-   ibm__dem_scan_agent512 does), so the same list. */
+   ibm__dem_scan_agent512 does), so the same list. A plain copy
+   (ibm__dem_sbuf_fill512) has no shifts and no factors: every candidate's
+   factor is then fc (no agent carries EPS) and every shift 0, and
+   (x_i - x_j) + 0 squares to what x_i - x_j squares to (-0 + 0 = +0 is the
+   only difference), so the same list from three arrays fewer. */
 __attribute__((target("avx512f,avx512vl,popcnt"))) static size_t
 ibm__dem_scan_sbuf512(const ibm__dem_sbuf *B, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi, ibm_real zi, ibm_real ri, bool ei,
-                      ibm_real skin, uint32_t *nb, size_t e)
+                      ibm_real skin, bool plain, ibm_real fc, uint32_t *nb, size_t e)
 {
     const __m512d X = _mm512_set1_pd(xi), Y = _mm512_set1_pd(yi), Z = _mm512_set1_pd(zi), RI = _mm512_set1_pd(ri);
     const __m512d SK = _mm512_set1_pd(skin), TWO = _mm512_set1_pd(2.0);
+    if (plain) {
+        const __m512d FC = _mm512_set1_pd(fc);
+        for (; q < qe; q += 8) {
+            const __mmask8 live = (__mmask8)(qe - q >= 8 ? 0xFF : (1u << (qe - q)) - 1);
+            const __m512d ddx = _mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, B->x + q));
+            const __m512d ddy = _mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, B->y + q));
+            const __m512d ddz = _mm512_sub_pd(Z, _mm512_maskz_loadu_pd(live, B->z + q));
+            const __m512d R = _mm512_add_pd(RI, _mm512_maskz_loadu_pd(live, B->r + q));
+            const __m512d rng = _mm512_add_pd(_mm512_mul_pd(FC, R), SK);
+            const __m512d d2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy)), _mm512_mul_pd(ddz, ddz));
+            const __mmask8 in = _mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(rng, rng), _CMP_LT_OS);
+            const __m256i ent = _mm256_maskz_loadu_epi32(live, B->ent + q);
+            _mm256_storeu_si256((__m256i *)(nb + e), _mm256_maskz_compress_epi32(in, ent));
+            e += (size_t)__builtin_popcount((unsigned)in);
+        }
+        return e;
+    }
     for (; q < qe; q += 8) {
         const __mmask8 live = (__mmask8)(qe - q >= 8 ? 0xFF : (1u << (qe - q)) - 1);
         const __m512d ddx = _mm512_add_pd(_mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, B->x + q)), _mm512_maskz_loadu_pd(live, B->sx + q));
@@ -1812,10 +1833,12 @@ ibm__dem_scan_sbuf512(const ibm__dem_sbuf *B, uint32_t q, uint32_t qe, ibm_real 
 /* A cell's copy (ibm__dem_sbuf) from the candidate arrays C (ibm__dem_cand):
    the ns stencil cells' ranges qs[a]..qe[a] in order, eight at a time; the
    number of entries, or 0 if they do not fit (the cell then scans as
-   without the copy). */
+   without the copy). Plain (no agent carries EPS and no stencil cell is a
+   periodic image): only x, y, z, r and the entries (the scan's plain
+   form), which is most cells of a granular scene. */
 __attribute__((target("avx512f,avx512vl"))) static size_t
 ibm__dem_sbuf_fill512(const ibm__dem_sbuf *B, const ibm__dem_cand *C, const uint32_t *qs, const uint32_t *qe, const ibm_real *shx,
-                      const ibm_real *shy, const uint32_t *tag, int ns)
+                      const ibm_real *shy, const uint32_t *tag, int ns, bool plain)
 {
     const __m256i iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
     size_t len = 0;
@@ -1834,9 +1857,11 @@ ibm__dem_sbuf_fill512(const ibm__dem_sbuf *B, const ibm__dem_cand *C, const uint
             _mm512_mask_storeu_pd(B->y + o, live, _mm512_maskz_loadu_pd(live, C->y + q));
             _mm512_mask_storeu_pd(B->z + o, live, _mm512_maskz_loadu_pd(live, C->z + q));
             _mm512_mask_storeu_pd(B->r + o, live, _mm512_maskz_loadu_pd(live, C->r + q));
-            _mm512_mask_storeu_pd(B->f + o, live, _mm512_maskz_loadu_pd(live, C->f + q));
-            _mm512_mask_storeu_pd(B->sx + o, live, SX);
-            _mm512_mask_storeu_pd(B->sy + o, live, SY);
+            if (!plain) {
+                _mm512_mask_storeu_pd(B->f + o, live, _mm512_maskz_loadu_pd(live, C->f + q));
+                _mm512_mask_storeu_pd(B->sx + o, live, SX);
+                _mm512_mask_storeu_pd(B->sy + o, live, SY);
+            }
             _mm256_mask_storeu_epi32(B->ent + o, live, _mm256_or_si256(_mm256_add_epi32(_mm256_set1_epi32((int)q), iota), TAG));
         }
         len += qe[a] - qs[a];
@@ -2068,6 +2093,7 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         int ns = 0, a, t, zlo = 0, zhi = 0;
 #ifdef IBM__DEM_HAVE_AVX512
         size_t sb_len = 0;   /* the cell's candidates in sb (cell_m 1, AVX-512), else 0 */
+        bool sb_plain = false;   /* sb without factors and shifts (ibm__dem_sbuf_fill512) */
 #endif
         bool trim_cell;
         uint32_t p;
@@ -2151,7 +2177,11 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         }
 #ifdef IBM__DEM_HAVE_AVX512
         /* the cell's candidates into the copy (ibm__dem_sbuf), if they fit */
-        if (m == 1 && sb.cap && qe[0] > qs[0]) sb_len = ibm__dem_sbuf_fill512(&sb, &cand, qs, qe, shx, shy, tag, ns);
+        if (m == 1 && sb.cap && qe[0] > qs[0]) {
+            sb_plain = !any_eps;
+            for (a = 0; a < ns; a++) sb_plain = sb_plain && code[a] == IBM__DEM_NOSHIFT;
+            sb_len = ibm__dem_sbuf_fill512(&sb, &cand, qs, qe, shx, shy, tag, ns, sb_plain);
+        }
 #endif
         /* the trim below pays where the columns are long; in a film a few
            cells thick the reach spans the whole column anyway. make run's
@@ -2215,7 +2245,7 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
                 e = ibm__dem_scan_agent(&cand, tq, tqe, ns, xi, yi, zi, ri, ei, shx, shy, skin, tag, dem->nb, e);
             } else {
 #ifdef IBM__DEM_HAVE_AVX512
-                if (sb_len) e = ibm__dem_scan_sbuf512(&sb, p + 1 - qs[0], (uint32_t)sb_len, xi, yi, zi, ri, ei, skin, dem->nb, e);
+                if (sb_len) e = ibm__dem_scan_sbuf512(&sb, p + 1 - qs[0], (uint32_t)sb_len, xi, yi, zi, ri, ei, skin, sb_plain, cslack, dem->nb, e);
                 else
 #endif
                 for (a = 0; a < ns; a++) {
