@@ -2017,7 +2017,8 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
     static const int stx[14] = { 0, -1, 0, 1, -1, 0, 1, -1, 0, 1, -1, 0, 1, 1 };
     static const int sty[14] = { 0, -1, -1, -1, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0 };
     static const int stz[14] = { 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0 };
-    int cx, cy, cz, m, sx0, sw;
+    int cx, cy, cz, m, sx0, sw, inner_sw = -1;
+    uint32_t inner_off[14];   /* an inner cell's stencil as offsets from its own cell, for strips inner_sw wide */
     size_t zahead = 0, zreach = 0;
     bool any_eps;
     ibm_real cut, wx, wy, izc, fmax_all, rmax_all;
@@ -2098,7 +2099,26 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         bool trim_cell;
         uint32_t p;
         qs[0] = qe[0] = 0;   /* always set below (the own cell is stencil cell 0); for the compiler */
-        if (m == 1) {
+        const bool inner = m == 1 && cz + 1 < dem->ncz && cx > sx0 && cx + 1 < sx0 + sw && cy > 0 && cy + 1 < dem->ncy;
+        if (inner) {
+            /* an inner cell, whose stencil lies in the grid and the strip
+               and holds no periodic image: the 14 cells at fixed offsets
+               from the own cell, the empty ones kept (they add no
+               candidate, so the same list), without the branches below */
+            const uint32_t own = (uint32_t)cz + (uint32_t)dem->ncz * ibm__dem_col_near(dem, cx, cy, sx0, sw);
+            if (sw != inner_sw) {
+                for (t = 0; t < 14; t++) inner_off[t] = (uint32_t)(stz[t] + dem->ncz * (sty[t] * sw + stx[t]));   /* mod 2^32 */
+                inner_sw = sw;
+            }
+            for (t = 0; t < 14; t++) {
+                const uint32_t sc = own + inner_off[t];
+                qs[t] = dem->cell_start[sc]; qe[t] = dem->cell_start[sc + 1];
+                code[t] = IBM__DEM_NOSHIFT;
+                near[t] = true;
+            }
+            ns = 14;
+            own_end = qe[0];
+        } else if (m == 1) {
             /* half stencil: the own cell, then the 13 "forward" neighbours */
             for (t = 0; t < 14; t++) {
                 int nx = cx + stx[t], ny = cy + sty[t], nz = cz + stz[t], sx = 0, sy = 0;
@@ -2167,6 +2187,17 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         }
         /* per stencil cell: the candidate range, the tag and the shift (the
            own cell's range starts after p, below) */
+        if (inner) {
+            /* no shift, all near: hi0 is hi */
+            for (a = 0; a < 14; a++) {
+                const uint32_t top = qe[a] > qs[a] ? qe[a] - 1 : 0;
+                tag[a] = IBM__DEM_NOSHIFT << 28;
+                shx[a] = shy[a] = 0;
+                if (a > 0) fwd += qe[a] - qs[a];
+                hi = top > hi ? top : hi;
+            }
+            hi0 = hi;
+        } else
         for (a = 0; a < ns; a++) {
             if (code[a] == IBM__DEM_NOSHIFT && near[a] && qe[a] > qs[a] && qe[a] - 1 > hi0) hi0 = qe[a] - 1;
             tag[a] = code[a] << 28;
@@ -2179,7 +2210,7 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         /* the cell's candidates into the copy (ibm__dem_sbuf), if they fit */
         if (m == 1 && sb.cap && qe[0] > qs[0]) {
             sb_plain = !any_eps;
-            for (a = 0; a < ns; a++) sb_plain = sb_plain && code[a] == IBM__DEM_NOSHIFT;
+            if (!inner) for (a = 0; a < ns; a++) sb_plain = sb_plain && code[a] == IBM__DEM_NOSHIFT;
             sb_len = ibm__dem_sbuf_fill512(&sb, &cand, qs, qe, shx, shy, tag, ns, sb_plain);
         }
 #endif
