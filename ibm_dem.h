@@ -2735,7 +2735,7 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
        from F_j; a dead lane's V is +0.0 (zeroed before the transpose back) */
 #define IBM__DEM_LANE8(l, V) do { \
         const __m256d vl = (V); \
-        ibm_real *const Fl = F + 4 * (size_t)j[l]; \
+        ibm_real *const Fl = (ibm_real *)(void *)((char *)F + 4 * (size_t)j8[l]); \
         acc = _mm256_add_pd(acc, vl); \
         _mm256_store_pd(Fl, _mm256_sub_pd(_mm256_load_pd(Fl), vl)); \
     } while (0)
@@ -2757,13 +2757,13 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
                 const __m128i w4 = _mm_mask_loadu_epi32(_mm_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
                 const __m128i jv4 = _mm_and_si128(w4, _mm256_castsi256_si128(jmask)), code4 = _mm_srli_epi32(w4, 28);
                 const __m256d zero4 = _mm256_setzero_pd();
-                uint32_t j[4];
+                uint32_t j8[4];   /* 8 j (j < 2^28): P_j's line at P + j8, F_j's at 4 j8 bytes from F */
                 __m512d row0, row1, row2, row3;
                 __m256d cj[8], delx, dely, delz, rsq, R, in, rr, vnnr, msum, inv, delta, ccel, fxx, fyy, fzz, mej = zero4, nkk = zero4;
                 int l;
-                _mm_storeu_si128((__m128i *)j, jv4);
-                row0 = _mm512_load_pd(P + 8 * (size_t)j[0]); row1 = _mm512_load_pd(P + 8 * (size_t)j[1]);
-                row2 = _mm512_load_pd(P + 8 * (size_t)j[2]); row3 = _mm512_load_pd(P + 8 * (size_t)j[3]);
+                _mm_storeu_si128((__m128i *)j8, _mm_slli_epi32(jv4, 3));
+                row0 = _mm512_load_pd(P + j8[0]); row1 = _mm512_load_pd(P + j8[1]);
+                row2 = _mm512_load_pd(P + j8[2]); row3 = _mm512_load_pd(P + j8[3]);
                 {
                     /* cj[q] = (row0[q], row1[q], row2[q], row3[q]) */
                     const __m512d t0 = _mm512_unpacklo_pd(row0, row1), t1 = _mm512_unpackhi_pd(row0, row1);
@@ -2797,14 +2797,14 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
                 /* dead lanes: copies of the first entry */
                 const __m256i w = _mm256_mask_loadu_epi32(_mm256_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
                 const __m256i jv = _mm256_and_si256(w, jmask), code = _mm256_srli_epi32(w, 28);
-                uint32_t j[8];
+                uint32_t j8[8];   /* 8 j, as above */
                 __m512d row[8], cj[8], delx, dely, delz, rsq, R, in, rr, vnnr, msum, inv, delta, ccel, fxx, fyy, fzz, mej = zero, nkk = zero;
                 int l;
-                _mm256_storeu_si256((__m256i *)j, jv);
-                row[0] = _mm512_load_pd(P + 8 * (size_t)j[0]); row[1] = _mm512_load_pd(P + 8 * (size_t)j[1]);
-                row[2] = _mm512_load_pd(P + 8 * (size_t)j[2]); row[3] = _mm512_load_pd(P + 8 * (size_t)j[3]);
-                row[4] = _mm512_load_pd(P + 8 * (size_t)j[4]); row[5] = _mm512_load_pd(P + 8 * (size_t)j[5]);
-                row[6] = _mm512_load_pd(P + 8 * (size_t)j[6]); row[7] = _mm512_load_pd(P + 8 * (size_t)j[7]);
+                _mm256_storeu_si256((__m256i *)j8, _mm256_slli_epi32(jv, 3));
+                row[0] = _mm512_load_pd(P + j8[0]); row[1] = _mm512_load_pd(P + j8[1]);
+                row[2] = _mm512_load_pd(P + j8[2]); row[3] = _mm512_load_pd(P + j8[3]);
+                row[4] = _mm512_load_pd(P + j8[4]); row[5] = _mm512_load_pd(P + j8[5]);
+                row[6] = _mm512_load_pd(P + j8[6]); row[7] = _mm512_load_pd(P + j8[7]);
                 ibm__dem_t8x8(row, cj);
                 if (EPS) mej = _mm512_i32gather_pd(_mm256_slli_epi32(jv, 2), G, 8);   /* G[4 j]: m_eps_j */
                 delx = _mm512_sub_pd(xi, cj[0]);
