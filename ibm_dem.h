@@ -1790,7 +1790,7 @@ typedef struct ibm__dem_sbuf { ibm_real *x, *y, *z, *r, *f, *sx, *sy; uint32_t *
    factor is then fc (no agent carries EPS) and every shift 0, and
    (x_i - x_j) + 0 squares to what x_i - x_j squares to (-0 + 0 = +0 is the
    only difference), so the same list from three arrays fewer. */
-__attribute__((target("avx512f,avx512vl,popcnt"))) static size_t
+__attribute__((target("avx512f,avx512vl,popcnt"))) IBM__DEM_INLINE size_t
 ibm__dem_scan_sbuf512(const ibm__dem_sbuf *B, uint32_t q, uint32_t qe, ibm_real xi, ibm_real yi, ibm_real zi, ibm_real ri, bool ei,
                       ibm_real skin, bool plain, ibm_real fc, uint32_t *nb, size_t e)
 {
@@ -1826,6 +1826,27 @@ ibm__dem_scan_sbuf512(const ibm__dem_sbuf *B, uint32_t q, uint32_t qe, ibm_real 
         const __m256i ent = _mm256_maskz_loadu_epi32(live, B->ent + q);
         _mm256_storeu_si256((__m256i *)(nb + e), _mm256_maskz_compress_epi32(in, ent));
         e += (size_t)__builtin_popcount((unsigned)in);
+    }
+    return e;
+}
+
+/* The agents of a sparse cell, slots p0..p1-1, each scanned over the
+   cell's copy (len entries, the own cell's first from slot q0) as the
+   build's loop over agents does it, in one call a cell instead of one an
+   agent: nb_start, the capacity check (fwd: the copy's entries past the
+   own cell), the scan. The list's end, or (size_t)-1 with *fail the slot
+   whose entries may not fit (the list then ends at *fail_e). */
+__attribute__((target("avx512f,avx512vl,popcnt"))) static size_t
+ibm__dem_scan_cell512(const ibm__dem_sbuf *B, uint32_t len, bool plain, ibm_real fc, ibm_real skin, const ibm_real *P, const ibm_real *G,
+                      uint32_t q0, uint32_t p0, uint32_t p1, size_t fwd, size_t max_neighbors, uint32_t *nb, uint32_t *nb_start,
+                      size_t e, uint32_t *fail, size_t *fail_e)
+{
+    uint32_t p;
+    for (p = p0; p < p1; p++) {
+        const ibm_real *Pi = P + 8 * (size_t)p;
+        nb_start[p] = (uint32_t)e;
+        if (e + fwd + (p1 - p - 1) > max_neighbors) { *fail = p; *fail_e = e; return (size_t)-1; }
+        e = ibm__dem_scan_sbuf512(B, p + 1 - q0, len, Pi[0], Pi[1], Pi[2], Pi[3], G[4 * (size_t)p] > 0, skin, plain, fc, nb, e);
     }
     return e;
 }
@@ -2224,6 +2245,22 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         trim_cell = m == 2 && (dem->trim == 2 || (dem->trim == 1 && zhi - zlo >= 2 * m - 1 && fwd + (qe[0] - qs[0]) / 2 > IBM__DEM_TRIM_MIN));
         if (qe[0] > qs[0] && hi > qs[0] && hi - qs[0] > zahead) zahead = hi - qs[0];
         if (qe[0] > qs[0] && hi0 > qs[0] && hi0 - qs[0] > zreach) zreach = hi0 - qs[0];
+#ifdef IBM__DEM_HAVE_AVX512
+        if (sb_len) {
+            uint32_t fail = 0;
+            size_t fail_e = 0;
+            e = ibm__dem_scan_cell512(&sb, (uint32_t)sb_len, sb_plain, cslack, skin, P, dem->G, qs[0], qs[0], own_end, fwd,
+                                      dem->max_neighbors, dem->nb, dem->nb_start, e, &fail, &fail_e);
+            if (e == (size_t)-1) {
+                ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list may need more than max_neighbors = %zu entries (%zu agents: %zu entries "
+                        "for the first %zu, and the next may add up to %zu); raise max_neighbors",
+                        dem->max_neighbors, n, fail_e, (size_t)fail, (size_t)(fwd + (qe[0] - fail - 1)));
+                dem->list_valid = false;
+                return IBM_ERR_CAPACITY;
+            }
+            continue;
+        }
+#endif
         for (p = qs[0]; p < own_end; p++) {
             /* slot p is agent ord[p]: i and the candidates j are slots */
             const ibm_real *Pi = P + 8 * (size_t)p;
@@ -2275,10 +2312,6 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
 #endif
                 e = ibm__dem_scan_agent(&cand, tq, tqe, ns, xi, yi, zi, ri, ei, shx, shy, skin, tag, dem->nb, e);
             } else {
-#ifdef IBM__DEM_HAVE_AVX512
-                if (sb_len) e = ibm__dem_scan_sbuf512(&sb, p + 1 - qs[0], (uint32_t)sb_len, xi, yi, zi, ri, ei, skin, sb_plain, cslack, dem->nb, e);
-                else
-#endif
                 for (a = 0; a < ns; a++) {
                     uint32_t q = a == 0 ? p + 1 : qs[a];
                     if (any_eps) {
