@@ -1797,17 +1797,21 @@ ibm__dem_scan_sbuf512(const ibm__dem_sbuf *B, uint32_t q, uint32_t qe, ibm_real 
     const __m512d X = _mm512_set1_pd(xi), Y = _mm512_set1_pd(yi), Z = _mm512_set1_pd(zi), RI = _mm512_set1_pd(ri);
     const __m512d SK = _mm512_set1_pd(skin), TWO = _mm512_set1_pd(2.0);
     if (plain) {
+        /* the arrays in locals: the stores (intrinsics, which may alias
+           anything) would otherwise reload B's pointers every iteration */
+        const ibm_real *const bx = B->x, *const by = B->y, *const bz = B->z, *const br = B->r;
+        const uint32_t *const bent = B->ent;
         const __m512d FC = _mm512_set1_pd(fc);
         for (; q < qe; q += 8) {
             const __mmask8 live = (__mmask8)(qe - q >= 8 ? 0xFF : (1u << (qe - q)) - 1);
-            const __m512d ddx = _mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, B->x + q));
-            const __m512d ddy = _mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, B->y + q));
-            const __m512d ddz = _mm512_sub_pd(Z, _mm512_maskz_loadu_pd(live, B->z + q));
-            const __m512d R = _mm512_add_pd(RI, _mm512_maskz_loadu_pd(live, B->r + q));
+            const __m512d ddx = _mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, bx + q));
+            const __m512d ddy = _mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, by + q));
+            const __m512d ddz = _mm512_sub_pd(Z, _mm512_maskz_loadu_pd(live, bz + q));
+            const __m512d R = _mm512_add_pd(RI, _mm512_maskz_loadu_pd(live, br + q));
             const __m512d rng = _mm512_add_pd(_mm512_mul_pd(FC, R), SK);
             const __m512d d2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy)), _mm512_mul_pd(ddz, ddz));
             const __mmask8 in = _mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(rng, rng), _CMP_LT_OS);
-            const __m256i ent = _mm256_maskz_loadu_epi32(live, B->ent + q);
+            const __m256i ent = _mm256_maskz_loadu_epi32(live, bent + q);
             _mm256_storeu_si256((__m256i *)(nb + e), _mm256_maskz_compress_epi32(in, ent));
             e += (size_t)__builtin_popcount((unsigned)in);
         }
@@ -1862,30 +1866,35 @@ ibm__dem_sbuf_fill512(const ibm__dem_sbuf *B, const ibm__dem_cand *C, const uint
                       const ibm_real *shy, const uint32_t *tag, int ns, bool plain)
 {
     const __m256i iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    /* the arrays in locals: the stores (intrinsics, which may alias
+       anything) would otherwise reload the pointers every iteration */
+    const ibm_real *const cx = C->x, *const cy = C->y, *const cz = C->z, *const cr = C->r, *const cf = C->f;
+    ibm_real *const bx = B->x, *const by = B->y, *const bz = B->z, *const br = B->r, *const bf = B->f, *const bsx = B->sx, *const bsy = B->sy;
+    uint32_t *const bent = B->ent;
     size_t len = 0;
     int a;
     for (a = 0; a < ns; a++) len += qe[a] - qs[a];
     if (len > B->cap) return 0;
     len = 0;
     for (a = 0; a < ns; a++) {
-        const __m512d SX = _mm512_set1_pd(shx[a]), SY = _mm512_set1_pd(shy[a]);
+        const uint32_t q0 = qs[a], q1 = qe[a];
         const __m256i TAG = _mm256_set1_epi32((int)tag[a]);
         uint32_t q;
-        for (q = qs[a]; q < qe[a]; q += 8) {
-            const size_t o = len + (q - qs[a]);
-            const __mmask8 live = (__mmask8)(qe[a] - q >= 8 ? 0xFF : (1u << (qe[a] - q)) - 1);
-            _mm512_mask_storeu_pd(B->x + o, live, _mm512_maskz_loadu_pd(live, C->x + q));
-            _mm512_mask_storeu_pd(B->y + o, live, _mm512_maskz_loadu_pd(live, C->y + q));
-            _mm512_mask_storeu_pd(B->z + o, live, _mm512_maskz_loadu_pd(live, C->z + q));
-            _mm512_mask_storeu_pd(B->r + o, live, _mm512_maskz_loadu_pd(live, C->r + q));
+        for (q = q0; q < q1; q += 8) {
+            const size_t o = len + (q - q0);
+            const __mmask8 live = (__mmask8)(q1 - q >= 8 ? 0xFF : (1u << (q1 - q)) - 1);
+            _mm512_mask_storeu_pd(bx + o, live, _mm512_maskz_loadu_pd(live, cx + q));
+            _mm512_mask_storeu_pd(by + o, live, _mm512_maskz_loadu_pd(live, cy + q));
+            _mm512_mask_storeu_pd(bz + o, live, _mm512_maskz_loadu_pd(live, cz + q));
+            _mm512_mask_storeu_pd(br + o, live, _mm512_maskz_loadu_pd(live, cr + q));
             if (!plain) {
-                _mm512_mask_storeu_pd(B->f + o, live, _mm512_maskz_loadu_pd(live, C->f + q));
-                _mm512_mask_storeu_pd(B->sx + o, live, SX);
-                _mm512_mask_storeu_pd(B->sy + o, live, SY);
+                _mm512_mask_storeu_pd(bf + o, live, _mm512_maskz_loadu_pd(live, cf + q));
+                _mm512_mask_storeu_pd(bsx + o, live, _mm512_set1_pd(shx[a]));
+                _mm512_mask_storeu_pd(bsy + o, live, _mm512_set1_pd(shy[a]));
             }
-            _mm256_mask_storeu_epi32(B->ent + o, live, _mm256_or_si256(_mm256_add_epi32(_mm256_set1_epi32((int)q), iota), TAG));
+            _mm256_mask_storeu_epi32(bent + o, live, _mm256_or_si256(_mm256_add_epi32(_mm256_set1_epi32((int)q), iota), TAG));
         }
-        len += qe[a] - qs[a];
+        len += q1 - q0;
     }
     return len;
 }
