@@ -3213,28 +3213,41 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_put_z8(ibm_real
    without Hertz or tangential damping (ibm__dem_vec_walls), with the
    substratum's adhesion where ADH; fz takes the walls' forces, and the
    lanes any wall touches are returned. */
-__attribute__((target("avx512f"))) IBM__DEM_INLINE __mmask8 ibm__dem_walls8(const ibm_dem *dem, const __m512d *c, __m512d *fz, __m512d meps)
+/* ibm__dem_walls8's parameters, read once a pass (the pass's stores, by
+   intrinsics, may alias anything, so read from dem they were reloaded for
+   every eight agents) */
+typedef struct ibm__dem_walls8_par { double kn, gamma_n, k_eps, top_wall; bool clamp, substratum, top, adhesion; } ibm__dem_walls8_par;
+static ibm__dem_walls8_par ibm__dem_walls8_params(const ibm_dem *dem)
 {
-    const __m512d kn = _mm512_set1_pd(dem->p.kn), gn = _mm512_set1_pd(dem->p.gamma_n), zero = _mm512_setzero_pd();
-    const bool clamp = dem->p.wall_limit_damping;
+    ibm__dem_walls8_par w;
+    w.kn = dem->p.kn; w.gamma_n = dem->p.gamma_n; w.k_eps = dem->p.k_eps; w.top_wall = dem->top_wall;
+    w.clamp = dem->p.wall_limit_damping; w.substratum = dem->substratum; w.top = dem->top_wall > 0;
+    w.adhesion = dem->p.wall_adhesion && dem->p.k_eps > 0;
+    return w;
+}
+
+__attribute__((target("avx512f"))) IBM__DEM_INLINE __mmask8 ibm__dem_walls8(const ibm__dem_walls8_par *wp, const __m512d *c, __m512d *fz, __m512d meps)
+{
+    const __m512d kn = _mm512_set1_pd(wp->kn), gn = _mm512_set1_pd(wp->gamma_n), zero = _mm512_setzero_pd();
+    const bool clamp = wp->clamp;
     __mmask8 any = 0;
     int w;
     for (w = 0; w < 2; w++) {
-        const ibm_real zwall = w == 0 ? 0 : dem->top_wall, sg = w == 0 ? 1 : -1;
+        const ibm_real zwall = w == 0 ? 0 : wp->top_wall, sg = w == 0 ? 1 : -1;
         const __m512d zw = _mm512_set1_pd(zwall), sgn = _mm512_set1_pd(sg);
         __m512d h, F;
         __mmask8 in;
-        if (w == 0 ? !dem->substratum : !(dem->top_wall > 0)) continue;
+        if (w == 0 ? !wp->substratum : !wp->top) continue;
         /* ibm__dem_wall1: h = sgn (z - zw); in contact if h < r: F = kn delta - m gamma_n vn */
         h = _mm512_mul_pd(sgn, _mm512_sub_pd(c[2], zw));
         in = _mm512_cmp_pd_mask(h, c[3], _CMP_LT_OQ);
         F = _mm512_sub_pd(_mm512_mul_pd(kn, _mm512_sub_pd(c[3], h)), _mm512_mul_pd(_mm512_mul_pd(c[7], gn), _mm512_mul_pd(sgn, c[6])));
         if (clamp) F = _mm512_mask_mov_pd(F, _mm512_cmp_pd_mask(F, zero, _CMP_LT_OQ), zero);
-        if (w == 0 && dem->p.wall_adhesion && dem->p.k_eps > 0) {
+        if (w == 0 && wp->adhesion) {
             /* else if h < 2 r and m_eps > 0: F = -k_eps m_eps (h - r) */
             const __mmask8 adh = _mm512_kandn(in, _mm512_cmp_pd_mask(h, _mm512_add_pd(c[3], c[3]), _CMP_LT_OQ) &
                                                   _mm512_cmp_pd_mask(meps, zero, _CMP_GT_OQ));
-            const __m512d Fa = _mm512_mul_pd(_mm512_mul_pd(_mm512_set1_pd(-dem->p.k_eps), meps), _mm512_sub_pd(h, c[3]));
+            const __m512d Fa = _mm512_mul_pd(_mm512_mul_pd(_mm512_set1_pd(-wp->k_eps), meps), _mm512_sub_pd(h, c[3]));
             F = _mm512_mask_mov_pd(F, adh, Fa);
             in |= adh;
         }
@@ -3264,20 +3277,26 @@ static bool ibm__dem_vec_walls(const ibm_dem *dem)
 __attribute__((target("avx512f"))) static bool ibm__dem_advance8(ibm_dem *dem, size_t n8, const int PEND, const int WALLS)
 {
     const __m512d dt = _mm512_set1_pd(dem->p.dt), lim = _mm512_set1_pd(0.25 * dem->p.skin * dem->p.skin);
+    /* the arrays and the walls' parameters in locals: the stores below (by
+       intrinsics, which may alias anything) would otherwise reload them
+       from dem for every eight agents */
+    ibm_real *const P0 = dem->P, *const F0 = dem->F;
+    const ibm_real *const G0 = dem->G, *const x0 = dem->x0, *const y0 = dem->y0, *const z0 = dem->z0;
+    const ibm__dem_walls8_par wp = ibm__dem_walls8_params(dem);
     __mmask8 moved = 0;
     size_t i;
     for (i = 0; i < n8; i += 8) {
-        ibm_real *P = dem->P + 8 * i;
-        ibm_real *F = dem->F + 4 * i;
+        ibm_real *P = P0 + 8 * i;
+        ibm_real *F = F0 + 4 * i;
         __m512d row[8], c[8], f[4], g[4], dx, dy, dz;
         if (i + 8 * IBM__DEM_ADV_AHEAD < n8) {
             /* the streams' lines IBM__DEM_ADV_AHEAD blocks ahead */
             const size_t a = i + 8 * IBM__DEM_ADV_AHEAD;
             int q;
-            for (q = 0; q < 8; q++) __builtin_prefetch(dem->P + 8 * (a + (size_t)q), 1, 3);
-            __builtin_prefetch(dem->F + 4 * a, 1, 3); __builtin_prefetch(dem->F + 4 * a + 8, 1, 3);
-            __builtin_prefetch(dem->F + 4 * a + 16, 1, 3); __builtin_prefetch(dem->F + 4 * a + 24, 1, 3);
-            __builtin_prefetch(dem->x0 + a, 0, 3); __builtin_prefetch(dem->y0 + a, 0, 3); __builtin_prefetch(dem->z0 + a, 0, 3);
+            for (q = 0; q < 8; q++) __builtin_prefetch(P0 + 8 * (a + (size_t)q), 1, 3);
+            __builtin_prefetch(F0 + 4 * a, 1, 3); __builtin_prefetch(F0 + 4 * a + 8, 1, 3);
+            __builtin_prefetch(F0 + 4 * a + 16, 1, 3); __builtin_prefetch(F0 + 4 * a + 24, 1, 3);
+            __builtin_prefetch(x0 + a, 0, 3); __builtin_prefetch(y0 + a, 0, 3); __builtin_prefetch(z0 + a, 0, 3);
         }
         row[0] = _mm512_load_pd(P); row[1] = _mm512_load_pd(P + 8); row[2] = _mm512_load_pd(P + 16); row[3] = _mm512_load_pd(P + 24);
         row[4] = _mm512_load_pd(P + 32); row[5] = _mm512_load_pd(P + 40); row[6] = _mm512_load_pd(P + 48); row[7] = _mm512_load_pd(P + 56);
@@ -3285,8 +3304,8 @@ __attribute__((target("avx512f"))) static bool ibm__dem_advance8(ibm_dem *dem, s
         ibm__dem_t4x8(F, f);
         if (PEND) {
             if (WALLS) {
-                if (dem->p.wall_adhesion && dem->p.k_eps > 0) ibm__dem_t4x8(dem->G + 4 * i, g); else g[0] = _mm512_setzero_pd();
-                if (ibm__dem_walls8(dem, c, &f[2], g[0])) ibm__dem_put_z8(F, f[2]);
+                if (wp.adhesion) ibm__dem_t4x8(G0 + 4 * i, g); else g[0] = _mm512_setzero_pd();
+                if (ibm__dem_walls8(&wp, c, &f[2], g[0])) ibm__dem_put_z8(F, f[2]);
             }
             /* ibm__dem_kick1: v += dt/2 f/m (F[3] holds dt / 2m) */
             c[4] = _mm512_add_pd(c[4], _mm512_mul_pd(f[3], f[0]));
@@ -3299,9 +3318,9 @@ __attribute__((target("avx512f"))) static bool ibm__dem_advance8(ibm_dem *dem, s
         c[0] = _mm512_add_pd(c[0], _mm512_mul_pd(dt, c[4]));
         c[1] = _mm512_add_pd(c[1], _mm512_mul_pd(dt, c[5]));
         c[2] = _mm512_add_pd(c[2], _mm512_mul_pd(dt, c[6]));
-        dx = _mm512_sub_pd(c[0], _mm512_loadu_pd(dem->x0 + i));
-        dy = _mm512_sub_pd(c[1], _mm512_loadu_pd(dem->y0 + i));
-        dz = _mm512_sub_pd(c[2], _mm512_loadu_pd(dem->z0 + i));
+        dx = _mm512_sub_pd(c[0], _mm512_loadu_pd(x0 + i));
+        dy = _mm512_sub_pd(c[1], _mm512_loadu_pd(y0 + i));
+        dz = _mm512_sub_pd(c[2], _mm512_loadu_pd(z0 + i));
         /* !(d^2 <= lim): NaN counts as moved */
         moved |= _mm512_cmp_pd_mask(_mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)), _mm512_mul_pd(dz, dz)), lim, _CMP_NLE_UQ);
         ibm__dem_t8x8(c, row);
