@@ -2417,9 +2417,9 @@ static void ibm__dem_shifts(const ibm_dem *dem, ibm_real shx[9], ibm_real shy[9]
 /* K3: the fourth slot too, where the fused step bound sums K_i
    (ibm__dem_pairs_sse2 with BOUND): every K[j] it adds to is zeroed first,
    by the same argument. */
-IBM__DEM_INLINE size_t ibm__dem_zero_ahead(const ibm_dem *dem, ibm_real *F, size_t k, size_t n, size_t zf, const int K3)
+IBM__DEM_INLINE size_t ibm__dem_zero_ahead(size_t zahead, ibm_real *F, size_t k, size_t n, size_t zf, const int K3)
 {
-    const size_t lim = k + dem->zahead < n ? k + dem->zahead + 1 : n;
+    const size_t lim = k + zahead < n ? k + zahead + 1 : n;
     for (; zf < lim; zf++) {
         F[4 * zf] = 0; F[4 * zf + 1] = 0; F[4 * zf + 2] = 0;
         if (K3) F[4 * zf + 3] = 0;
@@ -2461,11 +2461,11 @@ IBM__DEM_INLINE void ibm__dem_pairs(ibm_dem *dem, ibm__dem_sums *s,
     const ibm_real kn = dem->p.kn, gn = dem->p.gamma_n, gt = dem->p.gamma_t, ke = dem->p.k_eps;
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n, contacts = 0, zf = 0;
-    const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
+    const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem), zahead = dem->zahead;   /* in locals: the stores may alias dem */
     double vir = 0;
     ibm__dem_shifts(dem, shx, shy);
     /* row k is slot k (packed state): i = k, j a slot; F zeroed ahead of the rows */
-    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, 0); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, 0)) {
+    for (k = 0, zf = ibm__dem_zero_ahead(zahead, F, 0, n, 0, 0); k < n; k++, zf = ibm__dem_zero_ahead(zahead, F, k, n, zf, 0)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], vxi = Pi[4], vyi = Pi[5], vzi = Pi[6];
@@ -2549,12 +2549,12 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     const __m128d skin = _mm_set1_pd(dem->p.skin), ke2 = _mm_set1_pd(2 * dem->p.k_eps), twov = _mm_set1_pd(2.0), zero = _mm_setzero_pd();
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n, zf = 0;
-    const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
+    const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem), zahead = dem->zahead;   /* in locals: the stores may alias dem */
     double vir = 0, cnt = 0;
     int bad = 0;
     ibm__dem_shifts(dem, shx, shy);
     /* F zeroed ahead of the rows (ibm__dem_zero_ahead; with BOUND its K slot too) */
-    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, BOUND); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, BOUND)) {
+    for (k = 0, zf = ibm__dem_zero_ahead(zahead, F, 0, n, 0, BOUND); k < n; k++, zf = ibm__dem_zero_ahead(zahead, F, k, n, zf, BOUND)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const __m128d xi = _mm_set1_pd(Pi[0]), yi = _mm_set1_pd(Pi[1]), zi = _mm_set1_pd(Pi[2]);
@@ -2769,7 +2769,7 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
     const __m256i jmask = _mm256_set1_epi32((int)IBM__DEM_JMASK), noshift = _mm256_set1_epi32((int)IBM__DEM_NOSHIFT);
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n, zf = 0;
-    const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem);
+    const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem), zahead = dem->zahead;   /* in locals: the stores may alias dem */
     double vir = 0, cnt = 0;
     int bad = 0;
     ibm__dem_shifts(dem, shx, shy);
@@ -2781,7 +2781,7 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
         acc = _mm256_add_pd(acc, vl); \
         _mm256_store_pd(Fl, _mm256_sub_pd(_mm256_load_pd(Fl), vl)); \
     } while (0)
-    for (k = 0, zf = ibm__dem_zero_ahead(dem, F, 0, n, 0, BOUND); k < n; k++, zf = ibm__dem_zero_ahead(dem, F, k, n, zf, BOUND)) {
+    for (k = 0, zf = ibm__dem_zero_ahead(zahead, F, 0, n, 0, BOUND); k < n; k++, zf = ibm__dem_zero_ahead(zahead, F, k, n, zf, BOUND)) {
         IBM__DEM_PREFETCH_ROW(k);
         const ibm_real *Pi = P + 8 * k;
         const __m512d xi = _mm512_set1_pd(Pi[0]), yi = _mm512_set1_pd(Pi[1]), zi = _mm512_set1_pd(Pi[2]);
