@@ -1746,6 +1746,9 @@ ibm__dem_scan_agent512(const ibm__dem_cand *C, const uint32_t *tq, const uint32_
     const __m512d X = _mm512_set1_pd(xi), Y = _mm512_set1_pd(yi), Z = _mm512_set1_pd(zi), RI = _mm512_set1_pd(ri);
     const __m512d SK = _mm512_set1_pd(skin), TWO = _mm512_set1_pd(2.0);
     const __m256i iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    /* the arrays in locals: the list's stores (intrinsics, which may alias
+       anything) would otherwise reload C's pointers every iteration */
+    const ibm_real *const cx = C->x, *const cy = C->y, *const cz = C->z, *const cr = C->r, *const cf = C->f;
     int a;
     for (a = 0; a < ns; a++) {
         const __m512d SX = _mm512_set1_pd(shx[a]), SY = _mm512_set1_pd(shy[a]);
@@ -1754,11 +1757,11 @@ ibm__dem_scan_agent512(const ibm__dem_cand *C, const uint32_t *tq, const uint32_
         const uint32_t qe = tqe[a];
         for (; q < qe; q += 8) {
             const __mmask8 live = (__mmask8)(qe - q >= 8 ? 0xFF : (1u << (qe - q)) - 1);
-            const __m512d ddx = _mm512_add_pd(_mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, C->x + q)), SX);
-            const __m512d ddy = _mm512_add_pd(_mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, C->y + q)), SY);
-            const __m512d ddz = _mm512_sub_pd(Z, _mm512_maskz_loadu_pd(live, C->z + q));
-            const __m512d R = _mm512_add_pd(RI, _mm512_maskz_loadu_pd(live, C->r + q));
-            const __m512d fac = ei ? TWO : _mm512_maskz_loadu_pd(live, C->f + q);
+            const __m512d ddx = _mm512_add_pd(_mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, cx + q)), SX);
+            const __m512d ddy = _mm512_add_pd(_mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, cy + q)), SY);
+            const __m512d ddz = _mm512_sub_pd(Z, _mm512_maskz_loadu_pd(live, cz + q));
+            const __m512d R = _mm512_add_pd(RI, _mm512_maskz_loadu_pd(live, cr + q));
+            const __m512d fac = ei ? TWO : _mm512_maskz_loadu_pd(live, cf + q);
             const __m512d rng = _mm512_add_pd(_mm512_mul_pd(fac, R), SK);
             const __m512d d2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy)), _mm512_mul_pd(ddz, ddz));
             const __mmask8 in = _mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(rng, rng), _CMP_LT_OS);
