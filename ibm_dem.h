@@ -2130,9 +2130,9 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         bool sb_plain = false;   /* sb without factors and shifts (ibm__dem_sbuf_fill512) */
 #endif
         bool trim_cell;
+        const bool inner = m == 1 && cz + 1 < dem->ncz && cx > sx0 && cx + 1 < sx0 + sw && cy > 0 && cy + 1 < dem->ncy;
         uint32_t p;
         qs[0] = qe[0] = 0;   /* always set below (the own cell is stencil cell 0); for the compiler */
-        const bool inner = m == 1 && cz + 1 < dem->ncz && cx > sx0 && cx + 1 < sx0 + sw && cy > 0 && cy + 1 < dem->ncy;
         if (inner) {
             /* an inner cell, whose stencil lies in the grid and the strip
                and holds no periodic image: the 14 cells at fixed offsets
@@ -3212,14 +3212,10 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_put_z8(ibm_real
     }
 }
 
-/* ibm__dem_walls1 on eight agents (the substratum, then the top wall):
-   without Hertz or tangential damping (ibm__dem_vec_walls), with the
-   substratum's adhesion where ADH; fz takes the walls' forces, and the
-   lanes any wall touches are returned. */
 /* ibm__dem_walls8's parameters, read once a pass (the pass's stores, by
    intrinsics, may alias anything, so read from dem they were reloaded for
    every eight agents) */
-typedef struct ibm__dem_walls8_par { double kn, gamma_n, k_eps, top_wall; bool clamp, substratum, top, adhesion; } ibm__dem_walls8_par;
+typedef struct ibm__dem_walls8_par { ibm_real kn, gamma_n, k_eps, top_wall; bool clamp, substratum, top, adhesion; } ibm__dem_walls8_par;
 static ibm__dem_walls8_par ibm__dem_walls8_params(const ibm_dem *dem)
 {
     ibm__dem_walls8_par w;
@@ -3229,6 +3225,10 @@ static ibm__dem_walls8_par ibm__dem_walls8_params(const ibm_dem *dem)
     return w;
 }
 
+/* ibm__dem_walls1 on eight agents (the substratum, then the top wall):
+   without Hertz or tangential damping (ibm__dem_vec_walls), with the
+   substratum's adhesion where ADH; fz takes the walls' forces, and the
+   lanes any wall touches are returned. */
 __attribute__((target("avx512f"))) IBM__DEM_INLINE __mmask8 ibm__dem_walls8(const ibm__dem_walls8_par *wp, const __m512d *c, __m512d *fz, __m512d meps)
 {
     const __m512d kn = _mm512_set1_pd(wp->kn), gn = _mm512_set1_pd(wp->gamma_n), zero = _mm512_setzero_pd();
