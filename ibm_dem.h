@@ -1798,58 +1798,46 @@ ibm__dem_scan_sbuf512(const ibm__dem_sbuf *B, uint32_t q, uint32_t qe, ibm_real 
                       ibm_real skin, bool plain, ibm_real fc, uint32_t *nb, size_t e)
 {
     const __m512d X = _mm512_set1_pd(xi), Y = _mm512_set1_pd(yi), Z = _mm512_set1_pd(zi), RI = _mm512_set1_pd(ri);
-    const __m512d SK = _mm512_set1_pd(skin), TWO = _mm512_set1_pd(2.0);
-    if (plain) {
-        /* the arrays in locals: the stores (intrinsics, which may alias
-           anything) would otherwise reload B's pointers every iteration */
-        const ibm_real *const bx = B->x, *const by = B->y, *const bz = B->z, *const br = B->r;
-        const uint32_t *const bent = B->ent;
-        const __m512d FC = _mm512_set1_pd(fc);
-        for (; q < qe; q += 8) {
-            const __mmask8 live = (__mmask8)(qe - q >= 8 ? 0xFF : (1u << (qe - q)) - 1);
-            const __m512d ddx = _mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, bx + q));
-            const __m512d ddy = _mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, by + q));
-            const __m512d ddz = _mm512_sub_pd(Z, _mm512_maskz_loadu_pd(live, bz + q));
-            const __m512d R = _mm512_add_pd(RI, _mm512_maskz_loadu_pd(live, br + q));
-            const __m512d rng = _mm512_add_pd(_mm512_mul_pd(FC, R), SK);
-            const __m512d d2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy)), _mm512_mul_pd(ddz, ddz));
-            const __mmask8 in = _mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(rng, rng), _CMP_LT_OS);
-            const __m256i ent = _mm256_maskz_loadu_epi32(live, bent + q);
-            _mm256_storeu_si256((__m256i *)(nb + e), _mm256_maskz_compress_epi32(in, ent));
-            e += (size_t)__builtin_popcount((unsigned)in);
-        }
-        return e;
-    }
+    const __m512d SK = _mm512_set1_pd(skin), TWO = _mm512_set1_pd(2.0), FC = _mm512_set1_pd(fc);
+    /* the arrays in locals: the list's stores (intrinsics, which may alias
+       anything) would otherwise reload B's pointers every iteration */
+    const ibm_real *const bx = B->x, *const by = B->y, *const bz = B->z, *const br = B->r, *const bf = B->f;
+    const ibm_real *const bsx = B->sx, *const bsy = B->sy;
+    const uint32_t *const bent = B->ent;
     for (; q < qe; q += 8) {
         const __mmask8 live = (__mmask8)(qe - q >= 8 ? 0xFF : (1u << (qe - q)) - 1);
-        const __m512d ddx = _mm512_add_pd(_mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, B->x + q)), _mm512_maskz_loadu_pd(live, B->sx + q));
-        const __m512d ddy = _mm512_add_pd(_mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, B->y + q)), _mm512_maskz_loadu_pd(live, B->sy + q));
-        const __m512d ddz = _mm512_sub_pd(Z, _mm512_maskz_loadu_pd(live, B->z + q));
-        const __m512d R = _mm512_add_pd(RI, _mm512_maskz_loadu_pd(live, B->r + q));
-        const __m512d fac = ei ? TWO : _mm512_maskz_loadu_pd(live, B->f + q);
-        const __m512d rng = _mm512_add_pd(_mm512_mul_pd(fac, R), SK);
-        const __m512d d2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy)), _mm512_mul_pd(ddz, ddz));
-        const __mmask8 in = _mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(rng, rng), _CMP_LT_OS);
-        const __m256i ent = _mm256_maskz_loadu_epi32(live, B->ent + q);
-        _mm256_storeu_si256((__m256i *)(nb + e), _mm256_maskz_compress_epi32(in, ent));
+        __m512d ddx = _mm512_sub_pd(X, _mm512_maskz_loadu_pd(live, bx + q)), ddy = _mm512_sub_pd(Y, _mm512_maskz_loadu_pd(live, by + q));
+        const __m512d ddz = _mm512_sub_pd(Z, _mm512_maskz_loadu_pd(live, bz + q));
+        const __m512d R = _mm512_add_pd(RI, _mm512_maskz_loadu_pd(live, br + q));
+        const __m512d fac = plain ? FC : ei ? TWO : _mm512_maskz_loadu_pd(live, bf + q);
+        __m512d rng, d2;
+        __mmask8 in;
+        if (!plain) {
+            ddx = _mm512_add_pd(ddx, _mm512_maskz_loadu_pd(live, bsx + q));
+            ddy = _mm512_add_pd(ddy, _mm512_maskz_loadu_pd(live, bsy + q));
+        }
+        rng = _mm512_add_pd(_mm512_mul_pd(fac, R), SK);
+        d2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy)), _mm512_mul_pd(ddz, ddz));
+        in = _mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(rng, rng), _CMP_LT_OS);
+        _mm256_storeu_si256((__m256i *)(nb + e), _mm256_maskz_compress_epi32(in, _mm256_maskz_loadu_epi32(live, bent + q)));
         e += (size_t)__builtin_popcount((unsigned)in);
     }
     return e;
 }
 
-/* The agents of a sparse cell, slots p0..p1-1, each scanned over the
-   cell's copy (len entries, the own cell's first from slot q0) as the
+/* The agents of a sparse cell, slots q0..p1-1, each scanned over the
+   cell's copy (len entries, the own cell's first: slot q0) as the
    build's loop over agents does it, in one call a cell instead of one an
    agent: nb_start, the capacity check (fwd: the copy's entries past the
    own cell), the scan. The list's end, or (size_t)-1 with *fail the slot
    whose entries may not fit (the list then ends at *fail_e). */
 __attribute__((target("avx512f,avx512vl,popcnt"))) static size_t
 ibm__dem_scan_cell512(const ibm__dem_sbuf *B, uint32_t len, bool plain, ibm_real fc, ibm_real skin, const ibm_real *P, const ibm_real *G,
-                      uint32_t q0, uint32_t p0, uint32_t p1, size_t fwd, size_t max_neighbors, uint32_t *nb, uint32_t *nb_start,
+                      uint32_t q0, uint32_t p1, size_t fwd, size_t max_neighbors, uint32_t *nb, uint32_t *nb_start,
                       size_t e, uint32_t *fail, size_t *fail_e)
 {
     uint32_t p;
-    for (p = p0; p < p1; p++) {
+    for (p = q0; p < p1; p++) {
         const ibm_real *Pi = P + 8 * (size_t)p;
         nb_start[p] = (uint32_t)e;
         if (e + fwd + (p1 - p - 1) > max_neighbors) { *fail = p; *fail_e = e; return (size_t)-1; }
@@ -1881,6 +1869,7 @@ ibm__dem_sbuf_fill512(const ibm__dem_sbuf *B, const ibm__dem_cand *C, const uint
     len = 0;
     for (a = 0; a < ns; a++) {
         const uint32_t q0 = qs[a], q1 = qe[a];
+        const __m512d SX = _mm512_set1_pd(shx[a]), SY = _mm512_set1_pd(shy[a]);
         const __m256i TAG = _mm256_set1_epi32((int)tag[a]);
         uint32_t q;
         for (q = q0; q < q1; q += 8) {
@@ -1892,8 +1881,8 @@ ibm__dem_sbuf_fill512(const ibm__dem_sbuf *B, const ibm__dem_cand *C, const uint
             _mm512_mask_storeu_pd(br + o, live, _mm512_maskz_loadu_pd(live, cr + q));
             if (!plain) {
                 _mm512_mask_storeu_pd(bf + o, live, _mm512_maskz_loadu_pd(live, cf + q));
-                _mm512_mask_storeu_pd(bsx + o, live, _mm512_set1_pd(shx[a]));
-                _mm512_mask_storeu_pd(bsy + o, live, _mm512_set1_pd(shy[a]));
+                _mm512_mask_storeu_pd(bsx + o, live, SX);
+                _mm512_mask_storeu_pd(bsy + o, live, SY);
             }
             _mm256_mask_storeu_epi32(bent + o, live, _mm256_or_si256(_mm256_add_epi32(_mm256_set1_epi32((int)q), iota), TAG));
         }
@@ -2039,6 +2028,16 @@ static bool ibm__dem_bound_fusable(const ibm_dem *dem)
     (void)dem;
     return false;
 #endif
+}
+
+/* The list build's refusal when slot p's entries may not fit: e entries
+   so far (n agents), up to `more` to come for p. The list is invalid. */
+static ibm_result ibm__dem_list_full(ibm_dem *dem, size_t n, size_t e, size_t p, size_t more)
+{
+    ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list may need more than max_neighbors = %zu entries (%zu agents: %zu entries "
+            "for the first %zu, and the next may add up to %zu); raise max_neighbors", dem->max_neighbors, n, e, p, more);
+    dem->list_valid = false;
+    return IBM_ERR_CAPACITY;
 }
 
 IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, bool sort)
@@ -2220,17 +2219,6 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         }
         /* per stencil cell: the candidate range, the tag and the shift (the
            own cell's range starts after p, below) */
-        if (inner) {
-            /* no shift, all near: hi0 is hi */
-            for (a = 0; a < 14; a++) {
-                const uint32_t top = qe[a] > qs[a] ? qe[a] - 1 : 0;
-                tag[a] = IBM__DEM_NOSHIFT << 28;
-                shx[a] = shy[a] = 0;
-                if (a > 0) fwd += qe[a] - qs[a];
-                hi = top > hi ? top : hi;
-            }
-            hi0 = hi;
-        } else
         for (a = 0; a < ns; a++) {
             if (code[a] == IBM__DEM_NOSHIFT && near[a] && qe[a] > qs[a] && qe[a] - 1 > hi0) hi0 = qe[a] - 1;
             tag[a] = code[a] << 28;
@@ -2243,7 +2231,7 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         /* the cell's candidates into the copy (ibm__dem_sbuf), if they fit */
         if (m == 1 && sb.cap && qe[0] > qs[0]) {
             sb_plain = !any_eps;
-            if (!inner) for (a = 0; a < ns; a++) sb_plain = sb_plain && code[a] == IBM__DEM_NOSHIFT;
+            for (a = 0; a < ns; a++) sb_plain = sb_plain && code[a] == IBM__DEM_NOSHIFT;
             sb_len = ibm__dem_sbuf_fill512(&sb, &cand, qs, qe, shx, shy, tag, ns, sb_plain);
         }
 #endif
@@ -2261,15 +2249,9 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
         if (sb_len) {
             uint32_t fail = 0;
             size_t fail_e = 0;
-            e = ibm__dem_scan_cell512(&sb, (uint32_t)sb_len, sb_plain, cslack, skin, P, dem->G, qs[0], qs[0], own_end, fwd,
+            e = ibm__dem_scan_cell512(&sb, (uint32_t)sb_len, sb_plain, cslack, skin, P, dem->G, qs[0], own_end, fwd,
                                       dem->max_neighbors, dem->nb, dem->nb_start, e, &fail, &fail_e);
-            if (e == (size_t)-1) {
-                ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list may need more than max_neighbors = %zu entries (%zu agents: %zu entries "
-                        "for the first %zu, and the next may add up to %zu); raise max_neighbors",
-                        dem->max_neighbors, n, fail_e, (size_t)fail, (size_t)(fwd + (qe[0] - fail - 1)));
-                dem->list_valid = false;
-                return IBM_ERR_CAPACITY;
-            }
+            if (e == (size_t)-1) return ibm__dem_list_full(dem, n, fail_e, fail, fwd + (qe[0] - fail - 1));
             continue;
         }
 #endif
@@ -2279,13 +2261,7 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
             ibm_real xi = Pi[0], yi = Pi[1], zi = Pi[2], ri = Pi[3];
             const bool ei = dem->G[4 * (size_t)p] > 0;
             dem->nb_start[p] = (uint32_t)e;
-            if (e + fwd + (qe[0] - p - 1) > dem->max_neighbors) {
-                ibm_log(&dem->log, IBM_LOG_ERROR, "dem: the neighbour list may need more than max_neighbors = %zu entries (%zu agents: %zu entries "
-                        "for the first %zu, and the next may add up to %zu); raise max_neighbors",
-                        dem->max_neighbors, n, e, (size_t)p, (size_t)(fwd + (qe[0] - p - 1)));
-                dem->list_valid = false;
-                return IBM_ERR_CAPACITY;
-            }
+            if (e + fwd + (qe[0] - p - 1) > dem->max_neighbors) return ibm__dem_list_full(dem, n, e, p, fwd + (qe[0] - p - 1));
             /* Dense cells: each column trimmed to where agent i can reach
                (rb: its range to the largest agent). A column out of rb
                horizontally is left out, and of the others only the z cells

@@ -2070,9 +2070,23 @@ IBM_API ibm_result ibm_grid_update_bulk(ibm_grid *g, ibm_real dt)
     return IBM_OK;
 }
 
+/* Whether field f has a voxel that is not finite, and if so the first in
+   (k, j, i) order in v[0..2] = (i, j, k); a finite field costs one pass
+   (ibm_all_finite). */
+static bool ibm__grid_bad_voxel(const ibm_grid *g, const ibm_real *f, int v[3])
+{
+    int i, j, k;
+    if (ibm_all_finite(f, g->n)) return false;
+    for (k = 0; k < g->nz; k++)
+        for (j = 0; j < g->ny; j++)
+            for (i = 0; i < g->nx; i++)
+                if (!isfinite(f[ibm_grid_index(g, i, j, k)])) { v[0] = i; v[1] = j; v[2] = k; return true; }
+    return false;   /* not reached: ibm_all_finite found one */
+}
+
 IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g)
 {
-    int s, i, j, k, a, gr;
+    int s, a, gr, v[3];
     IBM_ASSERT(g);
     for (s = 0; s < g->n_solutes; s++) {
         const ibm_real *f = g->conc + (size_t)s * g->n;
@@ -2080,17 +2094,11 @@ IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g)
             ibm_log(&g->log, IBM_LOG_ERROR, "grid: the bulk value of solute %s = %g is not finite", g->kin.solute[s].name, g->p.bulk[s]);
             return IBM_ERR_NOT_FINITE;
         }
-        if (ibm_all_finite(f, g->n)) continue;
-        for (k = 0; k < g->nz; k++)
-            for (j = 0; j < g->ny; j++)
-                for (i = 0; i < g->nx; i++) {
-                    const ibm_real c = f[ibm_grid_index(g, i, j, k)];
-                    if (!isfinite(c)) {
-                        ibm_log(&g->log, IBM_LOG_ERROR, "grid: solute %s at voxel (%d, %d, %d) = %g is not finite",
-                                g->kin.solute[s].name, i, j, k, c);
-                        return IBM_ERR_NOT_FINITE;
-                    }
-                }
+        if (ibm__grid_bad_voxel(g, f, v)) {
+            ibm_log(&g->log, IBM_LOG_ERROR, "grid: solute %s at voxel (%d, %d, %d) = %g is not finite",
+                    g->kin.solute[s].name, v[0], v[1], v[2], f[ibm_grid_index(g, v[0], v[1], v[2])]);
+            return IBM_ERR_NOT_FINITE;
+        }
     }
     /* The densities: a NaN there (written by hand) makes every solve
        diverge while the fields stay as they were, and solve_all copies it
@@ -2099,18 +2107,12 @@ IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g)
     for (a = 0; a < 2; a++)
         for (gr = 0; gr < g->n_groups; gr++) {
             const ibm_real *rho = (a == 0 ? g->density : g->snap) + (size_t)gr * g->n;
-            if (ibm_all_finite(rho, g->n)) continue;
-            for (k = 0; k < g->nz; k++)
-                for (j = 0; j < g->ny; j++)
-                    for (i = 0; i < g->nx; i++) {
-                        const ibm_real c = rho[ibm_grid_index(g, i, j, k)];
-                        if (!isfinite(c)) {
-                            ibm_log(&g->log, IBM_LOG_ERROR, "grid: %s of group %s at voxel (%d, %d, %d) = %g is not finite",
-                                    a == 0 ? "the density" : "the density of the last full solve",
-                                    g->kin.group[gr].name, i, j, k, c);
-                            return IBM_ERR_NOT_FINITE;
-                        }
-                    }
+            if (ibm__grid_bad_voxel(g, rho, v)) {
+                ibm_log(&g->log, IBM_LOG_ERROR, "grid: %s of group %s at voxel (%d, %d, %d) = %g is not finite",
+                        a == 0 ? "the density" : "the density of the last full solve",
+                        g->kin.group[gr].name, v[0], v[1], v[2], rho[ibm_grid_index(g, v[0], v[1], v[2])]);
+                return IBM_ERR_NOT_FINITE;
+            }
         }
     return IBM_OK;
 }
