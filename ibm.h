@@ -1117,11 +1117,12 @@ IBM_API size_t ibm_pool_mem_size(size_t capacity, int n_solutes)
 IBM_API ibm_result ibm_pool_init(ibm_pool *p, size_t capacity, int n_solutes, void *mem, size_t bytes)
 {
     ibm__arena a;
-    size_t pad;
+    size_t pad, need;
     IBM_ASSERT(p && mem);
     if (capacity == 0 || n_solutes < 0 || n_solutes > IBM_MAX_SOLUTES) return IBM_ERR_INVALID;
-    if (ibm_pool_mem_size(capacity, n_solutes) == SIZE_MAX) return IBM_ERR_INVALID;   /* its bytes overflow a size_t */
-    if (bytes < ibm_pool_mem_size(capacity, n_solutes)) return IBM_ERR_NO_MEMORY;
+    need = ibm_pool_mem_size(capacity, n_solutes);
+    if (need == SIZE_MAX) return IBM_ERR_INVALID;   /* its bytes overflow a size_t */
+    if (bytes < need) return IBM_ERR_NO_MEMORY;
     memset(p, 0, sizeof *p);
     pad = (64u - (size_t)((uintptr_t)mem & 63u)) & 63u;
     a.base = (char *)mem + pad;
@@ -1623,6 +1624,13 @@ static int ibm__voxel_count(double len, double h)
     return n >= 0 && n <= (double)INT_MAX ? (int)n : 0;
 }
 
+/* Voxels a grid can be made of: positive counts, a positive finite side
+   (ibm__check_desc's test of the world's, ibm_diag_structure's of any). */
+static bool ibm__voxels_valid(ibm_voxels v)
+{
+    return v.nx > 0 && v.ny > 0 && v.nz > 0 && v.h > 0 && isfinite(v.h);
+}
+
 static bool ibm__default_voxels(const ibm_world_desc *d)
 {
     return d->voxels.nx == 0 && d->voxels.ny == 0 && d->voxels.nz == 0 && d->voxels.h == 0;
@@ -1693,10 +1701,9 @@ static bool ibm__world_fits(const ibm_world_desc *d)
 static size_t ibm__world_max_capacity(const ibm_world_desc *d)
 {
     ibm_world_desc t = *d;
-    size_t lo = 0, hi = d->capacity;
+    size_t lo = 1, hi = d->capacity;   /* lo fits, hi does not */
     t.capacity = 1;
     if (!ibm__world_fits(&t)) return 0;
-    lo = 1;
     while (hi - lo > 1) {
         t.capacity = lo + (hi - lo) / 2;
         if (ibm__world_fits(&t)) lo = t.capacity; else hi = t.capacity;
@@ -1754,7 +1761,7 @@ static ibm_result ibm__check_desc(const ibm_world_desc *d, const ibm_logger *log
                 d->box.lx, d->box.ly, d->box.lz, h, floor(d->box.lx / h + 0.5), floor(d->box.ly / h + 0.5), INT_MAX);
         return IBM_ERR_INVALID;
     }
-    if (v.nx <= 0 || v.ny <= 0 || v.nz <= 0 || !(v.h > 0) || !isfinite(v.h)) {
+    if (!ibm__voxels_valid(v)) {
         ibm_log(log, IBM_LOG_ERROR, "world: diagnostic voxels %d x %d x %d of side %g m must all be > 0 (and the side finite)",
                 v.nx, v.ny, v.nz, v.h);
         return IBM_ERR_INVALID;
@@ -2225,7 +2232,7 @@ IBM_API ibm_result ibm_diag_structure(const ibm_pool *p, ibm_voxels vx, unsigned
     int kmax = 0;
     IBM_ASSERT(p && out);
     /* nx = 0 would clamp a column index to -1, h = 0 or NaN divides */
-    if (vx.nx <= 0 || vx.ny <= 0 || vx.nz <= 0 || !(vx.h > 0) || !isfinite(vx.h) ||
+    if (!ibm__voxels_valid(vx) ||
         (size_t)vx.nx > SIZE_MAX / (size_t)vx.ny || (size_t)vx.nx * (size_t)vx.ny > SIZE_MAX / (size_t)vx.nz)
         return IBM_ERR_INVALID;
     IBM_ASSERT(filled && column);
@@ -2342,7 +2349,7 @@ IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, con
                                    const ibm_real period[3], ibm_real *scratch, ibm_aggregate *out)
 {
     const ibm_real *pos[3];
-    double msum = 0, wsum = 0, c[3] = { 0, 0, 0 }, sn[3] = { 0, 0, 0 }, cs[3] = { 0, 0, 0 }, rg2 = 0, asum = 0, dmax = 0;
+    double msum = 0, wsum, c[3] = { 0, 0, 0 }, sn[3] = { 0, 0, 0 }, cs[3] = { 0, 0, 0 }, rg2 = 0, asum = 0, dmax = 0;
     size_t i;
     int a, unit;
     memset(out, 0, sizeof *out);
@@ -2351,10 +2358,10 @@ IBM_API void ibm_aggregate_measure(const ibm_pool *p, const ibm_kinetics *k, con
     pos[0] = p->x; pos[1] = p->y; pos[2] = p->z;
     for (i = 0; i < n; i++) msum += p->mass[members[i]] + p->eps_mass[members[i]];
     unit = !(msum > 0);   /* massless members: each weighs 1 (the centre of their positions), not 0 / 0 */
+    wsum = unit ? (double)n : msum;   /* the weights' sum (msum is the masses' in the loop's order) */
     for (i = 0; i < n; i++) {
         size_t j = members[i];
         double m = unit ? 1 : p->mass[j] + p->eps_mass[j];
-        wsum += m;
         out->volume += p->mass[j] / k->group[p->group[j]].density + p->eps_mass[j] / k->eps_density;
         asum += p->outer_radius[j];
         for (a = 0; a < 3; a++) {

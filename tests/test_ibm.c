@@ -1861,7 +1861,7 @@ static void test_box_must_be_finite_and_voxels_fit(void **state)
     ibm_world *w = NULL;
     (void)state;
     d.box.lx = INFINITY;
-    assert_true(ibm_world_mem_size(&d) > 0);           /* defined, whatever it is */
+    (void)ibm_world_mem_size(&d);   /* only defined: under make sanitize, UBSan fails the test at an inf-to-int conversion */
     assert_int_equal(ibm_world_create(&d, &w), IBM_ERR_INVALID);
     assert_null(w);
     assert_non_null(strstr(box.last, "box inf x 4e-05 x 0.0001 m must be finite"));
