@@ -803,9 +803,11 @@ static void *ibm__dem_take(ibm__dem_arena *a, size_t bytes)
     return a->base ? (void *)(a->base + o) : NULL;
 }
 
+/* The default max_neighbors: list entries per agent of capacity (a dense EPS film lists about 22) */
+#define IBM__DEM_DEFAULT_NB 32u
 static size_t ibm__dem_neighbors_of(const ibm_dem_desc *d)
 {
-    return d->max_neighbors ? d->max_neighbors : 32u * d->capacity;
+    return d->max_neighbors ? d->max_neighbors : IBM__DEM_DEFAULT_NB * d->capacity;
 }
 
 /* The most agents a y-row of a strip of the cell order holds (about), the
@@ -902,8 +904,8 @@ static ibm_result ibm__dem_check_desc(const ibm_dem_desc *d, const ibm_logger *l
         if (d->max_neighbors)
             ibm_log(log, IBM_LOG_ERROR, "dem: max_neighbors %zu is above the limit %zu", d->max_neighbors, (size_t)0xFFFFFFF0u);
         else
-            ibm_log(log, IBM_LOG_ERROR, "dem: the default max_neighbors, 32 per agent of capacity %zu = %zu, is above the limit %zu "
-                    "list entries; set desc.max_neighbors (about 25 per agent the pool will hold)", d->capacity,
+            ibm_log(log, IBM_LOG_ERROR, "dem: the default max_neighbors, %u per agent of capacity %zu = %zu, is above the limit %zu "
+                    "list entries; set desc.max_neighbors (about 25 per agent the pool will hold)", (unsigned)IBM__DEM_DEFAULT_NB, d->capacity,
                     ibm__dem_neighbors_of(d), (size_t)0xFFFFFFF0u);
         return IBM_ERR_INVALID;
     }
@@ -953,10 +955,7 @@ static int ibm__dem_cpu_simd(void)
     xcr0 = ((unsigned long long)hi << 32) | lo;
     if ((xcr0 & 0x6u) != 0x6u) return 1;
     level = 2;
-    if (__get_cpuid_max(0, NULL) >= 7) {
-        __cpuid_count(7, 0, a, b, c, d);
-        if (((b >> 16) & 1u) && ((b >> 31) & 1u) && popcnt && (xcr0 & 0xE6u) == 0xE6u) level = 3;
-    }
+    if (__get_cpuid_count(7, 0, &a, &b, &c, &d) && ((b >> 16) & 1u) && ((b >> 31) & 1u) && popcnt && (xcr0 & 0xE6u) == 0xE6u) level = 3;
     return level;
 }
 #endif
@@ -3997,35 +3996,30 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
 
 static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_dem_report *report)
 {
-    if (call->dropped) {        /* the pool is as ibm__dem_drop left it: nothing more is written */
-        call->rep.list_builds = dem->list_builds_total - call->builds0;
-        call->rep.detachments = dem->detachments_total - call->det0;
-        if (report) *report = call->rep;
-        dem->bed_on = false;
-        return;
-    }
-    if (call->pending) {
-        if (!dem->packed) ibm__dem_pack(dem, pool);
-        if (call->fire && !dem->p.overdamped) {
-            size_t i;
-            ibm__dem_walls_now(dem, pool->count);
-            for (i = 0; i < pool->count; i++) { ibm_real *P = dem->P + 8 * i; P[4] = 0; P[5] = 0; P[6] = 0; }
-        } else {
-            ibm__dem_finish(dem, pool);   /* overdamped after FIRE too: u + F / zeta */
+    if (!call->dropped) {        /* dropped: the pool is as ibm__dem_drop left it, nothing more is written */
+        if (call->pending) {
+            if (!dem->packed) ibm__dem_pack(dem, pool);
+            if (call->fire && !dem->p.overdamped) {
+                size_t i;
+                ibm__dem_walls_now(dem, pool->count);
+                for (i = 0; i < pool->count; i++) { ibm_real *P = dem->P + 8 * i; P[4] = 0; P[5] = 0; P[6] = 0; }
+            } else {
+                ibm__dem_finish(dem, pool);   /* overdamped after FIRE too: u + F / zeta */
+            }
         }
-    }
-    call->pending = false;
-    if (!ibm__dem_detecting(dem)) {
-        ibm__dem_unpack(dem, pool);
-    } else {
-        /* the components from the packed state when its list is fresh, as
-           ibm__dem_detect's ibm__dem_fresh_list would find it after the unpack */
-        const bool fresh = dem->packed && dem->nb_slot && dem->list_valid && dem->n == pool->count && !ibm__dem_moved_packed(dem);
-        if (fresh) ibm__dem_components_packed(dem);
-        ibm__dem_unpack(dem, pool);
-        ibm__dem_detect(dem, pool, call, fresh);
-        ibm__dem_unpack(dem, pool);
-        ibm__dem_save_detached(dem, pool);
+        call->pending = false;
+        if (!ibm__dem_detecting(dem)) {
+            ibm__dem_unpack(dem, pool);
+        } else {
+            /* the components from the packed state when its list is fresh, as
+               ibm__dem_detect's ibm__dem_fresh_list would find it after the unpack */
+            const bool fresh = dem->packed && dem->nb_slot && dem->list_valid && dem->n == pool->count && !ibm__dem_moved_packed(dem);
+            if (fresh) ibm__dem_components_packed(dem);
+            ibm__dem_unpack(dem, pool);
+            ibm__dem_detect(dem, pool, call, fresh);
+            ibm__dem_unpack(dem, pool);
+            ibm__dem_save_detached(dem, pool);
+        }
     }
     call->rep.list_builds = dem->list_builds_total - call->builds0;
     call->rep.detachments = dem->detachments_total - call->det0;
