@@ -612,8 +612,9 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
    max_steps iterations short of qs_force_tol. */
 IBM_API ibm_result ibm_dem_implicit_steps(ibm_dem *dem, ibm_pool *pool, uint64_t n, ibm_dem_report *report);
 /* Scheduler phase (user = the ibm_dem): sets the dem clock to the world's
-   time if it is behind, then ibm_dem_relax on w->pool; if that fails the
-   clock is put back. */
+   time if it is behind, then ibm_dem_relax on w->pool; if that fails
+   before any step is kept in the pool, the clock is put back (steps kept,
+   as a call that fails mid-way leaves them, keep their time). */
 IBM_API ibm_result ibm_dem_phase(ibm_world *w, void *user);
 /* Growth-induced pressure of the last force evaluation (Pa). */
 IBM_API double ibm_dem_pressure(const ibm_dem *dem);
@@ -4371,11 +4372,15 @@ IBM_API ibm_result ibm_dem_phase(ibm_world *w, void *user)
     ibm_dem_report rep;
     ibm_result r;
     double t0;
+    uint64_t s0;
     IBM_ASSERT(w && dem);
     t0 = dem->time;
+    s0 = dem->steps_total;
     if (dem->time < w->time) dem->time = w->time;
     r = ibm_dem_relax(dem, &w->pool, &rep);
-    if (r != IBM_OK) dem->time = t0;   /* a failed phase does not move the clock */
+    /* a phase that failed before keeping a step does not move the clock;
+       one that kept steps (the pool holds their state) keeps their time */
+    if (r != IBM_OK && dem->steps_total == s0) dem->time = t0;
     if (r == IBM_OK && rep.stop == IBM_DEM_STEP_CAP)
         ibm_log(&w->log, IBM_LOG_WARN, "mechanics: step cap %llu reached at pressure %g Pa (tolerance %g Pa)",
                 (unsigned long long)dem->p.max_steps, rep.pressure, dem->p.pressure_tol);

@@ -3347,6 +3347,44 @@ static void test_phase_failure_keeps_clock(void **state)
     assert_true(dem->time >= 5000);
     ibm_dem_destroy(dem);
     ibm_world_destroy(w);
+    /* A relaxation that fails mid-way keeps the steps it wrote back (here:
+       20 overlapping cells, max_neighbors just enough for the first build, a
+       later build needs more, after 48 steps): the clock keeps their time,
+       the bump to the world's 5000 s plus the steps' nanoseconds, not the
+       time before the phase, which the phase used to put back. */
+    {
+        ibm_rng r = ibm_rng_make(7, 1, 0, IBM_RNG_USER);
+        size_t lo = 0, hi = 100000, moved = 0;
+        uint64_t s0;
+        double x0[20];
+        w = NULL;
+        wd.capacity = 1000;   /* the dem's capacity sets its cell grid, and so when a build outgrows the list */
+        assert_int_equal(ibm_world_create(&wd, &w), IBM_OK);
+        for (i = 0; i < 20; i++) {
+            const double x = 40e-6 + 6e-6 * ibm_rng_uniform(&r), y = 18e-6 + 4e-6 * ibm_rng_uniform(&r);
+            const double z = 0.5e-6 + 2e-6 * ibm_rng_uniform(&r);
+            assert_int_equal(ibm_world_add_agent(w, IBM_HET, x, y, z, 0, NULL), IBM_OK);
+            x0[i] = w->pool.x[i];
+        }
+        dd = ibm_dem_desc_for_world(w);
+        dd.logger.fn = NULL;
+        dd.max_neighbors = hi;
+        assert_int_equal(ibm_dem_create(&dd, &dem), IBM_OK);
+        while (hi - lo > 1) {   /* the smallest max_neighbors the first build fits */
+            dem->max_neighbors = (lo + hi) / 2;
+            if (ibm_dem_forces(dem, &w->pool) == IBM_OK) hi = dem->max_neighbors; else lo = dem->max_neighbors;
+        }
+        dem->max_neighbors = hi;
+        dem->time = 0;
+        w->time = 5000;
+        s0 = dem->steps_total;
+        assert_int_equal(ibm_dem_phase(w, dem), IBM_ERR_CAPACITY);
+        for (i = 0; i < 20; i++) moved += w->pool.x[i] != x0[i];
+        assert_true(dem->steps_total > s0 && moved > 0);   /* steps kept in the pool */
+        assert_true(dem->time > 5000 && dem->time < 5000 + 1e-3);
+        ibm_dem_destroy(dem);
+        ibm_world_destroy(w);
+    }
 }
 
 /* The kernels are chosen by cpuid and xgetbv in the header (no libgcc; make
