@@ -83,7 +83,14 @@ readme-example: $(BUILD)/readme_example $(BUILD)/manual_ibm $(BUILD)/manual_ibm_
 	@for m in ibm ibm_grid ibm_dem; do ./$(BUILD)/manual_$$m > $(BUILD)/manual_$$m.out || { echo "the example of $$m.h failed"; exit 1; }; done; \
 	echo "the examples of ibm.h, ibm_grid.h and ibm_dem.h: ran"
 
-test: $(BUILD)/ibm $(TESTS) readme-example
+# The programs are compiled in parallel (TEST_JOBS, default the number of
+# cores; a `make -jN test` keeps its own jobs; the slowest first), then run
+# one after the other.
+TEST_JOBS ?= $(shell nproc 2>/dev/null || echo 1)
+TEST_BINS = $(BUILD)/ibm $(BUILD)/test_dem $(BUILD)/manual_ibm_dem $(TESTS) $(BUILD)/readme_example $(BUILD)/manual_ibm $(BUILD)/manual_ibm_grid
+test:
+	@$(MAKE) --no-print-directory $(if $(findstring jobserver,$(MAKEFLAGS)),,-j$(TEST_JOBS)) $(TEST_BINS)
+	@$(MAKE) --no-print-directory readme-example
 	@fail=0; for t in $(TESTS); do ./$$t || fail=1; done; \
 	if [ $$fail -ne 0 ]; then echo "SOME TESTS FAILED"; exit 1; fi; echo "all test programs passed"
 	@if $(VTK_PYTHON) -c "import vtk" 2>/dev/null; then $(MAKE) -s vtk-check; \
