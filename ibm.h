@@ -745,6 +745,9 @@ typedef struct ibm_snapshot {
     uint32_t section_version; /* of the section being read */
     ibm_result err;           /* first error; later operations do nothing */
     const ibm_logger *log;
+    bool checked;             /* LOAD: ibm_snapshot_load's CHECK pass has run over these bytes, so a
+                                 module may skip the checks it made there (ibm_world_snapshot's per-agent
+                                 ones); false when a module is called in LOAD mode directly */
 } ibm_snapshot;
 
 typedef ibm_result (*ibm_snap_fn)(void *object, ibm_snapshot *s);
@@ -2715,6 +2718,29 @@ IBM_API uint32_t ibm_crc32(uint32_t crc, const void *data, size_t n)
         0xEDB88320u, 0xF00F9344u, 0xD6D6A3E8u, 0xCB61B38Cu, 0x9B64C2B0u, 0x86D3D2D4u, 0xA00AE278u, 0xBDBDF21Cu };
     const unsigned char *p = (const unsigned char *)data;
     crc = ~crc;
+    if (n >= 4096) {
+        /* Slicing by 8 (Kounavis and Berry, 2008): T[0][b] is the CRC step
+           of the byte b, T[k][b] that of b followed by k zero bytes, so
+           eight bytes take eight independent lookups instead of sixteen
+           dependent ones. The tables (8 KiB, on the stack: no state shared
+           between threads) cost about what 1 KiB costs a nibble at a time.
+           The bytes are combined by shifts, so the result does not depend
+           on the machine's endianness. */
+        uint32_t T[8][256];
+        int b, k;
+        for (b = 0; b < 256; b++) {
+            uint32_t c = (uint32_t)b;
+            c = (c >> 4) ^ t[c & 15u];
+            T[0][b] = (c >> 4) ^ t[c & 15u];
+        }
+        for (k = 1; k < 8; k++)
+            for (b = 0; b < 256; b++) T[k][b] = (T[k - 1][b] >> 8) ^ T[0][T[k - 1][b] & 255u];
+        for (; n >= 8; n -= 8, p += 8) {
+            crc ^= (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+            crc = T[7][crc & 255u] ^ T[6][(crc >> 8) & 255u] ^ T[5][(crc >> 16) & 255u] ^ T[4][crc >> 24]
+                  ^ T[3][p[4]] ^ T[2][p[5]] ^ T[1][p[6]] ^ T[0][p[7]];
+        }
+    }
     while (n--) {
         crc ^= *p++;
         crc = (crc >> 4) ^ t[crc & 15u];
@@ -2913,6 +2939,7 @@ IBM_API ibm_result ibm_snapshot_load(ibm_snap_fn const *fns, void *const *objs, 
     if (ibm__snap_run(fns, objs, n, &s) != IBM_OK) return s.err;
     if (s.pos != s.cap) { ibm_snap_error(&s, IBM_ERR_FORMAT, "bytes left over after the last section"); return s.err; }
     s.mode = IBM_SNAP_LOAD;
+    s.checked = true;
     s.pos = sizeof h;
     return ibm__snap_run(fns, objs, n, &s);
 }
@@ -3051,7 +3078,9 @@ IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s)
         /* Everything, up to the section's end, is checked before anything is
            applied: in LOAD as in CHECK, since a module may call this in LOAD
            mode directly, without ibm_snapshot_load's CHECK pass first. The
-           sizes fit: count <= capacity, whose arrays are in memory. */
+           sizes fit: count <= capacity, whose arrays are in memory. The
+           agents' pass (a tenth of a load at 1M agents) is not made twice
+           when ibm_snapshot_load's CHECK pass made it over the same bytes. */
         {
             const size_t ph_bytes = (size_t)nph * IBM__SNAP_PHASE_BYTES, nc = (size_t)count;
             const size_t agent_bytes = (13 + (size_t)ns) * nc * sizeof(ibm_real) + nc * (sizeof(int32_t) + 2 * sizeof(uint64_t));
@@ -3065,7 +3094,8 @@ IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s)
                 ibm_snap_error(s, IBM_ERR_FORMAT, "section length does not match its contents");
                 return s->err;
             }
-            if (ibm__snap_check_agents(s, w, s->buf + s->pos + ph_bytes, nc, next_id) != IBM_OK) return s->err;
+            if (!(s->mode == IBM_SNAP_LOAD && s->checked) && ibm__snap_check_agents(s, w, s->buf + s->pos + ph_bytes, nc, next_id) != IBM_OK)
+                return s->err;
         }
         for (k = 0; k < nph; k++) {
             char name[16];

@@ -1,5 +1,5 @@
 /* Benchmark of the core (ibm.h): the biological step, the kinetics
-   evaluation, the diagnostics and a snapshot, per agent. Prints a table,
+   evaluation, the diagnostics and a snapshot's save and load, per agent. Prints a table,
    asserts nothing. Best of 5 runs of each; times from clock_gettime. */
 #define _POSIX_C_SOURCE 200809L
 #define IBM_IMPLEMENTATION
@@ -42,12 +42,12 @@ int main(void)
     int k, rep, nit;
     printf("ibm.h %s core benchmark; compiled with the Makefile's flags (-O2 -g -ffp-contract=off)\n", IBM_VERSION_STRING);
     printf("best of 5; one biological step (1000 s) of cells of 0.9-1.3 um at fixed concentrations\n\n");
-    printf("| kinetics | agents | divisions + excretions in the step | bio step (ns/agent) | kinetics eval (ns/call) | diagnostics (ns/agent) | snapshot save (ns/agent) |\n");
-    printf("|---|---|---|---|---|---|---|\n");
+    printf("| kinetics | agents | divisions + excretions in the step | bio step (ns/agent) | kinetics eval (ns/call) | diagnostics (ns/agent) | snapshot save (ns/agent) | snapshot load (ns/agent) |\n");
+    printf("|---|---|---|---|---|---|---|---|\n");
     for (nit = 0; nit < 2; nit++)
     for (k = 0; k < 2; k++) {
         size_t n = sizes[k];
-        double best_bio = 1e30, best_eval = 1e30, best_diag = 1e30, best_snap = 1e30;
+        double best_bio = 1e30, best_eval = 1e30, best_diag = 1e30, best_snap = 1e30, best_load = 1e30;
         unsigned long long events = 0;
         for (rep = 0; rep < 5; rep++) {
             ibm_world *w = colony(n, nit);
@@ -78,12 +78,17 @@ int main(void)
             t0 = now();
             if (ibm_snapshot_save(fns, objs, 1, buf, bytes, NULL, NULL) != IBM_OK) return 1;
             if (now() - t0 < best_snap) best_snap = now() - t0;
+            /* the load checks every section, then applies it (the same world: its state comes back as it was) */
+            t0 = now();
+            if (ibm_snapshot_load(fns, objs, 1, buf, bytes, NULL) != IBM_OK) return 1;
+            if (now() - t0 < best_load) best_load = now() - t0;
             free(buf);
             if (sink == 12345) printf("?");
             ibm_world_destroy(w);
         }
-        printf("| %s | %zu | %llu | %.1f | %.1f | %.1f | %.1f |\n", nit ? "nitrifier (5 solutes, 17 processes)" : "Table 1 (1 solute, 4 processes)",
-               n, events, 1e9 * best_bio / (double)n, 1e9 * best_eval, 1e9 * best_diag / (double)n, 1e9 * best_snap / (double)n);
+        printf("| %s | %zu | %llu | %.1f | %.1f | %.1f | %.1f | %.1f |\n", nit ? "nitrifier (5 solutes, 17 processes)" : "Table 1 (1 solute, 4 processes)",
+               n, events, 1e9 * best_bio / (double)n, 1e9 * best_eval, 1e9 * best_diag / (double)n, 1e9 * best_snap / (double)n,
+               1e9 * best_load / (double)n);
     }
     return 0;
 }

@@ -1077,6 +1077,40 @@ static void test_crc32_check_value(void **state)
     assert_int_equal(ibm_crc32(ibm_crc32(0, "1234", 4), "56789", 5), 0xCBF43926u);
 }
 
+/* The CRC bit by bit, from its definition (reflected polynomial 0xEDB88320,
+   initial and final complement): the reference for the sliced loop. */
+static uint32_t crc32_bitwise(const unsigned char *p, size_t n)
+{
+    uint32_t c = 0xFFFFFFFFu;
+    size_t i;
+    int b;
+    for (i = 0; i < n; i++) {
+        c ^= p[i];
+        for (b = 0; b < 8; b++) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
+    }
+    return ~c;
+}
+
+static void test_crc32_long_buffers_match_bitwise(void **state)
+{
+    /* Buffers of 4096 bytes and more take the sliced loop: every length
+       around the threshold and around a multiple of 8, at every alignment
+       of the start, and split in two calls at an odd place, must give the
+       bit-by-bit CRC exactly (an integer: no tolerance). */
+    const size_t big = 70000;
+    unsigned char *buf = (unsigned char *)malloc(big + 8);
+    ibm_rng r = ibm_rng_make(7, 0, 0, IBM_RNG_USER);
+    size_t i, n, off;
+    (void)state;
+    assert_non_null(buf);
+    for (i = 0; i < big + 8; i++) buf[i] = (unsigned char)(ibm_rng_u32(&r) >> 24);
+    for (off = 0; off < 8; off++)
+        for (n = 4080; n < 4120; n++) assert_int_equal(ibm_crc32(0, buf + off, n), crc32_bitwise(buf + off, n));
+    assert_int_equal(ibm_crc32(0, buf + 3, big), crc32_bitwise(buf + 3, big));
+    assert_int_equal(ibm_crc32(ibm_crc32(0, buf, 12345), buf + 12345, big - 12345), crc32_bitwise(buf, big));
+    free(buf);
+}
+
 static ibm_result poison(ibm_world *w, void *u)
 {
     (void)u;
@@ -2195,6 +2229,7 @@ int main(void)
         cmocka_unit_test(test_snapshot_round_trip),
         cmocka_unit_test(test_snapshot_bad_input_changes_nothing),
         cmocka_unit_test(test_crc32_check_value),
+        cmocka_unit_test(test_crc32_long_buffers_match_bitwise),
         cmocka_unit_test(test_nan_stops_the_step_and_names_the_agent),
         cmocka_unit_test(test_every_agent_quantity_is_guarded),
         cmocka_unit_test(test_aggregate_massless_members),
