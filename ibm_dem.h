@@ -4491,9 +4491,15 @@ __attribute__((target("avx512f,avx512vl"))) static void ibm__dem_links512(const 
         /* dead lanes: copies of the first entry, masked out of the unions */
         const __m256i w = _mm256_mask_loadu_epi32(_mm256_set1_epi32((int)nb[e]), (__mmask8)live, nb + e);
         const __m256i jv = _mm256_and_si256(w, jmask), code = _mm256_srli_epi32(w, 28);
+        /* the lanes whose j has another parent than k: the others are in k's
+           component already (a union there changes nothing), so a chunk
+           without such a lane needs no link test */
+        const unsigned open = live & _mm256_cmpneq_epi32_mask(_mm256_i32gather_epi32((const int *)us, jv, 4),
+                                                              _mm256_set1_epi32((int)us[k]));
         uint32_t j[8];
         __m512d l01, l23, l45, l67, a, b, c, d, dx, dy, dz, rng, mej;
         unsigned linked;
+        if (!open) continue;
         _mm256_storeu_si256((__m256i *)j, jv);
 #define IBM__DEM_TWO_LINES(p, q) _mm512_insertf64x4(_mm512_castpd256_pd512(_mm256_loadu_pd(P + 8 * (size_t)(p))), _mm256_loadu_pd(P + 8 * (size_t)(q)), 1)
         l01 = IBM__DEM_TWO_LINES(j[0], j[1]); l23 = IBM__DEM_TWO_LINES(j[2], j[3]);
@@ -4512,7 +4518,7 @@ __attribute__((target("avx512f,avx512vl"))) static void ibm__dem_links512(const 
         mej = _mm512_i32gather_pd(_mm256_slli_epi32(jv, 2), G, 8);   /* G[4 j]: m_eps_j */
         rng = _mm512_mul_pd(_mm512_mask_blend_pd(_mm512_cmp_pd_mask(_mm512_add_pd(mei, mej), zero, _CMP_GT_OQ), csv, two),
                             _mm512_add_pd(ri, _mm512_permutex2var_pd(b, hi, d)));
-        linked = live & _mm512_cmp_pd_mask(_mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)), _mm512_mul_pd(dz, dz)),
+        linked = open & _mm512_cmp_pd_mask(_mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)), _mm512_mul_pd(dz, dz)),
                                           _mm512_mul_pd(rng, rng), _CMP_LT_OQ);
         while (linked) {
             const int l = __builtin_ctz(linked);
@@ -4560,11 +4566,15 @@ static void ibm__dem_components_packed(ibm_dem *dem)
         for (e = st[k]; e < ee; e++) {
             const uint32_t w = nb[e], j = w & IBM__DEM_JMASK, code = w >> 28;
             const ibm_real *Pj = P + 8 * (size_t)j;
-            ibm_real dx = Pi[0] - Pj[0], dy = Pi[1] - Pj[1], dz = Pi[2] - Pj[2];
-            const ibm_real rng = (mei + G[4 * (size_t)j] > 0 ? 2 : cs) * (Pi[3] + Pj[3]);   /* ibm__dem_link_range */
+            ibm_real dx, dy, dz, rng;
+            /* k and j with one parent are in one component already: a union
+               would change nothing, so the link is not tested (the test
+               first, then the parents, read every P line of the row) */
+            if (us[k] == us[j]) continue;
+            dx = Pi[0] - Pj[0]; dy = Pi[1] - Pj[1]; dz = Pi[2] - Pj[2];
+            rng = (mei + G[4 * (size_t)j] > 0 ? 2 : cs) * (Pi[3] + Pj[3]);   /* ibm__dem_link_range */
             if (code != IBM__DEM_NOSHIFT) { dx += shx[code]; dy += shy[code]; }
-            /* linked, and not yet known to be in one component (us[k] == us[j]: the same parent) */
-            if (dx * dx + dy * dy + dz * dz < rng * rng && us[k] != us[j]) ibm__dem_union(us, (uint32_t)k, j);
+            if (dx * dx + dy * dy + dz * dz < rng * rng) ibm__dem_union(us, (uint32_t)k, j);
         }
     }
     if (dem->substratum) {
