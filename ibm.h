@@ -747,7 +747,8 @@ typedef struct ibm_snapshot {
     const ibm_logger *log;
     bool checked;             /* LOAD: ibm_snapshot_load's CHECK pass has run over these bytes, so a
                                  module may skip the checks it made there (ibm_world_snapshot's per-agent
-                                 ones); false when a module is called in LOAD mode directly */
+                                 ones); false when a module is called in LOAD mode directly (a caller
+                                 that fills an ibm_snapshot itself zero-initialises it first) */
 } ibm_snapshot;
 
 typedef ibm_result (*ibm_snap_fn)(void *object, ibm_snapshot *s);
