@@ -87,9 +87,10 @@ readme-example: $(BUILD)/readme_example $(BUILD)/manual_ibm $(BUILD)/manual_ibm_
 # cores; a `make -jN test` keeps its own jobs; the slowest first), then run
 # one after the other.
 TEST_JOBS ?= $(shell nproc 2>/dev/null || echo 1)
-TEST_BINS = $(BUILD)/ibm $(BUILD)/test_dem $(BUILD)/manual_ibm_dem $(TESTS) $(BUILD)/readme_example $(BUILD)/manual_ibm $(BUILD)/manual_ibm_grid
+TEST_BINS = $(BUILD)/ibm $(BUILD)/test_dem $(BUILD)/manual_ibm_dem $(filter-out $(BUILD)/test_dem,$(TESTS)) \
+            $(BUILD)/readme_example $(BUILD)/manual_ibm $(BUILD)/manual_ibm_grid
 test:
-	@$(MAKE) --no-print-directory $(if $(findstring jobserver,$(MAKEFLAGS)),,-j$(TEST_JOBS)) $(TEST_BINS)
+	@$(MAKE) --no-print-directory $(if $(filter -j%,$(MAKEFLAGS)),,-j$(TEST_JOBS)) $(TEST_BINS)
 	@$(MAKE) --no-print-directory readme-example
 	@fail=0; for t in $(TESTS); do ./$$t || fail=1; done; \
 	if [ $$fail -ne 0 ]; then echo "SOME TESTS FAILED"; exit 1; fi; echo "all test programs passed"
