@@ -19,7 +19,7 @@ TESTS    = $(patsubst tests/%.c,$(BUILD)/%,$(wildcard tests/test_*.c))
 BENCHES  = $(patsubst bench/%.c,$(BUILD)/%,$(wildcard bench/bench_*.c))
 EXAMPLES = $(patsubst examples/%.c,$(BUILD)/%,$(wildcard examples/*.c))
 
-.PHONY: vtk-check png-check all run test check sanitize valgrind bench stress fuzz install clean help cmocka-present readme-example reproduce
+.PHONY: vtk-check png-check all run test test-bins check sanitize valgrind bench stress fuzz install clean help cmocka-present readme-example reproduce
 
 all: $(EXAMPLES) $(BENCHES)
 
@@ -89,8 +89,11 @@ readme-example: $(BUILD)/readme_example $(BUILD)/manual_ibm $(BUILD)/manual_ibm_
 TEST_JOBS ?= $(shell nproc 2>/dev/null || echo 1)
 TEST_BINS = $(BUILD)/ibm $(BUILD)/test_dem $(BUILD)/manual_ibm_dem $(filter-out $(BUILD)/test_dem,$(TESTS)) \
             $(BUILD)/readme_example $(BUILD)/manual_ibm $(BUILD)/manual_ibm_grid
+# (a recipe of its own, so that an up-to-date build prints nothing)
+test-bins: $(TEST_BINS)
+	@:
 test:
-	@$(MAKE) --no-print-directory $(if $(filter -j%,$(MAKEFLAGS)),,-j$(TEST_JOBS)) $(TEST_BINS)
+	@$(MAKE) --no-print-directory $(if $(filter -j%,$(MAKEFLAGS)),,-j$(TEST_JOBS)) test-bins
 	@$(MAKE) --no-print-directory readme-example
 	@fail=0; for t in $(TESTS); do ./$$t || fail=1; done; \
 	if [ $$fail -ne 0 ]; then echo "SOME TESTS FAILED"; exit 1; fi; echo "all test programs passed"
