@@ -2724,7 +2724,8 @@ IBM_API uint32_t ibm_crc32(uint32_t crc, const void *data, size_t n)
            of the byte b, T[k][b] that of b followed by k zero bytes, so
            eight bytes take eight independent lookups instead of sixteen
            dependent ones. The tables (8 KiB, on the stack: no state shared
-           between threads) cost about what 1 KiB costs a nibble at a time.
+           between threads) take 2304 lookups, about what 1 KiB takes a
+           nibble at a time (2048).
            The bytes are combined by shifts, so the result does not depend
            on the machine's endianness. */
         uint32_t T[8][256];
@@ -3080,8 +3081,9 @@ IBM_API ibm_result ibm_world_snapshot(void *world, ibm_snapshot *s)
            applied: in LOAD as in CHECK, since a module may call this in LOAD
            mode directly, without ibm_snapshot_load's CHECK pass first. The
            sizes fit: count <= capacity, whose arrays are in memory. The
-           agents' pass (a tenth of a load at 1M agents) is not made twice
-           when ibm_snapshot_load's CHECK pass made it over the same bytes. */
+           agents' pass (about 75 ns an agent in bench_core, half of a load)
+           is not made twice when ibm_snapshot_load's CHECK pass made it
+           over the same bytes. */
         {
             const size_t ph_bytes = (size_t)nph * IBM__SNAP_PHASE_BYTES, nc = (size_t)count;
             const size_t agent_bytes = (13 + (size_t)ns) * nc * sizeof(ibm_real) + nc * (sizeof(int32_t) + 2 * sizeof(uint64_t));

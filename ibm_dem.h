@@ -4472,9 +4472,12 @@ static void ibm__dem_components(ibm_dem *dem, const ibm_pool *pool)
 #ifdef IBM__DEM_HAVE_AVX512
 /* ibm__dem_components_packed's row k, eight list entries at a time: the
    same link test in the same operations (dx = x_i - x_j, then the shift;
-   (dx^2 + dy^2) + dz^2 < rng^2), then the unions lane by lane in list order,
-   so the same union-find state after every entry. The (x, y, z, r) halves
-   of the eight P lines transposed as ibm__dem_t4x8 does. */
+   (dx^2 + dy^2) + dz^2 < rng^2), then the unions lane by lane in list order.
+   The lanes whose j shares k's parent are left out as the one-at-a-time
+   loop leaves them out, but with k's parent read once a chunk, so the
+   forest may take another shape; the components, and so the roots after
+   the final finds, are the same. The (x, y, z, r) halves of the eight P
+   lines transposed as ibm__dem_t4x8 does. */
 __attribute__((target("avx512f,avx512vl"))) static void ibm__dem_links512(const ibm_dem *dem, uint32_t *us, size_t k,
                                                                         const ibm_real *shx, const ibm_real *shy, ibm_real cs)
 {

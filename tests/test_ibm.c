@@ -9,6 +9,7 @@
 #define IBM_FREE(p, ctx) ((void)(ctx), free(p))
 #define IBM_IMPLEMENTATION
 #include "ibm.h"
+#include "tests/crc32_ref.h"          /* crc32_ref: the CRC bit by bit, the reference for ibm_crc32 */
 
 #include <stdarg.h>
 #include <stddef.h>
@@ -1077,20 +1078,6 @@ static void test_crc32_check_value(void **state)
     assert_int_equal(ibm_crc32(ibm_crc32(0, "1234", 4), "56789", 5), 0xCBF43926u);
 }
 
-/* The CRC bit by bit, from its definition (reflected polynomial 0xEDB88320,
-   initial and final complement): the reference for the sliced loop. */
-static uint32_t crc32_bitwise(const unsigned char *p, size_t n)
-{
-    uint32_t c = 0xFFFFFFFFu;
-    size_t i;
-    int b;
-    for (i = 0; i < n; i++) {
-        c ^= p[i];
-        for (b = 0; b < 8; b++) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
-    }
-    return ~c;
-}
-
 static void test_crc32_long_buffers_match_bitwise(void **state)
 {
     /* Buffers of 4096 bytes and more take the sliced loop: every length
@@ -1105,9 +1092,9 @@ static void test_crc32_long_buffers_match_bitwise(void **state)
     assert_non_null(buf);
     for (i = 0; i < big + 8; i++) buf[i] = (unsigned char)(ibm_rng_u32(&r) >> 24);
     for (off = 0; off < 8; off++)
-        for (n = 4080; n < 4120; n++) assert_int_equal(ibm_crc32(0, buf + off, n), crc32_bitwise(buf + off, n));
-    assert_int_equal(ibm_crc32(0, buf + 3, big), crc32_bitwise(buf + 3, big));
-    assert_int_equal(ibm_crc32(ibm_crc32(0, buf, 12345), buf + 12345, big - 12345), crc32_bitwise(buf, big));
+        for (n = 4080; n < 4120; n++) assert_int_equal(ibm_crc32(0, buf + off, n), crc32_ref(buf + off, n));
+    assert_int_equal(ibm_crc32(0, buf + 3, big), crc32_ref(buf + 3, big));
+    assert_int_equal(ibm_crc32(ibm_crc32(0, buf, 12345), buf + 12345, big - 12345), crc32_ref(buf, big));
     free(buf);
 }
 

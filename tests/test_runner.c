@@ -23,6 +23,7 @@
 #include "ibm.h"                     /* only for IBM_VERSION_STRING and the group numbers */
 #include "examples/runner/ini.h"     /* rn_keys: the key table */
 #include "examples/runner/fmt.h"     /* rn_g9, rn_u64: the output files' numbers */
+#include "tests/crc32_ref.h"         /* crc32_ref: the PNG chunks' CRCs checked bit by bit */
 
 static char g_ibm[1024];             /* the runner */
 static char g_tmp[256];              /* a scratch directory for this test run */
@@ -1387,18 +1388,6 @@ static void test_vtk_and_dump_read_back(void **state)
 
 /* ---- PNG: chunks, CRCs, an inflate (stored and fixed-Huffman blocks) ------- */
 
-static uint32_t crc32_of(const unsigned char *p, size_t n)
-{
-    uint32_t c = 0xFFFFFFFFu;
-    size_t i;
-    int k;
-    for (i = 0; i < n; i++) {
-        c ^= p[i];
-        for (k = 0; k < 8; k++) c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
-    }
-    return ~c;
-}
-
 static uint32_t be32(const unsigned char *p) { return (uint32_t)p[0] << 24 | (uint32_t)p[1] << 16 | (uint32_t)p[2] << 8 | p[3]; }
 
 typedef struct bitin { const unsigned char *p; size_t n, pos; uint32_t bit; } bitin;
@@ -1500,7 +1489,7 @@ static void png_decode(const char *path, int *w, int *h, unsigned char **rgb)
         uint32_t len = be32(f + pos);
         const unsigned char *type = f + pos + 4;
         assert_true(pos + 12 + len <= n);
-        assert_int_equal(crc32_of(type, 4 + len), be32(f + pos + 8 + len));
+        assert_int_equal(crc32_ref(type, 4 + len), be32(f + pos + 8 + len));
         if (!memcmp(type, "IHDR", 4)) {
             *w = (int)be32(type + 4);
             *h = (int)be32(type + 8);
