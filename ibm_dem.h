@@ -272,7 +272,15 @@
        are long (a thick film), each agent's are cut to the cells it can
        reach (ibm_dem.trim; the same list from fewer candidates), and a
        Verlet list rebuilt only when some agent has moved more than skin / 2
-       since the last build. Every sort_every builds (and at the first build
+       since the last build. With keep_list (the default) the list is kept
+       past that while every pair of the agents beyond skin / 2 (at most 256
+       of them) that is within range has closed by at most the skin since
+       the build, and none of them has neared a wall by more than the skin
+       or left the periodic box: the guarantee of the skin / 2 rule, so the
+       forces, links and step bound of a fresh list, with fewer builds (a
+       few agents pushed out of their overlaps no longer rebuild everyone's
+       list); the list's order, and so the bits, differ. keep_list = false
+       is LAMMPS's rule (`neigh_modify check yes`). Every sort_every builds (and at the first build
        of each call) the pool is re-ordered by cell with ibm_pool_permute
        (once that build's list is complete: a build that fails leaves the
        order), so INDICES CHANGE inside every call; ids do not.
@@ -391,6 +399,7 @@ typedef struct ibm_dem_params {
     uint32_t check_every;     /* pressure check period, steps; 10 */
     uint32_t cluster_every;   /* detachment check period, steps; 0: end of call only */
     uint32_t sort_every;      /* re-sort the pool every this many list builds; 20; 0 never */
+    bool keep_list;           /* keep the Verlet list past skin / 2 while every pair of the agents beyond it has closed by at most the skin (see NEIGHBOURS); true; false: rebuild at skin / 2, as LAMMPS */
     bool remove_detached;     /* remove detached clusters at once; false */
     bool overdamped;          /* first-order (Stokes) dynamics instead of velocity Verlet; false */
     ibm_real od_safety;       /* overdamped: the step is od_safety x the stability bound (<= dt); 0.9 */
@@ -476,6 +485,7 @@ typedef struct ibm_dem_report {
     uint64_t steps;           /* steps done by this call */
     double pressure;          /* Pa, at the last check (relax) or the last step */
     uint64_t list_builds;     /* during this call */
+    uint64_t list_kept;       /* steps of this call at which some agent was beyond skin / 2 and the list was kept (keep_list) */
     size_t detachments;       /* events during this call */
     size_t left;              /* agents removed through open boundaries */
     size_t removed_detached;  /* agents removed with their detached cluster */
@@ -524,6 +534,8 @@ typedef struct ibm_dem {
     int cell_m;               /* cells per interaction range plus skin: 1, or 2 (stencil +-2) for dense cells */
     ibm_real ox, oy, oz;      /* origin of the cell grid */
     bool list_valid;
+    ibm_real list_reach;      /* the largest interaction range at the last build, m (without the skin) */
+    uint64_t list_kept_total; /* steps at which the list was kept past skin / 2 (keep_list), since create; not in snapshots */
     uint32_t builds_since_sort;
     double virial;            /* sum r_ij . F_ij of the last force evaluation with virial */
     double bio_volume;        /* sum 4/3 pi r^3 (m^3) */
@@ -755,6 +767,7 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.check_every = 10;
     p.cluster_every = 0;
     p.sort_every = 20;
+    p.keep_list = true;
     p.overdamped = false;
     p.od_safety = 0.9;
     p.relax_fire = false;
@@ -2063,7 +2076,8 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
     if (!dem->packed) { dem->list_valid = false; ibm__dem_pack(dem, pool); }
     if (dem->bx == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k] = ibm__dem_wrap(dem->P[8 * k], dem->lx);
     if (dem->by == IBM_DEM_PERIODIC) for (k = 0; k < n; k++) dem->P[8 * k + 1] = ibm__dem_wrap(dem->P[8 * k + 1], dem->ly);
-    cut = ibm__dem_range(dem, pool, &rmax_all, &any_eps) + skin;
+    dem->list_reach = ibm__dem_range(dem, pool, &rmax_all, &any_eps);
+    cut = dem->list_reach + skin;
     {
         ibm_result rg = ibm__dem_grid(dem, pool, cut);
         if (rg != IBM_OK) { dem->list_valid = false; return rg; }
@@ -3129,6 +3143,125 @@ static bool ibm__dem_moved(const ibm_dem *dem, const ibm_pool *pool)
     return false;
 }
 
+/* The nearest periodic image of a separation dx (|dx| < 1.5 L: positions
+   drift from their wrapped place by less than the skin between builds). */
+IBM__DEM_INLINE ibm_real ibm__dem_nearest(ibm_real dx, ibm_real L)
+{
+    return dx > 0.5 * L ? dx - L : dx < -0.5 * L ? dx + L : dx;
+}
+
+/* Keeping the list past skin / 2 (keep_list; packed state, x0 in slots,
+   the cells of the last build).
+   The skin / 2 rule is a way to guarantee that no pair has closed by more
+   than the skin since the build: a pair that was not listed (farther than
+   its range + skin) is still out of range, and a listed pair's overlap is at
+   most the skin deeper than at the build, which the step bound allows for.
+   After a biological step a few agents (new daughters and EPS particles
+   pushed out of their overlaps) cross skin / 2 while the rest have hardly
+   moved, and each such crossing rebuilt everyone's list. This test asks for
+   the guarantee itself: the list is kept if every pair that involves an
+   agent beyond skin / 2 (a mover) and is within its range now has closed by
+   at most the skin, |x_m - x_j| >= |x0_m - x0_j| - skin, and no mover has
+   come nearer a wall by more than the skin (the walls' terms of the bound)
+   or left the periodic box (the build wraps it).
+   The pairs of two other agents have closed by less than skin / 2 + skin / 2.
+   So the forces, the links and the step bound are what a fresh list would
+   give (not its bits: a build re-orders the list). It runs at every step
+   while some agent is beyond skin / 2. The partners of a mover m that are
+   not movers have moved less than skin / 2, so they sat within reach +
+   skin / 2 (less than the cut) of m's place now at the build: they are in
+   the cells of the last build around it (their slots, cell by cell, are
+   still cell_start's). Movers among themselves: every pair. A build
+   follows (false) when more than IBM__DEM_KEEP_MAX agents are movers. */
+#define IBM__DEM_KEEP_MAX 256
+/* Whether the pair of slots m (a mover) and j is as the kept list needs it. */
+IBM__DEM_INLINE bool ibm__dem_pair_holds(const ibm_dem *dem, size_t m, size_t j, ibm_real slack)
+{
+    const ibm_real *Pm = dem->P + 8 * m, *Pj = dem->P + 8 * j;
+    const ibm_real reach = dem->list_reach;
+    const bool px = dem->bx == IBM_DEM_PERIODIC, py = dem->by == IBM_DEM_PERIODIC;
+    ibm_real ax, ay, az = Pm[2] - Pj[2], bx, by, bz, rng, dn2, db2, c;
+    if (!(fabs(az) < reach) || m == j) return true;
+    ax = px ? ibm__dem_nearest(Pm[0] - Pj[0], dem->lx) : Pm[0] - Pj[0];
+    if (!(fabs(ax) < reach)) return true;
+    ay = py ? ibm__dem_nearest(Pm[1] - Pj[1], dem->ly) : Pm[1] - Pj[1];
+    if (!(fabs(ay) < reach)) return true;
+    /* the range of the build's test: 2 R with an EPS carrier, else R (1 + slack) */
+    rng = (dem->G[4 * m] > 0 || dem->G[4 * j] > 0 ? 2 : 1 + dem->p.link_slack) * (Pm[3] + Pj[3]);
+    dn2 = ax * ax + ay * ay + az * az;
+    if (!(dn2 < rng * rng)) return true;
+    bx = px ? ibm__dem_nearest(dem->x0[m] - dem->x0[j], dem->lx) : dem->x0[m] - dem->x0[j];
+    by = py ? ibm__dem_nearest(dem->y0[m] - dem->y0[j], dem->ly) : dem->y0[m] - dem->y0[j];
+    bz = dem->z0[m] - dem->z0[j];
+    db2 = bx * bx + by * by + bz * bz;
+    if (!(db2 > slack * slack)) return true;   /* within the skin at the build: it cannot have closed by more */
+    c = sqrt(db2) - slack;
+    return !(c * c > dn2);
+}
+
+/* The cells [lo, hi] of the last build along one axis that hold the build
+   positions within half of [x - w, x + w] (clamped: the build puts agents
+   beyond the grid into its edge cells; periodic: possibly beyond 0..n-1,
+   wrapped by the caller). */
+static void ibm__dem_cell_span(ibm_real x, ibm_real w, ibm_real o, ibm_real cw, int n, bool periodic, int *lo, int *hi)
+{
+    const double a = floor((x - w - o) / cw), b = floor((x + w - o) / cw);
+    if (periodic) {
+        *lo = (int)a; *hi = (int)b;
+        if (*hi - *lo >= n) *hi = *lo + n - 1;   /* each column once */
+        return;
+    }
+    *lo = !(a >= 0) ? 0 : a >= n ? n - 1 : (int)a;
+    *hi = !(b >= 0) ? 0 : b >= n ? n - 1 : (int)b;
+}
+
+static bool ibm__dem_list_holds(const ibm_dem *dem)
+{
+    const size_t n = dem->n;
+    const ibm_real *P = dem->P, *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
+    const ibm_real skin = dem->p.skin, half2 = 0.25 * skin * skin;
+    /* a closure within 1e-9 skin of the limit counts as beyond it: the
+       build's "d < range + skin" and this test round differently */
+    const ibm_real slack = skin * (1 - 1e-9), w = dem->list_reach + 0.75 * skin;   /* + skin / 4: the binning rounds (x - o) / w otherwise */
+    const bool px = dem->bx == IBM_DEM_PERIODIC, py = dem->by == IBM_DEM_PERIODIC;
+    ibm_real wx, wy;
+    uint32_t mv[IBM__DEM_KEEP_MAX];
+    size_t j, k, nm = 0;
+    for (k = 0; k < n; k++) {
+        const ibm_real dx = P[8 * k] - x0[k], dy = P[8 * k + 1] - y0[k], dz = P[8 * k + 2] - z0[k];
+        const ibm_real d2 = dx * dx + dy * dy + dz * dz;
+        if (d2 <= half2) continue;
+        if (!(d2 == d2) || nm == IBM__DEM_KEEP_MAX) return false;   /* NaN: the build reports it */
+        if (dem->substratum && z0[k] - P[8 * k + 2] > slack) return false;
+        if (dem->top_wall > 0 && P[8 * k + 2] - z0[k] > slack) return false;
+        /* out of the periodic box: the build wraps it (the pool's positions stay in [0, L), and
+           ibm__dem_nearest's images hold) */
+        if ((px && !(P[8 * k] >= 0 && P[8 * k] < dem->lx)) || (py && !(P[8 * k + 1] >= 0 && P[8 * k + 1] < dem->ly))) return false;
+        mv[nm++] = (uint32_t)k;
+    }
+    for (k = 0; k < nm; k++)
+        for (j = k + 1; j < nm; j++)
+            if (!ibm__dem_pair_holds(dem, mv[k], mv[j], slack)) return false;
+    ibm__dem_cell_widths(dem, &wx, &wy);
+    for (k = 0; k < nm; k++) {
+        const ibm_real *Pm = P + 8 * (size_t)mv[k];
+        int xl, xh, yl, yh, zl, zh, cx, cy;
+        ibm__dem_cell_span(Pm[0], w, dem->ox, wx, dem->ncx, px, &xl, &xh);
+        ibm__dem_cell_span(Pm[1], w, dem->oy, wy, dem->ncy, py, &yl, &yh);
+        ibm__dem_cell_span(Pm[2], w, dem->oz, dem->cell_size, dem->ncz, false, &zl, &zh);
+        for (cy = yl; cy <= yh; cy++)
+            for (cx = xl; cx <= xh; cx++) {
+                /* z fastest: the column's cells zl..zh are one run of slots */
+                const uint32_t col = (uint32_t)dem->ncz * ibm__dem_col(dem, (cx % dem->ncx + dem->ncx) % dem->ncx,
+                                                                       (cy % dem->ncy + dem->ncy) % dem->ncy);
+                const uint32_t s0 = dem->cell_start[col + (uint32_t)zl], s1 = dem->cell_start[col + (uint32_t)zh + 1];
+                for (j = s0; j < s1; j++)
+                    if (!ibm__dem_pair_holds(dem, mv[k], j, slack)) return false;
+            }
+    }
+    return true;
+}
+
 /* Drag and viscous damping over half a step, exactly:
    v -> v_inf + (v - v_inf) e^(-c dt / 2m), v_inf = (6 pi mu r u(z) / c, 0, 0).
    P, F, G: one agent's packed lines. */
@@ -4014,7 +4147,8 @@ static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_
         } else {
             /* the components from the packed state when its list is fresh, as
                ibm__dem_detect's ibm__dem_fresh_list would find it after the unpack */
-            const bool fresh = dem->packed && dem->nb_slot && dem->list_valid && dem->n == pool->count && !ibm__dem_moved_packed(dem);
+            const bool fresh = dem->packed && dem->nb_slot && dem->list_valid && dem->n == pool->count &&
+                               (!ibm__dem_moved_packed(dem) || (dem->p.keep_list && ibm__dem_list_holds(dem)));
             if (fresh) ibm__dem_components_packed(dem);
             ibm__dem_unpack(dem, pool);
             ibm__dem_detect(dem, pool, call, fresh);
@@ -4045,6 +4179,11 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
         ibm__dem_pack(dem, pool);
     }
     call->rep.left += left;
+    if (moved && dem->p.keep_list && dem->list_valid && dem->nb_slot && dem->n == pool->count && ibm__dem_list_holds(dem)) {
+        moved = false;
+        call->rep.list_kept++;
+        dem->list_kept_total++;
+    }
     if (moved || !dem->list_valid || dem->n != pool->count)
         r = ibm__dem_build(dem, pool, dem->p.sort_every > 0 && dem->builds_since_sort >= dem->p.sort_every);
     if (r == IBM_ERR_NOT_FINITE) {   /* the build's bounding box: a position is NaN/Inf, the drift cannot be undone */

@@ -112,6 +112,7 @@ static int scene(int nx, int ny, int prefetch, run *out)
     d.logger.fn = print_log;
     d.params.dt = 7e-4; d.params.kn = 2000; d.params.gamma_n = 50; d.params.limit_damping = true;
     d.params.k_eps = 0; d.params.mu = 0; d.params.skin = 0.2; d.params.link_slack = 0;
+    d.params.keep_list = false;   /* LAMMPS's rule (neigh_modify check yes): the same builds, so the same sums and bits */
     d.max_neighbors = 8 * n;
     if (ibm_dem_create(&d, &dem) != IBM_OK) { free(mem); return 1; }
     dem->prefetch = prefetch;

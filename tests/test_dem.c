@@ -251,6 +251,66 @@ static void test_momentum_and_energy(void **state)
     tpool_free(t);
 }
 
+/* ---- keeping the list past skin / 2 (keep_list) ---------------------------------- */
+
+/* A projectile (an EPS carrier, so its pairs reach 2 R) shot at a resting
+   block: it crosses skin / 2 within 15 steps and flies on alone, the list
+   kept, until it nears the block, where a pair closes by more than the skin
+   and the list is built again. Runs of 40, 80, ... 600 steps from the same
+   start end at every stage of the flight and the collision; each run's last
+   forces (from whatever list the call held) must be those of a fresh list
+   on the final positions (ibm_dem_forces), to the rounding of the sums'
+   order (1e-9 of kn x the skin, where one missing pair costs at least
+   kn x 1e-3). A kept list that missed a pair, or a test that let one
+   through, fails it. The kept runs also build fewer lists than the runs
+   without keep_list. */
+static void test_kept_list_gives_fresh_forces(void **state)
+{
+    const double L = 12, kn = 2000;
+    uint64_t kept = 0, builds_keep = 0, builds_lammps = 0;
+    int run, keep;
+    (void)state;
+    for (keep = 0; keep < 2; keep++)
+        for (run = 1; run <= 15; run++) {
+            tpool *t = tpool_new(64);
+            ibm_dem_desc d = reduced_desc(64, L, L);
+            ibm_dem *dem = NULL, *fresh = NULL;
+            ibm_dem_report rep;
+            double fx[64], fy[64], fz[64];
+            size_t i, a, b, c, n;
+            d.bx = d.by = IBM_DEM_PERIODIC;
+            d.no_substratum = true;
+            d.params.k_eps = 100;
+            d.params.gamma_n = 0;   /* the dashpot reads the half step's velocities, ibm_dem_forces the final ones */
+            d.params.keep_list = keep != 0;
+            for (a = 0; a < 3; a++) for (b = 0; b < 3; b++) for (c = 0; c < 2; c++)
+                add_sphere(&t->p, 6 + a, 4.7 + b, 3 + c, 0.5, PI / 6, 0);
+            i = add_sphere(&t->p, 1.5, 5.4, 3.3, 0.5, PI / 6, 0.05);
+            t->p.vx[i] = 10;   /* 0.007 a step: at the block (4.5 away) after about 640 steps */
+            assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+            assert_int_equal(ibm_dem_steps(dem, &t->p, (uint64_t)(40 * run), &rep), IBM_OK);
+            if (keep) { kept += rep.list_kept; builds_keep += rep.list_builds; } else builds_lammps += rep.list_builds;
+            if (!keep) assert_true(rep.list_kept == 0);
+            n = t->p.count;
+            for (i = 0; i < n; i++) { fx[t->p.id[i]] = t->p.fx[i]; fy[t->p.id[i]] = t->p.fy[i]; fz[t->p.id[i]] = t->p.fz[i]; }
+            assert_int_equal(ibm_dem_create(&d, &fresh), IBM_OK);
+            assert_int_equal(ibm_dem_forces(fresh, &t->p), IBM_OK);
+            for (i = 0; i < n; i++) {
+                const uint64_t id = t->p.id[i];
+                assert_true(fabs(t->p.fx[i] - fx[id]) <= 1e-9 * kn * d.params.skin);
+                assert_true(fabs(t->p.fy[i] - fy[id]) <= 1e-9 * kn * d.params.skin);
+                assert_true(fabs(t->p.fz[i] - fz[id]) <= 1e-9 * kn * d.params.skin);
+            }
+            ibm_dem_destroy(fresh);
+            ibm_dem_destroy(dem);
+            tpool_free(t);
+        }
+    print_message("projectile: %llu steps with the list kept; %llu builds kept, %llu at skin / 2\n",
+                  (unsigned long long)kept, (unsigned long long)builds_keep, (unsigned long long)builds_lammps);
+    assert_true(kept > 0);
+    assert_true(builds_keep < builds_lammps);
+}
+
 /* ---- EPS adhesion (Eq. 5) ---------------------------------------------------- */
 
 static void test_eps_force_and_break(void **state)
@@ -1942,6 +2002,9 @@ static void test_quasi_static_needs_a_bed(void **state)
         d.params.quasi_static = true;
         d.params.qs_force_tol = 1e-6;
         d.params.anchor_height = bed ? 0.5 + 1e-9 : 0;   /* A (z = 0.5) is held, B (1e-9 higher) is not */
+        /* A alone on the wall (z = r, once B has left) is linked to it: with reduced_desc's slack 0 it
+           would count as detached if a cluster check came between B's leaving and its own */
+        d.params.link_slack = 0.01;
         d.params.max_steps = 200000;
         d.on_detach = on_detach;
         d.on_leave = on_leave;
@@ -3369,6 +3432,7 @@ static void test_phase_failure_keeps_clock(void **state)
         dd = ibm_dem_desc_for_world(w);
         dd.logger.fn = NULL;
         dd.max_neighbors = hi;
+        dd.params.keep_list = false;   /* the later build must come (kept lists would never outgrow the first) */
         assert_int_equal(ibm_dem_create(&dd, &dem), IBM_OK);
         while (hi - lo > 1) {   /* the smallest max_neighbors the first build fits */
             dem->max_neighbors = (lo + hi) / 2;
@@ -3420,6 +3484,7 @@ int main(void)
     const struct CMUnitTest tests[] = {
         cmocka_unit_test(test_collision_pair_and_wall),
         cmocka_unit_test(test_momentum_and_energy),
+        cmocka_unit_test(test_kept_list_gives_fresh_forces),
         cmocka_unit_test(test_eps_force_and_break),
         cmocka_unit_test(test_eps_bond_breaks),
         cmocka_unit_test(test_shear_drag),

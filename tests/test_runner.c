@@ -824,12 +824,13 @@ static void test_check_every_key(void **state)
     }
 }
 
-/* The default relaxation, and the preconditioned descent. */
+/* The default relaxation, the preconditioned descent, and the list rebuilt at skin / 2. */
 static void test_run_mass_balance(void **state)
 {
     (void)state;
     check_mass_balance("run_a", NULL);
     check_mass_balance("run_descent", "--set mechanics.relaxation=descent");
+    check_mass_balance("run_nokeep", "--set mechanics.keep_list=false");
 }
 
 /* Quasi-static shear ([flow] quasi_static) on tiny.ini with an open x
