@@ -535,7 +535,6 @@ typedef struct ibm_dem {
     ibm_real ox, oy, oz;      /* origin of the cell grid */
     bool list_valid;
     ibm_real list_reach;      /* the largest interaction range at the last build, m (without the skin) */
-    uint64_t list_kept_total; /* steps at which the list was kept past skin / 2 (keep_list), since create; not in snapshots */
     uint32_t builds_since_sort;
     double virial;            /* sum r_ij . F_ij of the last force evaluation with virial */
     double bio_volume;        /* sum 4/3 pi r^3 (m^3) */
@@ -3143,8 +3142,9 @@ static bool ibm__dem_moved(const ibm_dem *dem, const ibm_pool *pool)
     return false;
 }
 
-/* The nearest periodic image of a separation dx (|dx| < 1.5 L: positions
-   drift from their wrapped place by less than the skin between builds). */
+/* The nearest periodic image of a separation dx, for |dx| < 1.5 L: in
+   ibm__dem_list_holds every mover is in [0, L) and every other agent within
+   skin / 2 of its place in [0, L) at the build. */
 IBM__DEM_INLINE ibm_real ibm__dem_nearest(ibm_real dx, ibm_real L)
 {
     return dx > 0.5 * L ? dx - L : dx < -0.5 * L ? dx + L : dx;
@@ -3199,10 +3199,10 @@ IBM__DEM_INLINE bool ibm__dem_pair_holds(const ibm_dem *dem, size_t m, size_t j,
     return !(c * c > dn2);
 }
 
-/* The cells [lo, hi] of the last build along one axis that hold the build
-   positions within half of [x - w, x + w] (clamped: the build puts agents
-   beyond the grid into its edge cells; periodic: possibly beyond 0..n-1,
-   wrapped by the caller). */
+/* The cells [lo, hi] of the last build along one axis that hold every build
+   position in [x - w, x + w] (clamped: the build puts agents beyond the grid
+   into its edge cells; periodic: possibly beyond 0..n-1, wrapped by the
+   caller, at most n of them). */
 static void ibm__dem_cell_span(ibm_real x, ibm_real w, ibm_real o, ibm_real cw, int n, bool periodic, int *lo, int *hi)
 {
     const double a = floor((x - w - o) / cw), b = floor((x + w - o) / cw);
@@ -3260,6 +3260,13 @@ static bool ibm__dem_list_holds(const ibm_dem *dem)
             }
     }
     return true;
+}
+
+/* Whether the list of the last build still serves the packed state although
+   some agent is beyond skin / 2 (keep_list and ibm__dem_list_holds). */
+static bool ibm__dem_list_kept(const ibm_dem *dem, const ibm_pool *pool)
+{
+    return dem->p.keep_list && dem->list_valid && dem->nb_slot && dem->n == pool->count && ibm__dem_list_holds(dem);
 }
 
 /* Drag and viscous damping over half a step, exactly:
@@ -4148,7 +4155,7 @@ static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_
             /* the components from the packed state when its list is fresh, as
                ibm__dem_detect's ibm__dem_fresh_list would find it after the unpack */
             const bool fresh = dem->packed && dem->nb_slot && dem->list_valid && dem->n == pool->count &&
-                               (!ibm__dem_moved_packed(dem) || (dem->p.keep_list && ibm__dem_list_holds(dem)));
+                               (!ibm__dem_moved_packed(dem) || ibm__dem_list_kept(dem, pool));
             if (fresh) ibm__dem_components_packed(dem);
             ibm__dem_unpack(dem, pool);
             ibm__dem_detect(dem, pool, call, fresh);
@@ -4179,10 +4186,9 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
         ibm__dem_pack(dem, pool);
     }
     call->rep.left += left;
-    if (moved && dem->p.keep_list && dem->list_valid && dem->nb_slot && dem->n == pool->count && ibm__dem_list_holds(dem)) {
+    if (moved && ibm__dem_list_kept(dem, pool)) {
         moved = false;
         call->rep.list_kept++;
-        dem->list_kept_total++;
     }
     if (moved || !dem->list_valid || dem->n != pool->count)
         r = ibm__dem_build(dem, pool, dem->p.sort_every > 0 && dem->builds_since_sort >= dem->p.sort_every);

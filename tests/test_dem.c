@@ -260,10 +260,14 @@ static void test_momentum_and_energy(void **state)
    start end at every stage of the flight and the collision; each run's last
    forces (from whatever list the call held) must be those of a fresh list
    on the final positions (ibm_dem_forces), to the rounding of the sums'
-   order (1e-9 of kn x the skin, where one missing pair costs at least
-   kn x 1e-3). A kept list that missed a pair, or a test that let one
-   through, fails it. The kept runs also build fewer lists than the runs
-   without keep_list. */
+   order: the forces stay below kn x 0.12 (the collision's largest overlap,
+   v sqrt(m_eff / kn) = 0.11), so a sum of at most 12 terms taken in another
+   order differs by less than 12 x 2^-52 x 240 = 6e-13, under the tolerance
+   1e-12 kn skin = 4e-10 (measured: 0, the same bits). The first pair a kept
+   list would miss is the projectile's EPS bond as it comes within 2 R,
+   where the bond's force is k_eps m_eps d0 = 5. Skipping the pair tests,
+   the cell search, or allowing a closure of twice the skin fails it. The
+   kept runs also build fewer lists than the runs without keep_list. */
 static void test_kept_list_gives_fresh_forces(void **state)
 {
     const double L = 12, kn = 2000;
@@ -297,9 +301,9 @@ static void test_kept_list_gives_fresh_forces(void **state)
             assert_int_equal(ibm_dem_forces(fresh, &t->p), IBM_OK);
             for (i = 0; i < n; i++) {
                 const uint64_t id = t->p.id[i];
-                assert_true(fabs(t->p.fx[i] - fx[id]) <= 1e-9 * kn * d.params.skin);
-                assert_true(fabs(t->p.fy[i] - fy[id]) <= 1e-9 * kn * d.params.skin);
-                assert_true(fabs(t->p.fz[i] - fz[id]) <= 1e-9 * kn * d.params.skin);
+                assert_true(fabs(t->p.fx[i] - fx[id]) <= 1e-12 * kn * d.params.skin);
+                assert_true(fabs(t->p.fy[i] - fy[id]) <= 1e-12 * kn * d.params.skin);
+                assert_true(fabs(t->p.fz[i] - fz[id]) <= 1e-12 * kn * d.params.skin);
             }
             ibm_dem_destroy(fresh);
             ibm_dem_destroy(dem);
