@@ -140,22 +140,14 @@
        ibm_dem_relax steps until the growth-induced pressure
            P = sum over contacts, bonds and wall contacts of (r_ij . F_ij)
                / (3 V),   V = sum 4/3 pi r_outer^3 (the biomass volume),
-       checked every check_every steps and after every step from step
-       check_from on, satisfies |P| < pressure_tol (Pa), or max_steps
-       steps are done; the report says which and how many steps. By
-       default (check_every 10, check_from 10) the first check comes after
-       10 steps and then one after every step: a biofilm's fresh overlaps
-       (the step's daughters and EPS particles) take about 10 steps to
-       resolve, so earlier checks would mostly fail and each costs the
-       virial; once the first check has failed the pressure is near the
-       tolerance, and the relaxation ends at the first step after which the
-       criterion holds. In Fig. 4(b) this takes 11 % fewer steps and 8 %
-       less CPU than checking every 10 steps (check_from 0), where checking
-       after every step from the first (check_every 1, as NUFEB's run_style
-       nufeb tests its pairtol) saves as many steps but no time
-       (docs/dem.md). A state that already satisfies the criterion takes no
-       step. The implicit steps' test (implicit_dt) runs every check_every
-       iterations; check_from does not apply there.
+       checked every check_every steps, satisfies |P| < pressure_tol (Pa), or
+       max_steps steps are done; the report says which and how many steps.
+       check_every is 10 by default; with 1 the relaxation ends at the
+       first step after which the criterion holds, as NUFEB's run_style
+       nufeb tests its pairtol. In Fig. 4(b) that takes 11 % fewer steps
+       but no less time (docs/dem.md): a call's list builds and cluster
+       searches do not shrink with its steps. A state that already
+       satisfies the criterion takes no step.
        relax_fire: without flow (shear_rate == 0) the steps are those of the
        FIRE minimiser (Bitzek et al., PRL 97, 170201, 2006; LAMMPS's
        min_style fire) instead of the integrator's: only the equilibrium
@@ -405,7 +397,6 @@ typedef struct ibm_dem_params {
     ibm_real pressure_tol;    /* relaxation target |P|, Pa; 1 */
     uint64_t max_steps;       /* relaxation step cap; 100000 */
     uint32_t check_every;     /* pressure check period, steps; 10 */
-    uint32_t check_from;      /* ibm_dem_relax also checks after every step from this one on; 10; 0: every check_every steps only */
     uint32_t cluster_every;   /* detachment check period, steps; 0: end of call only */
     uint32_t sort_every;      /* re-sort the pool every this many list builds; 20; 0 never */
     bool keep_list;           /* keep the Verlet list past skin / 2 while every pair of the agents beyond it has closed by at most the skin (see NEIGHBOURS); true; false: rebuild at skin / 2, as LAMMPS */
@@ -773,7 +764,6 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.pressure_tol = 1.0;
     p.max_steps = 100000;
     p.check_every = 10;
-    p.check_from = 10;
     p.cluster_every = 0;
     p.sort_every = 20;
     p.keep_list = true;
@@ -4345,9 +4335,7 @@ static ibm_result ibm__dem_relax_run(ibm_dem *dem, ibm_pool *pool, ibm_dem_repor
     call.rep.stop = IBM_DEM_STEP_CAP;
     if (ibm__dem_relaxed(dem, pool, &call, P)) call.rep.stop = IBM_DEM_CONVERGED;
     while (call.rep.stop != IBM_DEM_CONVERGED && call.rep.steps < dem->p.max_steps) {
-        const uint64_t step = call.rep.steps + 1;   /* the step about to be taken, counted from 1 */
-        const bool check = step % dem->p.check_every == 0 || (dem->p.check_from > 0 && step >= dem->p.check_from) ||
-                           step == dem->p.max_steps;
+        bool check = (call.rep.steps + 1) % dem->p.check_every == 0 || call.rep.steps + 1 == dem->p.max_steps;
         r = ibm__dem_step(dem, pool, &call, check);
         if (r != IBM_OK) break;
         if (check) {

@@ -1144,11 +1144,8 @@ static double pressure_after_steps(const ibm_dem_desc *d, const double *xyz, siz
 
 /* The stopping rule: with check_every = 1 ibm_dem_relax ends after the
    first step whose pressure is below the tolerance, as NUFEB's run_style
-   nufeb does; with check_every = 10 and check_from = 0 at the first
-   multiple of 10 at or after it; with check_every = 10 and check_from = c
-   (the defaults: c = 10) at the first step at or after it that is a
-   multiple of 10 or at least c and whose pressure is below the tolerance
-   (c = 0, 10, and first - 1, first + 1, first + 3). The independent expectation is the same packing
+   nufeb does; with check_every = 10 (the default) at the first multiple of
+   10 at or after it. The independent expectation is the same packing
    advanced by ONE ibm_dem_steps call of k steps (no stopping rule), for
    each k, reading the pressure at its end. Not k calls of one step: a
    call's first force evaluation takes the dashpot (gamma_n = 50 here)
@@ -1172,9 +1169,8 @@ static void test_relax_stops_at_first_step_below(void **state)
     ibm_dem *dem[2];
     ibm_dem_report rep;
     uint64_t s = 99;
-    size_t i, k, c, first = 0, found = 0;
+    size_t i, k, first = 0, found = 0;
     double xyz[3 * 150], P[K], tol = 0, lowest;
-    uint32_t from[5];   /* check_from: 0 (every 10 steps only), the default 10, and about the first step below tol */
     (void)state;
     for (k = 0; k < 2; k++) t[k] = tpool_new(n);
     for (i = 0; i < n; i++) {
@@ -1183,8 +1179,7 @@ static void test_relax_stops_at_first_step_below(void **state)
     }
     d.params.viscous = 5.0;
     d.params.max_steps = 400;
-    assert_int_equal(d.params.check_every, 10);   /* the defaults */
-    assert_int_equal(d.params.check_from, 10);
+    assert_int_equal(d.params.check_every, 10);   /* the default */
     for (k = 0; k < K; k++) P[k] = pressure_after_steps(&d, xyz, n, k + 1);   /* P[k]: after step k + 1 */
     lowest = P[0];
     for (k = 1; k < K; k++) {
@@ -1193,7 +1188,6 @@ static void test_relax_stops_at_first_step_below(void **state)
     }
     assert_true(found > 30);   /* such a drop exists: the pressure falls by up to 4 % a step here */
     for (k = 0; k < K; k++) if (P[k] < tol) { first = k + 1; break; }   /* steps counted from 1; found, by tol's choice */
-    from[0] = 0; from[1] = 10; from[2] = (uint32_t)first - 1; from[3] = (uint32_t)first + 1; from[4] = (uint32_t)first + 3;
     d.params.check_every = 1;
     d.params.pressure_tol = tol;
     for (k = 0; k < 2; k++) assert_int_equal(ibm_dem_create(&d, &dem[k]), IBM_OK);
@@ -1201,28 +1195,14 @@ static void test_relax_stops_at_first_step_below(void **state)
     assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
     assert_int_equal(rep.steps, first);
     assert_true(fabs(rep.pressure) == P[first - 1]);   /* the same trajectory: the same bits */
-    for (c = 0; c < sizeof from / sizeof from[0]; c++) {
-        /* the other rules on fresh copies of the packing: every 10 steps,
-           and also after every step from check_from on */
-        tpool *tc = tpool_new(n);
-        ibm_dem *dc;
-        for (i = 0; i < n; i++) add_sphere(&tc->p, xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2], 0.5, PI / 6, 0);
-        d.params.check_every = 10;
-        d.params.check_from = from[c];
-        assert_int_equal(ibm_dem_create(&d, &dc), IBM_OK);
-        assert_int_equal(ibm_dem_relax(dc, &tc->p, &rep), IBM_OK);
-        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
-        /* the rule read off the reference pressures: the first step k at
-           or after `first` that is checked and whose pressure is below tol */
-        for (k = first; k < K && ((k % 10 != 0 && (from[c] == 0 || k < from[c])) || P[k - 1] >= tol); k++) {}
-        assert_true(k < K);
-        assert_int_equal(rep.steps, k);
-        assert_true(fabs(rep.pressure) == P[k - 1]);
-        if (from[c] == 0) assert_true(k % 10 == 0 && k > first);   /* first is not a multiple of 10 */
-        else if (from[c] <= first) assert_int_equal(k, first);     /* the default's case: first > 30 >= 10 */
-        ibm_dem_destroy(dc);
-        tpool_free(tc);
-    }
+    d.params.check_every = 10;
+    assert_int_equal(ibm_dem_set_params(dem[1], &d.params), IBM_OK);
+    assert_int_equal(ibm_dem_relax(dem[1], &t[1]->p, &rep), IBM_OK);
+    assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+    for (k = first; k < K && (k % 10 != 0 || P[k - 1] >= tol); k++) {}
+    assert_true(k < K);
+    assert_int_equal(rep.steps, k);
+    assert_true(fabs(rep.pressure) == P[k - 1]);
     for (k = 0; k < 2; k++) { ibm_dem_destroy(dem[k]); tpool_free(t[k]); }
 }
 

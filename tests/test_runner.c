@@ -797,40 +797,29 @@ static void check_mass_balance(const char *name, const char *extra)
     free(t.v);
 }
 
-/* [mechanics] check_every and check_from reach the relaxation: it tests
-   the pressure every check_every steps and after every step from step
-   check_from on, so every relaxation of tiny.ini (no step cap) ends after
-   0 steps (already relaxed), a multiple of check_every, or check_from
-   steps or more; with the module's defaults, 10 and 10. Where check_from
-   is on, some relaxation must end off the multiples of check_every (tiny's
-   relaxations need 1 to 29 steps with check_every = 1), or the key did not
-   arrive. */
+/* [mechanics] check_every reaches the relaxation: it tests the pressure
+   only every check_every steps, so every relaxation of tiny.ini (no step
+   cap) ends after a multiple of them, 0 included (already relaxed); with
+   the module's default, of 10. */
 static void test_check_every_key(void **state)
 {
-    static const struct { const char *name, *extra; int every, from; } cases[] = {
-        { "check_7", "--set mechanics.check_every=7 --set mechanics.check_from=0", 7, 0 },
-        { "check_7_from_3", "--set mechanics.check_every=7 --set mechanics.check_from=3", 7, 3 },
-        { "check_default", NULL, 10, 10 } };
+    static const struct { const char *extra; int every; } cases[] = {
+        { "--set mechanics.check_every=7", 7 }, { NULL, 10 } };
     int c, r;
     (void)state;
-    for (c = 0; c < 3; c++) {
+    for (c = 0; c < 2; c++) {
         char dir[512], path[600];
         table t;
         double steps = 0;
-        int off = 0;   /* relaxations that ended off the multiples of check_every */
-        run_tiny(cases[c].name, cases[c].extra, dir, sizeof dir);
+        run_tiny(c ? "check_default" : "check_7", cases[c].extra, dir, sizeof dir);
         snprintf(path, sizeof path, "%s/stats.csv", dir);
         read_csv(path, &t);
         for (r = 0; r < t.rows; r++) {
             const int k = (int)cell(&t, r, "relax_steps");
-            if (k % cases[c].every != 0) {
-                assert_true(cases[c].from > 0 && k >= cases[c].from);
-                off++;
-            }
+            assert_int_equal(k % cases[c].every, 0);
             steps += k;
         }
         assert_true(steps > 0);   /* the mechanics ran */
-        assert_true(cases[c].from == 0 || off > 0);
         free(t.v);
     }
 }

@@ -70,7 +70,7 @@ typedef struct rn_scene {
     int mech_on, contact, mech_integrator, mech_relax, mech_keep_list;
     double od_safety;
     double kn, gamma_n, k_eps, mech_dt, pressure_tol;
-    long long mech_max_steps, mech_check_every, mech_check_from;
+    long long mech_max_steps, mech_check_every;
     /* [flow] */
     double shear, viscosity, flow_start, flow_start_height, flow_duration, rest_height, flow_mech_time;
     int advection, flow_qs;
@@ -193,7 +193,6 @@ static const rn_key rn_keys[] = {
     RN_I("mechanics", "max_steps", 0, 0, 100000000, mech_max_steps, "cap on DEM steps per relaxation; 0: the module's default"),
     RN_B("mechanics", "keep_list", 1, mech_keep_list, "keep the neighbour list past skin / 2 while every pair of the agents beyond it has closed by at most the skin: the forces of a fresh list with fewer builds (not the same bits); false: rebuild once an agent has moved skin / 2, as LAMMPS and NUFEB"),
     RN_I("mechanics", "check_every", 0, 0, 1000000, mech_check_every, "the pressure is checked every this many DEM steps, and the relaxation ends at the first check that finds it below the tolerance; 0: the module's default (10); 1 checks after every step, as NUFEB"),
-    RN_I("mechanics", "check_from", 10, 0, 1000000, mech_check_from, "the pressure is also checked after every DEM step from this one on (the first check that fails is near the tolerance); 0: only every check_every steps"),
 
     RN_R("flow", "shear_rate", 0, 0, 1e4, 0, "1/s", shear, "linear shear flow u_x = shear_rate * (z - rest_height) (Eq. 6); 0: no flow"),
     RN_R("flow", "rest_height", 0, 0, 1e-2, 0, "m", rest_height, "the height where the flow is at rest: 0 the substratum; a floc's centre (lz/2) shears it about itself"),
