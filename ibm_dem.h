@@ -2538,7 +2538,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const __m128d kn = _mm_set1_pd(dem->p.kn), gn = _mm_set1_pd(dem->p.gamma_n), one = _mm_set1_pd(1.0);
     const __m128d mke = _mm_set1_pd(-dem->p.k_eps), four = _mm_set1_pd(4.0);
-    const __m128d skin = _mm_set1_pd(dem->p.skin), ke2 = _mm_set1_pd(2 * dem->p.k_eps), twov = _mm_set1_pd(2.0), zero = _mm_setzero_pd();
+    const __m128d skin = _mm_set1_pd(dem->p.skin), keb = _mm_set1_pd(dem->p.k_eps), twov = _mm_set1_pd(2.0), zero = _mm_setzero_pd();
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n, zf = 0;
     const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem), zahead = dem->zahead;   /* in locals: the stores may alias dem */
@@ -2580,15 +2580,15 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
             in = _mm_and_pd(_mm_cmplt_pd(rsq, _mm_mul_pd(R, R)), one);
             rr = _mm_sqrt_pd(rsq);
             if (BOUND) {
-                /* ibm__dem_od_bound_body's kij: kn (1 + delta+ / d) if delta+ > 0, plus
-                   2 k_eps (m_eps_i + m_eps_j) where a bond can form, delta+ = R - d + skin */
+                /* ibm__dem_od_bound_body's kij: the larger of kn max(1, delta+ / d) if
+                   delta+ > 0 and k_eps (m_eps_i + m_eps_j) where a bond can form, delta+ = R - d + skin */
                 const __m128d dplus = _mm_add_pd(_mm_sub_pd(R, rr), skin);
-                __m128d kij = _mm_mul_pd(_mm_mul_pd(kn, _mm_add_pd(one, _mm_div_pd(dplus, rr))), _mm_and_pd(_mm_cmplt_pd(zero, dplus), one));
+                __m128d kij = _mm_mul_pd(_mm_mul_pd(kn, _mm_max_pd(one, _mm_div_pd(dplus, rr))), _mm_and_pd(_mm_cmplt_pd(zero, dplus), one));
                 double kk[2];
                 if (EPS) {
                     const __m128d gsum = _mm_add_pd(mei, _mm_setr_pd(G[4 * (size_t)(w0 & IBM__DEM_JMASK)], G[4 * (size_t)(w1 & IBM__DEM_JMASK)]));
                     const __m128d inb = _mm_and_pd(_mm_cmplt_pd(rr, _mm_add_pd(_mm_mul_pd(twov, R), skin)), one);
-                    kij = _mm_add_pd(kij, _mm_mul_pd(_mm_mul_pd(ke2, gsum), inb));
+                    kij = _mm_max_pd(kij, _mm_mul_pd(_mm_mul_pd(keb, gsum), inb));
                 }
                 bad |= _mm_movemask_pd(_mm_cmpeq_pd(rr, zero));
                 _mm_storeu_pd(kk, kij);
@@ -2687,15 +2687,15 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
     in = V##_maskz_mov_pd(V##_cmp_pd_mask(rsq, V##_mul_pd(R, R), _CMP_LT_OS), C(one)); \
     rr = V##_sqrt_pd(rsq); \
     if (BOUND) { \
-        /* ibm__dem_od_bound_body's kij: kn (1 + delta+ / d) if delta+ > 0, plus \
-           2 k_eps (m_eps_i + m_eps_j) where a bond can form, delta+ = R - d + skin */ \
+        /* ibm__dem_od_bound_body's kij: the larger of kn max(1, delta+ / d) if delta+ > 0 \
+           and k_eps (m_eps_i + m_eps_j) where a bond can form, delta+ = R - d + skin */ \
         const T dplus = V##_add_pd(V##_sub_pd(R, rr), C(skin)); \
-        T kij = V##_mul_pd(V##_mul_pd(C(kn), V##_add_pd(C(one), V##_div_pd(dplus, rr))), \
+        T kij = V##_mul_pd(V##_mul_pd(C(kn), V##_max_pd(C(one), V##_div_pd(dplus, rr))), \
                                     V##_maskz_mov_pd(V##_cmp_pd_mask(C(zero), dplus, _CMP_LT_OS), C(one))); \
         double kk[N]; \
         if (EPS) { \
             const T inb = V##_maskz_mov_pd(V##_cmp_pd_mask(rr, V##_add_pd(V##_mul_pd(C(twov), R), C(skin)), _CMP_LT_OS), C(one)); \
-            kij = V##_add_pd(kij, V##_mul_pd(V##_mul_pd(C(ke2), V##_add_pd(C(mei), mej)), inb)); \
+            kij = V##_max_pd(kij, V##_mul_pd(V##_mul_pd(C(keb), V##_add_pd(C(mei), mej)), inb)); \
         } \
         bad |= (int)(V##_cmp_pd_mask(rr, C(zero), _CMP_EQ_OQ) & live); \
         V##_storeu_pd(kk, V##_maskz_mov_pd((__mmask8)live, kij));   /* +0.0 in the dead lanes: Ki + 0.0 = Ki */ \
@@ -2756,7 +2756,7 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const __m512d kn = _mm512_set1_pd(dem->p.kn), gn = _mm512_set1_pd(dem->p.gamma_n), one = _mm512_set1_pd(1.0), zero = _mm512_setzero_pd();
     const __m512d mke = _mm512_set1_pd(-dem->p.k_eps), four = _mm512_set1_pd(4.0);
-    const __m512d skin = _mm512_set1_pd(dem->p.skin), ke2 = _mm512_set1_pd(2 * dem->p.k_eps), twov = _mm512_set1_pd(2.0);
+    const __m512d skin = _mm512_set1_pd(dem->p.skin), keb = _mm512_set1_pd(dem->p.k_eps), twov = _mm512_set1_pd(2.0);
     const __m512i lo02 = _mm512_setr_epi64(0, 1, 8, 9, 2, 3, 10, 11), hi46 = _mm512_setr_epi64(4, 5, 12, 13, 6, 7, 14, 15);
     const __m256i jmask = _mm256_set1_epi32((int)IBM__DEM_JMASK), noshift = _mm256_set1_epi32((int)IBM__DEM_NOSHIFT);
     ibm_real shx[9], shy[9];
@@ -3541,13 +3541,20 @@ IBM__DEM_INLINE void ibm__dem_od_bound_finish(ibm_dem *dem)
    dt lambda_max <= 2 od_safety. At a list build every pair that can touch
    before the next build is in the list (each agent moves less than
    skin / 2), and its overlap can grow by at most the skin, so K_i bounds
-   the stiffness until the next build:
-       contact: kn (1 + delta+ / d)            (normal, and the transverse
-                                                 part F / d of a compressed pair)
-       Hertz:   kn sqrt(delta+ R_eff) (3/2 + delta+ / d)
-       EPS bond (Eq. 5): 2 k_eps (m_eps_i + m_eps_j)   (normal and transverse)
+   the stiffness until the next build. A link's block is a nn^T + b (I -
+   nn^T), normal stiffness a and transverse b = F / d (negative for a
+   compressed contact), and its norm is max(|a|, |b|):
+       contact: kn max(1, delta+ / d)
+       Hertz:   kn sqrt(delta+ R_eff) max(3/2, delta+ / d)
+       EPS bond (Eq. 5): k_eps (m_eps_i + m_eps_j)   (b = k (d - d0) / d < k / 2
+                                                       below the break at 2 d0)
+       a pair that can be either: the larger of the two
        walls:   kn (Hertz: 3/2 kn sqrt(delta+ r)), adhesion k_eps m_eps_i
-   with delta+ = R - d + skin. The step is min(dt, that): dt is the cap.
+   with delta+ = R - d + skin. Until session 20 each link's term was the sum
+   of its normal and transverse bounds, kn (1 + delta+ / d), plus 2 k_eps
+   (m_eps_i + m_eps_j) where a bond could form: valid, but in Fig. 4(b)'s
+   film 5-23 % above the norm for the agent that sets the step
+   (docs/dem.md). The step is min(dt, that): dt is the cap.
    Compiled twice, as the list build is (ibm__dem_od_bound below). Where the
    evaluation after a build runs the SSE2 kernel, that kernel sums the pair
    terms instead (its BOUND variant: the same operations on the same d, R,
@@ -3575,7 +3582,7 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
                same bits. A coincident pair (d = 0) goes to the scalar loop. */
             const __m128d XI = _mm_set1_pd(Pi[0]), YI = _mm_set1_pd(Pi[1]), ZI = _mm_set1_pd(Pi[2]), RI = _mm_set1_pd(Pi[3]);
             const __m128d KN = _mm_set1_pd(kn), ONE = _mm_set1_pd(1.0), SKIN = _mm_set1_pd(skin), ZERO = _mm_setzero_pd();
-            const __m128d KE2 = _mm_set1_pd(2 * ke), GI = _mm_set1_pd(G[4 * k]), TWO = _mm_set1_pd(2.0);
+            const __m128d KE = _mm_set1_pd(ke), GI = _mm_set1_pd(G[4 * k]), TWO = _mm_set1_pd(2.0);
             for (; e + 1 < dem->nb_start[k + 1]; e += 2) {
                 const uint32_t w0 = dem->nb[e], w1 = dem->nb[e + 1];
                 const uint32_t j0 = w0 & IBM__DEM_JMASK, j1 = w1 & IBM__DEM_JMASK;
@@ -3586,13 +3593,13 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
                 const __m128d d = _mm_sqrt_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(dx, dx), _mm_mul_pd(dy, dy)), _mm_mul_pd(dz, dz)));
                 const __m128d R = _mm_add_pd(RI, _mm_set_pd(P1[3], P0[3]));
                 const __m128d dplus = _mm_add_pd(_mm_sub_pd(R, d), SKIN);
-                __m128d kij = _mm_mul_pd(_mm_mul_pd(KN, _mm_add_pd(ONE, _mm_div_pd(dplus, d))), _mm_and_pd(_mm_cmplt_pd(ZERO, dplus), ONE));
+                __m128d kij = _mm_mul_pd(_mm_mul_pd(KN, _mm_max_pd(ONE, _mm_div_pd(dplus, d))), _mm_and_pd(_mm_cmplt_pd(ZERO, dplus), ONE));
                 double kk[2];
                 if (_mm_movemask_pd(_mm_cmpeq_pd(d, ZERO))) break;
                 if (ke > 0) {
                     const __m128d gsum = _mm_add_pd(GI, _mm_set_pd(G[4 * (size_t)j1], G[4 * (size_t)j0]));
                     const __m128d in = _mm_and_pd(_mm_cmplt_pd(d, _mm_add_pd(_mm_mul_pd(TWO, R), SKIN)), ONE);
-                    kij = _mm_add_pd(kij, _mm_mul_pd(_mm_mul_pd(KE2, gsum), in));
+                    kij = _mm_max_pd(kij, _mm_mul_pd(_mm_mul_pd(KE, gsum), in));
                 }
                 _mm_storeu_pd(kk, kij);
                 K[4 * (size_t)k] += kk[0]; K[4 * (size_t)j0] += kk[0];
@@ -3610,15 +3617,19 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
             dplus = R - d + skin;
             if (!hertz && d > 0) {
                 /* branch-free (whether a listed pair can touch is unpredictable): the
-                   mask multiplies kn (1 + delta+ / d) by 1 or 0, the same bits as adding it or not */
-                kij = kn * (1 + dplus / d) * ibm__dem_lt(0, dplus);
+                   mask multiplies kn max(1, delta+ / d) by 1 or 0, the same bits as adding it or not */
+                const ibm_real q = dplus / d;
+                kij = kn * (q > 1 ? q : 1) * ibm__dem_lt(0, dplus);
             } else if (dplus > 0 && d > 0) {
                 const ibm_real reff = Pi[3] * Pj[3] / R;
-                kij += kn * sqrt(dplus * reff) * (1.5 + dplus / d);
+                kij = kn * sqrt(dplus * reff) * (dplus / d > 1.5 ? dplus / d : 1.5);
             } else if (dplus > 0) {
-                kij += kn * 1e300;   /* coincident centres: no finite bound (the step falls to 0 below) */
+                kij = kn * 1e300;   /* coincident centres: no finite bound (the step falls to 0 below) */
             }
-            if (ke > 0) kij += 2 * ke * (G[4 * k] + G[4 * (size_t)j]) * ibm__dem_lt(d, 2 * R + skin);
+            if (ke > 0) {
+                const ibm_real kb = ke * (G[4 * k] + G[4 * (size_t)j]) * ibm__dem_lt(d, 2 * R + skin);
+                if (kb > kij) kij = kb;   /* a pair is a contact or a bond, not both: the larger stiffness */
+            }
             K[4 * (size_t)k] += kij;
             K[4 * (size_t)j] += kij;
         }

@@ -661,8 +661,10 @@ static double brute_od_dt_bound(const ibm_pool *p, const ibm_dem_params *q, doub
         d = sqrt(dx * dx + dy * dy + dz * dz);
         R = p->outer_radius[i] + p->outer_radius[j];
         dplus = R - d + q->skin;
-        if (dplus > 0) kij += q->kn * (1 + dplus / d);
-        if (q->k_eps > 0 && d < 2 * R + q->skin) kij += 2 * q->k_eps * (p->eps_mass[i] + p->eps_mass[j]);
+        /* the norm of a link's 3 x 3 block, the larger of its normal and transverse
+           stiffness, and the larger of a contact's and a bond's */
+        if (dplus > 0) kij = q->kn * fmax(1, dplus / d);
+        if (q->k_eps > 0 && d < 2 * R + q->skin) kij = fmax(kij, q->k_eps * (p->eps_mass[i] + p->eps_mass[j]));
         K[i] += kij; K[j] += kij;
     }
     for (i = 0; i < n; i++) {
@@ -673,6 +675,157 @@ static double brute_od_dt_bound(const ibm_pool *p, const ibm_dem_params *q, doub
     }
     free(K);
     return 1 / worst;
+}
+
+/* The Hessian of the contact, bond and wall energies (Eq. 4's Hookean
+   spring, Eq. 5's EPS bond, the substratum's contact and adhesion) of the
+   pool at its positions, by its formulas, all pairs, no periodic images:
+   a link of normal stiffness a = U''(d) and force U'(d) adds the block
+   a nn^T + U'(d) / d (I - nn^T) to H_ii and H_jj and subtracts it from H_ij. */
+static void brute_hessian(const ibm_pool *p, const ibm_dem_params *q, double *H)
+{
+    const size_t n = p->count, m = 3 * n;
+    size_t i, j, a, b;
+    memset(H, 0, m * m * sizeof *H);
+    for (i = 0; i < n; i++) for (j = i + 1; j < n; j++) {
+        const double dx[3] = { p->x[i] - p->x[j], p->y[i] - p->y[j], p->z[i] - p->z[j] };
+        const double d = sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]);
+        const double R = p->outer_radius[i] + p->outer_radius[j], ke = q->k_eps * (p->eps_mass[i] + p->eps_mass[j]);
+        double an, dU;   /* U''(d) and U'(d) */
+        if (d < R) { an = q->kn; dU = -q->kn * (R - d); }
+        else if (ke > 0 && d < 2 * R) { an = ke; dU = ke * (d - R); }
+        else continue;
+        for (a = 0; a < 3; a++) for (b = 0; b < 3; b++) {
+            const double blk = an * dx[a] * dx[b] / (d * d) + dU / d * ((a == b) - dx[a] * dx[b] / (d * d));
+            H[(3 * i + a) * m + 3 * i + b] += blk; H[(3 * j + a) * m + 3 * j + b] += blk;
+            H[(3 * i + a) * m + 3 * j + b] -= blk; H[(3 * j + a) * m + 3 * i + b] -= blk;
+        }
+    }
+    for (i = 0; i < n; i++) {
+        const double r = p->outer_radius[i], z = p->z[i];
+        if (z < r) H[(3 * i + 2) * m + 3 * i + 2] += q->kn;
+        else if (q->wall_adhesion && z < 2 * r) H[(3 * i + 2) * m + 3 * i + 2] += q->k_eps * p->eps_mass[i];
+    }
+}
+
+/* The largest eigenvalue of the symmetric m x m matrix A (destroyed), by
+   cyclic Jacobi rotations until the off-diagonal is below 1e-14 of the norm. */
+static double jacobi_max_eigenvalue(double *A, size_t m)
+{
+    size_t p, q, k, sweep;
+    double norm = 0, off, big;
+    for (k = 0; k < m * m; k++) norm += A[k] * A[k];
+    for (sweep = 0; sweep < 100; sweep++) {
+        off = 0;
+        for (p = 0; p < m; p++) for (q = p + 1; q < m; q++) off += 2 * A[p * m + q] * A[p * m + q];
+        if (off <= 1e-28 * norm) break;
+        for (p = 0; p < m; p++) for (q = p + 1; q < m; q++) {
+            const double apq = A[p * m + q];
+            double theta, t, c, sn;
+            if (apq == 0) continue;
+            theta = (A[q * m + q] - A[p * m + p]) / (2 * apq);
+            t = (theta >= 0 ? 1 : -1) / (fabs(theta) + sqrt(theta * theta + 1));
+            c = 1 / sqrt(t * t + 1); sn = t * c;
+            for (k = 0; k < m; k++) {   /* A <- A J (columns p, q) */
+                const double akp = A[k * m + p], akq = A[k * m + q];
+                A[k * m + p] = c * akp - sn * akq; A[k * m + q] = sn * akp + c * akq;
+            }
+            for (k = 0; k < m; k++) {   /* A <- J^T A (rows p, q) */
+                const double apk = A[p * m + k], aqk = A[q * m + k];
+                A[p * m + k] = c * apk - sn * aqk; A[q * m + k] = sn * apk + c * aqk;
+            }
+        }
+    }
+    assert_true(sweep < 100);
+    big = A[0];
+    for (k = 1; k < m; k++) if (A[k * m + k] > big) big = A[k * m + k];
+    return big;
+}
+
+/* The overdamped step bound against the spectrum it bounds. Explicit Euler
+   on zeta dx/dt = F is stable while dt lambda_max(H) / zeta <= 2, and the
+   bound claims dt_bound = 1 / max_i (K_i / zeta_i) gives
+   dt_bound lambda_max <= 2 zeta at the build and at every state before the
+   next one (each agent within skin / 2 of its place at the build). Checked
+   on packings of 48 agents with deep overlaps, EPS bonds (k_eps m_eps from
+   0.1 to 2.5 kn, so that either kind of link can be the stiffer), the
+   substratum's contacts and adhesion: lambda_max of the brute-force Hessian
+   by Jacobi rotations, at the build and at 20 states with every agent moved
+   by up to skin / 2 in a random direction. Equal mobilities (mu = 0,
+   viscous 5). The tolerance: Jacobi's eigenvalue is within 1e-12 relative
+   of the exact one. The ratio printed is how tight the bound is. */
+static void test_step_bound_holds_the_spectrum(void **state)
+{
+    uint64_t seed;
+    (void)state;
+    for (seed = 1; seed <= 4; seed++) {
+        enum { N = 48 };
+        const size_t m = 3 * N;
+        uint64_t s = seed * 7919;
+        tpool *t = tpool_new(N);
+        ibm_dem_desc d = reduced_desc(N, 0, 0);
+        ibm_dem *dem = NULL;
+        double *H = (double *)malloc(m * m * sizeof *H), x0[3 * N], worst = 0;
+        size_t i, trial;
+        d.bx = d.by = IBM_DEM_UNBOUNDED;   /* no periodic images: the brute force's pairs */
+        d.params.overdamped = true;
+        d.params.viscous = 5;
+        d.params.gamma_n = 0;
+        d.params.k_eps = 1000;
+        for (i = 0; i < N; i++) {
+            const double r = 0.4 + 0.2 * uni(&s);
+            add_sphere(&t->p, 3.0 * uni(&s), 3.0 * uni(&s), 0.3 + 2.5 * uni(&s), r, PI / 6, uni(&s) < 0.7 ? 0.1 + 2.4 * uni(&s) : 0);
+        }
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        for (i = 0; i < N; i++) { x0[3 * i] = t->p.x[i]; x0[3 * i + 1] = t->p.y[i]; x0[3 * i + 2] = t->p.z[i]; }
+        for (trial = 0; trial <= 20; trial++) {
+            double lmax;
+            if (trial > 0) for (i = 0; i < N; i++) {
+                /* a random direction, a length up to skin / 2 (1 - 1e-9: within it) */
+                double u[3], len;
+                do { u[0] = 2 * uni(&s) - 1; u[1] = 2 * uni(&s) - 1; u[2] = 2 * uni(&s) - 1; len = sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]); } while (len > 1 || len < 1e-3);
+                len = 0.5 * d.params.skin * (1 - 1e-9) * uni(&s) / len;
+                t->p.x[i] = x0[3 * i] + len * u[0]; t->p.y[i] = x0[3 * i + 1] + len * u[1]; t->p.z[i] = x0[3 * i + 2] + len * u[2];
+            }
+            brute_hessian(&t->p, &d.params, H);
+            lmax = jacobi_max_eigenvalue(H, m);
+            assert_true(dem->dt_bound * lmax / d.params.viscous <= 2 * (1 + 1e-12));
+            if (dem->dt_bound * lmax / d.params.viscous > worst) worst = dem->dt_bound * lmax / d.params.viscous;
+        }
+        print_message("seed %llu: dt_bound lambda_max / zeta up to %.3f of the stability limit 2\n", (unsigned long long)seed, worst / 2);
+        free(H);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+    {
+        /* Two agents alone: lambda_max = 2 a, a the link's normal stiffness (the
+           mode that moves them apart), and the bound is exact there: a contact
+           (overlap 0.1 of R = 1: kn max(1, delta+ / d) = kn) and an EPS bond
+           (d = 1.5 R: k_eps (m_eps_i + m_eps_j) = 1.3 kn > its transverse F / d),
+           far above the substratum. Rounding only: 1e-12. */
+        static const double sep[2] = { 0.9, 1.5 }, meps[2] = { 0, 1.3 };
+        int c;
+        for (c = 0; c < 2; c++) {
+            tpool *t = tpool_new(2);
+            ibm_dem_desc d = reduced_desc(2, 0, 0);
+            ibm_dem *dem = NULL;
+            double lam;
+            d.bx = d.by = IBM_DEM_UNBOUNDED;
+            d.params.overdamped = true;
+            d.params.viscous = 5;
+            d.params.gamma_n = 0;
+            d.params.k_eps = 1000;
+            add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, meps[c]);
+            add_sphere(&t->p, 5 + sep[c] * 0.6, 5 + sep[c] * 0.8, 5, 0.5, PI / 6, meps[c]);
+            assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+            assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+            lam = 2 * (c == 0 ? d.params.kn : d.params.k_eps * 2 * meps[c]);
+            assert_true(fabs(dem->dt_bound * lam / d.params.viscous - 2) <= 2e-12);
+            ibm_dem_destroy(dem);
+            tpool_free(t);
+        }
+    }
 }
 
 /* Pairs at 1 - 1e-7 of their range with one agent on the face of its cell
@@ -3515,6 +3668,7 @@ int main(void)
         cmocka_unit_test(test_bruteforce_many_seeds),
         cmocka_unit_test(test_trimmed_columns_film),
         cmocka_unit_test(test_trimmed_columns_faces),
+        cmocka_unit_test(test_step_bound_holds_the_spectrum),
         cmocka_unit_test(test_lammps_scene_10k),
         cmocka_unit_test(test_relax_overlapped_packing),
         cmocka_unit_test(test_relax_stops_at_first_step_below),
