@@ -2034,7 +2034,10 @@ IBM_API ibm_result ibm_grid_solve_all(ibm_grid *g, bool force, ibm_grid_report *
         }
         if (reports) reports[s] = rep;
     }
-    if (sources_changed || force) memcpy(g->snap, g->density, m * sizeof(ibm_real));
+    /* the densities of the last full solve: only when every solve succeeded
+       (a failed one, e.g. on a NaN density written by hand, leaves the copy
+       as it was, so the next call compares with what was last solved) */
+    if ((sources_changed || force) && res == IBM_OK) memcpy(g->snap, g->density, m * sizeof(ibm_real));
     return res;
 }
 
@@ -2101,9 +2104,11 @@ IBM_API ibm_result ibm_grid_check_finite(const ibm_grid *g)
         }
     }
     /* The densities: a NaN there (written by hand) makes every solve
-       diverge while the fields stay as they were, and solve_all copies it
-       into the densities of the last full solve (snap), where it hides
-       every later change from the skipping (a comparison with NaN is false). */
+       diverge while the fields stay as they were. solve_all no longer
+       copies such densities into those of the last full solve (snap), where
+       a NaN would hide every later change from the skipping (a comparison
+       with NaN is false); snap is checked all the same, as a caller may
+       have written the grid's memory by hand. */
     for (a = 0; a < 2; a++)
         for (gr = 0; gr < g->n_groups; gr++) {
             const ibm_real *rho = (a == 0 ? g->density : g->snap) + (size_t)gr * g->n;

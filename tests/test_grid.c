@@ -1331,9 +1331,12 @@ static void test_deposit_refuses_bad_mass(void **state)
 }
 
 /* ibm_grid_check_finite covers the densities where a NaN would go (written
-   by hand; the deposit refuses it now): the density itself, and the copy of
-   the last full solve that solve_all takes even when the solve diverges on
-   it. Each is reported with the group and the voxel. */
+   by hand; the deposit refuses it now), reported with the group and the
+   voxel. A solve that diverges on it leaves the copy of the last full
+   solve's densities as it was (it used to take the NaN, which hid every
+   later change from the skipping): once the density is mended the grid is
+   finite again and the next unforced solve_all solves (the densities differ
+   from those last solved), not skips. */
 static void test_check_finite_covers_densities(void **state)
 {
     ibm_grid_desc d = ibm_grid_default_desc();
@@ -1351,9 +1354,20 @@ static void test_check_finite_covers_densities(void **state)
     last_msg[0] = 0;
     assert_int_equal(ibm_grid_check_finite(g), IBM_ERR_NOT_FINITE);
     assert_non_null(strstr(last_msg, "the density of group HET at voxel (4, 3, 2) = nan"));
-    /* the solve diverges on it (field restored) but the copy is taken */
+    /* the solve diverges on it (field restored), and the copy stays */
     assert_int_equal(ibm_grid_solve_all(g, true, NULL), IBM_ERR_DIVERGED);
     ibm_grid_density(g, IBM_HET)[v] = 1;
+    assert_int_equal(ibm_grid_check_finite(g), IBM_OK);
+    {
+        ibm_grid_report rep[IBM_MAX_SOLUTES];   /* one per solute */
+        assert_int_equal(ibm_grid_solve_all(g, false, rep), IBM_OK);
+        assert_true(rep[0].stop != IBM_GRID_SKIPPED);
+        /* and now the copy is taken: the same densities again skip */
+        assert_int_equal(ibm_grid_solve_all(g, false, rep), IBM_OK);
+        assert_int_equal(rep[0].stop, IBM_GRID_SKIPPED);
+    }
+    /* a NaN in the copy itself (the grid's memory written by hand) is still reported */
+    g->snap[v] = NAN;
     last_msg[0] = 0;
     assert_int_equal(ibm_grid_check_finite(g), IBM_ERR_NOT_FINITE);
     assert_non_null(strstr(last_msg, "the density of the last full solve of group HET at voxel (4, 3, 2)"));
