@@ -2556,7 +2556,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
         /* (fx_i, fy_i) in one register: each lane gets the scalar kernel's
            additions in the same order */
         __m128d fxyi = _mm_setzero_pd();
-        ibm_real fzi = 0;
+        ibm_real fzi = 0, Krow = 0;   /* Krow: the row's K_ij in list order, added to K_i at its end */
         uint32_t e, ee = st[k + 1];
         for (e = st[k]; e < ee; e += 2) {
             /* an odd last entry runs in both lanes; the second lane is dropped */
@@ -2592,8 +2592,8 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
                 }
                 bad |= _mm_movemask_pd(_mm_cmpeq_pd(rr, zero));
                 _mm_storeu_pd(kk, kij);
-                F[4 * k + 3] += kk[0]; F[4 * (size_t)(w0 & IBM__DEM_JMASK) + 3] += kk[0];
-                if (two) { F[4 * k + 3] += kk[1]; F[4 * (size_t)(w1 & IBM__DEM_JMASK) + 3] += kk[1]; }
+                Krow += kk[0]; F[4 * (size_t)(w0 & IBM__DEM_JMASK) + 3] += kk[0];
+                if (two) { Krow += kk[1]; F[4 * (size_t)(w1 & IBM__DEM_JMASK) + 3] += kk[1]; }
             }
             {
                 const __m128d c0 = _mm_load_pd(A + 4), c1 = _mm_load_pd(B + 4), d0 = _mm_load_pd(A + 6), d1 = _mm_load_pd(B + 6);
@@ -2644,6 +2644,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
         }
         _mm_store_pd(F + 4 * k, _mm_add_pd(_mm_load_pd(F + 4 * k), fxyi));
         F[4 * k + 2] += fzi;
+        if (BOUND) F[4 * k + 3] += Krow;
     }
     if (VIR) s->contacts = (size_t)cnt;
     s->virial += vir;
@@ -2673,12 +2674,12 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
 }
 
 /* ibm__dem_pairs8's lanes from the distances on: rsq, the contact mask in,
-   the step bound's K_ij (BOUND: summed into Ki in lane order, nkk = -K_ij),
-   the force factor ccel and the forces fxx, fyy, fzz (EPS: Eq. 5's bond),
-   and the virial's sums in lane order. The dead lanes add +0.0 to Ki and to
-   the virial's sums instead of being branched around: those sums start at
-   +0.0 (Ki from F's fourth slot, zeroed and then only added to), so they
-   are never -0.0 and s + 0.0 = s. The same operations at either width
+   the step bound's K_ij (BOUND: nkk = -K_ij, which the scatter adds to
+   acc's fourth slot lane by lane, so the row's sum in list order is -acc[3]
+   exactly), the force factor ccel and the forces fxx, fyy, fzz (EPS: Eq.
+   5's bond), and the virial's sums in lane order. The dead lanes add +0.0
+   to the virial's sums instead of being branched around: those sums start
+   at +0.0, so they are never -0.0 and s + 0.0 = s. The same operations at either width
    (V the intrinsics' prefix _mm512 or _mm256, T its vector type, N its
    lanes, C the kernel's 512-bit constants at that width). */
 #define IBM__DEM_PAIR_LANES(V, C, T, N) do { \
@@ -2692,15 +2693,12 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
         const T dplus = V##_add_pd(V##_sub_pd(R, rr), C(skin)); \
         T kij = V##_mul_pd(V##_mul_pd(C(kn), V##_max_pd(C(one), V##_div_pd(dplus, rr))), \
                                     V##_maskz_mov_pd(V##_cmp_pd_mask(C(zero), dplus, _CMP_LT_OS), C(one))); \
-        double kk[N]; \
         if (EPS) { \
             const T inb = V##_maskz_mov_pd(V##_cmp_pd_mask(rr, V##_add_pd(V##_mul_pd(C(twov), R), C(skin)), _CMP_LT_OS), C(one)); \
             kij = V##_max_pd(kij, V##_mul_pd(V##_mul_pd(C(keb), V##_add_pd(C(mei), mej)), inb)); \
         } \
         bad |= (int)(V##_cmp_pd_mask(rr, C(zero), _CMP_EQ_OQ) & live); \
-        V##_storeu_pd(kk, V##_maskz_mov_pd((__mmask8)live, kij));   /* +0.0 in the dead lanes: Ki + 0.0 = Ki */ \
-        for (l = 0; l < N; l++) Ki += kk[l]; \
-        nkk = V##_sub_pd(C(zero), kij);   /* -K_ij: F_j - (-K_ij) = F_j + K_ij */ \
+        nkk = V##_sub_pd(C(zero), kij);   /* -K_ij: F_j - (-K_ij) = F_j + K_ij; i's sum in acc's fourth slot */ \
     } \
     { \
         const T vr1 = V##_sub_pd(C(vxi), cj[4]), vr2 = V##_sub_pd(C(vyi), cj[5]), vr3 = V##_sub_pd(C(vzi), cj[6]); \
@@ -2781,7 +2779,6 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
         const __m512d ri = _mm512_set1_pd(Pi[3]), mi = _mm512_set1_pd(Pi[7]);
         const __m512d mei = _mm512_set1_pd(EPS ? G[4 * k] : 0);
         __m256d acc = _mm256_setzero_pd();   /* (fx_i, fy_i, fz_i, 0): the two-lane sums, component by component */
-        ibm_real Ki = BOUND ? F[4 * k + 3] : 0;   /* K_i, added to in list order as the two-lane kernel does */
         uint32_t e, ee = st[k + 1];
         for (e = st[k]; e < ee; e += 8) {
             const unsigned live = ee - e >= 8 ? 0xFFu : (1u << (ee - e)) - 1;
@@ -2867,7 +2864,9 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
             }
         }
         _mm256_mask_storeu_pd(F + 4 * k, 0x7, _mm256_add_pd(_mm256_load_pd(F + 4 * k), acc));
-        if (BOUND) F[4 * k + 3] = Ki;
+        /* K_i: the row's sum (acc's fourth slot holds its negation, in list
+           order, as the two-lane kernel's Krow) added to what earlier rows gave */
+        if (BOUND) F[4 * k + 3] -= _mm_cvtsd_f64(_mm_unpackhi_pd(_mm256_extractf128_pd(acc, 1), _mm256_extractf128_pd(acc, 1)));
     }
 #undef IBM__DEM_LANE8
     if (VIR) s->contacts = (size_t)cnt;
@@ -3574,6 +3573,7 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
     for (k = 0; k < n; k++) {
         const ibm_real *Pi = P + 8 * k;
         uint32_t e = dem->nb_start[k];
+        ibm_real Krow = 0;   /* the row's K_ij in list order */
 #if defined(__SSE2__) || defined(_M_X64)
         if (!hertz) {
             /* Hookean: two entries at a time, each lane the operations of the
@@ -3602,8 +3602,8 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
                     kij = _mm_max_pd(kij, _mm_mul_pd(_mm_mul_pd(KE, gsum), in));
                 }
                 _mm_storeu_pd(kk, kij);
-                K[4 * (size_t)k] += kk[0]; K[4 * (size_t)j0] += kk[0];
-                K[4 * (size_t)k] += kk[1]; K[4 * (size_t)j1] += kk[1];
+                Krow += kk[0]; K[4 * (size_t)j0] += kk[0];
+                Krow += kk[1]; K[4 * (size_t)j1] += kk[1];
             }
         }
 #endif
@@ -3630,9 +3630,10 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
                 const ibm_real kb = ke * (G[4 * k] + G[4 * (size_t)j]) * ibm__dem_lt(d, 2 * R + skin);
                 if (kb > kij) kij = kb;   /* a pair is a contact or a bond, not both: the larger stiffness */
             }
-            K[4 * (size_t)k] += kij;
+            Krow += kij;
             K[4 * (size_t)j] += kij;
         }
+        K[4 * (size_t)k] += Krow;   /* the row's own terms at its end, as the kernels add them */
     }
     ibm__dem_od_bound_finish(dem);
 }

@@ -965,7 +965,10 @@ static void test_trimmed_columns_film(void **state)
             double x = L * uni(&s), y = L * uni(&s), z = 0.3 + H * uni(&s);
             if (i % 50 == 0) { x = 0; y = L * (double)(i % 7) / 7.0; }   /* on the box's faces and the cells' edges */
             if (open_x && i % 97 == 0) x = L * (1 - 1e-15);
-            add_sphere(&t->p, x, y, z, r, PI / 6 * 8 * r * r * r, seed % 3 == 0 || big || uni(&s) < 0.8 ? 0.05 : 0);
+            /* EPS masses of no round value, so that the step bound's sums
+               (kn and k_eps (m_eps_i + m_eps_j) terms) round, and a kernel
+               that added them in another order would give other bits */
+            add_sphere(&t->p, x, y, z, r, PI / 6 * 8 * r * r * r, seed % 3 == 0 || big || uni(&s) < 0.8 ? 0.03 + 0.04 * uni(&s) : 0);
         }
         assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
         assert_int_equal(dem->cell_m, 2);
