@@ -126,7 +126,16 @@
        od_safety / max_i (K_i / zeta_i), never more than dt, where K_i bounds
        the stiffness of agent i's links until the next list build (Gershgorin:
        the step is stable, and the contact energy cannot rise, for
-       od_safety <= 1); dem->dt_step is the step in use. Needs mu or viscous
+       od_safety <= 1); dem->dt_step is the step in use. od_adaptive: the
+       bound is taken at every step from the links of that step's state
+       (pairs touching or bonded now, delta+ = R - d), so the step is stable
+       for the state it starts from (Gershgorin on its Jacobian) but no
+       longer bounds a contact that forms during it, and the energy can rise
+       in such a step; it is about twice as long in a biofilm (fewer listed
+       pairs within the skin count) and costs the bound's sums at every
+       force evaluation (docs/dem.md: 34 % fewer relaxation agent-steps in
+       Fig. 4(b), the films the same over 15 replicates). Not with FIRE or
+       the descent, whose steps keep the bound until the next build. Needs mu or viscous
        > 0; refused (IBM_ERR_UNSTABLE) when m (gamma_n + gamma_t) / zeta >= 1/2,
        where inertia is not negligible. The velocities hold u + F / zeta.
        od_fixed_step (with max_disp > 0): every step is dt whatever the
@@ -403,6 +412,7 @@ typedef struct ibm_dem_params {
     bool remove_detached;     /* remove detached clusters at once; false */
     bool overdamped;          /* first-order (Stokes) dynamics instead of velocity Verlet; false */
     ibm_real od_safety;       /* overdamped: the step is od_safety x the stability bound (<= dt); 0.9 */
+    bool od_adaptive;         /* overdamped: the bound from the links of each step's state, recomputed at every step (see DYNAMICS); false: from the links that can form before the next list build */
     bool od_fixed_step;       /* overdamped: every step is dt, whatever the stability bound; needs max_disp > 0, which then bounds each displacement (NUFEB's integration: DEM steps of 10 s under nve/limit 1e-8 m); false */
     /* FIRE minimisation for ibm_dem_relax without flow (see RELAXATION); Bitzek et al. 2006's constants */
     bool relax_fire;          /* relax by FIRE when shear_rate == 0 (with flow: the integrator); false */
@@ -2032,6 +2042,22 @@ static void ibm__dem_od_bound(ibm_dem *dem);
 static void ibm__dem_od_bound(ibm_dem *dem);
 /* Whether the evaluation after a build runs the SSE2 kernel (no Hertz, no
    tangential damping, simd > 0), which then sums the step bound too. */
+/* od_adaptive: the overdamped step from each step's own state (see
+   DYNAMICS), for the integrator's steps; the descent and FIRE keep the
+   bound until the next build (their steps come from its K_i). */
+static bool ibm__dem_adaptive(const ibm_dem *dem)
+{
+    return dem->p.overdamped && dem->p.od_adaptive && !dem->p.od_fixed_step && !dem->fire_on && !dem->descent_on;
+}
+
+/* The overlap growth the step bound allows for: the skin (every pair that
+   can touch before the next build), or none with od_adaptive (the links
+   of the state the step starts from). */
+static ibm_real ibm__dem_bound_skin(const ibm_dem *dem)
+{
+    return ibm__dem_adaptive(dem) ? 0 : dem->p.skin;
+}
+
 static bool ibm__dem_bound_fusable(const ibm_dem *dem)
 {
 #if defined(__SSE2__) || defined(_M_X64)
@@ -2538,7 +2564,7 @@ IBM__DEM_INLINE void ibm__dem_pairs_sse2(ibm_dem *dem, ibm__dem_sums *s, const i
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const __m128d kn = _mm_set1_pd(dem->p.kn), gn = _mm_set1_pd(dem->p.gamma_n), one = _mm_set1_pd(1.0);
     const __m128d mke = _mm_set1_pd(-dem->p.k_eps), four = _mm_set1_pd(4.0);
-    const __m128d skin = _mm_set1_pd(dem->p.skin), keb = _mm_set1_pd(dem->p.k_eps), twov = _mm_set1_pd(2.0), zero = _mm_setzero_pd();
+    const __m128d skin = _mm_set1_pd(ibm__dem_bound_skin(dem)), keb = _mm_set1_pd(dem->p.k_eps), twov = _mm_set1_pd(2.0), zero = _mm_setzero_pd();
     ibm_real shx[9], shy[9];
     size_t k, n = dem->n, zf = 0;
     const size_t pf_reach = IBM__DEM_PREFETCH_REACH(dem), zahead = dem->zahead;   /* in locals: the stores may alias dem */
@@ -2754,7 +2780,7 @@ __attribute__((target("avx512f,avx512vl"))) IBM__DEM_INLINE void ibm__dem_pairs8
     const uint32_t *nb = dem->nb, *st = dem->nb_start;
     const __m512d kn = _mm512_set1_pd(dem->p.kn), gn = _mm512_set1_pd(dem->p.gamma_n), one = _mm512_set1_pd(1.0), zero = _mm512_setzero_pd();
     const __m512d mke = _mm512_set1_pd(-dem->p.k_eps), four = _mm512_set1_pd(4.0);
-    const __m512d skin = _mm512_set1_pd(dem->p.skin), keb = _mm512_set1_pd(dem->p.k_eps), twov = _mm512_set1_pd(2.0);
+    const __m512d skin = _mm512_set1_pd(ibm__dem_bound_skin(dem)), keb = _mm512_set1_pd(dem->p.k_eps), twov = _mm512_set1_pd(2.0);
     const __m512i lo02 = _mm512_setr_epi64(0, 1, 8, 9, 2, 3, 10, 11), hi46 = _mm512_setr_epi64(4, 5, 12, 13, 6, 7, 14, 15);
     const __m256i jmask = _mm256_set1_epi32((int)IBM__DEM_JMASK), noshift = _mm256_set1_epi32((int)IBM__DEM_NOSHIFT);
     ibm_real shx[9], shy[9];
@@ -3029,6 +3055,8 @@ static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
     if (dem->p.gamma_t > 0) flags |= IBM__DEM_F_TANG;
     if (dem->p.k_eps > 0) flags |= IBM__DEM_F_EPS;
     if (virial) flags |= IBM__DEM_F_VIR;
+    /* od_adaptive: the step bound of this state, for the next step */
+    if (ibm__dem_adaptive(dem) && ibm__dem_bound_fusable(dem)) dem->bound_due = true;
     if (dem->bound_due) flags |= IBM__DEM_F_BOUND;
     s.bound_bad = 0;
     ibm__dem_pairs_dispatch(dem, &s, flags);
@@ -3036,6 +3064,8 @@ static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
         /* the kernel summed K_i in F's fourth slot; a coincident pair: the separate pass */
         if (s.bound_bad) ibm__dem_od_bound(dem); else ibm__dem_od_bound_fused(dem);
         dem->bound_due = false;
+    } else if (ibm__dem_adaptive(dem)) {
+        ibm__dem_od_bound(dem);   /* no fused sums here (Hertz, tangential damping, simd 0) */
     }
     /* without the virial, the walls are left to the next step's kick pass,
        which reads the same z, v and F lines anyway (one pass less) */
@@ -3495,7 +3525,7 @@ IBM__DEM_INLINE void ibm__dem_od_bound_finish(ibm_dem *dem)
     ibm_real *K = dem->F + 3;
     const size_t n = dem->n;
     const ibm_real *P = dem->P, *G = dem->G;
-    const ibm_real kn = dem->p.kn, ke = dem->p.k_eps, skin = dem->p.skin;
+    const ibm_real kn = dem->p.kn, ke = dem->p.k_eps, skin = ibm__dem_bound_skin(dem);
     const bool hertz = dem->p.hertz;
     const bool adh = dem->substratum && dem->p.wall_adhesion && ke > 0;
     double worst = 0, kmax = 0;
@@ -3563,7 +3593,7 @@ IBM__DEM_INLINE void ibm__dem_od_bound_body(ibm_dem *dem)
 {
     const size_t n = dem->n;
     const ibm_real *P = dem->P, *G = dem->G;
-    const ibm_real kn = dem->p.kn, ke = dem->p.k_eps, skin = dem->p.skin;
+    const ibm_real kn = dem->p.kn, ke = dem->p.k_eps, skin = ibm__dem_bound_skin(dem);
     const bool hertz = dem->p.hertz;
     ibm_real *K = dem->F + 3, shx[9], shy[9];   /* K_i in F's fourth slot, as the fused kernel leaves it */
     size_t k;

@@ -752,8 +752,10 @@ static double jacobi_max_eigenvalue(double *A, size_t m)
    substratum's contacts and adhesion: lambda_max of the brute-force Hessian
    by Jacobi rotations, at the build and at 20 states with every agent moved
    by up to skin / 2 in a random direction. Equal mobilities (mu = 0,
-   viscous 5). The tolerance: Jacobi's eigenvalue is within 1e-12 relative
-   of the exact one. The ratio printed is how tight the bound is. */
+   viscous 5). With od_adaptive at each of those states the bound of that
+   state (its own links) is within the limit for it and never shorter than
+   the list's. The tolerance: Jacobi's eigenvalue is within 1e-12 relative
+   of the exact one. The ratios printed are how tight the bounds are. */
 static void test_step_bound_holds_the_spectrum(void **state)
 {
     uint64_t seed;
@@ -765,7 +767,7 @@ static void test_step_bound_holds_the_spectrum(void **state)
         tpool *t = tpool_new(N);
         ibm_dem_desc d = reduced_desc(N, 0, 0);
         ibm_dem *dem = NULL;
-        double *H = (double *)malloc(m * m * sizeof *H), x0[3 * N], worst = 0;
+        double *H = (double *)malloc(m * m * sizeof *H), x0[3 * N], worst = 0, worst_adaptive = 0, longest = 0;
         size_t i, trial;
         d.bx = d.by = IBM_DEM_UNBOUNDED;   /* no periodic images: the brute force's pairs */
         d.params.overdamped = true;
@@ -792,21 +794,45 @@ static void test_step_bound_holds_the_spectrum(void **state)
             lmax = jacobi_max_eigenvalue(H, m);
             assert_true(dem->dt_bound * lmax / d.params.viscous <= 2 * (1 + 1e-12));
             if (dem->dt_bound * lmax / d.params.viscous > worst) worst = dem->dt_bound * lmax / d.params.viscous;
+            {
+                /* od_adaptive: the bound of this state from its own links,
+                   at least the list's (a subset of its terms, none larger),
+                   and within the limit for this state */
+                const double dt_list = dem->dt_bound;
+                double wa;
+                d.params.od_adaptive = true;
+                assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+                assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+                brute_hessian(&t->p, &d.params, H);
+                wa = dem->dt_bound * jacobi_max_eigenvalue(H, m) / d.params.viscous;
+                assert_true(wa <= 2 * (1 + 1e-12));
+                assert_true(dem->dt_bound >= dt_list);
+                if (wa > worst_adaptive) worst_adaptive = wa;
+                if (dem->dt_bound / dt_list > longest) longest = dem->dt_bound / dt_list;
+                /* back to the list's bound, rebuilt at the build's positions
+                   for the next trial (its claim is for states near the build) */
+                d.params.od_adaptive = false;
+                assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+                for (i = 0; i < N; i++) { t->p.x[i] = x0[3 * i]; t->p.y[i] = x0[3 * i + 1]; t->p.z[i] = x0[3 * i + 2]; }
+                assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+            }
         }
-        print_message("seed %llu: dt_bound lambda_max / zeta up to %.3f of the stability limit 2\n", (unsigned long long)seed, worst / 2);
+        print_message("seed %llu: dt_bound lambda_max / zeta up to %.3f of the stability limit 2; od_adaptive up to %.3f, a step up to %.2fx longer\n",
+                      (unsigned long long)seed, worst / 2, worst_adaptive / 2, longest);
         free(H);
         ibm_dem_destroy(dem);
         tpool_free(t);
     }
     {
         /* Two agents alone: lambda_max = 2 a, a the link's normal stiffness (the
-           mode that moves them apart), and the bound is exact there: a contact
-           (overlap 0.1 of R = 1: kn max(1, delta+ / d) = kn) and an EPS bond
-           (d = 1.5 R: k_eps (m_eps_i + m_eps_j) = 1.3 kn > its transverse F / d),
-           far above the substratum. Rounding only: 1e-12. */
-        static const double sep[2] = { 0.9, 1.5 }, meps[2] = { 0, 1.3 };
+           mode that moves them apart), and the bound is exact there, with the
+           list's bound and with od_adaptive: a contact (overlap 0.1 and 1e-3 of
+           R = 1: kn max(1, delta+ / d) = kn), an EPS bond (d = 1.5 R: k_eps
+           (m_eps_i + m_eps_j) = 1.3 kn > its transverse F / d), far above the
+           substratum. Rounding only: 1e-12. */
+        static const double sep[3] = { 0.9, 1.5, 0.999 }, meps[3] = { 0, 1.3, 0 };
         int c;
-        for (c = 0; c < 2; c++) {
+        for (c = 0; c < 6; c++) {   /* c % 3: the pair; c / 3: od_adaptive (a contact of overlap 1e-3 R too) */
             tpool *t = tpool_new(2);
             ibm_dem_desc d = reduced_desc(2, 0, 0);
             ibm_dem *dem = NULL;
@@ -816,11 +842,12 @@ static void test_step_bound_holds_the_spectrum(void **state)
             d.params.viscous = 5;
             d.params.gamma_n = 0;
             d.params.k_eps = 1000;
-            add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, meps[c]);
-            add_sphere(&t->p, 5 + sep[c] * 0.6, 5 + sep[c] * 0.8, 5, 0.5, PI / 6, meps[c]);
+            d.params.od_adaptive = c >= 3;
+            add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, meps[c % 3]);
+            add_sphere(&t->p, 5 + sep[c % 3] * 0.6, 5 + sep[c % 3] * 0.8, 5, 0.5, PI / 6, meps[c % 3]);
             assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
             assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
-            lam = 2 * (c == 0 ? d.params.kn : d.params.k_eps * 2 * meps[c]);
+            lam = 2 * (meps[c % 3] == 0 ? d.params.kn : d.params.k_eps * 2 * meps[c % 3]);
             assert_true(fabs(dem->dt_bound * lam / d.params.viscous - 2) <= 2e-12);
             ibm_dem_destroy(dem);
             tpool_free(t);
@@ -1279,6 +1306,122 @@ static void test_relax_overlapped_packing(void **state)
     assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * P0);
     ibm_dem_destroy(dem);
     tpool_free(t);
+}
+
+static double contact_energy(const ibm_pool *p, double kn, double L);
+
+/* od_adaptive relaxes the same overlapped packing as the list's bound
+   does: to 1e-3 of the initial pressure (checked again by a fresh
+   evaluation), in fewer steps (its step is never shorter: see
+   test_step_bound_holds_the_spectrum), and the contact energy falls;
+   with the descent it changes nothing (the same bits: the descent's steps
+   come from the list's bound). */
+static void test_adaptive_step_relaxes(void **state)
+{
+    const size_t n = 150;
+    const double L = 6.0;
+    uint64_t steps[2];
+    double P0 = 0, e0 = 0, e1[2], xd[2];
+    int a;
+    (void)state;
+    for (a = 0; a < 2; a++) {
+        tpool *t = tpool_new(n);
+        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem *dem = NULL;
+        ibm_dem_report rep;
+        uint64_t s = 99;
+        size_t i;
+        for (i = 0; i < n; i++) add_sphere(&t->p, L * uni(&s), L * uni(&s), 0.5 + 3.0 * uni(&s), 0.5, PI / 6, 0);
+        d.params.overdamped = true;
+        d.params.viscous = 5.0;
+        d.params.gamma_n = 0;
+        d.params.dt = 1.0;   /* the cap: the bound decides */
+        d.params.max_steps = 200000;
+        d.params.od_adaptive = a == 1;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        if (a == 0) { P0 = ibm_dem_pressure(dem); e0 = contact_energy(&t->p, d.params.kn, L); }
+        assert_true(P0 > 0);
+        d.params.pressure_tol = 1e-3 * P0;
+        assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+        assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+        steps[a] = rep.steps;
+        if (a == 1) {
+            /* the step in use is the final state's own bound (the brute
+               force's formula with no skin), not the last build's: it is
+               recomputed after every step (sums in another order: 1e-12) */
+            ibm_dem_params q = d.params;
+            double want, moved = 0;
+            for (i = 0; i < n; i++) moved = fmax(moved, fabs(dem->x0[i] - t->p.x[i]) + fabs(dem->z0[i] - t->p.z[i]));
+            assert_true(moved > 0);   /* the last build was at another state: its bound would not do */
+            q.skin = 0;
+            want = brute_od_dt_bound(&t->p, &q, L, false);
+            assert_true(fabs(dem->dt_bound - want) <= 1e-12 * want);
+        }
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * P0);
+        e1[a] = contact_energy(&t->p, d.params.kn, L);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+    {
+        /* the bound after every step: a deep overlap (d = 0.3 < R - d, so its
+           term kn (R - d) / d changes as the pair opens) stepped once, its
+           list kept (the pair opens): the step in use is the new state's
+           bound, kn (d < R - d no more), not the build's 2.33 kn */
+        tpool *t = tpool_new(2);
+        ibm_dem_desc d = reduced_desc(2, 0, 0);
+        ibm_dem *dem = NULL;
+        ibm_dem_params q;
+        double want;
+        d.bx = d.by = IBM_DEM_UNBOUNDED;
+        d.params.overdamped = true;
+        d.params.viscous = 5.0;
+        d.params.gamma_n = 0;
+        d.params.dt = 1.0;
+        d.params.od_adaptive = true;
+        add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, 0);
+        add_sphere(&t->p, 5.3, 5, 5, 0.5, PI / 6, 0);
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+        assert_true(dem->x0[0] != t->p.x[0]);   /* no build at the final state */
+        q = d.params; q.skin = 0;
+        want = brute_od_dt_bound(&t->p, &q, 1e300, true);   /* no periodic images (L = 1e300) */
+        assert_true(t->p.x[1] - t->p.x[0] > 0.5 && t->p.x[1] - t->p.x[0] < 1);   /* still overlapped, now by less than d */
+        assert_true(fabs(dem->dt_bound - want) <= 1e-12 * want);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+    print_message("relaxed to 1e-3 of the pressure in %llu steps (list bound) and %llu (od_adaptive)\n",
+                  (unsigned long long)steps[0], (unsigned long long)steps[1]);
+    assert_true(steps[1] < steps[0]);
+    for (a = 0; a < 2; a++) assert_true(e1[a] < 1e-2 * e0);
+    for (a = 0; a < 2; a++) {
+        /* the descent: od_adaptive does not apply, the same bits */
+        tpool *t = tpool_new(n);
+        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem *dem = NULL;
+        ibm_dem_report rep;
+        uint64_t s = 99;
+        size_t i;
+        for (i = 0; i < n; i++) add_sphere(&t->p, L * uni(&s), L * uni(&s), 0.5 + 3.0 * uni(&s), 0.5, PI / 6, 0);
+        d.params.overdamped = true;
+        d.params.viscous = 5.0;
+        d.params.gamma_n = 0;
+        d.params.dt = 1.0;
+        d.params.max_steps = 40;
+        d.params.pressure_tol = 1e-30;
+        d.params.relax_descent = true;
+        d.params.od_adaptive = a == 1;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+        xd[a] = 0;
+        for (i = 0; i < n; i++) xd[a] += t->p.x[i] * (double)(i + 1) + t->p.z[i];
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+    assert_memory_equal(&xd[0], &xd[1], sizeof xd[0]);
 }
 
 /* The pressure after one ibm_dem_steps call of k steps of desc d from the
@@ -3674,6 +3817,7 @@ int main(void)
         cmocka_unit_test(test_step_bound_holds_the_spectrum),
         cmocka_unit_test(test_lammps_scene_10k),
         cmocka_unit_test(test_relax_overlapped_packing),
+        cmocka_unit_test(test_adaptive_step_relaxes),
         cmocka_unit_test(test_relax_stops_at_first_step_below),
         cmocka_unit_test(test_step_bound_coincident_pair),
         cmocka_unit_test(test_clusters_constructed),

@@ -824,13 +824,15 @@ static void test_check_every_key(void **state)
     }
 }
 
-/* The default relaxation, the preconditioned descent, and the list rebuilt at skin / 2. */
+/* The default relaxation, the preconditioned descent, the list rebuilt at
+   skin / 2, and the step bound kept until the next list build. */
 static void test_run_mass_balance(void **state)
 {
     (void)state;
     check_mass_balance("run_a", NULL);
     check_mass_balance("run_descent", "--set mechanics.relaxation=descent");
     check_mass_balance("run_nokeep", "--set mechanics.keep_list=false");
+    check_mass_balance("run_listbound", "--set mechanics.adaptive_step=false");
 }
 
 /* Quasi-static shear ([flow] quasi_static) on tiny.ini with an open x

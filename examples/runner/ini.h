@@ -67,7 +67,7 @@ typedef struct rn_scene {
     int layout;
     double inoc_d;
     /* [mechanics] */
-    int mech_on, contact, mech_integrator, mech_relax, mech_keep_list;
+    int mech_on, contact, mech_integrator, mech_relax, mech_keep_list, mech_adaptive;
     double od_safety;
     double kn, gamma_n, k_eps, mech_dt, pressure_tol;
     long long mech_max_steps, mech_check_every;
@@ -191,6 +191,7 @@ static const rn_key rn_keys[] = {
     RN_R("mechanics", "dt", 0, 0, 1, 0, "s", mech_dt, "DEM time step (verlet) or its cap (overdamped); 0: verlet 1e-7 s, overdamped no cap"),
     RN_R("mechanics", "pressure_tolerance", 0, 0, 1e6, 0, "Pa", pressure_tol, "relaxation ends when the growth-induced pressure is below this; 0: the module's default"),
     RN_I("mechanics", "max_steps", 0, 0, 100000000, mech_max_steps, "cap on DEM steps per relaxation; 0: the module's default"),
+    RN_B("mechanics", "adaptive_step", 1, mech_adaptive, "overdamped: the step from the links of each step's state, recomputed at every step (about twice as long in a biofilm; not with descent or FIRE); false: the module's default, a bound until the next list build (every pair within the skin counted)"),
     RN_B("mechanics", "keep_list", 1, mech_keep_list, "keep the neighbour list past skin / 2 while every pair of the agents beyond it has closed by at most the skin: the forces of a fresh list with fewer builds (not the same bits); false: rebuild once an agent has moved skin / 2, as LAMMPS and NUFEB"),
     RN_I("mechanics", "check_every", 0, 0, 1000000, mech_check_every, "the pressure is checked every this many DEM steps, and the relaxation ends at the first check that finds it below the tolerance; 0: the module's default (10); 1 checks after every step, as NUFEB"),
 

@@ -399,6 +399,7 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
     if (s->mech_max_steps > 0) p.max_steps = (uint64_t)s->mech_max_steps;
     if (s->mech_check_every > 0) p.check_every = (uint32_t)s->mech_check_every;
     p.keep_list = s->mech_keep_list != 0;
+    p.od_adaptive = s->mech_adaptive != 0;
     p.mu = s->viscosity;
     p.shear_rate = shear;
     p.shear_z0 = s->rest_height;
