@@ -1310,6 +1310,23 @@ static void test_relax_overlapped_packing(void **state)
 
 static double contact_energy(const ibm_pool *p, double kn, double L);
 
+/* test_relax_overlapped_packing's packing (150 unit spheres dropped at
+   random into a 6 x 6 box, seed 99) in t, and an overdamped desc for it
+   (viscous 5, no dashpot, the step capped at 1: the bound decides). */
+static ibm_dem_desc overlapped_overdamped(tpool *t, size_t n, double L, bool adaptive)
+{
+    ibm_dem_desc d = reduced_desc(n, L, L);
+    uint64_t s = 99;
+    size_t i;
+    for (i = 0; i < n; i++) add_sphere(&t->p, L * uni(&s), L * uni(&s), 0.5 + 3.0 * uni(&s), 0.5, PI / 6, 0);
+    d.params.overdamped = true;
+    d.params.viscous = 5.0;
+    d.params.gamma_n = 0;
+    d.params.dt = 1.0;
+    d.params.od_adaptive = adaptive;
+    return d;
+}
+
 /* od_adaptive relaxes the same overlapped packing as the list's bound
    does: to 1e-3 of the initial pressure (checked again by a fresh
    evaluation), in fewer steps (its step is never shorter: see
@@ -1326,18 +1343,11 @@ static void test_adaptive_step_relaxes(void **state)
     (void)state;
     for (a = 0; a < 2; a++) {
         tpool *t = tpool_new(n);
-        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem_desc d = overlapped_overdamped(t, n, L, a == 1);
         ibm_dem *dem = NULL;
         ibm_dem_report rep;
-        uint64_t s = 99;
         size_t i;
-        for (i = 0; i < n; i++) add_sphere(&t->p, L * uni(&s), L * uni(&s), 0.5 + 3.0 * uni(&s), 0.5, PI / 6, 0);
-        d.params.overdamped = true;
-        d.params.viscous = 5.0;
-        d.params.gamma_n = 0;
-        d.params.dt = 1.0;   /* the cap: the bound decides */
         d.params.max_steps = 200000;
-        d.params.od_adaptive = a == 1;
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
         assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
         if (a == 0) { P0 = ibm_dem_pressure(dem); e0 = contact_energy(&t->p, d.params.kn, L); }
@@ -1400,20 +1410,13 @@ static void test_adaptive_step_relaxes(void **state)
     for (a = 0; a < 2; a++) {
         /* the descent: od_adaptive does not apply, the same bits */
         tpool *t = tpool_new(n);
-        ibm_dem_desc d = reduced_desc(n, L, L);
+        ibm_dem_desc d = overlapped_overdamped(t, n, L, a == 1);
         ibm_dem *dem = NULL;
         ibm_dem_report rep;
-        uint64_t s = 99;
         size_t i;
-        for (i = 0; i < n; i++) add_sphere(&t->p, L * uni(&s), L * uni(&s), 0.5 + 3.0 * uni(&s), 0.5, PI / 6, 0);
-        d.params.overdamped = true;
-        d.params.viscous = 5.0;
-        d.params.gamma_n = 0;
-        d.params.dt = 1.0;
         d.params.max_steps = 40;
         d.params.pressure_tol = 1e-30;
         d.params.relax_descent = true;
-        d.params.od_adaptive = a == 1;
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
         assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
         xd[a] = 0;
