@@ -133,7 +133,7 @@
        longer bounds a contact that forms during it, and the energy can rise
        in such a step; it is about twice as long in a biofilm (fewer listed
        pairs within the skin count) and costs the bound's sums at every
-       force evaluation (docs/dem.md: 34 % fewer relaxation agent-steps in
+       force evaluation (docs/dem.md: 35 % fewer relaxation agent-steps in
        Fig. 4(b), the films the same over 15 replicates). Not with FIRE or
        the descent, whose steps keep the bound until the next build. Needs mu or viscous
        > 0; refused (IBM_ERR_UNSTABLE) when m (gamma_n + gamma_t) / zeta >= 1/2,
