@@ -131,8 +131,8 @@
        (pairs touching or bonded now, delta+ = R - d), so the step is stable
        for the state it starts from (Gershgorin on its Jacobian) but no
        longer bounds a contact that forms during it, and the energy can rise
-       in such a step; it is about twice as long in a biofilm (fewer listed
-       pairs within the skin count) and costs the bound's sums at every
+       in such a step; in a biofilm it is about 1.35x as long (fewer listed
+       pairs within the skin count; medians of the steps in use, docs/dem.md) and costs the bound's sums at every
        force evaluation (docs/dem.md: 35 % fewer relaxation agent-steps in
        Fig. 4(b), the films the same over 15 replicates). Not with FIRE or
        the descent, whose steps keep the bound until the next build. Needs mu or viscous

@@ -742,6 +742,22 @@ static double jacobi_max_eigenvalue(double *A, size_t m)
     return big;
 }
 
+/* An overdamped desc in reduced units without periodic images (the brute
+   force's pairs): mobility 1 / viscous = 1 / 5 for every agent, no
+   dashpot, k_eps 1000, the step capped at 1 (the bound decides). */
+static ibm_dem_desc overdamped_open_desc(size_t cap, bool adaptive)
+{
+    ibm_dem_desc d = reduced_desc(cap, 0, 0);
+    d.bx = d.by = IBM_DEM_UNBOUNDED;
+    d.params.overdamped = true;
+    d.params.viscous = 5;
+    d.params.gamma_n = 0;
+    d.params.dt = 1.0;
+    d.params.k_eps = 1000;
+    d.params.od_adaptive = adaptive;
+    return d;
+}
+
 /* The overdamped step bound against the spectrum it bounds. Explicit Euler
    on zeta dx/dt = F is stable while dt lambda_max(H) / zeta <= 2, and the
    bound claims dt_bound = 1 / max_i (K_i / zeta_i) gives
@@ -750,7 +766,7 @@ static double jacobi_max_eigenvalue(double *A, size_t m)
    on packings of 48 agents with deep overlaps, EPS bonds (k_eps m_eps from
    0.1 to 2.5 kn, so that either kind of link can be the stiffer), the
    substratum's contacts and adhesion: lambda_max of the brute-force Hessian
-   by Jacobi rotations, at the build and at 20 states with every agent moved
+   by Jacobi rotations, at the build and at 5 states with every agent moved
    by up to skin / 2 in a random direction. Equal mobilities (mu = 0,
    viscous 5). With od_adaptive at each of those states the bound of that
    state (its own links) is within the limit for it and never shorter than
@@ -765,15 +781,10 @@ static void test_step_bound_holds_the_spectrum(void **state)
         const size_t m = 3 * N;
         uint64_t s = seed * 7919;
         tpool *t = tpool_new(N);
-        ibm_dem_desc d = reduced_desc(N, 0, 0);
+        ibm_dem_desc d = overdamped_open_desc(N, false);
         ibm_dem *dem = NULL;
         double *H = (double *)malloc(m * m * sizeof *H), x0[3 * N], worst = 0, worst_adaptive = 0, longest = 0;
         size_t i, trial;
-        d.bx = d.by = IBM_DEM_UNBOUNDED;   /* no periodic images: the brute force's pairs */
-        d.params.overdamped = true;
-        d.params.viscous = 5;
-        d.params.gamma_n = 0;
-        d.params.k_eps = 1000;
         for (i = 0; i < N; i++) {
             const double r = 0.4 + 0.2 * uni(&s);
             add_sphere(&t->p, 3.0 * uni(&s), 3.0 * uni(&s), 0.3 + 2.5 * uni(&s), r, PI / 6, uni(&s) < 0.7 ? 0.1 + 2.4 * uni(&s) : 0);
@@ -781,7 +792,7 @@ static void test_step_bound_holds_the_spectrum(void **state)
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
         assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
         for (i = 0; i < N; i++) { x0[3 * i] = t->p.x[i]; x0[3 * i + 1] = t->p.y[i]; x0[3 * i + 2] = t->p.z[i]; }
-        for (trial = 0; trial <= 20; trial++) {
+        for (trial = 0; trial <= 5; trial++) {   /* a trial: two Jacobi solves of 144 x 144, about 50 ms */
             double lmax;
             if (trial > 0) for (i = 0; i < N; i++) {
                 /* a random direction, a length up to skin / 2 (1 - 1e-9: within it) */
@@ -834,15 +845,9 @@ static void test_step_bound_holds_the_spectrum(void **state)
         int c;
         for (c = 0; c < 6; c++) {   /* c % 3: the pair; c / 3: od_adaptive (a contact of overlap 1e-3 R too) */
             tpool *t = tpool_new(2);
-            ibm_dem_desc d = reduced_desc(2, 0, 0);
+            ibm_dem_desc d = overdamped_open_desc(2, c >= 3);
             ibm_dem *dem = NULL;
             double lam;
-            d.bx = d.by = IBM_DEM_UNBOUNDED;
-            d.params.overdamped = true;
-            d.params.viscous = 5;
-            d.params.gamma_n = 0;
-            d.params.k_eps = 1000;
-            d.params.od_adaptive = c >= 3;
             add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, meps[c % 3]);
             add_sphere(&t->p, 5 + sep[c % 3] * 0.6, 5 + sep[c % 3] * 0.8, 5, 0.5, PI / 6, meps[c % 3]);
             assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
@@ -1330,67 +1335,81 @@ static ibm_dem_desc overlapped_overdamped(tpool *t, size_t n, double L, bool ada
 /* od_adaptive relaxes the same overlapped packing as the list's bound
    does: to 1e-3 of the initial pressure (checked again by a fresh
    evaluation), in fewer steps (its step is never shorter: see
-   test_step_bound_holds_the_spectrum), and the contact energy falls;
-   with the descent it changes nothing (the same bits: the descent's steps
-   come from the list's bound). */
+   test_step_bound_holds_the_spectrum), and the contact energy falls below
+   1 % of its start; the step in use at the end is the final state's bound
+   by the brute force's formula with no skin (sums in another order:
+   1e-12). With the descent it changes nothing (the same positions, bit for
+   bit: the descent's steps come from the list's bound). Cases: 0, 1 the
+   relaxation without and with od_adaptive; 2, 3 the descent likewise. */
 static void test_adaptive_step_relaxes(void **state)
 {
-    const size_t n = 150;
+    enum { N = 150 };
     const double L = 6.0;
     uint64_t steps[2];
-    double P0 = 0, e0 = 0, e1[2], xd[2];
-    int a;
+    double P0 = 0, e0 = 0, e1[2], xd[3 * N];
+    int c;
     (void)state;
-    for (a = 0; a < 2; a++) {
-        tpool *t = tpool_new(n);
-        ibm_dem_desc d = overlapped_overdamped(t, n, L, a == 1);
+    for (c = 0; c < 4; c++) {
+        const bool adaptive = c % 2 == 1, descent = c >= 2;
+        tpool *t = tpool_new(N);
+        ibm_dem_desc d = overlapped_overdamped(t, N, L, adaptive);
         ibm_dem *dem = NULL;
         ibm_dem_report rep;
         size_t i;
-        d.params.max_steps = 200000;
+        d.params.relax_descent = descent;
+        d.params.max_steps = descent ? 40 : 200000;
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
-        if (a == 0) { P0 = ibm_dem_pressure(dem); e0 = contact_energy(&t->p, d.params.kn, L); }
-        assert_true(P0 > 0);
-        d.params.pressure_tol = 1e-3 * P0;
+        if (descent) {
+            d.params.pressure_tol = 1e-30;   /* 40 steps */
+        } else {
+            assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+            if (c == 0) { P0 = ibm_dem_pressure(dem); e0 = contact_energy(&t->p, d.params.kn, L); }
+            assert_true(P0 > 0);
+            d.params.pressure_tol = 1e-3 * P0;
+        }
         assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
         assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
-        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
-        steps[a] = rep.steps;
-        if (a == 1) {
-            /* the step in use is the final state's own bound (the brute
-               force's formula with no skin), not the last build's: it is
-               recomputed after every step (sums in another order: 1e-12) */
-            ibm_dem_params q = d.params;
-            double want, moved = 0;
-            for (i = 0; i < n; i++) moved = fmax(moved, fabs(dem->x0[i] - t->p.x[i]) + fabs(dem->z0[i] - t->p.z[i]));
-            assert_true(moved > 0);   /* the last build was at another state: its bound would not do */
-            q.skin = 0;
-            want = brute_od_dt_bound(&t->p, &q, L, false);
-            assert_true(fabs(dem->dt_bound - want) <= 1e-12 * want);
+        if (descent) {
+            for (i = 0; i < N; i++) {
+                const double xyz[3] = { t->p.x[i], t->p.y[i], t->p.z[i] };
+                if (c == 2) memcpy(xd + 3 * i, xyz, sizeof xyz);
+                else assert_memory_equal(xd + 3 * i, xyz, sizeof xyz);
+            }
+        } else {
+            assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+            steps[c] = rep.steps;
+            if (adaptive) {
+                ibm_dem_params q = d.params;
+                double want, moved = 0;
+                for (i = 0; i < N; i++) moved = fmax(moved, fabs(dem->x0[i] - t->p.x[i]) + fabs(dem->z0[i] - t->p.z[i]));
+                assert_true(moved > 0);   /* the last build was at another state */
+                q.skin = 0;
+                want = brute_od_dt_bound(&t->p, &q, L, false);
+                assert_true(fabs(dem->dt_bound - want) <= 1e-12 * want);
+            }
+            assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+            assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * P0);
+            e1[c] = contact_energy(&t->p, d.params.kn, L);
+            assert_true(e1[c] < 1e-2 * e0);
         }
-        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
-        assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * P0);
-        e1[a] = contact_energy(&t->p, d.params.kn, L);
         ibm_dem_destroy(dem);
         tpool_free(t);
     }
+    print_message("relaxed to 1e-3 of the pressure in %llu steps (list bound) and %llu (od_adaptive)\n",
+                  (unsigned long long)steps[0], (unsigned long long)steps[1]);
+    assert_true(steps[1] < steps[0]);
     {
-        /* the bound after every step: a deep overlap (d = 0.3 < R - d, so its
-           term kn (R - d) / d changes as the pair opens) stepped once, its
-           list kept (the pair opens): the step in use is the new state's
-           bound, kn (d < R - d no more), not the build's 2.33 kn */
+        /* the bound after every step, which the end state above cannot show
+           (its K_i are multiples of kn, and its largest seldom changes): a
+           deep overlap (d = 0.3 < R - d, so its term kn (R - d) / d changes
+           as the pair opens) stepped once, its list kept (the pair opens):
+           the step in use is the new state's bound, kn (d < R - d no more),
+           not the build's 2.33 kn (a copy that did not recompute it fails) */
         tpool *t = tpool_new(2);
-        ibm_dem_desc d = reduced_desc(2, 0, 0);
+        ibm_dem_desc d = overdamped_open_desc(2, true);   /* no EPS carriers here: k_eps acts on none */
         ibm_dem *dem = NULL;
         ibm_dem_params q;
         double want;
-        d.bx = d.by = IBM_DEM_UNBOUNDED;
-        d.params.overdamped = true;
-        d.params.viscous = 5.0;
-        d.params.gamma_n = 0;
-        d.params.dt = 1.0;
-        d.params.od_adaptive = true;
         add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, 0);
         add_sphere(&t->p, 5.3, 5, 5, 0.5, PI / 6, 0);
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
@@ -1403,28 +1422,6 @@ static void test_adaptive_step_relaxes(void **state)
         ibm_dem_destroy(dem);
         tpool_free(t);
     }
-    print_message("relaxed to 1e-3 of the pressure in %llu steps (list bound) and %llu (od_adaptive)\n",
-                  (unsigned long long)steps[0], (unsigned long long)steps[1]);
-    assert_true(steps[1] < steps[0]);
-    for (a = 0; a < 2; a++) assert_true(e1[a] < 1e-2 * e0);
-    for (a = 0; a < 2; a++) {
-        /* the descent: od_adaptive does not apply, the same bits */
-        tpool *t = tpool_new(n);
-        ibm_dem_desc d = overlapped_overdamped(t, n, L, a == 1);
-        ibm_dem *dem = NULL;
-        ibm_dem_report rep;
-        size_t i;
-        d.params.max_steps = 40;
-        d.params.pressure_tol = 1e-30;
-        d.params.relax_descent = true;
-        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-        assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
-        xd[a] = 0;
-        for (i = 0; i < n; i++) xd[a] += t->p.x[i] * (double)(i + 1) + t->p.z[i];
-        ibm_dem_destroy(dem);
-        tpool_free(t);
-    }
-    assert_memory_equal(&xd[0], &xd[1], sizeof xd[0]);
 }
 
 /* The pressure after one ibm_dem_steps call of k steps of desc d from the

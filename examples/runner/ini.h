@@ -191,7 +191,7 @@ static const rn_key rn_keys[] = {
     RN_R("mechanics", "dt", 0, 0, 1, 0, "s", mech_dt, "DEM time step (verlet) or its cap (overdamped); 0: verlet 1e-7 s, overdamped no cap"),
     RN_R("mechanics", "pressure_tolerance", 0, 0, 1e6, 0, "Pa", pressure_tol, "relaxation ends when the growth-induced pressure is below this; 0: the module's default"),
     RN_I("mechanics", "max_steps", 0, 0, 100000000, mech_max_steps, "cap on DEM steps per relaxation; 0: the module's default"),
-    RN_B("mechanics", "adaptive_step", 1, mech_adaptive, "overdamped: the step from the links of each step's state, recomputed at every step (about twice as long in a biofilm; not with descent or FIRE); false: the module's default, a bound until the next list build (every pair within the skin counted)"),
+    RN_B("mechanics", "adaptive_step", 1, mech_adaptive, "overdamped: the step from the links of each step's state, recomputed at every step (about 1.35x as long in a biofilm; not with descent or FIRE); false: the module's default, a bound until the next list build (every pair within the skin counted)"),
     RN_B("mechanics", "keep_list", 1, mech_keep_list, "keep the neighbour list past skin / 2 while every pair of the agents beyond it has closed by at most the skin: the forces of a fresh list with fewer builds (not the same bits); false: rebuild once an agent has moved skin / 2, as LAMMPS and NUFEB"),
     RN_I("mechanics", "check_every", 0, 0, 1000000, mech_check_every, "the pressure is checked every this many DEM steps, and the relaxation ends at the first check that finds it below the tolerance; 0: the module's default (10); 1 checks after every step, as NUFEB"),
 
