@@ -386,6 +386,9 @@ IBM_API const char *ibm_dem_version(void);
 
 /* ---- 1. Parameters and the desc ------------------------------------------ */
 
+/* The most stages of a Runge-Kutta-Chebyshev step (od_stages). */
+#define IBM_DEM_MAX_STAGES 32
+
 typedef struct ibm_dem_params {
     ibm_real dt;              /* s; 1e-7 */
     ibm_real kn;              /* normal stiffness, N/m (Hertz: N/m^2); 1e-4 (Table 1) */
@@ -413,6 +416,7 @@ typedef struct ibm_dem_params {
     bool overdamped;          /* first-order (Stokes) dynamics instead of velocity Verlet; false */
     ibm_real od_safety;       /* overdamped: the step is od_safety x the stability bound (<= dt); 0.9 */
     bool od_adaptive;         /* overdamped: the bound from the links of each step's state, recomputed at every step (see DYNAMICS); false: from the links that can form before the next list build */
+    uint32_t od_stages;       /* overdamped relaxation (ibm_dem_relax): stages of each first-order Runge-Kutta-Chebyshev step, 1 to IBM_DEM_MAX_STAGES (see RELAXATION); 1: explicit Euler */
     bool od_fixed_step;       /* overdamped: every step is dt, whatever the stability bound; needs max_disp > 0, which then bounds each displacement (NUFEB's integration: DEM steps of 10 s under nve/limit 1e-8 m); false */
     /* FIRE minimisation for ibm_dem_relax without flow (see RELAXATION); Bitzek et al. 2006's constants */
     bool relax_fire;          /* relax by FIRE when shear_rate == 0 (with flow: the integrator); false */
@@ -528,6 +532,10 @@ typedef struct ibm_dem {
     double k_bound;           /* N/m, max_i K_i (the Gershgorin stiffness bound) of the last overdamped or FIRE list build */
     bool fire_on;             /* a FIRE relaxation is running (its list builds compute k_bound) */
     bool descent_on;          /* a relaxation by preconditioned steepest descent is running (relax_descent, no flow) */
+    double dt_taken;          /* s, the drift of the last advance: the step's dt (a Runge-Kutta-Chebyshev stage: rkc_dt) */
+    bool rkc_on;              /* a Runge-Kutta-Chebyshev relaxation is running (od_stages > 1; see RELAXATION) */
+    ibm_real rkc_a, rkc_m;    /* its stage: v <- rkc_a v + rkc_m (u + F / zeta), then x += rkc_dt v */
+    double rkc_dt, rkc_dtime; /* s: the Euler step at the step's first stage (frozen for the step), the time the stage advances */
     bool bed_on;              /* a call under flow with anchor_height > 0: the bed below it is held and attached */
     uint64_t steps_total, list_builds_total;
     size_t detachments_total;
@@ -779,6 +787,7 @@ IBM_API ibm_dem_params ibm_dem_default_params(void)
     p.keep_list = true;
     p.overdamped = false;
     p.od_safety = 0.9;
+    p.od_stages = 1;
     p.relax_fire = false;
     p.relax_descent = false;
     p.fire_dt_max = 0.9;
@@ -1113,6 +1122,17 @@ IBM_API ibm_result ibm_dem_check_params(const ibm_dem_params *p, const ibm_logge
     }
     if (p->overdamped && !(p->od_safety > 0 && p->od_safety <= 1)) {
         ibm_log(log, IBM_LOG_ERROR, "dem: od_safety %g must be in (0, 1] (the fraction of the stability bound)", (double)p->od_safety);
+        return IBM_ERR_INVALID;
+    }
+    if (!(p->od_stages >= 1 && p->od_stages <= IBM_DEM_MAX_STAGES)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: od_stages %u must be in [1, %d] (1: explicit Euler)", (unsigned)p->od_stages, IBM_DEM_MAX_STAGES);
+        return IBM_ERR_INVALID;
+    }
+    if (p->od_stages > 1 && (!p->overdamped || p->max_disp > 0 || p->od_fixed_step || p->relax_descent || p->relax_fire)) {
+        ibm_log(log, IBM_LOG_ERROR, "dem: od_stages %u (Runge-Kutta-Chebyshev steps of the overdamped relaxation) needs overdamped = true (it is %s), "
+                "no displacement cap (max_disp %g m; a cap is not a linear stage), od_fixed_step = false (it is %s) and neither relax_descent (%s) "
+                "nor relax_fire (%s): choose one relaxation", (unsigned)p->od_stages, p->overdamped ? "true" : "false", (double)p->max_disp,
+                p->od_fixed_step ? "true" : "false", p->relax_descent ? "true" : "false", p->relax_fire ? "true" : "false");
         return IBM_ERR_INVALID;
     }
     if (p->quasi_static && !(p->qs_force_tol > 0 && p->qs_force_tol <= 1)) {
@@ -3750,14 +3770,52 @@ IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP
     return moved != 0;
 }
 
+/* One stage of a first-order Runge-Kutta-Chebyshev step (RELAXATION):
+       v_j = a_j v_(j-1) + m_j (u + F / zeta) at Y_(j-1),   Y_j = Y_(j-1) + dt_e v_j,
+   the velocity slots holding v_(j-1) from the stage before (a_1 = 0: the
+   first stage reads none), dt_e the Euler step frozen at the first stage.
+   The walls first if the last evaluation left them; held agents stay;
+   whether some agent moved more than skin / 2. */
+IBM__DEM_INLINE bool ibm__dem_advance_rkc_k(ibm_dem *dem, size_t n, const int WALLS, const int HELD)
+{
+    size_t i;
+    const ibm_real dt = dem->rkc_dt, a = dem->rkc_a, m = dem->rkc_m, lim = 0.25 * dem->p.skin * dem->p.skin;
+    const ibm_real rate = dem->p.shear_rate, z0s = dem->p.shear_z0;
+    const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
+    int moved = 0;
+    IBM_ASSERT(dem->packed);
+    for (i = 0; i < n; i++) {
+        ibm_real *P = dem->P + 8 * i;
+        const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
+        const ibm_real mob = G[1];
+        ibm_real dx, dy, dz;
+        if (WALLS) { double vs = 0, vt = 0; ibm__dem_walls1(dem, i, &vs, &vt); }
+        if (HELD && G[3] != 0) { P[4] = 0; P[5] = 0; P[6] = 0; continue; }   /* the bed: held in place */
+        P[4] = a * P[4] + m * (G[2] * rate * (P[2] - z0s) + mob * F[0]);
+        P[5] = a * P[5] + m * (mob * F[1]);
+        P[6] = a * P[6] + m * (mob * F[2]);
+        P[0] += dt * P[4];
+        P[1] += dt * P[5];
+        P[2] += dt * P[6];
+        dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
+        moved |= !(dx * dx + dy * dy + dz * dz <= lim);
+    }
+    return moved != 0;
+}
+
 static bool ibm__dem_advance(ibm_dem *dem, ibm_pool *pool, bool pending)
 {
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0, cap = dem->p.max_disp > 0;
     const size_t n = pool->count;
     const bool walls = dem->walls_due && pending;
+    dem->dt_taken = dem->rkc_on ? dem->rkc_dt : dem->descent_on ? 1 : dem->dt_step;
     if (dem->p.overdamped) {
         const bool w = dem->walls_due;
         dem->walls_due = false;
+        if (dem->rkc_on) {
+            if (dem->bed_on) return ibm__dem_advance_rkc_k(dem, n, w, 1);
+            return w ? ibm__dem_advance_rkc_k(dem, n, 1, 0) : ibm__dem_advance_rkc_k(dem, n, 0, 0);
+        }
         if (dem->bed_on) return ibm__dem_advance_od_k(dem, n, cap, w, 1, 0);   /* rare: flow with a held bed */
         switch ((dem->descent_on ? 4 : 0) | (w ? 2 : 0) | (cap ? 1 : 0)) {
         case 0: return ibm__dem_advance_od_k(dem, n, 0, 0, 0, 0);
@@ -3818,7 +3876,7 @@ static void ibm__dem_undo(ibm_dem *dem, ibm_pool *pool)
 {
     size_t i, n = pool->count;
     const int drag = dem->p.mu > 0 || dem->p.viscous > 0;
-    const ibm_real h = dem->descent_on ? 1 : dem->dt_step;   /* descent: the slots hold the displacement */
+    const ibm_real h = dem->dt_taken;   /* the last advance's drift (descent: 1, the slots hold the displacement) */
     if (!dem->packed) ibm__dem_pack(dem, pool);
     ibm__dem_walls_now(dem, n);
     for (i = 0; i < n; i++) {
@@ -4254,7 +4312,10 @@ static ibm_result ibm__dem_step(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *cal
         ibm__dem_drop(dem, pool, call, what);
         return IBM_ERR_NOT_FINITE;
     }
-    if (!call->fire && !dem->descent_on) dem->time += dem->dt_step;   /* FIRE's and the descent's time are fictitious */
+    /* FIRE's and the descent's time are fictitious. The step taken, not
+       dt_step: an evaluation under od_adaptive (or a list build) has
+       already set dt_step to the next step's bound. */
+    if (!call->fire && !dem->descent_on) dem->time += dem->rkc_on ? dem->rkc_dtime : dem->dt_taken;
     dem->steps_total++;
     call->rep.steps++;
     if (dem->p.cluster_every > 0 && ibm__dem_detecting(dem) && call->rep.steps % dem->p.cluster_every == 0) {
@@ -4361,6 +4422,95 @@ static bool ibm__dem_relaxed(ibm_dem *dem, const ibm_pool *pool, const ibm__dem_
     return fabs(P) < dem->p.pressure_tol;
 }
 
+/* First-order Runge-Kutta-Chebyshev steps (van der Houwen and Sommeijer,
+   ZAMM 60, 479, 1980; Verwer, Hundsdorfer and Sommeijer, Numer. Math. 57,
+   157, 1990), see RELAXATION. With w0 = 1 + eps / s^2, T_j the Chebyshev
+   polynomials, w1 = T_s(w0) / T_s'(w0) and b_j = 1 / T_j(w0), the stages
+       Y_1 = Y_0 + (w1 / w0) h f(Y_0)
+       Y_j = Y_(j-1) + (b_j / b_(j-2)) (Y_(j-1) - Y_(j-2)) + 2 w1 (b_j / b_(j-1)) h f(Y_(j-1))
+   give Y_j = b_j T_j(w0 + w1 h lambda) Y_0 on y' = lambda y: Y_s is
+   first-order accurate (Y_s = exp(h lambda) Y_0 + O(h^2)) and |Y_s| <=
+   |Y_0| / T_s(w0) for h lambda in [-beta, 0], beta = (1 + w0) / w1 (about
+   1.93 s^2 at eps = 0.05), against Euler's [-2, 0]: one step of s
+   evaluations spans beta / 2 Euler steps. Y_j approximates y at c_j h,
+   c_j = w1 T_j'(w0) / T_j(w0) (c_s = 1). In the velocity form of the
+   advance (h = dt_e beta / 2): v_j = a_j v_(j-1) + m_j f, a_j = T_(j-2) /
+   T_j, m_j = 2 w1 (T_(j-1) / T_j) beta / 2 (m_1 = (w1 / w0) beta / 2). */
+#define IBM__DEM_RKC_DAMPING 0.05
+typedef struct ibm__dem_rkc {
+    uint32_t s;
+    double beta;
+    double a[IBM_DEM_MAX_STAGES + 1], m[IBM_DEM_MAX_STAGES + 1], c[IBM_DEM_MAX_STAGES + 1];
+} ibm__dem_rkc;
+
+static void ibm__dem_rkc_init(ibm__dem_rkc *k, uint32_t s)
+{
+    const double w0 = 1 + IBM__DEM_RKC_DAMPING / ((double)s * s);
+    double T[IBM_DEM_MAX_STAGES + 1], dT[IBM_DEM_MAX_STAGES + 1], w1;
+    uint32_t j;
+    IBM_ASSERT(s >= 1 && s <= IBM_DEM_MAX_STAGES);
+    T[0] = 1; T[1] = w0; dT[0] = 0; dT[1] = 1;
+    for (j = 2; j <= s; j++) {
+        T[j] = 2 * w0 * T[j - 1] - T[j - 2];
+        dT[j] = 2 * T[j - 1] + 2 * w0 * dT[j - 1] - dT[j - 2];
+    }
+    w1 = T[s] / dT[s];
+    k->s = s;
+    k->beta = (1 + w0) / w1;
+    k->a[0] = 0; k->m[0] = 0; k->c[0] = 0;
+    k->a[1] = 0; k->m[1] = w1 / w0 * 0.5 * k->beta;
+    for (j = 2; j <= s; j++) { k->a[j] = T[j - 2] / T[j]; k->m[j] = 2 * w1 * T[j - 1] / T[j] * 0.5 * k->beta; }
+    for (j = 1; j <= s; j++) k->c[j] = w1 * dT[j] / T[j];
+}
+
+/* Whether ibm_dem_relax takes Runge-Kutta-Chebyshev steps (od_stages > 1;
+   ibm_dem_check_params has refused it with a cap, fixed steps, FIRE or the
+   descent). */
+static bool ibm__dem_rkc_applies(const ibm_dem *dem)
+{
+    return dem->p.overdamped && dem->p.od_stages > 1 && !dem->fire_on && !dem->descent_on;
+}
+
+/* The Runge-Kutta-Chebyshev steps of a relaxation: the pressure checked
+   after each step's last stage. A stage counts as a step (a force
+   evaluation) for max_steps and the report. A step ends early, its stage
+   kept as the state the next step starts from, when the state's step bound
+   falls below the one it was taken with (a contact formed, or a list build
+   counted new pairs): Y_j is itself a first-order approximation (at c_j h),
+   and |b_j T_j| <= 1 on the interval, so every stage stays within the
+   stability bound of the state it starts a step from. */
+static ibm_result ibm__dem_relax_rkc(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, double *P)
+{
+    ibm__dem_rkc k;
+    ibm_result r = IBM_OK;
+    uint32_t j = 1;
+    ibm__dem_rkc_init(&k, dem->p.od_stages);
+    dem->rkc_on = true;
+    while (call->rep.stop != IBM_DEM_CONVERGED && call->rep.steps < dem->p.max_steps) {
+        bool last;
+        if (j == 1) {
+            ibm__dem_bound_now(dem);
+            dem->rkc_dt = dem->dt_step;
+        }
+        dem->rkc_a = k.a[j];
+        dem->rkc_m = k.m[j];
+        dem->rkc_dtime = (k.c[j] - k.c[j - 1]) * 0.5 * k.beta * dem->rkc_dt;
+        last = j == k.s || call->rep.steps + 1 == dem->p.max_steps;
+        r = ibm__dem_step(dem, pool, call, last);
+        if (r != IBM_OK) break;
+        if (last) {
+            *P = ibm_dem_pressure(dem);
+            if (ibm__dem_relaxed(dem, pool, call, *P)) call->rep.stop = IBM_DEM_CONVERGED;
+            j = 1;
+        } else {
+            ibm__dem_bound_now(dem);
+            j = dem->dt_step < dem->rkc_dt ? 1 : j + 1;   /* the bound fell: a new step from this stage */
+        }
+    }
+    dem->rkc_on = false;
+    return r;
+}
+
 static ibm_result ibm__dem_relax_run(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *report, ibm__dem_fire *fire)
 {
     ibm__dem_call call;
@@ -4376,7 +4526,8 @@ static ibm_result ibm__dem_relax_run(ibm_dem *dem, ibm_pool *pool, ibm_dem_repor
     P = ibm_dem_pressure(dem);
     call.rep.stop = IBM_DEM_STEP_CAP;
     if (ibm__dem_relaxed(dem, pool, &call, P)) call.rep.stop = IBM_DEM_CONVERGED;
-    while (call.rep.stop != IBM_DEM_CONVERGED && call.rep.steps < dem->p.max_steps) {
+    if (!fire && ibm__dem_rkc_applies(dem)) r = ibm__dem_relax_rkc(dem, pool, &call, &P);
+    while (r == IBM_OK && call.rep.stop != IBM_DEM_CONVERGED && call.rep.steps < dem->p.max_steps) {
         bool check = (call.rep.steps + 1) % dem->p.check_every == 0 || call.rep.steps + 1 == dem->p.max_steps;
         r = ibm__dem_step(dem, pool, &call, check);
         if (r != IBM_OK) break;
@@ -4407,6 +4558,17 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
         r = ibm__dem_relax_run(dem, pool, report, NULL);
         dem->p.gamma_n = gn; dem->p.gamma_t = gt;
         dem->descent_on = false;
+        return r;
+    }
+    if (!ibm__dem_use_fire(dem) && dem->p.overdamped && dem->p.od_stages > 1) {
+        /* Runge-Kutta-Chebyshev steps: the dashpots off for the call, as for
+           the descent: they act on the velocity slots, which hold the stages'
+           combinations there (at rest they vanish: the same equilibria; in
+           the overdamped model they are a correction of m gamma_n / zeta) */
+        gn = dem->p.gamma_n; gt = dem->p.gamma_t;
+        dem->p.gamma_n = 0; dem->p.gamma_t = 0;
+        r = ibm__dem_relax_run(dem, pool, report, NULL);
+        dem->p.gamma_n = gn; dem->p.gamma_t = gt;
         return r;
     }
     if (!ibm__dem_use_fire(dem)) return ibm__dem_relax_run(dem, pool, report, NULL);

@@ -1413,15 +1413,279 @@ static void test_adaptive_step_relaxes(void **state)
         add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, 0);
         add_sphere(&t->p, 5.3, 5, 5, 0.5, PI / 6, 0);
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        q = d.params; q.skin = 0;
+        want = d.params.od_safety * brute_od_dt_bound(&t->p, &q, 1e300, true);   /* the start's step: od_safety x its bound */
         assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
         assert_true(dem->x0[0] != t->p.x[0]);   /* no build at the final state */
-        q = d.params; q.skin = 0;
+        /* the clock moved by the step taken, not by the next step's bound
+           (which the evaluation after the step has already set) */
+        assert_true(fabs(dem->time - want) <= 1e-12 * want);
         want = brute_od_dt_bound(&t->p, &q, 1e300, true);   /* no periodic images (L = 1e300) */
         assert_true(t->p.x[1] - t->p.x[0] > 0.5 && t->p.x[1] - t->p.x[0] < 1);   /* still overlapped, now by less than d */
         assert_true(fabs(dem->dt_bound - want) <= 1e-12 * want);
         ibm_dem_destroy(dem);
         tpool_free(t);
     }
+}
+
+/* ---- Runge-Kutta-Chebyshev relaxation (od_stages) ------------------------------------- */
+
+/* The Chebyshev polynomial T_j and its derivative at x >= 1, and T_j at
+   |x| <= 1, in closed form (cosh / cos of j theta): the expectations below
+   do not use the header's recurrences. */
+static double cheb_t(int j, double x)
+{
+    return x >= 1 ? cosh(j * acosh(x)) : x <= -1 ? ((j % 2) ? -1.0 : 1.0) * cosh(j * acosh(-x)) : cos(j * acos(x));
+}
+static double cheb_dt(int j, double x) { return j * sinh(j * acosh(x)) / sinh(acosh(x)); }   /* x > 1 */
+
+/* One Runge-Kutta-Chebyshev step on y' = lambda y is the damped Chebyshev
+   polynomial: stage j gives b_j T_j(w0 + w1 z) y0 with z = h lambda, w0 =
+   1 + 0.05 / s^2, w1 = T_s(w0) / T_s'(w0), b_j = 1 / T_j(w0), and the step
+   is h = beta / 2 Euler steps, beta = (1 + w0) / w1; stage j's clock is at
+   c_j h, c_j = w1 T_j'(w0) / T_j(w0). A linear system: two EPS carriers
+   whose bond stiffness k_eps (m_i + m_j) equals kn, so the pair's force is
+   -kn (d - R) on both sides of contact (a bond stretched to 1.3 R, a
+   contact at 0.7 R), along x, far from the substratum, equal mobilities
+   1 / zeta: d - R decays at lambda = -2 kn / zeta. Every stage j of s (a
+   relax call of max_steps j is the first j stages of a step) against the
+   closed form: at the Gershgorin step (z = -0.9 beta: the stages swing to
+   both signs, |b_j T_j| <= b_j keeps d in (0, 2 R)) and at a capped step
+   a third as long. Tolerance 1e-12: the positions (about 5) round at 9e-16
+   per operation, a few operations per stage. */
+static void test_rkc_pair_is_the_chebyshev_polynomial(void **state)
+{
+    static const int stages[4] = { 2, 4, 7, 16 };
+    static const double sep[2] = { 1.3, 0.7 };
+    int c;
+    (void)state;
+    for (c = 0; c < 16; c++) {
+        const int s = stages[c % 4];
+        const double e0 = sep[(c / 4) % 2] - 1, w0 = 1 + 0.05 / ((double)s * s);
+        const double w1 = cheb_t(s, w0) / cheb_dt(s, w0), beta = (1 + w0) / w1;
+        const bool capped = c >= 8;
+        int j;
+        for (j = 1; j <= s; j++) {
+            tpool *t = tpool_new(2);
+            ibm_dem_desc d = overdamped_open_desc(2, false);
+            ibm_dem *dem = NULL;
+            ibm_dem_report rep;
+            double dt_e, z, want, cj;
+            d.params.od_stages = (uint32_t)s;
+            d.params.pressure_tol = 1e-300;
+            d.params.max_steps = (uint64_t)j;
+            d.params.kn = d.params.k_eps * 2;   /* k_eps (m_i + m_j) with m_eps 1 each */
+            dt_e = 0.9 * d.params.viscous / d.params.kn;   /* od_safety / (K_i / zeta), K_i = kn */
+            if (capped) { d.params.dt = dt_e / 3; dt_e = d.params.dt; }
+            add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, 1);
+            add_sphere(&t->p, 5 + 1 + e0, 5, 5, 0.5, PI / 6, 1);
+            assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+            assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+            assert_int_equal(rep.steps, j);
+            z = -(0.5 * beta * dt_e) * 2 * d.params.kn / d.params.viscous;
+            want = e0 * cheb_t(j, w0 + w1 * z) / cheb_t(j, w0);
+            assert_true(fabs((t->p.x[1] - t->p.x[0] - 1) - want) <= 1e-12);
+            assert_true(fabs(t->p.y[1] - t->p.y[0]) <= 1e-12 && fabs(t->p.z[1] - t->p.z[0]) <= 1e-12);
+            cj = w1 * cheb_dt(j, w0) / cheb_t(j, w0);
+            assert_true(fabs(dem->time - cj * 0.5 * beta * dt_e) <= 1e-12 * dem->time);
+            if (j == s) {
+                /* the step: within the damped interval, |R(z)| <= 1 / T_s(w0) */
+                assert_true(fabs(want) <= fabs(e0) / cheb_t(s, w0) * (1 + 1e-12));
+                if (c < 4) print_message("s = %d: one step spans %.2f Euler steps, the pair's gap %.3g -> %.3g\n",
+                                         s, 0.5 * beta, e0, want);
+            }
+            ibm_dem_destroy(dem);
+            tpool_free(t);
+        }
+    }
+}
+
+/* Six EPS carriers of radius 0.5 (bond stiffness k_eps (m_i + m_j) = kn:
+   one linear spring of rest length R = 1 for each pair, so the forces are
+   smooth while every pair stays within 2 R) in a ball of radius 0.8, far
+   from the substratum: the positions at t = T after relax calls of
+   Runge-Kutta-Chebyshev steps (od_stages s) of length h, the Euler step
+   capped at dt so that every stage uses it. */
+static void rkc_cluster_run(int s, double dt, uint64_t evaluations, double out[6][3], double *t_end)
+{
+    tpool *t = tpool_new(6);
+    ibm_dem_desc d = overdamped_open_desc(6, false);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    uint64_t st = 4242;
+    int i;
+    d.params.kn = d.params.k_eps * 2;
+    d.params.dt = dt;
+    d.params.od_stages = (uint32_t)s;
+    d.params.pressure_tol = 1e-300;
+    d.params.max_steps = evaluations;
+    for (i = 0; i < 6; i++) {
+        double u[3], len;
+        do { u[0] = 2 * uni(&st) - 1; u[1] = 2 * uni(&st) - 1; u[2] = 2 * uni(&st) - 1; len = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]; } while (len > 1);
+        add_sphere(&t->p, 5 + 0.8 * u[0], 5 + 0.8 * u[1], 5 + 0.8 * u[2], 0.5, PI / 6, 1);
+    }
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    if (s == 1) assert_int_equal(ibm_dem_steps(dem, &t->p, evaluations, &rep), IBM_OK);
+    else assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+    assert_int_equal(rep.steps, evaluations);
+    for (i = 0; i < 6; i++) {
+        size_t k = ibm_pool_find(&t->p, (uint64_t)(i + 1));
+        out[i][0] = t->p.x[k]; out[i][1] = t->p.y[k]; out[i][2] = t->p.z[k];
+    }
+    *t_end = dem->time;
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
+/* The steps follow the overdamped dynamics, to first order: the cluster at
+   T = 2 zeta / kn (its slowest pair modes halfway relaxed) after RKC steps of
+   h = T / 4 and T / 8 (4 and 8 stages), against explicit Euler at T / 20000
+   (its own error 4e-4 of the coarser RKC's: negligible). Halving h halves
+   the error (first order: the ratio within 0.4-0.6, the O(h^2) term moving it
+   by a few per cent), the error is at least 100 times the reference's
+   rounding, and the clocks end at T. */
+static void test_rkc_converges_first_order(void **state)
+{
+    const double zeta = 5, kn = 2000, T = 2 * zeta / kn;
+    double ref[6][3], a[6][3], b[6][3], ea = 0, eb = 0, t_ref, t_a, t_b, moved = 0;
+    int s, i, k;
+    (void)state;
+    rkc_cluster_run(1, T / 20000, 20000, ref, &t_ref);
+    for (s = 4; s <= 8; s += 4) {
+        const double w0 = 1 + 0.05 / ((double)s * s), w1 = cheb_t(s, w0) / cheb_dt(s, w0), beta = (1 + w0) / w1;
+        const int nsteps = s == 4 ? 4 : 8;
+        const double h = T / nsteps;
+        rkc_cluster_run(s, h / (0.5 * beta), (uint64_t)(s * nsteps), s == 4 ? a : b, s == 4 ? &t_a : &t_b);
+    }
+    for (i = 0; i < 6; i++)
+        for (k = 0; k < 3; k++) {
+            ea = fmax(ea, fabs(a[i][k] - ref[i][k]));
+            eb = fmax(eb, fabs(b[i][k] - ref[i][k]));
+        }
+    {
+        double x0[6][3], t0;
+        rkc_cluster_run(1, T / 20000, 1, x0, &t0);   /* one tiny step: the start, to measure how far the cluster moved */
+        for (i = 0; i < 6; i++) for (k = 0; k < 3; k++) moved = fmax(moved, fabs(ref[i][k] - x0[i][k]));
+    }
+    print_message("RKC cluster to t = %g (agents moved up to %.3f): error %.3e at h = T/4 (4 stages), %.3e at T/8 (8 stages), ratio %.3f\n",
+                  T, moved, ea, eb, eb / ea);
+    assert_true(moved > 0.05);
+    assert_true(eb > 1e-10);
+    assert_true(eb / ea > 0.4 && eb / ea < 0.6);
+    assert_true(fabs(t_ref - T) <= 1e-12 * T && fabs(t_a - T) <= 1e-12 * T && fabs(t_b - T) <= 1e-12 * T);
+}
+
+/* The overlapped packing of test_adaptive_step_relaxes relaxed by RKC
+   steps of 4 and 8 stages, with the list's bound and with od_adaptive:
+   to 1e-3 of its pressure (checked again by a fresh evaluation), the
+   contact energy below 1 % of its start, in fewer force evaluations than
+   explicit Euler with the same bound needs. Stages 8 with od_adaptive
+   also stepped one RKC step per relax call (max_steps 8): the contact
+   energy after each step never rises above the step before's (a linear
+   system's |R(z)| < 1 on the interval; here contacts open and close, so
+   1e-9 relative of slack for what a step's nonlinearity does). */
+static void test_rkc_relaxes(void **state)
+{
+    enum { N = 150 };
+    const double L = 6.0;
+    uint64_t euler[2] = { 0, 0 };
+    double P0 = 0, e0 = 0;
+    int c;
+    (void)state;
+    for (c = 0; c < 6; c++) {
+        const bool adaptive = c % 2 == 1;
+        const uint32_t s = c < 2 ? 1 : c < 4 ? 4 : 8;
+        tpool *t = tpool_new(N);
+        ibm_dem_desc d = overlapped_overdamped(t, N, L, adaptive);
+        ibm_dem *dem = NULL;
+        ibm_dem_report rep;
+        double e1;
+        d.params.od_stages = s;
+        d.params.max_steps = 200000;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        if (c == 0) { P0 = ibm_dem_pressure(dem); e0 = contact_energy(&t->p, d.params.kn, L); }
+        assert_true(P0 > 0);
+        d.params.pressure_tol = 1e-3 * P0;
+        assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
+        assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
+        if (s == 1) euler[c] = rep.steps;
+        else assert_true(rep.steps < euler[c % 2]);
+        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+        assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * P0);
+        e1 = contact_energy(&t->p, d.params.kn, L);
+        assert_true(e1 < 1e-2 * e0);
+        print_message("%u stage%s, %s: %llu evaluations to 1e-3 of the pressure\n", (unsigned)s, s > 1 ? "s" : "",
+                      adaptive ? "od_adaptive" : "list bound", (unsigned long long)rep.steps);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+    {
+        tpool *t = tpool_new(N);
+        ibm_dem_desc d = overlapped_overdamped(t, N, L, true);
+        ibm_dem *dem = NULL;
+        double E = e0;
+        int k;
+        d.params.od_stages = 8;
+        d.params.max_steps = 8;
+        d.params.pressure_tol = 1e-300;
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        for (k = 0; k < 40; k++) {
+            double En;
+            assert_int_equal(ibm_dem_relax(dem, &t->p, NULL), IBM_OK);
+            En = contact_energy(&t->p, d.params.kn, L);
+            assert_true(En <= E * (1 + 1e-9));
+            E = En;
+        }
+        assert_true(E < 0.5 * e0);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+}
+
+/* A contact that forms within a step ends it. B is squeezed by four
+   agents about it in the y-z plane (overlaps 0.1 R, no net force) and
+   pushed along x by A (overlap 0.4 R); C waits 0.005 R beyond B. With
+   od_adaptive the first stage's step is that state's, dt_e = od_safety zeta
+   / (5 kn) (B sets it: five contacts), and one step of s = 8 stages would
+   move the clock by h = beta / 2 dt_e. The first stage moves B by about
+   0.07 R into C while every other contact stays closed: K_B = 6 kn and the
+   bound falls, so the step ends at that stage (its clock at c_1 h) and the
+   next starts with the new bound: after 8 evaluations the clock reads less
+   than h (c_j + c_(8-j) 5 / 6 < 1 for every j). A copy that kept going
+   with the first step reads h exactly. */
+static void test_rkc_step_ends_when_a_contact_forms(void **state)
+{
+    const double s = 8, w0 = 1 + 0.05 / (s * s), w1 = cheb_t(8, w0) / cheb_dt(8, w0), beta = (1 + w0) / w1;
+    tpool *t = tpool_new(7);
+    ibm_dem_desc d = overdamped_open_desc(7, true);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    double h;
+    (void)state;
+    d.params.od_stages = 8;
+    d.params.k_eps = 0;
+    d.params.pressure_tol = 1e-300;
+    d.params.max_steps = 8;
+    add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, 0);        /* B */
+    add_sphere(&t->p, 4.4, 5, 5, 0.5, PI / 6, 0);      /* A */
+    add_sphere(&t->p, 6.005, 5, 5, 0.5, PI / 6, 0);    /* C */
+    add_sphere(&t->p, 5, 5.9, 5, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 5, 4.1, 5, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 5, 5, 5.9, 0.5, PI / 6, 0);
+    add_sphere(&t->p, 5, 5, 4.1, 0.5, PI / 6, 0);
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
+    h = 0.5 * beta * dem->dt_step;
+    assert_true(fabs(dem->dt_step - d.params.od_safety * d.params.viscous / (5 * d.params.kn)) <= 1e-15 * dem->dt_step);
+    assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+    assert_int_equal(rep.steps, 8);
+    assert_true(t->p.x[ibm_pool_find(&t->p, 3)] > 6.005);   /* C (id 3) was pushed: the contact formed */
+    print_message("8 stages, a contact formed in the first: the clock at %.4f of the whole step's h\n", dem->time / h);
+    assert_true(dem->time < h * (1 - 1e-3));
+    ibm_dem_destroy(dem);
+    tpool_free(t);
 }
 
 /* The pressure after one ibm_dem_steps call of k steps of desc d from the
@@ -2191,6 +2455,21 @@ static void test_fire_bad_params(void **state)
     assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
     assert_non_null(strstr(lb.last, "relax_descent set after create on a dem created with overdamped = false"));
     assert_false(dem->p.relax_descent);
+    /* Runge-Kutta-Chebyshev steps: 1 to IBM_DEM_MAX_STAGES, and only for the overdamped relaxation without a cap */
+    p = d.params;
+    p.od_stages = 0;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "od_stages 0 must be in [1, 32]"));
+    p.od_stages = IBM_DEM_MAX_STAGES + 1;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "od_stages 33 must be in [1, 32]"));
+    p.od_stages = 4;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "od_stages 4 (Runge-Kutta-Chebyshev steps of the overdamped relaxation) needs overdamped = true (it is false)"));
+    p.overdamped = true; p.gamma_n = 0; p.viscous = 5; p.max_disp = 0.01;
+    assert_int_equal(ibm_dem_set_params(dem, &p), IBM_ERR_INVALID);
+    assert_non_null(strstr(lb.last, "no displacement cap (max_disp 0.01 m"));
+    assert_int_equal(dem->p.od_stages, 1);
     ibm_dem_destroy(dem);
 }
 
@@ -3818,6 +4097,10 @@ int main(void)
         cmocka_unit_test(test_lammps_scene_10k),
         cmocka_unit_test(test_relax_overlapped_packing),
         cmocka_unit_test(test_adaptive_step_relaxes),
+        cmocka_unit_test(test_rkc_pair_is_the_chebyshev_polynomial),
+        cmocka_unit_test(test_rkc_converges_first_order),
+        cmocka_unit_test(test_rkc_relaxes),
+        cmocka_unit_test(test_rkc_step_ends_when_a_contact_forms),
         cmocka_unit_test(test_relax_stops_at_first_step_below),
         cmocka_unit_test(test_step_bound_coincident_pair),
         cmocka_unit_test(test_clusters_constructed),

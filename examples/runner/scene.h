@@ -400,6 +400,8 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
     if (s->mech_check_every > 0) p.check_every = (uint32_t)s->mech_check_every;
     p.keep_list = s->mech_keep_list != 0;
     p.od_adaptive = s->mech_adaptive != 0;
+    /* Runge-Kutta-Chebyshev steps where they apply (rn_scene_validate refused a set value elsewhere) */
+    p.od_stages = p.overdamped && s->mech_relax == RN_RELAX_DYNAMICS ? (uint32_t)s->mech_stages : 1;
     p.mu = s->viscosity;
     p.shear_rate = shear;
     p.shear_z0 = s->rest_height;
@@ -415,6 +417,7 @@ static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
     /* NUFEB's capped steps, under the flow only (the growth before it relaxes as usual) */
     if (shear > 0 && s->flow_capped_dt > 0) {
         p.od_fixed_step = true;
+        p.od_stages = 1;
         p.dt = s->flow_capped_dt;
         p.max_disp = s->flow_capped_disp;
         p.relax_fire = p.relax_descent = false;
