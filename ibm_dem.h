@@ -157,6 +157,30 @@
        but no less time (docs/dem.md): a call's list builds and cluster
        searches do not shrink with its steps. A state that already
        satisfies the criterion takes no step.
+       od_stages s > 1 (overdamped, not with FIRE, the descent, a cap or
+       fixed steps): the relaxation's steps are first-order
+       Runge-Kutta-Chebyshev steps (van der Houwen and Sommeijer 1980,
+       damping eps = 0.05) of s force evaluations each, the pressure checked
+       after each step's last stage (check_every is for Euler steps). One
+       step of length h has the stability interval h lambda in [-beta, 0],
+       beta = (1 + w0) / w1, about 1.93 s^2, against Euler's [-2, 0], so it
+       spans beta / 2 Euler steps (s = 2: 3.9, 3: 8.7, 4: 15.5, 8: 62) at
+       the same bound: s evaluations where Euler would take beta / 2. It
+       follows the same overdamped dynamics to first order in h (tests:
+       the exact Chebyshev polynomial on a linear pair, first-order
+       convergence on a cluster). The step is the Euler step of the state
+       at the first stage, by the bound in use (od_adaptive or the list's),
+       and ends at any stage whose state's bound is lower (a contact
+       formed): the next step starts there. Each stage counts as a step in
+       max_steps and the report. The stages' velocity slots hold the
+       stages' combinations of the forces, so the dashpots are off for such
+       a call (as for the descent: a correction of m gamma_n / zeta in the
+       overdamped model) and the call's end sets u + F / zeta as usual. The
+       internal stages are not monotone: a contact that opens within a step
+       leaves the pair coasting on the stages' combination of the forces
+       before, so pairs end further apart than the dynamics' own relaxation
+       would leave them, and more so for larger s (docs/dem.md; Euler at the
+       stability bound overshoots too). ibm_dem_steps stays Euler.
        relax_fire: without flow (shear_rate == 0) the steps are those of the
        FIRE minimiser (Bitzek et al., PRL 97, 170201, 2006; LAMMPS's
        min_style fire) instead of the integrator's: only the equilibrium
@@ -4251,6 +4275,12 @@ static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_
         call->pending = false;
         if (!ibm__dem_detecting(dem)) {
             ibm__dem_unpack(dem, pool);
+        } else if (call->rep.steps == 0) {
+            /* no step: the state is the one whose components the call's start
+               found (ibm__dem_begin), so a search now would find the same ones
+               and no new detachment; only the record of the detached is due */
+            ibm__dem_unpack(dem, pool);
+            ibm__dem_save_detached(dem, pool);
         } else {
             /* the components from the packed state when its list is fresh, as
                ibm__dem_detect's ibm__dem_fresh_list would find it after the unpack */

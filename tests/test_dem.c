@@ -3142,6 +3142,56 @@ static void test_components_packed(void **state)
     }
 }
 
+/* A call that takes no step still records which agents are detached. A
+   sits on the substratum; F and G float well above it (never attached):
+   a relax call with nothing to relax (no overlap) takes no step, and F
+   and G must be recorded as detached then, as a call with steps would
+   record them. F is then put just above A, within the link's slack (d =
+   1.005 R: linked, no force), and G 0.4 R into F's side: the next call
+   pushes F off A sideways (beyond 1.01 R), and since both were detached
+   before the call, their leaving is no new event. A copy that skipped the
+   record in the call without steps reports it as a detachment of 2. */
+static void test_detached_record_without_steps(void **state)
+{
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, 10, 10);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    events ev;
+    size_t a, f, g;
+    (void)state;
+    memset(&ev, 0, sizeof ev);
+    d.params.overdamped = true;
+    d.params.viscous = 5;
+    d.params.gamma_n = 0;
+    d.params.dt = 1.0;
+    d.params.k_eps = 0;
+    d.params.link_slack = 0.01;
+    d.on_detach = on_detach;
+    d.user = &ev;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, 0.5, 0.5, PI / 6, 0);   /* A, on the substratum */
+    add_sphere(&t->p, 5, 5, 3.5, 0.5, PI / 6, 0);   /* F */
+    add_sphere(&t->p, 7, 5, 3.5, 0.5, PI / 6, 0);   /* G */
+    assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+    assert_int_equal(rep.steps, 0);
+    assert_int_equal(ev.n, 0);
+    f = ibm_pool_find(&t->p, 2); g = ibm_pool_find(&t->p, 3);
+    t->p.z[f] = 1.505; t->p.x[f] = 5;
+    t->p.z[g] = 1.505; t->p.x[g] = 5.6;
+    assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+    assert_true(rep.steps > 0);
+    a = ibm_pool_find(&t->p, 1); f = ibm_pool_find(&t->p, 2);
+    {
+        const double dx = t->p.x[f] - t->p.x[a], dz = t->p.z[f] - t->p.z[a];
+        assert_true(dx * dx + dz * dz > 1.01 * 1.01);   /* F is no longer linked to A */
+    }
+    assert_int_equal(ev.n, 0);
+    assert_int_equal(dem->n_detached_ids, 2);   /* F and G; A stays attached */
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
 static void test_detachment_and_open_boundary(void **state)
 {
     /* A on the wall, B on A, C on B. B and C fly off upwards together: one
@@ -4105,6 +4155,7 @@ int main(void)
         cmocka_unit_test(test_step_bound_coincident_pair),
         cmocka_unit_test(test_clusters_constructed),
         cmocka_unit_test(test_components_packed),
+        cmocka_unit_test(test_detached_record_without_steps),
         cmocka_unit_test(test_detachment_and_open_boundary),
         cmocka_unit_test(test_dt_guard_and_bad_params),
         cmocka_unit_test(test_not_finite_input_named),

@@ -193,8 +193,8 @@ static const rn_key rn_keys[] = {
     RN_I("mechanics", "max_steps", 0, 0, 100000000, mech_max_steps, "cap on DEM steps per relaxation; 0: the module's default"),
     RN_B("mechanics", "adaptive_step", 1, mech_adaptive, "overdamped: the step from the links of each step's state, recomputed at every step (about 1.35x as long in a biofilm; not with descent or FIRE); false: the module's default, a bound until the next list build (every pair within the skin counted)"),
     RN_B("mechanics", "keep_list", 1, mech_keep_list, "keep the neighbour list past skin / 2 while every pair of the agents beyond it has closed by at most the skin: the forces of a fresh list with fewer builds (not the same bits); false: rebuild once an agent has moved skin / 2, as LAMMPS and NUFEB"),
-    RN_I("mechanics", "stages", 4, 1, IBM_DEM_MAX_STAGES, mech_stages, "overdamped dynamics relaxation: evaluations per Runge-Kutta-Chebyshev step (first order, ibm_dem.h RELAXATION), whose step spans about 0.97 stages^2 Euler steps, the pressure checked after each; 1: explicit Euler; applies with integrator = overdamped and relaxation = dynamics, and is 1 under NUFEB's capped steps"),
-    RN_I("mechanics", "check_every", 0, 0, 1000000, mech_check_every, "the pressure is checked every this many DEM steps, and the relaxation ends at the first check that finds it below the tolerance; 0: the module's default (10); 1 checks after every step, as NUFEB"),
+    RN_I("mechanics", "stages", 4, 1, 32 /* IBM_DEM_MAX_STAGES: scene.h checks it */, mech_stages, "overdamped dynamics relaxation: evaluations per Runge-Kutta-Chebyshev step (first order, ibm_dem.h RELAXATION), whose step spans about 0.97 stages^2 Euler steps, the pressure checked after each; 1: explicit Euler; applies with integrator = overdamped and relaxation = dynamics, and is 1 under NUFEB's capped steps"),
+    RN_I("mechanics", "check_every", 0, 0, 1000000, mech_check_every, "Euler steps (stages = 1): the pressure is checked every this many DEM steps, and the relaxation ends at the first check that finds it below the tolerance; 0: the module's default (10); 1 checks after every step, as NUFEB"),
 
     RN_R("flow", "shear_rate", 0, 0, 1e4, 0, "1/s", shear, "linear shear flow u_x = shear_rate * (z - rest_height) (Eq. 6); 0: no flow"),
     RN_R("flow", "rest_height", 0, 0, 1e-2, 0, "m", rest_height, "the height where the flow is at rest: 0 the substratum; a floc's centre (lz/2) shears it about itself"),
@@ -787,6 +787,12 @@ RN_API int rn_scene_validate(const rn_scene *s, const rn_origin *o, const char *
     if (s->flow_qs && s->flow_mech_time > 0) {
         rn_key_error(o, "flow", "quasi_static", "true together with mechanics_time = %g s: a step either relaxes to the "
                      "equilibrium under the load or runs a stretch of DEM time; set one of them", s->flow_mech_time);
+        return -1;
+    }
+    if (s->mech_check_every > 0 && s->mech_stages > 1 && s->mech_integrator == RN_OVERDAMPED && s->mech_relax == RN_RELAX_DYNAMICS) {
+        rn_key_error(o, "mechanics", "check_every", "%lld applies to Euler steps (stages = 1); the relaxation's Runge-Kutta-Chebyshev "
+                     "steps (stages = %lld) are checked after each step's last stage; set stages = 1 to check every so many Euler steps",
+                     s->mech_check_every, s->mech_stages);
         return -1;
     }
     if (rn_is_set(s, o, "mechanics", "stages") && s->mech_stages > 1 &&

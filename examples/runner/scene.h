@@ -382,6 +382,9 @@ static void rn_on_leave(void *user, const ibm_agent *a)
     r->left_mass += a->mass + a->eps_mass;
 }
 
+/* [mechanics] stages' upper limit in ini.h (which does not include ibm_dem.h) is the module's */
+typedef char rn_stages_limit_is_the_modules[IBM_DEM_MAX_STAGES == 32 ? 1 : -1];
+
 static ibm_dem_params rn_dem_params(const rn_scene *s, double shear)
 {
     ibm_dem_params p = ibm_dem_default_params();
