@@ -3752,11 +3752,19 @@ IBM__DEM_INLINE void ibm__dem_od_velocity(const ibm_dem *dem, ibm_real *P, const
 }
 
 /* One overdamped Euler step over the agents (the walls first if the last
-   evaluation left them), and whether some agent moved more than skin / 2. */
-IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP, const int WALLS, const int HELD, const int DESC)
+   evaluation left them), and whether some agent moved more than skin / 2.
+   RKC: one stage of a first-order Runge-Kutta-Chebyshev step (RELAXATION)
+   instead,
+       v_j = a_j v_(j-1) + m_j (u + F / zeta) at Y_(j-1),   Y_j = Y_(j-1) + dt_e v_j,
+   the velocity slots holding v_(j-1) from the stage before (a_1 = 0: the
+   first stage reads none), dt_e the Euler step frozen at the step's first
+   stage (no cap: ibm_dem_check_params refuses one). */
+IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP, const int WALLS, const int HELD, const int DESC,
+                                           const int RKC)
 {
     size_t i;
-    const ibm_real dt = dem->dt_step, vmax = dem->p.max_disp / dem->dt_step, lim = 0.25 * dem->p.skin * dem->p.skin;
+    const ibm_real dt = RKC ? dem->rkc_dt : dem->dt_step, vmax = dem->p.max_disp / dem->dt_step, lim = 0.25 * dem->p.skin * dem->p.skin;
+    const ibm_real a = dem->rkc_a, m = dem->rkc_m;
     const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0, *hstep = dem->hstep;
     int moved = 0;
     IBM_ASSERT(dem->packed);
@@ -3783,44 +3791,17 @@ IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP
             P[1] += P[5];
             P[2] += P[6];
         } else {
-            ibm__dem_od_velocity(dem, P, F, G, CAP, vmax);
+            if (RKC) {
+                P[4] = a * P[4] + m * (G[2] * dem->p.shear_rate * (P[2] - dem->p.shear_z0) + G[1] * F[0]);
+                P[5] = a * P[5] + m * (G[1] * F[1]);
+                P[6] = a * P[6] + m * (G[1] * F[2]);
+            } else {
+                ibm__dem_od_velocity(dem, P, F, G, CAP, vmax);
+            }
             P[0] += dt * P[4];
             P[1] += dt * P[5];
             P[2] += dt * P[6];
         }
-        dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
-        moved |= !(dx * dx + dy * dy + dz * dz <= lim);
-    }
-    return moved != 0;
-}
-
-/* One stage of a first-order Runge-Kutta-Chebyshev step (RELAXATION):
-       v_j = a_j v_(j-1) + m_j (u + F / zeta) at Y_(j-1),   Y_j = Y_(j-1) + dt_e v_j,
-   the velocity slots holding v_(j-1) from the stage before (a_1 = 0: the
-   first stage reads none), dt_e the Euler step frozen at the first stage.
-   The walls first if the last evaluation left them; held agents stay;
-   whether some agent moved more than skin / 2. */
-IBM__DEM_INLINE bool ibm__dem_advance_rkc_k(ibm_dem *dem, size_t n, const int WALLS, const int HELD)
-{
-    size_t i;
-    const ibm_real dt = dem->rkc_dt, a = dem->rkc_a, m = dem->rkc_m, lim = 0.25 * dem->p.skin * dem->p.skin;
-    const ibm_real rate = dem->p.shear_rate, z0s = dem->p.shear_z0;
-    const ibm_real *x0 = dem->x0, *y0 = dem->y0, *z0 = dem->z0;
-    int moved = 0;
-    IBM_ASSERT(dem->packed);
-    for (i = 0; i < n; i++) {
-        ibm_real *P = dem->P + 8 * i;
-        const ibm_real *F = dem->F + 4 * i, *G = dem->G + 4 * i;
-        const ibm_real mob = G[1];
-        ibm_real dx, dy, dz;
-        if (WALLS) { double vs = 0, vt = 0; ibm__dem_walls1(dem, i, &vs, &vt); }
-        if (HELD && G[3] != 0) { P[4] = 0; P[5] = 0; P[6] = 0; continue; }   /* the bed: held in place */
-        P[4] = a * P[4] + m * (G[2] * rate * (P[2] - z0s) + mob * F[0]);
-        P[5] = a * P[5] + m * (mob * F[1]);
-        P[6] = a * P[6] + m * (mob * F[2]);
-        P[0] += dt * P[4];
-        P[1] += dt * P[5];
-        P[2] += dt * P[6];
         dx = P[0] - x0[i]; dy = P[1] - y0[i]; dz = P[2] - z0[i];
         moved |= !(dx * dx + dy * dy + dz * dz <= lim);
     }
@@ -3836,20 +3817,20 @@ static bool ibm__dem_advance(ibm_dem *dem, ibm_pool *pool, bool pending)
     if (dem->p.overdamped) {
         const bool w = dem->walls_due;
         dem->walls_due = false;
-        if (dem->rkc_on) {
-            if (dem->bed_on) return ibm__dem_advance_rkc_k(dem, n, w, 1);
-            return w ? ibm__dem_advance_rkc_k(dem, n, 1, 0) : ibm__dem_advance_rkc_k(dem, n, 0, 0);
+        if (dem->rkc_on) {   /* no cap, no descent (ibm_dem_check_params) */
+            if (dem->bed_on) return ibm__dem_advance_od_k(dem, n, 0, w, 1, 0, 1);
+            return w ? ibm__dem_advance_od_k(dem, n, 0, 1, 0, 0, 1) : ibm__dem_advance_od_k(dem, n, 0, 0, 0, 0, 1);
         }
-        if (dem->bed_on) return ibm__dem_advance_od_k(dem, n, cap, w, 1, 0);   /* rare: flow with a held bed */
+        if (dem->bed_on) return ibm__dem_advance_od_k(dem, n, cap, w, 1, 0, 0);   /* rare: flow with a held bed */
         switch ((dem->descent_on ? 4 : 0) | (w ? 2 : 0) | (cap ? 1 : 0)) {
-        case 0: return ibm__dem_advance_od_k(dem, n, 0, 0, 0, 0);
-        case 1: return ibm__dem_advance_od_k(dem, n, 1, 0, 0, 0);
-        case 2: return ibm__dem_advance_od_k(dem, n, 0, 1, 0, 0);
-        case 3: return ibm__dem_advance_od_k(dem, n, 1, 1, 0, 0);
-        case 4: return ibm__dem_advance_od_k(dem, n, 0, 0, 0, 1);
-        case 5: return ibm__dem_advance_od_k(dem, n, 1, 0, 0, 1);
-        case 6: return ibm__dem_advance_od_k(dem, n, 0, 1, 0, 1);
-        default: return ibm__dem_advance_od_k(dem, n, 1, 1, 0, 1);
+        case 0: return ibm__dem_advance_od_k(dem, n, 0, 0, 0, 0, 0);
+        case 1: return ibm__dem_advance_od_k(dem, n, 1, 0, 0, 0, 0);
+        case 2: return ibm__dem_advance_od_k(dem, n, 0, 1, 0, 0, 0);
+        case 3: return ibm__dem_advance_od_k(dem, n, 1, 1, 0, 0, 0);
+        case 4: return ibm__dem_advance_od_k(dem, n, 0, 0, 0, 1, 0);
+        case 5: return ibm__dem_advance_od_k(dem, n, 1, 0, 0, 1, 0);
+        case 6: return ibm__dem_advance_od_k(dem, n, 0, 1, 0, 1, 0);
+        default: return ibm__dem_advance_od_k(dem, n, 1, 1, 0, 1, 0);
         }
     }
     if (!pending) ibm__dem_walls_now(dem, n);
