@@ -386,7 +386,7 @@ static void test_error_rules(void **state)
           { "[mechanics] relaxation", "descent needs integrator = overdamped", NULL } },
         { "Runge-Kutta-Chebyshev stages with FIRE", "--set mechanics.enabled=true --set mechanics.relaxation=fire --set mechanics.stages=3",
           { "[mechanics] stages", "3 needs integrator = overdamped and relaxation = dynamics", NULL } },
-        { "check_every with Runge-Kutta-Chebyshev stages", "--set mechanics.enabled=true --set mechanics.check_every=5",
+        { "check_every with Runge-Kutta-Chebyshev stages", "--set mechanics.enabled=true --set mechanics.stages=3 --set mechanics.check_every=5",
           { "[mechanics] check_every", "5 applies to Euler steps (stages = 1)", NULL } },
         { "implicit steps without mechanics_time", "--set mechanics.enabled=true --set flow.shear_rate=1 --set flow.implicit_dt=0.1",
           { "[flow] implicit_dt", "0.1 s is set but mechanics_time is 0", NULL } },
@@ -804,12 +804,11 @@ static void check_mass_balance(const char *name, const char *extra)
 /* [mechanics] check_every reaches the relaxation: it tests the pressure
    only every check_every steps, so every relaxation of tiny.ini (no step
    cap) ends after a multiple of them, 0 included (already relaxed); with
-   the module's default, of 10. Euler steps (stages = 1): a
-   Runge-Kutta-Chebyshev step is checked after its last stage. */
+   the module's default, of 10 (Euler steps, the default stages = 1). */
 static void test_check_every_key(void **state)
 {
     static const struct { const char *extra; int every; } cases[] = {
-        { "--set mechanics.stages=1 --set mechanics.check_every=7", 7 }, { "--set mechanics.stages=1", 10 } };
+        { "--set mechanics.check_every=7", 7 }, { NULL, 10 } };
     int c, r;
     (void)state;
     for (c = 0; c < 2; c++) {
