@@ -2761,8 +2761,12 @@ __attribute__((target("avx512f"))) IBM__DEM_INLINE void ibm__dem_t8x8(const __m5
         /* ibm__dem_od_bound_body's kij: the larger of kn max(1, delta+ / d) if delta+ > 0 \
            and k_eps (m_eps_i + m_eps_j) where a bond can form, delta+ = R - d + skin */ \
         const T dplus = V##_add_pd(V##_sub_pd(R, rr), C(skin)); \
-        T kij = V##_mul_pd(V##_mul_pd(C(kn), V##_max_pd(C(one), V##_div_pd(dplus, rr))), \
-                                    V##_maskz_mov_pd(V##_cmp_pd_mask(C(zero), dplus, _CMP_LT_OS), C(one))); \
+        /* max(1, delta+ / d) is 1 wherever delta+ <= d (the rounded quotient \
+           of x <= y is <= 1): the division only when a lane is deeper (or \
+           NaN, which max passes on), for the same bits */ \
+        T kij = C(one); \
+        if (V##_cmp_pd_mask(dplus, rr, _CMP_NLE_UQ)) kij = V##_max_pd(C(one), V##_div_pd(dplus, rr)); \
+        kij = V##_mul_pd(V##_mul_pd(C(kn), kij), V##_maskz_mov_pd(V##_cmp_pd_mask(C(zero), dplus, _CMP_LT_OS), C(one))); \
         if (EPS) { \
             const T inb = V##_maskz_mov_pd(V##_cmp_pd_mask(rr, V##_add_pd(V##_mul_pd(C(twov), R), C(skin)), _CMP_LT_OS), C(one)); \
             kij = V##_max_pd(kij, V##_mul_pd(V##_mul_pd(C(keb), V##_add_pd(C(mei), mej)), inb)); \
