@@ -2003,16 +2003,32 @@ static int ibm__group_after(const ibm_world *w, int g, ibm_real m)
     return g;
 }
 
+/* What happens to an agent of group g with biomass m, shell e, diameter d
+   and outer radius ro (the sizes of m and e: ibm__diameter, ibm__outer_radius). */
+static int ibm__events_sized(const ibm_world *w, int g, ibm_real m, ibm_real e, ibm_real d, ibm_real ro)
+{
+    const ibm_group *gr = &w->kin.group[g];
+    int ev = 0;
+    if (d < w->bio.removal_diameter || !(m > 0)) return IBM__REMOVE;
+    if (gr->eps_ratio > 0 && e > 0 && 2.0 * ro >= gr->eps_ratio * d) ev |= IBM__EXCRETE;
+    if (gr->div_diameter > 0 && d >= gr->div_diameter) ev |= IBM__DIVIDE;
+    return ev;
+}
+
 /* What happens to an agent of group g with biomass m and shell e. */
 static int ibm__events_of(const ibm_world *w, int g, ibm_real m, ibm_real e)
 {
-    const ibm_group *gr = &w->kin.group[g];
-    ibm_real d = ibm__diameter(w, g, m);
-    int ev = 0;
-    if (d < w->bio.removal_diameter || !(m > 0)) return IBM__REMOVE;
-    if (gr->eps_ratio > 0 && e > 0 && 2.0 * ibm__outer_radius(w, g, m, e) >= gr->eps_ratio * d) ev |= IBM__EXCRETE;
-    if (gr->div_diameter > 0 && d >= gr->div_diameter) ev |= IBM__DIVIDE;
-    return ev;
+    return ibm__events_sized(w, g, m, e, ibm__diameter(w, g, m), e > 0 ? ibm__outer_radius(w, g, m, e) : 0);
+}
+
+/* The same for pool agent i from the sizes its mass and shell were given
+   (ibm__set_size, ibm__spawn: the same cube roots, so the same events
+   without computing them again; the biology step's pools keep them in
+   step with the masses). */
+static int ibm__events_now(const ibm_world *w, size_t i)
+{
+    const ibm_pool *p = &w->pool;
+    return ibm__events_sized(w, p->group[i], p->mass[i], p->eps_mass[i], 2.0 * p->radius[i], p->outer_radius[i]);
 }
 
 /* Heap sort of idx[0..n) by id[idx[k]], ascending. In place, no allocation. */
@@ -2182,7 +2198,7 @@ IBM_API ibm_result ibm_bio_step(ibm_world *w)
         p->mass[i] = w->next_mass[i];
         p->eps_mass[i] = w->next_eps[i];
         ibm__set_size(w, i);
-        ev = ibm__events_of(w, g, p->mass[i], p->eps_mass[i]);
+        ev = ibm__events_now(w, i);
         if (ev & (IBM__EXCRETE | IBM__DIVIDE)) w->events[nev++] = i;
     }
     /* New agents in the order of their parents' ids: the state per id does
@@ -2190,13 +2206,13 @@ IBM_API ibm_result ibm_bio_step(ibm_world *w)
     ibm__sort_by_id(w->events, nev, p->id);
     for (k = 0; k < nev; k++) {
         size_t a = w->events[k];
-        int ev = ibm__events_of(w, p->group[a], p->mass[a], p->eps_mass[a]);
+        int ev = ibm__events_now(w, a);
         if (ev & IBM__EXCRETE) ibm__excrete(w, a);
         if (ev & IBM__DIVIDE) ibm__divide(w, a);
     }
     /* Removal below the removal diameter; a stable compaction keeps the order. */
     for (i = 0, keep = 0; i < p->count; i++) {
-        if (ibm__events_of(w, p->group[i], p->mass[i], p->eps_mass[i]) & IBM__REMOVE) {
+        if (ibm__events_now(w, i) & IBM__REMOVE) {
             w->ledger.removed += p->mass[i] + p->eps_mass[i];
             w->ledger.removals++;
             continue;
