@@ -829,7 +829,8 @@ static void test_check_every_key(void **state)
 }
 
 /* The default relaxation, the preconditioned descent, the list rebuilt at
-   skin / 2, and the step bound kept until the next list build. */
+   skin / 2, the step bound kept until the next list build, and
+   Runge-Kutta-Chebyshev steps of 3 stages. */
 static void test_run_mass_balance(void **state)
 {
     (void)state;
@@ -837,6 +838,7 @@ static void test_run_mass_balance(void **state)
     check_mass_balance("run_descent", "--set mechanics.relaxation=descent");
     check_mass_balance("run_nokeep", "--set mechanics.keep_list=false");
     check_mass_balance("run_listbound", "--set mechanics.adaptive_step=false");
+    check_mass_balance("run_rkc", "--set mechanics.stages=3");
 }
 
 /* Quasi-static shear ([flow] quasi_static) on tiny.ini with an open x
