@@ -2425,7 +2425,10 @@ IBM__DEM_INLINE ibm_result ibm__dem_build_body(ibm_dem *dem, ibm_pool *pool, boo
        (ibm__dem_pairs_sse2's BOUND; ibm__dem_bound_now before anything else
        reads it), else now */
     if (dem->p.overdamped || dem->fire_on) {
-        if (ibm__dem_bound_fusable(dem)) dem->bound_due = true;
+        /* od_adaptive: the evaluation after the build computes it anyway (by
+           the separate pass where the kernel does not fuse it), at these
+           positions: once */
+        if (ibm__dem_bound_fusable(dem) || ibm__dem_adaptive(dem)) dem->bound_due = true;
         else { dem->bound_due = false; ibm__dem_od_bound(dem); }
     }
     return IBM_OK;
@@ -3105,15 +3108,16 @@ static void ibm__dem_eval(ibm_dem *dem, ibm_pool *pool, bool virial)
     if (virial) flags |= IBM__DEM_F_VIR;
     /* od_adaptive: the step bound of this state, for the next step */
     if (ibm__dem_adaptive(dem) && ibm__dem_bound_fusable(dem)) dem->bound_due = true;
-    if (dem->bound_due) flags |= IBM__DEM_F_BOUND;
+    if (dem->bound_due && ibm__dem_bound_fusable(dem)) flags |= IBM__DEM_F_BOUND;
     s.bound_bad = 0;
     ibm__dem_pairs_dispatch(dem, &s, flags);
-    if (dem->bound_due) {
+    if (flags & IBM__DEM_F_BOUND) {
         /* the kernel summed K_i in F's fourth slot; a coincident pair: the separate pass */
         if (s.bound_bad) ibm__dem_od_bound(dem); else ibm__dem_od_bound_fused(dem);
         dem->bound_due = false;
     } else if (ibm__dem_adaptive(dem)) {
         ibm__dem_od_bound(dem);   /* no fused sums here (Hertz, tangential damping, simd 0) */
+        dem->bound_due = false;
     }
     /* without the virial, the walls are left to the next step's kick pass,
        which reads the same z, v and F lines anyway (one pass less) */

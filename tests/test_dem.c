@@ -1405,26 +1405,30 @@ static void test_adaptive_step_relaxes(void **state)
            as the pair opens) stepped once, its list kept (the pair opens):
            the step in use is the new state's bound, kn (d < R - d no more),
            not the build's 2.33 kn (a copy that did not recompute it fails) */
-        tpool *t = tpool_new(2);
-        ibm_dem_desc d = overdamped_open_desc(2, true);   /* no EPS carriers here: k_eps acts on none */
-        ibm_dem *dem = NULL;
-        ibm_dem_params q;
-        double want;
-        add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, 0);
-        add_sphere(&t->p, 5.3, 5, 5, 0.5, PI / 6, 0);
-        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-        q = d.params; q.skin = 0;
-        want = d.params.od_safety * brute_od_dt_bound(&t->p, &q, 1e300, true);   /* the start's step: od_safety x its bound */
-        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
-        assert_true(dem->x0[0] != t->p.x[0]);   /* no build at the final state */
-        /* the clock moved by the step taken, not by the next step's bound
-           (which the evaluation after the step has already set) */
-        assert_true(fabs(dem->time - want) <= 1e-12 * want);
-        want = brute_od_dt_bound(&t->p, &q, 1e300, true);   /* no periodic images (L = 1e300) */
-        assert_true(t->p.x[1] - t->p.x[0] > 0.5 && t->p.x[1] - t->p.x[0] < 1);   /* still overlapped, now by less than d */
-        assert_true(fabs(dem->dt_bound - want) <= 1e-12 * want);
-        ibm_dem_destroy(dem);
-        tpool_free(t);
+        int simd;
+        for (simd = 0; simd < 2; simd++) {   /* the kernel that sums the bound, and the scalar one (the separate pass) */
+            tpool *t = tpool_new(2);
+            ibm_dem_desc d = overdamped_open_desc(2, true);   /* no EPS carriers here: k_eps acts on none */
+            ibm_dem *dem = NULL;
+            ibm_dem_params q;
+            double want;
+            add_sphere(&t->p, 5, 5, 5, 0.5, PI / 6, 0);
+            add_sphere(&t->p, 5.3, 5, 5, 0.5, PI / 6, 0);
+            assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+            if (simd == 1) dem->simd = 0;
+            q = d.params; q.skin = 0;
+            want = d.params.od_safety * brute_od_dt_bound(&t->p, &q, 1e300, true);   /* the start's step: od_safety x its bound */
+            assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
+            assert_true(dem->x0[0] != t->p.x[0]);   /* no build at the final state */
+            /* the clock moved by the step taken, not by the next step's bound
+               (which the evaluation after the step has already set) */
+            assert_true(fabs(dem->time - want) <= 1e-12 * want);
+            want = brute_od_dt_bound(&t->p, &q, 1e300, true);   /* no periodic images (L = 1e300) */
+            assert_true(t->p.x[1] - t->p.x[0] > 0.5 && t->p.x[1] - t->p.x[0] < 1);   /* still overlapped, now by less than d */
+            assert_true(fabs(dem->dt_bound - want) <= 1e-12 * want);
+            ibm_dem_destroy(dem);
+            tpool_free(t);
+        }
     }
 }
 
