@@ -2021,10 +2021,11 @@ static int ibm__events_of(const ibm_world *w, int g, ibm_real m, ibm_real e)
     return ibm__events_sized(w, g, m, e, ibm__diameter(w, g, m), e > 0 ? ibm__outer_radius(w, g, m, e) : 0);
 }
 
-/* The same for pool agent i from the sizes its mass and shell were given
+/* The same for pool agent i, from the sizes its masses were given
    (ibm__set_size, ibm__spawn: the same cube roots, so the same events
-   without computing them again; the biology step's pools keep them in
-   step with the masses). */
+   without taking them again). Within ibm_bio_step every agent's sizes are
+   its masses' from pass 2 on: pass 2 sets them, and so do excretion,
+   division and the new agents. */
 static int ibm__events_now(const ibm_world *w, size_t i)
 {
     const ibm_pool *p = &w->pool;
