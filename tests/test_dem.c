@@ -2658,6 +2658,52 @@ static void test_overdamped_bed(void **state)
     tpool_free(t);
 }
 
+/* Runge-Kutta-Chebyshev steps under flow, with a held bed: the bed pair
+   of test_overdamped_bed (A held, B bonded downstream) relaxed by
+   ibm_dem_relax in steps of 4 stages. A stays where it is, to the bit, and
+   B reaches the same equilibrium (6.6, 5, 5) (the steps' fixed points are
+   Euler's: F + drag = 0). C, far from both and touching nothing, moves
+   with the flow: a step's stages give Y_s = Y_0 + h u for a constant
+   velocity (the method is consistent: c_s = 1), so x_C = x_0 + u(z_C) t on
+   the dem clock, wrapped into the periodic box (rounding: 1e-12). */
+static void test_rkc_flow_and_bed(void **state)
+{
+    const double h = 5, r = 0.5, k = 100, shear = 0.6 * k / (6 * PI * r * h), L = 20;
+    tpool *t = tpool_new(4);
+    ibm_dem_desc d = reduced_desc(4, L, L);
+    ibm_dem *dem = NULL;
+    ibm_dem_report rep;
+    size_t a, b, c;
+    double want;
+    (void)state;
+    d.params.k_eps = k;
+    d.params.mu = 1.0;
+    d.params.shear_rate = shear;
+    d.params.overdamped = true;
+    d.params.dt = 1.0;
+    d.params.gamma_n = 0;
+    d.params.anchor_height = h + 0.25;
+    d.params.od_stages = 4;
+    d.params.pressure_tol = 1e-300;
+    d.params.max_steps = 4 * 400;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);                 /* A, held */
+    add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);     /* B */
+    add_sphere(&t->p, 15, 15, 8, r, PI / 6, 0);               /* C, free */
+    assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
+    assert_int_equal(rep.steps, 4 * 400);
+    a = ibm_pool_find(&t->p, 1); b = ibm_pool_find(&t->p, 2); c = ibm_pool_find(&t->p, 3);
+    assert_true(t->p.x[a] == 5 && t->p.y[a] == 5 && t->p.z[a] == 5);
+    assert_true(fabs(t->p.x[b] - 6.6) < 1e-8 && fabs(t->p.y[b] - 5) < 1e-8 && fabs(t->p.z[b] - 5) < 1e-8);
+    want = fmod(15 + shear * 8 * dem->time, L);
+    print_message("4 stages under flow: t = %g, C at x %.12f (want %.12f), B at (%.9f, %.9f, %.9f)\n", dem->time, t->p.x[c], want,
+                  t->p.x[b], t->p.y[b], t->p.z[b]);
+    assert_true(fabs(t->p.x[c] - want) <= 1e-12 * (15 + shear * 8 * dem->time));
+    assert_true(t->p.y[c] == 15 && t->p.z[c] == 8);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
+}
+
 /* NUFEB's integration (od_fixed_step): overdamped steps of exactly dt with
    each displacement cut to max_disp c.
    - A free sphere in shear moves u dt per step while u dt <= c, and exactly
@@ -4155,6 +4201,7 @@ int main(void)
         cmocka_unit_test(test_rkc_converges_first_order),
         cmocka_unit_test(test_rkc_relaxes),
         cmocka_unit_test(test_rkc_step_ends_when_a_contact_forms),
+        cmocka_unit_test(test_rkc_flow_and_bed),
         cmocka_unit_test(test_relax_stops_at_first_step_below),
         cmocka_unit_test(test_step_bound_coincident_pair),
         cmocka_unit_test(test_clusters_constructed),
