@@ -2618,6 +2618,22 @@ static void test_quasi_static_needs_a_bed(void **state)
     }
 }
 
+/* The held-bed pair's desc (test_overdamped_bed and the tests after it):
+   overdamped, Stokes drag mu = 1, no dashpot, the step from the stability
+   bound, shear flow shear, EPS stiffness k, the bed below h + 0.25 held. */
+static ibm_dem_desc held_pair_desc(double shear, double h, double k)
+{
+    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    d.params.k_eps = k;
+    d.params.mu = 1.0;
+    d.params.shear_rate = shear;
+    d.params.overdamped = true;
+    d.params.dt = 1.0;
+    d.params.gamma_n = 0;
+    d.params.anchor_height = h + 0.25;
+    return d;
+}
+
 /* The held bed in the overdamped integrator: the pair of qs_pair under the
    flow, stepped in time. v = u + F / zeta vanishes where the bond balances
    the drag on B at rest, the quasi-static equilibrium: B level with A at
@@ -2629,18 +2645,11 @@ static void test_overdamped_bed(void **state)
 {
     const double h = 5, r = 0.5, k = 100, shear = 0.6 * k / (6 * PI * r * h);
     tpool *t = tpool_new(4);
-    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem_desc d = held_pair_desc(shear, h, k);
     ibm_dem *dem = NULL;
     ibm_dem_params p;
     size_t a, b;
     (void)state;
-    d.params.k_eps = k;
-    d.params.mu = 1.0;
-    d.params.shear_rate = shear;
-    d.params.overdamped = true;
-    d.params.dt = 1.0;
-    d.params.gamma_n = 0;
-    d.params.anchor_height = h + 0.25;
     assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
     add_sphere(&t->p, 5, 5, h, r, PI / 6, 0);
     add_sphere(&t->p, 6.2, 5.3, h + 0.6, r, PI / 6, 1.0);
@@ -2670,19 +2679,12 @@ static void test_rkc_flow_and_bed(void **state)
 {
     const double h = 5, r = 0.5, k = 100, shear = 0.6 * k / (6 * PI * r * h), L = 20;
     tpool *t = tpool_new(4);
-    ibm_dem_desc d = reduced_desc(4, L, L);
+    ibm_dem_desc d = held_pair_desc(shear, h, k);   /* periodic, L = 20 */
     ibm_dem *dem = NULL;
     ibm_dem_report rep;
     size_t a, b, c;
     double want;
     (void)state;
-    d.params.k_eps = k;
-    d.params.mu = 1.0;
-    d.params.shear_rate = shear;
-    d.params.overdamped = true;
-    d.params.dt = 1.0;
-    d.params.gamma_n = 0;
-    d.params.anchor_height = h + 0.25;
     d.params.od_stages = 4;
     d.params.pressure_tol = 1e-300;
     d.params.max_steps = 4 * 400;
@@ -2851,15 +2853,8 @@ static void test_implicit_pair_recursion(void **state)
    0.25), overdamped with implicit steps of dt, residuals to 1e-10. */
 static ibm_dem_desc implicit_held_pair_desc(double shear, double h, double k, double dt)
 {
-    ibm_dem_desc d = reduced_desc(4, 20, 20);
+    ibm_dem_desc d = held_pair_desc(shear, h, k);
     d.bx = IBM_DEM_OPEN;
-    d.params.k_eps = k;
-    d.params.mu = 1.0;
-    d.params.shear_rate = shear;
-    d.params.overdamped = true;
-    d.params.dt = 1.0;
-    d.params.gamma_n = 0;
-    d.params.anchor_height = h + 0.25;
     d.params.implicit_dt = dt;
     d.params.qs_force_tol = 1e-10;
     return d;
