@@ -181,8 +181,8 @@
        before, so pairs end further apart than the dynamics' own relaxation
        would leave them, and more so for larger s (docs/dem.md; Euler at the
        stability bound overshoots too). In Fig. 4(b) that makes other films
-       (taller by 1-1.5 % over ten replicates at 2, 3 and 4 stages, and at 3
-       smoother), so the default is 1. ibm_dem_steps stays Euler.
+       (taller by 0.7-1.4 % in the mean over 8-10 replicates each at 2, 3
+       and 4 stages, and at 3 smoother), so the default is 1. ibm_dem_steps stays Euler.
        relax_fire: without flow (shear_rate == 0) the steps are those of the
        FIRE minimiser (Bitzek et al., PRL 97, 170201, 2006; LAMMPS's
        min_style fire) instead of the integrator's: only the equilibrium
