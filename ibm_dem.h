@@ -3744,14 +3744,20 @@ static void ibm__dem_bound_now(ibm_dem *dem)
     if (dem->bound_due) { ibm__dem_od_bound(dem); dem->bound_due = false; }
 }
 
-/* v = u weight x u(z) + F / zeta: the overdamped velocity of one agent */
+/* f = u weight x u(z) + F / zeta: the overdamped velocity of one agent at P */
+IBM__DEM_INLINE void ibm__dem_od_rate(const ibm_dem *dem, const ibm_real *P, const ibm_real *F, const ibm_real *G, ibm_real f[3])
+{
+    const ibm_real mob = G[1], ux = G[2] * dem->p.shear_rate * (P[2] - dem->p.shear_z0);
+    f[0] = ux + mob * F[0];
+    f[1] = mob * F[1];
+    f[2] = mob * F[2];
+}
+
+/* v = f, cut to vmax with CAP */
 IBM__DEM_INLINE void ibm__dem_od_velocity(const ibm_dem *dem, ibm_real *P, const ibm_real *F, const ibm_real *G,
                                           const int CAP, ibm_real vmax)
 {
-    const ibm_real mob = G[1], ux = G[2] * dem->p.shear_rate * (P[2] - dem->p.shear_z0);
-    P[4] = ux + mob * F[0];
-    P[5] = mob * F[1];
-    P[6] = mob * F[2];
+    ibm__dem_od_rate(dem, P, F, G, P + 4);
     if (CAP) {
         ibm_real v2 = P[4] * P[4] + P[5] * P[5] + P[6] * P[6];
         if (v2 > vmax * vmax) {
@@ -3802,9 +3808,11 @@ IBM__DEM_INLINE bool ibm__dem_advance_od_k(ibm_dem *dem, size_t n, const int CAP
             P[2] += P[6];
         } else {
             if (RKC) {
-                P[4] = a * P[4] + m * (G[2] * dem->p.shear_rate * (P[2] - dem->p.shear_z0) + G[1] * F[0]);
-                P[5] = a * P[5] + m * (G[1] * F[1]);
-                P[6] = a * P[6] + m * (G[1] * F[2]);
+                ibm_real f[3];
+                ibm__dem_od_rate(dem, P, F, G, f);
+                P[4] = a * P[4] + m * f[0];
+                P[5] = a * P[5] + m * f[1];
+                P[6] = a * P[6] + m * f[2];
             } else {
                 ibm__dem_od_velocity(dem, P, F, G, CAP, vmax);
             }
@@ -4509,10 +4517,7 @@ static ibm_result ibm__dem_relax_rkc(ibm_dem *dem, ibm_pool *pool, ibm__dem_call
     dem->rkc_on = true;
     while (call->rep.stop != IBM_DEM_CONVERGED && call->rep.steps < dem->p.max_steps) {
         bool last;
-        if (j == 1) {
-            ibm__dem_bound_now(dem);
-            dem->rkc_dt = dem->dt_step;
-        }
+        if (j == 1) dem->rkc_dt = dem->dt_step;   /* the state's bound: every build here is followed by an evaluation, which set it */
         dem->rkc_a = k.a[j];
         dem->rkc_m = k.m[j];
         dem->rkc_dtime = (k.c[j] - k.c[j - 1]) * 0.5 * k.beta * dem->rkc_dt;
@@ -4524,7 +4529,7 @@ static ibm_result ibm__dem_relax_rkc(ibm_dem *dem, ibm_pool *pool, ibm__dem_call
             if (ibm__dem_relaxed(dem, pool, call, *P)) call->rep.stop = IBM_DEM_CONVERGED;
             j = 1;
         } else {
-            ibm__dem_bound_now(dem);
+            /* the evaluation has set dt_step to this state's bound */
             j = dem->dt_step < dem->rkc_dt ? 1 : j + 1;   /* the bound fell: a new step from this stage */
         }
     }
@@ -4570,26 +4575,19 @@ IBM_API ibm_result ibm_dem_relax(ibm_dem *dem, ibm_pool *pool, ibm_dem_report *r
     IBM_ASSERT(dem && pool);
     bool rd;
     uint32_t ce;
-    if (dem->p.relax_descent && dem->p.shear_rate == 0 && dem->p.overdamped) {
-        /* the dashpots off for the call: they act on velocities, which are
-           fictitious on the descent's path (at rest they vanish: the same equilibrium) */
+    const bool descent = dem->p.relax_descent && dem->p.shear_rate == 0 && dem->p.overdamped;
+    if (descent || (!ibm__dem_use_fire(dem) && dem->p.overdamped && dem->p.od_stages > 1)) {
+        /* the descent, or Runge-Kutta-Chebyshev steps: the dashpots off for
+           the call. They act on the velocity slots, which hold the descent's
+           displacements or the stages' combinations of the forces, not
+           velocities (at rest they vanish: the same equilibria; in the
+           overdamped model they are a correction of m gamma_n / zeta). */
         gn = dem->p.gamma_n; gt = dem->p.gamma_t;
         dem->p.gamma_n = 0; dem->p.gamma_t = 0;
-        dem->descent_on = true;
+        dem->descent_on = descent;
         r = ibm__dem_relax_run(dem, pool, report, NULL);
         dem->p.gamma_n = gn; dem->p.gamma_t = gt;
         dem->descent_on = false;
-        return r;
-    }
-    if (!ibm__dem_use_fire(dem) && dem->p.overdamped && dem->p.od_stages > 1) {
-        /* Runge-Kutta-Chebyshev steps: the dashpots off for the call, as for
-           the descent: they act on the velocity slots, which hold the stages'
-           combinations there (at rest they vanish: the same equilibria; in
-           the overdamped model they are a correction of m gamma_n / zeta) */
-        gn = dem->p.gamma_n; gt = dem->p.gamma_t;
-        dem->p.gamma_n = 0; dem->p.gamma_t = 0;
-        r = ibm__dem_relax_run(dem, pool, report, NULL);
-        dem->p.gamma_n = gn; dem->p.gamma_t = gt;
         return r;
     }
     if (!ibm__dem_use_fire(dem)) return ibm__dem_relax_run(dem, pool, report, NULL);

@@ -1339,24 +1339,29 @@ static ibm_dem_desc overlapped_overdamped(tpool *t, size_t n, double L, bool ada
    1 % of its start; the step in use at the end is the final state's bound
    by the brute force's formula with no skin (sums in another order:
    1e-12). With the descent it changes nothing (the same positions, bit for
-   bit: the descent's steps come from the list's bound). Cases: 0, 1 the
-   relaxation without and with od_adaptive; 2, 3 the descent likewise. */
+   bit: the descent's steps come from the list's bound). Runge-Kutta-
+   Chebyshev steps (od_stages 4 and 8) relax it likewise, with either bound,
+   in fewer force evaluations than Euler with the same bound. Cases: 0, 1
+   the relaxation without and with od_adaptive; 2, 3 the descent likewise;
+   4, 5 with 4 stages, 6, 7 with 8. */
 static void test_adaptive_step_relaxes(void **state)
 {
     enum { N = 150 };
+    static const uint32_t stages[8] = { 1, 1, 1, 1, 4, 4, 8, 8 };
     const double L = 6.0;
-    uint64_t steps[2];
-    double P0 = 0, e0 = 0, e1[2], xd[3 * N];
+    uint64_t steps[8];
+    double P0 = 0, e0 = 0, xd[3 * N];
     int c;
     (void)state;
-    for (c = 0; c < 4; c++) {
-        const bool adaptive = c % 2 == 1, descent = c >= 2;
+    for (c = 0; c < 8; c++) {
+        const bool adaptive = c % 2 == 1, descent = c == 2 || c == 3;
         tpool *t = tpool_new(N);
         ibm_dem_desc d = overlapped_overdamped(t, N, L, adaptive);
         ibm_dem *dem = NULL;
         ibm_dem_report rep;
         size_t i;
         d.params.relax_descent = descent;
+        d.params.od_stages = stages[c];
         d.params.max_steps = descent ? 40 : 200000;
         assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
         if (descent) {
@@ -1389,14 +1394,16 @@ static void test_adaptive_step_relaxes(void **state)
             }
             assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
             assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * P0);
-            e1[c] = contact_energy(&t->p, d.params.kn, L);
-            assert_true(e1[c] < 1e-2 * e0);
+            assert_true(contact_energy(&t->p, d.params.kn, L) < 1e-2 * e0);
+            if (stages[c] > 1) assert_true(steps[c] < steps[c % 2]);
         }
         ibm_dem_destroy(dem);
         tpool_free(t);
     }
-    print_message("relaxed to 1e-3 of the pressure in %llu steps (list bound) and %llu (od_adaptive)\n",
-                  (unsigned long long)steps[0], (unsigned long long)steps[1]);
+    print_message("relaxed to 1e-3 of the pressure in %llu steps (list bound) and %llu (od_adaptive); "
+                  "4 stages %llu and %llu, 8 stages %llu and %llu evaluations\n",
+                  (unsigned long long)steps[0], (unsigned long long)steps[1], (unsigned long long)steps[4],
+                  (unsigned long long)steps[5], (unsigned long long)steps[6], (unsigned long long)steps[7]);
     assert_true(steps[1] < steps[0]);
     {
         /* the bound after every step, which the end state above cannot show
@@ -1579,73 +1586,38 @@ static void test_rkc_converges_first_order(void **state)
     assert_true(fabs(t_ref - T) <= 1e-12 * T && fabs(t_a - T) <= 1e-12 * T && fabs(t_b - T) <= 1e-12 * T);
 }
 
-/* The overlapped packing of test_adaptive_step_relaxes relaxed by RKC
-   steps of 4 and 8 stages, with the list's bound and with od_adaptive:
-   to 1e-3 of its pressure (checked again by a fresh evaluation), the
-   contact energy below 1 % of its start, in fewer force evaluations than
-   explicit Euler with the same bound needs. Stages 8 with od_adaptive
-   also stepped one RKC step per relax call (max_steps 8): the contact
-   energy after each step never rises above the step before's (a linear
-   system's |R(z)| < 1 on the interval; here contacts open and close, so
-   1e-9 relative of slack for what a step's nonlinearity does). */
-static void test_rkc_relaxes(void **state)
+/* The overlapped packing of test_adaptive_step_relaxes stepped one
+   Runge-Kutta-Chebyshev step of 8 stages per relax call (max_steps 8),
+   with od_adaptive: the contact energy after each step never rises above
+   the step before's, over 40 steps, and ends below half its start (a
+   linear system's |R(z)| < 1 on the interval; here contacts open and
+   close, so 1e-12 relative is for the rounding of a sum of a few hundred
+   terms only). */
+static void test_rkc_energy_falls_each_step(void **state)
 {
     enum { N = 150 };
     const double L = 6.0;
-    uint64_t euler[2] = { 0, 0 };
-    double P0 = 0, e0 = 0;
-    int c;
+    tpool *t = tpool_new(N);
+    ibm_dem_desc d = overlapped_overdamped(t, N, L, true);
+    ibm_dem *dem = NULL;
+    double E, e0;
+    int k;
     (void)state;
-    for (c = 0; c < 6; c++) {
-        const bool adaptive = c % 2 == 1;
-        const uint32_t s = c < 2 ? 1 : c < 4 ? 4 : 8;
-        tpool *t = tpool_new(N);
-        ibm_dem_desc d = overlapped_overdamped(t, N, L, adaptive);
-        ibm_dem *dem = NULL;
-        ibm_dem_report rep;
-        double e1;
-        d.params.od_stages = s;
-        d.params.max_steps = 200000;
-        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
-        if (c == 0) { P0 = ibm_dem_pressure(dem); e0 = contact_energy(&t->p, d.params.kn, L); }
-        assert_true(P0 > 0);
-        d.params.pressure_tol = 1e-3 * P0;
-        assert_int_equal(ibm_dem_set_params(dem, &d.params), IBM_OK);
-        assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_OK);
-        assert_int_equal(rep.stop, IBM_DEM_CONVERGED);
-        if (s == 1) euler[c] = rep.steps;
-        else assert_true(rep.steps < euler[c % 2]);
-        assert_int_equal(ibm_dem_forces(dem, &t->p), IBM_OK);
-        assert_true(fabs(ibm_dem_pressure(dem)) < 1e-3 * P0);
-        e1 = contact_energy(&t->p, d.params.kn, L);
-        assert_true(e1 < 1e-2 * e0);
-        print_message("%u stage%s, %s: %llu evaluations to 1e-3 of the pressure\n", (unsigned)s, s > 1 ? "s" : "",
-                      adaptive ? "od_adaptive" : "list bound", (unsigned long long)rep.steps);
-        ibm_dem_destroy(dem);
-        tpool_free(t);
+    d.params.od_stages = 8;
+    d.params.max_steps = 8;
+    d.params.pressure_tol = 1e-300;
+    assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+    E = e0 = contact_energy(&t->p, d.params.kn, L);
+    for (k = 0; k < 40; k++) {
+        double En;
+        assert_int_equal(ibm_dem_relax(dem, &t->p, NULL), IBM_OK);
+        En = contact_energy(&t->p, d.params.kn, L);
+        assert_true(En <= E * (1 + 1e-12));
+        E = En;
     }
-    {
-        tpool *t = tpool_new(N);
-        ibm_dem_desc d = overlapped_overdamped(t, N, L, true);
-        ibm_dem *dem = NULL;
-        double E = e0;
-        int k;
-        d.params.od_stages = 8;
-        d.params.max_steps = 8;
-        d.params.pressure_tol = 1e-300;
-        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
-        for (k = 0; k < 40; k++) {
-            double En;
-            assert_int_equal(ibm_dem_relax(dem, &t->p, NULL), IBM_OK);
-            En = contact_energy(&t->p, d.params.kn, L);
-            assert_true(En <= E * (1 + 1e-9));
-            E = En;
-        }
-        assert_true(E < 0.5 * e0);
-        ibm_dem_destroy(dem);
-        tpool_free(t);
-    }
+    assert_true(E < 0.5 * e0);
+    ibm_dem_destroy(dem);
+    tpool_free(t);
 }
 
 /* A contact that forms within a step ends it. B is squeezed by four
@@ -4194,7 +4166,7 @@ int main(void)
         cmocka_unit_test(test_adaptive_step_relaxes),
         cmocka_unit_test(test_rkc_pair_is_the_chebyshev_polynomial),
         cmocka_unit_test(test_rkc_converges_first_order),
-        cmocka_unit_test(test_rkc_relaxes),
+        cmocka_unit_test(test_rkc_energy_falls_each_step),
         cmocka_unit_test(test_rkc_step_ends_when_a_contact_forms),
         cmocka_unit_test(test_rkc_flow_and_bed),
         cmocka_unit_test(test_relax_stops_at_first_step_below),
