@@ -478,7 +478,9 @@ static int cmd_render(const cli *c)
     rn_origin o;
     char path[768], *doc, *p;
     size_t len;
-    int frames = 0, width;
+    int frames = 0, width, rc = RN_EXIT_OK;
+    rn_render_buf rb;
+    memset(&rb, 0, sizeof rb);
     if (!c->scene) return bad_usage("render needs the output directory of a run%s", "");
     snprintf(path, sizeof path, "%s/scene.resolved.ini", c->scene);
     rn_scene_defaults(&s, &o);
@@ -513,24 +515,26 @@ static int cmd_render(const cli *c)
         {
             char why[160];
             const int rv = rn_read_vtp(path, &l, why, sizeof why);
-            if (rv == -1) { fprintf(stderr, "ibm: error: %s does not parse as an agents .vtp file\n", path); free(doc); return RN_EXIT_INPUT; }
-            if (rv < 0) { fprintf(stderr, "ibm: error: %s: %s\n", path, why); free(doc); return RN_EXIT_INPUT; }
+            if (rv == -1) { fprintf(stderr, "ibm: error: %s does not parse as an agents .vtp file\n", path); rc = RN_EXIT_INPUT; break; }
+            if (rv < 0) { fprintf(stderr, "ibm: error: %s: %s\n", path, why); rc = RN_EXIT_INPUT; break; }
         }
         a.n = l.n; a.x = l.x; a.y = l.y; a.z = l.z; a.r = l.r; a.g = l.g;
         snprintf(label, sizeof label, "t = %.2f d   N = %zu", t / 86400.0, l.n);
         snprintf(side, sizeof side, "%s/png/side_%06llu.png", c->scene, step);
         snprintf(top, sizeof top, "%s/png/top_%06llu.png", c->scene, step);
-        if (rn_render(&a, RN_VIEW_SIDE | (s.substratum ? 0 : RN_VIEW_FREE), s.lx, s.ly, s.lz, width, label, side) < 0 ||
-            rn_render(&a, RN_VIEW_TOP | (s.substratum ? 0 : RN_VIEW_FREE), s.lx, s.ly, s.lz, width, label, top) < 0) {
+        if (rn_render(&rb, &a, RN_VIEW_SIDE | (s.substratum ? 0 : RN_VIEW_FREE), s.lx, s.ly, s.lz, width, label, side) < 0 ||
+            rn_render(&rb, &a, RN_VIEW_TOP | (s.substratum ? 0 : RN_VIEW_FREE), s.lx, s.ly, s.lz, width, label, top) < 0) {
             fprintf(stderr, "ibm: error: cannot write %s\n", side);
             rn_loaded_free(&l);
-            free(doc);
-            return RN_EXIT_FAILED;
+            rc = RN_EXIT_FAILED;
+            break;
         }
         rn_loaded_free(&l);
         frames++;
     }
     free(doc);
+    rn_render_buf_free(&rb);
+    if (rc != RN_EXIT_OK) return rc;
     if (!c->quiet) printf("ibm: %d frames rendered into %s/png/ (side_*.png, top_*.png)\n", frames, c->scene);
     return RN_EXIT_OK;
 }

@@ -24,6 +24,7 @@
 #include "examples/runner/ini.h"     /* rn_keys: the key table */
 #include "examples/runner/fmt.h"     /* rn_g9, rn_u64: the output files' numbers */
 #include "tests/crc32_ref.h"         /* crc32_ref: the PNG chunks' CRCs checked bit by bit */
+#include "examples/runner/render.h"  /* rn_render: the tiles' culling against drawing every sphere */
 
 static char g_ibm[1024];             /* the runner */
 static char g_tmp[256];              /* a scratch directory for this test run */
@@ -1943,6 +1944,58 @@ static void test_number_format_matches_printf(void **state)
     }
 }
 
+/* The renderer skips a sphere whose nearest point is behind every pixel of
+   its box by the tiles' largest depths (rn_may_show), and keeps its buffers
+   from one picture to the next. The independent expectation: the same
+   spheres drawn every one (no_cull) into fresh buffers give the same PNG
+   bytes. The film is thick (four thousand spheres, most of them hidden in
+   either view), its spheres cross the periodic x edge and the top of the
+   picture, and the kept buffers first hold a larger picture, so stale
+   pixels, tiles or depths would show. */
+static void test_render_culling_is_exact(void **state)
+{
+    enum { N = 4000 };
+    static double x[N], y[N], z[N], r[N];
+    static int32_t g[N];
+    const double lx = 40e-6, ly = 20e-6, lz = 40e-6;
+    rn_render_buf kept, fresh;
+    rn_agents a;
+    uint64_t s = 12345;
+    char pa[512], pb[512];
+    size_t i;
+    int view, round;
+    (void)state;
+    for (i = 0; i < N; i++) {
+        double u[4];
+        int k;
+        for (k = 0; k < 4; k++) { s = s * 6364136223846793005ull + 1442695040888963407ull; u[k] = (double)(s >> 11) / 9007199254740992.0; }
+        x[i] = u[0] * lx; y[i] = u[1] * ly; z[i] = 0.3e-6 + u[2] * u[2] * 14e-6;   /* denser near the substratum */
+        r[i] = 0.3e-6 + 0.5e-6 * u[3];
+        g[i] = (int32_t)(i % 5);
+    }
+    a.n = N; a.x = x; a.y = y; a.z = z; a.r = r; a.g = g;
+    memset(&kept, 0, sizeof kept);
+    snprintf(pa, sizeof pa, "%s/cull_kept.png", g_tmp);
+    snprintf(pb, sizeof pb, "%s/cull_all.png", g_tmp);
+    for (round = 0; round < 2; round++)
+        for (view = 0; view < 4; view++) {
+            const int flags = (view & 1 ? RN_VIEW_TOP : RN_VIEW_SIDE) | (view & 2 ? RN_VIEW_FREE : 0);
+            const int width = round == 0 ? 300 : 160;   /* the second round into buffers a larger picture filled */
+            size_t na, nb;
+            char *da, *db;
+            memset(&fresh, 0, sizeof fresh);
+            fresh.no_cull = 1;
+            assert_int_equal(rn_render(&kept, &a, flags, lx, ly, lz, width, "t = 1.00 d", pa), 0);
+            assert_int_equal(rn_render(&fresh, &a, flags, lx, ly, lz, width, "t = 1.00 d", pb), 0);
+            rn_render_buf_free(&fresh);
+            da = slurp(pa, &na); db = slurp(pb, &nb);
+            assert_non_null(da); assert_non_null(db);
+            assert_true(na == nb && memcmp(da, db, na) == 0);
+            free(da); free(db);
+        }
+    rn_render_buf_free(&kept);
+}
+
 int main(int argc, char **argv)
 {
     const struct CMUnitTest tests[] = {
@@ -1991,6 +2044,7 @@ int main(int argc, char **argv)
         cmocka_unit_test(test_run_with_solver),
         cmocka_unit_test(test_failed_run_exit_1),
         cmocka_unit_test(test_errors_doc),
+        cmocka_unit_test(test_render_culling_is_exact),
     };
     const char *slash = strrchr(argv[0], '/');
     (void)argc;

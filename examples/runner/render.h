@@ -162,31 +162,127 @@ static int rn_draw_order(const rn_agents *a, int view, size_t *ord)
     return 0;
 }
 
-/* Renders one view to path. label: the first line of text (time etc.).
+/* The depth buffer's tiles of RN_TILE x RN_TILE pixels, each with the
+   largest depth of its pixels (FLT_MAX while one shows the background): a
+   sphere whose nearest point d - r is at or behind the largest depth of
+   every tile under its box is at or behind every pixel there, so each of
+   its pixels would be rejected by the first comparison of the pixel loop,
+   and it is skipped whole. The same pixels, and most of the spheres of a
+   thick film are hidden (Fig. 4(b) at 12.7 days: 129k agents, of which a
+   few thousand show). A drawn sphere only lowers depths, so a tile's
+   maximum is recomputed only when it is next asked for (dirty). */
+#define RN_TILE 8
+typedef struct rn_tiles {
+    int tw, th;             /* tiles across and down */
+    float *max;             /* largest depth per tile */
+    unsigned char *dirty;   /* a sphere drew into the tile since its max was taken */
+} rn_tiles;
+
+static float rn_tile_max(rn_tiles *t, const float *depth, int W, int H, int tx, int ty)
+{
+    const size_t k = (size_t)ty * (size_t)t->tw + (size_t)tx;
+    if (t->dirty[k]) {
+        const int x1 = (tx + 1) * RN_TILE < W ? (tx + 1) * RN_TILE : W, y1 = (ty + 1) * RN_TILE < H ? (ty + 1) * RN_TILE : H;
+        float m = -FLT_MAX;
+        int x, y;
+        for (y = ty * RN_TILE; y < y1; y++)
+            for (x = tx * RN_TILE; x < x1; x++)
+                if (depth[(size_t)y * (size_t)W + (size_t)x] > m) m = depth[(size_t)y * (size_t)W + (size_t)x];
+        t->max[k] = m;
+        t->dirty[k] = 0;
+    }
+    return t->max[k];
+}
+
+/* Whether a sphere whose nearest point is at `near` may show in the
+   pixels [x0, x1] x [y0, y1] (false: at or behind every one of them). */
+static int rn_may_show(rn_tiles *t, const float *depth, int W, int H, int x0, int x1, int y0, int y1, double near)
+{
+    int tx, ty;
+    for (ty = y0 / RN_TILE; ty <= y1 / RN_TILE; ty++)
+        for (tx = x0 / RN_TILE; tx <= x1 / RN_TILE; tx++)
+            if (!(near >= rn_tile_max(t, depth, W, H, tx, ty))) return 1;
+    return 0;
+}
+
+static void rn_tiles_touch(rn_tiles *t, int x0, int x1, int y0, int y1)
+{
+    int tx, ty;
+    for (ty = y0 / RN_TILE; ty <= y1 / RN_TILE; ty++)
+        for (tx = x0 / RN_TILE; tx <= x1 / RN_TILE; tx++) t->dirty[(size_t)ty * (size_t)t->tw + (size_t)tx] = 1;
+}
+
+/* The renderer's buffers, kept from one picture to the next: a frame of
+   Fig. 4(b) needs about 50 MB of them per view, and fresh pages each time
+   cost more than drawing the spheres (page faults and the kernel's zeroing:
+   about half of a render). A zeroed rn_render_buf is empty; rn_render_buf_free
+   releases it. */
+typedef struct rn_render_buf {
+    float *depth, *col, *shade, *tmax;
+    unsigned char *dirty, *rgb;
+    size_t *ord;
+    size_t cap_depth, cap_col, cap_shade, cap_tmax, cap_dirty, cap_rgb, cap_ord;   /* in elements */
+    int no_cull;            /* draw every sphere, hidden or not (the tests' reference for rn_may_show) */
+} rn_render_buf;
+
+static void rn_render_buf_free(rn_render_buf *b)
+{
+    free(b->depth); free(b->col); free(b->shade); free(b->tmax); free(b->dirty); free(b->rgb); free(b->ord);
+    memset(b, 0, sizeof *b);
+}
+
+/* *p to at least `need` elements of `size` bytes (its contents not kept); 0 or -1 */
+static int rn_buf_reserve(void **p, size_t *cap, size_t need, size_t size)
+{
+    void *q;
+    if (need <= *cap && *p) return 0;
+    q = malloc(need * size);
+    if (!q) return -1;
+    free(*p);
+    *p = q;
+    *cap = need;
+    return 0;
+}
+
+/* Renders one view to path, in buf's buffers. label: the first line of text (time etc.).
    The spheres are drawn nearest first (rn_draw_order), so that most hidden
    pixels are rejected by one comparison (the sphere's nearest point,
-   d - r, already behind the pixel's depth) before the square root. A pixel
+   d - r, already behind the pixel's depth) before the square root, and
+   most hidden spheres by the tiles' depths (rn_may_show). A pixel
    shows the nearest sphere; where two surfaces meet there within the
    z-buffer's single precision, the one drawn first, so the order is part
    of the picture (fixed by the state, as the positions are). */
-static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, double lz, int width, const char *label, const char *path)
+static int rn_render(rn_render_buf *buf, const rn_agents *a, int view_flags, double lx, double ly, double lz, int width, const char *label, const char *path)
 {
     const int ss = 2, free_view = (view_flags & RN_VIEW_FREE) != 0, view = view_flags & ~RN_VIEW_FREE;
     const int strip = view == RN_VIEW_SIDE && !free_view ? 6 : 0;     /* substratum band (output pixels) */
     double hw = view == RN_VIEW_SIDE ? (free_view ? lz : rn_side_height(a, lz)) : ly;
     double scale = (double)(width * ss) / lx, dmax = view == RN_VIEW_SIDE ? ly : lz;
     int W = width * ss, Hs = (int)ceil(hw * scale), H = Hs + strip * ss, x, y, k, gpresent[8] = { 0 };
-    float *depth = (float *)malloc(sizeof(float) * (size_t)W * (size_t)H);
-    float *col = (float *)malloc(sizeof(float) * 3 * (size_t)W * (size_t)H);
-    float *shade = (float *)malloc(sizeof(float) * (size_t)W * (size_t)H);
-    size_t *ord = (size_t *)malloc(sizeof(size_t) * (a->n ? a->n : 1));
+    const size_t npx = (size_t)W * (size_t)H;
+    float *depth, *col, *shade;
+    size_t *ord;
+    rn_tiles tl;
     rn_canvas cv;
     size_t i, o;
     int rc, fs, hb, img;
     const float L[3] = { -0.42f, 0.62f, 0.66f };
     float Hv[3], hn;
     double ztop = 1e-30, zlow = free_view ? DBL_MAX : 0;
-    if (!depth || !col || !shade || !ord || rn_draw_order(a, view, ord) < 0) { free(depth); free(col); free(shade); free(ord); return -1; }
+    tl.tw = (W + RN_TILE - 1) / RN_TILE; tl.th = (Hs + RN_TILE - 1) / RN_TILE;
+    {
+        const size_t nt = (size_t)tl.tw * (size_t)tl.th + 1;
+        if (rn_buf_reserve((void **)&buf->depth, &buf->cap_depth, npx, sizeof(float)) < 0 ||
+            rn_buf_reserve((void **)&buf->shade, &buf->cap_shade, npx, sizeof(float)) < 0 ||
+            rn_buf_reserve((void **)&buf->col, &buf->cap_col, 3 * npx, sizeof(float)) < 0 ||
+            rn_buf_reserve((void **)&buf->tmax, &buf->cap_tmax, nt, sizeof(float)) < 0 ||
+            rn_buf_reserve((void **)&buf->dirty, &buf->cap_dirty, nt, 1) < 0 ||
+            rn_buf_reserve((void **)&buf->ord, &buf->cap_ord, a->n ? a->n : 1, sizeof(size_t)) < 0) return -1;
+    }
+    depth = buf->depth; col = buf->col; shade = buf->shade; ord = buf->ord;
+    tl.max = buf->tmax; tl.dirty = buf->dirty;
+    if (rn_draw_order(a, view, ord) < 0) return -1;
+    for (k = 0; k < tl.tw * tl.th; k++) { tl.max[k] = FLT_MAX; tl.dirty[k] = 0; }   /* all background */
     hn = sqrtf(L[0] * L[0] + L[1] * L[1] + (L[2] + 1) * (L[2] + 1));
     Hv[0] = L[0] / hn; Hv[1] = L[1] / hn; Hv[2] = (L[2] + 1) / hn;
 
@@ -231,6 +327,9 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
         if (y0 < 0) y0 = 0;
         if (x1 > W - 1) x1 = W - 1;
         if (y1 > Hs - 1) y1 = Hs - 1;
+        if (x0 > x1 || y0 > y1) continue;   /* off the picture: no pixel */
+        if (!buf->no_cull && !rn_may_show(&tl, depth, W, Hs, x0, x1, y0, y1, d - a->r[i])) continue;
+        rn_tiles_touch(&tl, x0, x1, y0, y1);
         for (y = y0; y <= y1; y++) {
             for (x = x0; x <= x1; x++) {
                 double dx = (x + 0.5 - u) * iR, dy = (y + 0.5 - v) * iR, q = dx * dx + dy * dy, nz, pd;
@@ -288,9 +387,8 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
     hb = 13 * fs;
     cv.w = width;
     cv.h = hb + H / ss;
-    cv.rgb = (unsigned char *)malloc((size_t)cv.w * (size_t)cv.h * 3);
-    free(ord);
-    if (!cv.rgb) { free(depth); free(col); free(shade); return -1; }
+    if (rn_buf_reserve((void **)&buf->rgb, &buf->cap_rgb, (size_t)cv.w * (size_t)cv.h * 3, 1) < 0) return -1;
+    cv.rgb = buf->rgb;
     memset(cv.rgb, 255, (size_t)cv.w * (size_t)hb * 3);
     for (y = 0; y < H / ss; y++)
         for (x = 0; x < cv.w; x++)
@@ -305,7 +403,6 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
                 sum /= (float)(ss * ss);
                 cv.rgb[((size_t)(y + hb) * (size_t)cv.w + (size_t)x) * 3 + (size_t)k] = (unsigned char)(sum * 255.0f + 0.5f);
             }
-    free(depth); free(col); free(shade);
     {
         const float ink[3] = { 0.12f, 0.13f, 0.16f }, rule[3] = { 0.75f, 0.77f, 0.80f };
         static const char *const names[5] = { "HET", "AOB", "NOB", "EPS", "inert" };
@@ -331,7 +428,6 @@ static int rn_render(const rn_agents *a, int view_flags, double lx, double ly, d
         rn_rect(&cv, 0, hb - 1, cv.w, hb, rule, 1);
     }
     rc = rn_png_write(path, cv.rgb, cv.w, cv.h);
-    free(cv.rgb);
     return rc;
 }
 

@@ -91,6 +91,7 @@ typedef struct rn_run {
     int flow_on;
     double flow_t0;
     double *field_buf;            /* voxels x groups, for the .vti */
+    rn_render_buf render;         /* the PNG renderer's buffers, kept between frames */
     /* filled by the chemistry and mechanics phases, for stats.csv */
     int sweeps[IBM_MAX_SOLUTES];
     double residual[IBM_MAX_SOLUTES];
@@ -699,9 +700,9 @@ static int rn_snapshot(rn_run *r, uint64_t step, double time)
         a.n = w->pool.count; a.x = w->pool.x; a.y = w->pool.y; a.z = w->pool.z; a.r = w->pool.radius; a.g = w->pool.group;
         rn_render_label(label, sizeof label, time, w->pool.count);
         snprintf(path, sizeof path, "%s/png/side_%06llu.png", r->dir, (unsigned long long)step);
-        if (rn_render(&a, RN_VIEW_SIDE | (s->substratum ? 0 : RN_VIEW_FREE), s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
+        if (rn_render(&r->render, &a, RN_VIEW_SIDE | (s->substratum ? 0 : RN_VIEW_FREE), s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
         snprintf(path, sizeof path, "%s/png/top_%06llu.png", r->dir, (unsigned long long)step);
-        if (rn_render(&a, RN_VIEW_TOP | (s->substratum ? 0 : RN_VIEW_FREE), s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
+        if (rn_render(&r->render, &a, RN_VIEW_TOP | (s->substratum ? 0 : RN_VIEW_FREE), s->lx, s->ly, s->lz, (int)s->png_width, label, path) < 0) goto fail;
     }
     r->last_snapshot = step;
     return 0;
@@ -989,6 +990,7 @@ static void rn_free(rn_run *R)
     rn_flocs_free(&R->flocs);
     free(R->pvd);
     free(R->field_buf);
+    rn_render_buf_free(&R->render);
     if (R->dem) ibm_dem_destroy(R->dem);
     if (R->grid) ibm_grid_destroy(R->grid);
     if (R->w) ibm_world_destroy(R->w);
