@@ -3256,9 +3256,13 @@ IBM__DEM_INLINE ibm_real ibm__dem_nearest(ibm_real dx, ibm_real L)
    the cells of the last build around it (their slots, cell by cell, are
    still cell_start's). Movers among themselves: every pair. A build
    follows (false) when more than IBM__DEM_KEEP_MAX agents are movers. */
-#define IBM__DEM_KEEP_MAX 256
-/* Whether the pair of slots m (a mover) and j is as the kept list needs it. */
-IBM__DEM_INLINE bool ibm__dem_pair_holds(const ibm_dem *dem, size_t m, size_t j, ibm_real slack)
+#define IBM__DEM_KEEP_MAX 1024
+/* Whether the pair of slots m (a mover) and j is as the kept list needs it.
+   listed_only (od_adaptive, whose step bound comes from each step's own
+   links, walls included, not from the build's): only that a pair within
+   range now was within range + skin at the build (so it is listed), however
+   much it has closed since. */
+IBM__DEM_INLINE bool ibm__dem_pair_holds(const ibm_dem *dem, size_t m, size_t j, ibm_real slack, bool listed_only)
 {
     const ibm_real *Pm = dem->P + 8 * m, *Pj = dem->P + 8 * j;
     const ibm_real reach = dem->list_reach;
@@ -3277,6 +3281,7 @@ IBM__DEM_INLINE bool ibm__dem_pair_holds(const ibm_dem *dem, size_t m, size_t j,
     by = py ? ibm__dem_nearest(dem->y0[m] - dem->y0[j], dem->ly) : dem->y0[m] - dem->y0[j];
     bz = dem->z0[m] - dem->z0[j];
     db2 = bx * bx + by * by + bz * bz;
+    if (listed_only) return db2 < (rng + slack) * (rng + slack);   /* the build's test, d < range + skin (slack: its rounding) */
     if (!(db2 > slack * slack)) return true;   /* within the skin at the build: it cannot have closed by more */
     c = sqrt(db2) - slack;
     return !(c * c > dn2);
@@ -3306,7 +3311,7 @@ static bool ibm__dem_list_holds(const ibm_dem *dem)
     /* a closure within 1e-9 skin of the limit counts as beyond it: the
        build's "d < range + skin" and this test round differently */
     const ibm_real slack = skin * (1 - 1e-9), w = dem->list_reach + 0.75 * skin;   /* + skin / 4: the binning rounds (x - o) / w otherwise */
-    const bool px = dem->bx == IBM_DEM_PERIODIC, py = dem->by == IBM_DEM_PERIODIC;
+    const bool px = dem->bx == IBM_DEM_PERIODIC, py = dem->by == IBM_DEM_PERIODIC, listed_only = ibm__dem_adaptive(dem);
     ibm_real wx, wy;
     uint32_t mv[IBM__DEM_KEEP_MAX];
     size_t j, k, nm = 0;
@@ -3315,16 +3320,20 @@ static bool ibm__dem_list_holds(const ibm_dem *dem)
         const ibm_real d2 = dx * dx + dy * dy + dz * dz;
         if (d2 <= half2) continue;
         if (!(d2 == d2) || nm == IBM__DEM_KEEP_MAX) return false;   /* NaN: the build reports it */
-        if (dem->substratum && z0[k] - P[8 * k + 2] > slack) return false;
-        if (dem->top_wall > 0 && P[8 * k + 2] - z0[k] > slack) return false;
-        /* out of the periodic box: the build wraps it (the pool's positions stay in [0, L), and
-           ibm__dem_nearest's images hold) */
-        if ((px && !(P[8 * k] >= 0 && P[8 * k] < dem->lx)) || (py && !(P[8 * k + 1] >= 0 && P[8 * k + 1] < dem->ly))) return false;
+        if (!listed_only && dem->substratum && z0[k] - P[8 * k + 2] > slack) return false;
+        if (!listed_only && dem->top_wall > 0 && P[8 * k + 2] - z0[k] > slack) return false;
+        /* out of the periodic box: the list's image codes still hold (the
+           positions move continuously since the build, and ibm__dem_end
+           wraps the pool's), and so do ibm__dem_nearest's images while every
+           mover is within L / 4 of the box (every other agent is within
+           skin / 2 of its place in [0, L) at the build): farther, a build */
+        if ((px && !(P[8 * k] >= -0.25 * dem->lx && P[8 * k] < 1.25 * dem->lx)) ||
+            (py && !(P[8 * k + 1] >= -0.25 * dem->ly && P[8 * k + 1] < 1.25 * dem->ly))) return false;
         mv[nm++] = (uint32_t)k;
     }
     for (k = 0; k < nm; k++)
         for (j = k + 1; j < nm; j++)
-            if (!ibm__dem_pair_holds(dem, mv[k], mv[j], slack)) return false;
+            if (!ibm__dem_pair_holds(dem, mv[k], mv[j], slack, listed_only)) return false;
     ibm__dem_cell_widths(dem, &wx, &wy);
     for (k = 0; k < nm; k++) {
         const ibm_real *Pm = P + 8 * (size_t)mv[k];
@@ -3339,7 +3348,7 @@ static bool ibm__dem_list_holds(const ibm_dem *dem)
                                                                        (cy % dem->ncy + dem->ncy) % dem->ncy);
                 const uint32_t s0 = dem->cell_start[col + (uint32_t)zl], s1 = dem->cell_start[col + (uint32_t)zh + 1];
                 for (j = s0; j < s1; j++)
-                    if (!ibm__dem_pair_holds(dem, mv[k], j, slack)) return false;
+                    if (!ibm__dem_pair_holds(dem, mv[k], j, slack, listed_only)) return false;
             }
     }
     return true;
@@ -4258,6 +4267,30 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
     return IBM_OK;
 }
 
+/* The pool's positions into the periodic box [0, L) at the end of a call:
+   a kept list lets an agent cross the box's edge without a build (whose
+   wrap they had before, ibm__dem_list_holds). A wrapped position no longer
+   matches the list's image codes and build positions, so the list is
+   dropped then (between calls the pool is the state, and every call builds
+   its own list anyway). The positions already in the box are untouched. */
+static void ibm__dem_wrap_pool(ibm_dem *dem, ibm_pool *pool)
+{
+    size_t i, n = pool->count;
+    bool wrapped = false;
+    IBM_ASSERT(!dem->packed);
+    for (i = 0; i < n; i++) {
+        if (dem->bx == IBM_DEM_PERIODIC && !(pool->x[i] >= 0 && pool->x[i] < dem->lx) && pool->x[i] == pool->x[i]) {
+            pool->x[i] = ibm__dem_wrap(pool->x[i], dem->lx);
+            wrapped = true;
+        }
+        if (dem->by == IBM_DEM_PERIODIC && !(pool->y[i] >= 0 && pool->y[i] < dem->ly) && pool->y[i] == pool->y[i]) {
+            pool->y[i] = ibm__dem_wrap(pool->y[i], dem->ly);
+            wrapped = true;
+        }
+    }
+    if (wrapped) dem->list_valid = false;
+}
+
 static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_dem_report *report)
 {
     if (!call->dropped) {        /* dropped: the pool is as ibm__dem_drop left it, nothing more is written */
@@ -4292,6 +4325,7 @@ static void ibm__dem_end(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *call, ibm_
             ibm__dem_save_detached(dem, pool);
         }
     }
+    ibm__dem_wrap_pool(dem, pool);
     call->rep.list_builds = dem->list_builds_total - call->builds0;
     call->rep.detachments = dem->detachments_total - call->det0;
     if (report) *report = call->rep;

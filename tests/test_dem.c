@@ -1332,6 +1332,102 @@ static ibm_dem_desc overlapped_overdamped(tpool *t, size_t n, double L, bool ada
     return d;
 }
 
+/* od_adaptive keeps the list while every pair within range was listed at
+   the build, however much it has closed since (its step bound comes from
+   each step's own links, walls included, so it needs no skin), and while
+   agents cross the periodic box's edges (the image codes still hold; the
+   call's end wraps the pool). test_relax_overlapped_packing's random
+   packing of 150 unit spheres, EPS carriers (pairs reach 2 R), periodic in
+   x and y, overdamped with od_adaptive: its deep overlaps push agents by up
+   to a few skins a step. Runs of 1 to 24 steps from the same start end at
+   every stage; each run's last forces (from whatever list the call held)
+   must be those of a fresh list on the final positions (ibm_dem_forces), to
+   the rounding of the sums' order: a force sums at most 40 terms (listed
+   pairs of one agent) of at most kn = 2000 each (an overlap below R), so
+   another order differs by less than 40 x 2^-52 x 40 x 2000 = 7e-10, under
+   the tolerance 1e-9. A pair the list missed shows far above it: an EPS
+   bond that has just come within 2 R pulls with k_eps (m_eps_i + m_eps_j)
+   R = 10. Every run leaves the pool's positions in the box [0, L). The
+   runs whose one build was the call's first (the list kept to the end)
+   must include one where a pair within range closed by more than the skin
+   since the build (what the skin rule would rebuild for), and one where an
+   agent crossed the box's edge; others must have built again (a pair that
+   was not listed came within range). A copy that ignores the listing (any
+   closure kept) or the image codes fails the forces; the skin rule's
+   closure test, or a build at every edge crossing, fails the counts. */
+static void test_adaptive_kept_list_gives_fresh_forces(void **state)
+{
+    enum { N = 600 };
+    const double L = 12.0, tol = 1e-9;
+    int run, kept_closed = 0, kept_crossed = 0, rebuilt = 0;
+    (void)state;
+    for (run = 1; run <= 24; run++) {
+        tpool *t = tpool_new(N);
+        ibm_dem_desc d = overlapped_overdamped(t, N, L, true);
+        ibm_dem *dem = NULL, *fresh = NULL;
+        ibm_dem_report rep;
+        static double fx[N], fy[N], fz[N];
+        double closed = 0;
+        bool crossed = false;
+        size_t i, j, n;
+        uint64_t id0;
+        d.bx = d.by = IBM_DEM_PERIODIC;
+        d.params.k_eps = 100;
+        id0 = t->p.id[0];   /* the ids run on from it in the order of the adds: fx[id - id0] */
+        for (i = 0; i < N; i++) { assert_true(t->p.id[i] == id0 + i); t->p.eps_mass[i] = 0.05; }
+        assert_int_equal(ibm_dem_create(&d, &dem), IBM_OK);
+        assert_int_equal(ibm_dem_steps(dem, &t->p, (uint64_t)run, &rep), IBM_OK);
+        n = t->p.count;
+        assert_int_equal(n, N);
+        for (i = 0; i < n; i++) {
+            const uint64_t id = t->p.id[i] - id0;
+            assert_true(t->p.x[i] >= 0 && t->p.x[i] < L && t->p.y[i] >= 0 && t->p.y[i] < L);
+            fx[id] = t->p.fx[i]; fy[id] = t->p.fy[i]; fz[id] = t->p.fz[i];
+        }
+        /* the largest closure of a pair within range now since the last
+           build (dem->x0: its positions, in pool order after the call), by
+           brute force over images, and whether an agent beyond skin / 2
+           crossed the box's edge since (its wrapped position half a box
+           from the build's) */
+        for (i = 0; i < n; i++) for (j = i + 1; j < n; j++) {
+            double dx = t->p.x[i] - t->p.x[j], dy = t->p.y[i] - t->p.y[j], dz = t->p.z[i] - t->p.z[j];
+            double bx = dem->x0[i] - dem->x0[j], by = dem->y0[i] - dem->y0[j], bz = dem->z0[i] - dem->z0[j], dn, db;
+            dx -= L * floor(dx / L + 0.5); dy -= L * floor(dy / L + 0.5);
+            bx -= L * floor(bx / L + 0.5); by -= L * floor(by / L + 0.5);
+            dn = sqrt(dx * dx + dy * dy + dz * dz); db = sqrt(bx * bx + by * by + bz * bz);
+            if (dn < 2 * 1.0 && db - dn > closed) closed = db - dn;   /* range 2 R, R = 1 */
+        }
+        for (i = 0; i < n; i++) {
+            /* beyond skin / 2 (where the skin rule checks a mover) and across the edge */
+            double mx = t->p.x[i] - dem->x0[i], my = t->p.y[i] - dem->y0[i], mz = t->p.z[i] - dem->z0[i];
+            const bool across = fabs(mx) > 0.5 * L || fabs(my) > 0.5 * L;
+            mx -= L * floor(mx / L + 0.5); my -= L * floor(my / L + 0.5);
+            if (across && mx * mx + my * my + mz * mz > 0.25 * d.params.skin * d.params.skin) crossed = true;
+        }
+        if (closed > d.params.skin) kept_closed++;
+        if (crossed) kept_crossed++;
+        if (rep.list_builds > 1) rebuilt++;
+        assert_int_equal(ibm_dem_create(&d, &fresh), IBM_OK);
+        assert_int_equal(ibm_dem_forces(fresh, &t->p), IBM_OK);
+        {
+            double worst = 0;
+            for (i = 0; i < n; i++) {
+                const uint64_t id = t->p.id[i] - id0;
+                worst = fmax(worst, fmax(fabs(t->p.fx[i] - fx[id]), fmax(fabs(t->p.fy[i] - fy[id]), fabs(t->p.fz[i] - fz[id]))));
+            }
+            assert_true(worst <= tol);
+        }
+        ibm_dem_destroy(fresh);
+        ibm_dem_destroy(dem);
+        tpool_free(t);
+    }
+    print_message("od_adaptive: of 24 runs, %d ended on a list kept past a closure beyond the skin, %d past an edge crossing; %d built again\n",
+                  kept_closed, kept_crossed, rebuilt);
+    assert_true(kept_closed > 0);
+    assert_true(kept_crossed > 0);
+    assert_true(rebuilt > 0);
+}
+
 /* od_adaptive relaxes the same overlapped packing as the list's bound
    does: to 1e-3 of the initial pressure (checked again by a fresh
    evaluation), in fewer steps (its step is never shorter: see
@@ -3144,6 +3240,11 @@ static void test_components_packed(void **state)
         }
         assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_OK);
         memcpy(packed, dem->uf, (n + 1) * sizeof(uint32_t));
+        /* the EPS bonds move the agents a little: one on the periodic face
+           that crossed it was wrapped at the call's end, which drops the
+           list (its image codes were for the unwrapped position), so a
+           fresh one here for the pool's arrays */
+        assert_int_equal(ibm__dem_fresh_list(dem, &t->p), IBM_OK);
         ibm__dem_components(dem, &t->p);   /* the pool's arrays and the list in pool indices */
         for (i = 0; i <= n; i++) {
             const uint32_t want = ibm__dem_find(dem->uf, (uint32_t)i);
@@ -4134,6 +4235,7 @@ int main(void)
         cmocka_unit_test(test_collision_pair_and_wall),
         cmocka_unit_test(test_momentum_and_energy),
         cmocka_unit_test(test_kept_list_gives_fresh_forces),
+        cmocka_unit_test(test_adaptive_kept_list_gives_fresh_forces),
         cmocka_unit_test(test_eps_force_and_break),
         cmocka_unit_test(test_eps_bond_breaks),
         cmocka_unit_test(test_shear_drag),
