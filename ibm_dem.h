@@ -4259,8 +4259,11 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
         return r;
     }
     if (ibm__dem_detecting(dem)) {
-        ibm__dem_components_packed(dem);   /* the fresh list, in slots */
-        ibm__dem_unpack(dem, pool);
+        /* the fresh list, in slots; uf comes out in pool indices, and the
+           baseline reads the pool's ids only, so the state stays packed for
+           the first step (an unpack here and the step's pack had taken
+           the list to pool indices and back, for nothing) */
+        ibm__dem_components_packed(dem);
         r = ibm__dem_restore_detached(dem, pool, true);
         if (r != IBM_OK) return r;
     }
