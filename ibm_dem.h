@@ -308,10 +308,11 @@
        reach (ibm_dem.trim; the same list from fewer candidates), and a
        Verlet list rebuilt only when some agent has moved more than skin / 2
        since the last build. With keep_list (the default) the list is kept
-       past that while every pair of the agents beyond skin / 2 (at most 256
+       past that while every pair of the agents beyond skin / 2 (at most 1024
        of them) that is within range has closed by at most the skin since
-       the build, and none of them has neared a wall by more than the skin
-       or left the periodic box: the guarantee of the skin / 2 rule, so the
+       the build (with od_adaptive: was listed at the build), and none of
+       them has neared a wall by more than the skin (not with od_adaptive)
+       or gone L / 4 out of the periodic box: the guarantee of the skin / 2 rule, so the
        forces, links and step bound of a fresh list, with fewer builds (a
        few agents pushed out of their overlaps no longer rebuild everyone's
        list); the list's order, and so the bits, differ. keep_list = false
@@ -3226,8 +3227,9 @@ static bool ibm__dem_moved(const ibm_dem *dem, const ibm_pool *pool)
 }
 
 /* The nearest periodic image of a separation dx, for |dx| < 1.5 L: in
-   ibm__dem_list_holds every mover is in [0, L) and every other agent within
-   skin / 2 of its place in [0, L) at the build. */
+   ibm__dem_list_holds every mover is within L / 4 of [0, L) and every other
+   agent within skin / 2 of its place in [0, L) at the build (the skin is
+   below the cell, itself at most L / 3). */
 IBM__DEM_INLINE ibm_real ibm__dem_nearest(ibm_real dx, ibm_real L)
 {
     return dx > 0.5 * L ? dx - L : dx < -0.5 * L ? dx + L : dx;
@@ -3246,7 +3248,15 @@ IBM__DEM_INLINE ibm_real ibm__dem_nearest(ibm_real dx, ibm_real L)
    agent beyond skin / 2 (a mover) and is within its range now has closed by
    at most the skin, |x_m - x_j| >= |x0_m - x0_j| - skin, and no mover has
    come nearer a wall by more than the skin (the walls' terms of the bound)
-   or left the periodic box (the build wraps it).
+   or gone farther than L / 4 out of the periodic box (within it, the list's
+   image codes still hold, the positions having moved continuously since
+   the build; ibm__dem_end wraps the pool's).
+   With od_adaptive the step bound is taken from each step's own links and
+   walls, so only the list needs the guarantee: a mover's pair within range
+   now must have been within range + skin at the build (listed), however far
+   it has closed since, and the walls do not count. In a biofilm the pairs
+   that close by more than the skin within a relaxation are almost all
+   listed ones (a daughter pushed into its neighbours).
    The pairs of two other agents have closed by less than skin / 2 + skin / 2.
    So the forces, the links and the step bound are what a fresh list would
    give (not its bits: a build re-orders the list). It runs at every step
@@ -4270,12 +4280,14 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
     return IBM_OK;
 }
 
-/* The pool's positions into the periodic box [0, L) at the end of a call:
-   a kept list lets an agent cross the box's edge without a build (whose
-   wrap they had before, ibm__dem_list_holds). A wrapped position no longer
-   matches the list's image codes and build positions, so the list is
-   dropped then (between calls the pool is the state, and every call builds
-   its own list anyway). The positions already in the box are untouched. */
+/* The pool's positions into the periodic box [0, L) at the end of a call.
+   A kept list lets an agent cross the box's edge without the build that
+   would have wrapped it (ibm__dem_list_holds); a non-mover, within skin / 2
+   of its build position, could always cross it by that much. A wrapped
+   position no longer matches the list's image codes and build positions,
+   so the list is dropped then (between calls the pool is the state, and
+   every call builds its own list anyway). Positions in the box, and NaN,
+   are left as they are. */
 static void ibm__dem_wrap_pool(ibm_dem *dem, ibm_pool *pool)
 {
     size_t i, n = pool->count;
