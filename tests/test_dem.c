@@ -1335,30 +1335,32 @@ static ibm_dem_desc overlapped_overdamped(tpool *t, size_t n, double L, bool ada
 /* od_adaptive keeps the list while every pair within range was listed at
    the build, however much it has closed since (its step bound comes from
    each step's own links, walls included, so it needs no skin), and while
-   agents cross the periodic box's edges (the image codes still hold; the
-   call's end wraps the pool). test_relax_overlapped_packing's random
-   packing of 150 unit spheres, EPS carriers (pairs reach 2 R), periodic in
-   x and y, overdamped with od_adaptive: its deep overlaps push agents by up
-   to a few skins a step. Runs of 1 to 24 steps from the same start end at
-   every stage; each run's last forces (from whatever list the call held)
-   must be those of a fresh list on the final positions (ibm_dem_forces), to
-   the rounding of the sums' order: a force sums at most 40 terms (listed
-   pairs of one agent) of at most kn = 2000 each (an overlap below R), so
-   another order differs by less than 40 x 2^-52 x 40 x 2000 = 7e-10, under
-   the tolerance 1e-9. A pair the list missed shows far above it: an EPS
-   bond that has just come within 2 R pulls with k_eps (m_eps_i + m_eps_j)
-   R = 10. Every run leaves the pool's positions in the box [0, L). The
-   runs whose one build was the call's first (the list kept to the end)
-   must include one where a pair within range closed by more than the skin
-   since the build (what the skin rule would rebuild for), and one where an
-   agent crossed the box's edge; others must have built again (a pair that
-   was not listed came within range). A copy that ignores the listing (any
-   closure kept) or the image codes fails the forces; the skin rule's
-   closure test, or a build at every edge crossing, fails the counts. */
+   movers cross the periodic box's edges (the image codes still hold; the
+   call's end wraps the pool). A random overlapped packing like
+   test_relax_overlapped_packing's, 600 unit spheres in a 12 x 12 box, EPS
+   carriers (pairs reach 2 R), periodic in x and y, overdamped with
+   od_adaptive: its deep overlaps push agents by up to a few skins a step.
+   Runs of 1 to 24 steps from the same start end at every stage; each run's
+   last forces (from whatever list the call held) must be those of a fresh
+   list on the final positions (ibm_dem_forces), to the rounding of the
+   sums' order: an agent's force sums fewer than 100 terms (its partners
+   within 2 R + skin: 43-45 on average, at most 73, in these runs) of at most kn = 2000
+   each (an overlap below R), so another order differs by less than 100 x
+   2^-52 x 100 x 2000 = 4.4e-9, under the tolerance 1e-8 (measured: below
+   3e-12). A pair the list missed shows far above it: an EPS bond that has
+   just come within 2 R pulls with k_eps (m_eps_i + m_eps_j) R = 10. Every
+   run leaves the pool's positions in the box [0, L). Measured from the
+   last build's positions (dem->x0), some runs must end on a list kept past
+   a closure beyond the skin of a pair within range (what the skin rule
+   would rebuild for) and some past a mover's crossing of the box's edge,
+   and some must have built again (a pair that was not listed came within
+   range). A copy that keeps every pair, or lists with twice the skin,
+   fails the forces; the skin rule's closure test, or a build at every
+   mover's edge crossing, fails the counts; no wrap at the end fails the box. */
 static void test_adaptive_kept_list_gives_fresh_forces(void **state)
 {
     enum { N = 600 };
-    const double L = 12.0, tol = 1e-9;
+    const double L = 12.0, tol = 1e-8;
     int run, kept_closed = 0, kept_crossed = 0, rebuilt = 0;
     (void)state;
     for (run = 1; run <= 24; run++) {
