@@ -1392,9 +1392,10 @@ static ibm_result ibm__dem_validate_pool(const ibm_dem *dem, const ibm_pool *poo
                 return IBM_ERR_NOT_FINITE;
             }
         }
-        if (!(pool->outer_radius[i] > 0) || !(pool->mass[i] + pool->eps_mass[i] > 0)) {
-            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: agent %llu has outer radius %g m and mass %g kg; both must be > 0",
-                    (unsigned long long)pool->id[i], pool->outer_radius[i], pool->mass[i] + pool->eps_mass[i]);
+        if (!(pool->mass[i] + pool->eps_mass[i] > 0)) return ibm__dem_bad_mass(dem, pool, i);   /* the guards' message */
+        if (!(pool->outer_radius[i] > 0)) {
+            ibm_log(&dem->log, IBM_LOG_ERROR, "dem: agent %llu (index %zu) has outer radius %g m; it must be > 0",
+                    (unsigned long long)pool->id[i], i, pool->outer_radius[i]);
             return IBM_ERR_INVALID;
         }
     }

@@ -3911,8 +3911,32 @@ static void check_dt_bad_mass(bool overdamped)
             assert_int_equal(ibm_dem_check_dt(dem, &t->p), IBM_ERR_INVALID);
             ibm_format(want, sizeof want, "agent %llu (index %zu) has mass", (unsigned long long)t->p.id[at[a]], at[a]);
             if (!strstr(lb.last, want)) fail_msg("want \"%s\" in \"%s\"", want, lb.last);
+            if (b >= 2) {
+                /* a finite mass not above 0: the calls that step refuse it
+                   with the same message (their pool check), and change nothing */
+                const double x0 = t->p.x[0];
+                ibm_dem_report rep;
+                lb.last[0] = 0;
+                assert_int_equal(ibm_dem_steps(dem, &t->p, 1, &rep), IBM_ERR_INVALID);
+                if (!strstr(lb.last, want) || !strstr(lb.last, "the dynamic mass must be > 0")) fail_msg("want \"%s\" in \"%s\"", want, lb.last);
+                lb.last[0] = 0;
+                assert_int_equal(ibm_dem_relax(dem, &t->p, &rep), IBM_ERR_INVALID);
+                if (!strstr(lb.last, want)) fail_msg("want \"%s\" in \"%s\"", want, lb.last);
+                assert_true(t->p.x[0] == x0);
+            }
             t->p.mass[at[a]] = keep;
         }
+    {
+        /* an outer radius not above 0: named with the agent's id and index */
+        const double keep = t->p.outer_radius[2];
+        char want[80];
+        t->p.outer_radius[2] = 0;
+        lb.last[0] = 0;
+        assert_int_equal(ibm_dem_steps(dem, &t->p, 1, NULL), IBM_ERR_INVALID);
+        ibm_format(want, sizeof want, "agent %llu (index 2) has outer radius 0 m; it must be > 0", (unsigned long long)t->p.id[2]);
+        if (!strstr(lb.last, want)) fail_msg("want \"%s\" in \"%s\"", want, lb.last);
+        t->p.outer_radius[2] = keep;
+    }
     assert_int_equal(ibm_dem_check_dt(dem, &t->p), IBM_OK);
     ibm_dem_destroy(dem);
     tpool_free(t);
