@@ -499,6 +499,8 @@ struct ibm_world {
     /* scratch, sized at init */
     size_t *events;                /* capacity entries */
     ibm_real *next_mass, *next_eps; /* capacity entries: a step's results before commit */
+    ibm_real *next_radius, *next_outer; /* capacity entries: their sizes (the cube roots pass 1 takes, for pass 2) */
+    int *next_group;               /* capacity entries: the group after the death check */
     unsigned char *filled;         /* nx*ny*nz voxel flags */
     int *column;                   /* nx*ny column heights (voxels) */
     void *owned;                   /* memory to free in ibm_world_destroy */
@@ -1655,7 +1657,7 @@ static ibm_voxels ibm__voxels_of(const ibm_world_desc *d)
 }
 
 typedef struct ibm__world_mem {
-    size_t pool_off, events_off, filled_off, column_off, mass_off, eps_off, total;
+    size_t pool_off, events_off, filled_off, column_off, mass_off, eps_off, radius_off, outer_off, group_off, total;
 } ibm__world_mem;
 
 /* The offset of the next array of n items of size bytes, which it takes. */
@@ -1681,6 +1683,9 @@ static ibm__world_mem ibm__world_layout(const ibm_world_desc *d)
     m.events_off = ibm__take_at(&a, d->capacity, sizeof(size_t));
     m.mass_off = ibm__take_at(&a, d->capacity, sizeof(ibm_real));
     m.eps_off = ibm__take_at(&a, d->capacity, sizeof(ibm_real));
+    m.radius_off = ibm__take_at(&a, d->capacity, sizeof(ibm_real));
+    m.outer_off = ibm__take_at(&a, d->capacity, sizeof(ibm_real));
+    m.group_off = ibm__take_at(&a, d->capacity, sizeof(int));
     m.filled_off = ibm__take_at(&a, columns, nz);
     m.column_off = ibm__take_at(&a, columns, sizeof(int));
     m.total = ibm__arena_size(&a);
@@ -1848,6 +1853,9 @@ IBM_API ibm_result ibm_world_init(const ibm_world_desc *d, void *mem, size_t byt
     /* the next masses of a step, kept apart so that a failing step changes nothing */
     w->next_mass = (ibm_real *)(void *)(base + m.mass_off);
     w->next_eps = (ibm_real *)(void *)(base + m.eps_off);
+    w->next_radius = (ibm_real *)(void *)(base + m.radius_off);
+    w->next_outer = (ibm_real *)(void *)(base + m.outer_off);
+    w->next_group = (int *)(void *)(base + m.group_off);
     return IBM_OK;
 }
 
@@ -1990,21 +1998,8 @@ static void ibm__grow(const ibm_world *w, size_t i, ibm_ledger *L, ibm_real *m1,
 
 enum { IBM__EXCRETE = 1, IBM__DIVIDE = 2, IBM__REMOVE = 4 };
 
-static ibm_real ibm__diameter(const ibm_world *w, int group, ibm_real mass)
-{
-    return 2.0 * ibm__radius(w, group, mass);
-}
-
-/* The group an agent of group g with biomass m belongs to after the death check. */
-static int ibm__group_after(const ibm_world *w, int g, ibm_real m)
-{
-    const ibm_group *gr = &w->kin.group[g];
-    if (gr->death_diameter > 0 && ibm__diameter(w, g, m) < gr->death_diameter) return gr->dead_group;
-    return g;
-}
-
 /* What happens to an agent of group g with biomass m, shell e, diameter d
-   and outer radius ro (the sizes of m and e: ibm__diameter, ibm__outer_radius). */
+   and outer radius ro (the sizes of m and e: 2 ibm__radius, ibm__outer_radius). */
 static int ibm__events_sized(const ibm_world *w, int g, ibm_real m, ibm_real e, ibm_real d, ibm_real ro)
 {
     const ibm_group *gr = &w->kin.group[g];
@@ -2013,12 +2008,6 @@ static int ibm__events_sized(const ibm_world *w, int g, ibm_real m, ibm_real e, 
     if (gr->eps_ratio > 0 && e > 0 && 2.0 * ro >= gr->eps_ratio * d) ev |= IBM__EXCRETE;
     if (gr->div_diameter > 0 && d >= gr->div_diameter) ev |= IBM__DIVIDE;
     return ev;
-}
-
-/* What happens to an agent of group g with biomass m and shell e. */
-static int ibm__events_of(const ibm_world *w, int g, ibm_real m, ibm_real e)
-{
-    return ibm__events_sized(w, g, m, e, ibm__diameter(w, g, m), e > 0 ? ibm__outer_radius(w, g, m, e) : 0);
 }
 
 /* The same for pool agent i, from the sizes its masses were given
@@ -2177,12 +2166,24 @@ IBM_API ibm_result ibm_bio_step(ibm_world *w)
     memset(&L, 0, sizeof L);
 
     /* Pass 1: the step's results into scratch, so that nothing changes if
-       the new agents would not fit. */
+       the new agents would not fit: the masses, the group after the death
+       check (an agent below its group's death diameter joins dead_group)
+       and the sizes, the cube roots taken once (pass 2 commits them, as
+       ibm__set_size would give them), and the events they give. */
     for (i = 0; i < n0; i++) {
+        const int g0 = p->group[i];
+        const ibm_group *gr = &w->kin.group[g0];
+        ibm_real m, e, r;
         int g, ev;
         ibm__grow(w, i, &L, &w->next_mass[i], &w->next_eps[i]);
-        g = ibm__group_after(w, p->group[i], w->next_mass[i]);
-        ev = ibm__events_of(w, g, w->next_mass[i], w->next_eps[i]);
+        m = w->next_mass[i]; e = w->next_eps[i];
+        r = ibm__radius(w, g0, m);
+        g = gr->death_diameter > 0 && 2.0 * r < gr->death_diameter ? gr->dead_group : g0;   /* the death check, on the diameter 2 r */
+        if (g != g0) r = ibm__radius(w, g, m);
+        w->next_group[i] = g;
+        w->next_radius[i] = r;
+        w->next_outer[i] = e > 0 ? ibm__outer_radius(w, g, m, e) : r;
+        ev = ibm__events_sized(w, g, m, e, 2.0 * r, e > 0 ? w->next_outer[i] : 0);
         births += (size_t)((ev & IBM__EXCRETE) != 0) + (size_t)((ev & IBM__DIVIDE) != 0);
     }
     if (births > p->capacity - n0) {
@@ -2194,11 +2195,12 @@ IBM_API ibm_result ibm_bio_step(ibm_world *w)
     /* Pass 2: commit growth and death; collect the agents with events. */
     w->ledger = L;
     for (i = 0; i < n0; i++) {
-        int g = ibm__group_after(w, p->group[i], w->next_mass[i]), ev;
+        int g = w->next_group[i], ev;
         if (g != p->group[i]) { p->group[i] = g; w->ledger.deaths++; }
         p->mass[i] = w->next_mass[i];
         p->eps_mass[i] = w->next_eps[i];
-        ibm__set_size(w, i);
+        p->radius[i] = w->next_radius[i];   /* ibm__set_size's */
+        p->outer_radius[i] = w->next_outer[i];
         ev = ibm__events_now(w, i);
         if (ev & (IBM__EXCRETE | IBM__DIVIDE)) w->events[nev++] = i;
     }
