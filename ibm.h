@@ -2183,7 +2183,7 @@ IBM_API ibm_result ibm_bio_step(ibm_world *w)
         w->next_group[i] = g;
         w->next_radius[i] = r;
         w->next_outer[i] = e > 0 ? ibm__outer_radius(w, g, m, e) : r;
-        ev = ibm__events_sized(w, g, m, e, 2.0 * r, e > 0 ? w->next_outer[i] : 0);
+        ev = ibm__events_sized(w, g, m, e, 2.0 * r, w->next_outer[i]);   /* as ibm__events_now will read them */
         births += (size_t)((ev & IBM__EXCRETE) != 0) + (size_t)((ev & IBM__DIVIDE) != 0);
     }
     if (births > p->capacity - n0) {

@@ -4289,21 +4289,21 @@ static ibm_result ibm__dem_begin(ibm_dem *dem, ibm_pool *pool, ibm__dem_call *ca
    so the list is dropped then (between calls the pool is the state, and
    every call builds its own list anyway). Positions in the box, and NaN,
    are left as they are. */
+static bool ibm__dem_wrap_axis(ibm_real *x, size_t n, ibm_real L)
+{
+    size_t i;
+    bool wrapped = false;
+    for (i = 0; i < n; i++)
+        if (!(x[i] >= 0 && x[i] < L) && x[i] == x[i]) { x[i] = ibm__dem_wrap(x[i], L); wrapped = true; }
+    return wrapped;
+}
+
 static void ibm__dem_wrap_pool(ibm_dem *dem, ibm_pool *pool)
 {
-    size_t i, n = pool->count;
     bool wrapped = false;
     IBM_ASSERT(!dem->packed);
-    for (i = 0; i < n; i++) {
-        if (dem->bx == IBM_DEM_PERIODIC && !(pool->x[i] >= 0 && pool->x[i] < dem->lx) && pool->x[i] == pool->x[i]) {
-            pool->x[i] = ibm__dem_wrap(pool->x[i], dem->lx);
-            wrapped = true;
-        }
-        if (dem->by == IBM_DEM_PERIODIC && !(pool->y[i] >= 0 && pool->y[i] < dem->ly) && pool->y[i] == pool->y[i]) {
-            pool->y[i] = ibm__dem_wrap(pool->y[i], dem->ly);
-            wrapped = true;
-        }
-    }
+    if (dem->bx == IBM_DEM_PERIODIC) wrapped |= ibm__dem_wrap_axis(pool->x, pool->count, dem->lx);
+    if (dem->by == IBM_DEM_PERIODIC) wrapped |= ibm__dem_wrap_axis(pool->y, pool->count, dem->ly);
     if (wrapped) dem->list_valid = false;
 }
 
